@@ -1,0 +1,45 @@
+"""Writing starting scene specs (`tsmh scene new`)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from harness import spec
+from harness.errors import HarnessError
+
+
+def new_scene(out: Path, *, mesh=None, primitive=None, material="Marble", size_mm=10.0,
+              resolution=128, fov_deg=30.0) -> Path:
+    """A spec whose camera frames the object (bounding sphere fills ~80% of the view) from the
+    front and slightly above, lit by a parallel light at 45 degrees. Validated before writing."""
+    if (mesh is None) == (primitive is None):
+        raise HarnessError("give exactly one of --mesh PATH or --primitive NAME")
+    obj = {"size_mm": float(size_mm)}
+    if mesh:
+        mp = Path(mesh).resolve()
+        try:
+            obj["mesh"] = str(mp.relative_to(out.resolve().parent))
+        except ValueError:
+            obj["mesh"] = str(mp)
+    else:
+        obj["primitive"] = primitive
+    radius = 0.5 * size_mm * math.sqrt(3.0)
+    dist = radius / math.sin(math.radians(fov_deg) / 2.0) / 0.8
+    d = np.array([0.0, 0.3, 1.0])
+    d /= np.linalg.norm(d)
+    data = {
+        "object": obj,
+        "material": {"preset": material},
+        "light": {"direction": [-math.sqrt(0.5), -math.sqrt(0.5), 0.0], "irradiance": [1.0, 1.0, 1.0]},
+        "camera": {"origin_mm": [round(float(x), 4) for x in d * dist], "target_mm": [0.0, 0.0, 0.0],
+                   "fov_deg": fov_deg, "resolution": [resolution, resolution]},
+    }
+    import tomli_w
+
+    spec.parse(dict(data), out)  # raises SpecError on a bad material name, etc.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(tomli_w.dumps(data))
+    spec.load(out)
+    return out

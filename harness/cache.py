@@ -1,0 +1,83 @@
+"""The reference cache: one entry per hash of everything that determines a reference image.
+
+An entry is `<root>/<key>.npz` (the pass accumulators) and `<key>.json` (metadata with the
+npz's sha256). Writes go to a temporary file and are renamed into place, so an interrupted
+render never leaves a half-written entry; a corrupt entry (bad checksum, unreadable) is reported
+and treated as missing. Root: $TSMH_CACHE, else `.cache/references` in the project.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from harness.images import _atomic_path
+from harness.meshes import PROJECT_ROOT
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("TSMH_CACHE", PROJECT_ROOT / ".cache" / "references"))
+
+
+def key_for(parts: dict) -> str:
+    text = json.dumps(parts, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+class CorruptEntry(UserWarning):
+    pass
+
+
+COMMITTED_ROOT = PROJECT_ROOT / "scenes" / "references"
+
+
+def load(key: str, root: Path | None = None) -> tuple[dict, dict] | None:
+    """(arrays, meta) of a valid entry, or None if absent or corrupt (with a warning).
+
+    Without an explicit root, the user cache is tried first, then the small references committed
+    under `scenes/references/` (so a fresh clone's first report does not wait for hours)."""
+    if root is None:
+        for r in (cache_root(), COMMITTED_ROOT):
+            hit = load(key, r)
+            if hit is not None:
+                return hit
+        return None
+    npz, meta_p = root / f"{key}.npz", root / f"{key}.json"
+    if not npz.exists() or not meta_p.exists():
+        return None
+    try:
+        meta = json.loads(meta_p.read_text())
+        raw = npz.read_bytes()
+        if hashlib.sha256(raw).hexdigest() != meta.get("npz_sha256"):
+            raise ValueError("checksum mismatch")
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # any failure to read back means the entry cannot be trusted
+        warnings.warn(f"reference cache entry {npz} is corrupt ({e}); it will be re-rendered",
+                      CorruptEntry, stacklevel=2)
+        return None
+    return arrays, meta
+
+
+def store(key: str, arrays: dict, meta: dict, root: Path | None = None) -> Path:
+    """Write an entry atomically: npz first, then the metadata that vouches for it."""
+    root = root or cache_root()
+    root.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    raw = buf.getvalue()
+    npz = root / f"{key}.npz"
+    tmp = _atomic_path(npz)
+    tmp.write_bytes(raw)
+    os.replace(tmp, npz)
+    meta = dict(meta, npz_sha256=hashlib.sha256(raw).hexdigest(), key=key)
+    mp = root / f"{key}.json"
+    tmp = _atomic_path(mp)
+    tmp.write_text(json.dumps(meta, indent=2, sort_keys=True, default=str))
+    os.replace(tmp, mp)
+    return npz

@@ -1,0 +1,65 @@
+"""The shared camera and light-space conventions (DESIGN.md, Conventions).
+
+Right-handed world, +y up; look-at camera with vertical fov in degrees; image row 0 at the top;
+pixel centres at half-integers. Every renderer derives its rays or matrices from here.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def look_at_basis(origin, target, up):
+    """(right, true_up, forward) unit vectors of a look-at camera, world space."""
+    o, t, u = (np.asarray(v, float) for v in (origin, target, up))
+    f = t - o
+    f /= np.linalg.norm(f)
+    r = np.cross(f, u)
+    r /= np.linalg.norm(r)
+    return r, np.cross(r, f), f
+
+
+def view_matrix(cam) -> np.ndarray:
+    r, u, f = look_at_basis(cam.origin_mm, cam.target_mm, cam.up)
+    o = np.asarray(cam.origin_mm, float)
+    M = np.eye(4)
+    M[0, :3], M[1, :3], M[2, :3] = r, u, -f
+    M[:3, 3] = -M[:3, :3] @ o
+    return M
+
+
+def projection_matrix(cam, near: float, far: float) -> np.ndarray:
+    w, h = cam.resolution
+    t = 1.0 / math.tan(math.radians(cam.fov_deg) / 2.0)
+    P = np.zeros((4, 4))
+    P[0, 0] = t * h / w
+    P[1, 1] = t
+    P[2, 2] = (far + near) / (near - far)
+    P[2, 3] = 2 * far * near / (near - far)
+    P[3, 2] = -1.0
+    return P
+
+
+def primary_rays(cam) -> tuple[np.ndarray, np.ndarray]:
+    """Ray origins and unit directions through every pixel centre: (H, W, 3) each, row 0 top."""
+    w, h = cam.resolution
+    r, u, f = look_at_basis(cam.origin_mm, cam.target_mm, cam.up)
+    t = math.tan(math.radians(cam.fov_deg) / 2.0)
+    xs = ((np.arange(w) + 0.5) / w * 2.0 - 1.0) * t * w / h
+    ys = (1.0 - (np.arange(h) + 0.5) / h * 2.0) * t
+    X, Y = np.meshgrid(xs, ys)
+    d = X[..., None] * r + Y[..., None] * u + f
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    o = np.broadcast_to(np.asarray(cam.origin_mm, float), d.shape).copy()
+    return o, d
+
+
+def light_basis(direction):
+    """Orthonormal (x_l, y_l, z_l) with z_l = -direction (pointing towards the light)."""
+    z = -np.asarray(direction, float)
+    z /= np.linalg.norm(z)
+    a = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x)
+    return x, np.cross(z, x), z

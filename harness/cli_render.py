@@ -1,0 +1,1 @@
+"""CLI commands for rendering (registered onto harness.cli.main)."""

@@ -1,0 +1,122 @@
+"""Image files: linear EXR (float32) with a JSON sidecar, and tonemapped sRGB PNG previews.
+
+Arrays are (H, W, 3) float32, linear Rec.709 radiance, row 0 at the top.
+The sidecar of `out.exr` is `out.json`; a variance image is `out.var.exr`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from harness.errors import ImageError
+
+
+def _atomic_path(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def write_exr(path: str | Path, img: np.ndarray) -> None:
+    """Write (H, W, C) float32 linear radiance to EXR, atomically (temp file, then rename)."""
+    path = Path(path)
+    a = np.ascontiguousarray(img, dtype=np.float32)
+    if a.ndim == 2:
+        a = a[..., None]
+    tmp = _atomic_path(path)
+    out = oiio.ImageOutput.create(str(tmp.with_suffix(".exr")) if tmp.suffix != ".exr" else str(tmp))
+    spec = oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT)
+    spec.attribute("compression", "zip")
+    if out is None or not out.open(str(tmp), spec):
+        raise ImageError(f"{path}: cannot write EXR ({oiio.geterror()})")
+    out.write_image(a)
+    out.close()
+    os.replace(tmp, path)
+
+
+def read_exr(path: str | Path) -> np.ndarray:
+    """Read an image as (H, W, C) float32."""
+    path = Path(path)
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise ImageError(f"{path}: cannot read image ({oiio.geterror()})")
+    a = inp.read_image(format=oiio.FLOAT)
+    inp.close()
+    if a is None:
+        raise ImageError(f"{path}: unreadable pixel data")
+    return np.asarray(a, np.float32)
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    path = Path(path)
+    tmp = _atomic_path(path)
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def sidecar_path(exr: str | Path) -> Path:
+    return Path(exr).with_suffix(".json")
+
+
+def variance_path(exr: str | Path) -> Path:
+    p = Path(exr)
+    return p.with_name(p.stem + ".var.exr")
+
+
+def save_render(path: str | Path, img: np.ndarray, sidecar: dict, variance: np.ndarray | None = None,
+                png: bool = False) -> Path:
+    """Write OUT.exr (+ OUT.var.exr) and OUT.json; the sidecar last so that its presence means
+    the images are complete."""
+    path = Path(path)
+    write_exr(path, img)
+    if variance is not None:
+        write_exr(variance_path(path), variance)
+    if png:
+        write_png(path.with_suffix(".png"), tonemap(img))
+    write_json(sidecar_path(path), sidecar)
+    return path
+
+
+def load_render(path: str | Path) -> tuple[np.ndarray, dict]:
+    path = Path(path)
+    sc = sidecar_path(path)
+    if not sc.exists():
+        raise ImageError(f"{path}: missing sidecar {sc.name} (every render writes one; re-render it)")
+    return read_exr(path)[..., :3], json.loads(sc.read_text())
+
+
+def tonemap(img: np.ndarray, exposure: float | None = None) -> np.ndarray:
+    """Linear radiance -> 8-bit sRGB for previews only. exposure: scale so the 99th percentile of
+    non-zero pixels maps to 0.9 when None."""
+    a = np.asarray(img, np.float64)[..., :3]
+    if exposure is None:
+        nz = a[a > 0]
+        exposure = 0.9 / np.percentile(nz, 99) if nz.size else 1.0
+    x = np.clip(a * exposure, 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return (srgb * 255.0 + 0.5).astype(np.uint8)
+
+
+def write_png(path: str | Path, rgb8: np.ndarray) -> None:
+    path = Path(path)
+    tmp = _atomic_path(path)
+    from PIL import Image
+
+    Image.fromarray(np.ascontiguousarray(rgb8)).save(tmp, format="PNG")
+    os.replace(tmp, path)

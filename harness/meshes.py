@@ -1,0 +1,310 @@
+"""Meshes: load from a search path, build procedural solids, place them, check and repair them.
+
+Search path for a spec's `object.mesh` (first hit wins): the spec file's directory,
+`scenes/meshes` of this project, then each entry of `TSMH_MESH_PATH` (os.pathsep-separated).
+
+The path tracer fills the mesh with a medium, so a scene mesh must be a closed, consistently
+wound, outward-facing volume; `check` reports those properties and `repair` fixes what it can.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from harness.errors import MeshError
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+# Bump when primitive tessellation or shading-normal construction changes: it is part of every
+# scene's content hash, so cached references of the old geometry are not reused.
+GEOMETRY_VERSION = 1
+
+
+def search_path(spec_dir: Path | None = None) -> list[Path]:
+    dirs = []
+    if spec_dir is not None:
+        dirs.append(Path(spec_dir))
+    dirs.append(PROJECT_ROOT / "scenes" / "meshes")
+    for entry in os.environ.get("TSMH_MESH_PATH", "").split(os.pathsep):
+        if entry:
+            dirs.append(Path(entry))
+    return dirs
+
+
+def find_mesh(name: str, spec_dir: Path | None = None) -> Path:
+    """Resolve a mesh name; FileNotFoundError says where it looked and how to fix it."""
+    p = Path(name).expanduser()
+    if p.is_absolute():
+        if p.is_file():
+            return p
+        raise FileNotFoundError(f"mesh file {p} does not exist")
+    tried = search_path(spec_dir)
+    for d in tried:
+        if (d / p).is_file():
+            return (d / p).resolve()
+    raise FileNotFoundError(
+        f"mesh {name!r} not found in {', '.join(str(d) for d in tried)}; put it beside the spec "
+        "or add its folder to TSMH_MESH_PATH")
+
+
+def load_file(path: Path) -> trimesh.Trimesh:
+    """Load a mesh file as one Trimesh (merging vertices, no repair)."""
+    try:
+        m = trimesh.load(str(path), force="mesh", process=False)
+        # geometry only: texture seams must not split the surface into open pieces
+        m = trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.faces), process=True)
+    except Exception as e:  # trimesh raises many types for unreadable files
+        raise MeshError(f"{path}: cannot read mesh ({e})") from None
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise MeshError(f"{path}: no triangles found")
+    return m
+
+
+# ---------------------------------------------------------------- procedural solids (unit size)
+
+def _manifold(m: trimesh.Trimesh):
+    import manifold3d
+
+    return manifold3d.Manifold(manifold3d.Mesh(vert_properties=np.asarray(m.vertices, np.float32),
+                                               tri_verts=np.asarray(m.faces, np.uint32)))
+
+
+def _from_manifold(mf) -> trimesh.Trimesh:
+    out = mf.to_mesh()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=True)
+
+
+def primitive(name: str, tube_ratio: float = 0.3) -> trimesh.Trimesh:
+    """A closed, outward-facing solid whose largest extent is 1 (centred at the origin).
+
+    u_block: a block with a slot cut from its top (+y) face, through z: concave.
+    bowl: a hemispherical shell opening towards +y: concave and thin.
+    """
+    if name == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
+    elif name == "box":
+        m = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    elif name == "torus":
+        minor = tube_ratio
+        m = trimesh.creation.torus(major_radius=0.5 - minor, minor_radius=minor,
+                                   major_sections=96, minor_sections=48)
+    elif name == "u_block":
+        block = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+        slot = trimesh.creation.box(extents=(1.0 / 3.0, 0.7, 1.2))
+        slot.apply_translation((0.0, 0.5 - 0.35 + 0.01, 0.0))
+        m = _from_manifold(_manifold(block) - _manifold(slot))
+    elif name == "bowl":
+        outer = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
+        inner = trimesh.creation.icosphere(subdivisions=5, radius=0.38)
+        cut = trimesh.creation.box(extents=(1.2, 0.6, 1.2))
+        cut.apply_translation((0.0, 0.3 + 0.05, 0.0))
+        m = _from_manifold(_manifold(outer) - _manifold(inner) - _manifold(cut))
+        m.apply_translation(-m.bounds.mean(axis=0))
+        m.apply_scale(1.0 / m.extents.max())
+    else:
+        raise MeshError(f"unknown primitive {name!r}")
+    return m
+
+
+# ---------------------------------------------------------------- checks and repair
+
+@dataclass(frozen=True)
+class MeshReport:
+    path: str
+    triangles: int
+    watertight: bool
+    winding_consistent: bool
+    volume: float
+    outward: bool
+    open_edges: int
+    bodies: int
+
+    @property
+    def closed_volume(self) -> bool:
+        return self.watertight and self.winding_consistent and self.outward
+
+    def problems(self) -> list[str]:
+        out = []
+        if not self.watertight:
+            out.append(f"not closed: {self.open_edges} open (boundary) edges")
+        if not self.winding_consistent:
+            out.append("winding is inconsistent between neighbouring triangles")
+        if self.watertight and self.winding_consistent and not self.outward:
+            out.append("faces point inward (negative volume); `tsmh mesh repair` flips them")
+        return out
+
+
+def check(mesh: trimesh.Trimesh, path: str = "<mesh>") -> MeshReport:
+    edges = mesh.edges_sorted
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    open_edges = int(np.sum(counts == 1))
+    vol = float(mesh.volume) if mesh.is_watertight else float("nan")
+    return MeshReport(path, int(len(mesh.faces)), bool(mesh.is_watertight),
+                      bool(mesh.is_winding_consistent), vol,
+                      bool(mesh.is_watertight and vol > 0), open_edges,
+                      int(len(mesh.split(only_watertight=False))) if len(mesh.faces) < 300000 else -1)
+
+
+def _boundary_loops(m: trimesh.Trimesh) -> list[list[int]]:
+    """Closed loops of directed boundary edges (each edge used by one face only)."""
+    e = m.edges  # directed, per face
+    key = np.sort(e, axis=1)
+    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    boundary = e[counts[inv.ravel()] == 1]
+    nxt = {}
+    for a, b in boundary:
+        nxt.setdefault(int(b), []).append(int(a))  # reversed: the fill must wind the other way
+    loops, seen = [], set()
+    for start in list(nxt):
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen and v in nxt:
+            seen.add(v)
+            loop.append(v)
+            v = nxt[v][0]
+        if len(loop) >= 3 and v == start:
+            loops.append(loop)
+    return loops
+
+
+def fill_holes_fan(m: trimesh.Trimesh) -> int:
+    """Close every simple boundary loop with a fan around its centroid; returns loops filled."""
+    loops = _boundary_loops(m)
+    if not loops:
+        return 0
+    verts = [np.asarray(m.vertices)]
+    faces = [np.asarray(m.faces)]
+    n = len(m.vertices)
+    for loop in loops:
+        c = np.asarray(m.vertices)[loop].mean(axis=0)
+        verts.append(c[None])
+        idx = np.asarray(loop)
+        faces.append(np.stack([idx, np.roll(idx, -1), np.full(len(idx), n)], axis=1))
+        n += 1
+    filled = trimesh.Trimesh(np.vstack(verts), np.vstack(faces), process=True)
+    m.vertices, m.faces = filled.vertices, filled.faces
+    return len(loops)
+
+
+def repair(mesh: trimesh.Trimesh, *, allow_reconstruction: bool = True,
+           voxels_per_extent: int = 128) -> tuple[trimesh.Trimesh, list[str]]:
+    """Fix winding and orientation, fill holes; fall back to a watertight voxel
+    reconstruction when hole filling is not enough. Returns (mesh, log of what was done)."""
+    m = mesh.copy()
+    log = []
+    m.merge_vertices()
+    m.update_faces(m.nondegenerate_faces())
+    m.remove_unreferenced_vertices()
+    if not m.is_winding_consistent:
+        trimesh.repair.fix_winding(m)
+        log.append("made winding consistent")
+    if not m.is_watertight:
+        before = check(m).open_edges
+        trimesh.repair.fill_holes(m)
+        if not m.is_watertight:
+            fill_holes_fan(m)
+        after = check(m).open_edges
+        if after < before:
+            log.append(f"filled holes: open edges {before} -> {after}")
+    if m.is_watertight and len(m.split(only_watertight=False)) > 1:
+        log.append("closed, but made of several separate shells (they may intersect)")
+        m_ok = False
+    else:
+        m_ok = m.is_watertight
+    if m_ok:
+        if m.volume < 0:
+            m.invert()
+            log.append("flipped all faces to face outward")
+    elif allow_reconstruction:
+        pitch = float(m.extents.max()) / voxels_per_extent
+        vox = m.voxelized(pitch).fill()
+        rec = vox.marching_cubes
+        rec.apply_transform(vox.transform)
+        trimesh.smoothing.filter_taubin(rec, iterations=10)
+        if rec.is_watertight and rec.volume < 0:
+            rec.invert()
+        log.append(f"watertight voxel reconstruction at pitch {pitch:.4g} (hole filling was not "
+                   "enough); surface detail below one voxel is lost")
+        m = rec
+    else:
+        log.append("could not close the surface")
+    return m, log
+
+
+# ---------------------------------------------------------------- scene geometry
+
+@dataclass(frozen=True)
+class Geometry:
+    """A scene object in world space, ready for every renderer.
+
+    vertices_mm: (V, 3) float64; faces: (F, 3) int64, outward winding; normals: (V, 3) unit
+    shading normals (vertices are split along sharp edges, so box faces stay flat).
+    mesh: the closed trimesh in world space (for ray queries); source: file path or primitive.
+    """
+
+    vertices_mm: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    mesh: trimesh.Trimesh
+    source: str
+    report: MeshReport
+
+    @property
+    def bounds_mm(self) -> np.ndarray:
+        return self.mesh.bounds
+
+
+def _rotation(deg) -> np.ndarray:
+    rx, ry, rz = (math.radians(a) for a in deg)
+    R = trimesh.transformations.euler_matrix(rx, ry, rz, "sxyz")
+    return R
+
+
+def object_transform(obj, unit_mesh: trimesh.Trimesh) -> np.ndarray:
+    """4x4 matrix from the unit/original mesh to world mm: centre, scale, rotate, translate."""
+    T0 = trimesh.transformations.translation_matrix(-unit_mesh.bounds.mean(axis=0))
+    ext = unit_mesh.extents
+    if isinstance(obj.size_mm, tuple):
+        s = np.asarray(obj.size_mm, float) / np.maximum(ext, 1e-12)
+    else:
+        s = np.full(3, float(obj.size_mm) / ext.max())
+    S = np.diag([*s, 1.0])
+    return trimesh.transformations.translation_matrix(obj.position_mm) @ _rotation(obj.rotation_deg) @ S @ T0
+
+
+def _split_smooth(m: trimesh.Trimesh, angle_deg: float = 40.0):
+    sm = m.smooth_shaded if angle_deg is None else trimesh.graph.smooth_shade(m, angle=math.radians(angle_deg))
+    n = np.array(sm.vertex_normals, float)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return np.asarray(sm.vertices, float), np.asarray(sm.faces, np.int64), n
+
+
+def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
+    """Build the scene's object in world space. With require_closed, refuse (MeshError) a mesh
+    that cannot bound a medium, naming the problem and the fix."""
+    from harness import spec as spec_mod
+
+    obj = scene.object
+    if obj.primitive:
+        base = primitive(obj.primitive, obj.tube_ratio)
+        source = f"primitive:{obj.primitive}"
+    else:
+        path = find_mesh(obj.mesh, spec_mod.source_dir(scene))
+        base = load_file(path)
+        source = str(path)
+    rep = check(base, source)
+    if require_closed and not rep.closed_volume:
+        raise MeshError(
+            f"{source}: cannot bound a medium: {'; '.join(rep.problems())}. Run `tsmh mesh repair "
+            f"{source} -o fixed.ply` and point object.mesh at the result")
+    world = base.copy()
+    world.apply_transform(object_transform(obj, base))
+    if world.is_watertight and world.volume < 0:  # mirrored by a negative scale
+        world.invert()
+    v, f, n = _split_smooth(world)
+    return Geometry(v, f, n, world, source, rep)

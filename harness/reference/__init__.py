@@ -1,0 +1,2 @@
+"""The two references the TSM is measured against: Mitsuba 3 volumetric path tracing (the
+physics) and the exact dipole integral (the TSM's own model without its discretisation)."""

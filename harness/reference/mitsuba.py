@@ -1,0 +1,302 @@
+"""Mitsuba 3 volumetric path-traced reference (the physics).
+
+One function (`scene_dict`) converts a validated scene to a Mitsuba scene dict: the same
+world-space mesh, camera and parallel light, the reduced isotropic medium inside the mesh, and
+the boundary the scene names (`null` for index_matched, `roughdielectric` for rough_dielectric).
+Units: Mitsuba has none; positions are in mm and coefficients in 1/mm, so they agree.
+
+`choose_settings` picks integrator and options from what the scene contains (DESIGN.md: model
+only what the scene requires) and the choice is recorded in every sidecar.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harness import cache, images
+from harness import spec as spec_mod
+from harness.errors import HarnessError
+from harness.meshes import PROJECT_ROOT, Geometry, scene_geometry
+from harness.reference.accumulate import Accumulator
+
+RENDERER_VERSION = "mitsuba-ref-1"
+
+
+@dataclass(frozen=True)
+class MitsubaSettings:
+    variant: str
+    integrator: str
+    max_depth: int
+    rr_depth: int
+    sample_emitters: bool
+    boundary: str
+    rfilter: str = "box"
+    why: str = ""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """When to stop: whichever of spp, seconds or target relative noise comes first."""
+
+    spp: int = 1024
+    seconds: float | None = None
+    target_noise: float | None = None
+    spp_per_pass: int = 64
+    seed: int = 0
+
+
+def gpu_present() -> bool:
+    return os.path.exists("/dev/nvidia0") or os.environ.get("TSMH_FORCE_CUDA") == "1"
+
+
+def choose_variant() -> str:
+    """cuda_ad_rgb on a GPU; otherwise scalar_rgb (llvm_ad_rgb measured no faster on 2 cores
+    and needs LLVM 19). Override with TSMH_MITSUBA_VARIANT."""
+    if os.environ.get("TSMH_MITSUBA_VARIANT"):
+        return os.environ["TSMH_MITSUBA_VARIANT"]
+    return "cuda_ad_rgb" if gpu_present() else "scalar_rgb"
+
+
+def _is_grey(m) -> bool:
+    return len(set(m.sigma_s_prime_per_mm)) == 1 and len(set(m.sigma_a_per_mm)) == 1
+
+
+def choose_settings(scene) -> MitsubaSettings:
+    """Rules (measurements behind them in BENCHMARKS.md and DESIGN.md):
+    - chromatic medium -> volpathmis (spectral MIS; plain volpath did not converge on Ketchup's red
+      channel); grey medium -> volpath (no spectral MIS needed);
+    - index_matched -> `null` boundary with the medium's emitter sampling on (NEE through a null
+      interface succeeds); rough_dielectric -> `roughdielectric`, emitter sampling off (a delta
+      light cannot be reached through the interface by NEE inside the medium; Mitsuba's docs advise
+      it off for dielectric-bounded media, measured about twice as fast);
+    - unbounded depth with Russian roulette from depth 256 (high-albedo media need long paths).
+    """
+    m = scene.medium
+    grey = _is_grey(m)
+    integrator = "volpath" if grey else "volpathmis"
+    matched = scene.boundary.kind == "index_matched"
+    why = (f"{'grey' if grey else 'chromatic'} medium -> {integrator}; "
+           f"{'index-matched -> null boundary, emitter sampling on' if matched else 'rough dielectric boundary -> emitter sampling off'}")
+    return MitsubaSettings(choose_variant(), integrator, -1, 256, matched,
+                           "null" if matched else f"roughdielectric(alpha={scene.boundary.roughness})",
+                           "box", why)
+
+
+def _mesh_file(geom: Geometry) -> Path:
+    """The world-space mesh as PLY in the cache (content-addressed)."""
+    import hashlib
+
+    h = hashlib.sha256(geom.vertices_mm.tobytes() + geom.faces.tobytes()).hexdigest()[:16]
+    p = cache.cache_root().parent / "meshes" / f"{h}.ply"
+    if not p.exists():
+        import trimesh
+
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = images._atomic_path(p)
+        trimesh.Trimesh(geom.mesh.vertices, geom.mesh.faces, process=False).export(str(tmp), file_type="ply")
+        os.replace(tmp, p)
+    return p
+
+
+def medium_dict(scene) -> dict:
+    """Reduced isotropic homogeneous medium: sigma_t as a normalised colour plus `scale`."""
+    m = scene.medium
+    ss = np.asarray(m.sigma_s_prime_per_mm, float)
+    sa = np.asarray(m.sigma_a_per_mm, float)
+    st = ss + sa
+    scale = float(st.max())
+    return {"type": "homogeneous", "scale": scale,
+            "sigma_t": {"type": "rgb", "value": (st / scale).tolist()},
+            "albedo": {"type": "rgb", "value": (ss / st).tolist()},
+            "phase": {"type": "isotropic"}}
+
+
+def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | None = None) -> dict:
+    """The Mitsuba scene dict for a validated scene (plain Python types; no variant needed)."""
+    settings = settings or choose_settings(scene)
+    geom = geom or scene_geometry(scene, require_closed=True)
+    cam = scene.camera
+    med = medium_dict(scene)
+    med["sample_emitters"] = settings.sample_emitters
+    if scene.boundary.kind == "index_matched":
+        bsdf = {"type": "null"}
+    else:
+        bsdf = {"type": "roughdielectric", "distribution": "ggx", "alpha": scene.boundary.roughness,
+                "int_ior": scene.medium.eta, "ext_ior": 1.0}
+    integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
+    return {
+        "type": "scene",
+        "integrator": integ,
+        "sensor": {"type": "perspective", "fov": cam.fov_deg, "fov_axis": "y",
+                   "to_world": ("look_at", list(cam.origin_mm), list(cam.target_mm), list(cam.up)),
+                   "film": {"type": "hdrfilm", "width": cam.resolution[0], "height": cam.resolution[1],
+                            "pixel_format": "rgb", "rfilter": {"type": settings.rfilter}},
+                   "sampler": {"type": "independent"}},
+        "emitter": {"type": "directional", "direction": list(scene.light.direction),
+                    "irradiance": {"type": "rgb", "value": list(scene.light.irradiance)}},
+        "object": {"type": "ply", "filename": str(_mesh_file(geom)), "face_normals": True,
+                   "bsdf": bsdf, "interior": med},
+    }
+
+
+def _instantiate(d: dict):
+    """Turn the plain dict into Mitsuba objects under the current variant."""
+    import mitsuba as mi
+
+    def conv(v):
+        if isinstance(v, dict):
+            return {k: conv(x) for k, x in v.items()}
+        if isinstance(v, tuple) and v and v[0] == "look_at":
+            return mi.ScalarTransform4f().look_at(origin=v[1], target=v[2], up=v[3])
+        return v
+
+    return mi.load_dict(conv(d))
+
+
+def set_variant(name: str):
+    import mitsuba as mi
+
+    try:
+        mi.set_variant(name)
+    except Exception as e:
+        raise HarnessError(f"Mitsuba variant {name!r} unavailable ({e}); set TSMH_MITSUBA_VARIANT=scalar_rgb") from None
+    return mi
+
+
+def cache_key(scene, settings: MitsubaSettings) -> str:
+    import mitsuba as mi
+
+    return cache.key_for({"renderer": "mitsuba", "version": RENDERER_VERSION, "scene": spec_mod.content_hash(scene),
+                          "integrator": settings.integrator, "max_depth": settings.max_depth,
+                          "rr_depth": settings.rr_depth, "sample_emitters": settings.sample_emitters,
+                          "rfilter": settings.rfilter, "mitsuba": mi.__version__,
+                          "variant_family": "cuda" if settings.variant.startswith("cuda") else "cpu"})
+
+
+@dataclass
+class Reference:
+    mean: np.ndarray          # (H, W, 3) float32 linear radiance
+    variance: np.ndarray      # (H, W, 3) variance of the mean
+    halves: tuple             # two independent (H, W, 3) estimates
+    sidecar: dict
+
+
+def object_mask_from(acc: Accumulator) -> np.ndarray:
+    return acc.mean().max(axis=-1) > 0
+
+
+def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress: bool = True,
+           cache_root: Path | None = None) -> Reference:
+    """Render (or refine a cached) reference until the budget is met; returns mean, variance of
+    the mean, two independent halves and the sidecar. Every pass is checkpointed to the cache,
+    so an interrupted render keeps every pass that finished."""
+    settings = choose_settings(scene)
+    mi = set_variant(settings.variant)
+    geom = scene_geometry(scene, require_closed=True)
+    key = cache_key(scene, settings)
+    h, w = scene.camera.resolution[1], scene.camera.resolution[0]
+    acc, seconds = Accumulator((h, w, 3)), 0.0
+    if use_cache:
+        hit = cache.load(key, cache_root)
+        if hit is not None:
+            acc, seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
+    mis = _instantiate(scene_dict(scene, settings, geom))
+
+    def done() -> bool:
+        if acc.spp >= budget.spp:
+            return True
+        if budget.seconds is not None and seconds >= budget.seconds and acc.passes >= 2:
+            return True
+        if budget.target_noise is not None and acc.passes >= 4:
+            return acc.relative_noise(object_mask_from(acc)) <= budget.target_noise
+        return False
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    prog = Progress(TextColumn(f"mitsuba {scene.name}/{scene.medium.name}"), BarColumn(),
+                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(), disable=not progress,
+                    transient=True)
+    with prog:
+        task = prog.add_task("", total=budget.spp, completed=acc.spp, info="")
+        while not done():
+            n = min(budget.spp_per_pass, max(budget.spp - acc.spp, 1))
+            seed = budget.seed * 1_000_003 + acc.passes
+            t0 = time.perf_counter()
+            img = np.asarray(mi.render(mis, spp=int(n), seed=int(seed)), np.float32)[..., :3]
+            seconds += time.perf_counter() - t0
+            if not np.isfinite(img).all():
+                raise HarnessError(f"Mitsuba produced non-finite pixels for {scene.name}")
+            acc.add(img, n, seed)
+            noise = acc.relative_noise(object_mask_from(acc))
+            if use_cache:
+                cache.store(key, acc.to_arrays(), _meta(scene, settings, acc, seconds, noise), cache_root)
+            prog.update(task, completed=acc.spp,
+                        info=f"pass {acc.passes}, {acc.spp} spp, noise {noise:.2%}")
+    noise = acc.relative_noise(object_mask_from(acc))
+    meta = _meta(scene, settings, acc, seconds, noise)
+    return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), meta)
+
+
+def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float) -> dict:
+    import drjit
+    import mitsuba as mi
+
+    return {"renderer": "mitsuba", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
+            "material": scene.medium.name, "settings": asdict(settings), "spp": acc.spp,
+            "passes": acc.passes, "seeds": acc.seeds, "seconds": seconds, "relative_noise": noise,
+            "noise_definition": "RMS per-pixel std. dev. of the mean / mean radiance, object pixels",
+            "versions": {"mitsuba": mi.__version__, "drjit": drjit.__version__,
+                         "harness": RENDERER_VERSION}, "machine": platform.node(),
+            "silhouette": "box pixel filter: edge pixels are area-averaged (antialiased)"}
+
+
+def export_xml(scene, out: Path) -> Path:
+    """Write the scene as Mitsuba 3 XML (same conversion as the renderer uses)."""
+    import xml.etree.ElementTree as ET
+
+    settings = choose_settings(scene)
+    d = scene_dict(scene, settings)
+    root = ET.Element("scene", version="3.0.0")
+
+    def add(parent, name, v):
+        if isinstance(v, dict):
+            tag = {"integrator": "integrator", "sensor": "sensor", "emitter": "emitter", "film": "film",
+                   "sampler": "sampler", "rfilter": "rfilter", "bsdf": "bsdf", "phase": "phase"}.get(name)
+            if name == "interior":
+                el = ET.SubElement(parent, "medium", type=v["type"], name="interior")
+            elif name in ("sigma_t", "albedo", "irradiance"):
+                ET.SubElement(parent, "rgb", name=name, value=", ".join(f"{x:.9g}" for x in v["value"]))
+                return
+            elif name == "object":
+                el = ET.SubElement(parent, "shape", type=v["type"])
+            else:
+                el = ET.SubElement(parent, tag or name, type=v["type"])
+            for k, x in v.items():
+                if k != "type":
+                    add(el, k, x)
+        elif isinstance(v, tuple) and v[0] == "look_at":
+            t = ET.SubElement(parent, "transform", name=name)
+            ET.SubElement(t, "lookat", origin=",".join(map(str, v[1])), target=",".join(map(str, v[2])),
+                          up=",".join(map(str, v[3])))
+        elif isinstance(v, bool):
+            ET.SubElement(parent, "boolean", name=name, value=str(v).lower())
+        elif isinstance(v, int):
+            ET.SubElement(parent, "integer", name=name, value=str(v))
+        elif isinstance(v, float):
+            ET.SubElement(parent, "float", name=name, value=f"{v:.9g}")
+        elif isinstance(v, list):
+            ET.SubElement(parent, "vector", name=name, x=str(v[0]), y=str(v[1]), z=str(v[2]))
+        else:
+            ET.SubElement(parent, "string", name=name, value=str(v))
+
+    for k, v in d.items():
+        if k != "type":
+            add(root, k, v)
+    ET.indent(root)
+    out.write_text(ET.tostring(root, encoding="unicode"))
+    return out

@@ -1,0 +1,299 @@
+"""The scene spec: one TOML file describes one scene (object, material, boundary, light, camera).
+
+Strict by design (STYLE.md item 4): frozen pydantic models with extra="forbid", so that a typo is
+an error naming the file and the key path. Units are in field names. Renderer settings do not
+belong here: they live in TSM variants and reference budgets.
+
+Example::
+
+    [object]
+    primitive = "sphere"
+    size_mm = 10.0
+
+    [material]
+    preset = "Marble"
+
+    [light]
+    direction = [-1.0, -1.0, 0.0]   # direction the light travels
+
+    [camera]
+    origin_mm = [0.0, 0.0, 40.0]
+    target_mm = [0.0, 0.0, 0.0]
+    fov_deg = 25.0
+    resolution = [128, 128]
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Literal, Optional, Union
+
+from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator,
+                      model_validator)
+
+from harness import materials as materials_mod
+from harness.errors import SpecError
+
+PRIMITIVES = ("sphere", "box", "torus", "u_block", "bowl")
+Vec3 = tuple[float, float, float]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ObjectSpec(_Strict):
+    """The translucent object: a mesh file or a procedural primitive, sized in mm and posed."""
+
+    mesh: Optional[str] = Field(None, description="Mesh file (OBJ/PLY/STL), found on the mesh search path")
+    primitive: Optional[Literal["sphere", "box", "torus", "u_block", "bowl"]] = Field(
+        None, description="Procedural solid; u_block and bowl are deliberately concave")
+    size_mm: Union[float, Vec3] = Field(
+        10.0, description="Extent in mm: one number scales the largest extent (sphere: diameter); "
+                          "three give per-axis extents (box, u_block)")
+    position_mm: Vec3 = (0.0, 0.0, 0.0)
+    rotation_deg: Vec3 = Field((0.0, 0.0, 0.0), description="Euler angles about x, then y, then z")
+    tube_ratio: float = Field(0.3, gt=0.0, lt=0.5, description="torus: tube radius / outer diameter")
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.mesh is None) == (self.primitive is None):
+            raise ValueError("give exactly one of `mesh` (a file) or `primitive` "
+                             f"(one of {', '.join(PRIMITIVES)})")
+        sizes = self.size_mm if isinstance(self.size_mm, tuple) else (self.size_mm,)
+        if any(not (s > 0 and math.isfinite(s)) for s in sizes):
+            raise ValueError("size_mm must be positive and finite")
+        return self
+
+
+class MaterialSpec(_Strict):
+    """A Jensen 2001 preset by name, or explicit coefficients (1/mm, RGB) and eta."""
+
+    preset: Optional[str] = None
+    sigma_s_prime_per_mm: Optional[Vec3] = None
+    sigma_a_per_mm: Optional[Vec3] = None
+    eta: Optional[float] = Field(None, ge=1.0, description="relative index of refraction (>= 1)")
+    density: float = Field(1.0, gt=0.0, description="multiplies both coefficients (paper Figs. 8, 9)")
+
+    @field_validator("preset")
+    @classmethod
+    def _known(cls, v):
+        if v is not None:
+            try:
+                materials_mod.preset(v)
+            except KeyError as e:
+                raise ValueError(str(e.args[0])) from None
+        return v
+
+    @field_validator("sigma_s_prime_per_mm")
+    @classmethod
+    def _positive(cls, v):
+        if v is not None and any(not (x > 0 and math.isfinite(x)) for x in v):
+            raise ValueError("reduced scattering must be > 0 in every channel (1/mm)")
+        return v
+
+    @field_validator("sigma_a_per_mm")
+    @classmethod
+    def _nonneg(cls, v):
+        if v is not None and any(not (x >= 0 and math.isfinite(x)) for x in v):
+            raise ValueError("absorption must be >= 0 in every channel (1/mm)")
+        return v
+
+    @model_validator(mode="after")
+    def _complete(self):
+        explicit = (self.sigma_s_prime_per_mm, self.sigma_a_per_mm)
+        if self.preset is None and any(v is None for v in explicit):
+            raise ValueError("give `preset` (a Jensen 2001 name, see `tsmh materials`) or both "
+                             "`sigma_s_prime_per_mm` and `sigma_a_per_mm`")
+        return self
+
+    def resolve(self) -> materials_mod.Material:
+        """The medium this spec describes, density applied."""
+        base = materials_mod.preset(self.preset) if self.preset else None
+        ss = self.sigma_s_prime_per_mm or base.sigma_s_prime_per_mm
+        sa = self.sigma_a_per_mm or base.sigma_a_per_mm
+        eta = self.eta if self.eta is not None else (base.eta if base else 1.3)
+        name = base.name if base and not (self.sigma_s_prime_per_mm or self.sigma_a_per_mm) else "custom"
+        return materials_mod.Material(name, tuple(ss), tuple(sa), float(eta)).scaled(self.density)
+
+
+class BoundarySpec(_Strict):
+    """The optical boundary. `index_matched` (eta = 1 on both sides of the comparison) is the
+    default validation regime; a smooth dielectric cannot be a reference boundary under a
+    parallel light (no path connects a delta light through a delta interface)."""
+
+    kind: Literal["index_matched", "rough_dielectric"] = "index_matched"
+    roughness: Optional[float] = Field(None, gt=0.0, le=1.0, description="GGX alpha (rough_dielectric)")
+
+    @model_validator(mode="after")
+    def _rough(self):
+        if self.kind == "rough_dielectric" and self.roughness is None:
+            raise ValueError("rough_dielectric needs `roughness` (GGX alpha in (0, 1]); a smooth "
+                             "dielectric under a parallel light renders black in the path tracer")
+        if self.kind == "index_matched" and self.roughness is not None:
+            raise ValueError("`roughness` applies only to kind = \"rough_dielectric\"")
+        return self
+
+
+class LightSpec(_Strict):
+    """One parallel (directional) light, as in the paper."""
+
+    direction: Vec3 = Field((-1.0, -1.0, 0.0), description="direction the light travels (normalised on load)")
+    irradiance: Vec3 = Field((1.0, 1.0, 1.0), description="irradiance normal to the beam, RGB")
+
+    @field_validator("direction")
+    @classmethod
+    def _nonzero(cls, v):
+        n = math.sqrt(sum(x * x for x in v))
+        if not (n > 1e-9 and math.isfinite(n)):
+            raise ValueError("light direction must be a non-zero finite vector (it points nowhere)")
+        return tuple(x / n for x in v)
+
+    @field_validator("irradiance")
+    @classmethod
+    def _nonneg(cls, v):
+        if any(not (x >= 0 and math.isfinite(x)) for x in v) or max(v) <= 0:
+            raise ValueError("irradiance must be >= 0 per channel and not all zero")
+        return v
+
+
+class CameraSpec(_Strict):
+    """Pinhole look-at camera; vertical field of view; image row 0 at the top."""
+
+    origin_mm: Vec3 = (0.0, 0.0, 40.0)
+    target_mm: Vec3 = (0.0, 0.0, 0.0)
+    up: Vec3 = (0.0, 1.0, 0.0)
+    fov_deg: float = Field(30.0, gt=0.0, lt=180.0)
+    resolution: tuple[int, int] = Field((128, 128), description="width, height in pixels")
+
+    @field_validator("resolution")
+    @classmethod
+    def _res(cls, v):
+        if v[0] < 1 or v[1] < 1 or v[0] > 8192 or v[1] > 8192:
+            raise ValueError("resolution must be two integers in [1, 8192] (width, height)")
+        return v
+
+    @model_validator(mode="after")
+    def _frame(self):
+        f = [t - o for t, o in zip(self.target_mm, self.origin_mm)]
+        fl = math.sqrt(sum(x * x for x in f))
+        if fl < 1e-9:
+            raise ValueError("camera target_mm must differ from origin_mm")
+        c = [f[1] * self.up[2] - f[2] * self.up[1], f[2] * self.up[0] - f[0] * self.up[2],
+             f[0] * self.up[1] - f[1] * self.up[0]]
+        if math.sqrt(sum(x * x for x in c)) < 1e-9 * fl:
+            raise ValueError("camera `up` must not be parallel to the viewing direction")
+        return self
+
+
+class Scene(_Strict):
+    """A whole scene. `source_dir` is where relative mesh paths are first looked up."""
+
+    object: ObjectSpec
+    material: MaterialSpec = MaterialSpec(preset="Marble")
+    boundary: BoundarySpec = BoundarySpec()
+    light: LightSpec = LightSpec()
+    camera: CameraSpec = CameraSpec()
+    name: str = "scene"
+    _source_dir: Optional[Path] = PrivateAttr(None)
+
+    @property
+    def medium(self) -> materials_mod.Material:
+        return self.material.resolve()
+
+    @property
+    def eta_effective(self) -> float:
+        """The eta both renderers use: 1 for an index-matched boundary, else the material's."""
+        return 1.0 if self.boundary.kind == "index_matched" else self.medium.eta
+
+    def with_material(self, name: str) -> "Scene":
+        """The same scene with a Jensen preset substituted (the scene's density kept)."""
+        mat = MaterialSpec(preset=name, density=self.material.density)
+        return self.model_copy(update={"material": mat})
+
+    def resolved_dict(self) -> dict:
+        """Everything that determines an image, with defaults and the material resolved."""
+        d = self.model_dump(mode="json")
+        m = self.medium
+        d["material"] = {"name": m.name, "sigma_s_prime_per_mm": list(m.sigma_s_prime_per_mm),
+                         "sigma_a_per_mm": list(m.sigma_a_per_mm), "eta": m.eta,
+                         "eta_effective": self.eta_effective}
+        d.pop("name", None)
+        return d
+
+
+def source_dir(scene: Scene) -> Path | None:
+    """The directory of the file a scene was loaded from (None for a scene built in code)."""
+    return scene._source_dir
+
+
+def content_hash(scene: Scene) -> str:
+    """sha256 over the resolved scene (canonical JSON, sorted keys) and the mesh file's bytes."""
+    from harness import meshes  # local import: meshes depends on spec
+
+    payload = scene.resolved_dict()
+    payload["geometry_version"] = meshes.GEOMETRY_VERSION  # tessellation of primitives, normals
+    if scene.object.mesh:
+        path = meshes.find_mesh(scene.object.mesh, source_dir(scene))
+        payload["object"]["mesh"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _loc(loc) -> str:
+    return ".".join(str(p) for p in loc if not str(p).startswith(("function-after", "tagged")))
+
+
+def parse(data: dict, path: str | Path = "<scene>") -> Scene:
+    """Validate a dict; raise SpecError naming every bad key."""
+    try:
+        scene = Scene.model_validate(data)
+    except ValidationError as e:
+        problems = []
+        for err in e.errors():
+            key = _loc(err["loc"]) or "(top level)"
+            msg = err["msg"].removeprefix("Value error, ")
+            if err["type"] == "extra_forbidden":
+                msg = "unknown key (check spelling; `tsmh scene schema` lists the valid keys)"
+            problems.append((key, msg))
+        raise SpecError(path, problems) from None
+    return scene
+
+
+def load(path: str | Path, *, check_mesh: bool = True) -> Scene:
+    """Load and validate a scene TOML file. Raises SpecError (exit code 2 in the CLI)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SpecError(path, [("(file)", "no such file")]) from None
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(path, [("(toml)", str(e))]) from None
+    data.setdefault("name", path.stem)
+    scene = parse(data, path)
+    scene._source_dir = path.parent.resolve()
+    if check_mesh and scene.object.mesh:
+        from harness import meshes
+
+        try:
+            meshes.find_mesh(scene.object.mesh, path.parent)
+        except FileNotFoundError as e:
+            raise SpecError(path, [("object.mesh", str(e))]) from None
+    return scene
+
+
+def dump(scene: Scene) -> str:
+    """TOML text for a scene (only the fields that were set or differ from defaults)."""
+    import tomli_w
+
+    d = scene.model_dump(mode="json", exclude_none=True, exclude_defaults=True)
+    d.pop("name", None)
+    d.setdefault("object", scene.object.model_dump(mode="json", exclude_none=True))
+    return tomli_w.dumps(d)
+
+
+def json_schema() -> dict:
+    return Scene.model_json_schema()
