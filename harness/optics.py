@@ -95,8 +95,11 @@ def rd_oriented(x_in, n_in, x_out, sigma_s_prime, sigma_a, eta):
     x_out = np.asarray(x_out, float)[..., None, :]
     zr = np.asarray(z_r_mm(sigma_s_prime, sigma_a))[..., None]
     zv = np.asarray(z_v_mm(sigma_s_prime, sigma_a, eta))[..., None]
-    d_r = np.linalg.norm(x_out - (x_in - zr * n_in), axis=-1)
-    d_v = np.linalg.norm(x_out - (x_in + zv * n_in), axis=-1)
+    # Where x_out lies below x_in's tangent plane (curved or concave geometry, or quantised
+    # normals) d_r could fall below z_r and Rd would grow without bound; distances are clamped
+    # to their r = 0 values (d_r >= z_r, d_v >= z_v), the same in every renderer.
+    d_r = np.maximum(np.linalg.norm(x_out - (x_in - zr * n_in), axis=-1), zr[..., 0])
+    d_v = np.maximum(np.linalg.norm(x_out - (x_in + zv * n_in), axis=-1), zv[..., 0])
     return _dipole_terms(d_r, d_v, zr[..., 0], zv[..., 0], sigma_tr(sigma_s_prime, sigma_a),
                          albedo_prime(sigma_s_prime, sigma_a))
 

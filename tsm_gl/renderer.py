@@ -1,0 +1,308 @@
+"""The TSM renderer: scene spec -> linear RGB image (H, W, 3) float32 + sidecar.
+
+Passes (each its own shader under tsm_gl/shaders): TSM from the light (tsm.*), mip-map
+(glGenerateMipmap), camera G-buffer (gbuffer.*), then local + global response and compose in
+one full-screen pass (shade.frag) or, for `global_per = "vertex"`, a forward pass whose vertex
+shader evaluates the global response (forward.*). Background pixels are 0.
+"""
+from __future__ import annotations
+
+import math
+import platform
+import statistics
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harness import camera as cammod
+from harness import spec as spec_mod
+from harness.meshes import Geometry, scene_geometry
+from tsm_gl import context, lut as lutmod, shaders
+from tsm_gl.variants import Variant, get_variant
+
+RENDERER_VERSION = "tsm-gl-1"
+
+
+@dataclass
+class LightFrame:
+    """Orthographic light space fitted to the object: basis, map corner, texel size, depth range."""
+
+    lx: np.ndarray
+    ly: np.ndarray
+    lz: np.ndarray
+    origin_mm: np.ndarray   # light-space (x, y) of the map's corner
+    extent_mm: float        # map edge
+    zmax: float             # light-space z of the near plane
+    depth_range_mm: float
+    texel_mm: float
+
+    @classmethod
+    def fit(cls, geom: Geometry, direction, resolution: int) -> "LightFrame":
+        lx, ly, lz = cammod.light_basis(direction)
+        v = geom.vertices_mm
+        x, y, z = v @ lx, v @ ly, v @ lz
+        ext = max(x.max() - x.min(), y.max() - y.min())
+        pad = 2.0 * ext / resolution                      # two texels of background around
+        ext += 2.0 * pad
+        cx, cy = 0.5 * (x.max() + x.min()), 0.5 * (y.max() + y.min())
+        zr = z.max() - z.min()
+        zmax = z.max() + 0.01 * zr + 1e-3
+        return cls(lx, ly, lz, np.array([cx - ext / 2, cy - ext / 2]), ext, zmax,
+                   (zmax - z.min()) * 1.01 + 1e-3, ext / resolution)
+
+    def mvp(self) -> np.ndarray:
+        M = np.zeros((4, 4))
+        M[0, :3] = 2.0 * self.lx / self.extent_mm
+        M[0, 3] = -2.0 * self.origin_mm[0] / self.extent_mm - 1.0
+        M[1, :3] = 2.0 * self.ly / self.extent_mm
+        M[1, 3] = -2.0 * self.origin_mm[1] / self.extent_mm - 1.0
+        # depth d = zmax - z.lz in [0, range] -> ndc z in [-1, 1]
+        M[2, :3] = -2.0 * self.lz / self.depth_range_mm
+        M[2, 3] = 2.0 * self.zmax / self.depth_range_mm - 1.0
+        M[3, 3] = 1.0
+        return M
+
+
+@dataclass
+class TSMResult:
+    image: np.ndarray                 # (H, W, 3) float32 linear radiance, row 0 top
+    sidecar: dict
+    frame_ms: list = field(default_factory=list)
+
+
+def _set(prog, name, value):
+    if name in prog:
+        u = prog[name]
+        if isinstance(value, np.ndarray):
+            u.write(np.ascontiguousarray(value, np.float32).tobytes())
+        else:
+            u.value = value
+
+
+def _mat(m: np.ndarray) -> bytes:
+    return np.ascontiguousarray(m.T, np.float32).tobytes()  # column-major for GL
+
+
+class TSMRenderer:
+    """GL resources for one (scene, variant); `frame()` runs every pass once."""
+
+    def __init__(self, scene, variant: Variant | str = "paper", geom: Geometry | None = None):
+        import moderngl
+
+        self.mgl = moderngl
+        self.scene = scene
+        self.variant = get_variant(variant) if isinstance(variant, str) else variant
+        self.ctx = context.get_context()
+        self.geom = geom or scene_geometry(scene, require_closed=False)
+        v = self.variant
+        N = v.tsm_resolution
+        self.frame_l = LightFrame.fit(self.geom, scene.light.direction, N)
+        med = scene.medium
+        self.eta = scene.eta_effective
+        self.coeff = lutmod.coefficients(med, self.eta)
+        h = self.frame_l.texel_mm
+        reach = lutmod.reach_mm(med)
+        self.pattern = lutmod.pattern(v.samples, v.local_size, N, reach / h)
+        self.cells = lutmod.cells(v.samples, v.local_size, N, reach / h)
+        self.local_w = lutmod.local_weights(med, self.eta, v.local_size, h)
+        mfp = float(np.mean(1.0 / (np.asarray(med.sigma_s_prime_per_mm) + np.asarray(med.sigma_a_per_mm))))
+        self.proximity_mm = max(v.proximity_mfp * mfp, 2.0 * h)
+        # a pass runs only if its term can matter: the global response is skipped when Rd has
+        # fallen off inside the local window (very dense media)
+        self.terms = 1 | (0 if reach < 0.5 * v.local_size * h else 2)
+        self.notes = []
+        if not self.terms & 2:
+            self.notes.append(f"global response skipped: Rd reach {reach:.3g} mm is inside the local window")
+        defines = {"N_SAMPLES": v.samples, "LOCAL_HALF": v.local_size // 2}
+        if v.rd == "lut":
+            defines["RD_LUT"] = None
+        if v.filter == "exhaustive":
+            defines["FILTER_EXHAUSTIVE"] = None
+            defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
+            self.terms = 3
+        self._defines = defines
+        self._build(defines)
+
+    # ------------------------------------------------------------------ resources
+    def _build(self, defines):
+        ctx, v, g = self.ctx, self.variant, self.geom
+        mgl = self.mgl
+        N = v.tsm_resolution
+        dt = "f2" if v.precision == "float16" else "f4"
+        data = np.hstack([g.vertices_mm, g.normals]).astype("f4")
+        self.vbo = ctx.buffer(data.tobytes())
+        self.ibo = ctx.buffer(g.faces.astype("i4").tobytes())
+        self.p_tsm = shaders.program(ctx, "tsm.vert", "tsm.frag", defines)
+        self.vao_tsm = ctx.vertex_array(self.p_tsm, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
+        self.t_irr = ctx.texture((N, N), 4, dtype=dt)
+        self.t_geo = ctx.texture((N, N), 4, dtype=dt)
+        self.levels = int(math.log2(N)) + 1
+        for t in (self.t_irr, self.t_geo):
+            t.build_mipmaps(0, self.levels - 1)
+            t.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
+            t.repeat_x = t.repeat_y = False
+        self.fbo_tsm = ctx.framebuffer([self.t_irr, self.t_geo], ctx.depth_renderbuffer((N, N)))
+        W, H = self.scene.camera.resolution
+        self.t_out = ctx.texture((W, H), 4, dtype="f4")
+        self.depth_cam = ctx.depth_renderbuffer((W, H))
+        if v.global_per == "vertex":
+            self.p_cam = shaders.program(ctx, "forward.vert", "forward.frag", defines)
+            self.vao_cam = ctx.vertex_array(self.p_cam, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
+            self.fbo_out = ctx.framebuffer([self.t_out], self.depth_cam)
+        else:
+            self.p_g = shaders.program(ctx, "gbuffer.vert", "gbuffer.frag", defines)
+            self.vao_g = ctx.vertex_array(self.p_g, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
+            self.t_gpos = ctx.texture((W, H), 4, dtype="f4")
+            self.t_gnrm = ctx.texture((W, H), 4, dtype="f4")
+            for t in (self.t_gpos, self.t_gnrm):
+                t.filter = (mgl.NEAREST, mgl.NEAREST)
+            self.fbo_g = ctx.framebuffer([self.t_gpos, self.t_gnrm], self.depth_cam)
+            self.p_cam = shaders.program(ctx, "fullscreen.vert", "shade.frag", defines)
+            self.vao_cam = ctx.vertex_array(self.p_cam, [])
+            self.fbo_out = ctx.framebuffer([self.t_out])
+        self.t_lut = None
+        if v.rd == "lut":
+            S, T, R = v.lut_shape
+            self.lut_dz_mm = self.frame_l.depth_range_mm
+            lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm,
+                                   self.lut_dz_mm, v.lut_shape, self.cells,
+                                   exclude_near_mm=self.proximity_mm)
+            self.t_lut = ctx.texture3d((S, T, R), 3, lut.tobytes(), dtype="f4")
+            self.t_lut.filter = (mgl.NEAREST, mgl.NEAREST)
+        self._uniforms()
+        self.queries = {k: ctx.query(time=True) for k in ("tsm", "mipmap", "camera", "shade")}
+
+    def _uniforms(self):
+        fl, sc = self.frame_l, self.scene
+        cam = sc.camera
+        bs = self.geom.mesh.bounding_sphere.primitive
+        dist = np.linalg.norm(np.asarray(cam.origin_mm) - bs.center)
+        near = max(dist - bs.radius * 1.1, 1e-3 * dist)
+        far = dist + bs.radius * 1.1
+        mvp = cammod.projection_matrix(cam, near, far) @ cammod.view_matrix(cam)
+        common = {"u_zr": tuple(self.coeff["zr"]), "u_zv": tuple(self.coeff["zv"]),
+                  "u_sigma_tr": tuple(self.coeff["sigma_tr"]), "u_albedo": tuple(self.coeff["albedo"]),
+                  "u_eta": float(self.eta), "u_irradiance": tuple(sc.light.irradiance),
+                  "u_lx": tuple(fl.lx), "u_ly": tuple(fl.ly), "u_lz": tuple(fl.lz), "u_zmax": float(fl.zmax)}
+        progs = [self.p_tsm, self.p_cam] + ([self.p_g] if hasattr(self, "p_g") else [])
+        for p in progs:
+            for k, val in common.items():
+                _set(p, k, val)
+        self.p_tsm["u_light_mvp"].write(_mat(fl.mvp()))
+        p = self.p_cam
+        if "u_mvp" in p:
+            p["u_mvp"].write(_mat(mvp))
+        if hasattr(self, "p_g"):
+            self.p_g["u_mvp"].write(_mat(mvp))
+        rough = sc.boundary.roughness if sc.boundary.kind == "rough_dielectric" else 0.0
+        for k, val in {"u_tsm_size": float(self.variant.tsm_resolution), "u_texel_mm": float(fl.texel_mm),
+                       "u_lorigin_mm": tuple(fl.origin_mm), "u_proximity_mm": float(self.proximity_mm),
+                       "u_cam_pos": tuple(cam.origin_mm), "u_roughness": float(rough),
+                       "u_light_dir": tuple(sc.light.direction), "u_terms": int(self.terms),
+                       "u_lut_nbins": int(math.isqrt(self.variant.lut_shape[0])),
+                       "u_lut_dz_mm": float(getattr(self, "lut_dz_mm", 1.0)),
+                       "u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4}.items():
+            _set(p, k, val)
+        _set(p, "u_pattern", self.pattern)
+        _set(p, "u_local_w", self.local_w)
+        self.mvp = mvp
+
+    # ------------------------------------------------------------------ one frame
+    def frame(self, terms: int | None = None) -> dict:
+        """Run every pass once; returns GPU milliseconds per pass (timer queries)."""
+        ctx, mgl, q = self.ctx, self.mgl, self.queries
+        ctx.enable(mgl.DEPTH_TEST)
+        ctx.disable(mgl.CULL_FACE)
+        with q["tsm"]:
+            self.fbo_tsm.use()
+            self.fbo_tsm.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            self.vao_tsm.render(mgl.TRIANGLES)
+        with q["mipmap"]:
+            self.t_irr.build_mipmaps(0, self.levels - 1)
+            self.t_geo.build_mipmaps(0, self.levels - 1)
+        self.t_irr.use(0)
+        self.t_geo.use(1)
+        if self.t_lut is not None:
+            self.t_lut.use(2)
+        if terms is not None:
+            self.p_cam["u_terms"].value = terms
+        if self.variant.global_per == "vertex":
+            q["camera"].__enter__(); q["camera"].__exit__(None, None, None)
+            with q["shade"]:
+                ctx.enable(mgl.CULL_FACE)  # closed outward mesh: back faces are never visible
+                self.fbo_out.use()
+                self.fbo_out.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                self.vao_cam.render(mgl.TRIANGLES)
+        else:
+            with q["camera"]:
+                ctx.enable(mgl.CULL_FACE)
+                self.fbo_g.use()
+                self.fbo_g.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                self.vao_g.render(mgl.TRIANGLES)
+            ctx.disable(mgl.DEPTH_TEST)
+            with q["shade"]:
+                self.t_gpos.use(3)
+                self.t_gnrm.use(4)
+                self.fbo_out.use()
+                self.vao_cam.render(mgl.TRIANGLES, vertices=3)
+        if terms is not None:
+            self.p_cam["u_terms"].value = self.terms
+        ctx.finish()
+        return {k: qq.elapsed / 1e6 for k, qq in q.items()}
+
+    def read(self) -> np.ndarray:
+        W, H = self.scene.camera.resolution
+        a = np.frombuffer(self.t_out.read(), np.float32).reshape(H, W, 4)[..., :3]
+        return np.ascontiguousarray(a[::-1])
+
+    def check_gl(self):
+        err = self.ctx.error
+        if err != "GL_NO_ERROR":
+            raise RuntimeError(f"GL error after TSM frame: {err}")
+
+    def release(self):
+        context.idle_framebuffer().use()
+        for name in list(vars(self)):
+            obj = getattr(self, name)
+            if hasattr(obj, "release") and name not in ("ctx", "mgl"):
+                try:
+                    obj.release()
+                except Exception:
+                    pass
+            if isinstance(obj, dict):
+                for x in obj.values():
+                    if hasattr(x, "release"):
+                        x.release()
+
+
+def render(scene, variant: Variant | str = "paper", *, frames: int = 3, warmup: int = 1) -> TSMResult:
+    """Render a scene with a TSM variant; frame time is the median over `frames` after `warmup`."""
+    r = TSMRenderer(scene, variant)
+    try:
+        per_pass, walls = [], []
+        for i in range(warmup + frames):
+            t0 = time.perf_counter()
+            ms = r.frame()
+            wall = (time.perf_counter() - t0) * 1e3
+            if i >= warmup:
+                per_pass.append(ms)
+                walls.append(wall)
+        r.check_gl()
+        img = r.read()
+        if not np.isfinite(img).all():
+            raise RuntimeError(f"TSM produced non-finite pixels ({scene.name}, {r.variant.name})")
+        med = {k: statistics.median(p[k] for p in per_pass) for k in per_pass[0]}
+        sidecar = {
+            "renderer": "tsm", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
+            "material": scene.medium.name, "variant": r.variant.name, "settings": r.variant.settings(),
+            "frame_ms": statistics.median(walls), "frame_ms_all": walls, "pass_ms": med,
+            "gl": context.describe(r.ctx), "machine": platform.node(),
+            "tsm": {"texel_mm": r.frame_l.texel_mm, "extent_mm": r.frame_l.extent_mm,
+                    "proximity_mm": r.proximity_mm, "terms": {"local": bool(r.terms & 1), "global": bool(r.terms & 2)},
+                    "pattern": r.pattern.tolist(), "eta_effective": r.eta, "notes": r.notes},
+            "versions": {"tsm_gl": RENDERER_VERSION},
+        }
+        return TSMResult(img, sidecar, walls)
+    finally:
+        r.release()

@@ -1,0 +1,18 @@
+#version 410
+// forward.frag: local response per fragment plus the interpolated per-vertex global response.
+#include "response.glsl"
+#include "compose.glsl"
+in vec3 v_pos;
+in vec3 v_normal;
+in vec3 v_global;
+uniform int u_terms;
+out vec4 out_color;
+void main() {
+    vec3 lo = to_light(v_pos);
+    vec3 B = vec3(0.0);
+    if ((u_terms & 1) != 0) B += local_response(lo);
+    if ((u_terms & 2) != 0) B += v_global;
+    float d_first = texelFetch(u_tsm_geo, clamp(ivec2(floor(lo.xy)), ivec2(0), ivec2(int(u_tsm_size) - 1)), 0).x;
+    bool lit = abs(d_first - lo.z) < u_proximity_mm;
+    out_color = vec4(compose(B, v_pos, normalize(v_normal), lit), 1.0);
+}

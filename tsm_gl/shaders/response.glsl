@@ -1,0 +1,129 @@
+// response.glsl: the local and global responses of the TSM filter (Equation 2 as a filter over
+// the light-space map). Included by shade.frag and forward.vert/forward.frag.
+//
+// What it models: B(x_out) = sum over TSM samples of (Ft I) * Rd(x_in, x_out) * A_perp, where
+// A_perp is the area the sample covers perpendicular to the light (so the |N.w_in| of E and the
+// 1/|N.w_in| of the surface area cancel). Mip-mapped depth and normal are renormalised by 1/alpha
+// (average over object texels only, as the paper says); the entering power is weighted by the
+// coverage alpha instead (so background never adds energy and partly covered cells add only
+// what they cover).
+// Where it stops being valid: the first lit surface only (concave and hollow shapes break the
+// straight-path assumption between x_in and x_out); parallel light; flat-surface dipole.
+//
+// Defines: RD_LUT (filter weights from the 3D texture) or analytic Rd; FILTER_EXHAUSTIVE
+// (every texel of level EXHAUSTIVE_LOD, no local/global split); N_SAMPLES; LOCAL_HALF.
+
+#include "common.glsl"
+
+uniform sampler2D u_tsm_irr;   // rgb: E, a: alpha (mip-mapped)
+uniform sampler2D u_tsm_geo;   // x: depth mm, yz: normal xy (light space), w: Ft (mip-mapped)
+uniform vec3 u_irradiance;     // I, RGB
+uniform float u_tsm_size;      // N texels at level 0
+uniform float u_texel_mm;      // texel edge at level 0, mm
+uniform vec3 u_lx;
+uniform vec3 u_ly;
+uniform vec3 u_lz;
+uniform vec2 u_lorigin_mm;     // light-space (x, y) of the map's corner
+uniform float u_zmax;
+uniform float u_proximity_mm;  // depth window of the local response
+uniform vec4 u_pattern[N_SAMPLES];          // offset (texels, level 0), lod, cell area (texels^2)
+uniform vec3 u_local_w[(2 * LOCAL_HALF + 1) * (2 * LOCAL_HALF + 1)];  // Rd * area, 1 (dimensionless)
+uniform sampler3D u_lut;       // S: quantised normal, T: depth difference, R: sample index
+uniform float u_lut_dz_mm;     // T covers depth differences in [-u_lut_dz_mm, +u_lut_dz_mm]
+uniform int u_lut_nbins;       // normal bins per axis (S = ix * nbins + iy)
+
+// Light-space texel coordinate (level 0, continuous) and depth of a world point.
+vec3 to_light(vec3 p) {
+    vec2 xy = vec2(dot(p, u_lx), dot(p, u_ly)) - u_lorigin_mm;
+    return vec3(xy / u_texel_mm, u_zmax - dot(p, u_lz));
+}
+
+vec3 normal_from_xy(vec2 nxy) {
+    float l2 = dot(nxy, nxy);
+    if (l2 > 1.0) return vec3(nxy * inversesqrt(l2), 0.0);
+    return vec3(nxy, sqrt(1.0 - l2));
+}
+
+vec3 rd_lookup(int k, vec3 n, float dz_mm) {
+    int nb = u_lut_nbins;
+    int ix = clamp(int(floor((n.x * 0.5 + 0.5) * float(nb))), 0, nb - 1);
+    int iy = clamp(int(floor((n.y * 0.5 + 0.5) * float(nb))), 0, nb - 1);
+    int s = ix * nb + iy;
+    float t = clamp((dz_mm / u_lut_dz_mm) * 0.5 + 0.5, 0.0, 1.0) * 63.0;
+    int t0 = int(floor(t));
+    int t1 = min(t0 + 1, 63);
+    float f = t - float(t0);
+    vec3 a = texelFetch(u_lut, ivec3(s, t0, k), 0).rgb;
+    vec3 b = texelFetch(u_lut, ivec3(s, t1, k), 0).rgb;
+    return mix(a, b, f);
+}
+
+// Global response: the hierarchical 21-sample pattern over the mip-mapped TSM.
+vec3 global_response(vec3 lo) {
+    vec3 B = vec3(0.0);
+    for (int k = 0; k < N_SAMPLES; ++k) {
+        vec4 p = u_pattern[k];
+        vec2 uv = (lo.xy + p.xy) / u_tsm_size;
+        if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) continue;
+        vec4 irr = textureLod(u_tsm_irr, uv, p.z);
+        vec4 geo = textureLod(u_tsm_geo, uv, p.z);
+        float alpha = irr.a;
+        if (alpha < 1e-4) continue;   // all background at this level: nothing enters
+        float d_in = geo.x / alpha;
+        vec3 n = normal_from_xy(geo.yz / alpha);
+        float dz = d_in - lo.z;       // (x_out - x_in) along the light's z axis, mm
+        bool in_local_window = max(abs(p.x), abs(p.y)) <= float(LOCAL_HALF) + 0.5;
+        if (in_local_window && abs(dz) < u_proximity_mm) continue;  // the local response's part
+#ifdef RD_LUT
+        vec3 rd = rd_lookup(k, n, dz);
+#else
+        vec3 rd = rd_oriented(vec3(-p.xy * u_texel_mm, dz), n);
+#endif
+        B += geo.w * u_irradiance * rd * (p.w * u_texel_mm * u_texel_mm);
+    }
+    return B;
+}
+
+// Local response: the (2h+1)^2 neighbourhood at level 0, constant weights, depth ignored except
+// for the proximity window (texels much nearer the light shadow x_out: only global light).
+vec3 local_response(vec3 lo) {
+    vec3 B = vec3(0.0);
+    ivec2 c = ivec2(floor(lo.xy));
+    int N = int(u_tsm_size);
+    int w = 2 * LOCAL_HALF + 1;
+    for (int j = -LOCAL_HALF; j <= LOCAL_HALF; ++j) {
+        for (int i = -LOCAL_HALF; i <= LOCAL_HALF; ++i) {
+            ivec2 t = c + ivec2(i, j);
+            if (t.x < 0 || t.y < 0 || t.x >= N || t.y >= N) continue;
+            vec4 irr = texelFetch(u_tsm_irr, t, 0);
+            if (irr.a < 0.5) continue;
+            vec4 geo = texelFetch(u_tsm_geo, t, 0);
+            if (abs(geo.x - lo.z) >= u_proximity_mm) continue;
+            B += geo.w * u_irradiance * u_local_w[(j + LOCAL_HALF) * w + (i + LOCAL_HALF)];
+        }
+    }
+    return B;
+}
+
+#ifdef FILTER_EXHAUSTIVE
+// The TSM's own integral evaluated exactly at level EXHAUSTIVE_LOD: every texel, analytic Rd.
+vec3 exhaustive_response(vec3 lo) {
+    vec3 B = vec3(0.0);
+    int M = int(u_tsm_size) >> EXHAUSTIVE_LOD;
+    float scale = float(1 << EXHAUSTIVE_LOD);
+    float cell = u_texel_mm * scale;
+    for (int y = 0; y < M; ++y) {
+        for (int x = 0; x < M; ++x) {
+            vec4 irr = texelFetch(u_tsm_irr, ivec2(x, y), EXHAUSTIVE_LOD);
+            if (irr.a < 1e-4) continue;
+            vec4 geo = texelFetch(u_tsm_geo, ivec2(x, y), EXHAUSTIVE_LOD);
+            float alpha = irr.a;
+            vec3 n = normal_from_xy(geo.yz / alpha);
+            vec2 lat = (lo.xy - (vec2(x, y) + 0.5) * scale) * u_texel_mm;
+            vec3 rd = rd_oriented(vec3(lat, geo.x / alpha - lo.z), n);
+            B += geo.w * u_irradiance * rd * (cell * cell);
+        }
+    }
+    return B;
+}
+#endif

@@ -1,0 +1,55 @@
+"""TSM variants: named, typed sets of settings; `paper` is the default (the paper's numbers).
+
+Each field is one approximation the method makes, switchable so that the comparison CLI can
+measure what it costs. `tsmh variants` lists them.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Literal
+
+from harness.errors import HarnessError
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str = "paper"
+    tsm_resolution: int = 512                      # TSM edge in texels (paper: 512)
+    precision: Literal["float16", "float32"] = "float16"   # TSM targets (paper's hardware: half)
+    rd: Literal["lut", "analytic"] = "lut"         # LUT 3D texture vs Rd evaluated in the shader
+    lut_shape: tuple[int, int, int] = (64, 64, 32)  # S (normal), T (depth diff), R (sample index)
+    filter: Literal["hierarchical", "exhaustive"] = "hierarchical"
+    exhaustive_tsm_max: int = 128                  # exhaustive filter runs over the mip level <= this
+    samples: int = 21                              # hierarchical pattern size (paper: 21)
+    local_size: int = 7                            # local response window (paper: 7 x 7)
+    proximity_mfp: float = 1.0                     # local depth window, in mean free paths
+    global_per: Literal["fragment", "vertex"] = "fragment"
+
+    def settings(self) -> dict:
+        return asdict(self)
+
+    @property
+    def exhaustive_lod(self) -> int:
+        lod, n = 0, self.tsm_resolution
+        while n > self.exhaustive_tsm_max:
+            n //= 2
+            lod += 1
+        return lod
+
+
+_PAPER = Variant()
+VARIANTS: dict[str, Variant] = {v.name: v for v in [
+    _PAPER,
+    replace(_PAPER, name="fp32", precision="float32"),
+    replace(_PAPER, name="analytic_rd", rd="analytic", precision="float32"),
+    replace(_PAPER, name="tsm_256", tsm_resolution=256),
+    replace(_PAPER, name="tsm_1024", tsm_resolution=1024),
+    replace(_PAPER, name="per_vertex", global_per="vertex"),
+    replace(_PAPER, name="exhaustive", filter="exhaustive", rd="analytic", precision="float32"),
+]}
+
+
+def get_variant(name: str) -> Variant:
+    if name not in VARIANTS:
+        raise HarnessError(f"unknown TSM variant {name!r}; known: {', '.join(VARIANTS)} (`tsmh variants`)")
+    return VARIANTS[name]
