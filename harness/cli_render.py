@@ -1,1 +1,157 @@
-"""CLI commands for rendering (registered onto harness.cli.main)."""
+"""CLI commands for rendering, comparing, reporting and benchmarking (registered on `tsmh`)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from harness.cli import main
+
+
+@main.command("variants")
+def variants_cmd():
+    """List the TSM variants and their settings (`paper` is the default)."""
+    from tsm_gl.variants import VARIANTS
+
+    for v in VARIANTS.values():
+        s = v.settings()
+        s.pop("name")
+        click.echo(f"{v.name:12s} " + ", ".join(f"{k}={val}" for k, val in s.items()))
+
+
+@main.command("render")
+@click.argument("scene_file", type=click.Path())
+@click.option("--renderer", type=click.Choice(["tsm", "dipole", "mitsuba"]), default="tsm", show_default=True)
+@click.option("--variant", default="paper", show_default=True, help="TSM variant (`tsmh variants`)")
+@click.option("--material", help="override the scene's material with a Jensen preset")
+@click.option("--spp", type=int, default=256, show_default=True, help="mitsuba: sample budget")
+@click.option("--time-budget", type=float, help="mitsuba: seconds budget")
+@click.option("--target-noise", type=float, help="mitsuba: stop at this relative noise (e.g. 0.01)")
+@click.option("--samples", type=int, default=20000, show_default=True, help="dipole: surface samples per half")
+@click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True)
+@click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
+def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, output, png):
+    """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr)."""
+    from harness import images, spec
+
+    scene = spec.load(scene_file)
+    if material:
+        src = scene._source_dir
+        scene = scene.with_material(material)
+        scene._source_dir = src
+    if renderer == "tsm":
+        import tsm_gl.renderer as tsm
+
+        res = tsm.render(scene, variant)
+        images.save_render(output, res.image, res.sidecar, png=png)
+        click.echo(f"wrote {output}: {res.sidecar['frame_ms']:.1f} ms/frame (median), "
+                   + ", ".join(f"{k} {v:.1f} ms" for k, v in res.sidecar["pass_ms"].items()))
+        return
+    if renderer == "dipole":
+        from harness.reference import dipole
+
+        ref = dipole.render(scene, samples)
+    else:
+        from harness.reference import mitsuba
+
+        ref = mitsuba.render(scene, mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise))
+    images.save_render(output, ref.mean, ref.sidecar, variance=ref.variance, png=png)
+    click.echo(f"wrote {output}: {ref.sidecar['spp']} samples, {ref.sidecar['seconds']:.1f} s, "
+               f"relative noise {ref.sidecar['relative_noise']:.2%}")
+
+
+@main.command("export-mitsuba")
+@click.argument("scene_file", type=click.Path())
+@click.option("-o", "--output", type=click.Path(), required=True)
+def export_mitsuba(scene_file, output):
+    """Write SCENE_FILE as Mitsuba 3 XML (same conversion as the reference renderer)."""
+    from harness import spec
+    from harness.reference import mitsuba
+
+    mitsuba.export_xml(spec.load(scene_file), Path(output))
+    click.echo(f"wrote {output}")
+
+
+@main.command("compare")
+@click.argument("scene_files", nargs=-1, required=True, type=click.Path())
+@click.option("--variants", default="paper", show_default=True, help="comma-separated TSM variants")
+@click.option("--materials", default="", help="comma-separated Jensen presets, or `all`; default: the scene's")
+@click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True)
+@click.option("--spp", type=int, default=1024, show_default=True, help="budget for a missing Mitsuba reference")
+@click.option("--no-render-missing", is_flag=True, help="never render a missing Mitsuba reference")
+@click.option("--json", "json_out", type=click.Path(), help="write one record per (scene, material, variant)")
+@click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True)
+def compare_cmd(scene_files, variants, materials, reference, spp, no_render_missing, json_out, out_dir):
+    """Compare TSM variants with the references: SSIM, FLIP, RMSE, noise floors, error split."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from harness import compare
+    from harness.reference.mitsuba import Budget
+
+    mats = [m for m in materials.split(",") if m] or None
+    res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
+                      Budget(spp=spp), render_missing=not no_render_missing)
+    cols, rows = compare.table_rows(res.records)
+    t = Table(title="TSM vs reference (object pixels, silhouette excluded)")
+    for c in cols:
+        t.add_column(c)
+    for row in rows:
+        t.add_row(*[("–" if v is None else f"{v:.4g}" if isinstance(v, float) else
+                     "/".join(f"{x:+.3f}" for x in v) if isinstance(v, list) else str(v)) for v in row])
+    Console().print(t)
+    if json_out:
+        Path(json_out).write_text(json.dumps(res.records, indent=2))
+        click.echo(f"wrote {json_out}")
+    click.echo(f"images and plots in {out_dir}")
+
+
+@main.command("report")
+@click.option("--suite", default="default", show_default=True, help="default, nightly, or a suite TOML file")
+@click.option("--out", "out_dir", type=click.Path(), help="default: reports/<date>-<suite>/")
+@click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
+@click.option("--accept", is_flag=True, help="mark this run as the new baseline")
+@click.option("--baseline", type=int, help="compare with this run id instead of the last accepted")
+@click.option("--tolerance", type=float, default=0.01, show_default=True, help="allowed worsening beyond the noise floor")
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance):
+    """The accuracy report: renders what is missing, compares, writes index.html and report.json,
+    appends to the history database; exits 1 when a metric regressed."""
+    from harness import report
+
+    r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
+                   accept, baseline, tolerance)
+    for reg in r["regressions"]:
+        click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "
+                   f"{reg['baseline']:.4f} -> {reg['now']:.4f} (floor {reg['noise_floor']:.4f})")
+    click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''})")
+    sys.exit(1 if r["regressions"] else 0)
+
+
+@main.command("history")
+@click.option("--metric", default="flip", show_default=True, type=click.Choice(["flip", "ssim", "rmse"]))
+@click.option("--scene")
+@click.option("--db", "history_path", type=click.Path(), help="default: reports/history.sqlite")
+def history_cmd(metric, scene, history_path):
+    """Print the trend of a metric over report runs."""
+    from harness import history
+    from harness.meshes import PROJECT_ROOT
+
+    path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
+    for run_id, date, suite, sc, mat, var, val, floor in history.trend(path, metric, scene):
+        click.echo(f"{run_id:4d} {date} {suite:8s} {sc:10s} {mat:10s} {var:12s} {metric}={val:.4f} floor={floor or 0:.4f}")
+
+
+@main.command("bench")
+@click.option("--json", "json_out", type=click.Path())
+@click.option("--frames", type=int, default=10, show_default=True)
+@click.option("--variant", default="paper", show_default=True)
+def bench_cmd(json_out, frames, variant):
+    """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times."""
+    from harness import bench
+
+    rows = bench.run(frames=frames, variant=variant, log=click.echo)
+    if json_out:
+        Path(json_out).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_out).write_text(json.dumps(rows, indent=2))

@@ -1,0 +1,138 @@
+"""`tsmh compare`: TSM variants against the references, per scene and material.
+
+For each (scene, material, variant): the TSM render; the dipole reference (exact integral of the
+same model); the Mitsuba reference (cached; rendered to `budget` when missing). Metrics:
+total = tsm vs mitsuba, approximation error = tsm vs dipole, model error = dipole vs mitsuba,
+noise floor = the Mitsuba reference's two halves. Concavity flags split the FLIP map into
+flagged and unflagged pixels. Writes EXR/PNG error maps, image strips and Pareto plots.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from harness import concavity, images, metrics, plots, references
+from harness import spec as spec_mod
+from harness.meshes import scene_geometry
+from harness.reference.mitsuba import Budget
+
+HIGH_ERROR_FLIP = 0.2   # a pixel with FLIP above this counts as high error for flag precision/recall
+
+
+@dataclass
+class CompareResult:
+    records: list = field(default_factory=list)
+    artifacts: dict = field(default_factory=dict)   # (scene, material) -> {name: path}
+
+
+def _materials(scene, materials):
+    if not materials:
+        return [None]
+    if materials == ["all"]:
+        from harness.materials import jensen2001
+
+        return list(jensen2001())
+    return materials
+
+
+def _fin(x):
+    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+
+def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
+        out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = 20000,
+        render_missing: bool = True, progress: bool = True, log=print) -> CompareResult:
+    import tsm_gl.renderer as tsm
+
+    out = CompareResult()
+    out_dir = Path(out_dir) if out_dir else None
+    for sp in scene_paths:
+        base = spec_mod.load(sp)
+        for mat in _materials(base, list(materials) if materials else None):
+            scene = base.with_material(mat) if mat else base
+            scene._source_dir = base._source_dir
+            mname = scene.medium.name
+            geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
+            dip = references.get_dipole(scene, dipole_samples, progress=progress)
+            mit = references.get_mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
+            ref = mit if mit is not None else dip
+            if mit is None and reference == "mitsuba":
+                log(f"{scene.name}/{mname}: no cached Mitsuba reference and rendering disabled; using dipole")
+            ref_name = "mitsuba" if mit is not None else "dipole"
+            floor = metrics.noise_floor(*ref.halves)
+            model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba")) if mit is not None else None
+            flags = concavity.compute(scene, geom)
+            tag = f"{scene.name}-{mname}"
+            arts = {}
+            for vname in variants:
+                res = tsm.render(scene, vname)
+                total = metrics.compare(res.image, ref.mean, names=(f"tsm:{vname}", ref_name))
+                approx = metrics.compare(res.image, dip.mean, names=(f"tsm:{vname}", "dipole"))
+                fmap = total.maps["flip"]
+                m = total.mask
+                fl_in, fl_out = flags.flag & m, ~flags.flag & m
+                pp = concavity.predictive_power(flags.flag, fmap, m, HIGH_ERROR_FLIP)
+                pt_seconds = references.seconds_to_noise(ref, total.rel_rmse) if mit is not None else float("nan")
+                rec = {
+                    "scene": scene.name, "material": mname, "variant": vname, "reference": ref_name,
+                    "frame_ms": res.sidecar["frame_ms"], "pass_ms": res.sidecar["pass_ms"],
+                    "ssim": total.ssim, "flip": total.flip, "rmse": total.rmse, "rel_rmse": total.rel_rmse,
+                    "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
+                    "noise_floor_ssim": floor["ssim"], "noise_floor_flip": floor["flip"],
+                    "noise_floor_rmse": floor["rmse"],
+                    "significant": bool(total.flip > floor["flip"]),
+                    "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
+                    "model_error_flip": model.flip if model else None,
+                    "model_error_rmse": model.rmse if model else None,
+                    "flagged_fraction": flags.flagged_fraction,
+                    "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
+                    "flip_unflagged": float(fmap[fl_out].mean()) if fl_out.any() else None,
+                    "flag_precision": pp["precision"], "flag_recall": pp["recall"],
+                    "flag_high_error_threshold_flip": HIGH_ERROR_FLIP,
+                    "equal_error_pt_seconds": pt_seconds,
+                    "equal_error_ratio": pt_seconds / (res.sidecar["frame_ms"] / 1e3) if math.isfinite(pt_seconds) else None,
+                    "reference_spp": ref.sidecar.get("spp"), "reference_noise": ref.sidecar.get("relative_noise"),
+                    "reference_seconds": ref.sidecar.get("seconds"),
+                    "dipole_noise": dip.sidecar.get("relative_noise"),
+                    "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
+                    "scene_hash": spec_mod.content_hash(scene), "gl_renderer": res.sidecar["gl"]["renderer"],
+                }
+                out.records.append({k: _fin(v) for k, v in rec.items()})
+                if out_dir:
+                    out_dir.mkdir(parents=True, exist_ok=True)
+                    stem = f"{tag}-{vname}"
+                    images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar)
+                    images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32))
+                    exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
+                    arts[f"strip:{vname}"] = plots.strip_png(
+                        out_dir / f"{stem}.strip.png",
+                        [(f"tsm {vname}", res.image), ("dipole", dip.mean), (ref_name, ref.mean),
+                         ("FLIP", images.tonemap(np.repeat(fmap[..., None], 3, -1), 1.0)),
+                         ("flags", _overlay(ref.mean, flags.flag, exp))], exp)
+                    arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap,
+                                                                f"FLIP {stem}", 1.0)
+            if out_dir and variants:
+                recs = [r for r in out.records if r["scene"] == scene.name and r["material"] == mname]
+                arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
+                                                  [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
+                                                  floor["flip"], f"{tag}: speed vs accuracy")
+                images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, flags.flag,
+                                                                          0.9 / max(float(ref.mean.max()), 1e-12)))
+                arts["flags"] = out_dir / f"{tag}.flags.png"
+            out.artifacts[(scene.name, mname)] = arts
+    return out
+
+
+def _overlay(img, flag, exposure):
+    rgb = images.tonemap(img, exposure).copy()
+    rgb[flag] = (0.5 * rgb[flag] + 0.5 * np.array([255, 0, 255])).astype(np.uint8)
+    return rgb
+
+
+def table_rows(records):
+    cols = ["scene", "material", "variant", "frame_ms", "ssim", "flip", "rmse", "signed_rel_error",
+            "noise_floor_flip", "approx_error_flip", "model_error_flip", "flip_flagged", "flip_unflagged"]
+    return cols, [[r.get(c) for c in cols] for r in records]

@@ -1,0 +1,108 @@
+"""Report history in SQLite: one `runs` row per report run and its `records`, written in one
+transaction, so an interrupted run leaves no partial run and loses nothing recorded before."""
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+  id INTEGER PRIMARY KEY AUTOINCREMENT, date TEXT NOT NULL, suite TEXT NOT NULL,
+  git_commit TEXT, versions TEXT, machine TEXT, accepted INTEGER NOT NULL DEFAULT 0);
+CREATE TABLE IF NOT EXISTS records (
+  run_id INTEGER NOT NULL REFERENCES runs(id), scene TEXT, material TEXT, variant TEXT,
+  metric TEXT, value REAL, noise_floor REAL);
+CREATE INDEX IF NOT EXISTS records_key ON records(scene, material, variant, metric);
+"""
+METRICS = ("flip", "ssim", "rmse")
+
+
+def connect(path: Path) -> sqlite3.Connection:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    con = sqlite3.connect(path)
+    con.executescript(SCHEMA)
+    return con
+
+
+def append_run(path: Path, suite: str, records: list, meta: dict, accept: bool = False) -> int:
+    con = connect(path)
+    try:
+        with con:  # one transaction
+            cur = con.execute("INSERT INTO runs(date, suite, git_commit, versions, machine, accepted) VALUES (?,?,?,?,?,?)",
+                              (meta["date"], suite, meta.get("git_commit"), json.dumps(meta.get("versions", {})),
+                               meta.get("machine"), int(accept)))
+            run_id = cur.lastrowid
+            rows = []
+            for r in records:
+                for m in METRICS:
+                    if r.get(m) is not None:
+                        rows.append((run_id, r["scene"], r["material"], r["variant"], m, r[m], r.get(f"noise_floor_{m}")))
+            con.executemany("INSERT INTO records VALUES (?,?,?,?,?,?,?)", rows)
+        return run_id
+    finally:
+        con.close()
+
+
+def accept(path: Path, run_id: int) -> None:
+    con = connect(path)
+    with con:
+        con.execute("UPDATE runs SET accepted = 1 WHERE id = ?", (run_id,))
+    con.close()
+
+
+def baseline(path: Path, suite: str, before_run: int | None = None, run_id: int | None = None) -> dict:
+    """{(scene, material, variant, metric): (value, floor)} of the named or last accepted run."""
+    con = connect(path)
+    try:
+        if run_id is None:
+            q = "SELECT id FROM runs WHERE suite = ? AND accepted = 1"
+            args = [suite]
+            if before_run is not None:
+                q += " AND id < ?"
+                args.append(before_run)
+            row = con.execute(q + " ORDER BY id DESC LIMIT 1", args).fetchone()
+            if row is None:
+                return {}
+            run_id = row[0]
+        return {(s, ma, v, m): (val, fl) for s, ma, v, m, val, fl in con.execute(
+            "SELECT scene, material, variant, metric, value, noise_floor FROM records WHERE run_id = ?", (run_id,))}
+    finally:
+        con.close()
+
+
+def trend(path: Path, metric: str = "flip", scene: str | None = None) -> list[tuple]:
+    con = connect(path)
+    try:
+        q = ("SELECT runs.id, runs.date, runs.suite, scene, material, variant, value, noise_floor FROM records "
+             "JOIN runs ON runs.id = records.run_id WHERE metric = ?")
+        args = [metric]
+        if scene:
+            q += " AND scene = ?"
+            args.append(scene)
+        return list(con.execute(q + " ORDER BY runs.id", args))
+    finally:
+        con.close()
+
+
+HIGHER_IS_WORSE = {"flip": True, "rmse": True, "ssim": False}
+
+
+def regressions(records: list, base: dict, tolerance: float) -> list[dict]:
+    """A metric is a regression when it is worse than the baseline by more than the noise floor
+    plus `tolerance` (absolute, in the metric's units)."""
+    out = []
+    for r in records:
+        for m in METRICS:
+            key = (r["scene"], r["material"], r["variant"], m)
+            if key not in base or r.get(m) is None:
+                continue
+            old, _ = base[key]
+            floor = r.get(f"noise_floor_{m}") or 0.0
+            worse = (r[m] - old) if HIGHER_IS_WORSE[m] else (old - r[m])
+            # the reference's own noise moves the metric by about its floor (SSIM: by 1 - floor)
+            slack = floor if HIGHER_IS_WORSE[m] else (1.0 - floor if floor else 0.0)
+            if worse > slack + tolerance:
+                out.append({"scene": r["scene"], "material": r["material"], "variant": r["variant"],
+                            "metric": m, "baseline": old, "now": r[m], "noise_floor": floor, "tolerance": tolerance})
+    return out

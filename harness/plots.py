@@ -1,0 +1,81 @@
+"""Figures: false-colour error maps with a colour bar, image strips, Pareto fronts, trends."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from harness import images  # noqa: E402
+
+
+def error_map_png(path: Path, err: np.ndarray, title: str, vmax: float | None = None) -> Path:
+    fig, ax = plt.subplots(figsize=(3.2, 2.8), dpi=100)
+    im = ax.imshow(err, cmap="magma", vmin=0, vmax=vmax or (float(np.percentile(err, 99.5)) or 1.0))
+    ax.set_title(title, fontsize=8)
+    ax.axis("off")
+    fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def strip_png(path: Path, tiles: list[tuple[str, np.ndarray]], exposure: float) -> Path:
+    """Side-by-side images with a common exposure (radiance) or as-is (uint8 RGB)."""
+    fig, axes = plt.subplots(1, len(tiles), figsize=(2.2 * len(tiles), 2.4), dpi=100)
+    for ax, (name, img) in zip(np.atleast_1d(axes), tiles):
+        ax.imshow(img if img.dtype == np.uint8 else images.tonemap(img, exposure), interpolation="nearest")
+        ax.set_title(name, fontsize=8)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of points not dominated in (time, error), both lower-is-better."""
+    front = []
+    for i, (t, e) in enumerate(points):
+        if not any((t2 <= t and e2 <= e) and (t2 < t or e2 < e) for j, (t2, e2) in enumerate(points) if j != i):
+            front.append(i)
+    return front
+
+
+def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, title: str) -> Path:
+    pts = list(zip(frame_ms, flip_vals))
+    front = set(pareto_front(pts))
+    fig, ax = plt.subplots(figsize=(4, 3), dpi=100)
+    for i, (lab, (t, e)) in enumerate(zip(labels, pts)):
+        ax.scatter([t], [e], c="C3" if i in front else "C0", zorder=3)
+        ax.annotate(lab, (t, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    fr = sorted(pts[i] for i in front)
+    if fr:
+        ax.plot(*zip(*fr), "C3--", lw=1)
+    if floor is not None and np.isfinite(floor):
+        ax.axhline(floor, color="grey", ls=":", lw=1, label="reference noise floor")
+        ax.legend(fontsize=7)
+    ax.set_xscale("log")
+    ax.set_xlabel("TSM frame time (ms)")
+    ax.set_ylabel("FLIP vs reference")
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def bars_png(path: Path, labels, values, title: str, ylabel: str) -> Path:
+    fig, ax = plt.subplots(figsize=(max(4, 0.5 * len(labels)), 3), dpi=100)
+    ax.bar(range(len(values)), values)
+    ax.set_xticks(range(len(values)), labels, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

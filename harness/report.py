@@ -1,0 +1,139 @@
+"""The nightly accuracy report: suite -> compare -> HTML + JSON + SQLite history + gate."""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import platform
+import subprocess
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import jinja2
+
+from harness import compare, history, plots
+from harness.errors import HarnessError
+from harness.meshes import PROJECT_ROOT
+from harness.reference.mitsuba import Budget
+
+SUITES_DIR = PROJECT_ROOT / "scenes" / "suites"
+REPORT_SCHEMA = {
+    "type": "object", "required": ["suite", "date", "records", "regressions", "versions"],
+    "properties": {"suite": {"type": "string"}, "date": {"type": "string"},
+                   "records": {"type": "array", "items": {"type": "object", "required": [
+                       "scene", "material", "variant", "frame_ms", "ssim", "flip", "rmse",
+                       "noise_floor_ssim", "noise_floor_flip", "approx_error_flip", "model_error_flip",
+                       "flagged_fraction", "flip_flagged", "flip_unflagged"]}},
+                   "regressions": {"type": "array"}, "versions": {"type": "object"}}}
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    scenes: list
+    materials: list
+    variants: list
+    reference_spp: int
+    reference_seconds: float | None
+    dipole_samples: int
+
+
+def load_suite(name_or_path: str) -> Suite:
+    p = Path(name_or_path)
+    if not p.suffix:
+        p = SUITES_DIR / f"{name_or_path}.toml"
+    if not p.exists():
+        known = ", ".join(sorted(x.stem for x in SUITES_DIR.glob("*.toml")))
+        raise HarnessError(f"{p}: no such suite (known: {known})")
+    d = tomllib.loads(p.read_text())
+    allowed = {"scenes", "materials", "variants", "reference_spp", "reference_seconds", "dipole_samples", "description"}
+    extra = set(d) - allowed
+    if extra:
+        raise HarnessError(f"{p}: unknown key(s) {', '.join(sorted(extra))}; allowed: {', '.join(sorted(allowed))}")
+    scenes = [str((p.parent / s).resolve()) for s in d.get("scenes", [])]
+    if not scenes:
+        raise HarnessError(f"{p}: scenes: list at least one scene spec")
+    return Suite(p.stem, scenes, d.get("materials", []), d.get("variants", ["paper"]),
+                 int(d.get("reference_spp", 1024)), d.get("reference_seconds"), int(d.get("dipole_samples", 20000)))
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
+                              text=True, timeout=5).stdout.strip() or None
+    except Exception:
+        return None
+
+
+def _fmt(v, digits=4):
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def _pct(v):
+    return "–" if v is None else f"{100 * v:.2f}%"
+
+
+def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
+        accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
+        render_missing: bool = True, progress: bool = True, log=print) -> dict:
+    import drjit
+    import mitsuba
+
+    suite = load_suite(suite_name)
+    now = dt.datetime.now()
+    out_dir = Path(out_dir or PROJECT_ROOT / "reports" / f"{now:%Y-%m-%d}-{suite.name}")
+    history_path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
+    img_dir = out_dir / "images"
+    budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
+    res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
+                      suite.dipole_samples, render_missing, progress, log)
+    recs = res.records
+    meta = {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
+            "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
+    base = history.baseline(history_path, suite.name, run_id=baseline_run)
+    regs = history.regressions(recs, base, tolerance)
+    for r in recs:
+        a, m = r.get("approx_error_flip"), r.get("model_error_flip")
+        r["dominant"] = "–" if a is None or m is None else ("approximation (TSM)" if a > m else "model (dipole)")
+    worst = sorted(recs, key=lambda r: -(r["flip"] or 0))[:5]
+    summary_plots = []
+    if recs:
+        labels = [f"{r['scene']}/{r['material']}/{r['variant']}" for r in recs]
+        plots.bars_png(img_dir / "flip_by_case.png", labels, [r["flip"] or 0 for r in recs], "FLIP vs reference", "FLIP")
+        summary_plots.append("images/flip_by_case.png")
+    sections = []
+    for (scene, mat), arts in res.artifacts.items():
+        srec = [r for r in recs if r["scene"] == scene and r["material"] == mat]
+        imgs = [str(Path(p).relative_to(out_dir)) for k, p in arts.items() if k.startswith("strip:") or k == "pareto"]
+        s0 = srec[0]
+        sections.append({"scene": scene, "material": mat, "records": srec, "images": imgs,
+                         "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
+                         "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"]})
+    run_id = history.append_run(history_path, suite.name, recs, meta, accept=accept)
+    tr = history.trend(history_path, "flip")
+    if len({t[0] for t in tr}) > 1:
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3), dpi=100)
+        keys = sorted({(t[3], t[4], t[5]) for t in tr})
+        for k in keys[:12]:
+            pts = [(t[0], t[6]) for t in tr if (t[3], t[4], t[5]) == k]
+            ax.plot(*zip(*pts), marker="o", label="/".join(k))
+        ax.set_xlabel("run")
+        ax.set_ylabel("FLIP")
+        ax.legend(fontsize=6)
+        fig.tight_layout()
+        fig.savefig(img_dir / "history.png")
+        plt.close(fig)
+        summary_plots.append("images/history.png")
+    report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
+              "baseline_present": bool(base), "tolerance": tolerance}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"), autoescape=True)
+    html = env.get_template("report.html").render(
+        suite=suite.name, records=recs, regressions=regs, worst=worst, sections=sections, summary_plots=summary_plots,
+        has_baseline=bool(base), tolerance=tolerance, fmt=_fmt, pct=_pct,
+        gl_renderer=recs[0]["gl_renderer"] if recs else "", **meta)
+    (out_dir / "index.html").write_text(html)
+    return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id}
