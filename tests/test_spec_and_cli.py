@@ -1,0 +1,97 @@
+"""Scene spec strictness, hashing, and the CLI's help and exit codes."""
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from harness import spec
+from harness.cli import main
+from tests.conftest import ROOT
+
+GOOD = """
+[object]
+primitive = "sphere"
+size_mm = 10.0
+[material]
+preset = "Marble"
+"""
+
+
+def write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_committed_scenes_validate():
+    files = [str(p) for p in sorted((ROOT / "scenes").glob("*.toml"))]
+    r = CliRunner().invoke(main, ["scene", "validate", *files])
+    assert r.exit_code == 0, r.output
+
+
+def test_hash_is_stable_across_key_order_and_round_trip(tmp_path):
+    a = spec.load(write(tmp_path, GOOD, "a.toml"))
+    b = spec.load(write(tmp_path, '[material]\npreset = "Marble"\n[object]\nsize_mm = 10.0\nprimitive = "sphere"\n', "b.toml"))
+    assert spec.content_hash(a) == spec.content_hash(b)
+    c = spec.load(write(tmp_path, spec.dump(a), "c.toml"))
+    assert spec.content_hash(c) == spec.content_hash(a)
+    d = spec.load(write(tmp_path, GOOD.replace("10.0", "11.0"), "d.toml"))
+    assert spec.content_hash(d) != spec.content_hash(a)
+
+
+@pytest.mark.parametrize("text,key", [
+    (GOOD + "[camera]\nfov = 30\n", "camera.fov"),
+    (GOOD.replace('preset = "Marble"', "sigma_s_prime_per_mm = [1, 1, -1]\nsigma_a_per_mm = [0, 0, 0]"), "material.sigma_s_prime_per_mm"),
+    (GOOD + "eta = 0.9\n", "material.eta"),
+    (GOOD.replace('primitive = "sphere"', 'mesh = "nope.obj"'), "object.mesh"),
+    (GOOD + "[camera]\nresolution = [0, 64]\n", "camera.resolution"),
+    (GOOD + "[light]\ndirection = [0, 0, 0]\n", "light.direction"),
+    (GOOD.replace("Marble", "Marbel"), "material.preset"),
+])
+def test_bad_specs_exit_2_and_name_the_key(tmp_path, text, key):
+    p = write(tmp_path, text)
+    r = CliRunner().invoke(main, ["scene", "validate", str(p)])
+    assert r.exit_code == 2
+    assert f"{p}: {key}" in r.output, r.output
+
+
+def test_schema_is_json_and_lists_sections():
+    r = CliRunner().invoke(main, ["scene", "schema"])
+    s = json.loads(r.output)
+    assert {"object", "material", "light", "camera", "boundary"} <= set(s["properties"])
+
+
+def test_scene_new_writes_a_valid_spec(tmp_path):
+    out = tmp_path / "new.toml"
+    r = CliRunner().invoke(main, ["scene", "new", "--primitive", "torus", "--material", "Skin1", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert spec.load(out).medium.name == "Skin1"
+
+
+def test_materials_json_has_the_documented_keys():
+    r = CliRunner().invoke(main, ["materials", "--json"])
+    rows = json.loads(r.output)
+    assert len(rows) == 12
+    for row in rows:
+        assert set(row) == {"name", "sigma_s_prime_per_mm", "sigma_a_per_mm", "eta", "albedo_prime",
+                            "sigma_tr_per_mm", "mfp_mm", "rd_total"}
+        assert all(len(row[k]) == 3 for k in row if k not in ("name", "eta"))
+
+
+def _commands(group, prefix=()):
+    for name, cmd in group.commands.items():
+        yield (*prefix, name)
+        if hasattr(cmd, "commands"):
+            yield from _commands(cmd, (*prefix, name))
+
+
+@pytest.mark.parametrize("cmd", list(_commands(main)), ids=lambda c: " ".join(c))
+def test_every_command_has_help(cmd):
+    r = CliRunner().invoke(main, [*cmd, "--help"])
+    assert r.exit_code == 0 and "Usage" in r.output and len(r.output) > 80
+
+
+def test_density_multiplies_both_coefficients(tmp_path):
+    s = spec.load(write(tmp_path, GOOD + "density = 10.0\n"))
+    assert s.medium.sigma_s_prime_per_mm[0] == pytest.approx(21.9)
+    assert s.medium.sigma_a_per_mm[0] == pytest.approx(0.021)
