@@ -66,6 +66,8 @@ def flip(test, ref, mask, names=("test", "reference")) -> dict:
     import flip_evaluator
 
     t, r = _pair(test, ref, names)
+    if not (r > 0).any():
+        raise ImageError(f"{names[1]}: all pixels are zero; FLIP's HDR exposure range is undefined")
     fmap, _, params = flip_evaluator.evaluate(r.astype(np.float32), t.astype(np.float32), "HDR",
                                                 inputsRGB=False, applyMagma=False)
     fmap = np.asarray(fmap).reshape(r.shape[:2])

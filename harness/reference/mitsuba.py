@@ -224,7 +224,8 @@ def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress
     with prog:
         task = prog.add_task("", total=budget.spp, completed=acc.spp, info="")
         while not done():
-            n = min(budget.spp_per_pass, max(budget.spp - acc.spp, 1))
+            # at least two passes, so that both halves and the variance exist
+            n = min(budget.spp_per_pass, max(budget.spp // 2, 1), max(budget.spp - acc.spp, 1))
             seed = budget.seed * 1_000_003 + acc.passes
             t0 = time.perf_counter()
             img = np.asarray(mi.render(mis, spp=int(n), seed=int(seed)), np.float32)[..., :3]

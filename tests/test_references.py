@@ -1,0 +1,137 @@
+"""References: dipole against the closed form, cache behaviour, Mitsuba z-test and alignment."""
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from harness import cache, optics, spec
+from harness.reference import dipole, mitsuba
+from tests.conftest import ROOT
+
+
+def test_dipole_reference_on_slab_matches_closed_form():
+    sc = spec.load(ROOT / "scenes" / "slab.toml")
+    r = dipole.render(sc, samples=20000, progress=False)
+    H, W = r.mean.shape[:2]
+    B = math.pi * float(r.mean[H // 2 - 2:H // 2 + 2, W // 2 - 2:W // 2 + 2].mean())
+    expected = float(optics.rd_total(1 / 1.1, 1.0))
+    noise = r.sidecar["relative_noise"]
+    assert B == pytest.approx(expected, rel=max(0.03, 4 * noise))
+
+
+def tiny_scene(material="Skin1", res=16):
+    return spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": {"preset": material},
+                       "light": {"direction": [0.7071, -0.7071, 0.0]},
+                       "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [res, res]}})
+
+
+def test_cache_reuse_refinement_and_corruption(tmp_path):
+    sc = tiny_scene()
+    root = tmp_path / "c"
+    r1 = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), progress=False, cache_root=root)
+    assert r1.sidecar["spp"] == 32 and r1.sidecar["passes"] == 2
+    r2 = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), progress=False, cache_root=root)
+    np.testing.assert_array_equal(r1.mean, r2.mean)  # reused, nothing rendered
+    r3 = mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), progress=False, cache_root=root)
+    assert r3.sidecar["spp"] == 64 and r3.sidecar["passes"] == 4 and r3.sidecar["seeds"][:2] == r1.sidecar["seeds"]
+    key = mitsuba.cache_key(sc, mitsuba.choose_settings(sc))
+    npz = root / f"{key}.npz"
+    npz.write_bytes(npz.read_bytes()[:-50])  # truncated, as by a crash of a non-atomic writer
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert cache.load(key, root) is None
+    assert any("corrupt" in str(x.message) for x in w)
+    r4 = mitsuba.render(sc, mitsuba.Budget(spp=16, spp_per_pass=16), progress=False, cache_root=root)
+    assert r4.sidecar["spp"] == 16
+
+
+def test_interrupted_render_leaves_a_valid_cache(tmp_path, monkeypatch):
+    sc = tiny_scene()
+    root = tmp_path / "c"
+    import mitsuba as mi
+
+    calls = {"n": 0}
+    real = mi.render
+
+    def dying(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    mitsuba.set_variant(mitsuba.choose_variant())
+    monkeypatch.setattr(mi, "render", dying)
+    with pytest.raises(KeyboardInterrupt):
+        mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), progress=False, cache_root=root)
+    monkeypatch.setattr(mi, "render", real)
+    hit = cache.load(mitsuba.cache_key(sc, mitsuba.choose_settings(sc)), root)
+    assert hit is not None and int(hit[0]["passes"]) == 2  # the two finished passes survived
+    assert not list(root.glob(".*"))  # no temporary files left
+
+
+def test_settings_follow_the_scene():
+    grey = spec.parse({"object": {"primitive": "sphere"}, "material": {"sigma_s_prime_per_mm": [1, 1, 1], "sigma_a_per_mm": [0.1, 0.1, 0.1]}})
+    assert mitsuba.choose_settings(grey).integrator == "volpath"
+    chrom = tiny_scene("Ketchup")
+    s = mitsuba.choose_settings(chrom)
+    assert s.integrator == "volpathmis" and s.boundary == "null" and s.sample_emitters
+    rough = chrom.model_copy(update={"boundary": spec.BoundarySpec(kind="rough_dielectric", roughness=0.3)})
+    sr = mitsuba.choose_settings(rough)
+    assert sr.boundary.startswith("roughdielectric") and not sr.sample_emitters
+
+
+def test_medium_conversion_normalises_sigma_t():
+    d = mitsuba.medium_dict(tiny_scene("Ketchup"))
+    st = np.asarray(d["sigma_t"]["value"]) * d["scale"]
+    m = tiny_scene("Ketchup").medium
+    np.testing.assert_allclose(st, np.add(m.sigma_s_prime_per_mm, m.sigma_a_per_mm))
+    assert max(d["sigma_t"]["value"]) == 1.0
+
+
+def test_committed_reference_passes_a_z_test_against_a_fresh_render():
+    """STYLE.md item 6: per-pixel z-test with Sidak-corrected significance and a minimum pass rate,
+    of the committed sphere/Skin1 reference against a fresh 256 spp render."""
+    from scipy import stats
+
+    from harness import references
+
+    sc = spec.load(ROOT / "scenes" / "sphere.toml").with_material("Skin1")
+    ref = references.get_mitsuba(sc, None, render_missing=False)
+    if ref is None:
+        pytest.skip("committed reference for sphere/Skin1 not present")
+    fresh = mitsuba.render(sc, mitsuba.Budget(spp=256, spp_per_pass=16, seed=7), use_cache=False, progress=False)
+    m = (ref.mean.max(-1) > 0) & (fresh.mean.max(-1) > 0)
+    var = ref.variance[m] + fresh.variance[m]
+    z = (fresh.mean[m] - ref.mean[m]) / np.sqrt(np.maximum(var, 1e-20))
+    p = 2 * stats.norm.sf(np.abs(z))
+    alpha = 1 - (1 - 0.01) ** (1 / p.size)  # Sidak
+    assert (p > alpha).mean() > 0.99
+    assert abs(float(np.mean(z))) < 0.2  # no systematic offset between renders
+
+
+def test_reference_masks_align_with_the_ray_cast_silhouette():
+    from scipy import ndimage
+
+    from harness.meshes import scene_geometry
+    from harness.reference.dipole import camera_hits
+
+    sc = tiny_scene("Skin1", 32)
+    r = mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), use_cache=False, progress=False)
+    mrt, *_ = camera_hits(sc, scene_geometry(sc))
+    mmi = r.mean.max(-1) > 0
+    band = ndimage.binary_dilation(mrt) & ~ndimage.binary_erosion(mrt)
+    # a shifted or mirrored camera would put radiance outside the silhouette; dark interior
+    # pixels may still be 0 at this budget, so only coverage is required there
+    assert not (mmi & ~mrt & ~band).any()
+    assert (mmi & mrt).sum() >= 0.95 * (mrt & ~band).sum()
+
+
+def test_export_mitsuba_xml_loads_in_mitsuba(tmp_path):
+    import mitsuba as mi
+
+    sc = tiny_scene()
+    out = mitsuba.export_xml(sc, tmp_path / "s.xml")
+    mitsuba.set_variant("scalar_rgb")
+    scene = mi.load_file(str(out))
+    assert len(scene.shapes()) == 1 and len(scene.emitters()) == 1

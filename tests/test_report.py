@@ -1,0 +1,115 @@
+"""The report end to end on a tiny suite, history atomicity and trend, the regression gate."""
+import json
+import re
+import sqlite3
+
+import pytest
+from click.testing import CliRunner
+
+from harness import history
+from harness.cli import main
+
+
+@pytest.fixture
+def tiny_suite(tmp_path):
+    (tmp_path / "tiny.toml").write_text("""
+[object]
+primitive = "sphere"
+size_mm = 10.0
+[material]
+preset = "Skin1"
+[light]
+direction = [0.7071, -0.7071, 0.0]
+[camera]
+origin_mm = [0.0, 0.0, 40.0]
+fov_deg = 18.0
+resolution = [16, 16]
+""")
+    suite = tmp_path / "suite.toml"
+    suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "tsm_256"]\nreference_spp = 64\ndipole_samples = 500\n')
+    return suite
+
+
+@pytest.mark.gl
+def test_report_end_to_end(tmp_path, tiny_suite):
+    out, db = tmp_path / "rep", tmp_path / "h.sqlite"
+    r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--out", str(out), "--history", str(db), "--accept"])
+    assert r.exit_code == 0, r.output
+    rep = json.loads((out / "report.json").read_text())
+    from harness.report import REPORT_SCHEMA
+
+    for k in REPORT_SCHEMA["required"]:
+        assert k in rep
+    for rec in rep["records"]:
+        for k in REPORT_SCHEMA["properties"]["records"]["items"]["required"]:
+            assert k in rec
+        assert rec["reference_spp"] == 64
+    html = (out / "index.html").read_text()
+    srcs = re.findall(r'src="([^"]+)"', html)
+    assert srcs and all((out / s).exists() for s in srcs)
+    assert "noise floor" in html.lower()
+    # a second run against the accepted baseline: same seeds, same images, no regression
+    r2 = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--out", str(out), "--history", str(db)])
+    assert r2.exit_code == 0, r2.output
+    assert len({t[0] for t in history.trend(db, "flip")}) == 2
+
+
+def _rec(flip, floor=0.02):
+    return {"scene": "s", "material": "m", "variant": "paper", "flip": flip, "ssim": 0.9, "rmse": 0.01,
+            "noise_floor_flip": floor, "noise_floor_ssim": 0.99, "noise_floor_rmse": 0.001}
+
+
+def test_gate_fires_on_injected_regression_not_on_noise(tmp_path):
+    db = tmp_path / "h.sqlite"
+    run = history.append_run(db, "x", [_rec(0.30)], {"date": "d"}, accept=True)
+    base = history.baseline(db, "x")
+    assert history.regressions([_rec(0.31)], base, tolerance=0.01) == []      # within floor
+    regs = history.regressions([_rec(0.40)], base, tolerance=0.01)            # injected
+    assert [r["metric"] for r in regs] == ["flip"]
+    assert history.baseline(db, "x", run_id=run)
+
+
+def test_interrupted_history_write_leaves_no_partial_run(tmp_path, monkeypatch):
+    db = tmp_path / "h.sqlite"
+    history.append_run(db, "x", [_rec(0.3)], {"date": "d1"})
+    real_connect = history.connect
+
+    class Boom(Exception):
+        pass
+
+    def connect(path):
+        con = real_connect(path)
+
+        class C:
+            def __getattr__(self, k):
+                return getattr(con, k)
+
+            def __enter__(self):
+                return con.__enter__()
+
+            def __exit__(self, *a):
+                return con.__exit__(*a)
+
+            def execute(self, *a):
+                return con.execute(*a)
+
+            def executemany(self, *a):
+                raise Boom("killed mid-run")
+
+        return C()
+
+    monkeypatch.setattr(history, "connect", connect)
+    with pytest.raises(Boom):
+        history.append_run(db, "x", [_rec(0.5)], {"date": "d2"})
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT COUNT(*) FROM runs").fetchone()[0] == 1
+    assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_readme_commands_exist():
+    from tests.conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text()
+    assert "make report" in readme and "make test" in readme
+    make = (ROOT / "Makefile").read_text()
+    assert re.search(r"^report:", make, re.M) and re.search(r"^test:", make, re.M)
