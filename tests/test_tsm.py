@@ -126,3 +126,20 @@ def test_lut_variant_tracks_analytic_exhaustive_on_a_sphere(gl):
     m = b.max(-1) > 0
     rel = np.abs(a[m] - b[m]).mean() / b[m].mean()
     assert rel < 0.35
+
+
+def test_golden_image_of_the_paper_variant(gl):
+    """Regression of the `paper` variant on the slab lit at 45 degrees (32 x 32).
+
+    How the golden image was validated when it was made (2026-12-13, llvmpipe): its centre gave
+    B = pi L within +3.9% of the closed-form half-space value Ft cos(theta) I Rd_total (the same
+    check as test_slab_centre_matches_half_space_closed_form). Regenerate it only after that check.
+    Tolerance: float16 TSM targets carry ~2^-11 relative precision per stored value; the filter sums
+    many of them, so pixels may move by a few 1e-3 relative between drivers: 1% relative + 1e-5.
+    """
+    import tsm_gl.renderer as tsm
+    from harness import images
+
+    golden = images.read_exr(ROOT / "tests" / "golden" / "slab45_paper.exr")[..., :3]
+    img = tsm.render(slab_at(45), "paper", frames=1, warmup=0).image
+    np.testing.assert_allclose(img, golden, rtol=1e-2, atol=1e-5)
