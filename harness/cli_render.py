@@ -38,9 +38,7 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
 
     scene = spec.load(scene_file)
     if material:
-        src = scene._source_dir
         scene = scene.with_material(material)
-        scene._source_dir = src
     if renderer == "tsm":
         import tsm_gl.renderer as tsm
 

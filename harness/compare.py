@@ -53,7 +53,6 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         base = spec_mod.load(sp)
         for mat in _materials(base, list(materials) if materials else None):
             scene = base.with_material(mat) if mat else base
-            scene._source_dir = base._source_dir
             mname = scene.medium.name
             geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
             dip = references.get_dipole(scene, dipole_samples, progress=progress)

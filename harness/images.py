@@ -30,7 +30,7 @@ def write_exr(path: str | Path, img: np.ndarray) -> None:
     if a.ndim == 2:
         a = a[..., None]
     tmp = _atomic_path(path)
-    out = oiio.ImageOutput.create(str(tmp.with_suffix(".exr")) if tmp.suffix != ".exr" else str(tmp))
+    out = oiio.ImageOutput.create(str(tmp))
     spec = oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT)
     spec.attribute("compression", "zip")
     if out is None or not out.open(str(tmp), spec):

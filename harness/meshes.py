@@ -8,6 +8,7 @@ wound, outward-facing volume; `check` reports those properties and `repair` fixe
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -257,6 +258,12 @@ class Geometry:
     @property
     def bounds_mm(self) -> np.ndarray:
         return self.mesh.bounds
+
+    @functools.cached_property
+    def shading_mesh(self) -> trimesh.Trimesh:
+        """The split-vertex mesh whose triangle indices match `faces` (for ray queries that
+        need the shading normals); `mesh` stays the closed one."""
+        return trimesh.Trimesh(self.vertices_mm, self.faces, process=False)
 
 
 def _rotation(deg) -> np.ndarray:

@@ -15,22 +15,18 @@ from harness.reference.mitsuba import Budget, Reference
 
 
 def get_mitsuba(scene, budget: Budget | None = None, render_missing: bool = True, progress: bool = True):
-    """The cached Mitsuba reference if any, refined to `budget` if given; None if absent and
-    render_missing is False."""
-    settings = mitsuba.choose_settings(scene)
-    key = mitsuba.cache_key(scene, settings)
+    """The Mitsuba reference: the cached entry (user cache, then committed) when it meets
+    `budget` (or no budget is given); else rendered or refined to the budget. None when nothing
+    is cached and render_missing is False."""
+    key = mitsuba.cache_key(scene, mitsuba.choose_settings(scene))
     hit = cache.load(key)
-    if hit is not None and budget is None:
+    if hit is not None:
         acc = Accumulator.from_arrays(hit[0])
-        return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), hit[1])
+        if budget is None or acc.spp >= budget.spp or not render_missing:
+            return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), hit[1])
     if not render_missing:
         return None
-    if hit is not None and budget is not None and Accumulator.from_arrays(hit[0]).spp >= budget.spp:
-        acc = Accumulator.from_arrays(hit[0])
-        return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), hit[1])
-    if hit is not None:
-        # a committed entry is refined into the user cache
-        cache.store(key, hit[0], hit[1])
+    # mitsuba.render picks up the cached passes itself and adds to them
     return mitsuba.render(scene, budget or Budget(spp=512), progress=progress)
 
 

@@ -228,8 +228,7 @@ class TSMRenderer:
         if terms is not None:
             self.p_cam["u_terms"].value = terms
         if self.variant.global_per == "vertex":
-            q["camera"].__enter__(); q["camera"].__exit__(None, None, None)
-            with q["shade"]:
+            with q["shade"]:  # one forward pass: G-buffer and shading together
                 ctx.enable(mgl.CULL_FACE)  # closed outward mesh: back faces are never visible
                 self.fbo_out.use()
                 self.fbo_out.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
@@ -249,7 +248,8 @@ class TSMRenderer:
         if terms is not None:
             self.p_cam["u_terms"].value = self.terms
         ctx.finish()
-        return {k: qq.elapsed / 1e6 for k, qq in q.items()}
+        ran = ("tsm", "mipmap", "shade") if self.variant.global_per == "vertex" else tuple(q)
+        return {k: q[k].elapsed / 1e6 for k in ran}
 
     def read(self) -> np.ndarray:
         W, H = self.scene.camera.resolution

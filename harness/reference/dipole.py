@@ -23,16 +23,6 @@ from harness.reference.mitsuba import Reference
 RENDERER_VERSION = "dipole-ref-1"
 
 
-def shading_mesh(geom: Geometry) -> trimesh.Trimesh:
-    """The split-vertex mesh whose triangle indices match geom.faces (for ray queries that need
-    the shading normals); cached on the geometry."""
-    m = geom.__dict__.get("_shading_mesh")
-    if m is None:
-        m = trimesh.Trimesh(geom.vertices_mm, geom.faces, process=False)
-        object.__setattr__(geom, "_shading_mesh", m)
-    return m
-
-
 def _interp_normals(geom: Geometry, points, tri):
     tris = geom.vertices_mm[geom.faces[tri]]
     bary = trimesh.triangles.points_to_barycentric(tris, points)
@@ -44,7 +34,7 @@ def camera_hits(scene, geom: Geometry):
     """Per pixel centre: mask (H, W) and, for object pixels, positions and normals (M, 3)."""
     o, d = cammod.primary_rays(scene.camera)
     H, W = d.shape[:2]
-    loc, ray_idx, tri = shading_mesh(geom).ray.intersects_location(o.reshape(-1, 3), d.reshape(-1, 3),
+    loc, ray_idx, tri = geom.shading_mesh.ray.intersects_location(o.reshape(-1, 3), d.reshape(-1, 3),
                                                           multiple_hits=False)
     mask = np.zeros(H * W, bool)
     mask[ray_idx] = True
@@ -55,7 +45,7 @@ def camera_hits(scene, geom: Geometry):
 
 def lit_samples(scene, geom: Geometry, n: int, rng):
     """Area-uniform surface samples reached by the light: (points, normals, E (k, 3), area each)."""
-    pts, tri = trimesh.sample.sample_surface(shading_mesh(geom), n, seed=int(rng.integers(2**31)))
+    pts, tri = trimesh.sample.sample_surface(geom.shading_mesh, n, seed=int(rng.integers(2**31)))
     nrm = _interp_normals(geom, pts, tri)
     wl = -np.asarray(scene.light.direction, float)
     cos = nrm @ wl
