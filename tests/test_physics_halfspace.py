@@ -1,0 +1,74 @@
+"""The path tracer against Chandrasekhar's exact solution for an isotropically scattering,
+index-matched half-space, through the same scene-spec conversion as every other scene.
+
+L = E w mu0 H(mu) H(mu0) / (4 pi (mu + mu0)), E the irradiance normal to the beam, w the
+single-scattering albedo, mu and mu0 the view and light cosines, H Chandrasekhar's H-function,
+solved here from its integral equation in the form 1/H(mu) = sqrt(1 - w) + (w/2) int mu' H(mu') /
+(mu + mu') dmu' (which converges also at w = 1, where H(1) = 2.9078 checks the solver).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from harness import optics, spec
+from harness.reference import mitsuba
+
+
+def chandrasekhar_H(w: float, n: int = 128):
+    x, wt = np.polynomial.legendre.leggauss(n)
+    mu, wt = 0.5 * (x + 1.0), 0.5 * wt
+    s = math.sqrt(1.0 - w)
+    H = np.ones(n)
+    for _ in range(20000):
+        Hn = 1.0 / (s + 0.5 * w * np.sum(wt * mu * H / (mu[:, None] + mu[None, :]), axis=1))
+        if np.max(np.abs(Hn - H)) < 1e-14:
+            H = Hn
+            break
+        H = 0.5 * (H + Hn)
+    return lambda m: float(1.0 / (s + 0.5 * w * np.sum(wt * mu * H / (m + mu))))
+
+
+def test_H_solver_reproduces_the_conservative_value():
+    assert chandrasekhar_H(1.0)(1.0) == pytest.approx(2.9078, abs=2e-4)
+    assert chandrasekhar_H(0.0)(0.5) == pytest.approx(1.0)
+
+
+def half_space(w: float, light_deg: float, view_deg: float, sigma_t: float = 5.0) -> spec.Scene:
+    """An 80 x 20 x 80 mm slab (400 x 100 mean free paths): a half-space seen through a 4 degree
+    camera aimed at the centre of its top face."""
+    t, v = math.radians(light_deg), math.radians(view_deg)
+    origin = [0.0, 10.0 + 40.0 * math.cos(v), 40.0 * math.sin(v) + 1e-3]
+    return spec.parse({
+        "object": {"primitive": "box", "size_mm": [80.0, 20.0, 80.0]},
+        "material": {"sigma_s_prime_per_mm": [sigma_t * w] * 3, "sigma_a_per_mm": [sigma_t * (1 - w)] * 3, "eta": 1.0},
+        "light": {"direction": [math.sin(t), -math.cos(t), 0.0], "irradiance": [1.0, 1.0, 1.0]},
+        "camera": {"origin_mm": origin, "target_mm": [0.0, 10.0, 0.0], "up": [0.0, 0.0, -1.0] if view_deg < 5 else [0.0, 1.0, 0.0],
+                   "fov_deg": 4.0, "resolution": [8, 8]}})
+
+
+@pytest.mark.parametrize("w", [0.9, 0.99])
+@pytest.mark.parametrize("light_deg,view_deg", [(0.0, 0.0), (60.0, 30.0)])
+def test_path_tracer_matches_chandrasekhar(w, light_deg, view_deg):
+    sc = half_space(w, light_deg, view_deg)
+    r = mitsuba.render(sc, mitsuba.Budget(spp=2048, spp_per_pass=128), use_cache=False, progress=False)
+    mu, mu0 = math.cos(math.radians(view_deg)), math.cos(math.radians(light_deg))
+    H = chandrasekhar_H(w)
+    expected = w * mu0 * H(mu) * H(mu0) / (4.0 * math.pi * (mu + mu0))
+    got = float(r.mean.mean())
+    sigma = math.sqrt(float(r.variance.mean()) / r.variance.size)   # std. error of the pixel mean
+    assert abs(got - expected) < 4.0 * sigma, (got, expected, sigma)
+    assert sigma < 0.005 * expected  # the check has teeth: 4 sigma < 2%
+
+
+def test_dipole_total_reflectance_vs_exact_at_normal_incidence():
+    """Where the diffusion model is known to be good (normal incidence and view, high albedo),
+    the dipole's Lambertian radiance mu0 Rd_total / pi must lie near the exact value; it is the
+    grazing geometry where it is not (that is the model error the report measures)."""
+    for w in (0.9, 0.99):
+        H = chandrasekhar_H(w)
+        exact = w * H(1.0) ** 2 / (8.0 * math.pi)
+        dip = float(optics.rd_total(w, 1.0)) / math.pi
+        assert dip == pytest.approx(exact, rel=0.02)
+        grazing_exact = w * 0.2 * H(0.2) ** 2 / (4 * math.pi * 0.4)
+        assert 0.2 * dip < 0.8 * grazing_exact  # the dipole misses the limb brightening
