@@ -92,18 +92,29 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
     mats = [m for m in materials.split(",") if m] or None
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
                       Budget(spp=spp), render_missing=not no_render_missing)
-    cols, rows = compare.table_rows(res.records)
-    t = Table(title="TSM vs reference (object pixels, silhouette excluded)")
-    for c in cols:
-        t.add_column(c)
-    for row in rows:
-        t.add_row(*[("–" if v is None else f"{v:.4g}" if isinstance(v, float) else
-                     "/".join(f"{x:+.3f}" for x in v) if isinstance(v, list) else str(v)) for v in row])
-    Console().print(t)
+    console = Console(width=max(Console().width, 140))
+    for scene_name in dict.fromkeys(r["scene"] for r in res.records):
+        cols, rows = compare.table_rows([r for r in res.records if r["scene"] == scene_name])
+        t = Table(title=f"{scene_name}: TSM vs reference (object pixels, silhouette band excluded)")
+        for c in cols:
+            t.add_column(compare.COLUMN_TITLES.get(c, c))
+        for row in rows:
+            t.add_row(*[_cell(v) for v in row])
+        console.print(t)
     if json_out:
         Path(json_out).write_text(json.dumps(res.records, indent=2))
         click.echo(f"wrote {json_out}")
     click.echo(f"images and plots in {out_dir}")
+
+
+def _cell(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "/".join(f"{x:+.3f}" for x in v)
+    return str(v)
 
 
 @main.command("report")

@@ -118,6 +118,11 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
                                                   [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
                                                   floor["flip"], f"{tag}: speed vs accuracy")
+                ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
+                if ratios:
+                    arts["equal_error"] = plots.bars_png(
+                        out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
+                        f"{tag}: path-tracer seconds to the TSM's error / TSM frame time", "ratio (log)", log=True)
                 images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, flags.flag,
                                                                           0.9 / max(float(ref.mean.max()), 1e-12)))
                 arts["flags"] = out_dir / f"{tag}.flags.png"
@@ -131,7 +136,12 @@ def _overlay(img, flag, exposure):
     return rgb
 
 
+COLUMN_TITLES = {"frame_ms": "ms", "ssim": "SSIM", "flip": "FLIP", "rmse": "RMSE", "signed_rel_error": "signed err RGB",
+                 "noise_floor_flip": "FLIP floor", "approx_error_flip": "approx FLIP", "model_error_flip": "model FLIP",
+                 "flip_flagged": "FLIP flagged", "flip_unflagged": "FLIP unflagged"}
+
+
 def table_rows(records):
-    cols = ["scene", "material", "variant", "frame_ms", "ssim", "flip", "rmse", "signed_rel_error",
-            "noise_floor_flip", "approx_error_flip", "model_error_flip", "flip_flagged", "flip_unflagged"]
+    cols = ["material", "variant", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
+            "approx_error_flip", "model_error_flip", "flip_flagged", "flip_unflagged"]
     return cols, [[r.get(c) for c in cols] for r in records]

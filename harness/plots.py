@@ -69,9 +69,11 @@ def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, tit
     return path
 
 
-def bars_png(path: Path, labels, values, title: str, ylabel: str) -> Path:
+def bars_png(path: Path, labels, values, title: str, ylabel: str, log: bool = False) -> Path:
     fig, ax = plt.subplots(figsize=(max(4, 0.5 * len(labels)), 3), dpi=100)
     ax.bar(range(len(values)), values)
+    if log:
+        ax.set_yscale("log")
     ax.set_xticks(range(len(values)), labels, rotation=45, ha="right", fontsize=7)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=8)

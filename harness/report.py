@@ -104,7 +104,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     sections = []
     for (scene, mat), arts in res.artifacts.items():
         srec = [r for r in recs if r["scene"] == scene and r["material"] == mat]
-        imgs = [str(Path(p).relative_to(out_dir)) for k, p in arts.items() if k.startswith("strip:") or k == "pareto"]
+        imgs = [str(Path(p).relative_to(out_dir)) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error")]
         s0 = srec[0]
         sections.append({"scene": scene, "material": mat, "records": srec, "images": imgs,
                          "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],

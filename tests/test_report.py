@@ -113,3 +113,23 @@ def test_readme_commands_exist():
     assert "make report" in readme and "make test" in readme
     make = (ROOT / "Makefile").read_text()
     assert re.search(r"^report:", make, re.M) and re.search(r"^test:", make, re.M)
+
+
+@pytest.mark.gl
+def test_compare_cli_end_to_end_json_keys(tmp_path, tiny_suite):
+    scene = tiny_suite.parent / "tiny.toml"
+    out_json, out_dir = tmp_path / "out.json", tmp_path / "cmp"
+    r = CliRunner().invoke(main, ["compare", str(scene), "--variants", "paper,tsm_256", "--materials", "Skin1,Marble",
+                                  "--spp", "32", "--json", str(out_json), "--out", str(out_dir)])
+    assert r.exit_code == 0, r.output
+    recs = json.loads(out_json.read_text())
+    assert len(recs) == 4
+    keys = {"scene", "material", "variant", "frame_ms", "ssim", "flip", "rmse", "noise_floor_ssim", "noise_floor_flip",
+            "approx_error_flip", "model_error_flip", "flagged_fraction", "flip_flagged", "flip_unflagged"}
+    for rec in recs:
+        assert keys <= set(rec)
+        assert rec["reference"] == "mitsuba" and rec["reference_spp"] == 32
+        assert rec["flagged_fraction"] == 0.0  # a sphere is convex
+    assert {x["material"] for x in recs} == {"Skin1", "Marble"}
+    assert (out_dir / "tiny-Skin1.pareto.png").exists() and (out_dir / "tiny-Skin1-paper.strip.png").exists()
+    assert "flip" in r.output.lower()

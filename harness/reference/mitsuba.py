@@ -191,11 +191,12 @@ def object_mask_from(acc: Accumulator) -> np.ndarray:
 
 
 def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress: bool = True,
-           cache_root: Path | None = None) -> Reference:
+           cache_root: Path | None = None, settings: MitsubaSettings | None = None) -> Reference:
     """Render (or refine a cached) reference until the budget is met; returns mean, variance of
     the mean, two independent halves and the sidecar. Every pass is checkpointed to the cache,
-    so an interrupted render keeps every pass that finished."""
-    settings = choose_settings(scene)
+    so an interrupted render keeps every pass that finished. `settings` overrides the per-scene
+    choice (for measuring the rules; the choice made is always in the sidecar)."""
+    settings = settings or choose_settings(scene)
     mi = set_variant(settings.variant)
     geom = scene_geometry(scene, require_closed=True)
     key = cache_key(scene, settings)
