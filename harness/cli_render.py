@@ -156,11 +156,27 @@ def history_cmd(metric, scene, history_path):
 @click.option("--json", "json_out", type=click.Path())
 @click.option("--frames", type=int, default=10, show_default=True)
 @click.option("--variant", default="paper", show_default=True)
-def bench_cmd(json_out, frames, variant):
-    """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times."""
-    from harness import bench
+@click.option("--variants", "pair_variants", help="instead: time these comma-separated variants side by side")
+@click.option("--sweep", is_flag=True, help="also sweep camera and TSM resolution 256..2048 on one model")
+@click.option("--references", "ref_scene", type=click.Path(), help="instead: measure the reference rules on this scene")
+@click.option("--material", default="Marble", show_default=True, help="with --references")
+def bench_cmd(json_out, frames, variant, pair_variants, sweep, ref_scene, material):
+    """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times;
+    with --references, the cost and bias of each Mitsuba boundary/integrator choice."""
+    if pair_variants:
+        from harness import bench
 
-    rows = bench.run(frames=frames, variant=variant, log=click.echo)
+        rows = bench.compare_variants(pair_variants.split(","), frames=frames, log=click.echo)
+    elif ref_scene:
+        from harness import bench_references
+
+        rows = bench_references.run(ref_scene, material, log=click.echo)
+    else:
+        from harness import bench
+
+        rows = bench.run(frames=frames, variant=variant, log=click.echo)
+        if sweep:
+            rows += bench.sweep(frames=frames, variant=variant, log=click.echo)
     if json_out:
         Path(json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(json_out).write_text(json.dumps(rows, indent=2))

@@ -143,3 +143,16 @@ def test_golden_image_of_the_paper_variant(gl):
     golden = images.read_exr(ROOT / "tests" / "golden" / "slab45_paper.exr")[..., :3]
     img = tsm.render(slab_at(45), "paper", frames=1, warmup=0).image
     np.testing.assert_allclose(img, golden, rtol=1e-2, atol=1e-5)
+
+
+@pytest.mark.parametrize("variant", ["paper_forward", "paper_forward_nocull"])
+def test_performance_switches_do_not_change_the_image(gl, variant):
+    """Forward vs deferred camera pass and back-face culling are speed choices only."""
+    import tsm_gl.renderer as tsm
+
+    sc = spec.load(ROOT / "scenes" / "sphere.toml")
+    a = tsm.render(sc, "paper", frames=1, warmup=0).image
+    b = tsm.render(sc, variant, frames=1, warmup=0).image
+    m = (a.max(-1) > 0) & (b.max(-1) > 0)
+    assert ((a.max(-1) > 0) ^ (b.max(-1) > 0)).sum() == 0
+    np.testing.assert_allclose(b[m], a[m], rtol=2e-3, atol=1e-6)

@@ -58,13 +58,15 @@ def pattern(samples: int, local_size: int, tsm_size: int, reach_texels: float) -
     a0 = local_size / math.sqrt(math.pi)  # equal-area radius of the centre window
     rmax = max(min(reach_texels, tsm_size * math.sqrt(2.0)), 2.0 * a0)
     max_lod = math.log2(tsm_size)
-    out = [(0.0, 0.0, min(math.log2(local_size), max_lod), float(local_size * local_size))]
+    out = [(0.0, 0.0, float(min(round(math.log2(local_size)), max_lod)), float(local_size * local_size))]
     bounds = [a0 * (rmax / a0) ** (j / len(rings)) for j in range(len(rings) + 1)]
     for j, n in enumerate(rings):
         r0, r1 = bounds[j], bounds[j + 1]
         r = math.sqrt(r0 * r1)
         area = math.pi * (r1 * r1 - r0 * r0) / n
-        lod = min(max(math.log2(math.sqrt(area)), 0.0), max_lod)
+        # the mip level nearest the sector's size, an integer so that a lookup is one bilinear
+        # tap per level (LINEAR_MIPMAP_NEAREST) rather than a trilinear blend of two levels
+        lod = float(min(max(round(math.log2(math.sqrt(area))), 0), max_lod))
         phase = (math.pi / n) * (j % 2)
         for i in range(n):
             a = phase + 2.0 * math.pi * i / n

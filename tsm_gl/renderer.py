@@ -117,11 +117,18 @@ class TSMRenderer:
         defines = {"N_SAMPLES": v.samples, "LOCAL_HALF": v.local_size // 2}
         if v.rd == "lut":
             defines["RD_LUT"] = None
+        if v.global_per == "vertex":
+            defines["GLOBAL_PER_VERTEX"] = None
         if v.filter == "exhaustive":
             defines["FILTER_EXHAUSTIVE"] = None
             defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
             self.terms = 3
         self._defines = defines
+        self.forward = v.global_per == "vertex" or v.camera_pass == "forward"
+        if self.forward and v.filter == "exhaustive":
+            from harness.errors import HarnessError
+
+            raise HarnessError(f"variant {v.name}: the exhaustive filter runs in the deferred camera pass only")
         self._build(defines)
 
     # ------------------------------------------------------------------ resources
@@ -140,13 +147,13 @@ class TSMRenderer:
         self.levels = int(math.log2(N)) + 1
         for t in (self.t_irr, self.t_geo):
             t.build_mipmaps(0, self.levels - 1)
-            t.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
+            t.filter = (mgl.LINEAR_MIPMAP_NEAREST, mgl.LINEAR)  # pattern lods are integers
             t.repeat_x = t.repeat_y = False
         self.fbo_tsm = ctx.framebuffer([self.t_irr, self.t_geo], ctx.depth_renderbuffer((N, N)))
         W, H = self.scene.camera.resolution
         self.t_out = ctx.texture((W, H), 4, dtype="f4")
         self.depth_cam = ctx.depth_renderbuffer((W, H))
-        if v.global_per == "vertex":
+        if self.forward:
             self.p_cam = shaders.program(ctx, "forward.vert", "forward.frag", defines)
             self.vao_cam = ctx.vertex_array(self.p_cam, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
             self.fbo_out = ctx.framebuffer([self.t_out], self.depth_cam)
@@ -213,11 +220,17 @@ class TSMRenderer:
         """Run every pass once; returns GPU milliseconds per pass (timer queries)."""
         ctx, mgl, q = self.ctx, self.mgl, self.queries
         ctx.enable(mgl.DEPTH_TEST)
-        ctx.disable(mgl.CULL_FACE)
+        # for a closed, outward mesh the surface nearest the light always faces it, so faces
+        # turned away from the light can be culled in the TSM pass (not for open meshes)
+        if self.variant.cull_back_faces and self.geom.mesh.is_watertight:
+            ctx.enable(mgl.CULL_FACE)
+        else:
+            ctx.disable(mgl.CULL_FACE)
         with q["tsm"]:
             self.fbo_tsm.use()
             self.fbo_tsm.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             self.vao_tsm.render(mgl.TRIANGLES)
+        ctx.disable(mgl.CULL_FACE)
         with q["mipmap"]:
             self.t_irr.build_mipmaps(0, self.levels - 1)
             self.t_geo.build_mipmaps(0, self.levels - 1)
@@ -227,15 +240,18 @@ class TSMRenderer:
             self.t_lut.use(2)
         if terms is not None:
             self.p_cam["u_terms"].value = terms
-        if self.variant.global_per == "vertex":
+        cull = mgl.CULL_FACE if self.variant.cull_back_faces else 0
+        if self.forward:
             with q["shade"]:  # one forward pass: G-buffer and shading together
-                ctx.enable(mgl.CULL_FACE)  # closed outward mesh: back faces are never visible
+                if cull:
+                    ctx.enable(mgl.CULL_FACE)  # closed outward mesh: back faces are never visible
                 self.fbo_out.use()
                 self.fbo_out.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
                 self.vao_cam.render(mgl.TRIANGLES)
         else:
             with q["camera"]:
-                ctx.enable(mgl.CULL_FACE)
+                if cull:
+                    ctx.enable(mgl.CULL_FACE)
                 self.fbo_g.use()
                 self.fbo_g.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
                 self.vao_g.render(mgl.TRIANGLES)
@@ -248,7 +264,7 @@ class TSMRenderer:
         if terms is not None:
             self.p_cam["u_terms"].value = self.terms
         ctx.finish()
-        ran = ("tsm", "mipmap", "shade") if self.variant.global_per == "vertex" else tuple(q)
+        ran = ("tsm", "mipmap", "shade") if self.forward else tuple(q)
         return {k: q[k].elapsed / 1e6 for k in ran}
 
     def read(self) -> np.ndarray:

@@ -24,6 +24,10 @@ class Variant:
     local_size: int = 7                            # local response window (paper: 7 x 7)
     proximity_mfp: float = 1.0                     # local depth window, in mean free paths
     global_per: Literal["fragment", "vertex"] = "fragment"
+    # performance switches (results equal within float tolerance): a deferred camera pass shades
+    # each pixel once; a forward pass shades every rasterised fragment (sub-pixel triangles cost)
+    camera_pass: Literal["deferred", "forward"] = "deferred"
+    cull_back_faces: bool = True
 
     def settings(self) -> dict:
         return asdict(self)
@@ -46,6 +50,8 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="tsm_1024", tsm_resolution=1024),
     replace(_PAPER, name="per_vertex", global_per="vertex"),
     replace(_PAPER, name="exhaustive", filter="exhaustive", rd="analytic", precision="float32"),
+    replace(_PAPER, name="paper_forward", camera_pass="forward"),
+    replace(_PAPER, name="paper_forward_nocull", camera_pass="forward", cull_back_faces=False),
 ]}
 
 

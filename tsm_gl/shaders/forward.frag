@@ -1,5 +1,6 @@
 #version 410
-// forward.frag: local response per fragment plus the interpolated per-vertex global response.
+// forward.frag: local response per fragment plus the global response (interpolated from the
+// vertices with GLOBAL_PER_VERTEX, else evaluated here per fragment).
 #include "response.glsl"
 #include "compose.glsl"
 in vec3 v_pos;
@@ -11,7 +12,11 @@ void main() {
     vec3 lo = to_light(v_pos);
     vec3 B = vec3(0.0);
     if ((u_terms & 1) != 0) B += local_response(lo);
+#ifdef GLOBAL_PER_VERTEX
     if ((u_terms & 2) != 0) B += v_global;
+#else
+    if ((u_terms & 2) != 0) B += global_response(lo);
+#endif
     float d_first = texelFetch(u_tsm_geo, clamp(ivec2(floor(lo.xy)), ivec2(0), ivec2(int(u_tsm_size) - 1)), 0).x;
     bool lit = abs(d_first - lo.z) < u_proximity_mm;
     out_color = vec4(compose(B, v_pos, normalize(v_normal), lit), 1.0);

@@ -95,8 +95,8 @@ vec3 local_response(vec3 lo) {
         for (int i = -LOCAL_HALF; i <= LOCAL_HALF; ++i) {
             ivec2 t = c + ivec2(i, j);
             if (t.x < 0 || t.y < 0 || t.x >= N || t.y >= N) continue;
-            vec4 irr = texelFetch(u_tsm_irr, t, 0);
-            if (irr.a < 0.5) continue;
+            // one fetch per texel: background texels hold Ft = 0 (cleared), so they add nothing
+            // and need no alpha test
             vec4 geo = texelFetch(u_tsm_geo, t, 0);
             if (abs(geo.x - lo.z) >= u_proximity_mm) continue;
             B += geo.w * u_irradiance * u_local_w[(j + LOCAL_HALF) * w + (i + LOCAL_HALF)];
