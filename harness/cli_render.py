@@ -81,17 +81,19 @@ def export_mitsuba(scene_file, output):
 @click.option("--no-render-missing", is_flag=True, help="never render a missing Mitsuba reference")
 @click.option("--json", "json_out", type=click.Path(), help="write one record per (scene, material, variant)")
 @click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True)
-def compare_cmd(scene_files, variants, materials, reference, spp, no_render_missing, json_out, out_dir):
+@click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
+def compare_cmd(scene_files, variants, materials, reference, spp, no_render_missing, json_out, out_dir, cluster):
     """Compare TSM variants with the references: SSIM, FLIP, RMSE, noise floors, error split."""
     from rich.console import Console
     from rich.table import Table
 
-    from harness import compare
+    from harness import compare, executor
     from harness.reference.mitsuba import Budget
 
     mats = [m for m in materials.split(",") if m] or None
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
-                      Budget(spp=spp), render_missing=not no_render_missing)
+                      Budget(spp=spp), render_missing=not no_render_missing,
+                      executor=executor.from_address(cluster))
     console = Console(width=max(Console().width, 140))
     for scene_name in dict.fromkeys(r["scene"] for r in res.records):
         cols, rows = compare.table_rows([r for r in res.records if r["scene"] == scene_name])
@@ -124,13 +126,15 @@ def _cell(v) -> str:
 @click.option("--accept", is_flag=True, help="mark this run as the new baseline")
 @click.option("--baseline", type=int, help="compare with this run id instead of the last accepted")
 @click.option("--tolerance", type=float, default=0.01, show_default=True, help="allowed worsening beyond the noise floor")
-def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance):
+@click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json,
     appends to the history database; exits 1 when a metric regressed."""
-    from harness import report
+    from harness import executor, report
 
+    ex = executor.from_address(cluster)
     r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
-                   accept, baseline, tolerance)
+                   accept, baseline, tolerance, executor=ex)
     for reg in r["regressions"]:
         click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "
                    f"{reg['baseline']:.4f} -> {reg['now']:.4f} (floor {reg['noise_floor']:.4f})")

@@ -44,11 +44,21 @@ def _fin(x):
 
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
         out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = 20000,
-        render_missing: bool = True, progress: bool = True, log=print) -> CompareResult:
+        render_missing: bool = True, progress: bool = True, log=print, executor=None) -> CompareResult:
+    """`executor` (harness.executor) runs the missing Mitsuba references' passes, all of them in
+    one fan-out before any comparison; the local default renders them in this process."""
     import tsm_gl.renderer as tsm
 
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
+    if reference == "mitsuba" and render_missing:
+        wanted = []
+        for sp in scene_paths:
+            base = spec_mod.load(sp)
+            wanted += [base.with_material(m) if m else base for m in _materials(base, list(materials) if materials else None)]
+        n = references.render_missing(wanted, budget, executor, progress)
+        if n:
+            log(f"rendered {n} missing Mitsuba reference(s)")
     for sp in scene_paths:
         base = spec_mod.load(sp)
         for mat in _materials(base, list(materials) if materials else None):

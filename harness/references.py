@@ -30,6 +30,22 @@ def get_mitsuba(scene, budget: Budget | None = None, render_missing: bool = True
     return mitsuba.render(scene, budget or Budget(spp=512), progress=progress)
 
 
+def needs_render(scene, budget: Budget | None) -> bool:
+    """True when no cached Mitsuba reference meets `budget` (any cached one does if None)."""
+    hit = cache.load(mitsuba.cache_key(scene, mitsuba.choose_settings(scene)))
+    if hit is None:
+        return True
+    return budget is not None and Accumulator.from_arrays(hit[0]).spp < budget.spp
+
+
+def render_missing(scenes, budget: Budget | None, executor=None, progress: bool = True) -> int:
+    """Render every missing or too-shallow reference in one fan-out over `executor`."""
+    todo = [s for s in scenes if needs_render(s, budget)]
+    if todo:
+        mitsuba.render_many(todo, budget or Budget(spp=512), executor=executor, progress=progress)
+    return len(todo)
+
+
 def get_dipole(scene, samples: int = 20000, seed: int = 0, progress: bool = True) -> Reference:
     key = cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
                          "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed})

@@ -75,7 +75,7 @@ def _pct(v):
 
 def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
         accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
-        render_missing: bool = True, progress: bool = True, log=print) -> dict:
+        render_missing: bool = True, progress: bool = True, log=print, executor=None) -> dict:
     import drjit
     import mitsuba
 
@@ -86,7 +86,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     img_dir = out_dir / "images"
     budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
-                      suite.dipole_samples, render_missing, progress, log)
+                      suite.dipole_samples, render_missing, progress, log, executor)
     recs = res.records
     meta = {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}

@@ -190,58 +190,182 @@ def object_mask_from(acc: Accumulator) -> np.ndarray:
     return acc.mean().max(axis=-1) > 0
 
 
+@dataclass(frozen=True)
+class PassTask:
+    """Everything a worker needs to render one pass of one reference, without the coordinator's
+    files: the scene as a plain Mitsuba dict and the world-space mesh as PLY bytes."""
+
+    key: str
+    index: int
+    seed: int
+    spp: int
+    variant: str
+    scene_dict: dict
+    ply_bytes: bytes
+    ply_name: str
+
+
+@dataclass(frozen=True)
+class PassResult:
+    key: str
+    index: int
+    seed: int
+    spp: int
+    image: np.ndarray      # (H, W, 3) float32 mean of `spp` samples
+    seconds: float
+    worker: str
+
+
+_WORKER_SCENES: dict = {}
+
+
+def render_pass(task: PassTask) -> PassResult:
+    """Render one pass; runs in the coordinator, a local process or a Dask worker alike. The same
+    task (scene, seed, spp, variant) gives the same image wherever it runs."""
+    import tempfile
+
+    mi = set_variant(task.variant)
+    ck = (task.key, task.variant)
+    scene = _WORKER_SCENES.get(ck)
+    if scene is None:
+        d = Path(tempfile.gettempdir()) / "tsmh-meshes"
+        d.mkdir(exist_ok=True)
+        ply = d / task.ply_name
+        if not ply.exists():
+            tmp = images._atomic_path(ply)
+            tmp.write_bytes(task.ply_bytes)
+            os.replace(tmp, ply)
+        sd = dict(task.scene_dict)
+        sd["object"] = dict(sd["object"], filename=str(ply))
+        scene = _instantiate(sd)
+        _WORKER_SCENES.clear()  # one scene at a time per worker process keeps memory flat
+        _WORKER_SCENES[ck] = scene
+    t0 = time.perf_counter()
+    img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
+    dt = time.perf_counter() - t0
+    if not np.isfinite(img).all():
+        raise HarnessError(f"Mitsuba produced non-finite pixels (reference {task.key}, pass {task.index})")
+    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node())
+
+
+class _Job:
+    """One reference being rendered: its accumulator, budget and the passes in flight."""
+
+    def __init__(self, scene, budget, settings, use_cache, cache_root):
+        self.scene, self.budget, self.settings = scene, budget, settings
+        self.use_cache, self.cache_root = use_cache, cache_root
+        geom = scene_geometry(scene, require_closed=True)
+        self.key = cache_key(scene, settings)
+        h, w = scene.camera.resolution[1], scene.camera.resolution[0]
+        self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
+        if use_cache:
+            hit = cache.load(self.key, cache_root)
+            if hit is not None:
+                self.acc, self.seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
+        d = scene_dict(scene, settings, geom)
+        ply = Path(d["object"]["filename"])
+        self.ply_bytes, self.ply_name = ply.read_bytes(), ply.name
+        d["object"] = dict(d["object"], filename="")
+        self.scene_dict = d
+        self.pending: dict[int, PassResult] = {}
+        self.planned = self.acc.passes
+        self.planned_spp = self.acc.spp
+
+    def noise(self) -> float:
+        return self.acc.relative_noise(object_mask_from(self.acc))
+
+    def done(self) -> bool:
+        b, acc = self.budget, self.acc
+        if acc.spp >= b.spp:
+            return True
+        if b.seconds is not None and self.seconds >= b.seconds and acc.passes >= 2:
+            return True
+        if b.target_noise is not None and acc.passes >= 4:
+            return self.noise() <= b.target_noise
+        return False
+
+    def plan(self, k: int) -> list[PassTask]:
+        """Up to k more passes (never beyond the spp budget)."""
+        out = []
+        b = self.budget
+        while len(out) < k and self.planned_spp < b.spp:
+            # at least two passes, so that both halves and the variance exist
+            n = min(b.spp_per_pass, max(b.spp // 2, 1), b.spp - self.planned_spp)
+            i = self.planned
+            out.append(PassTask(self.key, i, b.seed * 1_000_003 + i, int(n), self.settings.variant,
+                                self.scene_dict, self.ply_bytes, self.ply_name))
+            self.planned += 1
+            self.planned_spp += n
+        return out
+
+    def receive(self, r: PassResult) -> None:
+        """Merge results strictly in pass order (so halves and sums are bit-identical to a
+        sequential render), checkpointing to the cache after each merged pass."""
+        self.pending[r.index] = r
+        while self.acc.passes in self.pending:
+            p = self.pending.pop(self.acc.passes)
+            self.acc.add(p.image, p.spp, p.seed)
+            self.seconds += p.seconds
+            if self.use_cache:
+                cache.store(self.key, self.acc.to_arrays(),
+                            _meta(self.scene, self.settings, self.acc, self.seconds, self.noise()), self.cache_root)
+
+    def result(self) -> Reference:
+        meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise())
+        return Reference(self.acc.mean(), self.acc.variance_of_mean(), (self.acc.half(0), self.acc.half(1)), meta)
+
+
+def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: bool = True,
+                progress: bool = True, cache_root: Path | None = None,
+                settings: MitsubaSettings | None = None) -> list[Reference]:
+    """Render (or refine cached) references for several scenes until each meets the budget.
+
+    Passes are tasks for `executor` (harness.executor; in-process when None), issued in rounds
+    that keep every slot busy; the coordinating process alone merges them and writes the cache
+    (atomically, after every merged pass), so an interrupted run keeps every pass that finished
+    and two workers never write one entry."""
+    from harness.executor import InlineExecutor
+
+    executor = executor or InlineExecutor()
+    jobs = [_Job(sc, budget, settings or choose_settings(sc), use_cache, cache_root) for sc in scenes]
+    set_variant(jobs[0].settings.variant) if jobs else None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    total = sum(max(budget.spp, j.acc.spp) for j in jobs)
+    prog = Progress(TextColumn("mitsuba references"), BarColumn(), TextColumn("{task.fields[info]}"),
+                    TimeElapsedColumn(), disable=not progress, transient=True)
+    with prog:
+        bar = prog.add_task("", total=total, completed=sum(j.acc.spp for j in jobs), info="")
+        while True:
+            live = [j for j in jobs if not j.done()]
+            if not live:
+                break
+            per_job = max(1, executor.slots // len(live))
+            tasks = [t for j in live for t in j.plan(per_job)]
+            if not tasks:
+                break
+            by_key = {j.key: j for j in live}
+
+            def on_result(r: PassResult, stats: dict):
+                by_key[r.key].receive(r)
+                done_spp = sum(j.acc.spp for j in jobs)
+                worst = max((j.noise() for j in jobs), default=float("inf"))
+                prog.update(bar, completed=done_spp,
+                            info=f"{stats['done']} done, {stats['running']} running, {stats['failed']} failed, "
+                                 f"{done_spp} spp, worst noise {worst:.2%}")
+
+            executor.run(render_pass, tasks, on_result)
+    return [j.result() for j in jobs]
+
+
 def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress: bool = True,
-           cache_root: Path | None = None, settings: MitsubaSettings | None = None) -> Reference:
+           cache_root: Path | None = None, settings: MitsubaSettings | None = None, executor=None) -> Reference:
     """Render (or refine a cached) reference until the budget is met; returns mean, variance of
     the mean, two independent halves and the sidecar. Every pass is checkpointed to the cache,
     so an interrupted render keeps every pass that finished. `settings` overrides the per-scene
     choice (for measuring the rules; the choice made is always in the sidecar)."""
-    settings = settings or choose_settings(scene)
-    mi = set_variant(settings.variant)
-    geom = scene_geometry(scene, require_closed=True)
-    key = cache_key(scene, settings)
-    h, w = scene.camera.resolution[1], scene.camera.resolution[0]
-    acc, seconds = Accumulator((h, w, 3)), 0.0
-    if use_cache:
-        hit = cache.load(key, cache_root)
-        if hit is not None:
-            acc, seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
-    mis = _instantiate(scene_dict(scene, settings, geom))
-
-    def done() -> bool:
-        if acc.spp >= budget.spp:
-            return True
-        if budget.seconds is not None and seconds >= budget.seconds and acc.passes >= 2:
-            return True
-        if budget.target_noise is not None and acc.passes >= 4:
-            return acc.relative_noise(object_mask_from(acc)) <= budget.target_noise
-        return False
-
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    prog = Progress(TextColumn(f"mitsuba {scene.name}/{scene.medium.name}"), BarColumn(),
-                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(), disable=not progress,
-                    transient=True)
-    with prog:
-        task = prog.add_task("", total=budget.spp, completed=acc.spp, info="")
-        while not done():
-            # at least two passes, so that both halves and the variance exist
-            n = min(budget.spp_per_pass, max(budget.spp // 2, 1), max(budget.spp - acc.spp, 1))
-            seed = budget.seed * 1_000_003 + acc.passes
-            t0 = time.perf_counter()
-            img = np.asarray(mi.render(mis, spp=int(n), seed=int(seed)), np.float32)[..., :3]
-            seconds += time.perf_counter() - t0
-            if not np.isfinite(img).all():
-                raise HarnessError(f"Mitsuba produced non-finite pixels for {scene.name}")
-            acc.add(img, n, seed)
-            noise = acc.relative_noise(object_mask_from(acc))
-            if use_cache:
-                cache.store(key, acc.to_arrays(), _meta(scene, settings, acc, seconds, noise), cache_root)
-            prog.update(task, completed=acc.spp,
-                        info=f"pass {acc.passes}, {acc.spp} spp, noise {noise:.2%}")
-    noise = acc.relative_noise(object_mask_from(acc))
-    meta = _meta(scene, settings, acc, seconds, noise)
-    return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), meta)
+    return render_many([scene], budget, executor=executor, use_cache=use_cache, progress=progress,
+                       cache_root=cache_root, settings=settings)[0]
 
 
 def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float) -> dict:

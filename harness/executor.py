@@ -1,0 +1,135 @@
+"""Where reference passes run: in-process, a local process pool, or a Dask cluster.
+
+Every executor has `slots` (how many passes it can run at once) and `run(fn, tasks, on_result)`,
+which runs `fn(task)` for every task and calls `on_result(result, stats)` in the coordinating
+process as results arrive. A failed task is retried a bounded number of times and then reported
+(HarnessError naming it); nothing is silently dropped. The cache is never written by workers.
+
+Dask: `tsmh report --cluster tcp://HOST:PORT` (or TSMH_CLUSTER). Workers need this project
+installed in the same versions (`pip install -e .` of the same commit, same Mitsuba and Dr.Jit):
+the connection is refused when a worker's versions differ from the coordinator's.
+"""
+from __future__ import annotations
+
+import os
+import platform
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+from harness.errors import HarnessError
+
+MAX_RETRIES = 3
+
+
+def worker_versions() -> dict:
+    """What must match between coordinator and workers for bit-identical references (this is
+    the function the workers run; `versions` is the coordinator's view of the same)."""
+    import drjit
+    import mitsuba
+
+    from harness import __version__
+    from harness.reference.mitsuba import RENDERER_VERSION
+
+    return {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "tsm-harness": __version__,
+            "reference": RENDERER_VERSION, "python": platform.python_version()}
+
+
+versions = worker_versions
+
+
+def _stats(done, running, failed):
+    return {"done": done, "running": running, "failed": failed}
+
+
+class InlineExecutor:
+    """Runs passes one after another in this process (Mitsuba itself uses every core)."""
+
+    slots = 1
+
+    def run(self, fn, tasks, on_result):
+        for i, t in enumerate(tasks):
+            on_result(fn(t), _stats(i + 1, 0, 0))
+
+
+class LocalExecutor:
+    """A process pool sized to the machine. Each Mitsuba render is itself multi-threaded, so the
+    default is one process per 8 cores (at least 1); more processes help only for many small
+    references."""
+
+    def __init__(self, workers: int | None = None):
+        self.slots = workers or max(1, (os.cpu_count() or 1) // 8)
+
+    def run(self, fn, tasks, on_result):
+        if self.slots == 1:
+            return InlineExecutor().run(fn, tasks, on_result)
+        done = failed = 0
+        with ProcessPoolExecutor(self.slots) as pool:
+            futs = {pool.submit(fn, t): (t, 0) for t in tasks}
+            while futs:
+                for f in as_completed(list(futs)):
+                    t, tries = futs.pop(f)
+                    try:
+                        r = f.result()
+                    except Exception as e:
+                        failed += 1
+                        if tries + 1 > MAX_RETRIES:
+                            raise HarnessError(f"reference pass {t.key}/{t.index} failed {tries + 1} times: {e}") from None
+                        futs[pool.submit(fn, t)] = (t, tries + 1)
+                        continue
+                    done += 1
+                    on_result(r, _stats(done, len(futs), failed))
+
+
+class DaskExecutor:
+    """Passes as tasks on a dask.distributed cluster; the coordinator merges and caches."""
+
+    def __init__(self, address: str, check_versions: bool = True):
+        try:
+            from dask.distributed import Client
+        except ImportError:  # pragma: no cover - dask is a pinned dependency
+            raise HarnessError("dask.distributed is not installed: pip install -e . in this project") from None
+        try:
+            self.client = Client(address, timeout="20s")
+        except Exception as e:
+            raise HarnessError(f"cannot connect to the Dask scheduler at {address}: {e}") from None
+        if check_versions:
+            self.check_versions()
+        n = sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values())
+        self.slots = max(1, n)
+
+    def check_versions(self) -> None:
+        mine = versions()
+        try:
+            theirs = self.client.run(worker_versions)
+        except Exception as e:
+            raise HarnessError(f"cannot ask the workers for their versions ({e}); is tsm-harness installed on them?") from None
+        bad = {w: v for w, v in theirs.items() if v != mine}
+        if bad:
+            w, v = next(iter(bad.items()))
+            diff = ", ".join(f"{k} {v.get(k)} (coordinator {mine[k]})" for k in mine if v.get(k) != mine[k])
+            self.client.close()
+            raise HarnessError(f"{len(bad)} Dask worker(s) run other versions, e.g. {w}: {diff}. Install the same "
+                               "commit and pins on every worker (pip install -e . from this checkout)")
+
+    def run(self, fn, tasks, on_result):
+        from dask.distributed import as_completed as dask_completed
+
+        futs = [self.client.submit(fn, t, retries=MAX_RETRIES, pure=False, key=f"tsmh-{t.key}-{t.index}-{t.seed}")
+                for t in tasks]
+        done = failed = 0
+        for f in dask_completed(futs):
+            try:
+                r = f.result()
+            except Exception as e:
+                failed += 1
+                raise HarnessError(f"reference pass {f.key} failed after {MAX_RETRIES} retries: {e}") from None
+            done += 1
+            on_result(r, _stats(done, len(futs) - done - failed, failed))
+
+    def close(self):
+        self.client.close()
+
+
+def from_address(address: str | None):
+    """DaskExecutor for an address (or $TSMH_CLUSTER); the local default otherwise."""
+    address = address or os.environ.get("TSMH_CLUSTER")
+    return DaskExecutor(address) if address else LocalExecutor()

@@ -1,0 +1,125 @@
+"""Reference passes on a real dask.distributed LocalCluster (two worker processes, loopback)."""
+import os
+
+import numpy as np
+import pytest
+
+from harness import cache, executor, spec
+from harness.errors import HarnessError
+from harness.reference import mitsuba
+
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from dask.distributed import LocalCluster
+
+    c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None, silence_logs=40)
+    yield c
+    c.close()
+
+
+def tiny(material):
+    return spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": {"preset": material},
+                       "light": {"direction": [0.7071, -0.7071, 0.0]},
+                       "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [16, 16]}})
+
+
+SCENES = [tiny("Skin1"), tiny("Ketchup")]
+BUDGET = mitsuba.Budget(spp=64, spp_per_pass=16, seed=3)
+
+
+def entries(root):
+    out = {}
+    for s in SCENES:
+        arrays, meta = cache.load(mitsuba.cache_key(s, mitsuba.choose_settings(s)), root)
+        out[s.medium.name] = (arrays, meta)
+    return out
+
+
+def test_dask_gives_bit_identical_cache_entries(cluster, tmp_path):
+    local_root, dask_root = tmp_path / "local", tmp_path / "dask"
+    mitsuba.render_many(SCENES, BUDGET, progress=False, cache_root=local_root)
+    ex = executor.DaskExecutor(cluster.scheduler_address)
+    try:
+        assert ex.slots == 2
+        mitsuba.render_many(SCENES, BUDGET, executor=ex, progress=False, cache_root=dask_root)
+    finally:
+        ex.close()
+    a, b = entries(local_root), entries(dask_root)
+    for name in a:
+        for k in ("s1", "s2", "n", "seeds"):
+            np.testing.assert_array_equal(a[name][0][k], b[name][0][k])
+        assert a[name][1]["spp"] == b[name][1]["spp"] == 64
+
+
+class KillingExecutor(executor.DaskExecutor):
+    """Kills one worker process as soon as the first pass result arrives."""
+
+    def run(self, fn, tasks, on_result):
+        killed = []
+
+        def wrapped(r, stats):
+            if not killed:
+                victim = sorted(self.client.scheduler_info()["workers"])[0]
+                try:
+                    self.client.run(os._exit, 1, workers=[victim], wait=False)
+                except Exception:
+                    pass
+                killed.append(victim)
+            on_result(r, stats)
+
+        super().run(fn, tasks, wrapped)
+
+
+def test_losing_a_worker_mid_run_still_completes(cluster, tmp_path):
+    ex = KillingExecutor(cluster.scheduler_address)
+    try:
+        refs = mitsuba.render_many(SCENES, mitsuba.Budget(spp=128, spp_per_pass=16, seed=5), executor=ex,
+                                   progress=False, cache_root=tmp_path / "c")
+    finally:
+        ex.close()
+    assert all(r.sidecar["spp"] == 128 and r.sidecar["passes"] == 8 for r in refs)
+    ref_local = mitsuba.render_many(SCENES[:1], mitsuba.Budget(spp=128, spp_per_pass=16, seed=5), progress=False,
+                                    cache_root=tmp_path / "l")[0]
+    np.testing.assert_array_equal(refs[0].mean, ref_local.mean)  # nothing lost or doubled
+
+
+def test_version_mismatch_is_refused(cluster, monkeypatch):
+    real = executor.versions
+    monkeypatch.setattr(executor, "versions", lambda: dict(real(), mitsuba="0.0.0"))
+    with pytest.raises(HarnessError, match="other versions.*mitsuba"):
+        executor.DaskExecutor(cluster.scheduler_address)
+
+
+def test_unreachable_scheduler_is_a_clear_error():
+    with pytest.raises(HarnessError, match="cannot connect"):
+        executor.DaskExecutor("tcp://127.0.0.1:9")
+
+
+@pytest.mark.gl
+def test_report_with_cluster_equals_local_report(cluster, tmp_path, monkeypatch):
+    import json
+
+    from click.testing import CliRunner
+
+    from harness.cli import main
+
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny("Skin1")))
+    suite = tmp_path / "suite.toml"
+    suite.write_text('scenes = ["tiny.toml"]\nmaterials = ["Skin1", "Marble"]\nvariants = ["paper"]\n'
+                     'reference_spp = 64\ndipole_samples = 500\n')
+    reports = {}
+    for mode in ("local", "cluster"):
+        monkeypatch.setenv("TSMH_CACHE", str(tmp_path / f"cache-{mode}"))
+        args = ["report", "--suite", str(suite), "--out", str(tmp_path / mode), "--history", str(tmp_path / f"{mode}.sqlite")]
+        if mode == "cluster":
+            args += ["--cluster", cluster.scheduler_address]
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 0, r.output
+        reports[mode] = json.loads((tmp_path / mode / "report.json").read_text())["records"]
+    for a, b in zip(reports["local"], reports["cluster"]):
+        for k in ("flip", "ssim", "rmse", "noise_floor_flip", "model_error_flip", "reference_spp"):
+            assert a[k] == b[k], k
