@@ -135,3 +135,35 @@ def test_export_mitsuba_xml_loads_in_mitsuba(tmp_path):
     mitsuba.set_variant("scalar_rgb")
     scene = mi.load_file(str(out))
     assert len(scene.shapes()) == 1 and len(scene.emitters()) == 1
+
+
+def test_drjit_gather_equals_the_numpy_optics():
+    from harness import materials
+
+    rng = np.random.default_rng(2)
+    m = materials.preset("Skin1")
+    x_out = rng.normal(size=(37, 3))
+    pts = rng.normal(size=(53, 3))
+    nrm = rng.normal(size=(53, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    E = rng.random((53, 3))
+    got = dipole.gather(x_out, (pts, nrm, E, 0.7), m, 1.3)
+    rd = optics.rd_oriented(pts[None], nrm[None], x_out[:, None], m.sigma_s_prime_per_mm, m.sigma_a_per_mm, 1.3)
+    want = np.einsum("mks,ks->ms", rd, E) * 0.7
+    np.testing.assert_allclose(got, want, rtol=2e-4)
+    vis = rng.random((53, 37)) > 0.5
+    got_v = dipole.gather(x_out, (pts, nrm, E, 0.7), m, 1.3, vis)
+    np.testing.assert_allclose(got_v, np.einsum("mks,ks,km->ms", rd, E, vis) * 0.7, rtol=2e-4)
+
+
+def test_inside_only_dipole_changes_nothing_on_a_convex_object_and_darkens_a_concave_one():
+    sph = tiny_scene("Skin1", 24)
+    a = dipole.render(sph, 3000, progress=False)
+    b = dipole.render(sph, 3000, progress=False, straight_path="inside_only")
+    np.testing.assert_allclose(a.mean, b.mean, rtol=1e-5, atol=1e-9)
+    u = spec.load(ROOT / "scenes" / "u_block.toml").with_material("Ketchup")
+    u = u.model_copy(update={"camera": u.camera.model_copy(update={"resolution": (32, 32)})})
+    c = dipole.render(u, 3000, progress=False)
+    d = dipole.render(u, 3000, progress=False, straight_path="inside_only")
+    assert (d.mean <= c.mean + 1e-7).all() and d.mean.sum() < 0.99 * c.mean.sum()
+    assert d.sidecar["straight_path"] == "inside_only"

@@ -119,6 +119,12 @@ class TSMRenderer:
             defines["RD_LUT"] = None
         if v.global_per == "vertex":
             defines["GLOBAL_PER_VERTEX"] = None
+        if not 1 <= v.peel_layers <= 4:
+            from harness.errors import HarnessError
+
+            raise HarnessError(f"variant {v.name}: peel_layers must be 1..4, got {v.peel_layers}")
+        if v.peel_layers > 1:
+            defines["DEPTH_PEEL"] = None
         if v.filter == "exhaustive":
             defines["FILTER_EXHAUSTIVE"] = None
             defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
@@ -149,7 +155,24 @@ class TSMRenderer:
             t.build_mipmaps(0, self.levels - 1)
             t.filter = (mgl.LINEAR_MIPMAP_NEAREST, mgl.LINEAR)  # pattern lods are integers
             t.repeat_x = t.repeat_y = False
-        self.fbo_tsm = ctx.framebuffer([self.t_irr, self.t_geo], ctx.depth_renderbuffer((N, N)))
+        self.peel_fbos = []
+        self.t_layers = []
+        if v.peel_layers > 1:
+            # layer 0 is written by the TSM pass itself (a float32 third target); the TSM pass
+            # then must not cull, since deeper layers need faces turned away from the light
+            self.p_peel = shaders.program(ctx, "tsm.vert", "peel.frag", defines)
+            self.vao_peel = ctx.vertex_array(self.p_peel, [(self.vbo, "3f 12x", "in_position")], self.ibo)
+            self.peel_depth = ctx.depth_renderbuffer((N, N))
+            self.t_layers = [ctx.texture((N, N), 1, dtype="f4") for _ in range(v.peel_layers)]
+            for t in self.t_layers:
+                t.filter = (mgl.NEAREST, mgl.NEAREST)
+            self.peel_fbos = [ctx.framebuffer([t], self.peel_depth) for t in self.t_layers[1:]]
+            self.t_peel = ctx.texture((N, N), 4, dtype="f4")
+            self.t_peel.filter = (mgl.NEAREST, mgl.NEAREST)
+            self.fbo_pack = ctx.framebuffer([self.t_peel])
+            self.p_pack = shaders.program(ctx, "fullscreen.vert", "peel_pack.frag", defines)
+            self.vao_pack = ctx.vertex_array(self.p_pack, [])
+        self.fbo_tsm = ctx.framebuffer([self.t_irr, self.t_geo, *self.t_layers[:1]], ctx.depth_renderbuffer((N, N)))
         W, H = self.scene.camera.resolution
         self.t_out = ctx.texture((W, H), 4, dtype="f4")
         self.depth_cam = ctx.depth_renderbuffer((W, H))
@@ -178,7 +201,8 @@ class TSMRenderer:
             self.t_lut = ctx.texture3d((S, T, R), 3, lut.tobytes(), dtype="f4")
             self.t_lut.filter = (mgl.NEAREST, mgl.NEAREST)
         self._uniforms()
-        self.queries = {k: ctx.query(time=True) for k in ("tsm", "mipmap", "camera", "shade")}
+        names = ("tsm", "peel", "mipmap", "camera", "shade") if self.peel_fbos else ("tsm", "mipmap", "camera", "shade")
+        self.queries = {k: ctx.query(time=True) for k in names}
 
     def _uniforms(self):
         fl, sc = self.frame_l, self.scene
@@ -211,6 +235,18 @@ class TSMRenderer:
                        "u_lut_dz_mm": float(getattr(self, "lut_dz_mm", 1.0)),
                        "u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4}.items():
             _set(p, k, val)
+        _set(p, "u_peel", 5)
+        _set(p, "u_peel_layers", int(self.variant.peel_layers))
+        if self.peel_fbos:
+            for prog in (self.p_peel,):
+                prog["u_light_mvp"].write(_mat(fl.mvp()))
+                for k in ("u_lx", "u_ly", "u_lz", "u_zmax"):
+                    _set(prog, k, common[k])
+            _set(self.p_peel, "u_prev_depth", 6)
+            _set(self.p_peel, "u_peel_eps_mm", float(1e-3 * fl.depth_range_mm))
+            for i in range(4):
+                _set(self.p_pack, f"u_layer{i}", 6 + i)
+            _set(self.p_pack, "u_layers", int(self.variant.peel_layers))
         _set(p, "u_pattern", self.pattern)
         _set(p, "u_local_w", self.local_w)
         self.mvp = mvp
@@ -222,7 +258,7 @@ class TSMRenderer:
         ctx.enable(mgl.DEPTH_TEST)
         # for a closed, outward mesh the surface nearest the light always faces it, so faces
         # turned away from the light can be culled in the TSM pass (not for open meshes)
-        if self.variant.cull_back_faces and self.geom.mesh.is_watertight:
+        if self.variant.cull_back_faces and self.geom.mesh.is_watertight and not self.peel_fbos:
             ctx.enable(mgl.CULL_FACE)
         else:
             ctx.disable(mgl.CULL_FACE)
@@ -231,6 +267,19 @@ class TSMRenderer:
             self.fbo_tsm.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             self.vao_tsm.render(mgl.TRIANGLES)
         ctx.disable(mgl.CULL_FACE)
+        if self.peel_fbos:
+            with q["peel"]:  # every face: the layers alternate entries and exits
+                for i, fbo in enumerate(self.peel_fbos):
+                    fbo.use()
+                    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                    self.t_layers[i].use(6)
+                    self.vao_peel.render(mgl.TRIANGLES)
+                ctx.disable(mgl.DEPTH_TEST)
+                for i, t in enumerate(self.t_layers):
+                    t.use(6 + i)
+                self.fbo_pack.use()
+                self.vao_pack.render(mgl.TRIANGLES, vertices=3)
+                ctx.enable(mgl.DEPTH_TEST)
         with q["mipmap"]:
             self.t_irr.build_mipmaps(0, self.levels - 1)
             self.t_geo.build_mipmaps(0, self.levels - 1)
@@ -238,6 +287,8 @@ class TSMRenderer:
         self.t_geo.use(1)
         if self.t_lut is not None:
             self.t_lut.use(2)
+        if self.peel_fbos:
+            self.t_peel.use(5)
         if terms is not None:
             self.p_cam["u_terms"].value = terms
         cull = mgl.CULL_FACE if self.variant.cull_back_faces else 0
@@ -264,7 +315,7 @@ class TSMRenderer:
         if terms is not None:
             self.p_cam["u_terms"].value = self.terms
         ctx.finish()
-        ran = ("tsm", "mipmap", "shade") if self.forward else tuple(q)
+        ran = tuple(k for k in q if not (self.forward and k == "camera"))
         return {k: q[k].elapsed / 1e6 for k in ran}
 
     def read(self) -> np.ndarray:

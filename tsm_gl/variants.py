@@ -28,6 +28,9 @@ class Variant:
     # each pixel once; a forward pass shades every rasterised fragment (sub-pixel triangles cost)
     camera_pass: Literal["deferred", "forward"] = "deferred"
     cull_back_faces: bool = True
+    # beyond the paper (its section 6 future work): K light-space depth layers by depth peeling;
+    # 1 = the paper's single first-surface TSM
+    peel_layers: int = 1
 
     def settings(self) -> dict:
         return asdict(self)
@@ -50,6 +53,9 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="tsm_1024", tsm_resolution=1024),
     replace(_PAPER, name="per_vertex", global_per="vertex"),
     replace(_PAPER, name="exhaustive", filter="exhaustive", rd="analytic", precision="float32"),
+    replace(_PAPER, name="depth_peel_2", peel_layers=2),
+    replace(_PAPER, name="depth_peel_3", peel_layers=3),
+    replace(_PAPER, name="depth_peel_4", peel_layers=4),
     replace(_PAPER, name="paper_forward", camera_pass="forward"),
     replace(_PAPER, name="paper_forward_nocull", camera_pass="forward", cull_back_faces=False),
 ]}

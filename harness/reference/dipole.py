@@ -11,8 +11,10 @@ from __future__ import annotations
 import platform
 import time
 
+import drjit as dr
 import numpy as np
 import trimesh
+from drjit.llvm import Array3f, Bool, Float, UInt32
 
 from harness import camera as cammod
 from harness import optics
@@ -60,19 +62,88 @@ def lit_samples(scene, geom: Geometry, n: int, rng):
     return pts[keep], nrm[keep], E, float(geom.mesh.area) / n
 
 
-def _gather(x_out, samples, medium, eta, chunk=256):
-    pts, nrm, E, area = samples
-    ss, sa = medium.sigma_s_prime_per_mm, medium.sigma_a_per_mm
-    B = np.zeros((len(x_out), 3))
-    for i in range(0, len(x_out), chunk):
-        xo = x_out[i:i + chunk]
-        rd = optics.rd_oriented(pts[None], nrm[None], xo[:, None], ss, sa, eta)  # (c, k, 3)
-        B[i:i + chunk] = np.einsum("cks,ks->cs", rd, E) * area
+@dr.syntax
+def _rd_sum(xo, px, py, pz, nx, ny, nz, er, eg, eb, k, m, visible, zr, zv, st, alb):
+    """Dr.Jit kernel: per exit point (a lane), the sum over entry samples of E * Rd."""
+    B = Array3f(0.0)
+    lane = dr.arange(UInt32, dr.width(xo))
+    i = UInt32(0)
+    while i < k:
+        x = Array3f(dr.gather(Float, px, i), dr.gather(Float, py, i), dr.gather(Float, pz, i))
+        n = Array3f(dr.gather(Float, nx, i), dr.gather(Float, ny, i), dr.gather(Float, nz, i))
+        e = Array3f(dr.gather(Float, er, i), dr.gather(Float, eg, i), dr.gather(Float, eb, i))
+        ok = dr.gather(Bool, visible, i * m + lane)
+        v = xo - x
+        for c in range(3):
+            # same clamp as harness.optics.rd_oriented: d_r >= z_r, d_v >= z_v
+            d_r = dr.maximum(dr.norm(v + zr[c] * n), zr[c])
+            d_v = dr.maximum(dr.norm(v - zv[c] * n), zv[c])
+            rd = alb[c] / (4.0 * dr.pi) * (zr[c] * (st[c] * d_r + 1.0) * dr.exp(-st[c] * d_r) / (d_r * d_r * d_r)
+                                           + zv[c] * (st[c] * d_v + 1.0) * dr.exp(-st[c] * d_v) / (d_v * d_v * d_v))
+            B[c] += dr.select(ok, rd * e[c], 0.0)
+        i += 1
     return B
 
 
-def render(scene, samples: int = 40000, seed: int = 0, progress: bool = True) -> Reference:
-    """Dipole reference with `samples` surface samples in each of two independent halves."""
+def gather(x_out, samples, medium, eta, visible=None) -> np.ndarray:
+    """B(x_out) = sum_i E_i Rd(x_in_i, x_out) A_i over the lit samples, (M, 3) float64.
+
+    Dr.Jit LLVM kernel, vectorised over exit points with a loop over entry samples (measured
+    ~2.5e8 sample pairs per second on 2 cores). `visible`, (K, M) bool, drops pairs whose straight
+    path leaves the object (the straight_path="inside_only" model); None keeps every pair."""
+    pts, nrm, E, area = samples
+    m, k = len(x_out), len(pts)
+    if m == 0 or k == 0:
+        return np.zeros((m, 3))
+    c = lambda a: Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    vis = np.ones(k * m, bool) if visible is None else np.ascontiguousarray(visible, bool).ravel()
+    ss, sa = np.asarray(medium.sigma_s_prime_per_mm, float), np.asarray(medium.sigma_a_per_mm, float)
+    coef = [list(map(float, optics.z_r_mm(ss, sa))), list(map(float, optics.z_v_mm(ss, sa, eta))),
+            list(map(float, optics.sigma_tr(ss, sa))), list(map(float, optics.albedo_prime(ss, sa)))]
+    B = _rd_sum(Array3f(c(x_out[:, 0]), c(x_out[:, 1]), c(x_out[:, 2])),
+               c(pts[:, 0]), c(pts[:, 1]), c(pts[:, 2]), c(nrm[:, 0]), c(nrm[:, 1]), c(nrm[:, 2]),
+               c(E[:, 0]), c(E[:, 1]), c(E[:, 2]), UInt32(k), UInt32(m), Bool(vis), *coef)
+    return np.stack([np.asarray(B[i], np.float64) for i in range(3)], -1) * area
+
+
+def straight_path_visible(geom: Geometry, pts, nrm, x_out, n_out, chunk: int = 1 << 20) -> np.ndarray:
+    """(K, M) bool: does the segment from entry sample k to exit point m stay inside the mesh?
+    A segment that crosses the surface between its endpoints (after a small inward offset of
+    both) leaves the object: the pair is dropped by the "inside_only" dipole."""
+    mesh = geom.shading_mesh
+    eps = 1e-4 * float(geom.mesh.scale)
+    a = pts - nrm * eps          # just inside at x_in
+    b = x_out - n_out * eps      # just inside at x_out
+    K, M = len(a), len(b)
+    out = np.ones((K, M), bool)
+    rows = max(1, chunk // max(M, 1))
+    for i in range(0, K, rows):
+        o = np.repeat(a[i:i + rows], M, axis=0)
+        seg = np.tile(b, (len(a[i:i + rows]), 1)) - o
+        length = np.linalg.norm(seg, axis=1)
+        d = seg / np.maximum(length, 1e-12)[:, None]
+        loc, ridx, _ = mesh.ray.intersects_location(o, d, multiple_hits=False)
+        if len(ridx):
+            t = np.einsum("ij,ij->i", loc - o[ridx], d[ridx])
+            blocked = np.zeros(len(o), bool)
+            blocked[ridx[t < length[ridx] - eps]] = True
+            out[i:i + rows] = ~blocked.reshape(-1, M)
+    return out
+
+
+STRAIGHT_PATHS = ("through_anything", "inside_only")
+
+
+def render(scene, samples: int = 40000, seed: int = 0, progress: bool = True,
+           straight_path: str = "through_anything") -> Reference:
+    """Dipole reference with `samples` surface samples in each of two independent halves.
+
+    straight_path: "through_anything" is Equation 2 as the paper states it (every lit x_in
+    reaches every x_out, the assumption the TSM makes); "inside_only" drops pairs whose straight
+    segment leaves the object (what a depth-peeled TSM tries to approximate). Recorded in the
+    sidecar."""
+    if straight_path not in STRAIGHT_PATHS:
+        raise ValueError(f"straight_path must be one of {STRAIGHT_PATHS}")
     t0 = time.perf_counter()
     geom = scene_geometry(scene, require_closed=False)
     mask, x_out, n_out, dirs = camera_hits(scene, geom)
@@ -85,7 +156,9 @@ def render(scene, samples: int = 40000, seed: int = 0, progress: bool = True) ->
     for h in track(range(2), description=f"dipole {scene.name}/{scene.medium.name}", disable=not progress,
                    transient=True):
         smp = lit_samples(scene, geom, samples, rng)
-        B = _gather(x_out, smp, scene.medium, eta)
+        vis = (straight_path_visible(geom, smp[0], smp[1], x_out, n_out)
+               if straight_path == "inside_only" else None)
+        B = gather(x_out, smp, scene.medium, eta, vis)
         img = np.zeros((*mask.shape, 3), np.float32)
         img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
         halves.append(img)
@@ -95,6 +168,7 @@ def render(scene, samples: int = 40000, seed: int = 0, progress: bool = True) ->
     noise = float(np.sqrt(var[mask].mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
     meta = {"renderer": "dipole", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
             "material": scene.medium.name, "samples_per_half": samples, "spp": 2 * samples,
+            "straight_path": straight_path,
             "seed": seed, "seconds": time.perf_counter() - t0, "relative_noise": noise,
             "eta_effective": eta, "machine": platform.node(),
             "silhouette": "pixel centres only (no antialiasing), like the rasteriser",

@@ -11,7 +11,9 @@
 // straight-path assumption between x_in and x_out); parallel light; flat-surface dipole.
 //
 // Defines: RD_LUT (filter weights from the 3D texture) or analytic Rd; FILTER_EXHAUSTIVE
-// (every texel of level EXHAUSTIVE_LOD, no local/global split); N_SAMPLES; LOCAL_HALF.
+// (every texel of level EXHAUSTIVE_LOD, no local/global split); N_SAMPLES; LOCAL_HALF;
+// DEPTH_PEEL (K light-space depth layers: global contributions whose straight path from x_in to
+// x_out runs through air are attenuated, see path_inside_fraction).
 
 #include "common.glsl"
 
@@ -58,6 +60,66 @@ vec3 rd_lookup(int k, vec3 n, float dz_mm) {
     return mix(a, b, f);
 }
 
+#ifdef DEPTH_PEEL
+uniform sampler2D u_peel;      // up to 4 depth layers (mm, 0 = none) at level 0
+uniform int u_peel_layers;
+
+// Is light-space point q (texels, depth mm) inside the object? Along the light ray through q.xy
+// the layers alternate entry (0, 2) and exit (1, 3). Air is reported only where the layers prove
+// it: in front of the first surface, in a gap between a captured exit and the next captured
+// entry, or behind the last exit when fewer than K surfaces exist on that ray (all captured).
+// With K layers all used, what lies behind the last one is unknown and counts as inside (so K = 2
+// can only see air in front of the first surface; K >= 3 sees gaps). A ray with no surface at all
+// cannot decide and counts as inside. Depths within u_proximity_mm of
+// a surface count as inside, so that segments along a flat face, and air gaps thinner than the
+// local response's window, are not rejected.
+bool inside_object(vec3 q) {
+    int N = int(u_tsm_size);
+    ivec2 t = ivec2(floor(q.xy));
+    if (t.x < 0 || t.y < 0 || t.x >= N || t.y >= N) return true;
+    vec4 d = texelFetch(u_peel, t, 0);
+    float tol = u_proximity_mm;
+    // no surface on this light ray: the point lies beside the object's light-space footprint,
+    // which happens to coarse mip samples near a silhouette (their centre is outside while the
+    // texels they average are inside); undecidable from the layers, so not rejected
+    if (d.x <= 0.0) return true;
+    if (q.z < d.x - tol) return false;                  // in front of the first lit surface
+    int n = 0;
+    for (int k = 0; k < 4; ++k)
+        if (k < u_peel_layers && d[k] > 0.0) n = k + 1;
+    for (int k = 0; k + 1 < 4; k += 2) {
+        if (k + 1 >= n) return true;                    // exit not captured: inside beyond the entry
+        if (q.z <= d[k + 1] + tol) return true;         // between entry k and exit k+1
+        if (k + 2 >= n)                                 // after the last captured exit:
+            return n == u_peel_layers;                  //  air if every surface was captured, else unknown
+        if (q.z < d[k + 2] - tol) return false;         // in the gap before the next entry: air
+    }
+    return true;
+}
+
+// The straight-path rule: the fraction of 3 points (t = 1/4, 1/2, 3/4) on the segment from x_in
+// to x_out that lie inside the object. 1 on convex objects (up to the tolerance above); less
+// where the segment crosses air, which is exactly what the concavity flags test.
+// Limits: 3 point samples miss gaps narrower than a quarter of the segment; deeper concavities
+// than K layers capture are counted as material; the local response is not tested.
+float path_inside_fraction(vec3 x_in_l, vec3 x_out_l) {
+    // the segment starts on the first lit surface at the sample's lateral position (level 0),
+    // not at the mip-averaged depth, which near a silhouette lies off the surface
+    int N = int(u_tsm_size);
+    ivec2 t0 = ivec2(floor(x_in_l.xy));
+    if (t0.x < 0 || t0.y < 0 || t0.x >= N || t0.y >= N) return 1.0;
+    float d0 = texelFetch(u_peel, t0, 0).x;
+    if (d0 <= 0.0) return 1.0;
+    x_in_l.z = d0;
+    float n_in = 0.0;
+    for (int i = 1; i <= 3; ++i) {
+        vec3 q = mix(x_in_l, x_out_l, 0.25 * float(i));
+        n_in += inside_object(q) ? 1.0 : 0.0;
+    }
+    return n_in / 3.0;
+}
+#endif
+
 // Global response: the hierarchical 21-sample pattern over the mip-mapped TSM.
 vec3 global_response(vec3 lo) {
     vec3 B = vec3(0.0);
@@ -79,7 +141,11 @@ vec3 global_response(vec3 lo) {
 #else
         vec3 rd = rd_oriented(vec3(-p.xy * u_texel_mm, dz), n);
 #endif
-        B += geo.w * u_irradiance * rd * (p.w * u_texel_mm * u_texel_mm);
+        float w = geo.w * (p.w * u_texel_mm * u_texel_mm);
+#ifdef DEPTH_PEEL
+        w *= path_inside_fraction(vec3(lo.xy + p.xy, d_in), lo);
+#endif
+        B += u_irradiance * rd * w;
     }
     return B;
 }

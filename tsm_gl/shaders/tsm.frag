@@ -12,10 +12,12 @@ in float v_depth_mm;
 uniform vec3 u_irradiance;
 layout(location = 0) out vec4 out_irradiance;
 layout(location = 1) out vec4 out_geometry;
+layout(location = 2) out vec4 out_depth32;   // depth-peeled variants: layer 0 in float32
 void main() {
     vec3 n = normalize(v_normal_l);
     float cos_in = max(n.z, 0.0);            // grazing or back-facing -> no light enters
     float ft = cos_in > 0.0 ? schlick_ft(u_eta, cos_in) : 0.0;
     out_irradiance = vec4(ft * cos_in * u_irradiance, 1.0);
     out_geometry = vec4(v_depth_mm, n.x, n.y, ft);
+    out_depth32 = vec4(v_depth_mm, 0.0, 0.0, 1.0);
 }
