@@ -30,9 +30,12 @@ def variants_cmd():
 @click.option("--time-budget", type=float, help="mitsuba: seconds budget")
 @click.option("--target-noise", type=float, help="mitsuba: stop at this relative noise (e.g. 0.01)")
 @click.option("--samples", type=int, default=20000, show_default=True, help="dipole: surface samples per half")
+@click.option("--straight-path", type=click.Choice(["through_anything", "inside_only"]), default="through_anything",
+              show_default=True, help="dipole: keep every (x_in, x_out) pair, or only those whose segment stays inside")
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True)
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
-def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, output, png):
+def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, straight_path,
+               output, png):
     """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr)."""
     from harness import images, spec
 
@@ -50,7 +53,7 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     if renderer == "dipole":
         from harness.reference import dipole
 
-        ref = dipole.render(scene, samples)
+        ref = dipole.render(scene, samples, straight_path=straight_path)
     else:
         from harness.reference import mitsuba
 
@@ -99,7 +102,7 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
         cols, rows = compare.table_rows([r for r in res.records if r["scene"] == scene_name])
         t = Table(title=f"{scene_name}: TSM vs reference (object pixels, silhouette band excluded)")
         for c in cols:
-            t.add_column(compare.COLUMN_TITLES.get(c, c))
+            t.add_column(compare.COLUMN_TITLES.get(c, c), no_wrap=c in ("material", "variant"))
         for row in rows:
             t.add_row(*[_cell(v) for v in row])
         console.print(t)

@@ -56,6 +56,10 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         for sp in scene_paths:
             base = spec_mod.load(sp)
             wanted += [base.with_material(m) if m else base for m in _materials(base, list(materials) if materials else None)]
+        todo, secs = references.estimate_seconds(wanted, budget)
+        if todo:
+            eta = f"about {secs / 3600:.1f} h" if secs and secs > 3600 else (f"about {secs:.0f} s" if secs else "time unknown")
+            log(f"{todo} of {len(wanted)} Mitsuba references to render ({eta} at the rate measured on this machine)")
         n = references.render_missing(wanted, budget, executor, progress)
         if n:
             log(f"rendered {n} missing Mitsuba reference(s)")

@@ -38,6 +38,39 @@ def needs_render(scene, budget: Budget | None) -> bool:
     return budget is not None and Accumulator.from_arrays(hit[0]).spp < budget.spp
 
 
+def measured_rate() -> float | None:
+    """Seconds per sample per pixel of the Mitsuba references cached or committed here (median),
+    or None if there are none."""
+    import json
+
+    rates = []
+    for root in (cache.cache_root(), cache.COMMITTED_ROOT):
+        for p in root.glob("*.json") if root.exists() else []:
+            try:
+                m = json.loads(p.read_text())
+            except (OSError, ValueError):
+                continue
+            if m.get("renderer") == "mitsuba" and m.get("spp") and m.get("seconds"):
+                res = m.get("resolution") or [64, 64]
+                rates.append(m["seconds"] / (m["spp"] * res[0] * res[1]))
+    return float(np.median(rates)) if rates else None
+
+
+def estimate_seconds(scenes, budget: Budget | None) -> tuple[int, float | None]:
+    """(references to render, expected seconds) for the scenes whose reference is missing."""
+    budget = budget or Budget(spp=512)
+    todo = [s for s in scenes if needs_render(s, budget)]
+    rate = measured_rate()
+    if rate is None:
+        return len(todo), None
+    total = 0.0
+    for s in todo:
+        w, h = s.camera.resolution
+        t = rate * budget.spp * w * h
+        total += min(t, budget.seconds) if budget.seconds else t
+    return len(todo), total
+
+
 def render_missing(scenes, budget: Budget | None, executor=None, progress: bool = True) -> int:
     """Render every missing or too-shallow reference in one fan-out over `executor`."""
     todo = [s for s in scenes if needs_render(s, budget)]

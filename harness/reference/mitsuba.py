@@ -374,6 +374,7 @@ def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float) -> di
 
     return {"renderer": "mitsuba", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
             "material": scene.medium.name, "settings": asdict(settings), "spp": acc.spp,
+            "resolution": list(scene.camera.resolution),
             "passes": acc.passes, "seeds": acc.seeds, "seconds": seconds, "relative_noise": noise,
             "noise_definition": "RMS per-pixel std. dev. of the mean / mean radiance, object pixels",
             "versions": {"mitsuba": mi.__version__, "drjit": drjit.__version__,
