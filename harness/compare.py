@@ -123,7 +123,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                     arts[f"strip:{vname}"] = plots.strip_png(
                         out_dir / f"{stem}.strip.png",
                         [(f"tsm {vname}", res.image), ("dipole", dip.mean), (ref_name, ref.mean),
-                         ("FLIP", images.tonemap(np.repeat(fmap[..., None], 3, -1), 1.0)),
+                         ("FLIP (0-1, magma)", plots.magma_rgb8(fmap)),
                          ("flags", _overlay(ref.mean, flags.flag, exp))], exp)
                     arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap,
                                                                 f"FLIP {stem}", 1.0)

@@ -24,6 +24,36 @@ def error_map_png(path: Path, err: np.ndarray, title: str, vmax: float | None = 
     return path
 
 
+def magma_rgb8(err: np.ndarray, vmax: float = 1.0) -> np.ndarray:
+    """An error map in [0, vmax] as magma-coloured 8-bit RGB (values above vmax saturate: for
+    display only; the EXR beside it keeps the values)."""
+    rgb = plt.get_cmap("magma")(np.clip(np.asarray(err, float) / vmax, 0.0, 1.0))[..., :3]
+    return (rgb * 255 + 0.5).astype(np.uint8)
+
+
+def error_by_material_png(path: Path, records: list, metric: str = "flip") -> Path:
+    """One panel per scene: grouped bars, x = material, one bar per variant."""
+    scenes = list(dict.fromkeys(r["scene"] for r in records))
+    fig, axes = plt.subplots(1, len(scenes), figsize=(4.5 * len(scenes), 3.2), dpi=100, squeeze=False)
+    for ax, sc in zip(axes[0], scenes):
+        rs = [r for r in records if r["scene"] == sc]
+        mats = list(dict.fromkeys(r["material"] for r in rs))
+        vars_ = list(dict.fromkeys(r["variant"] for r in rs))
+        w = 0.8 / max(len(vars_), 1)
+        for j, v in enumerate(vars_):
+            vals = [next((r[metric] or 0 for r in rs if r["material"] == m and r["variant"] == v), 0) for m in mats]
+            ax.bar(np.arange(len(mats)) + j * w - 0.4 + w / 2, vals, w, label=v)
+        floors = [next((r.get(f"noise_floor_{metric}") or 0 for r in rs if r["material"] == m), 0) for m in mats]
+        ax.scatter(np.arange(len(mats)), floors, marker="_", s=400, c="k", label="noise floor", zorder=3)
+        ax.set_xticks(range(len(mats)), mats, rotation=30, ha="right", fontsize=8)
+        ax.set_title(f"{sc}: {metric.upper()} vs reference", fontsize=9)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def strip_png(path: Path, tiles: list[tuple[str, np.ndarray]], exposure: float) -> Path:
     """Side-by-side images with a common exposure (radiance) or as-is (uint8 RGB)."""
     fig, axes = plt.subplots(1, len(tiles), figsize=(2.2 * len(tiles), 2.4), dpi=100)

@@ -98,9 +98,8 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     worst = sorted(recs, key=lambda r: -(r["flip"] or 0))[:5]
     summary_plots = []
     if recs:
-        labels = [f"{r['scene']}/{r['material']}/{r['variant']}" for r in recs]
-        plots.bars_png(img_dir / "flip_by_case.png", labels, [r["flip"] or 0 for r in recs], "FLIP vs reference", "FLIP")
-        summary_plots.append("images/flip_by_case.png")
+        plots.error_by_material_png(img_dir / "flip_by_material.png", recs, "flip")
+        summary_plots.append("images/flip_by_material.png")
     sections = []
     for (scene, mat), arts in res.artifacts.items():
         srec = [r for r in recs if r["scene"] == scene and r["material"] == mat]

@@ -128,6 +128,16 @@ class BoundarySpec(_Strict):
     kind: Literal["index_matched", "rough_dielectric"] = "index_matched"
     roughness: Optional[float] = Field(None, gt=0.0, le=1.0, description="GGX alpha (rough_dielectric)")
 
+    @field_validator("kind", mode="before")
+    @classmethod
+    def _no_smooth_dielectric(cls, v):
+        if isinstance(v, str) and v in ("dielectric", "smooth_dielectric", "smooth"):
+            raise ValueError("a smooth dielectric cannot be the reference's boundary under a parallel light: no "
+                             "path connects a delta light through a delta interface, so the path tracer renders "
+                             "the interior black. Use \"index_matched\" (the default validation regime) or "
+                             "\"rough_dielectric\" with a roughness")
+        return v
+
     @model_validator(mode="after")
     def _rough(self):
         if self.kind == "rough_dielectric" and self.roughness is None:

@@ -133,3 +133,19 @@ def test_compare_cli_end_to_end_json_keys(tmp_path, tiny_suite):
     assert {x["material"] for x in recs} == {"Skin1", "Marble"}
     assert (out_dir / "tiny-Skin1.pareto.png").exists() and (out_dir / "tiny-Skin1-paper.strip.png").exists()
     assert "flip" in r.output.lower()
+
+
+@pytest.mark.gl
+def test_report_exits_1_and_lists_an_injected_regression(tmp_path, tiny_suite):
+    out, db = tmp_path / "rep", tmp_path / "h.sqlite"
+    r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--out", str(out), "--history", str(db), "--accept"])
+    assert r.exit_code == 0, r.output
+    con = sqlite3.connect(db)
+    with con:  # pretend the accepted run was much better than what the code now gives
+        con.execute("UPDATE records SET value = value - 0.2 WHERE metric = 'flip'")
+    con.close()
+    r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--out", str(out), "--history", str(db)])
+    assert r.exit_code == 1
+    assert "REGRESSION" in r.output and "flip" in r.output
+    html = (out / "index.html").read_text()
+    assert html.index("regression(s)") < html.index("Worst")

@@ -47,6 +47,7 @@ def test_hash_is_stable_across_key_order_and_round_trip(tmp_path):
     (GOOD + "[camera]\nresolution = [0, 64]\n", "camera.resolution"),
     (GOOD + "[light]\ndirection = [0, 0, 0]\n", "light.direction"),
     (GOOD.replace("Marble", "Marbel"), "material.preset"),
+    (GOOD + '[boundary]\nkind = "dielectric"\n', "boundary.kind"),
 ])
 def test_bad_specs_exit_2_and_name_the_key(tmp_path, text, key):
     p = write(tmp_path, text)
