@@ -106,16 +106,17 @@ def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int
 
 def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm: float,
               shape=(64, 64, 32), cell_list: list | None = None,
-              exclude_near_mm: float | None = None) -> np.ndarray:
+              exclude_near_mm: float | None = None, integrate: bool = True) -> np.ndarray:
     """(R, T, S, 3) float32 Rd values, 1/mm^2 (layout for a GL 3D texture of size S x T x R).
 
     S: the normal at x_in quantised into nbins x nbins bins of (n_x, n_y) (S = ix * nbins + iy);
     T: depth difference d_in - d_out over [-dz_range_mm, +dz_range_mm] in shape[1] steps;
     R: sample index of the pattern (its lateral offset is constant for a parallel light).
-    With `cell_list` (from `cells`), each entry is Rd averaged over the sample's cell (a flat
-    surface at that depth difference and normal) rather than Rd at the sample point: the filter
-    weight of the region the sample stands for, exact for a flat lit surface. Without it, Rd at
-    the sample point (the analytic variant's quadrature).
+    With `cell_list` (from `cells`) and `integrate`, each entry is Rd averaged over the sample's
+    cell (a flat surface at that depth difference and normal) rather than Rd at the sample point:
+    the filter weight of the region the sample stands for, exact for a flat lit surface. Otherwise
+    Rd at the sample point (the analytic variant's quadrature; variant `lut_point` isolates the
+    LUT's quantisation from that choice).
     """
     S, T, R = shape
     nb = int(math.isqrt(S))
@@ -132,7 +133,7 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
     lut = np.zeros((R, T, S, 3), np.float32)
     n = np.broadcast_to(normals[None], (T, S, 3))
     for k, p in enumerate(pat):
-        pts = cell_points(cell_list[k]) if cell_list is not None else p[None, :2]
+        pts = cell_points(cell_list[k]) if (cell_list is not None and integrate) else p[None, :2]
         acc = np.zeros((T, S, 3))
         for q in pts:
             v = np.zeros((T, S, 3))

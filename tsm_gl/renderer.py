@@ -197,7 +197,7 @@ class TSMRenderer:
             self.lut_dz_mm = self.frame_l.depth_range_mm
             lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm,
                                    self.lut_dz_mm, v.lut_shape, self.cells,
-                                   exclude_near_mm=self.proximity_mm)
+                                   exclude_near_mm=self.proximity_mm, integrate=v.lut_weights == "cell")
             self.t_lut = ctx.texture3d((S, T, R), 3, lut.tobytes(), dtype="f4")
             self.t_lut.filter = (mgl.NEAREST, mgl.NEAREST)
         self._uniforms()

@@ -17,6 +17,7 @@ class Variant:
     tsm_resolution: int = 512                      # TSM edge in texels (paper: 512)
     precision: Literal["float16", "float32"] = "float16"   # TSM targets (paper's hardware: half)
     rd: Literal["lut", "analytic"] = "lut"         # LUT 3D texture vs Rd evaluated in the shader
+    lut_weights: Literal["cell", "point"] = "cell"  # LUT entry: Rd averaged over the sample's cell, or at its point
     lut_shape: tuple[int, int, int] = (64, 64, 32)  # S (normal), T (depth diff), R (sample index)
     filter: Literal["hierarchical", "exhaustive"] = "hierarchical"
     exhaustive_tsm_max: int = 128                  # exhaustive filter runs over the mip level <= this
@@ -49,6 +50,7 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     _PAPER,
     replace(_PAPER, name="fp32", precision="float32"),
     replace(_PAPER, name="analytic_rd", rd="analytic", precision="float32"),
+    replace(_PAPER, name="lut_point", lut_weights="point", precision="float32"),
     replace(_PAPER, name="tsm_256", tsm_resolution=256),
     replace(_PAPER, name="tsm_1024", tsm_resolution=1024),
     replace(_PAPER, name="per_vertex", global_per="vertex"),
