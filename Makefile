@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 LLVM_SO := /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1
 export DRJIT_LIBLLVM_PATH ?= $(LLVM_SO)
 export PYTHONDONTWRITEBYTECODE := 1
+# the benchmark meshes, when this checkout sits beside the project's shared folder (optional)
+export TSMH_MESH_PATH ?= $(wildcard $(CURDIR)/../shared/meshes)
 
 .PHONY: all deps system-deps venv test test-slow report bench clean
 

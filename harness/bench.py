@@ -13,18 +13,24 @@ MODELS = [("Simple Cube", {"primitive": "box"}), ("Sphere-20k", {"primitive": "s
           ("Cow", {"mesh": "cow.obj"}), ("Spot", {"mesh": "spot.obj"}), ("Teapot", {"mesh": "teapot.obj"})]
 
 
-def run(frames: int = 10, variant: str = "paper", resolution: int = 512, log=print) -> list[dict]:
-    from tsm_gl import context
-
-    rows = []
-    log(f"GL: {context.describe()['renderer']}; variant {variant}; {resolution}x{resolution}; median of {frames} frames")
-    for name, obj in MODELS:
+def available(models, log=print):
+    """The (name, object) rows whose mesh is on the search path; says which are skipped."""
+    for name, obj in models:
         if "mesh" in obj:
             try:
                 find_mesh(obj["mesh"])
             except FileNotFoundError:
                 log(f"{name}: skipped ({obj['mesh']} not on the mesh search path; set TSMH_MESH_PATH)")
                 continue
+        yield name, obj
+
+
+def run(frames: int = 10, variant: str = "paper", resolution: int = 512, log=print) -> list[dict]:
+    from tsm_gl import context
+
+    rows = []
+    log(f"GL: {context.describe()['renderer']}; variant {variant}; {resolution}x{resolution}; median of {frames} frames")
+    for name, obj in available(MODELS, log):
         med, passes, tris = time_frames(_scene_for(obj, resolution), variant, frames)
         row = {"model": name, "triangles": tris, "frame_ms": med, "fps": 1e3 / med, "pass_ms": passes,
                "paper_fps": PAPER_FPS.get(name), "gl_renderer": context.describe()["renderer"]}
@@ -90,13 +96,7 @@ PAIR_MODELS = [("Simple Cube", {"primitive": "box"}), ("Horse-100k", {"mesh": "h
 def compare_variants(variants: list[str], frames: int = 7, log=print) -> list[dict]:
     """Before/after pairs in one run: each variant on the cube, horse and bunny (512 x 512)."""
     rows = []
-    for name, obj in PAIR_MODELS:
-        if "mesh" in obj:
-            try:
-                find_mesh(obj["mesh"])
-            except FileNotFoundError:
-                log(f"{name}: skipped ({obj['mesh']} not on the mesh search path)")
-                continue
+    for name, obj in available(PAIR_MODELS, log):
         for v in variants:
             med, passes, tris = time_frames(_scene_for(obj, 512), v, frames)
             rows.append({"model": name, "variant": v, "frame_ms": med, "pass_ms": passes})

@@ -76,6 +76,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 log(f"{scene.name}/{mname}: no cached Mitsuba reference and rendering disabled; using dipole")
             ref_name = "mitsuba" if mit is not None else "dipole"
             floor = metrics.noise_floor(*ref.halves)
+            dip_floor = metrics.noise_floor(*dip.halves) if ref is not dip else floor
             model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba")) if mit is not None else None
             flags = concavity.compute(scene, geom)
             tag = f"{scene.name}-{mname}"
@@ -98,6 +99,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                     "noise_floor_rmse": floor["rmse"],
                     "significant": bool(total.flip > floor["flip"]),
                     "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
+                    "noise_floor_dipole_flip": dip_floor["flip"],
                     "model_error_flip": model.flip if model else None,
                     "model_error_rmse": model.rmse if model else None,
                     "flagged_fraction": flags.flagged_fraction,
@@ -140,6 +142,11 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, flags.flag,
                                                                           0.9 / max(float(ref.mean.max()), 1e-12)))
                 arts["flags"] = out_dir / f"{tag}.flags.png"
+                # the flag map and its two scores as arrays: channel 0 flag (0/1), 1 segment score,
+                # 2 crossings before x_out along the light ray
+                images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
+                    [flags.flag.astype(np.float32), flags.segment_score.astype(np.float32),
+                     flags.crossings.astype(np.float32)], -1))
             out.artifacts[(scene.name, mname)] = arts
     return out
 

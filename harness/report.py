@@ -66,11 +66,11 @@ def _git_commit() -> str | None:
 
 
 def _fmt(v, digits=4):
-    return "–" if v is None else f"{v:.{digits}f}"
+    return f"{v:.{digits}f}" if isinstance(v, (int, float)) else "–"
 
 
 def _pct(v):
-    return "–" if v is None else f"{100 * v:.2f}%"
+    return f"{100 * v:.2f}%" if isinstance(v, (int, float)) else "–"
 
 
 def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,

@@ -132,6 +132,10 @@ def test_compare_cli_end_to_end_json_keys(tmp_path, tiny_suite):
         assert rec["flagged_fraction"] == 0.0  # a sphere is convex
     assert {x["material"] for x in recs} == {"Skin1", "Marble"}
     assert (out_dir / "tiny-Skin1.pareto.png").exists() and (out_dir / "tiny-Skin1-paper.strip.png").exists()
+    from harness import images
+
+    flags = images.read_exr(out_dir / "tiny-Skin1.flags.exr")
+    assert flags.shape[-1] == 3 and flags[..., 0].max() == 0.0  # convex: nothing flagged
     assert "flip" in r.output.lower()
 
 

@@ -96,3 +96,14 @@ def test_density_multiplies_both_coefficients(tmp_path):
     s = spec.load(write(tmp_path, GOOD + "density = 10.0\n"))
     assert s.medium.sigma_s_prime_per_mm[0] == pytest.approx(21.9)
     assert s.medium.sigma_a_per_mm[0] == pytest.approx(0.021)
+
+
+def test_bench_skips_absent_meshes_with_a_message(monkeypatch, tmp_path):
+    from harness import bench
+
+    monkeypatch.setenv("TSMH_MESH_PATH", str(tmp_path))
+    msgs = []
+    names = [n for n, _ in bench.available(bench.MODELS, msgs.append)]
+    if not (ROOT / "scenes" / "meshes" / "horse.ply").exists():
+        assert "Horse-100k" not in names and any("horse.ply" in m for m in msgs)
+    assert "Simple Cube" in names

@@ -66,6 +66,21 @@ def _is_grey(m) -> bool:
     return len(set(m.sigma_s_prime_per_mm)) == 1 and len(set(m.sigma_a_per_mm)) == 1
 
 
+def rr_depth(scene) -> int:
+    """Depth at which Russian roulette starts: 10 x the typical number of scattering events of a
+    path, the smaller of those before escape ((sigma_t' L)^2 for an object of size L) and before
+    absorption (1 / (1 - albedo')), clamped to [256, 10^6]. Roulette earlier than that makes the
+    weights of high-albedo media heavy-tailed, so finite sample counts read low."""
+    m = scene.medium
+    st = float(np.max(np.add(m.sigma_s_prime_per_mm, m.sigma_a_per_mm)))
+    size = scene.object.size_mm
+    L = float(max(size) if isinstance(size, tuple) else size)
+    alb = float(np.max(np.asarray(m.sigma_s_prime_per_mm) / np.add(m.sigma_s_prime_per_mm, m.sigma_a_per_mm)))
+    escape = (st * L) ** 2
+    absorb = 1.0 / (1.0 - alb) if alb < 1.0 else float("inf")
+    return int(min(max(10.0 * min(escape, absorb), 256.0), 1e6))
+
+
 def choose_settings(scene) -> MitsubaSettings:
     """Rules (measurements behind them in BENCHMARKS.md and DESIGN.md):
     - chromatic medium -> volpathmis (spectral MIS; plain volpath did not converge on Ketchup's red
@@ -74,7 +89,9 @@ def choose_settings(scene) -> MitsubaSettings:
       interface succeeds); rough_dielectric -> `roughdielectric`, emitter sampling off (a delta
       light cannot be reached through the interface by NEE inside the medium; Mitsuba's docs advise
       it off for dielectric-bounded media, measured about twice as fast);
-    - unbounded depth with Russian roulette from depth 256 (high-albedo media need long paths).
+    - unbounded depth; Russian roulette only from `rr_depth(scene)` on, well past the path lengths
+      the medium makes typical (measured: with roulette from depth 256 an albedo-0.999 half-space
+      rendered 2.7% dark at 4k spp, heavy-tailed weights; without it, +0.4% within noise).
     """
     m = scene.medium
     grey = _is_grey(m)
@@ -82,23 +99,36 @@ def choose_settings(scene) -> MitsubaSettings:
     matched = scene.boundary.kind == "index_matched"
     why = (f"{'grey' if grey else 'chromatic'} medium -> {integrator}; "
            f"{'index-matched -> null boundary, emitter sampling on' if matched else 'rough dielectric boundary -> emitter sampling off'}")
-    return MitsubaSettings(choose_variant(), integrator, -1, 256, matched,
+    rr = rr_depth(scene)
+    why += f"; Russian roulette from depth {rr}"
+    return MitsubaSettings(choose_variant(), integrator, -1, rr, matched,
                            "null" if matched else f"roughdielectric(alpha={scene.boundary.roughness})",
                            "box", why)
 
 
-def _mesh_file(geom: Geometry) -> Path:
-    """The world-space mesh as PLY in the cache (content-addressed)."""
+def origin_shift(geom: Geometry) -> np.ndarray:
+    """Where the Mitsuba scene's origin is put: the centre of the object's bounds.
+
+    Mitsuba's float32 ray offsets grow with the magnitude of the coordinates (measured: an
+    isotropic half-space with its lit face 100 mm from the origin rendered 12% dark at 75 degree
+    light, 1.3% with the face at the origin; BENCHMARKS.md), so the scene is translated, camera
+    and all, to keep the object's coordinates small. The image is unchanged otherwise."""
+    return np.asarray(geom.mesh.bounds.mean(axis=0), float)
+
+
+def _mesh_file(geom: Geometry, shift: np.ndarray) -> Path:
+    """The mesh, translated by -shift, as PLY in the cache (content-addressed)."""
     import hashlib
 
-    h = hashlib.sha256(geom.vertices_mm.tobytes() + geom.faces.tobytes()).hexdigest()[:16]
+    h = hashlib.sha256(geom.vertices_mm.tobytes() + geom.faces.tobytes() + shift.tobytes()).hexdigest()[:16]
     p = cache.cache_root().parent / "meshes" / f"{h}.ply"
     if not p.exists():
         import trimesh
 
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = images._atomic_path(p)
-        trimesh.Trimesh(geom.mesh.vertices, geom.mesh.faces, process=False).export(str(tmp), file_type="ply")
+        trimesh.Trimesh(np.asarray(geom.mesh.vertices) - shift, geom.mesh.faces, process=False).export(
+            str(tmp), file_type="ply")
         os.replace(tmp, p)
     return p
 
@@ -129,17 +159,20 @@ def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | 
         bsdf = {"type": "roughdielectric", "distribution": "ggx", "alpha": scene.boundary.roughness,
                 "int_ior": scene.medium.eta, "ext_ior": 1.0}
     integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
+    shift = origin_shift(geom)
+    cam_origin = (np.asarray(cam.origin_mm, float) - shift).tolist()
+    cam_target = (np.asarray(cam.target_mm, float) - shift).tolist()
     return {
         "type": "scene",
         "integrator": integ,
         "sensor": {"type": "perspective", "fov": cam.fov_deg, "fov_axis": "y",
-                   "to_world": ("look_at", list(cam.origin_mm), list(cam.target_mm), list(cam.up)),
+                   "to_world": ("look_at", cam_origin, cam_target, list(cam.up)),
                    "film": {"type": "hdrfilm", "width": cam.resolution[0], "height": cam.resolution[1],
                             "pixel_format": "rgb", "rfilter": {"type": settings.rfilter}},
                    "sampler": {"type": "independent"}},
         "emitter": {"type": "directional", "direction": list(scene.light.direction),
                     "irradiance": {"type": "rgb", "value": list(scene.light.irradiance)}},
-        "object": {"type": "ply", "filename": str(_mesh_file(geom)), "face_normals": True,
+        "object": {"type": "ply", "filename": str(_mesh_file(geom, shift)), "face_normals": True,
                    "bsdf": bsdf, "interior": med},
     }
 
@@ -168,14 +201,18 @@ def set_variant(name: str):
     return mi
 
 
-def cache_key(scene, settings: MitsubaSettings) -> str:
+def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None) -> str:
     import mitsuba as mi
 
-    return cache.key_for({"renderer": "mitsuba", "version": RENDERER_VERSION, "scene": spec_mod.content_hash(scene),
-                          "integrator": settings.integrator, "max_depth": settings.max_depth,
-                          "rr_depth": settings.rr_depth, "sample_emitters": settings.sample_emitters,
-                          "rfilter": settings.rfilter, "mitsuba": mi.__version__,
-                          "variant_family": "cuda" if settings.variant.startswith("cuda") else "cpu"})
+    parts = {"renderer": "mitsuba", "version": RENDERER_VERSION, "scene": spec_mod.content_hash(scene),
+             "integrator": settings.integrator, "max_depth": settings.max_depth,
+             "rr_depth": settings.rr_depth, "sample_emitters": settings.sample_emitters,
+             "rfilter": settings.rfilter, "mitsuba": mi.__version__,
+             "variant_family": "cuda" if settings.variant.startswith("cuda") else "cpu"}
+    shift = origin_shift(geom or scene_geometry(scene, require_closed=False))
+    if np.abs(shift).max() > 1e-9:  # a re-centred scene renders (slightly) differently
+        parts["origin_shift_mm"] = [round(float(x), 9) for x in shift]
+    return cache.key_for(parts)
 
 
 @dataclass
@@ -255,7 +292,7 @@ class _Job:
         self.scene, self.budget, self.settings = scene, budget, settings
         self.use_cache, self.cache_root = use_cache, cache_root
         geom = scene_geometry(scene, require_closed=True)
-        self.key = cache_key(scene, settings)
+        self.key = cache_key(scene, settings, geom)
         h, w = scene.camera.resolution[1], scene.camera.resolution[0]
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
         if use_cache:
