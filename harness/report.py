@@ -17,14 +17,22 @@ from harness.meshes import PROJECT_ROOT
 from harness.reference.mitsuba import Budget
 
 SUITES_DIR = PROJECT_ROOT / "scenes" / "suites"
-REPORT_SCHEMA = {
-    "type": "object", "required": ["suite", "date", "records", "regressions", "versions"],
-    "properties": {"suite": {"type": "string"}, "date": {"type": "string"},
-                   "records": {"type": "array", "items": {"type": "object", "required": [
-                       "scene", "material", "variant", "frame_ms", "ssim", "flip", "rmse",
-                       "noise_floor_ssim", "noise_floor_flip", "approx_error_flip", "model_error_flip",
-                       "flagged_fraction", "flip_flagged", "flip_unflagged"]}},
-                   "regressions": {"type": "array"}, "versions": {"type": "object"}}}
+SCHEMA_PATH = Path(__file__).parent / "schemas" / "report.schema.json"
+
+
+def report_schema() -> dict:
+    """The JSON Schema of report.json (harness/schemas/report.schema.json)."""
+    return json.loads(SCHEMA_PATH.read_text())
+
+
+def validate_report(report: dict) -> None:
+    """Raise HarnessError if a report does not match its schema (a bug, never user input)."""
+    import jsonschema
+
+    try:
+        jsonschema.validate(json.loads(json.dumps(report, default=str)), report_schema())
+    except jsonschema.ValidationError as e:
+        raise HarnessError(f"report.json does not match its schema at {list(e.absolute_path)}: {e.message}") from None
 
 
 @dataclass(frozen=True)
@@ -127,6 +135,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         summary_plots.append("images/history.png")
     report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
               "baseline_present": bool(base), "tolerance": tolerance}
+    validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"), autoescape=True)

@@ -36,13 +36,14 @@ def test_report_end_to_end(tmp_path, tiny_suite):
     r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--out", str(out), "--history", str(db), "--accept"])
     assert r.exit_code == 0, r.output
     rep = json.loads((out / "report.json").read_text())
-    from harness.report import REPORT_SCHEMA
+    import jsonschema
 
-    for k in REPORT_SCHEMA["required"]:
-        assert k in rep
+    from harness.report import report_schema
+
+    jsonschema.validate(rep, report_schema())
+    with pytest.raises(jsonschema.ValidationError):  # the schema has teeth
+        jsonschema.validate({**rep, "records": [{"scene": "s"}]}, report_schema())
     for rec in rep["records"]:
-        for k in REPORT_SCHEMA["properties"]["records"]["items"]["required"]:
-            assert k in rec
         assert rec["reference_spp"] == 64
     html = (out / "index.html").read_text()
     srcs = re.findall(r'src="([^"]+)"', html)
