@@ -18,6 +18,10 @@ class _Group(click.Group):
         except HarnessError as e:
             click.echo(str(e), err=True)
             sys.exit(e.exit_code)
+        except KeyboardInterrupt:
+            click.echo("interrupted: every finished reference pass is kept in the cache; the history "
+                       "database has no partial run. Run the same command again to continue.", err=True)
+            sys.exit(130)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

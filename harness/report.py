@@ -122,7 +122,9 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(5, 3), dpi=100)
-        keys = sorted({(t[3], t[4], t[5]) for t in tr})
+        # the paper variant per scene and material (or the first variant run): one line each
+        main_variant = "paper" if any(t[5] == "paper" for t in tr) else tr[0][5]
+        keys = sorted({(t[3], t[4], t[5]) for t in tr if t[5] == main_variant})
         for k in keys[:12]:
             pts = [(t[0], t[6]) for t in tr if (t[3], t[4], t[5]) == k]
             ax.plot(*zip(*pts), marker="o", label="/".join(k))

@@ -107,3 +107,14 @@ def test_bench_skips_absent_meshes_with_a_message(monkeypatch, tmp_path):
     if not (ROOT / "scenes" / "meshes" / "horse.ply").exists():
         assert "Horse-100k" not in names and any("horse.ply" in m for m in msgs)
     assert "Simple Cube" in names
+
+
+def test_interrupt_is_a_message_not_a_traceback(monkeypatch):
+    from harness import materials
+
+    def boom():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(materials, "jensen2001", boom)
+    r = CliRunner().invoke(main, ["materials"])
+    assert r.exit_code == 130 and "interrupted" in r.output and "Traceback" not in r.output
