@@ -118,3 +118,29 @@ def test_interrupt_is_a_message_not_a_traceback(monkeypatch):
     monkeypatch.setattr(materials, "jensen2001", boom)
     r = CliRunner().invoke(main, ["materials"])
     assert r.exit_code == 130 and "interrupted" in r.output and "Traceback" not in r.output
+
+
+QUICK = ("scene new", "scene validate", "scene schema", "materials", "variants", "export-mitsuba")
+
+
+def test_readme_quick_examples_run(tmp_path, monkeypatch):
+    """The README's cheap `tsmh` examples run as written (STYLE.md item 10); the rendering ones
+    are exercised by their own tests."""
+    import shlex
+
+    monkeypatch.chdir(ROOT)
+    lines = [ln.split("#")[0].strip() for ln in (ROOT / "README.md").read_text().splitlines()]
+    ran = 0
+    for ln in lines:
+        if not ln.startswith("tsmh ") or "|" in ln or "[" in ln or ln.endswith("\\"):
+            continue
+        args = shlex.split(ln.split(">")[0])[1:]  # shell redirection is not part of the command
+        if not any(" ".join(args).startswith(q) for q in QUICK):
+            continue
+        args = [str(tmp_path / a) if a.endswith((".xml", ".json")) or a == "my.toml" else a for a in args]
+        if args[:2] == ["scene", "validate"]:
+            args = args[:2] + [str(p) for p in sorted((ROOT / "scenes").glob("*.toml"))]
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 0, (ln, r.output)
+        ran += 1
+    assert ran >= 5
