@@ -92,6 +92,9 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 pt_seconds = references.seconds_to_noise(ref, total.rel_rmse) if mit is not None else float("nan")
                 rec = {
                     "scene": scene.name, "material": mname, "variant": vname, "reference": ref_name,
+                    "regime": scene.boundary.kind, "eta": scene.eta_effective,
+                    "reference_integrator": (ref.sidecar.get("settings") or {}).get("integrator"),
+                    "reference_omitted_source": _omitted(ref.sidecar),
                     "frame_ms": res.sidecar["frame_ms"], "pass_ms": res.sidecar["pass_ms"],
                     "ssim": total.ssim, "flip": total.flip, "rmse": total.rmse, "rel_rmse": total.rel_rmse,
                     "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
@@ -151,18 +154,27 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     return out
 
 
+def _omitted(sidecar: dict):
+    """The largest per-channel fraction of the first-collision source a refracted-NEE reference
+    leaves out (its sidecar's beams.omitted), plus what its pruning may drop; None otherwise."""
+    b = sidecar.get("beams")
+    if not b:
+        return None
+    return float(max(b["omitted"]["fraction"])) + float(b.get("pruned_source_fraction_max", 0.0))
+
+
 def _overlay(img, flag, exposure):
     rgb = images.tonemap(img, exposure).copy()
     rgb[flag] = (0.5 * rgb[flag] + 0.5 * np.array([255, 0, 255])).astype(np.uint8)
     return rgb
 
 
-COLUMN_TITLES = {"frame_ms": "ms", "ssim": "SSIM", "flip": "FLIP", "rmse": "RMSE", "signed_rel_error": "signed err RGB",
+COLUMN_TITLES = {"regime": "boundary", "frame_ms": "ms", "ssim": "SSIM", "flip": "FLIP", "rmse": "RMSE", "signed_rel_error": "signed err RGB",
                  "noise_floor_flip": "FLIP floor", "approx_error_flip": "approx FLIP", "model_error_flip": "model FLIP",
                  "flip_flagged": "FLIP flagged", "flip_unflagged": "FLIP unflagged"}
 
 
 def table_rows(records):
-    cols = ["material", "variant", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
+    cols = ["material", "regime", "variant", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
             "approx_error_flip", "model_error_flip", "flip_flagged", "flip_unflagged"]
     return cols, [[r.get(c) for c in cols] for r in records]

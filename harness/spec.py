@@ -121,29 +121,30 @@ class MaterialSpec(_Strict):
 
 
 class BoundarySpec(_Strict):
-    """The optical boundary. `index_matched` (eta = 1 on both sides of the comparison) is the
-    default validation regime; a smooth dielectric cannot be a reference boundary under a
-    parallel light (no path connects a delta light through a delta interface)."""
+    """The optical boundary of the object.
 
-    kind: Literal["index_matched", "rough_dielectric"] = "index_matched"
+    - `index_matched`: eta = 1 on both sides of the comparison (isolates the interior model);
+    - `smooth_dielectric`: a smooth interface at the material's own eta (Jensen's measured
+      regime); the path tracer uses the refracted next-event-estimation integrator;
+    - `rough_dielectric`: a GGX-rough interface of the given roughness (slow, and its roughness
+      changes the answer: measured, not assumed)."""
+
+    kind: Literal["index_matched", "smooth_dielectric", "rough_dielectric"] = "index_matched"
     roughness: Optional[float] = Field(None, gt=0.0, le=1.0, description="GGX alpha (rough_dielectric)")
 
     @field_validator("kind", mode="before")
     @classmethod
-    def _no_smooth_dielectric(cls, v):
-        if isinstance(v, str) and v in ("dielectric", "smooth_dielectric", "smooth"):
-            raise ValueError("a smooth dielectric cannot be the reference's boundary under a parallel light: no "
-                             "path connects a delta light through a delta interface, so the path tracer renders "
-                             "the interior black. Use \"index_matched\" (the default validation regime) or "
-                             "\"rough_dielectric\" with a roughness")
+    def _aliases(cls, v):
+        if isinstance(v, str) and v in ("dielectric", "smooth"):
+            raise ValueError(f"unknown boundary kind {v!r}: did you mean \"smooth_dielectric\"?")
         return v
 
     @model_validator(mode="after")
     def _rough(self):
         if self.kind == "rough_dielectric" and self.roughness is None:
-            raise ValueError("rough_dielectric needs `roughness` (GGX alpha in (0, 1]); a smooth "
-                             "dielectric under a parallel light renders black in the path tracer")
-        if self.kind == "index_matched" and self.roughness is not None:
+            raise ValueError("rough_dielectric needs `roughness` (GGX alpha in (0, 1]); for a smooth "
+                             "interface use kind = \"smooth_dielectric\"")
+        if self.kind != "rough_dielectric" and self.roughness is not None:
             raise ValueError("`roughness` applies only to kind = \"rough_dielectric\"")
         return self
 

@@ -22,6 +22,7 @@ from harness import cache, images
 from harness import spec as spec_mod
 from harness.errors import HarnessError
 from harness.meshes import PROJECT_ROOT, Geometry, scene_geometry
+from harness.reference import refracted_nee
 from harness.reference.accumulate import Accumulator
 
 RENDERER_VERSION = "mitsuba-ref-1"
@@ -54,12 +55,16 @@ def gpu_present() -> bool:
     return os.path.exists("/dev/nvidia0") or os.environ.get("TSMH_FORCE_CUDA") == "1"
 
 
-def choose_variant() -> str:
+def choose_variant(needs_jit: bool = False) -> str:
     """cuda_ad_rgb on a GPU; otherwise scalar_rgb (llvm_ad_rgb measured no faster on 2 cores
-    and needs LLVM 19). Override with TSMH_MITSUBA_VARIANT."""
-    if os.environ.get("TSMH_MITSUBA_VARIANT"):
-        return os.environ["TSMH_MITSUBA_VARIANT"]
-    return "cuda_ad_rgb" if gpu_present() else "scalar_rgb"
+    and needs LLVM 19), or llvm_ad_rgb when the integrator is a Python one (refracted NEE needs
+    a JIT variant). Override with TSMH_MITSUBA_VARIANT."""
+    env = os.environ.get("TSMH_MITSUBA_VARIANT")
+    if env and not (needs_jit and env.startswith("scalar")):
+        return env
+    if gpu_present():
+        return "cuda_ad_rgb"
+    return "llvm_ad_rgb" if needs_jit else "scalar_rgb"
 
 
 def _is_grey(m) -> bool:
@@ -95,11 +100,20 @@ def choose_settings(scene) -> MitsubaSettings:
     """
     m = scene.medium
     grey = _is_grey(m)
+    rr = rr_depth(scene)
+    if scene.boundary.kind == "smooth_dielectric":
+        why = (f"smooth dielectric (eta {scene.eta_effective:g}) under a parallel light -> refracted "
+               f"next-event estimation ({refracted_nee.NAME}, a Python integrator on a JIT variant: no "
+               "stock integrator reaches the paths through a delta light and a delta interface); "
+               f"{'grey medium, one channel' if grey else 'chromatic medium -> spectral MIS over channels'}; "
+               f"no emitter sampling of the medium (it cannot succeed through the interface); "
+               f"Russian roulette from depth {rr}")
+        return MitsubaSettings(choose_variant(needs_jit=True), refracted_nee.NAME, -1, rr, False,
+                               f"dielectric(eta={scene.eta_effective:g})", "box", why)
     integrator = "volpath" if grey else "volpathmis"
     matched = scene.boundary.kind == "index_matched"
     why = (f"{'grey' if grey else 'chromatic'} medium -> {integrator}; "
            f"{'index-matched -> null boundary, emitter sampling on' if matched else 'rough dielectric boundary -> emitter sampling off'}")
-    rr = rr_depth(scene)
     why += f"; Russian roulette from depth {rr}"
     return MitsubaSettings(choose_variant(), integrator, -1, rr, matched,
                            "null" if matched else f"roughdielectric(alpha={scene.boundary.roughness})",
@@ -155,10 +169,16 @@ def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | 
     med["sample_emitters"] = settings.sample_emitters
     if scene.boundary.kind == "index_matched":
         bsdf = {"type": "null"}
+    elif scene.boundary.kind == "smooth_dielectric":
+        bsdf = {"type": "dielectric", "int_ior": scene.medium.eta, "ext_ior": 1.0}
     else:
         bsdf = {"type": "roughdielectric", "distribution": "ggx", "alpha": scene.boundary.roughness,
                 "int_ior": scene.medium.eta, "ext_ior": 1.0}
-    integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
+    if settings.integrator == refracted_nee.NAME:
+        integ = {"type": settings.integrator,
+                 "config": refracted_nee.config(scene, settings.rr_depth, settings.max_depth)}
+    else:
+        integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
     shift = origin_shift(geom)
     cam_origin = (np.asarray(cam.origin_mm, float) - shift).tolist()
     cam_target = (np.asarray(cam.target_mm, float) - shift).tolist()
@@ -191,13 +211,17 @@ def _instantiate(d: dict):
     return mi.load_dict(conv(d))
 
 
-def set_variant(name: str):
+def set_variant(name: str, integrator: str | None = None):
     import mitsuba as mi
 
     try:
         mi.set_variant(name)
     except Exception as e:
-        raise HarnessError(f"Mitsuba variant {name!r} unavailable ({e}); set TSMH_MITSUBA_VARIANT=scalar_rgb") from None
+        hint = ("the refracted-NEE integrator needs llvm_ad_rgb (Debian's libllvm19, DRJIT_LIBLLVM_PATH) "
+                "or cuda_ad_rgb" if integrator == refracted_nee.NAME else "set TSMH_MITSUBA_VARIANT=scalar_rgb")
+        raise HarnessError(f"Mitsuba variant {name!r} unavailable ({e}); {hint}") from None
+    if integrator == refracted_nee.NAME:
+        refracted_nee.register(name)
     return mi
 
 
@@ -208,6 +232,7 @@ def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None) ->
              "integrator": settings.integrator, "max_depth": settings.max_depth,
              "rr_depth": settings.rr_depth, "sample_emitters": settings.sample_emitters,
              "rfilter": settings.rfilter, "mitsuba": mi.__version__,
+             **({"refracted_nee": refracted_nee.VERSION} if settings.integrator == refracted_nee.NAME else {}),
              "variant_family": "cuda" if settings.variant.startswith("cuda") else "cpu"}
     shift = origin_shift(geom or scene_geometry(scene, require_closed=False))
     if np.abs(shift).max() > 1e-9:  # a re-centred scene renders (slightly) differently
@@ -261,7 +286,7 @@ def render_pass(task: PassTask) -> PassResult:
     task (scene, seed, spp, variant) gives the same image wherever it runs."""
     import tempfile
 
-    mi = set_variant(task.variant)
+    mi = set_variant(task.variant, task.scene_dict["integrator"]["type"])
     ck = (task.key, task.variant)
     scene = _WORKER_SCENES.get(ck)
     if scene is None:
@@ -300,6 +325,9 @@ class _Job:
             if hit is not None:
                 self.acc, self.seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
         d = scene_dict(scene, settings, geom)
+        self.extra = {}
+        if settings.integrator == refracted_nee.NAME:
+            self.extra["beams"] = beam_summary(scene, geom)
         ply = Path(d["object"]["filename"])
         self.ply_bytes, self.ply_name = ply.read_bytes(), ply.name
         d["object"] = dict(d["object"], filename="")
@@ -345,10 +373,10 @@ class _Job:
             self.seconds += p.seconds
             if self.use_cache:
                 cache.store(self.key, self.acc.to_arrays(),
-                            _meta(self.scene, self.settings, self.acc, self.seconds, self.noise()), self.cache_root)
+                            _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)
 
     def result(self) -> Reference:
-        meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise())
+        meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra)
         return Reference(self.acc.mean(), self.acc.variance_of_mean(), (self.acc.half(0), self.acc.half(1)), meta)
 
 
@@ -365,7 +393,7 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
 
     executor = executor or InlineExecutor()
     jobs = [_Job(sc, budget, settings or choose_settings(sc), use_cache, cache_root) for sc in scenes]
-    set_variant(jobs[0].settings.variant) if jobs else None
+    set_variant(jobs[0].settings.variant, jobs[0].settings.integrator) if jobs else None
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     total = sum(max(budget.spp, j.acc.spp) for j in jobs)
@@ -405,7 +433,18 @@ def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress
                        cache_root=cache_root, settings=settings)[0]
 
 
-def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float) -> dict:
+def beam_summary(scene, geom: Geometry) -> dict:
+    """What the refracted-NEE integrator's beam tables hold for this scene and what they leave
+    out (`omitted`: the estimated fraction of the first-collision source, per channel)."""
+    import json
+
+    shift = origin_shift(geom)
+    cfg = json.loads(refracted_nee.config(scene, rr_depth(scene)))
+    t = refracted_nee.tables_for(np.asarray(geom.mesh.vertices) - shift, np.asarray(geom.mesh.faces), cfg)
+    return t.summary()
+
+
+def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float, extra: dict | None = None) -> dict:
     import drjit
     import mitsuba as mi
 
@@ -416,7 +455,8 @@ def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float) -> di
             "noise_definition": "RMS per-pixel std. dev. of the mean / mean radiance, object pixels",
             "versions": {"mitsuba": mi.__version__, "drjit": drjit.__version__,
                          "harness": RENDERER_VERSION}, "machine": platform.node(),
-            "silhouette": "box pixel filter: edge pixels are area-averaged (antialiased)"}
+            "silhouette": "box pixel filter: edge pixels are area-averaged (antialiased)",
+            "normals": "face normals (the flat-faced mesh itself; no shading normals)", **(extra or {})}
 
 
 def export_xml(scene, out: Path) -> Path:

@@ -1,0 +1,219 @@
+"""The refracted-NEE integrator's Dr.Jit code (see refracted_nee.py for what it models).
+
+Kept apart so that importing the harness does not import Mitsuba; `@dr.syntax` functions resolve
+`mi` and `dr` as this module's globals, and the class is made after the variant is set.
+"""
+from __future__ import annotations
+
+import json
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from harness.reference.beams import PRUNE
+from harness.reference.refracted_nee import NAME, tables_for
+
+
+def _F(a):
+    return mi.Float(np.ascontiguousarray(a, np.float32).ravel())
+
+
+def _U(a):
+    return mi.UInt32(np.ascontiguousarray(a, np.uint32).ravel())
+
+
+def make_class():  # noqa: C901 - one integrator, kept in one place (the variant must be set)
+    class RefractedNEE(mi.SamplingIntegrator):
+        def __init__(self, props):
+            super().__init__(props)
+            self.cfg = json.loads(props.get("config", "{}"))
+            grid = props.get("grid", "")
+            self.grid_dims = [int(x) for x in grid.split(",")] if grid else None
+            self._key = None
+            self.tables = None
+
+        # ------------------------------------------------------------------ beam tables
+        def prepare(self, scene):
+            """Build the beam tables from the scene's (only) mesh; cached per scene object."""
+            if self._key == id(scene):
+                return
+            shapes = scene.shapes()
+            if len(shapes) != 1:
+                raise ValueError(f"{NAME} renders exactly one object, found {len(shapes)} shapes")
+            params = mi.traverse(shapes[0])
+            v = np.asarray(params["vertex_positions"], float).reshape(-1, 3)
+            f = np.asarray(params["faces"], np.int64).reshape(-1, 3)
+            t = tables_for(v, f, self.cfg, self.grid_dims)
+            self.tables = t
+            self.dev = {
+                "prism": _F(t.prism), "n": _F(t.normal), "w": _F(t.w),
+                "irr": _F(t.irradiance), "start": _U(t.cell_start), "faces": _U(t.cell_faces),
+                "plane": _U(t.face_plane),
+            }
+            r = t.reflected
+            self.n_reflected = int(len(r.get("P", [])))
+            if self.n_reflected > 0:
+                for k in ("wP", "wPQ", "irr", "nP", "pP", "nQ", "pQ"):
+                    self.dev["r_" + k] = _F(r[k])
+                self.dev["r_P"], self.dev["r_Q"] = _U(r["P"]), _U(r["Q"])
+            cfg = self.cfg
+            self.ss = [float(v) for v in cfg["sigma_s"]]
+            self.st = [float(a) + float(b) for a, b in zip(cfg["sigma_s"], cfg["sigma_a"])]
+            self.light = [float(c) for c in cfg["light_dir"]]
+            self.cut = PRUNE * float(max(cfg["irradiance"]))
+            self.eps = 1e-5 * float(np.ptp(v, axis=0).max() + np.abs(v).max() + 1.0)
+            self.dims = [int(k) for k in t.grid_dims]
+            self.g_origin = [float(c) for c in t.grid_origin]
+            self.g_cell = [float(c) for c in t.grid_cell]
+            self.convex = bool(t.convex)
+            self._key = id(scene)
+
+        def summary(self) -> dict:
+            return self.tables.summary() if self.tables is not None else {}
+
+        # ------------------------------------------------------------------ the beams at x
+        @dr.syntax
+        def beams_at(self, scene, x, active):
+            d = self.dev
+            sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
+            light = mi.Vector3f(self.light[0], self.light[1], self.light[2])
+            cut = self.cut
+            eps = self.eps
+            dims = self.dims
+            rel = (x - mi.Vector3f(self.g_origin[0], self.g_origin[1], self.g_origin[2])) / \
+                mi.Vector3f(self.g_cell[0], self.g_cell[1], self.g_cell[2])
+            ix = dr.clip(mi.Int32(dr.floor(rel.x)), 0, dims[0] - 1)
+            iy = dr.clip(mi.Int32(dr.floor(rel.y)), 0, dims[1] - 1)
+            iz = dr.clip(mi.Int32(dr.floor(rel.z)), 0, dims[2] - 1)
+            cid = mi.UInt32((ix * dims[1] + iy) * dims[2] + iz)
+            j = dr.gather(mi.UInt32, d["start"], cid, active)
+            end = dr.gather(mi.UInt32, d["start"], cid + 1, active)
+            acc = mi.Color3f(0.0)
+            convex = self.convex
+            while active & (j < end):
+                fi = dr.gather(mi.UInt32, d["faces"], j)
+                ps = dr.gather(mi.Vector4f, d["prism"], fi * 3)
+                pa = dr.gather(mi.Vector4f, d["prism"], fi * 3 + 1)
+                pb = dr.gather(mi.Vector4f, d["prism"], fi * 3 + 2)
+                s = x.x * ps.x + x.y * ps.y + x.z * ps.z - ps.w
+                al = x.x * pa.x + x.y * pa.y + x.z * pa.z - pa.w
+                be = x.x * pb.x + x.y * pb.y + x.z * pb.z - pb.w
+                ok = (s > 0) & (al >= 0) & (be >= 0) & (al + be <= 1)
+                c = dr.gather(mi.Color3f, d["irr"], fi, ok) * dr.exp(-sig_t * s)
+                ok &= dr.max(c) > cut
+                if not convex:
+                    w = dr.gather(mi.Vector3f, d["w"], fi, ok)
+                    n = dr.gather(mi.Vector3f, d["n"], fi, ok)
+                    vis = mi.Ray3f(x, -w)
+                    vis.maxt = s * (1.0 - 1e-5) - eps
+                    ok &= ~scene.ray_test(vis, ok)
+                    sh = mi.Ray3f(x - s * w + n * eps, -light)
+                    ok &= ~scene.ray_test(sh, ok)
+                acc += dr.select(ok, c, 0.0)
+                j += 1
+            if self.n_reflected > 0:
+                k = mi.UInt32(0)
+                while active & (k < self.n_reflected):
+                    wP = dr.gather(mi.Vector3f, d["r_wP"], k)
+                    wPQ = dr.gather(mi.Vector3f, d["r_wPQ"], k)
+                    nP = dr.gather(mi.Vector3f, d["r_nP"], k)
+                    nQ = dr.gather(mi.Vector3f, d["r_nQ"], k)
+                    L1 = dr.dot(x - dr.gather(mi.Vector3f, d["r_pQ"], k), nQ) / dr.dot(wPQ, nQ)
+                    y = x - L1 * wPQ
+                    L2 = dr.dot(y - dr.gather(mi.Vector3f, d["r_pP"], k), nP) / dr.dot(wP, nP)
+                    c = dr.gather(mi.Color3f, d["r_irr"], k) * dr.exp(-sig_t * (L1 + L2))
+                    ok = (L1 > 0) & (L2 > 0) & (dr.max(c) > cut)
+                    si1 = scene.ray_intersect(mi.Ray3f(x, -wPQ), ok)
+                    ok &= si1.is_valid()
+                    ok &= dr.gather(mi.UInt32, d["plane"], si1.prim_index, ok) == dr.gather(mi.UInt32, d["r_Q"], k)
+                    si2 = scene.ray_intersect(mi.Ray3f(y - nQ * eps, -wP), ok)
+                    ok &= si2.is_valid()
+                    ok &= dr.gather(mi.UInt32, d["plane"], si2.prim_index, ok) == dr.gather(mi.UInt32, d["r_P"], k)
+                    if not convex:
+                        ok &= ~scene.ray_test(mi.Ray3f(si2.p + nP * eps, -light), ok)
+                    acc += dr.select(ok, c, 0.0)
+                    k += 1
+            return acc
+
+        # ------------------------------------------------------------------ camera paths
+        @dr.syntax
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            self.prepare(scene)
+            cfg = self.cfg
+            ss, st = self.ss, self.st
+            eta = float(cfg["eta"])
+            rr_depth = int(cfg["rr_depth"])
+            max_depth = int(cfg["max_depth"]) if int(cfg["max_depth"]) > 0 else 2 ** 31 - 1
+            sig_s = mi.Color3f(ss[0], ss[1], ss[2])
+            sig_t = mi.Color3f(st[0], st[1], st[2])
+            inv4pi = 1.0 / (4.0 * np.pi)
+
+            ray = mi.Ray3f(ray)
+            active = mi.Bool(active)
+            L = mi.Color3f(0.0)
+            f = mi.Color3f(1.0)      # path contribution per channel (normalised with p)
+            p = mi.Color3f(1.0)      # path density under each channel's free-flight strategy
+            inside = mi.Bool(False)
+            depth = mi.UInt32(0)
+            ch = dr.minimum(mi.UInt32(sampler.next_1d(active) * 3.0), 2)
+            sig_c = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
+
+            while active:
+                si = scene.ray_intersect(ray, active)
+                hit = si.is_valid()
+                u = sampler.next_1d(active)
+                t_free = dr.select(inside, -dr.log(1.0 - u) / sig_c, dr.inf)
+                scatter = active & inside & (t_free < si.t)
+                surface = active & ~scatter & hit
+                active &= scatter | surface
+                tt = dr.select(scatter, t_free, si.t)
+                tr = dr.exp(-sig_t * dr.select(inside & active, tt, 0.0))
+                f *= dr.select(scatter, sig_s * tr, tr)
+                p *= dr.select(scatter, sig_t * tr, tr)
+                m = dr.maximum(dr.maximum(p.x, p.y), p.z)
+                good = m > 0
+                active &= good
+                scale = dr.select(good, 1.0 / m, 0.0)
+                f *= scale
+                p *= scale
+                pmean = (p.x + p.y + p.z) * (1.0 / 3.0)
+
+                # --- medium vertex: the refracted beams, then a new isotropic direction
+                x = ray.o + tt * ray.d
+                nee = self.beams_at(scene, x, scatter & active)
+                L += dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
+                wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
+
+                # --- surface vertex: Fresnel reflection or refraction (TIR included)
+                wi = -ray.d
+                cos_i = dr.dot(wi, si.n)
+                consistent = inside == (cos_i < 0)
+                active &= scatter | consistent
+                r, cos_t, eta_it, eta_ti = mi.fresnel(cos_i, eta)
+                refl = sampler.next_1d(active) < r
+                d_refl = ray.d - 2.0 * dr.dot(ray.d, si.n) * si.n
+                d_refr = -eta_ti * wi + (eta_ti * cos_i + cos_t) * si.n
+                d_surf = dr.normalize(dr.select(refl, d_refl, d_refr))
+                f *= dr.select(surface & ~refl, eta_ti * eta_ti, 1.0)
+                inside = dr.select(surface & ~refl, ~inside, inside)
+
+                ray_surf = si.spawn_ray(d_surf)
+                ray = dr.select(scatter, mi.Ray3f(x, wo_phase), ray_surf)
+
+                depth += 1
+                active &= depth < max_depth
+                if depth > rr_depth:
+                    q = dr.minimum(dr.maximum(dr.maximum(f.x, f.y), f.z) / dr.maximum(pmean, 1e-30), 0.95)
+                    survive = sampler.next_1d(active) < q
+                    active &= survive
+                    f *= dr.select(survive, 1.0 / q, 0.0)
+            return mi.Spectrum(L), mi.Bool(True), []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return f"RefractedNEE[{self.cfg}]"
+
+    return RefractedNEE

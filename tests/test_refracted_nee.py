@@ -1,0 +1,206 @@
+"""The smooth-dielectric reference (refracted next-event estimation) against truth.
+
+Closed forms first: the adding-doubling oracle against Chandrasekhar's and DESIGN.md's published
+values; internal Fresnel against the external one by reciprocity; the beam grid never misses a
+face. Then the path tracer: a wide slab at eta 1.3 and 1.5 against adding-doubling (normal and,
+by reciprocity, oblique light), eta = 1 against the index-matched (null boundary) reference, and
+the grid search against the brute-force loop (same seeds, same image).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from harness import optics, oracle, spec
+from harness.reference import beams, mitsuba
+
+# ------------------------------------------------------------------ the oracle itself
+
+
+def test_oracle_reproduces_chandrasekhar_at_eta_1():
+    # total diffuse reflectance of an isotropic half-space, normal incidence (Chandrasekhar's H)
+    assert oracle.reflectance_total(0.99, 1.0)["diffuse"] == pytest.approx(0.752721, abs=2e-4)
+    assert oracle.reflectance_total(0.9, 1.0)["diffuse"] == pytest.approx(0.414947, abs=2e-4)
+
+
+def test_oracle_matches_published_values_at_eta_1_3():
+    # DESIGN.md: UR1 and pi x BRDF at exit 0/30/60/75 degrees (an independent photon MC agrees)
+    assert oracle.reflectance_total(0.99, 1.3)["total"] == pytest.approx(0.662431, abs=1e-5)
+    assert oracle.reflectance_total(0.9, 1.3)["total"] == pytest.approx(0.302820, abs=1e-5)
+    mu = np.cos(np.radians([0.0, 30.0, 60.0, 75.0]))
+    np.testing.assert_allclose(oracle.pi_brdf(0.99, 1.3, mu), [0.6643, 0.6692, 0.6571, 0.5586], atol=3e-4)
+    np.testing.assert_allclose(oracle.pi_brdf(0.9, 1.3, mu), [0.2852, 0.2914, 0.2962, 0.2558], atol=3e-4)
+
+
+# ------------------------------------------------------------------ beam geometry
+
+
+@pytest.mark.parametrize("eta", [1.0, 1.3, 1.5, 2.4])
+def test_internal_fresnel_is_the_external_one_by_reciprocity(eta):
+    ci = np.linspace(0.01, 1.0, 50)
+    ct = np.sqrt(1.0 - (1.0 - ci ** 2) / eta ** 2)  # the refracted angle inside
+    np.testing.assert_allclose(beams.fresnel_internal(eta, ct), optics.fresnel_dielectric(eta, ci), atol=1e-12)
+    if eta > 1:
+        crit = math.sqrt(1.0 - 1.0 / eta ** 2)
+        assert beams.fresnel_internal(eta, crit * 0.999) == 1.0  # beyond the critical angle: total
+
+
+def test_refracted_beam_obeys_snell_and_carries_the_entering_power():
+    d = np.array([0.6, -0.8, 0.0])
+    n = np.array([[0.0, 1.0, 0.0]])
+    w, ci, ct = beams.refract_in(d, n, 1.3)
+    assert np.linalg.norm(w) == pytest.approx(1.0)
+    assert math.sqrt(1 - ct[0] ** 2) * 1.3 == pytest.approx(math.sqrt(1 - ci[0] ** 2))
+    assert w[0, 1] < 0 and w[0, 0] > 0
+
+
+def _sphere_tables(subdivisions=2, d=(0.7071, -0.7071, 0.0), eta=1.3):
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=5.0)
+    return m, beams.build(m.vertices, m.faces, d, (1.0, 1.0, 1.0), eta, (0.3, 0.3, 0.3))
+
+
+def test_grid_lists_every_face_whose_prism_contains_a_point():
+    """Conservativeness: brute-force prism tests at random interior points find no lit face the
+    grid cell leaves out."""
+    m, t = _sphere_tables()
+    assert t.grid_dims.prod() > 1
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-5, 5, (4000, 3))
+    pts = pts[np.linalg.norm(pts, axis=1) < 4.99]
+    S, A, B = t.prism[:, 0], t.prism[:, 1], t.prism[:, 2]
+    s = pts @ S[:, :3].T - S[:, 3]
+    a = pts @ A[:, :3].T - A[:, 3]
+    b = pts @ B[:, :3].T - B[:, 3]
+    inside = (s > 0) & (a >= 0) & (b >= 0) & (a + b <= 1)
+    assert inside.any(axis=1).mean() > 0.3  # the test is not vacuous: many points are lit
+    ijk = np.clip(np.floor((pts - t.grid_origin) / t.grid_cell).astype(int), 0, t.grid_dims - 1)
+    cid = (ijk[:, 0] * t.grid_dims[1] + ijk[:, 1]) * t.grid_dims[2] + ijk[:, 2]
+    for k in range(len(pts)):
+        listed = set(t.cell_faces[t.cell_start[cid[k]]:t.cell_start[cid[k] + 1]].tolist())
+        assert set(np.nonzero(inside[k])[0].tolist()) <= listed
+
+
+def test_box_one_reflection_beams_exist_where_the_light_is_totally_reflected():
+    import trimesh
+
+    m = trimesh.creation.box(extents=(10.0, 10.0, 10.0))
+    d = np.array([math.sin(math.radians(45)), -math.cos(math.radians(45)), 0.0])
+    t = beams.build(m.vertices, m.faces, d, (1, 1, 1), 1.3, (1.0, 1.0, 1.0))
+    assert t.planar and t.convex and t.n_planes == 6
+    r = t.reflected
+    # top (+y) refracts to about 33 degrees; the +x side meets it at about 57 > 50.3 degrees: TIR
+    tir = [i for i in range(len(r["P"])) if np.allclose(r["nP"][i], [0, 1, 0]) and np.allclose(r["nQ"][i], [1, 0, 0])]
+    assert tir and np.allclose(r["irr"][tir[0]] / t.irradiance[0], 1.0)
+
+
+# ------------------------------------------------------------------ the path tracer
+
+
+def slab_scene(albedo, eta, theta_deg, res=12, sigma_t=1.0):
+    """A slab wide enough to be a half-space laterally (8 diffusion lengths each way), viewed
+    straight down at its centre; thickness 20 mean free paths (its exact finite thickness is
+    given to the oracle)."""
+    s_tr = math.sqrt(3.0 * (1.0 - albedo)) * sigma_t
+    W = max(60.0, 2.0 * 8.0 / max(s_tr, 1e-6) + 20.0)
+    H = 20.0 / sigma_t
+    th = math.radians(theta_deg)
+    return spec.parse({
+        "object": {"primitive": "box", "size_mm": [W, H, W]},
+        "material": {"sigma_s_prime_per_mm": [albedo * sigma_t] * 3,
+                     "sigma_a_per_mm": [(1 - albedo) * sigma_t] * 3, "eta": eta},
+        "boundary": {"kind": "smooth_dielectric"},
+        "light": {"direction": [math.sin(th), -math.cos(th), 0.0]},
+        "camera": {"origin_mm": [0.0, H, 0.001], "target_mm": [0.0, H / 2, 0.0], "up": [0.0, 0.0, -1.0],
+                   "fov_deg": 2.0, "resolution": [res, res]}}), H * sigma_t
+
+
+def check_against_oracle(albedo, eta, theta, spp):
+    sc, tau = slab_scene(albedo, eta, theta)
+    r = mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=spp // 4), use_cache=False, progress=False)
+    assert r.sidecar["settings"]["integrator"] == "refracted_nee"
+    v = r.mean[..., 0]
+    mean = float(v.mean())
+    sigma = float(np.sqrt(r.variance[..., 0].mean() / v.size))
+    want = oracle.radiance_normal_view(albedo, eta, theta, tau)
+    assert abs(mean - want) < 3 * sigma + 1e-4 * want, (mean, want, sigma)
+    assert abs(mean / want - 1) < 0.005, (mean, want, sigma)
+    return mean, want, sigma
+
+
+@pytest.mark.parametrize("albedo,eta,theta", [(0.9, 1.3, 0.0), (0.99, 1.5, 50.0), (0.9, 1.5, 70.0)])
+def test_slab_matches_adding_doubling(albedo, eta, theta):
+    check_against_oracle(albedo, eta, theta, spp=512)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("albedo", [0.9, 0.99, 0.999])
+@pytest.mark.parametrize("eta", [1.3, 1.5])
+@pytest.mark.parametrize("theta", [0.0, 40.0, 75.0])
+def test_slab_matches_adding_doubling_dense(albedo, eta, theta):
+    check_against_oracle(albedo, eta, theta, spp=1024 if albedo < 0.999 else 512)
+
+
+def _tiny_sphere(boundary, res=20, material=None):
+    mat = material or {"sigma_s_prime_per_mm": [1.0, 1.0, 1.0], "sigma_a_per_mm": [0.05, 0.1, 0.4], "eta": 1.0}
+    return spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": mat,
+                       "boundary": {"kind": boundary}, "light": {"direction": [0.7071, -0.7071, 0.0]},
+                       "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [res, res]}})
+
+
+def test_eta_1_equals_the_index_matched_reference():
+    """At eta = 1 the smooth boundary is no boundary: the new integrator must agree with the
+    stock volpath(mis) null-boundary reference within the noise of both (chromatic medium)."""
+    a = mitsuba.render(_tiny_sphere("smooth_dielectric"), mitsuba.Budget(spp=256, spp_per_pass=32),
+                       use_cache=False, progress=False)
+    b = mitsuba.render(_tiny_sphere("index_matched"), mitsuba.Budget(spp=512, spp_per_pass=64),
+                       use_cache=False, progress=False)
+    assert a.sidecar["settings"]["integrator"] == "refracted_nee"
+    assert b.sidecar["settings"]["integrator"] == "volpathmis"
+    m = (a.mean.max(-1) > 0) & (b.mean.max(-1) > 0)
+    assert m.sum() > 100
+    da = a.mean[m].mean(0)
+    db = b.mean[m].mean(0)
+    sig = np.sqrt(a.variance[m].sum(0) + b.variance[m].sum(0)) / m.sum()
+    assert np.all(np.abs(da - db) < 4 * sig + 1e-6), (da, db, sig)
+    assert np.all(np.abs(da / db - 1) < 0.03)
+
+
+def test_grid_search_equals_brute_force_loop(tmp_path):
+    """Same seeds, same image: the candidate grid changes the work, never the answer."""
+    import trimesh
+
+    import mitsuba as mi
+
+    path = tmp_path / "ico2.ply"
+    trimesh.creation.icosphere(subdivisions=2, radius=5.0).export(str(path))
+    sc = spec.parse({"object": {"mesh": str(path), "size_mm": 10.0},
+                     "material": {"preset": "Skin1"}, "boundary": {"kind": "smooth_dielectric"},
+                     "light": {"direction": [0.3, -0.9, 0.3]},
+                     "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [16, 16]}})
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_variant(st.variant, st.integrator)
+    d = mitsuba.scene_dict(sc, st)
+    imgs = []
+    for grid in ("", "1,1,1"):
+        dd = dict(d, integrator=dict(d["integrator"], grid=grid)) if grid else d
+        scene = mitsuba._instantiate(dd)
+        imgs.append(np.asarray(mi.render(scene, spp=16, seed=5)))
+        if not grid:
+            assert scene.integrator().tables.grid_dims.prod() > 1
+    assert imgs[0].max() > 0
+    np.testing.assert_array_equal(imgs[0], imgs[1])
+
+
+def test_smooth_dielectric_scenes_are_never_black():
+    for prim in ("box", "u_block"):
+        sc = spec.parse({"object": {"primitive": prim, "size_mm": [10.0, 8.0, 6.0]}, "material": {"preset": "Ketchup"},
+                         "boundary": {"kind": "smooth_dielectric"}, "light": {"direction": [0.5, -0.866, 0.0]},
+                         "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [16, 16]}})
+        r = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), use_cache=False, progress=False)
+        obj = r.mean.max(-1) > 0
+        assert obj.mean() > 0.2 and np.isfinite(r.mean).all() and (r.mean >= 0).all()
+        assert "refracted next-event" in r.sidecar["settings"]["why"]
+        om = r.sidecar["beams"]["omitted"]["fraction"]
+        assert len(om) == 3 and all(0 <= x < 1 for x in om)
