@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from harness import optics, spec
+from harness import materials, optics, spec
 from harness.meshes import scene_geometry
 from harness.reference.dipole import camera_hits
 from tests.conftest import ROOT
@@ -24,20 +24,68 @@ def centre_B(img):
     return math.pi * float(img[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1].mean())  # eta = 1: Ft(out) = 1
 
 
-# Measured (llvmpipe, 2026-12): exhaustive 0.00% / 0.01% / 8.3%; paper 4.4% / 3.9% / 19%.
-# At 75 degrees a light-space texel of the exhaustive level (128^2 over the slab's light-space
-# extent) covers 1/cos(75) = 3.9 times more surface along x, about one source depth z_r = 0.91 mm,
-# so the discretisation error grows as the footprint approaches the dipole's peak width.
-@pytest.mark.parametrize("deg,tol_exhaustive,tol_paper", [(0, 0.01, 0.08), (45, 0.01, 0.08), (75, 0.12, 0.25)])
-def test_slab_centre_matches_half_space_closed_form(gl, deg, tol_exhaustive, tol_paper):
+def half_space_slab(material, deg, res=8):
+    """A slab that is a half-space for `material` (6 diffusion lengths thick, 3 times as wide),
+    index matched, lit at `deg`, viewed straight down at its centre; the closed form there is
+    B = cos(theta) I Rd_total(albedo') per channel. Also returns the TSM texel / smallest mean
+    free path (the TSM cannot resolve a medium whose mean free path is far below a texel)."""
+    m = materials.preset(material)
+    ss, sa = np.array(m.sigma_s_prime_per_mm), np.array(m.sigma_a_per_mm)
+    L = max(20.0, 6.0 / float(optics.sigma_tr(ss, sa).min()))
+    W = max(60.0, 3.0 * L)
+    t = math.radians(deg)
+    sc = spec.parse({"object": {"primitive": "box", "size_mm": [W, L, W]},
+                     "material": {"sigma_s_prime_per_mm": list(ss), "sigma_a_per_mm": list(sa), "eta": 1.0},
+                     "light": {"direction": [math.sin(t), -math.cos(t), 0.0]},
+                     "camera": {"origin_mm": [0, 1.5 * L, 0.001], "target_mm": [0, L / 2, 0], "up": [0, 0, -1],
+                                "fov_deg": 2.0, "resolution": [res, res]}})
+    expected = math.cos(t) * optics.rd_total(optics.albedo_prime(ss, sa), 1.0)
+    extent = W * math.cos(t) + L * math.sin(t)
+    texel_over_mfp = extent / 512 * float((ss + sa).max())
+    return sc, expected, texel_over_mfp
+
+
+def centre_B_rgb(img):
+    H, W = img.shape[:2]
+    return math.pi * img[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1].reshape(-1, 3).mean(0)
+
+
+HALF_SPACE_MATERIALS = [m for m in materials.jensen2001() if min(materials.preset(m).sigma_a_per_mm) > 0]
+# Measured (llvmpipe, 2026-12, after the fidelity fixes of BENCHMARKS.md "TSM implementation
+# error"): paper within 1.3% at 0, 30 and 60 degrees for every material below but Cream (texel
+# 3.9 mean free paths: unresolved); 4-24% high at 75 degrees, where the 7 x 7 local response's
+# constant weights (the paper's own simplification) no longer hold. Exhaustive within 1.3%.
+TOL_PAPER = {0: 0.03, 30: 0.03, 60: 0.06}
+
+
+def _check_slab(material, degs, variants_tol):
     import tsm_gl.renderer as tsm
 
-    sc = slab_at(deg)
-    expected = math.cos(math.radians(deg)) * float(optics.rd_total(1 / 1.1, 1.0))  # Ft(in) = 1 at eta = 1
-    b_exh = centre_B(tsm.render(sc, "exhaustive", frames=1, warmup=0).image)
-    b_pap = centre_B(tsm.render(sc, "paper", frames=1, warmup=0).image)
-    assert b_exh == pytest.approx(expected, rel=tol_exhaustive)
-    assert b_pap == pytest.approx(expected, rel=tol_paper)
+    for deg in degs:
+        sc, expected, ratio = half_space_slab(material, deg)
+        if ratio > 2.0:
+            pytest.skip(f"{material}: a TSM texel is {ratio:.1f} mean free paths on its half-space slab")
+        for variant, tol in variants_tol(deg):
+            b = centre_B_rgb(tsm.render(sc, variant, frames=1, warmup=0).image)
+            np.testing.assert_allclose(b, expected, rtol=tol, err_msg=f"{material} {deg} deg {variant}")
+
+
+@pytest.mark.parametrize("material", ["Marble", "Skin1", "Ketchup", "Wholemilk", "Potato"])
+def test_paper_on_a_half_space_slab_matches_the_closed_form(gl, material):
+    _check_slab(material, (0, 30, 60), lambda deg: [("paper", TOL_PAPER[deg])])
+
+
+@pytest.mark.parametrize("deg", [0, 60, 75])
+def test_exhaustive_is_the_tsm_integral(gl, deg):
+    """The exhaustive filter (no pattern, no LUT) on the slab: what is left is the TSM's own
+    discretisation, within 1.5% at every angle (measured <= 1.3%, Skin1)."""
+    _check_slab("Skin1", (deg,), lambda d: [("exhaustive", 0.015)])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("material", HALF_SPACE_MATERIALS)
+def test_paper_and_exhaustive_on_half_space_slabs_dense(gl, material):
+    _check_slab(material, (0, 30, 45, 60), lambda deg: [("paper", TOL_PAPER.get(deg, 0.06)), ("exhaustive", 0.02)])
 
 
 def test_object_mask_equals_ray_cast_silhouette(gl):
@@ -131,18 +179,21 @@ def test_lut_variant_tracks_analytic_exhaustive_on_a_sphere(gl):
 def test_golden_image_of_the_paper_variant(gl):
     """Regression of the `paper` variant on the slab lit at 45 degrees (32 x 32).
 
-    How the golden image was validated when it was made (2026-12-13, llvmpipe): its centre gave
-    B = pi L within +3.9% of the closed-form half-space value Ft cos(theta) I Rd_total (the same
-    check as test_slab_centre_matches_half_space_closed_form). Regenerate it only after that check.
-    Tolerance: float16 TSM targets carry ~2^-11 relative precision per stored value; the filter sums
-    many of them, so pixels may move by a few 1e-3 relative between drivers: 1% relative + 1e-5.
+    How the golden image was validated when it was made (2026-12-14, llvmpipe, after the fidelity
+    fixes): its centre gave B = pi L within +0.66% of the closed-form half-space value
+    Ft cos(theta) I Rd_total (0.999 / 1.005 / 1.003 / 1.118 of it at 0 / 30 / 60 / 75 degrees; the
+    same check as test_paper_on_a_half_space_slab_matches_the_closed_form). Regenerate it only
+    after that check.
+    Tolerance: the float16 irradiance target carries ~2^-11 relative precision per stored value
+    (depth and normals are float32); the filter sums many of them, so pixels may move by a few
+    1e-3 relative between drivers: 0.5% relative + 1e-6.
     """
     import tsm_gl.renderer as tsm
     from harness import images
 
     golden = images.read_exr(ROOT / "tests" / "golden" / "slab45_paper.exr")[..., :3]
     img = tsm.render(slab_at(45), "paper", frames=1, warmup=0).image
-    np.testing.assert_allclose(img, golden, rtol=1e-2, atol=1e-5)
+    np.testing.assert_allclose(img, golden, rtol=5e-3, atol=1e-6)
 
 
 @pytest.mark.parametrize("variant", ["paper_forward", "paper_forward_nocull"])

@@ -23,54 +23,115 @@ def ring_counts(samples: int) -> list[int]:
 
 
 def cells(samples: int, local_size: int, tsm_size: int, reach_texels: float) -> list:
-    """The region each pattern sample stands for: ("square", half) for the centre window,
-    ("sector", r0, r1, angle0, angle1) for ring samples (texels, radians)."""
+    """The region each pattern sample stands for (texels, radians): ("square", half) for the
+    centre window, ("sector", r0, r1, angle0, angle1, exclude_half) for ring samples. The first
+    ring starts at the window's inscribed circle and its sectors exclude the window itself, so the
+    cells tile the plane with no overlap and no gap (an equal-area circle in place of the square
+    double-counted the window's corners and missed the mid-edges: -0.8% of Rd_total for Ketchup's
+    blue, measured). Ring radii are geometric out to the reach (or the map's edge). This is the one
+    place the ring geometry is computed; `pattern` derives the samples from it."""
     rings = ring_counts(samples)
+    half = local_size / 2.0
     a0 = local_size / math.sqrt(math.pi)
     rmax = max(min(reach_texels, tsm_size * math.sqrt(2.0)), 2.0 * a0)
     bounds = [a0 * (rmax / a0) ** (j / len(rings)) for j in range(len(rings) + 1)]
-    out = [("square", local_size / 2.0)]
+    bounds[0] = half
+    out = [("square", half)]
     for j, n in enumerate(rings):
         phase = (math.pi / n) * (j % 2)
         for i in range(n):
             a = phase + 2.0 * math.pi * i / n
-            out.append(("sector", bounds[j], bounds[j + 1], a - math.pi / n, a + math.pi / n))
+            out.append(("sector", bounds[j], bounds[j + 1], a - math.pi / n, a + math.pi / n, half))
     return out
 
 
-def cell_points(cell, sub: int = 8) -> np.ndarray:
-    """(sub*sub, 2) equal-area points covering a cell (texels, relative to x_out)."""
-    u = (np.arange(sub) + 0.5) / sub
+# Gauss-Legendre orders of a cell's quadrature (radial x angular; square cells n x n). Rd falls
+# steeply across the inner ring, which 8 x 8 equal-area points under-integrated by 2-7% of Rd_total
+# (measured); GL of these orders reproduces Rd_total to < 0.2% for every Jensen material
+# (tests/test_lut.py).
+QUAD_RADIAL = 16
+QUAD_ANGULAR = 6
+
+
+def _sector_rule(r0, r1, a0, a1, n_r, n_a):
+    x, wx = np.polynomial.legendre.leggauss(n_r)
+    r = 0.5 * (r1 + r0) + 0.5 * (r1 - r0) * x
+    wr = 0.5 * (r1 - r0) * wx * r                     # integral of f r dr
+    y, wy = np.polynomial.legendre.leggauss(n_a)
+    a = 0.5 * (a1 + a0) + 0.5 * (a1 - a0) * y
+    wa = 0.5 * (a1 - a0) * wy
+    R, A = np.meshgrid(r, a, indexing="ij")
+    return np.stack([(R * np.cos(A)).ravel(), (R * np.sin(A)).ravel()], -1), np.outer(wr, wa).ravel()
+
+
+def cell_quadrature(cell, n_r: int = QUAD_RADIAL, n_a: int = QUAD_ANGULAR) -> tuple[np.ndarray, np.ndarray, float]:
+    """Points (k, 2) (texels, relative to x_out), weights (k,) summing to 1 (the average of a
+    function over the cell is sum(w f(p))) and the cell's area (texels^2). Gauss-Legendre in r
+    (weight r dr) and angle for a ring sector, in x and y for a square. A sector's part inside
+    the centre window is excluded; where the window's edge crosses the sector (radii from the
+    window's inscribed to its circumscribed circle) a finer rule resolves the edge."""
     if cell[0] == "square":
         h = cell[1]
-        x, y = np.meshgrid((u - 0.5) * 2 * h, (u - 0.5) * 2 * h)
-        return np.stack([x.ravel(), y.ravel()], -1)
-    _, r0, r1, a0, a1 = cell
-    r = np.sqrt(r0 * r0 + u * (r1 * r1 - r0 * r0))   # equal-area radii
-    a = a0 + u * (a1 - a0)
-    R, A = np.meshgrid(r, a)
-    return np.stack([(R * np.cos(A)).ravel(), (R * np.sin(A)).ravel()], -1)
+        x, wx = np.polynomial.legendre.leggauss(n_r)
+        X, Y = np.meshgrid(x * h, x * h)
+        W = np.outer(wx, wx) / 4.0
+        return np.stack([X.ravel(), Y.ravel()], -1), W.ravel(), (2.0 * h) ** 2
+    _, r0, r1, a0, a1, ex = cell
+    rc = min(max(ex * math.sqrt(2.0), r0), r1) if ex > 0 else r0
+    parts = []
+    if rc > r0:
+        parts.append(_sector_rule(r0, rc, a0, a1, 2 * n_r, 2 * n_a))
+    if r1 > rc:
+        parts.append(_sector_rule(rc, r1, a0, a1, n_r, n_a))
+    pts = np.concatenate([p for p, _ in parts])
+    w = np.concatenate([w for _, w in parts])
+    if ex > 0:
+        w = np.where(np.abs(pts).max(axis=1) <= ex, 0.0, w)
+    area = float(w.sum())
+    return pts, w / area, area
+
+
+def dz_nodes(T: int, dz_range_mm: float, scale_mm: float) -> np.ndarray:
+    """The LUT's depth-difference nodes (T,), mm: node T // 2 is exactly 0, spacing grows as
+    sinh away from it, `scale_mm` (about the smallest source depth z_r) setting the fine spacing
+    near 0 where Rd is sharply convex in dz, out to +-dz_range_mm. The shader inverts this with
+    `lut_t(dz)` in response.glsl (same formula)."""
+    c = T // 2
+    k = np.arange(T, dtype=float)
+    span = np.where(k >= c, max(T - 1 - c, 1), max(c, 1))
+    u = (k - c) / span
+    return scale_mm * np.sinh(u * math.asinh(dz_range_mm / scale_mm))
+
+
+def t_of_dz(dz_mm, T: int, dz_range_mm: float, scale_mm: float):
+    """Continuous T coordinate of a depth difference: the inverse of `dz_nodes`, clamped (the
+    numpy twin of `lut_t` in response.glsl)."""
+    dz = np.asarray(dz_mm, float)
+    c = T // 2
+    span = np.where(dz >= 0, max(T - 1 - c, 1), max(c, 1))
+    u = np.arcsinh(dz / scale_mm) / math.asinh(dz_range_mm / scale_mm)
+    return np.clip(c + u * span, 0.0, T - 1.0)
+
+
+def dz_scale_mm(medium) -> float:
+    """Fine spacing scale of the T axis: half the smallest source depth z_r over the channels."""
+    ss, sa = np.asarray(medium.sigma_s_prime_per_mm), np.asarray(medium.sigma_a_per_mm)
+    return 0.5 * float(np.min(optics.z_r_mm(ss, sa)))
 
 
 def pattern(samples: int, local_size: int, tsm_size: int, reach_texels: float) -> np.ndarray:
-    """(samples, 4) float32: offset x, y (level-0 texels), mip lod, cell area (texels^2)."""
-    rings = ring_counts(samples)
-    a0 = local_size / math.sqrt(math.pi)  # equal-area radius of the centre window
-    rmax = max(min(reach_texels, tsm_size * math.sqrt(2.0)), 2.0 * a0)
+    """(samples, 4) float32: offset x, y (level-0 texels), mip lod, cell area (texels^2), one
+    row per cell of `cells` (same arguments): the sample sits at the sector's geometric-mean
+    radius and mid-angle and reads the mip level nearest the cell's size, an integer so that a
+    lookup is one bilinear tap per level (LINEAR_MIPMAP_NEAREST), not a trilinear blend."""
     max_lod = math.log2(tsm_size)
     out = [(0.0, 0.0, float(min(round(math.log2(local_size)), max_lod)), float(local_size * local_size))]
-    bounds = [a0 * (rmax / a0) ** (j / len(rings)) for j in range(len(rings) + 1)]
-    for j, n in enumerate(rings):
-        r0, r1 = bounds[j], bounds[j + 1]
-        r = math.sqrt(r0 * r1)
-        area = math.pi * (r1 * r1 - r0 * r0) / n
-        # the mip level nearest the sector's size, an integer so that a lookup is one bilinear
-        # tap per level (LINEAR_MIPMAP_NEAREST) rather than a trilinear blend of two levels
+    for cell in cells(samples, local_size, tsm_size, reach_texels)[1:]:
+        _, r0, r1, a0, a1, _ = cell
+        area = cell_quadrature(cell)[2]
+        r, a = math.sqrt(r0 * r1), 0.5 * (a0 + a1)
         lod = float(min(max(round(math.log2(math.sqrt(area))), 0), max_lod))
-        phase = (math.pi / n) * (j % 2)
-        for i in range(n):
-            a = phase + 2.0 * math.pi * i / n
-            out.append((r * math.cos(a), r * math.sin(a), lod, area))
+        out.append((r * math.cos(a), r * math.sin(a), lod, area))
     return np.asarray(out, np.float32)
 
 
@@ -89,7 +150,7 @@ def coefficients(medium, eta: float) -> dict:
             "sigma_tr": optics.sigma_tr(ss, sa), "albedo": optics.albedo_prime(ss, sa)}
 
 
-def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int = 8) -> np.ndarray:
+def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int = 16) -> np.ndarray:
     """(local_size^2, 3): Rd integrated over each texel of the window (flat surface, depth
     ignored, x_out at its texel's centre), row-major from (-h, -h). Dimensionless."""
     h = local_size // 2
@@ -105,18 +166,22 @@ def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int
 
 
 def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm: float,
-              shape=(64, 64, 32), cell_list: list | None = None,
-              exclude_near_mm: float | None = None, integrate: bool = True) -> np.ndarray:
+              shape=(81, 64, 32), cell_list: list | None = None,
+              exclude_near_mm: float | None = None, integrate: bool = True,
+              dz_scale: float | None = None) -> np.ndarray:
     """(R, T, S, 3) float32 Rd values, 1/mm^2 (layout for a GL 3D texture of size S x T x R).
 
     S: the normal at x_in quantised into nbins x nbins bins of (n_x, n_y) (S = ix * nbins + iy);
-    T: depth difference d_in - d_out over [-dz_range_mm, +dz_range_mm] in shape[1] steps;
+       an odd nbins puts a bin centre on the light axis, n = (0, 0, 1) (the paper's 64 = 8 x 8
+       cannot: a normal facing the light read as tilted by 10 degrees; the default is 9 x 9);
+    T: depth difference d_in - d_out at the nodes `dz_nodes(T, dz_range_mm, dz_scale)` (a node at
+       0, sinh-spaced; the shader interpolates linearly between nodes);
     R: sample index of the pattern (its lateral offset is constant for a parallel light).
     With `cell_list` (from `cells`) and `integrate`, each entry is Rd averaged over the sample's
-    cell (a flat surface at that depth difference and normal) rather than Rd at the sample point:
-    the filter weight of the region the sample stands for, exact for a flat lit surface. Otherwise
-    Rd at the sample point (the analytic variant's quadrature; variant `lut_point` isolates the
-    LUT's quantisation from that choice).
+    cell (a flat surface at that depth difference and normal; Gauss-Legendre, `cell_quadrature`)
+    rather than Rd at the sample point: the filter weight of the region the sample stands for.
+    Otherwise Rd at the sample point (the analytic variant's quadrature; variant `lut_point`
+    isolates the LUT's quantisation from that choice).
     """
     S, T, R = shape
     nb = int(math.isqrt(S))
@@ -126,25 +191,51 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
     nx, ny = np.meshgrid(c, c, indexing="ij")          # S = ix * nb + iy
     nxy = np.stack([nx.ravel(), ny.ravel()], -1)
     l = np.linalg.norm(nxy, axis=-1, keepdims=True)
-    nxy = np.where(l > 1.0, nxy / l, nxy)
+    nxy = np.where(l > 1.0, nxy / np.maximum(l, 1.0), nxy)
     nz = np.sqrt(np.maximum(0.0, 1.0 - (nxy**2).sum(-1)))
     normals = np.concatenate([nxy, nz[:, None]], -1)    # (S, 3)
-    dz = np.linspace(-dz_range_mm, dz_range_mm, T)
+    dz = dz_nodes(T, dz_range_mm, dz_scale if dz_scale is not None else dz_scale_mm(medium))
     lut = np.zeros((R, T, S, 3), np.float32)
-    n = np.broadcast_to(normals[None], (T, S, 3))
     for k, p in enumerate(pat):
-        pts = cell_points(cell_list[k]) if (cell_list is not None and integrate) else p[None, :2]
-        acc = np.zeros((T, S, 3))
-        for q in pts:
-            v = np.zeros((T, S, 3))
-            v[..., 0] = -q[0] * texel_mm
-            v[..., 1] = -q[1] * texel_mm
-            v[..., 2] = dz[:, None]
-            acc += optics.rd_oriented(np.zeros(3), n, v, medium.sigma_s_prime_per_mm,
-                                      medium.sigma_a_per_mm, eta)
-        lut[k] = acc / len(pts)
+        if cell_list is not None and integrate:
+            pts, wts, _ = cell_quadrature(cell_list[k])
+        else:
+            pts, wts = p[None, :2], np.ones(1)
+        lut[k] = _cell_average(medium, eta, normals, dz, pts * texel_mm, wts, p[:2] * texel_mm)
         if exclude_near_mm is not None and cell_list is not None and cell_list[k][0] == "square":
             # the paper's "adapting the lookup texture": small depth differences of the centre
             # cell belong to the local response
             lut[k, np.abs(dz) < exclude_near_mm] = 0.0
     return lut
+
+
+def _cell_average(medium, eta, normals, dz, pts_mm, wts, centre_mm):
+    """(T, S, 3): sum_i w_i Rd(v_i) over the cell's quadrature points q_i, for every normal and
+    depth node: the lit surface is the plane through the sample point (lateral offset
+    `centre_mm`, depth difference dz) with the bin's normal n, so that x_in(q) lies at depth
+    dz + n_xy.(q - centre) / n_z and v = x_out - x_in = (-q, dz + n_xy.(q - centre) / n_z).
+    (A plane perpendicular to the light at every normal, as before, misread oblique light.)
+    Then v.n = dz n_z - n_xy.centre is constant over the cell. Vectorised over the Rd formula
+    directly (d_r, d_v from |v|^2 + 2 z v.n + z^2)."""
+    ss, sa = np.asarray(medium.sigma_s_prime_per_mm, float), np.asarray(medium.sigma_a_per_mm, float)
+    zr, zv = optics.z_r_mm(ss, sa), optics.z_v_mm(ss, sa, eta)
+    st, alb = optics.sigma_tr(ss, sa), optics.albedo_prime(ss, sa)
+    nz = np.maximum(normals[:, 2], 1e-3)
+    rel = pts_mm - np.asarray(centre_mm, float)[None, :]            # (k, 2)
+    slope = (rel[:, 0:1] * normals[None, :, 0] + rel[:, 1:2] * normals[None, :, 1]) / nz[None, :]  # (k, S)
+    lat2 = (pts_mm ** 2).sum(axis=1)[:, None]                       # (k, 1)
+    cdot = normals[:, 0] * centre_mm[0] + normals[:, 1] * centre_mm[1]                        # (S,)
+    out = np.zeros((len(dz), normals.shape[0], 3))
+    w32 = wts.astype(np.float32)
+    for t0 in range(0, len(dz), 16):                              # 16 depth nodes at a time
+        d = dz[t0:t0 + 16, None, None].astype(np.float32)          # (t, 1, 1)
+        vn = (d * normals[None, None, :, 2] - cdot[None, None, :]).astype(np.float32)   # (t, 1, S)
+        v2 = (lat2[None] + (d + slope[None]) ** 2).astype(np.float32)                  # (t, k, S)
+        for c in range(3):
+            dr = np.sqrt(np.maximum(v2 + np.float32(2.0 * zr[c]) * vn + np.float32(zr[c] ** 2), np.float32(zr[c] ** 2)))
+            dv = np.sqrt(np.maximum(v2 - np.float32(2.0 * zv[c]) * vn + np.float32(zv[c] ** 2), np.float32(zv[c] ** 2)))
+            s_ = np.float32(st[c])
+            val = (np.float32(zr[c]) * (s_ * dr + 1) * np.exp(-s_ * dr) / (dr * dr * dr) +
+                   np.float32(zv[c]) * (s_ * dv + 1) * np.exp(-s_ * dv) / (dv * dv * dv))
+            out[t0:t0 + 16, :, c] = alb[c] / (4.0 * math.pi) * np.einsum("k,tks->ts", w32, val)
+    return out

@@ -106,8 +106,13 @@ class TSMRenderer:
         self.pattern = lutmod.pattern(v.samples, v.local_size, N, reach / h)
         self.cells = lutmod.cells(v.samples, v.local_size, N, reach / h)
         self.local_w = lutmod.local_weights(med, self.eta, v.local_size, h)
-        mfp = float(np.mean(1.0 / (np.asarray(med.sigma_s_prime_per_mm) + np.asarray(med.sigma_a_per_mm))))
-        self.proximity_mm = max(v.proximity_mfp * mfp, 2.0 * h)
+        mfp_rgb = 1.0 / (np.asarray(med.sigma_s_prime_per_mm) + np.asarray(med.sigma_a_per_mm))
+        # the local response's depth window, per channel (a window from the channel-averaged mean
+        # free path was 2.8 blue mean free paths for Ketchup); at least one texel
+        self.proximity_rgb_mm = v.proximity_mfp * mfp_rgb
+        # the tolerance of the lit test (surface lobe) and of the depth-peel inside test: one
+        # channel-averaged mean free path, at least two texels (a surface's own depth jitter)
+        self.proximity_mm = max(float(np.mean(mfp_rgb)), 2.0 * h)
         # a pass runs only if its term can matter: the global response is skipped when Rd has
         # fallen off inside the local window (very dense media)
         self.terms = 1 | (0 if reach < 0.5 * v.local_size * h else 2)
@@ -143,13 +148,16 @@ class TSMRenderer:
         mgl = self.mgl
         N = v.tsm_resolution
         dt = "f2" if v.precision == "float16" else "f4"
+        # the geometry target (depth, normal, Ft) is always float32: RGBA16F mip chains round
+        # depth down on llvmpipe (-0.02 mm by lod 3-6, +0.8% in B; driver-dependent), so half
+        # precision applies to the irradiance target only
         data = np.hstack([g.vertices_mm, g.normals]).astype("f4")
         self.vbo = ctx.buffer(data.tobytes())
         self.ibo = ctx.buffer(g.faces.astype("i4").tobytes())
         self.p_tsm = shaders.program(ctx, "tsm.vert", "tsm.frag", defines)
         self.vao_tsm = ctx.vertex_array(self.p_tsm, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
         self.t_irr = ctx.texture((N, N), 4, dtype=dt)
-        self.t_geo = ctx.texture((N, N), 4, dtype=dt)
+        self.t_geo = ctx.texture((N, N), 4, dtype="f4")
         self.levels = int(math.log2(N)) + 1
         for t in (self.t_irr, self.t_geo):
             t.build_mipmaps(0, self.levels - 1)
@@ -195,9 +203,11 @@ class TSMRenderer:
         if v.rd == "lut":
             S, T, R = v.lut_shape
             self.lut_dz_mm = self.frame_l.depth_range_mm
+            self.lut_dz_scale_mm = lutmod.dz_scale_mm(self.scene.medium)
             lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm,
                                    self.lut_dz_mm, v.lut_shape, self.cells,
-                                   exclude_near_mm=self.proximity_mm, integrate=v.lut_weights == "cell")
+                                   exclude_near_mm=self.proximity_mm, integrate=v.lut_weights == "cell",
+                                   dz_scale=self.lut_dz_scale_mm)
             self.t_lut = ctx.texture3d((S, T, R), 3, lut.tobytes(), dtype="f4")
             self.t_lut.filter = (mgl.NEAREST, mgl.NEAREST)
         self._uniforms()
@@ -229,10 +239,13 @@ class TSMRenderer:
         rough = sc.boundary.roughness if sc.boundary.kind == "rough_dielectric" else 0.0
         for k, val in {"u_tsm_size": float(self.variant.tsm_resolution), "u_texel_mm": float(fl.texel_mm),
                        "u_lorigin_mm": tuple(fl.origin_mm), "u_proximity_mm": float(self.proximity_mm),
+                       "u_proximity_rgb_mm": tuple(float(x) for x in self.proximity_rgb_mm),
                        "u_cam_pos": tuple(cam.origin_mm), "u_roughness": float(rough),
                        "u_light_dir": tuple(sc.light.direction), "u_terms": int(self.terms),
                        "u_lut_nbins": int(math.isqrt(self.variant.lut_shape[0])),
                        "u_lut_dz_mm": float(getattr(self, "lut_dz_mm", 1.0)),
+                       "u_lut_dz_scale_mm": float(getattr(self, "lut_dz_scale_mm", 1.0)),
+                       "u_lut_T": int(self.variant.lut_shape[1]),
                        "u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4}.items():
             _set(p, k, val)
         _set(p, "u_peel", 5)

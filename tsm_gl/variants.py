@@ -15,15 +15,15 @@ from harness.errors import HarnessError
 class Variant:
     name: str = "paper"
     tsm_resolution: int = 512                      # TSM edge in texels (paper: 512)
-    precision: Literal["float16", "float32"] = "float16"   # TSM targets (paper's hardware: half)
+    precision: Literal["float16", "float32"] = "float16"   # TSM irradiance target (paper's hardware: half); depth is always float32
     rd: Literal["lut", "analytic"] = "lut"         # LUT 3D texture vs Rd evaluated in the shader
     lut_weights: Literal["cell", "point"] = "cell"  # LUT entry: Rd averaged over the sample's cell, or at its point
-    lut_shape: tuple[int, int, int] = (64, 64, 32)  # S (normal), T (depth diff), R (sample index)
+    lut_shape: tuple[int, int, int] = (81, 64, 32)  # S (normal bins, 9 x 9: one on the axis), T (depth diff, node at 0), R (sample index)
     filter: Literal["hierarchical", "exhaustive"] = "hierarchical"
     exhaustive_tsm_max: int = 128                  # exhaustive filter runs over the mip level <= this
     samples: int = 21                              # hierarchical pattern size (paper: 21)
     local_size: int = 7                            # local response window (paper: 7 x 7)
-    proximity_mfp: float = 1.0                     # local depth window, in mean free paths
+    proximity_mfp: float = 0.25                    # local depth window, in each channel's mean free paths
     global_per: Literal["fragment", "vertex"] = "fragment"
     # performance switches (results equal within float tolerance): a deferred camera pass shades
     # each pixel once; a forward pass shades every rasterised fragment (sub-pixel triangles cost)
@@ -51,6 +51,7 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="fp32", precision="float32"),
     replace(_PAPER, name="analytic_rd", rd="analytic", precision="float32"),
     replace(_PAPER, name="lut_point", lut_weights="point", precision="float32"),
+    replace(_PAPER, name="lut_s64", lut_shape=(64, 64, 32)),  # the paper's 8 x 8 normal bins: none on the axis
     replace(_PAPER, name="tsm_256", tsm_resolution=256),
     replace(_PAPER, name="tsm_1024", tsm_resolution=1024),
     replace(_PAPER, name="per_vertex", global_per="vertex"),

@@ -7,7 +7,7 @@ uniform vec3 u_light_dir;      // direction the light travels (world)
 
 vec3 compose(vec3 B, vec3 p, vec3 n, bool lit) {
     vec3 wo = normalize(u_cam_pos - p);
-    float cos_o = max(dot(n, wo), 0.0);
+    float cos_o = abs(dot(n, wo));   // |n.w_out|, as the dipole reference (interpolated normals at the silhouette)
     vec3 L = schlick_ft(u_eta, cos_o) * B / PI;
     if (u_roughness > 0.0 && lit) {
         vec3 wi = -u_light_dir;

@@ -27,12 +27,24 @@ uniform vec3 u_ly;
 uniform vec3 u_lz;
 uniform vec2 u_lorigin_mm;     // light-space (x, y) of the map's corner
 uniform float u_zmax;
-uniform float u_proximity_mm;  // depth window of the local response
+uniform float u_proximity_mm;  // depth tolerance of the lit and depth-peel tests (mean mfp, >= 2 texels)
+uniform vec3 u_proximity_rgb_mm;  // depth window of the local response, per channel
 uniform vec4 u_pattern[N_SAMPLES];          // offset (texels, level 0), lod, cell area (texels^2)
 uniform vec3 u_local_w[(2 * LOCAL_HALF + 1) * (2 * LOCAL_HALF + 1)];  // Rd * area, 1 (dimensionless)
 uniform sampler3D u_lut;       // S: quantised normal, T: depth difference, R: sample index
 uniform float u_lut_dz_mm;     // T covers depth differences in [-u_lut_dz_mm, +u_lut_dz_mm]
-uniform int u_lut_nbins;       // normal bins per axis (S = ix * nbins + iy)
+uniform float u_lut_dz_scale_mm;  // fine spacing scale of the T axis near dz = 0 (lut.dz_nodes)
+uniform int u_lut_T;           // depth nodes (T); node T/2 is dz = 0
+uniform int u_lut_nbins;       // normal bins per axis (S = ix * nbins + iy; odd: a bin on the axis)
+
+// Continuous T coordinate of a depth difference: the inverse of lut.dz_nodes (sinh-spaced nodes,
+// node T/2 at 0), clamped to the table.
+float lut_t(float dz_mm) {
+    int c = u_lut_T / 2;
+    float span = dz_mm >= 0.0 ? float(max(u_lut_T - 1 - c, 1)) : float(max(c, 1));
+    float u = asinh(dz_mm / u_lut_dz_scale_mm) / asinh(u_lut_dz_mm / u_lut_dz_scale_mm);
+    return clamp(float(c) + u * span, 0.0, float(u_lut_T - 1));
+}
 
 // Light-space texel coordinate (level 0, continuous) and depth of a world point.
 vec3 to_light(vec3 p) {
@@ -51,9 +63,9 @@ vec3 rd_lookup(int k, vec3 n, float dz_mm) {
     int ix = clamp(int(floor((n.x * 0.5 + 0.5) * float(nb))), 0, nb - 1);
     int iy = clamp(int(floor((n.y * 0.5 + 0.5) * float(nb))), 0, nb - 1);
     int s = ix * nb + iy;
-    float t = clamp((dz_mm / u_lut_dz_mm) * 0.5 + 0.5, 0.0, 1.0) * 63.0;
+    float t = lut_t(dz_mm);
     int t0 = int(floor(t));
-    int t1 = min(t0 + 1, 63);
+    int t1 = min(t0 + 1, u_lut_T - 1);
     float f = t - float(t0);
     vec3 a = texelFetch(u_lut, ivec3(s, t0, k), 0).rgb;
     vec3 b = texelFetch(u_lut, ivec3(s, t1, k), 0).rgb;
@@ -120,10 +132,13 @@ float path_inside_fraction(vec3 x_in_l, vec3 x_out_l) {
 }
 #endif
 
-// Global response: the hierarchical 21-sample pattern over the mip-mapped TSM.
+// Global response: the hierarchical 21-sample pattern over the mip-mapped TSM. Sample 0 (the
+// centre cell, which is exactly the local window) is not read here: the local response takes
+// every texel of the window, those outside the depth proximity with their own depth (see
+// local_response), so that no texel is lost between the two or counted twice.
 vec3 global_response(vec3 lo) {
     vec3 B = vec3(0.0);
-    for (int k = 0; k < N_SAMPLES; ++k) {
+    for (int k = 1; k < N_SAMPLES; ++k) {
         vec4 p = u_pattern[k];
         vec2 uv = (lo.xy + p.xy) / u_tsm_size;
         if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) continue;
@@ -134,8 +149,6 @@ vec3 global_response(vec3 lo) {
         float d_in = geo.x / alpha;
         vec3 n = normal_from_xy(geo.yz / alpha);
         float dz = d_in - lo.z;       // (x_out - x_in) along the light's z axis, mm
-        bool in_local_window = max(abs(p.x), abs(p.y)) <= float(LOCAL_HALF) + 0.5;
-        if (in_local_window && abs(dz) < u_proximity_mm) continue;  // the local response's part
 #ifdef RD_LUT
         vec3 rd = rd_lookup(k, n, dz);
 #else
@@ -150,8 +163,13 @@ vec3 global_response(vec3 lo) {
     return B;
 }
 
-// Local response: the (2h+1)^2 neighbourhood at level 0, constant weights, depth ignored except
-// for the proximity window (texels much nearer the light shadow x_out: only global light).
+// Local response: the (2h+1)^2 neighbourhood at level 0. Texels within the depth proximity of
+// x_out get the paper's constant weights (depth ignored); the window's other texels belong to the
+// global response ("samples outside this depth proximity are handled by the global response") and
+// are evaluated here, one by one at level 0 with their own depth and normal (analytic Rd at the
+// texel centre), which is the global response's centre cell without the mip average that used to
+// hide them (22-26% of B lost at 75 degrees for Marble, measured).
+// The proximity window is per channel: proximity_mfp of that channel's mean free path (renderer.py).
 vec3 local_response(vec3 lo) {
     vec3 B = vec3(0.0);
     ivec2 c = ivec2(floor(lo.xy));
@@ -164,30 +182,61 @@ vec3 local_response(vec3 lo) {
             // one fetch per texel: background texels hold Ft = 0 (cleared), so they add nothing
             // and need no alpha test
             vec4 geo = texelFetch(u_tsm_geo, t, 0);
-            if (abs(geo.x - lo.z) >= u_proximity_mm) continue;
-            B += geo.w * u_irradiance * u_local_w[(j + LOCAL_HALF) * w + (i + LOCAL_HALF)];
+            if (geo.w <= 0.0) continue;
+            float dz = geo.x - lo.z;
+            bvec3 near = lessThan(vec3(abs(dz)), u_proximity_rgb_mm);
+            vec3 wt = u_local_w[(j + LOCAL_HALF) * w + (i + LOCAL_HALF)];
+            if (!all(near)) {
+                vec2 lat = (lo.xy - (vec2(t) + 0.5)) * u_texel_mm;
+                vec3 rd = rd_oriented(vec3(lat, dz), normal_from_xy(geo.yz)) * (u_texel_mm * u_texel_mm);
+                wt = mix(rd, wt, vec3(near));
+            }
+            B += geo.w * u_irradiance * wt;
         }
     }
     return B;
 }
 
 #ifdef FILTER_EXHAUSTIVE
-// The TSM's own integral evaluated exactly at level EXHAUSTIVE_LOD: every texel, analytic Rd.
+// The TSM's own integral, without the pattern, the LUT or the local/global split: every texel of
+// level EXHAUSTIVE_LOD with analytic Rd, except near x_out (the coarse cells within 2 of its own),
+// where every level-0 texel is taken and Rd is averaged over 4 x 4 sub-texel positions: the
+// dipole's peak is narrower than a texel at oblique light, and a lattice sum there read +8% at 75
+// degrees (measured). What remains is the TSM's discretisation itself (texel depth and normal
+// constant over a texel, coarse far field).
 vec3 exhaustive_response(vec3 lo) {
     vec3 B = vec3(0.0);
     int M = int(u_tsm_size) >> EXHAUSTIVE_LOD;
-    float scale = float(1 << EXHAUSTIVE_LOD);
-    float cell = u_texel_mm * scale;
+    int scale = 1 << EXHAUSTIVE_LOD;
+    float cell = u_texel_mm * float(scale);
+    ivec2 c0 = ivec2(floor(lo.xy)) / scale;
     for (int y = 0; y < M; ++y) {
         for (int x = 0; x < M; ++x) {
+            if (abs(x - c0.x) <= 2 && abs(y - c0.y) <= 2) continue;
             vec4 irr = texelFetch(u_tsm_irr, ivec2(x, y), EXHAUSTIVE_LOD);
             if (irr.a < 1e-4) continue;
             vec4 geo = texelFetch(u_tsm_geo, ivec2(x, y), EXHAUSTIVE_LOD);
             float alpha = irr.a;
             vec3 n = normal_from_xy(geo.yz / alpha);
-            vec2 lat = (lo.xy - (vec2(x, y) + 0.5) * scale) * u_texel_mm;
+            vec2 lat = (lo.xy - (vec2(x, y) + 0.5) * float(scale)) * u_texel_mm;
             vec3 rd = rd_oriented(vec3(lat, geo.x / alpha - lo.z), n);
             B += geo.w * u_irradiance * rd * (cell * cell);
+        }
+    }
+    int N = int(u_tsm_size);
+    for (int y = (c0.y - 2) * scale; y < (c0.y + 3) * scale; ++y) {
+        for (int x = (c0.x - 2) * scale; x < (c0.x + 3) * scale; ++x) {
+            if (x < 0 || y < 0 || x >= N || y >= N) continue;
+            vec4 geo = texelFetch(u_tsm_geo, ivec2(x, y), 0);
+            if (geo.w <= 0.0) continue;
+            vec3 n = normal_from_xy(geo.yz);
+            vec3 acc = vec3(0.0);
+            for (int sy = 0; sy < 4; ++sy)
+                for (int sx = 0; sx < 4; ++sx) {
+                    vec2 lat = (lo.xy - (vec2(x, y) + (vec2(sx, sy) + 0.5) / 4.0)) * u_texel_mm;
+                    acc += rd_oriented(vec3(lat, geo.x - lo.z), n);
+                }
+            B += geo.w * u_irradiance * acc * (u_texel_mm * u_texel_mm / 16.0);
         }
     }
     return B;
