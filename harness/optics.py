@@ -143,3 +143,24 @@ def fresnel_dielectric(eta, cos_theta_i):
     r = 0.5 * (rs * rs + rp * rp)
     r = np.where((ci == 0.0), 1.0, r)
     return np.where(eta == 1.0, 0.0, r)
+
+
+def ggx_reflection(n, wi, wo, alpha: float, eta):
+    """Radiance per unit irradiance (normal to the beam) of a GGX-rough dielectric's surface
+    reflection, F D G1(wi) G1(wo) / (4 |n.wo|), with Schlick F at the half vector: the lobe the
+    TSM's compose.glsl adds for a rough boundary, in the same form. n, wi (towards the light),
+    wo (towards the camera): (..., 3) unit vectors. 0 where the light is behind the surface."""
+    n, wi, wo = (np.asarray(a, float) for a in (n, wi, wo))
+    ci = np.sum(n * wi, axis=-1)
+    co = np.abs(np.sum(n * wo, axis=-1))
+    h = wi + wo
+    h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-12)
+    a2 = alpha * alpha
+    nh = np.maximum(np.sum(n * h, axis=-1), 0.0)
+    dd = nh * nh * (a2 - 1.0) + 1.0
+    D = a2 / (np.pi * dd * dd)
+    cip = np.maximum(ci, 0.0)
+    gi = 2.0 * cip / np.maximum(cip + np.sqrt(a2 + (1.0 - a2) * cip * cip), 1e-12)
+    go = 2.0 * co / np.maximum(co + np.sqrt(a2 + (1.0 - a2) * co * co), 1e-12)
+    F = schlick_reflectance(eta, np.maximum(np.sum(wi * h, axis=-1), 0.0))
+    return np.where((ci > 0) & (co > 0), F * D * gi * go / np.maximum(4.0 * co, 1e-12), 0.0)

@@ -66,3 +66,25 @@ def radiance_normal_view(albedo: float, eta: float, light_theta_deg: float,
     (E the irradiance normal to the beam); by reciprocity from the normal-incidence BRDF."""
     c = math.cos(math.radians(light_theta_deg))
     return float(c * pi_brdf(albedo, eta, np.array([c]), optical_thickness)[0] / math.pi)
+
+
+def slab_closed_forms(material_names, regimes=("index_matched", "smooth_dielectric")) -> list[dict]:
+    """The slab's exact centre value beside the dipole's, per material and boundary regime: a
+    half-space lit and viewed along its normal, L/E per RGB channel. Exact: adding-doubling.
+    Dipole: Ft(in) Ft(out) Rd_total(albedo', A) / pi with Schlick Ft (what the TSM and the dipole
+    reference compute there). Their ratio is the dipole model's own error at the slab."""
+    from harness import materials, optics
+
+    rows = []
+    for name in material_names:
+        m = materials.preset(name)
+        ss, sa = np.asarray(m.sigma_s_prime_per_mm), np.asarray(m.sigma_a_per_mm)
+        alb = ss / (ss + sa)
+        for regime in regimes:
+            eta = 1.0 if regime == "index_matched" else float(m.eta)
+            exact = np.array([radiance_normal_view(float(a), eta, 0.0) for a in alb])
+            ft = float(optics.schlick_transmittance(eta, 1.0))
+            dip = ft * ft * optics.rd_total(alb, optics.A_of_eta(eta)) / math.pi
+            rows.append({"material": m.name, "regime": regime, "eta": eta, "exact_L_over_E": exact.tolist(),
+                         "dipole_L_over_E": dip.tolist(), "dipole_over_exact": (dip / exact).tolist()})
+    return rows

@@ -81,6 +81,25 @@ def _pct(v):
     return f"{100 * v:.2f}%" if isinstance(v, (int, float)) else "–"
 
 
+def summarise_regimes(recs: list[dict]) -> list[dict]:
+    """Per boundary regime: how many comparisons, mean FLIP against the reference, mean
+    approximation FLIP (TSM vs dipole), mean model FLIP (dipole vs path tracer), and how often
+    each error dominates."""
+    out = []
+    for regime in sorted({r["regime"] for r in recs}):
+        rs = [r for r in recs if r["regime"] == regime]
+
+        def mean(key):
+            v = [r[key] for r in rs if isinstance(r.get(key), (int, float))]
+            return float(sum(v) / len(v)) if v else None
+
+        out.append({"regime": regime, "comparisons": len(rs), "flip": mean("flip"),
+                    "approx_error_flip": mean("approx_error_flip"), "model_error_flip": mean("model_error_flip"),
+                    "approximation_dominates": sum(1 for r in rs if str(r.get("dominant", "")).startswith("approx")),
+                    "model_dominates": sum(1 for r in rs if str(r.get("dominant", "")).startswith("model"))})
+    return out
+
+
 def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
         accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
         render_missing: bool = True, progress: bool = True, log=print, executor=None) -> dict:
@@ -104,6 +123,12 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         a, m = r.get("approx_error_flip"), r.get("model_error_flip")
         r["dominant"] = "–" if a is None or m is None else ("approximation (TSM)" if a > m else "model (dipole)")
     worst = sorted(recs, key=lambda r: -(r["flip"] or 0))[:5]
+    regime_summary = summarise_regimes(recs)
+    from harness import materials as materials_mod
+    from harness import oracle
+
+    mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
+    slab_rows = oracle.slab_closed_forms(mats, sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"}))
     summary_plots = []
     if recs:
         plots.error_by_material_png(img_dir / "flip_by_material.png", recs, "flip")
@@ -115,7 +140,9 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         s0 = srec[0]
         sections.append({"scene": scene, "material": mat, "records": srec, "images": imgs,
                          "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
-                         "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"]})
+                         "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
+                         "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
+                         "omitted": s0.get("reference_omitted_source")})
     run_id = history.append_run(history_path, suite.name, recs, meta, accept=accept)
     tr = history.trend(history_path, "flip")
     if len({t[0] for t in tr}) > 1:
@@ -136,7 +163,8 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         plt.close(fig)
         summary_plots.append("images/history.png")
     report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
-              "baseline_present": bool(base), "tolerance": tolerance}
+              "baseline_present": bool(base), "tolerance": tolerance,
+              "regime_summary": regime_summary, "slab_closed_forms": slab_rows}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
@@ -144,6 +172,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     html = env.get_template("report.html").render(
         suite=suite.name, records=recs, regressions=regs, worst=worst, sections=sections, summary_plots=summary_plots,
         has_baseline=bool(base), tolerance=tolerance, fmt=_fmt, pct=_pct,
+        regime_summary=regime_summary, slab_rows=slab_rows,
         gl_renderer=recs[0]["gl_renderer"] if recs else "", **meta)
     (out_dir / "index.html").write_text(html)
     return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id}

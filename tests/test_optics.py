@@ -91,3 +91,21 @@ def test_oriented_rd_on_a_plane_equals_radial():
     got = optics.rd_oriented(np.zeros(3), np.array([0, 0, 1.0]), x_out, (1.0,) * 3, (0.1,) * 3, 1.3)
     want = optics.rd_radial(r[:, None], (1.0,) * 3, (0.1,) * 3, 1.3)
     np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_ggx_lobe_is_zero_behind_the_surface_and_integrates_below_one():
+    """The rough-boundary surface term both the TSM and the dipole use: no light from behind,
+    and its directional albedo (integral of f cos_o over the hemisphere, normal light) is at most
+    F0 + the Fresnel rise at the half vector, i.e. below 1 (energy bound)."""
+    n = np.array([0.0, 0.0, 1.0])
+    assert optics.ggx_reflection(n, np.array([0.0, 0.6, -0.8]), n, 0.3, 1.3) == 0.0
+    # hemisphere quadrature of f(wi = n, wo) cos_o over wo
+    t = np.linspace(0, np.pi / 2, 400)[1:]
+    p = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    T, P = np.meshgrid(t, p, indexing="ij")
+    wo = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1)
+    for alpha in (0.1, 0.3, 0.7):
+        f = optics.ggx_reflection(n, np.broadcast_to(n, wo.shape), wo, alpha, 1.5)
+        albedo = (f * np.cos(T) * np.sin(T)).sum() * (t[1] - t[0]) * (2 * np.pi / 64)
+        assert 0.0 < albedo < 1.0
+        assert albedo == pytest.approx(optics.schlick_F0(1.5), rel=0.5)  # about F0 at normal light

@@ -204,3 +204,24 @@ def test_smooth_dielectric_scenes_are_never_black():
         assert "refracted next-event" in r.sidecar["settings"]["why"]
         om = r.sidecar["beams"]["omitted"]["fraction"]
         assert len(om) == 3 and all(0 <= x < 1 for x in om)
+
+
+def test_slab_closed_forms_put_the_dipole_beside_the_exact_value():
+    """The report's slab table: the exact value (adding-doubling) and the dipole's, per material
+    and regime. The dipole's own error there is what Jensen's model costs before any TSM
+    discretisation: within a few percent at eta = 1 for high-albedo media (measured 3-5%), and
+    up to about 20% either way at the materials' own eta (measured -10% Marble to +20% Ketchup
+    blue); never a factor."""
+    from harness import materials
+
+    rows = oracle.slab_closed_forms(list(materials.jensen2001()))
+    assert len(rows) == 2 * 12
+    for r in rows:
+        ratio = np.asarray(r["dipole_over_exact"])
+        assert np.all((ratio > 0.7) & (ratio < 1.3)), r
+    marble = [r for r in rows if r["material"] == "Marble" and r["regime"] == "index_matched"][0]
+    assert np.all(np.abs(np.asarray(marble["dipole_over_exact"]) - 1) < 0.05)
+    # the exact half-space obeys the energy bound: total diffuse reflectance below the albedo
+    for a in (0.5, 0.9, 0.99, 0.999):
+        for eta in (1.0, 1.3, 1.5):
+            assert 0 < oracle.reflectance_total(a, eta)["diffuse"] < a

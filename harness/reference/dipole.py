@@ -22,7 +22,7 @@ from harness import spec as spec_mod
 from harness.meshes import Geometry, scene_geometry
 from harness.reference.mitsuba import Reference
 
-RENDERER_VERSION = "dipole-ref-1"
+RENDERER_VERSION = "dipole-ref-2"  # 2: the rough boundary's surface lobe, as the TSM
 
 
 def _interp_normals(geom: Geometry, points, tri):
@@ -131,6 +131,22 @@ def straight_path_visible(geom: Geometry, pts, nrm, x_out, n_out, chunk: int = 1
     return out
 
 
+def surface_term(scene, geom: Geometry, x_out, n_out, dirs):
+    """(M, 3) surface reflection of a rough dielectric at the exit points (None for other
+    boundaries: a smooth interface reflects the parallel light only into its mirror direction,
+    and index matching has none). The same lobe as the TSM's compose.glsl, so that the
+    approximation split compares like with like; shadowed points (a ray towards the light meets
+    the mesh) get none, as the TSM's depth test gives none."""
+    if scene.boundary.kind != "rough_dielectric" or len(x_out) == 0:
+        return None
+    wl = -np.asarray(scene.light.direction, float)
+    eps = 1e-4 * float(geom.mesh.scale)
+    lit = ~geom.mesh.ray.intersects_any(x_out + n_out * eps + wl * eps, np.broadcast_to(wl, x_out.shape))
+    f = optics.ggx_reflection(n_out, np.broadcast_to(wl, n_out.shape), -dirs, scene.boundary.roughness,
+                              scene.eta_effective)
+    return (f * lit)[:, None] * np.asarray(scene.light.irradiance, float)[None, :]
+
+
 STRAIGHT_PATHS = ("through_anything", "inside_only")
 
 
@@ -162,6 +178,10 @@ def render(scene, samples: int = 40000, seed: int = 0, progress: bool = True,
         img = np.zeros((*mask.shape, 3), np.float32)
         img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
         halves.append(img)
+    surface = surface_term(scene, geom, x_out, n_out, dirs)
+    if surface is not None:
+        for img in halves:
+            img[mask] += surface.astype(np.float32)
     mean = 0.5 * (halves[0] + halves[1])
     var = (0.25 * (halves[0] - halves[1]) ** 2).astype(np.float32)   # variance of the 2-sample mean
     m = mean[mask]
@@ -169,6 +189,8 @@ def render(scene, samples: int = 40000, seed: int = 0, progress: bool = True,
     meta = {"renderer": "dipole", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
             "material": scene.medium.name, "samples_per_half": samples, "spp": 2 * samples,
             "straight_path": straight_path,
+            "surface": ("GGX reflection lobe of the rough boundary (optics.ggx_reflection), where the light "
+                        "reaches x_out: the TSM's own surface term" if surface is not None else "none"),
             "seed": seed, "seconds": time.perf_counter() - t0, "relative_noise": noise,
             "eta_effective": eta, "machine": platform.node(),
             "silhouette": "pixel centres only (no antialiasing), like the rasteriser",
