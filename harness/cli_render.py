@@ -10,6 +10,26 @@ import click
 from harness.cli import main
 
 
+class PositiveFinite(click.ParamType):
+    """A float > 0 (or >= 0 with allow_zero) and finite: NaN, inf and negatives exit 2."""
+
+    name = "number"
+
+    def __init__(self, allow_zero: bool = False):
+        self.allow_zero = allow_zero
+
+    def convert(self, value, param, ctx):
+        import math
+
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(x) or x < 0 or (x == 0 and not self.allow_zero):
+            self.fail(f"{value!r} must be a finite number {'>= 0' if self.allow_zero else '> 0'}", param, ctx)
+        return x
+
+
 @main.command("variants")
 def variants_cmd():
     """List the TSM variants and their settings (`paper` is the default)."""
@@ -26,10 +46,12 @@ def variants_cmd():
 @click.option("--renderer", type=click.Choice(["tsm", "dipole", "mitsuba"]), default="tsm", show_default=True)
 @click.option("--variant", default="paper", show_default=True, help="TSM variant (`tsmh variants`)")
 @click.option("--material", help="override the scene's material with a Jensen preset")
-@click.option("--spp", type=int, default=256, show_default=True, help="mitsuba: sample budget")
-@click.option("--time-budget", type=float, help="mitsuba: seconds budget")
-@click.option("--target-noise", type=float, help="mitsuba: stop at this relative noise (e.g. 0.01)")
-@click.option("--samples", type=int, default=20000, show_default=True, help="dipole: surface samples per half")
+@click.option("--spp", type=click.IntRange(min=2), default=256, show_default=True,
+              help="mitsuba: sample budget (at least 2: the variance needs two independent passes)")
+@click.option("--time-budget", type=PositiveFinite(), help="mitsuba: seconds budget")
+@click.option("--target-noise", type=PositiveFinite(), help="mitsuba: stop at this relative noise (e.g. 0.01)")
+@click.option("--samples", type=click.IntRange(min=1), default=20000, show_default=True,
+              help="dipole: surface samples per half")
 @click.option("--straight-path", type=click.Choice(["through_anything", "inside_only"]), default="through_anything",
               show_default=True, help="dipole: keep every (x_in, x_out) pair, or only those whose segment stays inside")
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True)
@@ -38,7 +60,16 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
                output, png):
     """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr)."""
     from harness import images, spec
+    from harness.errors import HarnessError
 
+    ctx = click.get_current_context()
+    if renderer != "tsm" and ctx.get_parameter_source("variant") == click.core.ParameterSource.COMMANDLINE:
+        raise HarnessError(f"--variant {variant}: variants are TSM settings; the {renderer} renderer has none "
+                           "(drop --variant, or use --renderer tsm)")
+    if not str(output).lower().endswith(".exr"):
+        raise HarnessError(f"-o {output}: renders are linear radiance and are written as OpenEXR; name the "
+                           "output *.exr (add --png for a tonemapped preview beside it)")
+    images.check_writable(Path(output))
     scene = spec.load(scene_file)
     if material:
         scene = scene.with_material(material)
@@ -80,7 +111,8 @@ def export_mitsuba(scene_file, output):
 @click.option("--variants", default="paper", show_default=True, help="comma-separated TSM variants")
 @click.option("--materials", default="", help="comma-separated Jensen presets, or `all`; default: the scene's")
 @click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True)
-@click.option("--spp", type=int, default=1024, show_default=True, help="budget for a missing Mitsuba reference")
+@click.option("--spp", type=click.IntRange(min=2), default=1024, show_default=True,
+              help="budget for a missing Mitsuba reference (at least 2)")
 @click.option("--no-render-missing", is_flag=True, help="never render a missing Mitsuba reference")
 @click.option("--json", "json_out", type=click.Path(), help="write one record per (scene, material, variant)")
 @click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True)
@@ -94,6 +126,11 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
     from harness.reference.mitsuba import Budget
 
     mats = [m for m in materials.split(",") if m] or None
+    from harness import images
+
+    images.check_writable_dir(Path(out_dir))
+    if json_out:
+        images.check_writable(Path(json_out))
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
                       Budget(spp=spp), render_missing=not no_render_missing,
                       executor=executor.from_address(cluster))
@@ -128,7 +165,8 @@ def _cell(v) -> str:
 @click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
 @click.option("--accept", is_flag=True, help="mark this run as the new baseline")
 @click.option("--baseline", type=int, help="compare with this run id instead of the last accepted")
-@click.option("--tolerance", type=float, default=0.01, show_default=True, help="allowed worsening beyond the noise floor")
+@click.option("--tolerance", type=PositiveFinite(allow_zero=True), default=0.01, show_default=True,
+              help="allowed worsening beyond the noise floor")
 @click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
 def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json,
@@ -155,7 +193,7 @@ def history_cmd(metric, scene, history_path):
     from harness.meshes import PROJECT_ROOT
 
     path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
-    for run_id, date, suite, sc, mat, var, val, floor in history.trend(path, metric, scene):
+    for run_id, date, suite, sc, mat, var, val, floor in history.trend(path, metric, scene, create=False):
         click.echo(f"{run_id:4d} {date} {suite:8s} {sc:10s} {mat:10s} {var:12s} {metric}={val:.4f} floor={floor or 0:.4f}")
 
 

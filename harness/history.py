@@ -6,6 +6,8 @@ import json
 import sqlite3
 from pathlib import Path
 
+from harness.errors import HarnessError
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
   id INTEGER PRIMARY KEY AUTOINCREMENT, date TEXT NOT NULL, suite TEXT NOT NULL,
@@ -18,11 +20,32 @@ CREATE INDEX IF NOT EXISTS records_key ON records(scene, material, variant, metr
 METRICS = ("flip", "ssim", "rmse")
 
 
-def connect(path: Path) -> sqlite3.Connection:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    con = sqlite3.connect(path)
-    con.executescript(SCHEMA)
-    return con
+class HistoryError(HarnessError):
+    pass
+
+
+def connect(path: Path, create: bool = True) -> sqlite3.Connection:
+    """Open (or, with create, make) the history database; HistoryError naming the file when it is
+    a folder, not SQLite, of another schema, or cannot be written."""
+    path = Path(path)
+    if path.is_dir():
+        raise HistoryError(f"{path}: is a directory; --history/--db needs a database file")
+    if not create and not path.exists():
+        raise HistoryError(f"{path}: no such history database (a report run creates it: `tsmh report`)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        con = sqlite3.connect(path)
+        con.executescript(SCHEMA)
+        cols = {r[1] for r in con.execute("PRAGMA table_info(records)")}
+        if not {"run_id", "scene", "material", "variant", "metric", "value", "noise_floor"} <= cols:
+            con.close()
+            raise HistoryError(f"{path}: a SQLite database of another schema (its `records` table lacks the "
+                               "harness' columns); point --history/--db at a new file")
+        return con
+    except sqlite3.DatabaseError as e:
+        raise HistoryError(f"{path}: not a usable history database ({e}); point --history/--db at a new file") from None
+    except OSError as e:
+        raise HistoryError(f"{path}: cannot open the history database ({e.strerror or e})") from None
 
 
 def append_run(path: Path, suite: str, records: list, meta: dict, accept: bool = False) -> int:
@@ -65,14 +88,16 @@ def baseline(path: Path, suite: str, before_run: int | None = None, run_id: int 
             if row is None:
                 return {}
             run_id = row[0]
+        elif con.execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone() is None:
+            raise HistoryError(f"{path}: --baseline {run_id}: no such run (`tsmh history` lists the runs)")
         return {(s, ma, v, m): (val, fl) for s, ma, v, m, val, fl in con.execute(
             "SELECT scene, material, variant, metric, value, noise_floor FROM records WHERE run_id = ?", (run_id,))}
     finally:
         con.close()
 
 
-def trend(path: Path, metric: str = "flip", scene: str | None = None) -> list[tuple]:
-    con = connect(path)
+def trend(path: Path, metric: str = "flip", scene: str | None = None, create: bool = True) -> list[tuple]:
+    con = connect(path, create=create)
     try:
         q = ("SELECT runs.id, runs.date, runs.suite, scene, material, variant, value, noise_floor FROM records "
              "JOIN runs ON runs.id = records.run_id WHERE metric = ?")

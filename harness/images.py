@@ -17,10 +17,33 @@ from harness.errors import ImageError
 
 
 def _atomic_path(path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    """A temporary file beside `path` (renamed over it when complete), readable by everyone
+    (0644, like any output a web server may serve). ImageError if the folder is not writable."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    except OSError as e:
+        raise ImageError(f"{path}: cannot write here ({e.strerror or e}); choose another output path") from None
     os.close(fd)
+    os.chmod(tmp, 0o644)
     return Path(tmp)
+
+
+def check_writable(path: str | Path) -> None:
+    """Fail early (ImageError naming the path) when `path` cannot be written, before any work."""
+    path = Path(path)
+    if path.is_dir():
+        raise ImageError(f"{path}: is a directory; give a file name")
+    tmp = _atomic_path(path)
+    tmp.unlink()
+
+
+def check_writable_dir(path: str | Path) -> None:
+    """Fail early when the folder `path` cannot be created or written."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ImageError(f"{path}: exists and is not a folder; choose another output folder")
+    check_writable(path / ".tsmh-write-test")
 
 
 def write_exr(path: str | Path, img: np.ndarray) -> None:
@@ -30,14 +53,20 @@ def write_exr(path: str | Path, img: np.ndarray) -> None:
     if a.ndim == 2:
         a = a[..., None]
     tmp = _atomic_path(path)
-    out = oiio.ImageOutput.create(str(tmp))
-    spec = oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT)
-    spec.attribute("compression", "zip")
-    if out is None or not out.open(str(tmp), spec):
-        raise ImageError(f"{path}: cannot write EXR ({oiio.geterror()})")
-    out.write_image(a)
-    out.close()
-    os.replace(tmp, path)
+    try:
+        out = oiio.ImageOutput.create(str(tmp))
+        spec = oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT)
+        spec.attribute("compression", "zip")
+        if out is None or not out.open(str(tmp), spec):
+            raise ImageError(f"{path}: cannot write EXR ({oiio.geterror()})")
+        ok = out.write_image(a)
+        out.close()
+        if not ok:
+            raise ImageError(f"{path}: writing the EXR failed ({oiio.geterror()})")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()   # never leave a partial temporary file behind
 
 
 def read_exr(path: str | Path) -> np.ndarray:

@@ -42,11 +42,16 @@ def find_mesh(name: str, spec_dir: Path | None = None) -> Path:
     if p.is_absolute():
         if p.is_file():
             return p
+        if p.is_dir():
+            raise FileNotFoundError(f"mesh {p} is a directory; name a mesh file (OBJ/PLY/STL) in it")
         raise FileNotFoundError(f"mesh file {p} does not exist")
     tried = search_path(spec_dir)
     for d in tried:
         if (d / p).is_file():
             return (d / p).resolve()
+    for d in tried:
+        if (d / p).is_dir():
+            raise FileNotFoundError(f"mesh {name!r} is a directory ({d / p}); name a mesh file (OBJ/PLY/STL) in it")
     raise FileNotFoundError(
         f"mesh {name!r} not found in {', '.join(str(d) for d in tried)}; put it beside the spec "
         "or add its folder to TSMH_MESH_PATH")
@@ -313,5 +318,25 @@ def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
     world.apply_transform(object_transform(obj, base))
     if world.is_watertight and world.volume < 0:  # mirrored by a negative scale
         world.invert()
+    if not np.isfinite(world.vertices).all():
+        raise MeshError(f"{source}: the object's pose (object.position_mm, rotation_deg, size_mm) gives "
+                        "non-finite vertices")
+    if world.extents.min() <= 0:
+        raise MeshError(f"{source}: the object is flat (zero extent along an axis); it has no volume to fill")
+    _refuse_camera_inside(scene, world, source)
     v, f, n = _split_smooth(world)
     return Geometry(v, f, n, world, source, rep)
+
+
+def _refuse_camera_inside(scene, world: trimesh.Trimesh, source: str) -> None:
+    """A camera inside the medium sees no surface: the renderers model light leaving through the
+    boundary towards an outside camera, so such a scene is refused (SpecError, camera.origin_mm)."""
+    from harness.errors import SpecError
+
+    o = np.asarray(scene.camera.origin_mm, float)
+    lo, hi = world.bounds
+    if np.all(o > lo) and np.all(o < hi) and world.is_watertight:
+        if bool(world.contains(o[None])[0]):
+            raise SpecError(getattr(scene, "name", "<scene>"), [(
+                "camera.origin_mm", f"{tuple(o)} is inside the object ({source}); move the camera outside it "
+                                    "(the renderers model light leaving the object towards an outside camera)")])

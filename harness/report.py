@@ -10,8 +10,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import jinja2
+from pydantic import Field, ValidationError, field_validator
+
+from typing import Optional
 
 from harness import compare, history, plots
+from harness import spec as spec_mod
 from harness.errors import HarnessError
 from harness.meshes import PROJECT_ROOT
 from harness.reference.mitsuba import Budget
@@ -46,23 +50,73 @@ class Suite:
     dipole_samples: int
 
 
+class SuiteSpec(spec_mod._Strict):
+    """A suite file, validated like a scene spec: unknown keys, wrong types and unknown
+    materials or variants are errors naming the file and the key."""
+
+    description: str = ""
+    scenes: tuple[str, ...] = Field(..., min_length=1, description="scene spec paths, relative to the suite file")
+    materials: tuple[str, ...] = ()
+    variants: tuple[str, ...] = ("paper",)
+    reference_spp: int = Field(1024, ge=2, description="budget of a reference that is not cached (>= 2 passes)")
+    reference_seconds: Optional[float] = Field(None, gt=0)
+    dipole_samples: int = Field(20000, ge=1)
+
+    @field_validator("materials")
+    @classmethod
+    def _known_materials(cls, v):
+        from harness import materials as materials_mod
+
+        for m in v:
+            try:
+                materials_mod.preset(m)
+            except KeyError as e:
+                raise ValueError(str(e.args[0])) from None
+        return v
+
+    @field_validator("variants")
+    @classmethod
+    def _known_variants(cls, v):
+        from tsm_gl.variants import VARIANTS
+
+        bad = [x for x in v if x not in VARIANTS]
+        if bad:
+            raise ValueError(f"unknown TSM variant(s) {', '.join(bad)}; known: {', '.join(VARIANTS)}")
+        return v
+
+
 def load_suite(name_or_path: str) -> Suite:
     p = Path(name_or_path)
     if not p.suffix:
         p = SUITES_DIR / f"{name_or_path}.toml"
-    if not p.exists():
+    if not p.is_file():
         known = ", ".join(sorted(x.stem for x in SUITES_DIR.glob("*.toml")))
-        raise HarnessError(f"{p}: no such suite (known: {known})")
-    d = tomllib.loads(p.read_text())
-    allowed = {"scenes", "materials", "variants", "reference_spp", "reference_seconds", "dipole_samples", "description"}
-    extra = set(d) - allowed
-    if extra:
-        raise HarnessError(f"{p}: unknown key(s) {', '.join(sorted(extra))}; allowed: {', '.join(sorted(allowed))}")
-    scenes = [str((p.parent / s).resolve()) for s in d.get("scenes", [])]
-    if not scenes:
-        raise HarnessError(f"{p}: scenes: list at least one scene spec")
-    return Suite(p.stem, scenes, d.get("materials", []), d.get("variants", ["paper"]),
-                 int(d.get("reference_spp", 1024)), d.get("reference_seconds"), int(d.get("dipole_samples", 20000)))
+        what = "is a directory" if p.is_dir() else "no such suite"
+        raise HarnessError(f"{p}: {what} (known suites: {known}, or give a suite TOML file)")
+    try:
+        d = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise spec_mod.SpecError(p, [("(file)", "is not a text file (not UTF-8); a suite is TOML text")]) from None
+    except tomllib.TOMLDecodeError as e:
+        raise spec_mod.SpecError(p, [("(toml)", str(e))]) from None
+    try:
+        ss = SuiteSpec.model_validate(d)
+    except ValidationError as e:
+        problems = []
+        for err in e.errors():
+            msg = err["msg"].removeprefix("Value error, ")
+            if err["type"] == "extra_forbidden":
+                msg = f"unknown key; allowed: {', '.join(SuiteSpec.model_fields)}"
+            elif err["type"] != "value_error" and "input" in err:
+                msg += f" (got {err['input']!r})"
+            problems.append((spec_mod._loc(err["loc"]) or "(top level)", msg))
+        raise spec_mod.SpecError(p, problems) from None
+    scenes = [str((p.parent / s).resolve()) for s in ss.scenes]
+    for s in scenes:
+        if not Path(s).is_file():
+            raise spec_mod.SpecError(p, [("scenes", f"{s}: no such scene file")])
+    return Suite(p.stem, scenes, list(ss.materials), list(ss.variants), ss.reference_spp,
+                 ss.reference_seconds, ss.dipole_samples)
 
 
 def _git_commit() -> str | None:
@@ -111,13 +165,18 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     out_dir = Path(out_dir or PROJECT_ROOT / "reports" / f"{now:%Y-%m-%d}-{suite.name}")
     history_path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
     img_dir = out_dir / "images"
+    # every output and the baseline are checked before any work (hours, on a nightly suite)
+    from harness import images
+
+    images.check_writable_dir(out_dir)
+    history.connect(history_path).close()
+    base = history.baseline(history_path, suite.name, run_id=baseline_run)
     budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
                       suite.dipole_samples, render_missing, progress, log, executor)
     recs = res.records
     meta = {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
-    base = history.baseline(history_path, suite.name, run_id=baseline_run)
     regs = history.regressions(recs, base, tolerance)
     for r in recs:
         a, m = r.get("approx_error_flip"), r.get("model_error_flip")
@@ -143,7 +202,11 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
                          "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
                          "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
                          "omitted": s0.get("reference_omitted_source")})
-    run_id = history.append_run(history_path, suite.name, recs, meta, accept=accept)
+    try:
+        run_id = history.append_run(history_path, suite.name, recs, meta, accept=accept)
+    except (history.HistoryError, OSError) as e:   # the report is still written: nothing computed is lost
+        log(f"warning: the run was not added to the history ({e}); report.json keeps every record")
+        run_id = None
     tr = history.trend(history_path, "flip")
     if len({t[0] for t in tr}) > 1:
         import matplotlib.pyplot as plt

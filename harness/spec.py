@@ -39,10 +39,49 @@ from harness.errors import SpecError
 
 PRIMITIVES = ("sphere", "box", "torus", "u_block", "bowl")
 Vec3 = tuple[float, float, float]
+# Every number in a spec must be finite and at most this large in magnitude (mm, 1/mm, W/m^2...):
+# beyond it float32 renderers overflow or lose every significant digit.
+MAX_MAGNITUDE = 1e9
+# The diffuse-Fresnel fit F_dr (Egan & Hilgeman, used by Jensen's dipole) leaves [0, 1] above
+# eta ~ 3.9, where A and the dipole turn negative; the spec accepts what the model covers.
+ETA_MAX = 3.0
+
+
+def _tuplify(v):
+    if isinstance(v, list):
+        return tuple(_tuplify(x) for x in v)
+    return v
+
+
+def _check_finite(v, what="value"):
+    if isinstance(v, float) or (isinstance(v, int) and not isinstance(v, bool)):
+        if not math.isfinite(v):
+            raise ValueError(f"must be finite, got {v}")
+        if abs(v) > MAX_MAGNITUDE:
+            raise ValueError(f"{v:g} is out of range (|x| <= {MAX_MAGNITUDE:g})")
+    elif isinstance(v, tuple):
+        for x in v:
+            _check_finite(x, what)
+    return v
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Frozen, unknown keys forbidden, strict types (no "32" for 32, no true for 1), every number
+    finite and of sane magnitude. TOML arrays are read as tuples."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _arrays_as_tuples(cls, data):
+        if isinstance(data, dict):
+            return {k: _tuplify(v) for k, v in data.items()}
+        return data
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _finite(cls, v):
+        return _check_finite(v, "a number")
 
 
 class ObjectSpec(_Strict):
@@ -75,8 +114,10 @@ class MaterialSpec(_Strict):
     preset: Optional[str] = None
     sigma_s_prime_per_mm: Optional[Vec3] = None
     sigma_a_per_mm: Optional[Vec3] = None
-    eta: Optional[float] = Field(None, ge=1.0, description="relative index of refraction (>= 1)")
-    density: float = Field(1.0, gt=0.0, description="multiplies both coefficients (paper Figs. 8, 9)")
+    eta: Optional[float] = Field(None, ge=1.0, le=ETA_MAX,
+                                 description=f"relative index of refraction, 1..{ETA_MAX:g} (the dipole's "
+                                             "diffuse-Fresnel fit is not valid beyond)")
+    density: float = Field(1.0, gt=0.0, le=1e6, description="multiplies both coefficients (paper Figs. 8, 9)")
 
     @field_validator("preset")
     @classmethod
@@ -117,7 +158,17 @@ class MaterialSpec(_Strict):
         sa = self.sigma_a_per_mm or base.sigma_a_per_mm
         eta = self.eta if self.eta is not None else (base.eta if base else 1.3)
         name = base.name if base and not (self.sigma_s_prime_per_mm or self.sigma_a_per_mm) else "custom"
-        return materials_mod.Material(name, tuple(ss), tuple(sa), float(eta)).scaled(self.density)
+        mat = materials_mod.Material(name, tuple(ss), tuple(sa), float(eta)).scaled(self.density)
+        if max(mat.sigma_s_prime_per_mm) + max(mat.sigma_a_per_mm) > 1e6:
+            raise ValueError("sigma_s' + sigma_a times density exceeds 1e6 per mm (a mean free path below "
+                             "1 nm): lower `density` or the coefficients")
+        return mat
+
+    @model_validator(mode="after")
+    def _resolvable(self):
+        if self.preset is not None or (self.sigma_s_prime_per_mm and self.sigma_a_per_mm):
+            self.resolve()
+        return self
 
 
 class BoundarySpec(_Strict):
@@ -178,6 +229,13 @@ class CameraSpec(_Strict):
     target_mm: Vec3 = (0.0, 0.0, 0.0)
     up: Vec3 = (0.0, 1.0, 0.0)
     fov_deg: float = Field(30.0, gt=0.0, lt=180.0)
+
+    @field_validator("up")
+    @classmethod
+    def _up(cls, v):
+        if math.sqrt(sum(x * x for x in v)) < 1e-9:
+            raise ValueError("camera `up` must be a non-zero vector")
+        return v
     resolution: tuple[int, int] = Field((128, 128), description="width, height in pixels")
 
     @field_validator("resolution")
@@ -221,8 +279,12 @@ class Scene(_Strict):
         return 1.0 if self.boundary.kind == "index_matched" else self.medium.eta
 
     def with_material(self, name: str) -> "Scene":
-        """The same scene with a Jensen preset substituted (the scene's density kept)."""
-        mat = MaterialSpec(preset=name, density=self.material.density)
+        """The same scene with a Jensen preset substituted (the scene's density kept).
+        Raises SpecError naming `material.preset` for an unknown name."""
+        try:
+            mat = MaterialSpec(preset=name, density=self.material.density)
+        except ValidationError as e:
+            raise SpecError(f"--material {name}", [("material.preset", e.errors()[0]["msg"].removeprefix("Value error, "))]) from None
         return self.model_copy(update={"material": mat})
 
     def resolved_dict(self) -> dict:
@@ -255,7 +317,10 @@ def content_hash(scene: Scene) -> str:
 
 
 def _loc(loc) -> str:
-    return ".".join(str(p) for p in loc if not str(p).startswith(("function-after", "tagged")))
+    def field_part(p) -> bool:
+        t = str(p)
+        return not (t.startswith(("function-", "tagged")) or "[" in t or t in ("float", "int", "str", "bool", "tuple"))
+    return ".".join(str(p) for p in loc if field_part(p))
 
 
 def parse(data: dict, path: str | Path = "<scene>") -> Scene:
@@ -269,7 +334,10 @@ def parse(data: dict, path: str | Path = "<scene>") -> Scene:
             msg = err["msg"].removeprefix("Value error, ")
             if err["type"] == "extra_forbidden":
                 msg = "unknown key (check spelling; `tsmh scene schema` lists the valid keys)"
-            problems.append((key, msg))
+            elif err["type"] != "value_error" and "input" in err and not isinstance(err["input"], dict):
+                msg += f" (got {err['input']!r})"
+            if (key, msg) not in problems:
+                problems.append((key, msg))
         raise SpecError(path, problems) from None
     return scene
 
@@ -278,9 +346,15 @@ def load(path: str | Path, *, check_mesh: bool = True) -> Scene:
     """Load and validate a scene TOML file. Raises SpecError (exit code 2 in the CLI)."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise SpecError(path, [("(file)", "no such file")]) from None
+    except IsADirectoryError:
+        raise SpecError(path, [("(file)", "is a directory; give a scene spec file (.toml)")]) from None
+    except UnicodeDecodeError:
+        raise SpecError(path, [("(file)", "is not a text file (not UTF-8); a scene spec is TOML text")]) from None
+    except OSError as e:
+        raise SpecError(path, [("(file)", f"cannot be read: {e.strerror or e}")]) from None
     except tomllib.TOMLDecodeError as e:
         raise SpecError(path, [("(toml)", str(e))]) from None
     data.setdefault("name", path.stem)

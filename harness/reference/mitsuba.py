@@ -182,10 +182,12 @@ def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | 
     shift = origin_shift(geom)
     cam_origin = (np.asarray(cam.origin_mm, float) - shift).tolist()
     cam_target = (np.asarray(cam.target_mm, float) - shift).tolist()
+    near, far = clip_planes(cam_origin, geom.mesh.bounds - shift)
     return {
         "type": "scene",
         "integrator": integ,
         "sensor": {"type": "perspective", "fov": cam.fov_deg, "fov_axis": "y",
+                   "near_clip": near, "far_clip": far,
                    "to_world": ("look_at", cam_origin, cam_target, list(cam.up)),
                    "film": {"type": "hdrfilm", "width": cam.resolution[0], "height": cam.resolution[1],
                             "pixel_format": "rgb", "rfilter": {"type": settings.rfilter}},
@@ -195,6 +197,18 @@ def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | 
         "object": {"type": "ply", "filename": str(_mesh_file(geom, shift)), "face_normals": True,
                    "bsdf": bsdf, "interior": med},
     }
+
+
+def clip_planes(cam_origin, bounds) -> tuple[float, float]:
+    """Near and far clip distances that enclose the object's bounds (Mitsuba's defaults, 0.01
+    and 10^4 scene units, rendered a 10 m object seen from 40 m, or a 1 micrometre one, black)."""
+    lo, hi = np.asarray(bounds, float)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    dist = float(np.linalg.norm(np.asarray(cam_origin, float) - centre))
+    far = (dist + radius) * 1.01 + 1e-9
+    near = max(dist - radius, 0.0) * 0.99
+    return float(max(near, far * 1e-7)), float(far)
 
 
 def _instantiate(d: dict):
