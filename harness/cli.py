@@ -43,18 +43,21 @@ def scene():
 @scene.command("validate")
 @click.argument("files", nargs=-1, required=True, type=click.Path())
 def scene_validate(files):
-    """Validate scene FILES; exit 0 if all are valid, 2 otherwise (`FILE: key.path: message`)."""
-    from harness import spec
-    from harness.errors import SpecError
+    """Validate scene FILES, their meshes included (readable, a closed outward volume, the camera
+    outside it); exit 0 if all are valid, 2 otherwise (`FILE: key.path: message`)."""
+    from harness import meshes, spec
 
     bad = 0
     for f in files:
         try:
             s = spec.load(f)
+            # the mesh itself: readable, a closed volume the path tracer can fill, camera outside
+            meshes.scene_geometry(s, require_closed=True)
             click.echo(f"{f}: ok ({spec.content_hash(s)[:12]})")
-        except SpecError as e:
+        except HarnessError as e:
             bad += 1
-            click.echo(str(e), err=True)
+            msg = str(e)
+            click.echo(msg if msg.startswith(str(f)) else f"{f}: object: {msg}", err=True)
     sys.exit(2 if bad else 0)
 
 

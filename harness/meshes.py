@@ -331,12 +331,14 @@ def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
 def _refuse_camera_inside(scene, world: trimesh.Trimesh, source: str) -> None:
     """A camera inside the medium sees no surface: the renderers model light leaving through the
     boundary towards an outside camera, so such a scene is refused (SpecError, camera.origin_mm)."""
+    from harness import spec as spec_mod
     from harness.errors import SpecError
 
     o = np.asarray(scene.camera.origin_mm, float)
     lo, hi = world.bounds
     if np.all(o > lo) and np.all(o < hi) and world.is_watertight:
         if bool(world.contains(o[None])[0]):
-            raise SpecError(getattr(scene, "name", "<scene>"), [(
-                "camera.origin_mm", f"{tuple(o)} is inside the object ({source}); move the camera outside it "
-                                    "(the renderers model light leaving the object towards an outside camera)")])
+            raise SpecError(spec_mod.source_file(scene), [(
+                "camera.origin_mm", f"{list(scene.camera.origin_mm)} is inside the object ({source}); move the "
+                                    "camera outside it (the renderers model light leaving the object towards an "
+                                    "outside camera)")])

@@ -268,6 +268,7 @@ class Scene(_Strict):
     camera: CameraSpec = CameraSpec()
     name: str = "scene"
     _source_dir: Optional[Path] = PrivateAttr(None)
+    _source_file: Optional[Path] = PrivateAttr(None)
 
     @property
     def medium(self) -> materials_mod.Material:
@@ -301,6 +302,11 @@ class Scene(_Strict):
 def source_dir(scene: Scene) -> Path | None:
     """The directory of the file a scene was loaded from (None for a scene built in code)."""
     return scene._source_dir
+
+
+def source_file(scene: Scene) -> str:
+    """The file a scene was loaded from, or `<scene NAME>` for one built in code."""
+    return str(scene._source_file) if scene._source_file is not None else f"<scene {scene.name}>"
 
 
 def content_hash(scene: Scene) -> str:
@@ -360,6 +366,7 @@ def load(path: str | Path, *, check_mesh: bool = True) -> Scene:
     data.setdefault("name", path.stem)
     scene = parse(data, path)
     scene._source_dir = path.parent.resolve()
+    scene._source_file = path
     if check_mesh and scene.object.mesh:
         from harness import meshes
 

@@ -209,18 +209,27 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
     return lut
 
 
+# The tangent plane of a cell is tilted at most this far from the light axis. Exact for a flat
+# surface up to it (the slab at 0-60 degrees); near a light-space silhouette a coarse mip cell's
+# averaged normal is grazing and its tangent plane, extended over the whole cell, reached
+# through a curved object to exit points on its far side (sphere, measured: TSM/dipole 1.05 ->
+# FLIP 0.216 uncapped, 0.189 capped at 60 degrees, 0.187 with no slope at all; BENCHMARKS.md).
+MAX_PLANE_TILT_DEG = 60.0
+
+
 def _cell_average(medium, eta, normals, dz, pts_mm, wts, centre_mm):
     """(T, S, 3): sum_i w_i Rd(v_i) over the cell's quadrature points q_i, for every normal and
     depth node: the lit surface is the plane through the sample point (lateral offset
     `centre_mm`, depth difference dz) with the bin's normal n, so that x_in(q) lies at depth
     dz + n_xy.(q - centre) / n_z and v = x_out - x_in = (-q, dz + n_xy.(q - centre) / n_z).
     (A plane perpendicular to the light at every normal, as before, misread oblique light.)
+    The tilt is capped at MAX_PLANE_TILT_DEG.
     Then v.n = dz n_z - n_xy.centre is constant over the cell. Vectorised over the Rd formula
     directly (d_r, d_v from |v|^2 + 2 z v.n + z^2)."""
     ss, sa = np.asarray(medium.sigma_s_prime_per_mm, float), np.asarray(medium.sigma_a_per_mm, float)
     zr, zv = optics.z_r_mm(ss, sa), optics.z_v_mm(ss, sa, eta)
     st, alb = optics.sigma_tr(ss, sa), optics.albedo_prime(ss, sa)
-    nz = np.maximum(normals[:, 2], 1e-3)
+    nz = np.maximum(normals[:, 2], math.cos(math.radians(MAX_PLANE_TILT_DEG)))
     rel = pts_mm - np.asarray(centre_mm, float)[None, :]            # (k, 2)
     slope = (rel[:, 0:1] * normals[None, :, 0] + rel[:, 1:2] * normals[None, :, 1]) / nz[None, :]  # (k, S)
     lat2 = (pts_mm ** 2).sum(axis=1)[:, None]                       # (k, 1)

@@ -208,7 +208,9 @@ class TSMRenderer:
                                    self.lut_dz_mm, v.lut_shape, self.cells,
                                    exclude_near_mm=self.proximity_mm, integrate=v.lut_weights == "cell",
                                    dz_scale=self.lut_dz_scale_mm)
-            self.t_lut = ctx.texture3d((S, T, R), 3, lut.tobytes(), dtype="f4")
+            # stored as log(Rd) (floored at 1e-30 1/mm^2), interpolated in the shader in log space
+            log_lut = np.log(np.maximum(lut, 1e-30)).astype(np.float32)
+            self.t_lut = ctx.texture3d((S, T, R), 3, log_lut.tobytes(), dtype="f4")
             self.t_lut.filter = (mgl.NEAREST, mgl.NEAREST)
         self._uniforms()
         names = ("tsm", "peel", "mipmap", "camera", "shade") if self.peel_fbos else ("tsm", "mipmap", "camera", "shade")

@@ -31,7 +31,7 @@ uniform float u_proximity_mm;  // depth tolerance of the lit and depth-peel test
 uniform vec3 u_proximity_rgb_mm;  // depth window of the local response, per channel
 uniform vec4 u_pattern[N_SAMPLES];          // offset (texels, level 0), lod, cell area (texels^2)
 uniform vec3 u_local_w[(2 * LOCAL_HALF + 1) * (2 * LOCAL_HALF + 1)];  // Rd * area, 1 (dimensionless)
-uniform sampler3D u_lut;       // S: quantised normal, T: depth difference, R: sample index
+uniform sampler3D u_lut;       // log Rd; S: quantised normal, T: depth difference, R: sample index
 uniform float u_lut_dz_mm;     // T covers depth differences in [-u_lut_dz_mm, +u_lut_dz_mm]
 uniform float u_lut_dz_scale_mm;  // fine spacing scale of the T axis near dz = 0 (lut.dz_nodes)
 uniform int u_lut_T;           // depth nodes (T); node T/2 is dz = 0
@@ -67,9 +67,12 @@ vec3 rd_lookup(int k, vec3 n, float dz_mm) {
     int t0 = int(floor(t));
     int t1 = min(t0 + 1, u_lut_T - 1);
     float f = t - float(t0);
+    // the table holds log(Rd): interpolating the logarithm is exact for Rd's exponential fall-off
+    // with depth (linear interpolation of Rd itself overshot by up to 10x across a coarse interval
+    // far from dz = 0, measured on the sphere's unlit side)
     vec3 a = texelFetch(u_lut, ivec3(s, t0, k), 0).rgb;
     vec3 b = texelFetch(u_lut, ivec3(s, t1, k), 0).rgb;
-    return mix(a, b, f);
+    return exp(mix(a, b, f));
 }
 
 #ifdef DEPTH_PEEL

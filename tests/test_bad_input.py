@@ -1,0 +1,180 @@
+"""Bad input, as a new user makes it: every case exits 2 with a message that names the file or
+option, the key and the offending value, never a traceback, and never writes a wrong result.
+
+The matrix covers each class of issue #14: non-finite or overflowing numbers, coerced types,
+out-of-model eta, camera inside the object, numeric CLI options, unknown names, unreadable or
+wrong files, unwritable outputs, bad suites, bad history databases. `test_matrix_size` prints
+how many cases run.
+"""
+import sqlite3
+
+import pytest
+from click.testing import CliRunner
+
+from harness.cli import main
+
+GOOD = """
+[camera]
+origin_mm = [0.0, 0.0, 40.0]
+resolution = [16, 16]
+[object]
+primitive = "sphere"
+size_mm = 10.0
+[material]
+preset = "Marble"
+"""
+
+SPEC_CASES = [
+    # (what is wrong, toml text, key path that must be named, value that must be named or None)
+    ("density inf", GOOD + "density = inf\n", "material.density", None),
+    ("density huge", GOOD + "density = 1e308\n", "material.density", None),
+    ("sigma huge", GOOD.replace('preset = "Marble"', "sigma_s_prime_per_mm = [1e300, 1, 1]\nsigma_a_per_mm = [0.1, 0.1, 0.1]"),
+     "material.sigma_s_prime_per_mm", "1e+300"),
+    ("irradiance overflow", GOOD + "[light]\nirradiance = [1e39, 1, 1]\n", "light.irradiance", "1e+39"),
+    ("nan origin", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [nan, 0.0, 40.0]"), "camera.origin_mm", "nan"),
+    ("inf target", GOOD.replace("resolution = [16, 16]", "resolution = [16, 16]\ntarget_mm = [inf, 0.0, 0.0]"),
+     "camera.target_mm", "inf"),
+    ("nan up", GOOD.replace("resolution = [16, 16]", "resolution = [16, 16]\nup = [nan, 1.0, 0.0]"), "camera.up", "nan"),
+    ("inf position", GOOD.replace("size_mm = 10.0", "size_mm = 10.0\nposition_mm = [inf, 0, 0]"), "object.position_mm", "inf"),
+    ("nan rotation", GOOD.replace("size_mm = 10.0", "size_mm = 10.0\nrotation_deg = [nan, 0, 0]"), "object.rotation_deg", "nan"),
+    ("bool resolution", GOOD.replace("resolution = [16, 16]", "resolution = [true, true]"), "camera.resolution", "True"),
+    ("string resolution", GOOD.replace("resolution = [16, 16]", 'resolution = ["32", "32"]'), "camera.resolution", "'32'"),
+    ("bool size", GOOD.replace("size_mm = 10.0", "size_mm = true"), "object.size_mm", "True"),
+    ("eta beyond the model", GOOD + "eta = 5.0\n", "material.eta", None),
+    ("smooth alias", GOOD + '[boundary]\nkind = "smooth"\n', "boundary.kind", "smooth"),
+    ("roughness on smooth", GOOD + '[boundary]\nkind = "smooth_dielectric"\nroughness = 0.3\n', "boundary", None),
+    ("camera inside", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [0.0, 0.0, 1.0]"), "camera.origin_mm", None),
+]
+
+
+def _run(args):
+    r = CliRunner().invoke(main, args)
+    assert r.exception is None or isinstance(r.exception, SystemExit), f"traceback: {r.exception!r}\n{r.output}"
+    assert "Traceback" not in r.output
+    return r
+
+
+@pytest.mark.parametrize("what,text,key,value", SPEC_CASES, ids=[c[0] for c in SPEC_CASES])
+def test_bad_spec_exits_2_naming_file_key_and_value(tmp_path, what, text, key, value):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    r = _run(["render", str(p), "-o", str(tmp_path / "o.exr")])
+    assert r.exit_code == 2, r.output
+    assert key in r.output and "s.toml" in r.output, r.output
+    if value:
+        assert value in r.output, r.output
+    assert not (tmp_path / "o.exr").exists()
+
+
+def _good(tmp_path):
+    p = tmp_path / "good.toml"
+    p.write_text(GOOD)
+    return p
+
+
+CLI_CASES = [
+    ("spp 0", ["--renderer", "mitsuba", "--spp", "0"], "--spp"),
+    ("spp negative", ["--renderer", "mitsuba", "--spp", "-5"], "--spp"),
+    ("spp 1", ["--renderer", "mitsuba", "--spp", "1"], "--spp"),
+    ("samples 0", ["--renderer", "dipole", "--samples", "0"], "--samples"),
+    ("samples negative", ["--renderer", "dipole", "--samples", "-1"], "--samples"),
+    ("target noise negative", ["--renderer", "mitsuba", "--target-noise", "-0.1"], "--target-noise"),
+    ("target noise nan", ["--renderer", "mitsuba", "--target-noise", "nan"], "--target-noise"),
+    ("time budget 0", ["--renderer", "mitsuba", "--time-budget", "0"], "--time-budget"),
+    ("variant with mitsuba", ["--renderer", "mitsuba", "--variant", "fp32"], "--variant"),
+    ("unknown material", ["--material", "Nope"], "Nope"),
+    ("png output", ["-o", "x.png"], "x.png"),
+]
+
+
+@pytest.mark.parametrize("what,extra,named", CLI_CASES, ids=[c[0] for c in CLI_CASES])
+def test_bad_render_options_exit_2(tmp_path, what, extra, named):
+    args = ["render", str(_good(tmp_path))]
+    if "-o" not in extra:
+        args += ["-o", str(tmp_path / "o.exr")]
+    r = _run(args + extra)
+    assert r.exit_code == 2, r.output
+    assert named in r.output, r.output
+
+
+def test_unwritable_outputs_exit_2_before_any_work(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for args in (["render", str(_good(tmp_path)), "-o", str(f / "o.exr")],
+                 ["compare", str(_good(tmp_path)), "--out", str(f / "d")],
+                 ["compare", str(_good(tmp_path)), "--out", str(tmp_path / "ok"), "--json", str(f / "r.json")],
+                 ["report", "--out", str(f / "rep")],
+                 ["report", "--out", str(tmp_path / "rep"), "--history", str(tmp_path)]):
+        r = _run(args)
+        assert r.exit_code == 2, (args, r.output)
+        assert "afile" in r.output or str(tmp_path) in r.output, r.output
+
+
+@pytest.mark.parametrize("kind", ["binary", "directory"])
+def test_unreadable_scene_files_exit_2(tmp_path, kind):
+    if kind == "binary":
+        p = tmp_path / "s.toml"
+        p.write_bytes(bytes(range(256)) * 4)
+    else:
+        p = tmp_path / "adir"
+        p.mkdir()
+    r = _run(["scene", "validate", str(p)])
+    assert r.exit_code == 2 and str(p) in r.output, r.output
+
+
+def test_directory_as_mesh_is_named_as_a_directory(tmp_path):
+    (tmp_path / "meshdir").mkdir()
+    p = tmp_path / "s.toml"
+    p.write_text(GOOD.replace('primitive = "sphere"', 'mesh = "meshdir"'))
+    r = _run(["scene", "validate", str(p)])
+    assert r.exit_code == 2 and "object.mesh" in r.output and "directory" in r.output, r.output
+
+
+SUITE_CASES = [
+    ("syntax", "scenes = [", "(toml)"),
+    ("binary", None, "(file)"),
+    ("spp string", 'scenes = ["S"]\nreference_spp = "many"', "reference_spp"),
+    ("spp zero", 'scenes = ["S"]\nreference_spp = 0', "reference_spp"),
+    ("scenes a string", 'scenes = "x.toml"', "scenes"),
+    ("unknown material", 'scenes = ["S"]\nmaterials = ["Nope"]', "materials"),
+    ("unknown variant", 'scenes = ["S"]\nvariants = ["nope"]', "variants"),
+    ("unknown key", 'scenes = ["S"]\nreferense_spp = 3', "referense_spp"),
+    ("missing scene", 'scenes = ["missing.toml"]', "scenes"),
+]
+
+
+@pytest.mark.parametrize("what,text,key", SUITE_CASES, ids=[c[0] for c in SUITE_CASES])
+def test_bad_suites_exit_2_naming_the_key(tmp_path, what, text, key):
+    good = _good(tmp_path)
+    p = tmp_path / "suite.toml"
+    if text is None:
+        p.write_bytes(b"\xff\xfe\x00" * 100)
+    else:
+        p.write_text(text.replace('"S"', f'"{good.name}"'))
+    r = _run(["report", "--suite", str(p), "--out", str(tmp_path / "r"), "--history", str(tmp_path / "h.sqlite")])
+    assert r.exit_code == 2, r.output
+    assert "suite.toml" in r.output and key in r.output, r.output
+
+
+@pytest.mark.parametrize("kind", ["corrupt", "other schema", "directory", "missing"])
+def test_bad_history_databases_exit_2(tmp_path, kind):
+    db = tmp_path / "h.sqlite"
+    if kind == "corrupt":
+        db.write_bytes(b"this is not sqlite" * 100)
+    elif kind == "other schema":
+        con = sqlite3.connect(db)
+        con.execute("CREATE TABLE records (x INTEGER)")
+        con.commit()
+        con.close()
+    elif kind == "directory":
+        db.mkdir()
+    r = _run(["history", "--db", str(db)])
+    assert r.exit_code == 2 and "h.sqlite" in r.output, r.output
+    if kind == "missing":
+        assert not db.exists()   # asking for a trend never creates an empty database
+
+
+def test_matrix_size():
+    n = len(SPEC_CASES) + len(CLI_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4
+    print(f"bad-input matrix: {n} cases")
+    assert n >= 45
