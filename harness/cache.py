@@ -36,14 +36,17 @@ class CorruptEntry(UserWarning):
 COMMITTED_ROOT = PROJECT_ROOT / "scenes" / "references"
 
 
-def load(key: str, root: Path | None = None) -> tuple[dict, dict] | None:
+def load(key: str, root: Path | None = None, shapes: dict | None = None) -> tuple[dict, dict] | None:
     """(arrays, meta) of a valid entry, or None if absent or corrupt (with a warning).
 
+    Valid means: its checksum matches, it names this key, every array is finite, and (with
+    `shapes`, {array name: expected shape}) each named array has the shape the scene needs, so
+    an entry of another resolution or with NaN is never handed back as an image.
     Without an explicit root, the user cache is tried first, then the small references committed
     under `scenes/references/` (so a fresh clone's first report does not wait for hours)."""
     if root is None:
         for r in (cache_root(), COMMITTED_ROOT):
-            hit = load(key, r)
+            hit = load(key, r, shapes)
             if hit is not None:
                 return hit
         return None
@@ -55,13 +58,44 @@ def load(key: str, root: Path | None = None) -> tuple[dict, dict] | None:
         raw = npz.read_bytes()
         if hashlib.sha256(raw).hexdigest() != meta.get("npz_sha256"):
             raise ValueError("checksum mismatch")
+        if meta.get("key", key) != key:
+            raise ValueError(f"it belongs to key {meta.get('key')}")
         with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
+        for name, a in arrays.items():
+            if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
+                raise ValueError(f"array {name!r} holds NaN or inf")
+        for name, want in (shapes or {}).items():
+            if name not in arrays or tuple(arrays[name].shape) != tuple(want):
+                got = tuple(arrays[name].shape) if name in arrays else "missing"
+                raise ValueError(f"array {name!r} has shape {got}, the scene needs {tuple(want)}")
     except Exception as e:  # any failure to read back means the entry cannot be trusted
         warnings.warn(f"reference cache entry {npz} is corrupt ({e}); it will be re-rendered",
                       CorruptEntry, stacklevel=2)
         return None
     return arrays, meta
+
+
+def mesh_root() -> Path:
+    """Where the path tracer's PLY copies of scene meshes live: inside the cache folder."""
+    return cache_root() / "meshes"
+
+
+def put_file(folder: Path, data: bytes, suffix: str) -> Path:
+    """A content-addressed file (named by the sha256 of `data`) in `folder`: written atomically,
+    and an existing file of that name is verified byte for byte and rewritten if it differs, so
+    a swapped or truncated file is never reused by name."""
+    digest = hashlib.sha256(data).hexdigest()[:32]
+    p = folder / f"{digest}{suffix}"
+    try:
+        if p.is_file() and hashlib.sha256(p.read_bytes()).hexdigest()[:32] == digest:
+            return p
+    except OSError:
+        pass
+    tmp = _atomic_path(p)
+    tmp.write_bytes(data)
+    os.replace(tmp, p)
+    return p
 
 
 def store(key: str, arrays: dict, meta: dict, root: Path | None = None) -> Path:

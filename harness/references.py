@@ -19,7 +19,7 @@ def get_mitsuba(scene, budget: Budget | None = None, render_missing: bool = True
     `budget` (or no budget is given); else rendered or refined to the budget. None when nothing
     is cached and render_missing is False."""
     key = mitsuba.cache_key(scene, mitsuba.choose_settings(scene))
-    hit = cache.load(key)
+    hit = cache.load(key, shapes=mitsuba.accumulator_shapes(scene))
     if hit is not None:
         acc = Accumulator.from_arrays(hit[0])
         if budget is None or acc.spp >= budget.spp or not render_missing:
@@ -32,7 +32,7 @@ def get_mitsuba(scene, budget: Budget | None = None, render_missing: bool = True
 
 def needs_render(scene, budget: Budget | None) -> bool:
     """True when no cached Mitsuba reference meets `budget` (any cached one does if None)."""
-    hit = cache.load(mitsuba.cache_key(scene, mitsuba.choose_settings(scene)))
+    hit = cache.load(mitsuba.cache_key(scene, mitsuba.choose_settings(scene)), shapes=mitsuba.accumulator_shapes(scene))
     if hit is None:
         return True
     return budget is not None and Accumulator.from_arrays(hit[0]).spp < budget.spp
@@ -82,7 +82,8 @@ def render_missing(scenes, budget: Budget | None, executor=None, progress: bool 
 def get_dipole(scene, samples: int = 20000, seed: int = 0, progress: bool = True) -> Reference:
     key = cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
                          "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed})
-    hit = cache.load(key)
+    w, h = scene.camera.resolution
+    hit = cache.load(key, shapes={k: (h, w, 3) for k in ("mean", "var", "h0", "h1")})
     if hit is not None:
         a = hit[0]
         return Reference(a["mean"], a["var"], (a["h0"], a["h1"]), hit[1])

@@ -1,6 +1,7 @@
 """References: dipole against the closed form, cache behaviour, Mitsuba z-test and alignment."""
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -167,3 +168,38 @@ def test_inside_only_dipole_changes_nothing_on_a_convex_object_and_darkens_a_con
     d = dipole.render(u, 3000, progress=False, straight_path="inside_only")
     assert (d.mean <= c.mean + 1e-7).all() and d.mean.sum() < 0.99 * c.mean.sum()
     assert d.sidecar["straight_path"] == "inside_only"
+
+
+def test_cache_never_hands_back_an_entry_of_another_shape_or_with_nan(tmp_path):
+    sc = tiny_scene(res=16)
+    root = tmp_path / "c"
+    mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), progress=False, cache_root=root)
+    key = mitsuba.cache_key(sc, mitsuba.choose_settings(sc))
+    arrays, meta = cache.load(key, root)
+    big = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (32, 32)})})
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert cache.load(key, root, shapes=mitsuba.accumulator_shapes(big)) is None
+    assert any("shape" in str(x.message) for x in w)
+    arrays["s2"] = arrays["s2"].copy()
+    arrays["s2"][0, 0, 0] = np.nan
+    cache.store(key, arrays, meta, root)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert cache.load(key, root) is None
+    assert any("NaN" in str(x.message) for x in w)
+
+
+def test_mesh_files_live_in_the_cache_and_are_verified_not_reused_by_name(tmp_path, monkeypatch):
+    from harness.meshes import scene_geometry
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
+    sc = tiny_scene()
+    geom = scene_geometry(sc)
+    d = mitsuba.scene_dict(sc, geom=geom)
+    ply = Path(d["object"]["filename"])
+    assert ply.parent == tmp_path / "cache" / "meshes"
+    good = ply.read_bytes()
+    ply.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")   # swapped behind our back
+    d2 = mitsuba.scene_dict(sc, geom=geom)
+    assert Path(d2["object"]["filename"]).read_bytes() == good

@@ -131,20 +131,13 @@ def origin_shift(geom: Geometry) -> np.ndarray:
 
 
 def _mesh_file(geom: Geometry, shift: np.ndarray) -> Path:
-    """The mesh, translated by -shift, as PLY in the cache (content-addressed)."""
-    import hashlib
+    """The mesh, translated by -shift, as PLY inside the cache folder, named by its content and
+    verified on reuse (cache.put_file)."""
+    import trimesh
 
-    h = hashlib.sha256(geom.vertices_mm.tobytes() + geom.faces.tobytes() + shift.tobytes()).hexdigest()[:16]
-    p = cache.cache_root().parent / "meshes" / f"{h}.ply"
-    if not p.exists():
-        import trimesh
-
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = images._atomic_path(p)
-        trimesh.Trimesh(np.asarray(geom.mesh.vertices) - shift, geom.mesh.faces, process=False).export(
-            str(tmp), file_type="ply")
-        os.replace(tmp, p)
-    return p
+    data = trimesh.Trimesh(np.asarray(geom.mesh.vertices) - shift, geom.mesh.faces, process=False).export(
+        file_type="ply")
+    return cache.put_file(cache.mesh_root(), data, ".ply")
 
 
 def medium_dict(scene) -> dict:
@@ -262,6 +255,12 @@ class Reference:
     sidecar: dict
 
 
+def accumulator_shapes(scene) -> dict:
+    """The shapes a cached reference of this scene must have (its camera resolution)."""
+    w, h = scene.camera.resolution
+    return {"s1": (2, h, w, 3), "s2": (h, w, 3)}
+
+
 def object_mask_from(acc: Accumulator) -> np.ndarray:
     return acc.mean().max(axis=-1) > 0
 
@@ -298,19 +297,12 @@ _WORKER_SCENES: dict = {}
 def render_pass(task: PassTask) -> PassResult:
     """Render one pass; runs in the coordinator, a local process or a Dask worker alike. The same
     task (scene, seed, spp, variant) gives the same image wherever it runs."""
-    import tempfile
-
     mi = set_variant(task.variant, task.scene_dict["integrator"]["type"])
     ck = (task.key, task.variant)
     scene = _WORKER_SCENES.get(ck)
     if scene is None:
-        d = Path(tempfile.gettempdir()) / "tsmh-meshes"
-        d.mkdir(exist_ok=True)
-        ply = d / task.ply_name
-        if not ply.exists():
-            tmp = images._atomic_path(ply)
-            tmp.write_bytes(task.ply_bytes)
-            os.replace(tmp, ply)
+        # the worker's own cache folder; the bytes are verified, never reused by name alone
+        ply = cache.put_file(cache.mesh_root(), task.ply_bytes, ".ply")
         sd = dict(task.scene_dict)
         sd["object"] = dict(sd["object"], filename=str(ply))
         scene = _instantiate(sd)
@@ -335,7 +327,7 @@ class _Job:
         h, w = scene.camera.resolution[1], scene.camera.resolution[0]
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
         if use_cache:
-            hit = cache.load(self.key, cache_root)
+            hit = cache.load(self.key, cache_root, shapes=accumulator_shapes(scene))
             if hit is not None:
                 self.acc, self.seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
         d = scene_dict(scene, settings, geom)
