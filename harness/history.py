@@ -6,6 +6,7 @@ import json
 import sqlite3
 from pathlib import Path
 
+from harness import faults
 from harness.errors import HarnessError
 
 SCHEMA = """
@@ -62,6 +63,7 @@ def append_run(path: Path, suite: str, records: list, meta: dict, accept: bool =
                     if r.get(m) is not None:
                         rows.append((run_id, r["scene"], r["material"], r["variant"], m, r[m], r.get(f"noise_floor_{m}")))
             con.executemany("INSERT INTO records VALUES (?,?,?,?,?,?,?)", rows)
+            faults.point("history-append")
         return run_id
     finally:
         con.close()

@@ -135,6 +135,19 @@ def _pct(v):
     return f"{100 * v:.2f}%" if isinstance(v, (int, float)) else "–"
 
 
+def _write_atomic(path: Path, text: str, fault: str | None = None) -> None:
+    """Write a whole file or nothing: a temporary file renamed into place (0644)."""
+    import os
+
+    from harness import faults, images
+
+    tmp = images._atomic_path(path)
+    tmp.write_text(text)
+    if fault:
+        faults.point(fault)
+    os.replace(tmp, path)
+
+
 def summarise_regimes(recs: list[dict]) -> list[dict]:
     """Per boundary regime: how many comparisons, mean FLIP against the reference, mean
     approximation FLIP (TSM vs dipole), mean model FLIP (dipole vs path tracer), and how often
@@ -230,12 +243,12 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
               "regime_summary": regime_summary, "slab_closed_forms": slab_rows}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    _write_atomic(out_dir / "report.json", json.dumps(report, indent=2, default=str), "report-json")
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"), autoescape=True)
     html = env.get_template("report.html").render(
         suite=suite.name, records=recs, regressions=regs, worst=worst, sections=sections, summary_plots=summary_plots,
         has_baseline=bool(base), tolerance=tolerance, fmt=_fmt, pct=_pct,
         regime_summary=regime_summary, slab_rows=slab_rows,
         gl_renderer=recs[0]["gl_renderer"] if recs else "", **meta)
-    (out_dir / "index.html").write_text(html)
+    _write_atomic(out_dir / "index.html", html)
     return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id}

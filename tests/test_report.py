@@ -154,3 +154,38 @@ def test_report_exits_1_and_lists_an_injected_regression(tmp_path, tiny_suite):
     assert "REGRESSION" in r.output and "flip" in r.output
     html = (out / "index.html").read_text()
     assert html.index("regression(s)") < html.index("Worst")
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("fault", ["history-append", "report-json"])
+def test_kill_9_while_writing_history_or_report_leaves_no_partial_state(tmp_path, tiny_suite, fault):
+    """SIGKILL inside the history transaction or between report.json's write and its rename:
+    the history has no partial run (and stays a valid database), report.json is either absent or
+    complete, and a rerun succeeds."""
+    import os
+    import sqlite3
+    import subprocess
+    import sys
+
+    suite = tiny_suite
+    suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper"]\nreference_spp = 8\ndipole_samples = 200\n')
+    db, out = tmp_path / "h.sqlite", tmp_path / "rep"
+    cmd = [sys.executable, "-m", "harness", "report", "--suite", str(suite), "--out", str(out), "--history", str(db)]
+    env = dict(os.environ, TSMH_FAULT=fault, TSMH_CACHE=str(tmp_path / "cache"))
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == -9, p.stderr[-2000:]
+    if db.exists():
+        con = sqlite3.connect(db)
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        runs = con.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
+        assert runs == (0 if fault == "history-append" else 1)
+        con.close()
+    if (out / "report.json").exists():
+        import json
+
+        json.loads((out / "report.json").read_text())     # complete, never half-written
+    assert fault != "report-json" or not (out / "report.json").exists()
+    env.pop("TSMH_FAULT")
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (out / "report.json").exists()
