@@ -205,10 +205,17 @@ def history_cmd(metric, scene, history_path):
 @click.option("--sweep", is_flag=True, help="also sweep camera and TSM resolution 256..2048 on one model")
 @click.option("--references", "ref_scene", type=click.Path(), help="instead: measure the reference rules on this scene")
 @click.option("--material", default="Marble", show_default=True, help="with --references")
-def bench_cmd(json_out, frames, variant, pair_variants, sweep, ref_scene, material):
+@click.option("--fidelity", type=click.Choice(["oracle", "slab", "scenes", "frames"]),
+              help="instead: a fidelity measurement of BENCHMARKS.md (path tracer vs adding-doubling, TSM vs the "
+                   "slab closed form, TSM vs dipole on the default scenes, frame times)")
+def bench_cmd(json_out, frames, variant, pair_variants, sweep, ref_scene, material, fidelity):
     """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times;
     with --references, the cost and bias of each Mitsuba boundary/integrator choice."""
-    if pair_variants:
+    if fidelity:
+        from harness import bench_fidelity
+
+        rows = bench_fidelity.WHAT[fidelity](log=click.echo)
+    elif pair_variants:
         from harness import bench
 
         rows = bench.compare_variants(pair_variants.split(","), frames=frames, log=click.echo)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from harness import optics, oracle, spec
+from harness import optics, oracle, slabs, spec
 from harness.reference import beams, mitsuba
 
 # ------------------------------------------------------------------ the oracle itself
@@ -98,22 +98,8 @@ def test_box_one_reflection_beams_exist_where_the_light_is_totally_reflected():
 # ------------------------------------------------------------------ the path tracer
 
 
-def slab_scene(albedo, eta, theta_deg, res=12, sigma_t=1.0):
-    """A slab wide enough to be a half-space laterally (8 diffusion lengths each way), viewed
-    straight down at its centre; thickness 20 mean free paths (its exact finite thickness is
-    given to the oracle)."""
-    s_tr = math.sqrt(3.0 * (1.0 - albedo)) * sigma_t
-    W = max(60.0, 2.0 * 8.0 / max(s_tr, 1e-6) + 20.0)
-    H = 20.0 / sigma_t
-    th = math.radians(theta_deg)
-    return spec.parse({
-        "object": {"primitive": "box", "size_mm": [W, H, W]},
-        "material": {"sigma_s_prime_per_mm": [albedo * sigma_t] * 3,
-                     "sigma_a_per_mm": [(1 - albedo) * sigma_t] * 3, "eta": eta},
-        "boundary": {"kind": "smooth_dielectric"},
-        "light": {"direction": [math.sin(th), -math.cos(th), 0.0]},
-        "camera": {"origin_mm": [0.0, H, 0.001], "target_mm": [0.0, H / 2, 0.0], "up": [0.0, 0.0, -1.0],
-                   "fov_deg": 2.0, "resolution": [res, res]}}), H * sigma_t
+def slab_scene(albedo, eta, theta_deg):
+    return slabs.oracle_slab(albedo, eta, theta_deg)
 
 
 def check_against_oracle(albedo, eta, theta, spp):

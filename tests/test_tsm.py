@@ -24,30 +24,7 @@ def centre_B(img):
     return math.pi * float(img[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1].mean())  # eta = 1: Ft(out) = 1
 
 
-def half_space_slab(material, deg, res=8):
-    """A slab that is a half-space for `material` (6 diffusion lengths thick, 3 times as wide),
-    index matched, lit at `deg`, viewed straight down at its centre; the closed form there is
-    B = cos(theta) I Rd_total(albedo') per channel. Also returns the TSM texel / smallest mean
-    free path (the TSM cannot resolve a medium whose mean free path is far below a texel)."""
-    m = materials.preset(material)
-    ss, sa = np.array(m.sigma_s_prime_per_mm), np.array(m.sigma_a_per_mm)
-    L = max(20.0, 6.0 / float(optics.sigma_tr(ss, sa).min()))
-    W = max(60.0, 3.0 * L)
-    t = math.radians(deg)
-    sc = spec.parse({"object": {"primitive": "box", "size_mm": [W, L, W]},
-                     "material": {"sigma_s_prime_per_mm": list(ss), "sigma_a_per_mm": list(sa), "eta": 1.0},
-                     "light": {"direction": [math.sin(t), -math.cos(t), 0.0]},
-                     "camera": {"origin_mm": [0, 1.5 * L, 0.001], "target_mm": [0, L / 2, 0], "up": [0, 0, -1],
-                                "fov_deg": 2.0, "resolution": [res, res]}})
-    expected = math.cos(t) * optics.rd_total(optics.albedo_prime(ss, sa), 1.0)
-    extent = W * math.cos(t) + L * math.sin(t)
-    texel_over_mfp = extent / 512 * float((ss + sa).max())
-    return sc, expected, texel_over_mfp
-
-
-def centre_B_rgb(img):
-    H, W = img.shape[:2]
-    return math.pi * img[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1].reshape(-1, 3).mean(0)
+from harness.slabs import centre_B_rgb, half_space_slab  # noqa: E402
 
 
 HALF_SPACE_MATERIALS = [m for m in materials.jensen2001() if min(materials.preset(m).sigma_a_per_mm) > 0]
