@@ -26,19 +26,39 @@ def available(models, log=print):
 
 
 def run(frames: int = 10, variant: str = "paper", resolution: int = 512, log=print) -> list[dict]:
+    """Table 1 on this machine, each row with its shade pass as a fraction of the texel-fetch
+    speed of light (`texel_fetch_limit`): fetch-limited ms / measured shade ms, so CPU figures
+    compare across machines."""
     from tsm_gl import context
 
     rows = []
-    log(f"GL: {context.describe()['renderer']}; variant {variant}; {resolution}x{resolution}; median of {frames} frames")
+    limit = texel_fetch_limit()
+    log(f"GL: {context.describe()['renderer']}; variant {variant}; {resolution}x{resolution}; median of {frames} frames; "
+        f"texel fetch limit {limit['fetches_per_s'] / 1e9:.2f} G/s")
     for name, obj in available(MODELS, log):
         med, passes, tris = time_frames(_scene_for(obj, resolution), variant, frames)
         row = {"model": name, "triangles": tris, "frame_ms": med, "fps": 1e3 / med, "pass_ms": passes,
-               "paper_fps": PAPER_FPS.get(name), "gl_renderer": context.describe()["renderer"]}
+               "paper_fps": PAPER_FPS.get(name), "gl_renderer": context.describe()["renderer"],
+               "texel_fetch_limit_per_s": limit["fetches_per_s"]}
+        if "shade" in passes and passes["shade"] > 0:
+            px = _object_pixels(_scene_for(obj, resolution))
+            bound_ms = px * shade_fetches_per_pixel(variant) / limit["fetches_per_s"] * 1e3
+            row["shade_fetch_bound_ms"] = bound_ms
+            row["shade_fraction_of_limit"] = bound_ms / passes["shade"]
         rows.append(row)
         log(f"{name:12s} {row['triangles']:7d} tris  {med:8.1f} ms  {row['fps']:6.1f} fps  "
             + " ".join(f"{k}={v:.1f}" for k, v in row["pass_ms"].items())
+            + (f"  shade at {100 * row['shade_fraction_of_limit']:.0f}% of the fetch limit" if "shade_fraction_of_limit" in row else "")
             + (f"  (paper {row['paper_fps']} fps)" if row["paper_fps"] else ""))
     return rows
+
+
+def _object_pixels(scene) -> int:
+    """Pixels of the camera image that see the object (the ray-cast silhouette)."""
+    from harness.meshes import scene_geometry
+    from harness.reference.dipole import camera_hits
+
+    return int(camera_hits(scene, scene_geometry(scene, require_closed=False))[0].sum())
 
 
 def _scene_for(obj: dict, resolution: int):
@@ -102,3 +122,57 @@ def compare_variants(variants: list[str], frames: int = 7, log=print) -> list[di
             rows.append({"model": name, "variant": v, "frame_ms": med, "pass_ms": passes})
             log(f"{name:12s} {v:22s} {med:7.1f} ms  " + " ".join(f"{k}={x:.1f}" for k, x in passes.items()))
     return rows
+
+
+def texel_fetch_limit(size: int = 512, fetches: int = 128, repeats: int = 5) -> dict:
+    """This machine's texel-fetch throughput (the shade pass's speed of light): a full-screen
+    pass at size x size reading `fetches` RGBA32F texels per pixel, minus the same pass with
+    none, by wall time to glFinish (median of `repeats`). Returns fetches per second and the ms."""
+    import moderngl
+    import numpy as np
+
+    from tsm_gl import context, shaders
+
+    ctx = context.get_context()
+    tex = ctx.texture((size, size), 4, np.random.default_rng(0).random((size, size, 4), np.float32).tobytes(), dtype="f4")
+    tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+    out = ctx.texture((size, size), 4, dtype="f4")
+    fbo = ctx.framebuffer([out])
+    times = {}
+    try:
+        for n in (0, fetches):
+            prog = shaders.program(ctx, "fullscreen.vert", "fetch_bench.frag", {"N_FETCH": n})
+            vao = ctx.vertex_array(prog, [])
+            if "u_tex" in prog:
+                prog["u_tex"].value = 0
+            if "u_size" in prog:
+                prog["u_size"].value = size
+            tex.use(0)
+            fbo.use()
+            ms = []
+            for _ in range(repeats + 1):   # wall time to completion (llvmpipe's timer queries
+                ctx.finish()               # measured submission only: 10 G fetches/s on 2 cores)
+                t0 = time.perf_counter()
+                vao.render(moderngl.TRIANGLES, vertices=3)
+                ctx.finish()
+                ms.append((time.perf_counter() - t0) * 1e3)
+            times[n] = statistics.median(ms[1:])
+            vao.release()
+            prog.release()
+    finally:
+        fbo.release()
+        out.release()
+        tex.release()
+    dt = max(times[fetches] - times[0], 1e-6)
+    return {"fetches_per_s": size * size * fetches / (dt / 1e3), "ms_with": times[fetches], "ms_without": times[0],
+            "size": size, "fetches_per_pixel": fetches, "gl_renderer": context.describe()["renderer"]}
+
+
+def shade_fetches_per_pixel(variant) -> int:
+    """Texel reads of one shade-pass pixel: the local window, two TSM reads and (LUT variants) two
+    LUT reads per global sample, one G-buffer read of position and normal each."""
+    from tsm_gl.variants import get_variant
+
+    v = get_variant(variant) if isinstance(variant, str) else variant
+    per_sample = 2 + (2 if v.rd == "lut" else 0)
+    return v.local_size ** 2 + (v.samples - 1) * per_sample + 2

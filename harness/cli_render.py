@@ -31,14 +31,16 @@ class PositiveFinite(click.ParamType):
 
 
 @main.command("variants")
-def variants_cmd():
-    """List the TSM variants and their settings (`paper` is the default)."""
-    from tsm_gl.variants import VARIANTS
+@click.option("--all-settings", is_flag=True, help="print every setting, not only what differs from paper")
+def variants_cmd(all_settings):
+    """List the TSM variants: what each trades and how it differs from `paper` (the default)."""
+    from tsm_gl.variants import TRADES, VARIANTS
 
     for v in VARIANTS.values():
-        s = v.settings()
-        s.pop("name")
-        click.echo(f"{v.name:12s} " + ", ".join(f"{k}={val}" for k, val in s.items()))
+        d = v.settings() if all_settings else v.differences()
+        d.pop("name", None)
+        diff = ", ".join(f"{k}={val}" for k, val in d.items()) or "(the reference settings)"
+        click.echo(f"{v.name:20s} {TRADES.get(v.name, '')}\n{'':20s}   {diff}")
 
 
 @main.command("render")
@@ -108,7 +110,8 @@ def export_mitsuba(scene_file, output):
 
 @main.command("compare")
 @click.argument("scene_files", nargs=-1, required=True, type=click.Path())
-@click.option("--variants", default="paper", show_default=True, help="comma-separated TSM variants")
+@click.option("--variants", default="paper", show_default=True,
+              help="comma-separated TSM variants, or `all` (every variant but the offline `exhaustive`)")
 @click.option("--materials", default="", help="comma-separated Jensen presets, or `all`; default: the scene's")
 @click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True)
 @click.option("--spp", type=click.IntRange(min=2), default=1024, show_default=True,
@@ -127,6 +130,12 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
 
     mats = [m for m in materials.split(",") if m] or None
     from harness import images
+    from tsm_gl.variants import VARIANTS, get_variant
+
+    names = list(VARIANTS) if variants.strip() == "all" else [v for v in variants.split(",") if v]
+    for v in names:
+        get_variant(v)   # an unknown variant exits 2 now, not after the references
+    variants = ",".join(n for n in names if not (variants.strip() == "all" and n == "exhaustive"))
 
     images.check_writable_dir(Path(out_dir))
     if json_out:

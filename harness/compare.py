@@ -132,6 +132,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                          ("flags", _overlay(ref.mean, flags.flag, exp))], exp)
                     arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap,
                                                                 f"FLIP {stem}", 1.0)
+            mark_pareto([r for r in out.records if r["scene"] == scene.name and r["material"] == mname])
             if out_dir and variants:
                 recs = [r for r in out.records if r["scene"] == scene.name and r["material"] == mname]
                 arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
@@ -154,6 +155,27 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     return out
 
 
+def mark_pareto(recs: list[dict], cost: str = "frame_ms", error: str = "flip") -> None:
+    """Set `pareto_optimal` on each record: no other record of the list is at least as fast and
+    at least as accurate and strictly better in one (frame ms vs FLIP against the reference).
+    Differences within the reference's FLIP noise floor count as ties."""
+    for r in recs:
+        c, e = r.get(cost), r.get(error)
+        if c is None or e is None:
+            r["pareto_optimal"] = None
+            continue
+        floor = r.get("noise_floor_flip") or 0.0
+        dominated = False
+        for o in recs:
+            oc, oe = o.get(cost), o.get(error)
+            if o is r or oc is None or oe is None:
+                continue
+            if oc <= c and oe <= e + floor and (oc < c or oe < e - floor):
+                dominated = True
+                break
+        r["pareto_optimal"] = not dominated
+
+
 def _omitted(sidecar: dict):
     """The largest per-channel fraction of the first-collision source a refracted-NEE reference
     leaves out (its sidecar's beams.omitted), plus what its pruning may drop; None otherwise."""
@@ -169,12 +191,12 @@ def _overlay(img, flag, exposure):
     return rgb
 
 
-COLUMN_TITLES = {"regime": "boundary", "frame_ms": "ms", "ssim": "SSIM", "flip": "FLIP", "rmse": "RMSE", "signed_rel_error": "signed err RGB",
+COLUMN_TITLES = {"regime": "boundary", "pareto_optimal": "Pareto", "frame_ms": "ms", "ssim": "SSIM", "flip": "FLIP", "rmse": "RMSE", "signed_rel_error": "signed err RGB",
                  "noise_floor_flip": "FLIP floor", "approx_error_flip": "approx FLIP", "model_error_flip": "model FLIP",
                  "flip_flagged": "FLIP flagged", "flip_unflagged": "FLIP unflagged"}
 
 
 def table_rows(records):
-    cols = ["material", "regime", "variant", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
+    cols = ["material", "regime", "variant", "pareto_optimal", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
             "approx_error_flip", "model_error_flip", "flip_flagged", "flip_unflagged"]
     return cols, [[r.get(c) for c in cols] for r in records]

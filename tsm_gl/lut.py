@@ -17,9 +17,12 @@ from harness import optics
 
 
 def ring_counts(samples: int) -> list[int]:
-    if samples < 5 or (samples - 5) % 8 != 0:
-        raise ValueError("samples must be 1 + 4 + 8m (21 is the paper's)")
-    return [4] + [8] * ((samples - 5) // 8)
+    """Samples per ring: a first ring of 4, then rings of 8, and a last ring of 4 when the count
+    asks for it: 5, 9, 13, 17, 21 (the paper's), 25, ..."""
+    if samples < 5 or (samples - 1) % 4 != 0:
+        raise ValueError(f"samples must be 1 + 4k with k >= 1 (5, 9, 13, ..., 21 is the paper's), got {samples}")
+    rest = samples - 5
+    return [4] + [8] * (rest // 8) + ([4] if rest % 8 else [])
 
 
 def cells(samples: int, local_size: int, tsm_size: int, reach_texels: float) -> list:

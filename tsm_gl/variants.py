@@ -33,8 +33,35 @@ class Variant:
     # 1 = the paper's single first-surface TSM
     peel_layers: int = 1
 
+    def __post_init__(self):
+        """Refuse impossible settings at construction, naming the variant and the field."""
+        import math
+
+        def bad(field, why):
+            raise HarnessError(f"variant {self.name}: {field} {getattr(self, field)!r}: {why}")
+
+        n = self.tsm_resolution
+        if n < 16 or n & (n - 1):
+            bad("tsm_resolution", "must be a power of two >= 16 (the mip chain halves it)")
+        if self.local_size < 1 or self.local_size % 2 == 0:
+            bad("local_size", "must be odd (a window centred on x_out)")
+        if self.samples < 5 or (self.samples - 1) % 4:
+            bad("samples", "must be 1 + 4k with k >= 1 (5, 9, 13, ..., 21)")
+        S, T, R = self.lut_shape
+        if math.isqrt(S) ** 2 != S or T < 2 or R < self.samples:
+            bad("lut_shape", f"needs S a square number, T >= 2 and R >= samples ({self.samples})")
+        if not 1 <= self.peel_layers <= 4:
+            bad("peel_layers", "must be 1..4")
+        if not self.proximity_mfp > 0:
+            bad("proximity_mfp", "must be > 0")
+
     def settings(self) -> dict:
         return asdict(self)
+
+    def differences(self) -> dict:
+        """The settings in which this variant differs from `paper`."""
+        base = asdict(Variant())
+        return {k: v for k, v in asdict(self).items() if k != "name" and base[k] != v}
 
     @property
     def exhaustive_lod(self) -> int:
@@ -61,7 +88,41 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="depth_peel_4", peel_layers=4),
     replace(_PAPER, name="paper_forward", camera_pass="forward"),
     replace(_PAPER, name="paper_forward_nocull", camera_pass="forward", cull_back_faces=False),
+    # speed for accuracy: cheaper settings a user might ship (BENCHMARKS.md "Pareto")
+    replace(_PAPER, name="local_5", local_size=5),
+    replace(_PAPER, name="local_3", local_size=3),
+    replace(_PAPER, name="samples_13", samples=13),
+    replace(_PAPER, name="samples_9", samples=9),
+    replace(_PAPER, name="tsm_128", tsm_resolution=128),
+    replace(_PAPER, name="lut_small", lut_shape=(25, 32, 21)),
+    replace(_PAPER, name="fast", tsm_resolution=256, samples=13, local_size=5),
+    replace(_PAPER, name="fastest", tsm_resolution=128, samples=9, local_size=3),
 ]}
+
+# What each variant trades (shown by `tsmh variants`).
+TRADES = {
+    "paper": "the paper's method and numbers",
+    "fp32": "float32 irradiance target: storage precision",
+    "analytic_rd": "Rd at the sample point in the shader instead of the LUT's cell integral",
+    "lut_point": "LUT of point values: isolates the LUT's quantisation from its quadrature",
+    "lut_s64": "the paper's 8 x 8 normal bins (none on the light axis)",
+    "tsm_256": "TSM of 256^2: less memory and TSM/mip time, coarser light-space sampling",
+    "tsm_1024": "TSM of 1024^2: finer light-space sampling, 4x the TSM cost",
+    "per_vertex": "global response per vertex, interpolated (the paper's option)",
+    "exhaustive": "every texel, analytic Rd: the TSM's own integral (offline, seconds)",
+    "depth_peel_2": "2 light-space layers: global light through air attenuated (beyond the paper)",
+    "depth_peel_3": "3 layers", "depth_peel_4": "4 layers",
+    "paper_forward": "forward camera pass (same image; speed only)",
+    "paper_forward_nocull": "forward pass without TSM back-face culling (same image; speed only)",
+    "local_5": "5 x 5 local window (the ring cells grow to tile the rest: energy kept)",
+    "local_3": "3 x 3 local window",
+    "samples_13": "13-sample global pattern (rings 4, 8)",
+    "samples_9": "9-sample global pattern (rings 4, 4)",
+    "tsm_128": "TSM of 128^2",
+    "lut_small": "LUT 25 normal bins x 32 depth nodes",
+    "fast": "TSM 256, 13 samples, 5 x 5 window",
+    "fastest": "TSM 128, 9 samples, 3 x 3 window",
+}
 
 
 def get_variant(name: str) -> Variant:
