@@ -138,8 +138,9 @@ def mesh_check(file):
 @click.option("--no-reconstruct", is_flag=True, help="never fall back to voxel reconstruction")
 def mesh_repair(file, output, no_reconstruct):
     """Fix winding and orientation, fill holes; reconstruct watertight if that is not enough."""
-    from harness import meshes
+    from harness import images, meshes
 
+    images.check_writable(Path(output))
     fixed, log = meshes.repair(meshes.load_file(Path(file)), allow_reconstruction=not no_reconstruct)
     for line in log or ["nothing to repair"]:
         click.echo(f"  {line}")

@@ -101,9 +101,10 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
 @click.option("-o", "--output", type=click.Path(), required=True)
 def export_mitsuba(scene_file, output):
     """Write SCENE_FILE as Mitsuba 3 XML (same conversion as the reference renderer)."""
-    from harness import spec
+    from harness import images, spec
     from harness.reference import mitsuba
 
+    images.check_writable(Path(output))
     mitsuba.export_xml(spec.load(scene_file), Path(output))
     click.echo(f"wrote {output}")
 

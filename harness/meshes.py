@@ -128,10 +128,11 @@ class MeshReport:
     outward: bool
     open_edges: int
     bodies: int
+    overlapping: bool = False
 
     @property
     def closed_volume(self) -> bool:
-        return self.watertight and self.winding_consistent and self.outward
+        return self.watertight and self.winding_consistent and self.outward and not self.overlapping
 
     def problems(self) -> list[str]:
         out = []
@@ -141,6 +142,9 @@ class MeshReport:
             out.append("winding is inconsistent between neighbouring triangles")
         if self.watertight and self.winding_consistent and not self.outward:
             out.append("faces point inward (negative volume); `tsmh mesh repair` flips them")
+        if self.overlapping:
+            out.append(f"its {self.bodies} closed bodies overlap, so the medium would count twice where they do; "
+                       "merge them into one solid (a boolean union)")
         return out
 
 
@@ -149,10 +153,27 @@ def check(mesh: trimesh.Trimesh, path: str = "<mesh>") -> MeshReport:
     _, counts = np.unique(edges, axis=0, return_counts=True)
     open_edges = int(np.sum(counts == 1))
     vol = float(mesh.volume) if mesh.is_watertight else float("nan")
+    parts = mesh.split(only_watertight=False) if len(mesh.faces) < 300000 else None
     return MeshReport(path, int(len(mesh.faces)), bool(mesh.is_watertight),
                       bool(mesh.is_winding_consistent), vol,
                       bool(mesh.is_watertight and vol > 0), open_edges,
-                      int(len(mesh.split(only_watertight=False))) if len(mesh.faces) < 300000 else -1)
+                      int(len(parts)) if parts is not None else -1,
+                      _bodies_overlap(parts) if parts is not None and mesh.is_watertight else False)
+
+
+def _bodies_overlap(parts) -> bool:
+    """Do closed bodies of one mesh overlap? Their union's volume falls short of their sum."""
+    if len(parts) < 2 or len(parts) > 64:
+        return False
+    try:
+        total = sum(abs(float(p.volume)) for p in parts)
+        u = _manifold(parts[0])
+        for p in parts[1:]:
+            u = u + _manifold(p)
+        union = abs(float(u.volume()))
+    except Exception:   # a body manifold3d cannot read: not decidable here, not refused here
+        return False
+    return union < total * (1.0 - 1e-6)
 
 
 def _boundary_loops(m: trimesh.Trimesh) -> list[list[int]]:

@@ -175,6 +175,66 @@ def test_bad_history_databases_exit_2(tmp_path, kind):
 
 
 def test_matrix_size():
-    n = len(SPEC_CASES) + len(CLI_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4
+    n = len(SPEC_CASES) + len(CLI_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4 + 3 + 1 + 4 + 2
     print(f"bad-input matrix: {n} cases")
     assert n >= 45
+
+
+@pytest.mark.parametrize("size_mm,distance_mm", [(10000.0, 40000.0), (2000.0, 12000.0), (0.001, 0.004)])
+def test_path_tracer_is_not_black_for_big_or_tiny_scenes(size_mm, distance_mm):
+    """The clip planes follow the scene's bounds (Mitsuba's defaults, 0.01 to 10^4 units,
+    rendered these black)."""
+    from harness import spec as spec_mod
+    from harness.reference import mitsuba
+
+    sc = spec_mod.parse({"object": {"primitive": "sphere", "size_mm": size_mm},
+                         "material": {"sigma_s_prime_per_mm": [10.0 / size_mm] * 3, "sigma_a_per_mm": [1.0 / size_mm] * 3,
+                                      "eta": 1.0},
+                         "camera": {"origin_mm": [0.0, 0.0, distance_mm], "fov_deg": 20.0, "resolution": [8, 8]}})
+    r = mitsuba.render(sc, mitsuba.Budget(spp=8, spp_per_pass=4), use_cache=False, progress=False)
+    assert (r.mean.max(-1) > 0).mean() > 0.2
+
+
+def test_overlapping_closed_bodies_are_not_a_closed_volume(tmp_path):
+    import trimesh
+
+    from harness import meshes
+
+    a = trimesh.creation.box(extents=(1, 1, 1))
+    b = trimesh.creation.box(extents=(1, 1, 1))
+    b.apply_translation((0.5, 0, 0))
+    both = trimesh.util.concatenate([a, b])
+    rep = meshes.check(both)
+    assert rep.bodies == 2 and rep.overlapping and not rep.closed_volume
+    assert any("overlap" in p for p in rep.problems())
+    apart = trimesh.util.concatenate([a, b.copy().apply_translation((2, 0, 0))])
+    assert not meshes.check(apart).overlapping
+    p = tmp_path / "two.ply"
+    both.export(p)
+    (tmp_path / "s.toml").write_text(GOOD.replace('primitive = "sphere"', f'mesh = "{p}"'))
+    r = _run(["scene", "validate", str(tmp_path / "s.toml")])
+    assert r.exit_code == 2 and "overlap" in r.output, r.output
+
+
+@pytest.mark.parametrize("content", [b"hello, this is text\n", bytes(range(256)) * 8, b"",
+                                     b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                                     b"property float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n"])
+def test_scene_validate_loads_the_mesh(tmp_path, content):
+    """Text, random bytes, an empty file and a vertices-only PLY are not meshes a medium fills."""
+    m = tmp_path / "m.ply"
+    m.write_bytes(content)
+    (tmp_path / "s.toml").write_text(GOOD.replace('primitive = "sphere"', 'mesh = "m.ply"'))
+    r = _run(["scene", "validate", str(tmp_path / "s.toml")])
+    assert r.exit_code == 2 and "m.ply" in r.output, r.output
+
+
+def test_unwritable_export_and_repair_outputs_exit_2(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    r = _run(["export-mitsuba", str(_good(tmp_path)), "-o", str(f / "s.xml")])
+    assert r.exit_code == 2 and "afile" in r.output, r.output
+    import trimesh
+
+    trimesh.creation.box().export(tmp_path / "b.ply")
+    r = _run(["mesh", "repair", str(tmp_path / "b.ply"), "-o", str(f / "fixed.ply")])
+    assert r.exit_code == 2 and "afile" in r.output, r.output

@@ -219,10 +219,13 @@ class TSMRenderer:
     def _uniforms(self):
         fl, sc = self.frame_l, self.scene
         cam = sc.camera
-        bs = self.geom.mesh.bounding_sphere.primitive
-        dist = np.linalg.norm(np.asarray(cam.origin_mm) - bs.center)
-        near = max(dist - bs.radius * 1.1, 1e-3 * dist)
-        far = dist + bs.radius * 1.1
+        # a sphere around the bounds (trimesh's minimal bounding sphere needs qhull, which fails on
+        # degenerate input)
+        lo, hi = self.geom.mesh.bounds
+        centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+        dist = np.linalg.norm(np.asarray(cam.origin_mm) - centre)
+        near = max(dist - radius * 1.1, 1e-3 * dist)
+        far = dist + radius * 1.1
         mvp = cammod.projection_matrix(cam, near, far) @ cammod.view_matrix(cam)
         common = {"u_zr": tuple(self.coeff["zr"]), "u_zv": tuple(self.coeff["zv"]),
                   "u_sigma_tr": tuple(self.coeff["sigma_tr"]), "u_albedo": tuple(self.coeff["albedo"]),
