@@ -178,33 +178,55 @@ def _cell(v) -> str:
 @click.option("--tolerance", type=PositiveFinite(allow_zero=True), default=0.01, show_default=True,
               help="allowed worsening beyond the noise floor")
 @click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
-def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster):
-    """The accuracy report: renders what is missing, compares, writes index.html and report.json,
-    appends to the history database; exits 1 when a metric regressed."""
+@click.option("--require-baseline", is_flag=True,
+              help="exit 1 when no accepted baseline exists (nothing could be gated): for nightly jobs")
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline):
+    """The accuracy report: renders what is missing, compares, writes index.html and report.json
+    (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
+    appends to the history database; exits 1 when a metric regressed (or, with
+    --require-baseline, when there was no baseline to gate against)."""
     from harness import executor, report
 
     ex = executor.from_address(cluster)
     r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
-                   accept, baseline, tolerance, executor=ex)
+                   accept, baseline, tolerance, executor=ex, require_baseline=require_baseline)
     for reg in r["regressions"]:
         click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "
                    f"{reg['baseline']:.4f} -> {reg['now']:.4f} (floor {reg['noise_floor']:.4f})")
-    click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''})")
-    sys.exit(1 if r["regressions"] else 0)
+    g = r["gate"]
+    click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''}); "
+               + (f"gated against run {g['baseline_run']}: {g['status']}" if g["gated"] else g["status"]))
+    sys.exit(1 if r["regressions"] or (require_baseline and not g["gated"]) else 0)
+
+
+@main.command("accept")
+@click.argument("run_id", type=int)
+@click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
+def accept_cmd(run_id, history_path):
+    """Accept past run RUN_ID as the baseline of its suite, without re-running it."""
+    from harness import history
+    from harness.meshes import PROJECT_ROOT
+
+    info = history.accept(Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite"), run_id)
+    click.echo(f"accepted run {info['run_id']} ({info['suite']}, {info['date']}) as the baseline")
 
 
 @main.command("history")
 @click.option("--metric", default="flip", show_default=True, type=click.Choice(["flip", "ssim", "rmse"]))
 @click.option("--scene")
+@click.option("--suite")
+@click.option("--material")
+@click.option("--variant")
 @click.option("--db", "history_path", type=click.Path(), help="default: reports/history.sqlite")
-def history_cmd(metric, scene, history_path):
-    """Print the trend of a metric over report runs."""
+def history_cmd(metric, scene, suite, material, variant, history_path):
+    """Print the trend of a metric over report runs (filtered by suite, scene, material, variant)."""
     from harness import history
     from harness.meshes import PROJECT_ROOT
 
     path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
-    for run_id, date, suite, sc, mat, var, val, floor in history.trend(path, metric, scene, create=False):
-        click.echo(f"{run_id:4d} {date} {suite:8s} {sc:10s} {mat:10s} {var:12s} {metric}={val:.4f} floor={floor or 0:.4f}")
+    rows = history.trend(path, metric, scene, create=False, suite=suite, material=material, variant=variant)
+    for run_id, date, su, sc, mat, var, val, floor in rows:
+        click.echo(f"{run_id:4d} {date} {su:8s} {sc:10s} {mat:10s} {var:12s} {metric}={val:.4f} floor={floor or 0:.4f}")
 
 
 @main.command("bench")

@@ -124,6 +124,8 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                     stem = f"{tag}-{vname}"
                     images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar)
                     images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32))
+                    arts[f"exr:tsm {vname}"] = out_dir / f"{stem}.exr"
+                    arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
                     exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
                     arts[f"strip:{vname}"] = plots.strip_png(
                         out_dir / f"{stem}.strip.png",
@@ -146,11 +148,19 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, flags.flag,
                                                                           0.9 / max(float(ref.mean.max()), 1e-12)))
                 arts["flags"] = out_dir / f"{tag}.flags.png"
+                # the references themselves, beside the TSM images, so the page links every input
+                images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance)
+                arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
+                arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
+                if ref is not dip:
+                    images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance)
+                    arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
                 # the flag map and its two scores as arrays: channel 0 flag (0/1), 1 segment score,
                 # 2 crossings before x_out along the light ray
                 images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
                     [flags.flag.astype(np.float32), flags.segment_score.astype(np.float32),
                      flags.crossings.astype(np.float32)], -1))
+                arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
             out.artifacts[(scene.name, mname)] = arts
     return out
 

@@ -69,11 +69,34 @@ def append_run(path: Path, suite: str, records: list, meta: dict, accept: bool =
         con.close()
 
 
-def accept(path: Path, run_id: int) -> None:
+def accept(path: Path, run_id: int) -> dict:
+    """Mark a past run as an accepted baseline (no re-run); HistoryError for an unknown id."""
+    con = connect(path, create=False)
+    try:
+        row = con.execute("SELECT id, date, suite FROM runs WHERE id = ?", (run_id,)).fetchone()
+        if row is None:
+            raise HistoryError(f"{path}: no run {run_id} (`tsmh history` lists the runs)")
+        with con:
+            con.execute("UPDATE runs SET accepted = 1 WHERE id = ?", (run_id,))
+        return {"run_id": row[0], "date": row[1], "suite": row[2]}
+    finally:
+        con.close()
+
+
+def baseline_info(path: Path, suite: str, run_id: int | None = None) -> dict | None:
+    """{"run_id", "date"} of the named run or of the suite's last accepted one; None if none."""
     con = connect(path)
-    with con:
-        con.execute("UPDATE runs SET accepted = 1 WHERE id = ?", (run_id,))
-    con.close()
+    try:
+        if run_id is None:
+            row = con.execute("SELECT id, date FROM runs WHERE suite = ? AND accepted = 1 ORDER BY id DESC LIMIT 1",
+                              (suite,)).fetchone()
+        else:
+            row = con.execute("SELECT id, date FROM runs WHERE id = ?", (run_id,)).fetchone()
+            if row is None:
+                raise HistoryError(f"{path}: --baseline {run_id}: no such run (`tsmh history` lists the runs)")
+        return {"run_id": row[0], "date": row[1]} if row else None
+    finally:
+        con.close()
 
 
 def baseline(path: Path, suite: str, before_run: int | None = None, run_id: int | None = None) -> dict:
@@ -98,15 +121,18 @@ def baseline(path: Path, suite: str, before_run: int | None = None, run_id: int 
         con.close()
 
 
-def trend(path: Path, metric: str = "flip", scene: str | None = None, create: bool = True) -> list[tuple]:
+def trend(path: Path, metric: str = "flip", scene: str | None = None, create: bool = True,
+          suite: str | None = None, material: str | None = None, variant: str | None = None) -> list[tuple]:
+    """(run id, date, suite, scene, material, variant, value, floor) rows, oldest first, filtered."""
     con = connect(path, create=create)
     try:
         q = ("SELECT runs.id, runs.date, runs.suite, scene, material, variant, value, noise_floor FROM records "
              "JOIN runs ON runs.id = records.run_id WHERE metric = ?")
         args = [metric]
-        if scene:
-            q += " AND scene = ?"
-            args.append(scene)
+        for col, val in (("scene", scene), ("runs.suite", suite), ("material", material), ("variant", variant)):
+            if val:
+                q += f" AND {col} = ?"
+                args.append(val)
         return list(con.execute(q + " ORDER BY runs.id", args))
     finally:
         con.close()

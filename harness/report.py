@@ -167,15 +167,46 @@ def summarise_regimes(recs: list[dict]) -> list[dict]:
     return out
 
 
+def default_out_dir(suite_name: str, now) -> Path:
+    """reports/<date>-<time>-<suite>[-n]/: every run its own folder, two concurrent runs never share."""
+    root = PROJECT_ROOT / "reports"
+    base = f"{now:%Y-%m-%d-%H%M%S}-{suite_name}"
+    for n in range(1000):
+        p = root / (base if n == 0 else f"{base}-{n}")
+        try:
+            p.mkdir(parents=True)
+            return p
+        except FileExistsError:
+            continue
+    raise HarnessError(f"{root}: cannot find a free report folder name for {base}")
+
+
+def _link_latest(out_dir: Path, suite_name: str) -> None:
+    """reports/latest-<suite> -> the newest run's folder (replaced atomically; best effort)."""
+    import os
+
+    link = out_dir.parent / f"latest-{suite_name}"
+    tmp = out_dir.parent / f".latest-{suite_name}.{os.getpid()}"
+    try:
+        if tmp.is_symlink():
+            tmp.unlink()
+        os.symlink(out_dir.name, tmp)
+        os.replace(tmp, link)
+    except OSError:
+        pass
+
+
 def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
         accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
-        render_missing: bool = True, progress: bool = True, log=print, executor=None) -> dict:
+        render_missing: bool = True, progress: bool = True, log=print, executor=None,
+        require_baseline: bool = False) -> dict:
     import drjit
     import mitsuba
 
     suite = load_suite(suite_name)
     now = dt.datetime.now()
-    out_dir = Path(out_dir or PROJECT_ROOT / "reports" / f"{now:%Y-%m-%d}-{suite.name}")
+    own_folder = out_dir is None
+    out_dir = Path(out_dir) if out_dir else default_out_dir(suite.name, now)
     history_path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
     img_dir = out_dir / "images"
     # every output and the baseline are checked before any work (hours, on a nightly suite)
@@ -184,6 +215,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     images.check_writable_dir(out_dir)
     history.connect(history_path).close()
     base = history.baseline(history_path, suite.name, run_id=baseline_run)
+    base_info = history.baseline_info(history_path, suite.name, baseline_run)
     budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
                       suite.dipole_samples, render_missing, progress, log, executor)
@@ -209,8 +241,9 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     for (scene, mat), arts in res.artifacts.items():
         srec = [r for r in recs if r["scene"] == scene and r["material"] == mat]
         imgs = [str(Path(p).relative_to(out_dir)) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error")]
+        files = [(k.removeprefix("exr:"), str(Path(p).relative_to(out_dir))) for k, p in arts.items() if k.startswith("exr:")]
         s0 = srec[0]
-        sections.append({"scene": scene, "material": mat, "records": srec, "images": imgs,
+        sections.append({"scene": scene, "material": mat, "records": srec, "images": imgs, "files": files,
                          "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
                          "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
                          "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
@@ -220,7 +253,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     except (history.HistoryError, OSError) as e:   # the report is still written: nothing computed is lost
         log(f"warning: the run was not added to the history ({e}); report.json keeps every record")
         run_id = None
-    tr = history.trend(history_path, "flip")
+    tr = history.trend(history_path, "flip", suite=suite.name)
     if len({t[0] for t in tr}) > 1:
         import matplotlib.pyplot as plt
 
@@ -238,8 +271,12 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         fig.savefig(img_dir / "history.png")
         plt.close(fig)
         summary_plots.append("images/history.png")
+    gate = {"gated": bool(base_info), "baseline_run": base_info and base_info["run_id"],
+            "baseline_date": base_info and base_info["date"], "require_baseline": require_baseline,
+            "status": ("regressed" if regs else "passed") if base_info else
+                      ("failed: no baseline" if require_baseline else "not gated: no accepted baseline")}
     report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
-              "baseline_present": bool(base), "tolerance": tolerance,
+              "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
               "regime_summary": regime_summary, "slab_closed_forms": slab_rows}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -248,7 +285,9 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     html = env.get_template("report.html").render(
         suite=suite.name, records=recs, regressions=regs, worst=worst, sections=sections, summary_plots=summary_plots,
         has_baseline=bool(base), tolerance=tolerance, fmt=_fmt, pct=_pct,
-        regime_summary=regime_summary, slab_rows=slab_rows,
+        regime_summary=regime_summary, slab_rows=slab_rows, gate=gate,
         gl_renderer=recs[0]["gl_renderer"] if recs else "", **meta)
     _write_atomic(out_dir / "index.html", html)
-    return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id}
+    if own_folder:
+        _link_latest(out_dir, suite.name)
+    return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id, "gate": gate}

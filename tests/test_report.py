@@ -189,3 +189,45 @@ def test_kill_9_while_writing_history_or_report_leaves_no_partial_state(tmp_path
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     assert (out / "report.json").exists()
+
+
+@pytest.mark.gl
+def test_gate_without_baseline_says_so_and_accept_sets_one(tmp_path, tiny_suite, monkeypatch):
+    """No baseline: amber "Nothing was gated" on the page, gate.gated false in the JSON, exit 0
+    (exit 1 with --require-baseline). `tsmh accept RUN_ID` accepts a past run without re-running;
+    the next run is gated against it and names it. Unknown run ids exit 2. Every output file is
+    world-readable, each run gets its own folder, and latest-<suite> points at the newest."""
+    import os
+    import stat
+
+    from harness import report as report_mod
+
+    monkeypatch.setattr(report_mod, "PROJECT_ROOT", tmp_path)
+    db = str(tmp_path / "h.sqlite")
+    r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--history", db])
+    assert r.exit_code == 0, r.output
+    folders = sorted(p for p in (tmp_path / "reports").glob("*-suite") if not p.is_symlink())
+    assert len(folders) == 1
+    rep = json.loads((folders[0] / "report.json").read_text())
+    assert rep["gate"]["gated"] is False and rep["gate"]["status"].startswith("not gated")
+    assert "Nothing was gated" in (folders[0] / "index.html").read_text()
+    for f in [folders[0] / "report.json", folders[0] / "index.html", *list((folders[0] / "images").glob("*.exr"))[:3]]:
+        assert stat.S_IMODE(os.stat(f).st_mode) & 0o044 == 0o044, f
+    assert (tmp_path / "reports" / "latest-suite").resolve() == folders[0].resolve()
+    r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--history", db, "--require-baseline"])
+    assert r.exit_code == 1, r.output
+    assert len(list((tmp_path / "reports").glob("*-suite*"))) == 2 + 1   # two run folders + the link
+    r = CliRunner().invoke(main, ["accept", "99", "--history", db])
+    assert r.exit_code == 2 and "no run 99" in r.output
+    r = CliRunner().invoke(main, ["accept", str(rep["run_id"]), "--history", db])
+    assert r.exit_code == 0 and "accepted run" in r.output, r.output
+    out = tmp_path / "third"
+    r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--history", db, "--out", str(out),
+                                  "--require-baseline"])
+    assert r.exit_code == 0, r.output
+    rep3 = json.loads((out / "report.json").read_text())
+    assert rep3["gate"]["gated"] and rep3["gate"]["baseline_run"] == rep["run_id"]
+    assert f"Gated against run {rep['run_id']}" in (out / "index.html").read_text()
+    r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--history", db, "--out", str(out),
+                                  "--baseline", "12345"])
+    assert r.exit_code == 2 and "12345" in r.output
