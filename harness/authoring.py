@@ -38,8 +38,19 @@ def new_scene(out: Path, *, mesh=None, primitive=None, material="Marble", size_m
     }
     import tomli_w
 
-    spec.parse(dict(data), out)  # raises SpecError on a bad material name, etc.
-    out.parent.mkdir(parents=True, exist_ok=True)
+    sc = spec.parse(dict(data), out)  # raises SpecError on a bad material name, etc.
+    if mesh:
+        # the mesh itself must be readable and a closed volume, before anything is written
+        from harness import meshes
+
+        sc._source_dir = out.resolve().parent
+        try:
+            meshes.scene_geometry(sc, require_closed=True)
+        except HarnessError as e:
+            raise HarnessError(f"--mesh {mesh}: {e}") from None
+    from harness import images
+
+    images.check_writable(out)
     out.write_text(tomli_w.dumps(data))
     spec.load(out)
     return out

@@ -76,10 +76,14 @@ def scene_schema():
 @click.option("--size-mm", type=float, default=10.0, show_default=True, help="largest extent in mm")
 @click.option("--resolution", type=int, default=128, show_default=True, help="square image size")
 @click.option("-o", "--output", required=True, type=click.Path(), help="spec file to write")
-def scene_new(mesh, primitive, material, size_mm, resolution, output):
-    """Write a valid starting spec: camera framing the object, light at 45 degrees."""
+@click.option("--force", is_flag=True, help="overwrite OUTPUT if it exists")
+def scene_new(mesh, primitive, material, size_mm, resolution, output, force):
+    """Write a valid starting spec: camera framing the object, light at 45 degrees. The mesh is
+    checked (readable, a closed volume) before anything is written."""
     from harness import authoring
 
+    if Path(output).exists() and not force:
+        raise HarnessError(f"{output}: exists; give --force to overwrite it")
     path = authoring.new_scene(Path(output), mesh=mesh, primitive=primitive, material=material,
                                size_mm=size_mm, resolution=resolution)
     click.echo(f"wrote {path}")

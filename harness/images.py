@@ -147,5 +147,9 @@ def write_png(path: str | Path, rgb8: np.ndarray) -> None:
     tmp = _atomic_path(path)
     from PIL import Image
 
-    Image.fromarray(np.ascontiguousarray(rgb8)).save(tmp, format="PNG")
-    os.replace(tmp, path)
+    try:
+        Image.fromarray(np.ascontiguousarray(rgb8)).save(tmp, format="PNG")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()   # never leave a partial temporary file behind

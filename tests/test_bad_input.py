@@ -238,3 +238,18 @@ def test_unwritable_export_and_repair_outputs_exit_2(tmp_path):
     trimesh.creation.box().export(tmp_path / "b.ply")
     r = _run(["mesh", "repair", str(tmp_path / "b.ply"), "-o", str(f / "fixed.ply")])
     assert r.exit_code == 2 and "afile" in r.output, r.output
+
+
+def test_scene_new_checks_the_mesh_and_never_overwrites_silently(tmp_path):
+    m = tmp_path / "notes.obj"
+    m.write_text("these are not vertices\n")
+    out = tmp_path / "new.toml"
+    r = _run(["scene", "new", "--mesh", str(m), "-o", str(out)])
+    assert r.exit_code == 2 and "notes.obj" in r.output and not out.exists(), r.output
+    r = _run(["scene", "new", "--primitive", "sphere", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    r = _run(["scene", "new", "--primitive", "box", "-o", str(out)])
+    assert r.exit_code == 2 and "--force" in r.output
+    assert "sphere" in out.read_text()
+    r = _run(["scene", "new", "--primitive", "box", "-o", str(out), "--force"])
+    assert r.exit_code == 0 and "box" in out.read_text()

@@ -135,12 +135,23 @@ def _tiny_sphere(boundary, res=20, material=None):
                        "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [res, res]}})
 
 
-def test_eta_1_equals_the_index_matched_reference():
+def _tiny_u_block(boundary, res=20):
+    return spec.parse({"object": {"primitive": "u_block", "size_mm": [12.0, 8.0, 6.0]},
+                       "material": {"sigma_s_prime_per_mm": [0.3, 1.0, 1.0], "sigma_a_per_mm": [0.05, 0.1, 0.4],
+                                    "eta": 1.0},
+                       "boundary": {"kind": boundary}, "light": {"direction": [0.5, -0.866, 0.0]},
+                       "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [res, res]}})
+
+
+@pytest.mark.parametrize("make", [_tiny_sphere, _tiny_u_block], ids=["sphere", "u_block"])
+def test_eta_1_equals_the_index_matched_reference(make):
     """At eta = 1 the smooth boundary is no boundary: the new integrator must agree with the
-    stock volpath(mis) null-boundary reference within the noise of both (chromatic medium)."""
-    a = mitsuba.render(_tiny_sphere("smooth_dielectric"), mitsuba.Budget(spp=256, spp_per_pass=32),
+    stock volpath(mis) null-boundary reference within the noise of both (chromatic medium). On
+    the concave u_block light leaves one prong and re-enters the other (measured 8% of the red
+    image before re-entry beams existed): the re-entry beams must carry it."""
+    a = mitsuba.render(make("smooth_dielectric"), mitsuba.Budget(spp=256, spp_per_pass=32),
                        use_cache=False, progress=False)
-    b = mitsuba.render(_tiny_sphere("index_matched"), mitsuba.Budget(spp=512, spp_per_pass=64),
+    b = mitsuba.render(make("index_matched"), mitsuba.Budget(spp=512, spp_per_pass=64),
                        use_cache=False, progress=False)
     assert a.sidecar["settings"]["integrator"] == "refracted_nee"
     assert b.sidecar["settings"]["integrator"] == "volpathmis"

@@ -96,6 +96,7 @@ class BeamTables:
     n_planes: int
     planar: bool
     reflected: dict = field(default_factory=dict)
+    transmitted: dict = field(default_factory=dict)
     convex: bool = True
     omitted: dict = field(default_factory=dict)
     prism: np.ndarray | None = None   # (F, 3, 4): s, alpha, beta as affine functions of x
@@ -105,6 +106,7 @@ class BeamTables:
         counts = np.diff(self.cell_start)
         return {"lit_faces": int(len(self.v0)), "planes": self.n_planes, "planar": self.planar,
                 "convex": self.convex, "reflected_beams": int(len(self.reflected.get("P", []))),
+                "reentry_beams": int(len(self.transmitted.get("P", []))),
                 "grid_dims": [int(x) for x in self.grid_dims],
                 "candidates_per_cell_mean": float(counts.mean()) if len(counts) else 0.0,
                 "candidates_per_cell_max": int(counts.max()) if len(counts) else 0,
@@ -252,6 +254,8 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))
     if planar:
         tables.reflected = _reflected_beams(tri, nrm, pid, n_planes, lit, d, E, eta)
+        if not convex:
+            tables.transmitted = _transmitted_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta)
     tables.omitted = omitted_light(v, f, d, E, eta, sigma_t, planar, trace_rays=trace_rays)
     return tables
 
@@ -279,6 +283,51 @@ def _reflected_beams(tri, nrm, pid, n_planes, lit, d, E, eta) -> dict:
             for k, val in (("P", P), ("Q", Q), ("wP", wP[0]), ("wPQ", wPQ), ("irr", irrP * R),
                            ("nP", normals[P]), ("pP", points[P]), ("nQ", normals[Q]), ("pQ", points[Q])):
                 out[k].append(val)
+    return {k: np.asarray(x) for k, x in out.items()} if out["P"] else {}
+
+
+def _plane_table(tri, nrm, pid, n_planes):
+    normals = np.zeros((n_planes, 3))
+    points = np.zeros((n_planes, 3))
+    for k in range(n_planes):
+        j = np.nonzero(pid == k)[0][0]
+        normals[k], points[k] = nrm[j], tri[j, 0]
+    return normals, points
+
+
+def _transmitted_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta) -> dict:
+    """Re-entry beams of a concave planar object: lit plane P refracts the light in; the beam
+    leaves through plane Q1 (where not totally reflected), crosses air, and enters plane Q2.
+    Irradiance normal to the final beam: E_P T1 (cos_i1 / cos_o1) T2 (cos_i2 / cos_t2). Only
+    pairs where some vertex of Q2 lies ahead of Q1 are kept; the integrator checks each leg with
+    a ray."""
+    normals, points = _plane_table(tri, nrm, pid, n_planes)
+    lit_planes = sorted({int(pid[j]) for j in np.nonzero(lit)[0]})
+    plane_vertices = [v[np.unique(f[pid == k])] for k in range(n_planes)]
+    out = {k: [] for k in ("P", "Q1", "Q2", "wP", "d1", "w2", "irr", "nP", "pP", "nQ1", "pQ1", "nQ2", "pQ2")}
+    for P in lit_planes:
+        wP, ci, ct = refract_in(d, normals[P:P + 1], eta)
+        irrP = E * float((1.0 - optics.fresnel_dielectric(eta, ci[0])) * ci[0] / max(ct[0], 1e-12))
+        for Q1 in range(n_planes):
+            c1 = float(wP[0] @ normals[Q1])
+            if Q1 == P or c1 <= 1e-9 or eta * eta * (1.0 - c1 * c1) >= 1.0:
+                continue
+            T1 = 1.0 - float(fresnel_internal(eta, c1))
+            d1 = _refract_out(wP, normals[Q1:Q1 + 1], eta)[0]
+            co1 = float(d1 @ normals[Q1])
+            for Q2 in range(n_planes):
+                c2 = -float(d1 @ normals[Q2])
+                if Q2 == Q1 or c2 <= 1e-9:
+                    continue
+                if not np.any((plane_vertices[Q2] - points[Q1]) @ normals[Q1] > 1e-9):
+                    continue   # Q2 lies wholly behind Q1: the air leg cannot reach it
+                w2, ci2, ct2 = refract_in(d1, normals[Q2:Q2 + 1], eta)
+                T2 = 1.0 - float(optics.fresnel_dielectric(eta, ci2[0]))
+                irr = irrP * T1 * (c1 / max(co1, 1e-12)) * T2 * (ci2[0] / max(ct2[0], 1e-12))
+                for k, val in (("P", P), ("Q1", Q1), ("Q2", Q2), ("wP", wP[0]), ("d1", d1), ("w2", w2[0]),
+                               ("irr", irr), ("nP", normals[P]), ("pP", points[P]), ("nQ1", normals[Q1]),
+                               ("pQ1", points[Q1]), ("nQ2", normals[Q2]), ("pQ2", points[Q2])):
+                    out[k].append(val)
     return {k: np.asarray(x) for k, x in out.items()} if out["P"] else {}
 
 
@@ -362,7 +411,8 @@ def omitted_light(v, f, d, E, eta, sigma_t, planar, *, n_rays=20000, seed=7, tra
         out_dir = _refract_out(dirs[idx], n_hit, eta)
         t2, hit2 = cast(hp + eps * n_hit, out_dir)
         reenter = ok & (hit2 >= 0) & (R < 1.0)
-        omitted += (atten[idx] * (weight[idx] * (1.0 - R) * reenter)[:, None]).sum(0)
+        if not (planar and bounce == 0):   # planar objects: the direct beam's re-entry is a chain beam
+            omitted += (atten[idx] * (weight[idx] * (1.0 - R) * reenter)[:, None]).sum(0)
         weight[idx] *= np.where(ok, R, 0.0)
         dirs[idx] = dirs[idx] - 2.0 * c[:, None] * n_hit
         p[idx] = hp

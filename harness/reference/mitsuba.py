@@ -241,7 +241,10 @@ def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None) ->
              "rfilter": settings.rfilter, "mitsuba": mi.__version__,
              **({"refracted_nee": refracted_nee.VERSION} if settings.integrator == refracted_nee.NAME else {}),
              "variant_family": "cuda" if settings.variant.startswith("cuda") else "cpu"}
-    shift = origin_shift(geom or scene_geometry(scene, require_closed=False))
+    geom = geom or scene_geometry(scene, require_closed=False)
+    shift = origin_shift(geom)
+    if settings.integrator == refracted_nee.NAME:
+        parts.update(refracted_nee.estimator_tag(geom.mesh.vertices, geom.mesh.faces))
     if np.abs(shift).max() > 1e-9:  # a re-centred scene renders (slightly) differently
         parts["origin_shift_mm"] = [round(float(x), 9) for x in shift]
     return cache.key_for(parts)
@@ -504,6 +507,11 @@ def export_xml(scene, out: Path) -> Path:
         else:
             ET.SubElement(parent, "string", name=name, value=str(v))
 
+    if settings.integrator == refracted_nee.NAME:
+        root.append(ET.Comment(
+            " refracted_nee is this project's Python integrator: register it before loading, "
+            "`import mitsuba as mi; mi.set_variant('llvm_ad_rgb'); from harness.reference import refracted_nee; "
+            "refracted_nee.register('llvm_ad_rgb'); mi.load_file(...)` "))
     for k, v in d.items():
         if k != "type":
             add(root, k, v)

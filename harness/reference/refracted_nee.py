@@ -15,10 +15,11 @@ medium. Nothing connects through a specular vertex, so every path class is reach
 
 What it models: one closed flat-faced mesh (face normals), one homogeneous medium with the reduced
 isotropic coefficients, one parallel light, nothing else in the scene. Exact (unbiased) for the
-direct beams and, on objects of few planes, for the beams after one internal reflection; what is
-left out (higher internal reflections, light leaving and re-entering a concave object, and on
-tessellated meshes the first internal reflection) is estimated per scene by `beams.omitted_light`
-and written into the sidecar. Beam terms below PRUNE x the incident irradiance are skipped before
+direct beams and, on objects of few planes, for the beams after one internal reflection and for
+the direct beams that leave through one face and re-enter through another (concave objects);
+what is left out (higher internal reflections and re-entries, and on tessellated meshes the first
+internal reflection and re-entry) is estimated per scene by `beams.omitted_light` and written
+into the sidecar. Beam terms below PRUNE x the incident irradiance are skipped before
 their visibility rays are traced (beams.PRUNE; the source so dropped is at most that fraction).
 
 Chromatic media: the free-flight channel is chosen once per path and the path is weighted by the
@@ -32,7 +33,7 @@ import json
 import numpy as np
 
 NAME = "refracted_nee"
-VERSION = 1  # bump when the estimator changes: part of the cache key
+VERSION = 1  # bump when the estimator changes for every scene: part of the cache key
 _REGISTERED: dict = {}
 
 
@@ -43,6 +44,22 @@ def config(scene, rr_depth: int, max_depth: int = -1) -> str:
                        "eta": float(scene.eta_effective), "light_dir": list(scene.light.direction),
                        "irradiance": list(scene.light.irradiance), "rr_depth": int(rr_depth),
                        "max_depth": int(max_depth)})
+
+
+def estimator_tag(vertices, faces) -> dict:
+    """Cache-key parts for what the estimator includes on this mesh beyond VERSION 1: re-entry
+    beams exist for concave planar objects only (added later; convex and tessellated objects'
+    references are unchanged by them, so their keys are too)."""
+    from harness.reference import beams
+
+    v, f = np.asarray(vertices, float), np.asarray(faces)
+    tri = v[f]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    _, planes = beams.plane_ids(n, np.einsum("ij,ij->i", n, tri[:, 0]), float(np.ptp(v, axis=0).max()))
+    if planes <= beams.PLANAR_MAX_PLANES and not beams.is_convex(v, f):
+        return {"refracted_nee_reentry": 1}
+    return {}
 
 
 def register(variant: str) -> None:

@@ -67,6 +67,13 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             self.g_origin = [float(c) for c in t.grid_origin]
             self.g_cell = [float(c) for c in t.grid_cell]
             self.convex = bool(t.convex)
+            tr = t.transmitted
+            self.n_transmitted = int(len(tr.get("P", [])))
+            if self.n_transmitted:
+                for k in ("wP", "d1", "w2", "irr", "nP", "pP", "nQ1", "pQ1", "nQ2", "pQ2"):
+                    self.dev["t_" + k] = _F(tr[k])
+                for k in ("P", "Q1", "Q2"):
+                    self.dev["t_" + k] = _U(tr[k])
             self._key = id(scene)
 
         def summary(self) -> dict:
@@ -134,6 +141,34 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                         ok &= ~scene.ray_test(mi.Ray3f(si2.p + nP * eps, -light), ok)
                     acc += dr.select(ok, c, 0.0)
                     k += 1
+            if self.n_transmitted > 0:
+                m = mi.UInt32(0)
+                while active & (m < self.n_transmitted):
+                    wP = dr.gather(mi.Vector3f, d["t_wP"], m)
+                    d1 = dr.gather(mi.Vector3f, d["t_d1"], m)
+                    w2 = dr.gather(mi.Vector3f, d["t_w2"], m)
+                    nP = dr.gather(mi.Vector3f, d["t_nP"], m)
+                    nQ1 = dr.gather(mi.Vector3f, d["t_nQ1"], m)
+                    nQ2 = dr.gather(mi.Vector3f, d["t_nQ2"], m)
+                    L2 = dr.dot(x - dr.gather(mi.Vector3f, d["t_pQ2"], m), nQ2) / dr.dot(w2, nQ2)
+                    y2 = x - L2 * w2
+                    La = dr.dot(y2 - dr.gather(mi.Vector3f, d["t_pQ1"], m), nQ1) / dr.dot(d1, nQ1)
+                    y1 = y2 - La * d1
+                    L1 = dr.dot(y1 - dr.gather(mi.Vector3f, d["t_pP"], m), nP) / dr.dot(wP, nP)
+                    c = dr.gather(mi.Color3f, d["t_irr"], m) * dr.exp(-sig_t * (L1 + L2))
+                    ok = (L2 > 0) & (La > 0) & (L1 > 0) & (dr.max(c) > cut)
+                    s2 = scene.ray_intersect(mi.Ray3f(x, -w2), ok)
+                    ok &= s2.is_valid()
+                    ok &= dr.gather(mi.UInt32, d["plane"], s2.prim_index, ok) == dr.gather(mi.UInt32, d["t_Q2"], m)
+                    sa = scene.ray_intersect(mi.Ray3f(y2 + nQ2 * eps, -d1), ok)
+                    ok &= sa.is_valid()
+                    ok &= dr.gather(mi.UInt32, d["plane"], sa.prim_index, ok) == dr.gather(mi.UInt32, d["t_Q1"], m)
+                    s1 = scene.ray_intersect(mi.Ray3f(y1 - nQ1 * eps, -wP), ok)
+                    ok &= s1.is_valid()
+                    ok &= dr.gather(mi.UInt32, d["plane"], s1.prim_index, ok) == dr.gather(mi.UInt32, d["t_P"], m)
+                    ok &= ~scene.ray_test(mi.Ray3f(s1.p + nP * eps, -light), ok)
+                    acc += dr.select(ok, c, 0.0)
+                    m += 1
             return acc
 
         # ------------------------------------------------------------------ camera paths
