@@ -212,7 +212,8 @@ def accept_cmd(run_id, history_path):
 
 
 @main.command("history")
-@click.option("--metric", default="flip", show_default=True, type=click.Choice(["flip", "ssim", "rmse"]))
+@click.option("--metric", default="flip", show_default=True,
+              type=click.Choice(list(__import__("harness.metric_registry", fromlist=["tracked"]).tracked())))
 @click.option("--scene")
 @click.option("--suite")
 @click.option("--material")

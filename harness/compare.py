@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import concavity, images, metrics, plots, references
+from harness import concavity, images, metric_registry, metrics, plots, references
 from harness import spec as spec_mod
 from harness.meshes import scene_geometry
 from harness.reference.mitsuba import Budget
@@ -36,6 +36,13 @@ def _materials(scene, materials):
 
         return list(jensen2001())
     return materials
+
+
+def _plain(obj):
+    """A JSON-safe copy (numpy scalars as Python numbers, anything else odd as text)."""
+    import json
+
+    return json.loads(json.dumps(obj, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
 
 
 def _fin(x):
@@ -117,6 +124,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                     "dipole_noise": dip.sidecar.get("relative_noise"),
                     "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
                     "scene_hash": spec_mod.content_hash(scene), "gl_renderer": res.sidecar["gl"]["renderer"],
+                    "metric_parameters": _plain(total.params),
                 }
                 out.records.append({k: _fin(v) for k, v in rec.items()})
                 if out_dir:
@@ -201,7 +209,8 @@ def _overlay(img, flag, exposure):
     return rgb
 
 
-COLUMN_TITLES = {"regime": "boundary", "pareto_optimal": "Pareto", "frame_ms": "ms", "ssim": "SSIM", "flip": "FLIP", "rmse": "RMSE", "signed_rel_error": "signed err RGB",
+COLUMN_TITLES = {**metric_registry.titles(), "regime": "boundary", "pareto_optimal": "Pareto", "frame_ms": "ms",
+                 "signed_rel_error": "signed err RGB",
                  "noise_floor_flip": "FLIP floor", "approx_error_flip": "approx FLIP", "model_error_flip": "model FLIP",
                  "flip_flagged": "FLIP flagged", "flip_unflagged": "FLIP unflagged"}
 

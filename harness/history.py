@@ -6,7 +6,7 @@ import json
 import sqlite3
 from pathlib import Path
 
-from harness import faults
+from harness import faults, metric_registry
 from harness.errors import HarnessError
 
 SCHEMA = """
@@ -18,7 +18,7 @@ CREATE TABLE IF NOT EXISTS records (
   metric TEXT, value REAL, noise_floor REAL);
 CREATE INDEX IF NOT EXISTS records_key ON records(scene, material, variant, metric);
 """
-METRICS = ("flip", "ssim", "rmse")
+METRICS = metric_registry.tracked()      # the gated metrics (harness/metric_registry.py)
 
 
 class HistoryError(HarnessError):
@@ -138,7 +138,7 @@ def trend(path: Path, metric: str = "flip", scene: str | None = None, create: bo
         con.close()
 
 
-HIGHER_IS_WORSE = {"flip": True, "rmse": True, "ssim": False}
+HIGHER_IS_WORSE = {m: metric_registry.higher_is_worse(m) for m in METRICS}
 
 
 def regressions(records: list, base: dict, tolerance: float) -> list[dict]:

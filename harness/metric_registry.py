@@ -1,0 +1,41 @@
+"""The one list of image metrics the harness reports: everything above metrics.py (records,
+history, the regression gate, CLI choices, table titles) reads it from here. Adding a metric is
+one entry here (and its function in harness.metrics, its value in Comparison.summary()).
+
+higher_is_worse: the direction the gate uses. tracked: appended to the history database and
+gated. digits: how tables print it."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Metric:
+    name: str
+    title: str
+    higher_is_worse: bool
+    tracked: bool
+    digits: int
+    description: str
+
+
+METRICS: dict[str, Metric] = {m.name: m for m in [
+    Metric("flip", "FLIP", True, True, 4, "NVIDIA FLIP, HDR mode on linear radiance, mean over object pixels"),
+    Metric("ssim", "SSIM", False, True, 4, "structural similarity (scikit-image), images divided by the "
+                                          "reference's 99th percentile, mean over object pixels"),
+    Metric("rmse", "RMSE", True, True, 5, "root mean square error of linear radiance, object pixels"),
+    Metric("rel_rmse", "rel. RMSE", True, False, 4, "RMSE / mean reference radiance, object pixels"),
+]}
+
+
+def tracked() -> tuple[str, ...]:
+    """Names of the metrics stored in the history and gated, in registry order."""
+    return tuple(m.name for m in METRICS.values() if m.tracked)
+
+
+def higher_is_worse(name: str) -> bool:
+    return METRICS[name].higher_is_worse
+
+
+def titles() -> dict[str, str]:
+    return {m.name: m.title for m in METRICS.values()}
