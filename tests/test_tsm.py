@@ -184,3 +184,19 @@ def test_performance_switches_do_not_change_the_image(gl, variant):
     m = (a.max(-1) > 0) & (b.max(-1) > 0)
     assert ((a.max(-1) > 0) ^ (b.max(-1) > 0)).sum() == 0
     np.testing.assert_allclose(b[m], a[m], rtol=2e-3, atol=1e-6)
+
+
+@pytest.mark.parametrize("variant", ["global_half", "global_quarter"])
+def test_low_resolution_global_response_keeps_the_energy(gl, variant):
+    """The global response at 1/2 or 1/4 resolution, joint-bilateral upsampled: the same mean
+    radiance as `paper` within 3% (the global response is smooth; the upsampling only moves it
+    within a block), the same object mask, a separate timed pass, and not the same image."""
+    import tsm_gl.renderer as tsm
+
+    sc = spec.load(ROOT / "scenes" / "sphere.toml").with_material("Skin1")
+    a = tsm.render(sc, "paper", frames=1, warmup=0)
+    b = tsm.render(sc, variant, frames=1, warmup=0)
+    ma, mb = a.image.max(-1) > 0, b.image.max(-1) > 0
+    assert (ma == mb).all()
+    np.testing.assert_allclose(b.image[mb].mean(0), a.image[ma].mean(0), rtol=0.03)
+    assert "global" in b.sidecar["pass_ms"] and np.abs(b.image - a.image).max() > 0

@@ -130,6 +130,8 @@ class TSMRenderer:
             raise HarnessError(f"variant {v.name}: peel_layers must be 1..4, got {v.peel_layers}")
         if v.peel_layers > 1:
             defines["DEPTH_PEEL"] = None
+        if v.global_scale > 1:
+            defines["GLOBAL_SCALE"] = v.global_scale
         if v.filter == "exhaustive":
             defines["FILTER_EXHAUSTIVE"] = None
             defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
@@ -199,6 +201,13 @@ class TSMRenderer:
             self.p_cam = shaders.program(ctx, "fullscreen.vert", "shade.frag", defines)
             self.vao_cam = ctx.vertex_array(self.p_cam, [])
             self.fbo_out = ctx.framebuffer([self.t_out])
+            if v.global_scale > 1:
+                s_ = v.global_scale
+                self.t_glr = ctx.texture(((W + s_ - 1) // s_, (H + s_ - 1) // s_), 4, dtype="f4")
+                self.t_glr.filter = (mgl.NEAREST, mgl.NEAREST)
+                self.fbo_glr = ctx.framebuffer([self.t_glr])
+                self.p_glr = shaders.program(ctx, "fullscreen.vert", "global_lowres.frag", defines)
+                self.vao_glr = ctx.vertex_array(self.p_glr, [])
         self.t_lut = None
         if v.rd == "lut":
             S, T, R = v.lut_shape
@@ -214,6 +223,8 @@ class TSMRenderer:
             self.t_lut.filter = (mgl.NEAREST, mgl.NEAREST)
         self._uniforms()
         names = ("tsm", "peel", "mipmap", "camera", "shade") if self.peel_fbos else ("tsm", "mipmap", "camera", "shade")
+        if getattr(self, "p_glr", None) is not None:
+            names = names + ("global",)
         self.queries = {k: ctx.query(time=True) for k in names}
 
     def _uniforms(self):
@@ -231,7 +242,8 @@ class TSMRenderer:
                   "u_sigma_tr": tuple(self.coeff["sigma_tr"]), "u_albedo": tuple(self.coeff["albedo"]),
                   "u_eta": float(self.eta), "u_irradiance": tuple(sc.light.irradiance),
                   "u_lx": tuple(fl.lx), "u_ly": tuple(fl.ly), "u_lz": tuple(fl.lz), "u_zmax": float(fl.zmax)}
-        progs = [self.p_tsm, self.p_cam] + ([self.p_g] if hasattr(self, "p_g") else [])
+        progs = [self.p_tsm, self.p_cam] + ([self.p_g] if hasattr(self, "p_g") else []) + \
+            ([self.p_glr] if getattr(self, "p_glr", None) is not None else [])
         for p in progs:
             for k, val in common.items():
                 _set(p, k, val)
@@ -242,6 +254,7 @@ class TSMRenderer:
         if hasattr(self, "p_g"):
             self.p_g["u_mvp"].write(_mat(mvp))
         rough = sc.boundary.roughness if sc.boundary.kind == "rough_dielectric" else 0.0
+        shading = [p] + ([self.p_glr] if getattr(self, "p_glr", None) is not None else [])
         for k, val in {"u_tsm_size": float(self.variant.tsm_resolution), "u_texel_mm": float(fl.texel_mm),
                        "u_lorigin_mm": tuple(fl.origin_mm), "u_proximity_mm": float(self.proximity_mm),
                        "u_proximity_rgb_mm": tuple(float(x) for x in self.proximity_rgb_mm),
@@ -251,8 +264,10 @@ class TSMRenderer:
                        "u_lut_dz_mm": float(getattr(self, "lut_dz_mm", 1.0)),
                        "u_lut_dz_scale_mm": float(getattr(self, "lut_dz_scale_mm", 1.0)),
                        "u_lut_T": int(self.variant.lut_shape[1]),
-                       "u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4}.items():
-            _set(p, k, val)
+                       "u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4,
+                       "u_global_lr": 7, "u_cam_pos_lr": tuple(cam.origin_mm)}.items():
+            for prog in shading:
+                _set(prog, k, val)
         _set(p, "u_peel", 5)
         _set(p, "u_peel_layers", int(self.variant.peel_layers))
         if self.peel_fbos:
@@ -265,8 +280,9 @@ class TSMRenderer:
             for i in range(4):
                 _set(self.p_pack, f"u_layer{i}", 6 + i)
             _set(self.p_pack, "u_layers", int(self.variant.peel_layers))
-        _set(p, "u_pattern", self.pattern)
-        _set(p, "u_local_w", self.local_w)
+        for prog in shading:
+            _set(prog, "u_pattern", self.pattern)
+            _set(prog, "u_local_w", self.local_w)
         self.mvp = mvp
 
     # ------------------------------------------------------------------ one frame
@@ -325,9 +341,14 @@ class TSMRenderer:
                 self.fbo_g.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
                 self.vao_g.render(mgl.TRIANGLES)
             ctx.disable(mgl.DEPTH_TEST)
+            self.t_gpos.use(3)
+            self.t_gnrm.use(4)
+            if getattr(self, "p_glr", None) is not None:
+                with q["global"]:
+                    self.fbo_glr.use()
+                    self.vao_glr.render(mgl.TRIANGLES, vertices=3)
+                self.t_glr.use(7)
             with q["shade"]:
-                self.t_gpos.use(3)
-                self.t_gnrm.use(4)
                 self.fbo_out.use()
                 self.vao_cam.render(mgl.TRIANGLES, vertices=3)
         if terms is not None:

@@ -25,6 +25,7 @@ class Variant:
     local_size: int = 7                            # local response window (paper: 7 x 7)
     proximity_mfp: float = 0.25                    # local depth window, in each channel's mean free paths
     global_per: Literal["fragment", "vertex"] = "fragment"
+    global_scale: int = 1                          # global response at 1/scale camera resolution (1, 2, 4), joint-bilateral upsampled
     # performance switches (results equal within float tolerance): a deferred camera pass shades
     # each pixel once; a forward pass shades every rasterised fragment (sub-pixel triangles cost)
     camera_pass: Literal["deferred", "forward"] = "deferred"
@@ -54,6 +55,11 @@ class Variant:
             bad("peel_layers", "must be 1..4")
         if not self.proximity_mfp > 0:
             bad("proximity_mfp", "must be > 0")
+        if self.global_scale not in (1, 2, 4):
+            bad("global_scale", "must be 1, 2 or 4")
+        if self.global_scale > 1 and (self.global_per != "fragment" or self.camera_pass != "deferred"
+                                      or self.filter != "hierarchical"):
+            bad("global_scale", "needs the deferred camera pass, per-fragment global response, hierarchical filter")
 
     def settings(self) -> dict:
         return asdict(self)
@@ -95,7 +101,10 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="samples_9", samples=9),
     replace(_PAPER, name="tsm_128", tsm_resolution=128),
     replace(_PAPER, name="lut_small", lut_shape=(25, 32, 21)),
+    replace(_PAPER, name="global_half", global_scale=2),
+    replace(_PAPER, name="global_quarter", global_scale=4),
     replace(_PAPER, name="fast", tsm_resolution=256, samples=13, local_size=5),
+    replace(_PAPER, name="fast_half", tsm_resolution=256, global_scale=2),
     replace(_PAPER, name="fastest", tsm_resolution=128, samples=9, local_size=3),
 ]}
 
@@ -121,6 +130,9 @@ TRADES = {
     "tsm_128": "TSM of 128^2",
     "lut_small": "LUT 25 normal bins x 32 depth nodes",
     "fast": "TSM 256, 13 samples, 5 x 5 window",
+    "global_half": "global response at 1/2 camera resolution, joint-bilateral (depth + normal) upsampled",
+    "global_quarter": "global response at 1/4 camera resolution, joint-bilateral upsampled",
+    "fast_half": "TSM 256 and the global response at 1/2 resolution",
     "fastest": "TSM 128, 9 samples, 3 x 3 window",
 }
 
