@@ -80,7 +80,9 @@ def test_object_mask_equals_ray_cast_silhouette(gl):
         assert diff.sum() <= 0.02 * mask_rt.sum()
 
 
-@pytest.mark.parametrize("variant", ["paper", "fp32", "analytic_rd", "tsm_256", "per_vertex", "exhaustive"])
+@pytest.mark.parametrize("variant", ["paper", "fp32", "analytic_rd", "tsm_256", "per_vertex", "exhaustive", "lut_s64",
+                                     "local_5", "local_3", "samples_13", "samples_9", "tsm_128", "lut_small", "fast",
+                                     "fastest", "global_half", "global_quarter", "fast_half"])
 def test_every_variant_renders_finite_and_nonnegative(gl, variant):
     import tsm_gl.renderer as tsm
 
