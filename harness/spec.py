@@ -270,6 +270,13 @@ class Scene(_Strict):
     _source_dir: Optional[Path] = PrivateAttr(None)
     _source_file: Optional[Path] = PrivateAttr(None)
 
+    @model_validator(mode="after")
+    def _rough_needs_an_interface(self):
+        if self.boundary.kind == "rough_dielectric" and self.medium.eta == 1.0:
+            raise ValueError("boundary.kind: a rough_dielectric at eta = 1 is no interface (nothing refracts or "
+                             "reflects); use kind = \"index_matched\", or give the material an eta > 1")
+        return self
+
     @property
     def medium(self) -> materials_mod.Material:
         return self.material.resolve()
@@ -342,6 +349,11 @@ def parse(data: dict, path: str | Path = "<scene>") -> Scene:
                 msg = "unknown key (check spelling; `tsmh scene schema` lists the valid keys)"
             elif err["type"] != "value_error" and "input" in err and not isinstance(err["input"], dict):
                 msg += f" (got {err['input']!r})"
+            import re
+
+            m = re.match(r"^([a-z_]+(?:\.[a-z_]+)+): (.*)$", msg, re.S)
+            if m and key in ("(top level)", ""):   # a cross-field rule names its own key
+                key, msg = m.group(1), m.group(2)
             if (key, msg) not in problems:
                 problems.append((key, msg))
         raise SpecError(path, problems) from None

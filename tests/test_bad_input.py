@@ -43,6 +43,7 @@ SPEC_CASES = [
     ("eta beyond the model", GOOD + "eta = 5.0\n", "material.eta", None),
     ("smooth alias", GOOD + '[boundary]\nkind = "smooth"\n', "boundary.kind", "smooth"),
     ("roughness on smooth", GOOD + '[boundary]\nkind = "smooth_dielectric"\nroughness = 0.3\n', "boundary", None),
+    ("rough at eta 1", GOOD + 'eta = 1.0\n[boundary]\nkind = "rough_dielectric"\nroughness = 0.3\n', "boundary.kind", None),
     ("camera inside", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [0.0, 0.0, 1.0]"), "camera.origin_mm", None),
 ]
 
