@@ -121,8 +121,16 @@ def export_mitsuba(scene_file, output):
 @click.option("--json", "json_out", type=click.Path(), help="write one record per (scene, material, variant)")
 @click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True)
 @click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
-def compare_cmd(scene_files, variants, materials, reference, spp, no_render_missing, json_out, out_dir, cluster):
-    """Compare TSM variants with the references: SSIM, FLIP, RMSE, noise floors, error split."""
+@click.option("--metric", default="flip", show_default=True, type=click.Choice(list(__import__(
+    "harness.metric_registry", fromlist=["METRICS"]).METRICS)), help="the metric --fail and --warn judge")
+@click.option("--fail", "fail_at", type=PositiveFinite(allow_zero=True),
+              help="exit 1 when a record's metric is worse than this (idiff-style)")
+@click.option("--warn", "warn_at", type=PositiveFinite(allow_zero=True), help="say WARN when worse than this")
+@click.option("--junit", "junit_out", type=click.Path(), help="write the verdicts as JUnit XML (one testcase per record)")
+def compare_cmd(scene_files, variants, materials, reference, spp, no_render_missing, json_out, out_dir, cluster,
+                metric, fail_at, warn_at, junit_out):
+    """Compare TSM variants with the references: SSIM, FLIP, RMSE, noise floors, error split.
+    With --fail/--warn: one PASS/WARN/FAIL line per record and exit 1 on any FAIL."""
     from rich.console import Console
     from rich.table import Table
 
@@ -139,8 +147,9 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
     variants = ",".join(n for n in names if not (variants.strip() == "all" and n == "exhaustive"))
 
     images.check_writable_dir(Path(out_dir))
-    if json_out:
-        images.check_writable(Path(json_out))
+    for f in (json_out, junit_out):
+        if f:
+            images.check_writable(Path(f))
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
                       Budget(spp=spp), render_missing=not no_render_missing,
                       executor=executor.from_address(cluster))
@@ -157,6 +166,17 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
         Path(json_out).write_text(json.dumps(res.records, indent=2))
         click.echo(f"wrote {json_out}")
     click.echo(f"images and plots in {out_dir}")
+    if fail_at is not None or warn_at is not None or junit_out:
+        from harness import thresholds
+
+        rows = thresholds.judge(res.records, metric, fail_at, warn_at)
+        for r in rows:
+            click.echo(r["line"])
+        if junit_out:
+            thresholds.write_junit(Path(junit_out), rows, metric, fail_at, warn_at)
+            click.echo(f"wrote {junit_out}")
+        if any(r["verdict"] == "FAIL" for r in rows):
+            sys.exit(1)
 
 
 def _cell(v) -> str:
