@@ -7,7 +7,6 @@
 Each returns rows (dicts) and logs one line per row."""
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np

@@ -17,11 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from harness.images import _atomic_path
-from harness.meshes import PROJECT_ROOT
 
 
 def cache_root() -> Path:
-    return Path(os.environ.get("TSMH_CACHE", PROJECT_ROOT / ".cache" / "references"))
+    from harness import settings
+
+    return settings.cache_root()
 
 
 def key_for(parts: dict) -> str:
@@ -33,7 +34,7 @@ class CorruptEntry(UserWarning):
     pass
 
 
-COMMITTED_ROOT = PROJECT_ROOT / "scenes" / "references"
+from harness.settings import COMMITTED_REFERENCES as COMMITTED_ROOT  # noqa: E402
 
 
 def load(key: str, root: Path | None = None, shapes: dict | None = None) -> tuple[dict, dict] | None:

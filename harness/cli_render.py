@@ -48,11 +48,12 @@ def variants_cmd(all_settings):
 @click.option("--renderer", type=click.Choice(["tsm", "dipole", "mitsuba"]), default="tsm", show_default=True)
 @click.option("--variant", default="paper", show_default=True, help="TSM variant (`tsmh variants`)")
 @click.option("--material", help="override the scene's material with a Jensen preset")
-@click.option("--spp", type=click.IntRange(min=2), default=256, show_default=True,
-              help="mitsuba: sample budget (at least 2: the variance needs two independent passes)")
+@click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
+              show_default=True, help="mitsuba: sample budget (at least 2: the variance needs two independent passes)")
 @click.option("--time-budget", type=PositiveFinite(), help="mitsuba: seconds budget")
 @click.option("--target-noise", type=PositiveFinite(), help="mitsuba: stop at this relative noise (e.g. 0.01)")
-@click.option("--samples", type=click.IntRange(min=1), default=20000, show_default=True,
+@click.option("--samples", type=click.IntRange(min=1), default=__import__("harness.settings", fromlist=["x"]).DIPOLE_SAMPLES,
+              show_default=True,
               help="dipole: surface samples per half")
 @click.option("--straight-path", type=click.Choice(["through_anything", "inside_only"]), default="through_anything",
               show_default=True, help="dipole: keep every (x_in, x_out) pair, or only those whose segment stays inside")
@@ -115,8 +116,8 @@ def export_mitsuba(scene_file, output):
               help="comma-separated TSM variants, or `all` (every variant but the offline `exhaustive`)")
 @click.option("--materials", default="", help="comma-separated Jensen presets, or `all`; default: the scene's")
 @click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True)
-@click.option("--spp", type=click.IntRange(min=2), default=1024, show_default=True,
-              help="budget for a missing Mitsuba reference (at least 2)")
+@click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
+              show_default=True, help="budget for a missing Mitsuba reference (at least 2)")
 @click.option("--no-render-missing", is_flag=True, help="never render a missing Mitsuba reference")
 @click.option("--json", "json_out", type=click.Path(), help="write one record per (scene, material, variant)")
 @click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True)
@@ -224,10 +225,9 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
 @click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
 def accept_cmd(run_id, history_path):
     """Accept past run RUN_ID as the baseline of its suite, without re-running it."""
-    from harness import history
-    from harness.meshes import PROJECT_ROOT
+    from harness import history, settings
 
-    info = history.accept(Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite"), run_id)
+    info = history.accept(Path(history_path or settings.DEFAULT_HISTORY), run_id)
     click.echo(f"accepted run {info['run_id']} ({info['suite']}, {info['date']}) as the baseline")
 
 
@@ -241,10 +241,9 @@ def accept_cmd(run_id, history_path):
 @click.option("--db", "history_path", type=click.Path(), help="default: reports/history.sqlite")
 def history_cmd(metric, scene, suite, material, variant, history_path):
     """Print the trend of a metric over report runs (filtered by suite, scene, material, variant)."""
-    from harness import history
-    from harness.meshes import PROJECT_ROOT
+    from harness import history, settings
 
-    path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
+    path = Path(history_path or settings.DEFAULT_HISTORY)
     rows = history.trend(path, metric, scene, create=False, suite=suite, material=material, variant=variant)
     for run_id, date, su, sc, mat, var, val, floor in rows:
         click.echo(f"{run_id:4d} {date} {su:8s} {sc:10s} {mat:10s} {var:12s} {metric}={val:.4f} floor={floor or 0:.4f}")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import concavity, images, metric_registry, metrics, plots, references
+from harness import concavity, images, metric_registry, metrics, plots, references, settings
 from harness import spec as spec_mod
 from harness.meshes import scene_geometry
 from harness.reference.mitsuba import Budget
@@ -50,7 +50,7 @@ def _fin(x):
 
 
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
-        out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = 20000,
+        out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = settings.DIPOLE_SAMPLES,
         render_missing: bool = True, progress: bool = True, log=print, executor=None) -> CompareResult:
     """`executor` (harness.executor) runs the missing Mitsuba references' passes, all of them in
     one fan-out before any comparison; the local default renders them in this process."""
@@ -103,10 +103,10 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                     "reference_integrator": (ref.sidecar.get("settings") or {}).get("integrator"),
                     "reference_omitted_source": _omitted(ref.sidecar),
                     "frame_ms": res.sidecar["frame_ms"], "pass_ms": res.sidecar["pass_ms"],
-                    "ssim": total.ssim, "flip": total.flip, "rmse": total.rmse, "rel_rmse": total.rel_rmse,
+                    # every registered metric and its noise floor (harness/metric_registry.py)
+                    **{m: total.summary()[m] for m in metric_registry.METRICS},
+                    **{f"noise_floor_{m}": floor[m] for m in metric_registry.METRICS if m in floor},
                     "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
-                    "noise_floor_ssim": floor["ssim"], "noise_floor_flip": floor["flip"],
-                    "noise_floor_rmse": floor["rmse"],
                     "significant": bool(total.flip > floor["flip"]),
                     "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
                     "noise_floor_dipole_flip": dip_floor["flip"],

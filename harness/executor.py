@@ -131,5 +131,7 @@ class DaskExecutor:
 
 def from_address(address: str | None):
     """DaskExecutor for an address (or $TSMH_CLUSTER); the local default otherwise."""
-    address = address or os.environ.get("TSMH_CLUSTER")
+    from harness import settings
+
+    address = address or settings.cluster_address()
     return DaskExecutor(address) if address else LocalExecutor()

@@ -9,5 +9,7 @@ import signal
 
 
 def point(name: str) -> None:
-    if os.environ.get("TSMH_FAULT") == name:
+    from harness import settings
+
+    if settings.fault_point() == name:
         os.kill(os.getpid(), signal.SIGKILL)

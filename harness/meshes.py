@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import trimesh
 
 from harness.errors import MeshError
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
+from harness.settings import PROJECT_ROOT  # noqa: E402  (re-exported: older imports use meshes.PROJECT_ROOT)
 # Bump when primitive tessellation or shading-normal construction changes: it is part of every
 # scene's content hash, so cached references of the old geometry are not reused.
 GEOMETRY_VERSION = 1
@@ -30,9 +29,9 @@ def search_path(spec_dir: Path | None = None) -> list[Path]:
     if spec_dir is not None:
         dirs.append(Path(spec_dir))
     dirs.append(PROJECT_ROOT / "scenes" / "meshes")
-    for entry in os.environ.get("TSMH_MESH_PATH", "").split(os.pathsep):
-        if entry:
-            dirs.append(Path(entry))
+    from harness import settings
+
+    dirs.extend(settings.mesh_path())
     return dirs
 
 

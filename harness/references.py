@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness import cache
+from harness import cache, settings
 from harness import spec as spec_mod
 from harness.reference import dipole, mitsuba
 from harness.reference.accumulate import Accumulator
@@ -27,7 +27,7 @@ def get_mitsuba(scene, budget: Budget | None = None, render_missing: bool = True
     if not render_missing:
         return None
     # mitsuba.render picks up the cached passes itself and adds to them
-    return mitsuba.render(scene, budget or Budget(spp=512), progress=progress)
+    return mitsuba.render(scene, budget or Budget(), progress=progress)
 
 
 def needs_render(scene, budget: Budget | None) -> bool:
@@ -58,7 +58,7 @@ def measured_rate() -> float | None:
 
 def estimate_seconds(scenes, budget: Budget | None) -> tuple[int, float | None]:
     """(references to render, expected seconds) for the scenes whose reference is missing."""
-    budget = budget or Budget(spp=512)
+    budget = budget or Budget()
     todo = [s for s in scenes if needs_render(s, budget)]
     rate = measured_rate()
     if rate is None:
@@ -75,11 +75,11 @@ def render_missing(scenes, budget: Budget | None, executor=None, progress: bool 
     """Render every missing or too-shallow reference in one fan-out over `executor`."""
     todo = [s for s in scenes if needs_render(s, budget)]
     if todo:
-        mitsuba.render_many(todo, budget or Budget(spp=512), executor=executor, progress=progress)
+        mitsuba.render_many(todo, budget or Budget(), executor=executor, progress=progress)
     return len(todo)
 
 
-def get_dipole(scene, samples: int = 20000, seed: int = 0, progress: bool = True) -> Reference:
+def get_dipole(scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progress: bool = True) -> Reference:
     key = cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
                          "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed})
     w, h = scene.camera.resolution

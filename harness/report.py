@@ -14,7 +14,7 @@ from pydantic import Field, ValidationError, field_validator
 
 from typing import Optional
 
-from harness import compare, history, plots
+from harness import compare, history, plots, settings
 from harness import spec as spec_mod
 from harness.errors import HarnessError
 from harness.meshes import PROJECT_ROOT
@@ -58,9 +58,9 @@ class SuiteSpec(spec_mod._Strict):
     scenes: tuple[str, ...] = Field(..., min_length=1, description="scene spec paths, relative to the suite file")
     materials: tuple[str, ...] = ()
     variants: tuple[str, ...] = ("paper",)
-    reference_spp: int = Field(1024, ge=2, description="budget of a reference that is not cached (>= 2 passes)")
+    reference_spp: int = Field(settings.REFERENCE_SPP, ge=2, description="budget of a reference that is not cached (>= 2 passes)")
     reference_seconds: Optional[float] = Field(None, gt=0)
-    dipole_samples: int = Field(20000, ge=1)
+    dipole_samples: int = Field(settings.DIPOLE_SAMPLES, ge=1)
 
     @field_validator("materials")
     @classmethod
@@ -207,7 +207,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     now = dt.datetime.now()
     own_folder = out_dir is None
     out_dir = Path(out_dir) if out_dir else default_out_dir(suite.name, now)
-    history_path = Path(history_path or PROJECT_ROOT / "reports" / "history.sqlite")
+    history_path = Path(history_path or settings.DEFAULT_HISTORY)
     img_dir = out_dir / "images"
     # every output and the baseline are checked before any work (hours, on a nightly suite)
     from harness import images

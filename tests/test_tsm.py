@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from harness import materials, optics, spec
+from harness import materials, spec
 from harness.meshes import scene_geometry
 from harness.reference.dipole import camera_hits
 from tests.conftest import ROOT

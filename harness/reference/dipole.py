@@ -17,6 +17,7 @@ import trimesh
 from drjit.llvm import Array3f, Bool, Float, UInt32
 
 from harness import camera as cammod
+from harness import settings
 from harness import optics
 from harness import spec as spec_mod
 from harness.meshes import Geometry, scene_geometry
@@ -150,7 +151,7 @@ def surface_term(scene, geom: Geometry, x_out, n_out, dirs):
 STRAIGHT_PATHS = ("through_anything", "inside_only")
 
 
-def render(scene, samples: int = 40000, seed: int = 0, progress: bool = True,
+def render(scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progress: bool = True,
            straight_path: str = "through_anything") -> Reference:
     """Dipole reference with `samples` surface samples in each of two independent halves.
 

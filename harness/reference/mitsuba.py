@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import cache, images
+from harness import cache, settings
 from harness import spec as spec_mod
 from harness.errors import HarnessError
-from harness.meshes import PROJECT_ROOT, Geometry, scene_geometry
+from harness.meshes import Geometry, scene_geometry
 from harness.reference import refracted_nee
 from harness.reference.accumulate import Accumulator
 
@@ -44,22 +44,26 @@ class MitsubaSettings:
 class Budget:
     """When to stop: whichever of spp, seconds or target relative noise comes first."""
 
-    spp: int = 1024
+    spp: int = settings.REFERENCE_SPP
     seconds: float | None = None
     target_noise: float | None = None
-    spp_per_pass: int = 64
+    spp_per_pass: int = settings.SPP_PER_PASS
     seed: int = 0
 
 
 def gpu_present() -> bool:
-    return os.path.exists("/dev/nvidia0") or os.environ.get("TSMH_FORCE_CUDA") == "1"
+    from harness import settings
+
+    return os.path.exists("/dev/nvidia0") or settings.force_cuda()
 
 
 def choose_variant(needs_jit: bool = False) -> str:
     """cuda_ad_rgb on a GPU; otherwise scalar_rgb (llvm_ad_rgb measured no faster on 2 cores
     and needs LLVM 19), or llvm_ad_rgb when the integrator is a Python one (refracted NEE needs
     a JIT variant). Override with TSMH_MITSUBA_VARIANT."""
-    env = os.environ.get("TSMH_MITSUBA_VARIANT")
+    from harness import settings
+
+    env = settings.mitsuba_variant_override()
     if env and not (needs_jit and env.startswith("scalar")):
         return env
     if gpu_present():
