@@ -38,6 +38,25 @@ def _materials(scene, materials):
     return materials
 
 
+def plan(scene_paths, variants, materials, out_dir=None) -> list:
+    """Validate everything a comparison needs before any rendering (minutes to hours later would
+    be too late): every scene loads with its mesh, every material and variant exists, the output
+    folder is writable. Returns the (scene, material) pairs. Raises HarnessError subclasses."""
+    from tsm_gl.variants import get_variant
+
+    for v in variants:
+        get_variant(v)
+    if out_dir:
+        images.check_writable_dir(Path(out_dir))
+    pairs = []
+    for sp in scene_paths:
+        base = spec_mod.load(sp)
+        scene_geometry(base, require_closed=False)     # the mesh loads, the camera is outside
+        for m in _materials(base, list(materials) if materials else None):
+            pairs.append(base.with_material(m) if m else base)
+    return pairs
+
+
 def _plain(obj):
     """A JSON-safe copy (numpy scalars as Python numbers, anything else odd as text)."""
     import json
@@ -56,6 +75,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     one fan-out before any comparison; the local default renders them in this process."""
     import tsm_gl.renderer as tsm
 
+    plan(scene_paths, variants, materials, out_dir)
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
     if reference == "mitsuba" and render_missing:

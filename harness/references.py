@@ -96,3 +96,35 @@ def seconds_to_noise(ref: Reference, target: float) -> float:
     """Path-tracer seconds to reach relative noise `target`, from noise ~ 1/sqrt(time)."""
     n, t = ref.sidecar.get("relative_noise", np.inf), ref.sidecar.get("seconds", np.nan)
     return float(t * (n / target) ** 2) if np.isfinite(n) and target > 0 else float("nan")
+
+
+def build(suite_name: str, into, seconds: float, target_noise: float, scenes=None, materials=None,
+          spp_per_pass: int = 64, log=print) -> list[dict]:
+    """Render (or refine) the Mitsuba references of a suite's scenes x materials into the cache
+    folder `into` (e.g. scenes/references, the committed ones), each until `target_noise` or
+    `seconds` of rendering (cumulative with what is already there). `scenes`/`materials` narrow
+    the suite (scene file stems, material names). Returns one row per reference."""
+    from pathlib import Path
+
+    from harness import report, spec
+
+    suite = report.load_suite(suite_name)
+    rows = []
+    for sp in suite.scenes:
+        if scenes and Path(sp).stem not in scenes:
+            continue
+        base = spec.load(sp)
+        for m in suite.materials or [None]:
+            if materials and m not in materials:
+                continue
+            sc = base.with_material(m) if m else base
+            r = mitsuba.render(sc, Budget(spp=1 << 24, seconds=seconds, target_noise=target_noise,
+                                          spp_per_pass=spp_per_pass), progress=False, cache_root=Path(into))
+            sd = r.sidecar
+            row = {"scene": sc.name, "material": sc.medium.name, "spp": sd["spp"], "seconds": sd["seconds"],
+                   "relative_noise": sd["relative_noise"],
+                   "left_out": (sd.get("beams") or {}).get("omitted", {}).get("fraction")}
+            rows.append(row)
+            log(f"{row['scene']} {row['material']}: {row['spp']} spp, {row['seconds']:.0f} s, "
+                f"noise {row['relative_noise']:.2%}" + (f", left out {max(row['left_out']):.2g}" if row["left_out"] else ""))
+    return rows

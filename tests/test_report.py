@@ -254,3 +254,27 @@ def test_compare_thresholds_exit_codes_and_junit(tmp_path, tiny_suite):
     assert root.get("failures") == "1" and root.find("testcase/failure") is not None
     r = CliRunner().invoke(main, base + ["--metric", "ssim", "--warn", "0.9999"])
     assert r.exit_code == 0 and "WARN tiny/Skin1/paper ssim=" in r.output, r.output
+
+
+def test_compare_plans_before_any_rendering(tmp_path, tiny_suite, monkeypatch):
+    """An unknown variant or material fails at once: no reference, dipole or TSM work first."""
+    from harness import compare, references
+    from harness.errors import HarnessError
+
+    def boom(*a, **k):
+        raise AssertionError("rendering started before the plan was checked")
+
+    monkeypatch.setattr(references, "get_dipole", boom)
+    monkeypatch.setattr(references, "render_missing", boom)
+    scene = tiny_suite.parent / "tiny.toml"
+    for variants, mats in ((["paper", "nope"], None), (["paper"], ["Skin1", "Nope"])):
+        with pytest.raises(HarnessError):
+            compare.run([str(scene)], variants, mats, "mitsuba", tmp_path / "o")
+
+
+def test_references_build_renders_a_suite_into_a_folder(tmp_path, tiny_suite):
+    r = CliRunner().invoke(main, ["references", "build", "--suite", str(tiny_suite), "--into", str(tmp_path / "refs"),
+                                  "--seconds", "1", "--target-noise", "0.9"])
+    assert r.exit_code == 0, r.output
+    assert "tiny" in r.output and "spp" in r.output
+    assert list((tmp_path / "refs").glob("*.npz")) and list((tmp_path / "refs").glob("*.json"))
