@@ -73,3 +73,13 @@ class Accumulator:
         s1 = np.asarray(d["s1"])
         return cls(tuple(s1.shape[1:]), np.asarray(d["n"], float), s1, np.asarray(d["s2"]),
                    int(d["passes"]), [int(s) for s in np.asarray(d["seeds"])])
+
+
+@dataclass
+class Reference:
+    """A reference image: mean, per-pixel variance of the mean, two independent halves, sidecar."""
+
+    mean: np.ndarray          # (H, W, 3) float32 linear radiance
+    variance: np.ndarray      # (H, W, 3) variance of the mean
+    halves: tuple             # two independent (H, W, 3) estimates
+    sidecar: dict

@@ -1,16 +1,12 @@
-"""Mitsuba 3 volumetric path-traced reference (the physics).
+"""Mitsuba 3 volumetric path-traced reference (the physics): budgets, passes as tasks, the job
+loop that merges them into the cache, and the sidecar.
 
-One function (`scene_dict`) converts a validated scene to a Mitsuba scene dict: the same
-world-space mesh, camera and parallel light, the reduced isotropic medium inside the mesh, and
-the boundary the scene names (`null` for index_matched, `roughdielectric` for rough_dielectric).
-Units: Mitsuba has none; positions are in mm and coefficients in 1/mm, so they agree.
-
-`choose_settings` picks integrator and options from what the scene contains (DESIGN.md: model
-only what the scene requires) and the choice is recorded in every sidecar.
+Elsewhere: the per-scene rules (variant, integrator, boundary, roulette) in `mitsuba_rules.py`;
+the scene conversion and XML export in `mitsuba_scene.py`; the smooth-dielectric integrator in
+`refracted_nee.py`; accumulation (mean, variance, halves) and `Reference` in `accumulate.py`.
 """
 from __future__ import annotations
 
-import os
 import platform
 import time
 from dataclasses import asdict, dataclass
@@ -23,21 +19,14 @@ from harness import spec as spec_mod
 from harness.errors import HarnessError
 from harness.meshes import Geometry, scene_geometry
 from harness.reference import refracted_nee
-from harness.reference.accumulate import Accumulator
+from harness.reference.accumulate import Accumulator, Reference  # noqa: F401  (re-exported)
+# the rules and the scene conversion live in their own modules; re-exported for callers
+from harness.reference.mitsuba_rules import (MitsubaSettings, choose_settings, choose_variant,  # noqa: F401
+                                             gpu_present, rr_depth)
+from harness.reference.mitsuba_scene import (_instantiate, _mesh_file, clip_planes, export_xml,  # noqa: F401
+                                             medium_dict, origin_shift, scene_dict)
 
 RENDERER_VERSION = "mitsuba-ref-1"
-
-
-@dataclass(frozen=True)
-class MitsubaSettings:
-    variant: str
-    integrator: str
-    max_depth: int
-    rr_depth: int
-    sample_emitters: bool
-    boundary: str
-    rfilter: str = "box"
-    why: str = ""
 
 
 @dataclass(frozen=True)
@@ -49,177 +38,6 @@ class Budget:
     target_noise: float | None = None
     spp_per_pass: int = settings.SPP_PER_PASS
     seed: int = 0
-
-
-def gpu_present() -> bool:
-    from harness import settings
-
-    return os.path.exists("/dev/nvidia0") or settings.force_cuda()
-
-
-def choose_variant(needs_jit: bool = False) -> str:
-    """cuda_ad_rgb on a GPU; otherwise scalar_rgb (llvm_ad_rgb measured no faster on 2 cores
-    and needs LLVM 19), or llvm_ad_rgb when the integrator is a Python one (refracted NEE needs
-    a JIT variant). Override with TSMH_MITSUBA_VARIANT."""
-    from harness import settings
-
-    env = settings.mitsuba_variant_override()
-    if env and not (needs_jit and env.startswith("scalar")):
-        return env
-    if gpu_present():
-        return "cuda_ad_rgb"
-    return "llvm_ad_rgb" if needs_jit else "scalar_rgb"
-
-
-def _is_grey(m) -> bool:
-    return len(set(m.sigma_s_prime_per_mm)) == 1 and len(set(m.sigma_a_per_mm)) == 1
-
-
-def rr_depth(scene) -> int:
-    """Depth at which Russian roulette starts: 10 x the typical number of scattering events of a
-    path, the smaller of those before escape ((sigma_t' L)^2 for an object of size L) and before
-    absorption (1 / (1 - albedo')), clamped to [256, 10^6]. Roulette earlier than that makes the
-    weights of high-albedo media heavy-tailed, so finite sample counts read low."""
-    m = scene.medium
-    st = float(np.max(np.add(m.sigma_s_prime_per_mm, m.sigma_a_per_mm)))
-    size = scene.object.size_mm
-    L = float(max(size) if isinstance(size, tuple) else size)
-    alb = float(np.max(np.asarray(m.sigma_s_prime_per_mm) / np.add(m.sigma_s_prime_per_mm, m.sigma_a_per_mm)))
-    escape = (st * L) ** 2
-    absorb = 1.0 / (1.0 - alb) if alb < 1.0 else float("inf")
-    return int(min(max(10.0 * min(escape, absorb), 256.0), 1e6))
-
-
-def choose_settings(scene) -> MitsubaSettings:
-    """Rules (measurements behind them in BENCHMARKS.md and DESIGN.md):
-    - chromatic medium -> volpathmis (spectral MIS; plain volpath did not converge on Ketchup's red
-      channel); grey medium -> volpath (no spectral MIS needed);
-    - index_matched -> `null` boundary with the medium's emitter sampling on (NEE through a null
-      interface succeeds); rough_dielectric -> `roughdielectric`, emitter sampling off (a delta
-      light cannot be reached through the interface by NEE inside the medium; Mitsuba's docs advise
-      it off for dielectric-bounded media, measured about twice as fast);
-    - unbounded depth; Russian roulette only from `rr_depth(scene)` on, well past the path lengths
-      the medium makes typical (measured: with roulette from depth 256 an albedo-0.999 half-space
-      rendered 2.7% dark at 4k spp, heavy-tailed weights; without it, +0.4% within noise).
-    """
-    m = scene.medium
-    grey = _is_grey(m)
-    rr = rr_depth(scene)
-    if scene.boundary.kind == "smooth_dielectric":
-        why = (f"smooth dielectric (eta {scene.eta_effective:g}) under a parallel light -> refracted "
-               f"next-event estimation ({refracted_nee.NAME}, a Python integrator on a JIT variant: no "
-               "stock integrator reaches the paths through a delta light and a delta interface); "
-               f"{'grey medium, one channel' if grey else 'chromatic medium -> spectral MIS over channels'}; "
-               f"no emitter sampling of the medium (it cannot succeed through the interface); "
-               f"Russian roulette from depth {rr}")
-        return MitsubaSettings(choose_variant(needs_jit=True), refracted_nee.NAME, -1, rr, False,
-                               f"dielectric(eta={scene.eta_effective:g})", "box", why)
-    integrator = "volpath" if grey else "volpathmis"
-    matched = scene.boundary.kind == "index_matched"
-    why = (f"{'grey' if grey else 'chromatic'} medium -> {integrator}; "
-           f"{'index-matched -> null boundary, emitter sampling on' if matched else 'rough dielectric boundary -> emitter sampling off'}")
-    why += f"; Russian roulette from depth {rr}"
-    return MitsubaSettings(choose_variant(), integrator, -1, rr, matched,
-                           "null" if matched else f"roughdielectric(alpha={scene.boundary.roughness})",
-                           "box", why)
-
-
-def origin_shift(geom: Geometry) -> np.ndarray:
-    """Where the Mitsuba scene's origin is put: the centre of the object's bounds.
-
-    Mitsuba's float32 ray offsets grow with the magnitude of the coordinates (measured: an
-    isotropic half-space with its lit face 100 mm from the origin rendered 12% dark at 75 degree
-    light, 1.3% with the face at the origin; BENCHMARKS.md), so the scene is translated, camera
-    and all, to keep the object's coordinates small. The image is unchanged otherwise."""
-    return np.asarray(geom.mesh.bounds.mean(axis=0), float)
-
-
-def _mesh_file(geom: Geometry, shift: np.ndarray) -> Path:
-    """The mesh, translated by -shift, as PLY inside the cache folder, named by its content and
-    verified on reuse (cache.put_file)."""
-    import trimesh
-
-    data = trimesh.Trimesh(np.asarray(geom.mesh.vertices) - shift, geom.mesh.faces, process=False).export(
-        file_type="ply")
-    return cache.put_file(cache.mesh_root(), data, ".ply")
-
-
-def medium_dict(scene) -> dict:
-    """Reduced isotropic homogeneous medium: sigma_t as a normalised colour plus `scale`."""
-    m = scene.medium
-    ss = np.asarray(m.sigma_s_prime_per_mm, float)
-    sa = np.asarray(m.sigma_a_per_mm, float)
-    st = ss + sa
-    scale = float(st.max())
-    return {"type": "homogeneous", "scale": scale,
-            "sigma_t": {"type": "rgb", "value": (st / scale).tolist()},
-            "albedo": {"type": "rgb", "value": (ss / st).tolist()},
-            "phase": {"type": "isotropic"}}
-
-
-def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | None = None) -> dict:
-    """The Mitsuba scene dict for a validated scene (plain Python types; no variant needed)."""
-    settings = settings or choose_settings(scene)
-    geom = geom or scene_geometry(scene, require_closed=True)
-    cam = scene.camera
-    med = medium_dict(scene)
-    med["sample_emitters"] = settings.sample_emitters
-    if scene.boundary.kind == "index_matched":
-        bsdf = {"type": "null"}
-    elif scene.boundary.kind == "smooth_dielectric":
-        bsdf = {"type": "dielectric", "int_ior": scene.medium.eta, "ext_ior": 1.0}
-    else:
-        bsdf = {"type": "roughdielectric", "distribution": "ggx", "alpha": scene.boundary.roughness,
-                "int_ior": scene.medium.eta, "ext_ior": 1.0}
-    if settings.integrator == refracted_nee.NAME:
-        integ = {"type": settings.integrator,
-                 "config": refracted_nee.config(scene, settings.rr_depth, settings.max_depth)}
-    else:
-        integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
-    shift = origin_shift(geom)
-    cam_origin = (np.asarray(cam.origin_mm, float) - shift).tolist()
-    cam_target = (np.asarray(cam.target_mm, float) - shift).tolist()
-    near, far = clip_planes(cam_origin, geom.mesh.bounds - shift)
-    return {
-        "type": "scene",
-        "integrator": integ,
-        "sensor": {"type": "perspective", "fov": cam.fov_deg, "fov_axis": "y",
-                   "near_clip": near, "far_clip": far,
-                   "to_world": ("look_at", cam_origin, cam_target, list(cam.up)),
-                   "film": {"type": "hdrfilm", "width": cam.resolution[0], "height": cam.resolution[1],
-                            "pixel_format": "rgb", "rfilter": {"type": settings.rfilter}},
-                   "sampler": {"type": "independent"}},
-        "emitter": {"type": "directional", "direction": list(scene.light.direction),
-                    "irradiance": {"type": "rgb", "value": list(scene.light.irradiance)}},
-        "object": {"type": "ply", "filename": str(_mesh_file(geom, shift)), "face_normals": True,
-                   "bsdf": bsdf, "interior": med},
-    }
-
-
-def clip_planes(cam_origin, bounds) -> tuple[float, float]:
-    """Near and far clip distances that enclose the object's bounds (Mitsuba's defaults, 0.01
-    and 10^4 scene units, rendered a 10 m object seen from 40 m, or a 1 micrometre one, black)."""
-    lo, hi = np.asarray(bounds, float)
-    centre = 0.5 * (lo + hi)
-    radius = 0.5 * float(np.linalg.norm(hi - lo))
-    dist = float(np.linalg.norm(np.asarray(cam_origin, float) - centre))
-    far = (dist + radius) * 1.01 + 1e-9
-    near = max(dist - radius, 0.0) * 0.99
-    return float(max(near, far * 1e-7)), float(far)
-
-
-def _instantiate(d: dict):
-    """Turn the plain dict into Mitsuba objects under the current variant."""
-    import mitsuba as mi
-
-    def conv(v):
-        if isinstance(v, dict):
-            return {k: conv(x) for k, x in v.items()}
-        if isinstance(v, tuple) and v and v[0] == "look_at":
-            return mi.ScalarTransform4f().look_at(origin=v[1], target=v[2], up=v[3])
-        return v
-
-    return mi.load_dict(conv(d))
 
 
 def set_variant(name: str, integrator: str | None = None):
@@ -252,14 +70,6 @@ def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None) ->
     if np.abs(shift).max() > 1e-9:  # a re-centred scene renders (slightly) differently
         parts["origin_shift_mm"] = [round(float(x), 9) for x in shift]
     return cache.key_for(parts)
-
-
-@dataclass
-class Reference:
-    mean: np.ndarray          # (H, W, 3) float32 linear radiance
-    variance: np.ndarray      # (H, W, 3) variance of the mean
-    halves: tuple             # two independent (H, W, 3) estimates
-    sidecar: dict
 
 
 def accumulator_shapes(scene) -> dict:
@@ -472,53 +282,3 @@ def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float, extra
             "normals": "face normals (the flat-faced mesh itself; no shading normals)", **(extra or {})}
 
 
-def export_xml(scene, out: Path) -> Path:
-    """Write the scene as Mitsuba 3 XML (same conversion as the renderer uses)."""
-    import xml.etree.ElementTree as ET
-
-    settings = choose_settings(scene)
-    d = scene_dict(scene, settings)
-    root = ET.Element("scene", version="3.0.0")
-
-    def add(parent, name, v):
-        if isinstance(v, dict):
-            tag = {"integrator": "integrator", "sensor": "sensor", "emitter": "emitter", "film": "film",
-                   "sampler": "sampler", "rfilter": "rfilter", "bsdf": "bsdf", "phase": "phase"}.get(name)
-            if name == "interior":
-                el = ET.SubElement(parent, "medium", type=v["type"], name="interior")
-            elif name in ("sigma_t", "albedo", "irradiance"):
-                ET.SubElement(parent, "rgb", name=name, value=", ".join(f"{x:.9g}" for x in v["value"]))
-                return
-            elif name == "object":
-                el = ET.SubElement(parent, "shape", type=v["type"])
-            else:
-                el = ET.SubElement(parent, tag or name, type=v["type"])
-            for k, x in v.items():
-                if k != "type":
-                    add(el, k, x)
-        elif isinstance(v, tuple) and v[0] == "look_at":
-            t = ET.SubElement(parent, "transform", name=name)
-            ET.SubElement(t, "lookat", origin=",".join(map(str, v[1])), target=",".join(map(str, v[2])),
-                          up=",".join(map(str, v[3])))
-        elif isinstance(v, bool):
-            ET.SubElement(parent, "boolean", name=name, value=str(v).lower())
-        elif isinstance(v, int):
-            ET.SubElement(parent, "integer", name=name, value=str(v))
-        elif isinstance(v, float):
-            ET.SubElement(parent, "float", name=name, value=f"{v:.9g}")
-        elif isinstance(v, list):
-            ET.SubElement(parent, "vector", name=name, x=str(v[0]), y=str(v[1]), z=str(v[2]))
-        else:
-            ET.SubElement(parent, "string", name=name, value=str(v))
-
-    if settings.integrator == refracted_nee.NAME:
-        root.append(ET.Comment(
-            " refracted_nee is this project's Python integrator: register it before loading, "
-            "`import mitsuba as mi; mi.set_variant('llvm_ad_rgb'); from harness.reference import refracted_nee; "
-            "refracted_nee.register('llvm_ad_rgb'); mi.load_file(...)` "))
-    for k, v in d.items():
-        if k != "type":
-            add(root, k, v)
-    ET.indent(root)
-    out.write_text(ET.tostring(root, encoding="unicode"))
-    return out

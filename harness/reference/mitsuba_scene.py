@@ -1,0 +1,163 @@
+"""A validated scene as a Mitsuba scene: the dict the renderer loads and the XML users export.
+Mitsuba has no units; positions are in mm and coefficients in 1/mm, so they agree. The scene is
+re-centred on the object (float32 ray offsets grow with coordinates)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from harness import cache
+from harness.meshes import Geometry, scene_geometry
+from harness.reference import refracted_nee
+from harness.reference.mitsuba_rules import MitsubaSettings, choose_settings
+
+
+def origin_shift(geom: Geometry) -> np.ndarray:
+    """Where the Mitsuba scene's origin is put: the centre of the object's bounds.
+
+    Mitsuba's float32 ray offsets grow with the magnitude of the coordinates (measured: an
+    isotropic half-space with its lit face 100 mm from the origin rendered 12% dark at 75 degree
+    light, 1.3% with the face at the origin; BENCHMARKS.md), so the scene is translated, camera
+    and all, to keep the object's coordinates small. The image is unchanged otherwise."""
+    return np.asarray(geom.mesh.bounds.mean(axis=0), float)
+
+
+def _mesh_file(geom: Geometry, shift: np.ndarray) -> Path:
+    """The mesh, translated by -shift, as PLY inside the cache folder, named by its content and
+    verified on reuse (cache.put_file)."""
+    import trimesh
+
+    data = trimesh.Trimesh(np.asarray(geom.mesh.vertices) - shift, geom.mesh.faces, process=False).export(
+        file_type="ply")
+    return cache.put_file(cache.mesh_root(), data, ".ply")
+
+
+def medium_dict(scene) -> dict:
+    """Reduced isotropic homogeneous medium: sigma_t as a normalised colour plus `scale`."""
+    m = scene.medium
+    ss = np.asarray(m.sigma_s_prime_per_mm, float)
+    sa = np.asarray(m.sigma_a_per_mm, float)
+    st = ss + sa
+    scale = float(st.max())
+    return {"type": "homogeneous", "scale": scale,
+            "sigma_t": {"type": "rgb", "value": (st / scale).tolist()},
+            "albedo": {"type": "rgb", "value": (ss / st).tolist()},
+            "phase": {"type": "isotropic"}}
+
+
+def clip_planes(cam_origin, bounds) -> tuple[float, float]:
+    """Near and far clip distances that enclose the object's bounds (Mitsuba's defaults, 0.01
+    and 10^4 scene units, rendered a 10 m object seen from 40 m, or a 1 micrometre one, black)."""
+    lo, hi = np.asarray(bounds, float)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    dist = float(np.linalg.norm(np.asarray(cam_origin, float) - centre))
+    far = (dist + radius) * 1.01 + 1e-9
+    near = max(dist - radius, 0.0) * 0.99
+    return float(max(near, far * 1e-7)), float(far)
+
+
+def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | None = None) -> dict:
+    """The Mitsuba scene dict for a validated scene (plain Python types; no variant needed)."""
+    settings = settings or choose_settings(scene)
+    geom = geom or scene_geometry(scene, require_closed=True)
+    cam = scene.camera
+    med = medium_dict(scene)
+    med["sample_emitters"] = settings.sample_emitters
+    if scene.boundary.kind == "index_matched":
+        bsdf = {"type": "null"}
+    elif scene.boundary.kind == "smooth_dielectric":
+        bsdf = {"type": "dielectric", "int_ior": scene.medium.eta, "ext_ior": 1.0}
+    else:
+        bsdf = {"type": "roughdielectric", "distribution": "ggx", "alpha": scene.boundary.roughness,
+                "int_ior": scene.medium.eta, "ext_ior": 1.0}
+    if settings.integrator == refracted_nee.NAME:
+        integ = {"type": settings.integrator,
+                 "config": refracted_nee.config(scene, settings.rr_depth, settings.max_depth)}
+    else:
+        integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
+    shift = origin_shift(geom)
+    cam_origin = (np.asarray(cam.origin_mm, float) - shift).tolist()
+    cam_target = (np.asarray(cam.target_mm, float) - shift).tolist()
+    near, far = clip_planes(cam_origin, geom.mesh.bounds - shift)
+    return {
+        "type": "scene",
+        "integrator": integ,
+        "sensor": {"type": "perspective", "fov": cam.fov_deg, "fov_axis": "y",
+                   "near_clip": near, "far_clip": far,
+                   "to_world": ("look_at", cam_origin, cam_target, list(cam.up)),
+                   "film": {"type": "hdrfilm", "width": cam.resolution[0], "height": cam.resolution[1],
+                            "pixel_format": "rgb", "rfilter": {"type": settings.rfilter}},
+                   "sampler": {"type": "independent"}},
+        "emitter": {"type": "directional", "direction": list(scene.light.direction),
+                    "irradiance": {"type": "rgb", "value": list(scene.light.irradiance)}},
+        "object": {"type": "ply", "filename": str(_mesh_file(geom, shift)), "face_normals": True,
+                   "bsdf": bsdf, "interior": med},
+    }
+
+
+def _instantiate(d: dict):
+    """Turn the plain dict into Mitsuba objects under the current variant."""
+    import mitsuba as mi
+
+    def conv(v):
+        if isinstance(v, dict):
+            return {k: conv(x) for k, x in v.items()}
+        if isinstance(v, tuple) and v and v[0] == "look_at":
+            return mi.ScalarTransform4f().look_at(origin=v[1], target=v[2], up=v[3])
+        return v
+
+    return mi.load_dict(conv(d))
+
+
+def export_xml(scene, out: Path) -> Path:
+    """Write the scene as Mitsuba 3 XML (same conversion as the renderer uses)."""
+    import xml.etree.ElementTree as ET
+
+    settings = choose_settings(scene)
+    d = scene_dict(scene, settings)
+    root = ET.Element("scene", version="3.0.0")
+
+    def add(parent, name, v):
+        if isinstance(v, dict):
+            tag = {"integrator": "integrator", "sensor": "sensor", "emitter": "emitter", "film": "film",
+                   "sampler": "sampler", "rfilter": "rfilter", "bsdf": "bsdf", "phase": "phase"}.get(name)
+            if name == "interior":
+                el = ET.SubElement(parent, "medium", type=v["type"], name="interior")
+            elif name in ("sigma_t", "albedo", "irradiance"):
+                ET.SubElement(parent, "rgb", name=name, value=", ".join(f"{x:.9g}" for x in v["value"]))
+                return
+            elif name == "object":
+                el = ET.SubElement(parent, "shape", type=v["type"])
+            else:
+                el = ET.SubElement(parent, tag or name, type=v["type"])
+            for k, x in v.items():
+                if k != "type":
+                    add(el, k, x)
+        elif isinstance(v, tuple) and v[0] == "look_at":
+            t = ET.SubElement(parent, "transform", name=name)
+            ET.SubElement(t, "lookat", origin=",".join(map(str, v[1])), target=",".join(map(str, v[2])),
+                          up=",".join(map(str, v[3])))
+        elif isinstance(v, bool):
+            ET.SubElement(parent, "boolean", name=name, value=str(v).lower())
+        elif isinstance(v, int):
+            ET.SubElement(parent, "integer", name=name, value=str(v))
+        elif isinstance(v, float):
+            ET.SubElement(parent, "float", name=name, value=f"{v:.9g}")
+        elif isinstance(v, list):
+            ET.SubElement(parent, "vector", name=name, x=str(v[0]), y=str(v[1]), z=str(v[2]))
+        else:
+            ET.SubElement(parent, "string", name=name, value=str(v))
+
+    if settings.integrator == refracted_nee.NAME:
+        root.append(ET.Comment(
+            " refracted_nee is this project's Python integrator: register it before loading, "
+            "`import mitsuba as mi; mi.set_variant('llvm_ad_rgb'); from harness.reference import refracted_nee; "
+            "refracted_nee.register('llvm_ad_rgb'); mi.load_file(...)` "))
+    for k, v in d.items():
+        if k != "type":
+            add(root, k, v)
+    ET.indent(root)
+    out.write_text(ET.tostring(root, encoding="unicode"))
+    return out
