@@ -59,8 +59,9 @@ def variants_cmd(all_settings):
               show_default=True, help="dipole: keep every (x_in, x_out) pair, or only those whose segment stays inside")
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True)
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
+@click.option("--fresh", is_flag=True, help="mitsuba: ignore a cached reference and render anew (the cache is replaced)")
 def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, straight_path,
-               output, png):
+               output, png, fresh):
     """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr)."""
     from harness import images, spec
     from harness.errors import HarnessError
@@ -91,7 +92,11 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     else:
         from harness.reference import mitsuba
 
-        ref = mitsuba.render(scene, mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise))
+        # with --target-noise and no explicit --spp, the noise target (or --time-budget) decides
+        if target_noise is not None and ctx.get_parameter_source("spp") != click.core.ParameterSource.COMMANDLINE:
+            spp = 1 << 30
+        ref = mitsuba.render(scene, mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise),
+                             fresh=fresh, progress=True)
     images.save_render(output, ref.mean, ref.sidecar, variance=ref.variance, png=png)
     click.echo(f"wrote {output}: {ref.sidecar['spp']} samples, {ref.sidecar['seconds']:.1f} s, "
                f"relative noise {ref.sidecar['relative_noise']:.2%}")

@@ -203,3 +203,18 @@ def test_mesh_files_live_in_the_cache_and_are_verified_not_reused_by_name(tmp_pa
     ply.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")   # swapped behind our back
     d2 = mitsuba.scene_dict(sc, geom=geom)
     assert Path(d2["object"]["filename"]).read_bytes() == good
+
+
+def test_sidecar_says_whether_the_noise_target_was_reached_and_fresh_ignores_the_cache(tmp_path):
+    sc = tiny_scene(res=8)
+    root = tmp_path / "c"
+    r = mitsuba.render(sc, mitsuba.Budget(spp=1 << 20, seconds=0.5, target_noise=1e-6, spp_per_pass=8),
+                       progress=False, cache_root=root)
+    assert r.sidecar["target_reached"] is False and r.sidecar["stopped_by"] == "seconds"
+    again = mitsuba.render(sc, mitsuba.Budget(spp=16, spp_per_pass=8), progress=False, cache_root=root)
+    assert again.sidecar["from_cache_spp"] == r.sidecar["spp"]
+    fresh = mitsuba.render(sc, mitsuba.Budget(spp=16, spp_per_pass=8), progress=False, cache_root=root, fresh=True)
+    assert fresh.sidecar["from_cache_spp"] == 0 and fresh.sidecar["spp"] == 16
+    ok = mitsuba.render(sc, mitsuba.Budget(spp=1 << 20, target_noise=0.9, spp_per_pass=8), progress=False,
+                        use_cache=False)
+    assert ok.sidecar["target_reached"] is True and ok.sidecar["stopped_by"] == "target noise"

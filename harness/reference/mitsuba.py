@@ -136,17 +136,19 @@ def render_pass(task: PassTask) -> PassResult:
 class _Job:
     """One reference being rendered: its accumulator, budget and the passes in flight."""
 
-    def __init__(self, scene, budget, settings, use_cache, cache_root):
+    def __init__(self, scene, budget, settings, use_cache, cache_root, fresh=False):
         self.scene, self.budget, self.settings = scene, budget, settings
         self.use_cache, self.cache_root = use_cache, cache_root
+        self.cached_spp = 0
         geom = scene_geometry(scene, require_closed=True)
         self.key = cache_key(scene, settings, geom)
         h, w = scene.camera.resolution[1], scene.camera.resolution[0]
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
-        if use_cache:
+        if use_cache and not fresh:
             hit = cache.load(self.key, cache_root, shapes=accumulator_shapes(scene))
             if hit is not None:
                 self.acc, self.seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
+                self.cached_spp = self.acc.spp
         d = scene_dict(scene, settings, geom)
         self.extra = {}
         if settings.integrator == refracted_nee.NAME:
@@ -198,14 +200,27 @@ class _Job:
                 cache.store(self.key, self.acc.to_arrays(),
                             _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)
 
+    def status(self) -> dict:
+        """Whether the budget's target noise was reached, and what stopped the render."""
+        b, n = self.budget, self.noise()
+        reached = None if b.target_noise is None else bool(np.isfinite(n) and n <= b.target_noise)
+        stop = ("target noise" if reached else "seconds" if b.seconds is not None and self.seconds >= b.seconds
+                else "spp" if self.acc.spp >= b.spp else "unknown")
+        return {"target_noise": b.target_noise, "target_reached": reached, "stopped_by": stop,
+                "from_cache_spp": self.cached_spp}
+
     def result(self) -> Reference:
-        meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra)
+        meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), dict(self.extra, **self.status()))
         return Reference(self.acc.mean(), self.acc.variance_of_mean(), (self.acc.half(0), self.acc.half(1)), meta)
+
+
+def _noise_text(n: float) -> str:
+    return f"{n:.2%}" if np.isfinite(n) else "n/a (needs 2 passes)"
 
 
 def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: bool = True,
                 progress: bool = True, cache_root: Path | None = None,
-                settings: MitsubaSettings | None = None) -> list[Reference]:
+                settings: MitsubaSettings | None = None, fresh: bool = False, log=None) -> list[Reference]:
     """Render (or refine cached) references for several scenes until each meets the budget.
 
     Passes are tasks for `executor` (harness.executor; in-process when None), issued in rounds
@@ -215,13 +230,23 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
     from harness.executor import InlineExecutor
 
     executor = executor or InlineExecutor()
-    jobs = [_Job(sc, budget, settings or choose_settings(sc), use_cache, cache_root) for sc in scenes]
+    jobs = [_Job(sc, budget, settings or choose_settings(sc), use_cache, cache_root, fresh) for sc in scenes]
+    import sys
+
+    tty = progress and sys.stderr.isatty()
+    say = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    for j in jobs:
+        if j.cached_spp and progress:
+            say(f"{j.scene.name}/{j.scene.medium.name}: cached: {j.cached_spp:,} spp, {_noise_text(j.noise())} noise, "
+                f"{j.seconds:.0f} s when rendered" + (" (meets the budget)" if j.done() else "; refining"))
     set_variant(jobs[0].settings.variant, jobs[0].settings.integrator) if jobs else None
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     total = sum(max(budget.spp, j.acc.spp) for j in jobs)
+    from rich.progress import TimeRemainingColumn
+
     prog = Progress(TextColumn("mitsuba references"), BarColumn(), TextColumn("{task.fields[info]}"),
-                    TimeElapsedColumn(), disable=not progress, transient=True)
+                    TimeElapsedColumn(), TimeRemainingColumn(), disable=not tty, transient=False)
     with prog:
         bar = prog.add_task("", total=total, completed=sum(j.acc.spp for j in jobs), info="")
         while True:
@@ -235,25 +260,36 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
             by_key = {j.key: j for j in live}
 
             def on_result(r: PassResult, stats: dict):
-                by_key[r.key].receive(r)
+                job = by_key[r.key]
+                job.receive(r)
                 done_spp = sum(j.acc.spp for j in jobs)
                 worst = max((j.noise() for j in jobs), default=float("inf"))
-                prog.update(bar, completed=done_spp,
-                            info=f"{stats['done']} done, {stats['running']} running, {stats['failed']} failed, "
-                                 f"{done_spp} spp, worst noise {worst:.2%}")
+                info = (f"{stats['done']} done, {stats['running']} running, {stats['failed']} failed, "
+                        f"{done_spp:,} spp, worst noise {_noise_text(worst)}")
+                prog.update(bar, completed=done_spp, info=info)
+                if progress and not tty:   # a log line per pass where nobody watches a bar
+                    say(f"{job.scene.name}/{job.scene.medium.name}: pass {r.index}: {job.acc.spp:,} spp, "
+                        f"{job.seconds:.0f} s, noise {_noise_text(job.noise())}")
 
             executor.run(render_pass, tasks, on_result)
-    return [j.result() for j in jobs]
+    out = [j.result() for j in jobs]
+    for j, r in zip(jobs, out):
+        st = r.sidecar
+        if progress and st.get("target_reached") is False:
+            say(f"{j.scene.name}/{j.scene.medium.name}: target noise {st['target_noise']:.2%} NOT reached: stopped by "
+                f"{st['stopped_by']} at {st['spp']:,} spp, noise {_noise_text(st['relative_noise'])}")
+    return out
 
 
 def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress: bool = True,
-           cache_root: Path | None = None, settings: MitsubaSettings | None = None, executor=None) -> Reference:
+           cache_root: Path | None = None, settings: MitsubaSettings | None = None, executor=None,
+           fresh: bool = False) -> Reference:
     """Render (or refine a cached) reference until the budget is met; returns mean, variance of
     the mean, two independent halves and the sidecar. Every pass is checkpointed to the cache,
     so an interrupted render keeps every pass that finished. `settings` overrides the per-scene
     choice (for measuring the rules; the choice made is always in the sidecar)."""
     return render_many([scene], budget, executor=executor, use_cache=use_cache, progress=progress,
-                       cache_root=cache_root, settings=settings)[0]
+                       cache_root=cache_root, settings=settings, fresh=fresh)[0]
 
 
 def beam_summary(scene, geom: Geometry) -> dict:
