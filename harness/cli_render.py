@@ -170,14 +170,12 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
 
     mats = [m for m in materials.split(",") if m] or None
     from harness import images
-    from tsm_gl.variants import VARIANTS, get_variant
+    from tsm_gl.variants import VARIANTS
 
     names = list(VARIANTS) if variants.strip() == "all" else [v for v in variants.split(",") if v]
-    for v in names:
-        get_variant(v)   # an unknown variant exits 2 now, not after the references
     variants = ",".join(n for n in names if not (variants.strip() == "all" and n == "exhaustive"))
-
-    images.check_writable_dir(Path(out_dir))
+    # compare.plan checks scenes, materials, variants and --out before any work; the files
+    # only this command writes are checked here
     for f in (json_out, junit_out):
         if f:
             images.check_writable(Path(f))

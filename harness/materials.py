@@ -74,6 +74,15 @@ def jensen2001() -> dict[str, Material]:
     return out
 
 
+def check_name(name: str) -> str:
+    """`name` if it is a Jensen preset, else ValueError listing the valid names (for validators)."""
+    try:
+        preset(name)
+    except KeyError as e:
+        raise ValueError(str(e.args[0])) from None
+    return name
+
+
 def preset(name: str) -> Material:
     """Look up a material by name, case-insensitively; KeyError lists the valid names."""
     table = jensen2001()

@@ -67,12 +67,7 @@ class SuiteSpec(spec_mod._Strict):
     def _known_materials(cls, v):
         from harness import materials as materials_mod
 
-        for m in v:
-            try:
-                materials_mod.preset(m)
-            except KeyError as e:
-                raise ValueError(str(e.args[0])) from None
-        return v
+        return tuple(materials_mod.check_name(m) for m in v)
 
     @field_validator("variants")
     @classmethod

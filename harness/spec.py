@@ -122,12 +122,7 @@ class MaterialSpec(_Strict):
     @field_validator("preset")
     @classmethod
     def _known(cls, v):
-        if v is not None:
-            try:
-                materials_mod.preset(v)
-            except KeyError as e:
-                raise ValueError(str(e.args[0])) from None
-        return v
+        return materials_mod.check_name(v) if v is not None else v
 
     @field_validator("sigma_s_prime_per_mm")
     @classmethod

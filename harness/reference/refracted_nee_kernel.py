@@ -23,6 +23,16 @@ def _U(a):
     return mi.UInt32(np.ascontiguousarray(a, np.uint32).ravel())
 
 
+def _hits_plane(scene, plane_of_face, o, d, plane, ok):
+    """(hit, ok): the first surface the ray (o, d) meets, and ok narrowed to lanes where that
+    hit exists and lies on `plane` (plane ids of the mesh's faces in `plane_of_face`). This is
+    how every beam leg beyond the direct one is verified: a face ray-cast, not a prism test."""
+    si = scene.ray_intersect(mi.Ray3f(o, d), ok)
+    ok = ok & si.is_valid()
+    ok = ok & (dr.gather(mi.UInt32, plane_of_face, si.prim_index, ok) == plane)
+    return si, ok
+
+
 def make_class():  # noqa: C901 - one integrator, kept in one place (the variant must be set)
     class RefractedNEE(mi.SamplingIntegrator):
         def __init__(self, props):
@@ -131,12 +141,8 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                     L2 = dr.dot(y - dr.gather(mi.Vector3f, d["r_pP"], k), nP) / dr.dot(wP, nP)
                     c = dr.gather(mi.Color3f, d["r_irr"], k) * dr.exp(-sig_t * (L1 + L2))
                     ok = (L1 > 0) & (L2 > 0) & (dr.max(c) > cut)
-                    si1 = scene.ray_intersect(mi.Ray3f(x, -wPQ), ok)
-                    ok &= si1.is_valid()
-                    ok &= dr.gather(mi.UInt32, d["plane"], si1.prim_index, ok) == dr.gather(mi.UInt32, d["r_Q"], k)
-                    si2 = scene.ray_intersect(mi.Ray3f(y - nQ * eps, -wP), ok)
-                    ok &= si2.is_valid()
-                    ok &= dr.gather(mi.UInt32, d["plane"], si2.prim_index, ok) == dr.gather(mi.UInt32, d["r_P"], k)
+                    si1, ok = _hits_plane(scene, d["plane"], x, -wPQ, dr.gather(mi.UInt32, d["r_Q"], k), ok)
+                    si2, ok = _hits_plane(scene, d["plane"], y - nQ * eps, -wP, dr.gather(mi.UInt32, d["r_P"], k), ok)
                     if not convex:
                         ok &= ~scene.ray_test(mi.Ray3f(si2.p + nP * eps, -light), ok)
                     acc += dr.select(ok, c, 0.0)
@@ -157,15 +163,9 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                     L1 = dr.dot(y1 - dr.gather(mi.Vector3f, d["t_pP"], m), nP) / dr.dot(wP, nP)
                     c = dr.gather(mi.Color3f, d["t_irr"], m) * dr.exp(-sig_t * (L1 + L2))
                     ok = (L2 > 0) & (La > 0) & (L1 > 0) & (dr.max(c) > cut)
-                    s2 = scene.ray_intersect(mi.Ray3f(x, -w2), ok)
-                    ok &= s2.is_valid()
-                    ok &= dr.gather(mi.UInt32, d["plane"], s2.prim_index, ok) == dr.gather(mi.UInt32, d["t_Q2"], m)
-                    sa = scene.ray_intersect(mi.Ray3f(y2 + nQ2 * eps, -d1), ok)
-                    ok &= sa.is_valid()
-                    ok &= dr.gather(mi.UInt32, d["plane"], sa.prim_index, ok) == dr.gather(mi.UInt32, d["t_Q1"], m)
-                    s1 = scene.ray_intersect(mi.Ray3f(y1 - nQ1 * eps, -wP), ok)
-                    ok &= s1.is_valid()
-                    ok &= dr.gather(mi.UInt32, d["plane"], s1.prim_index, ok) == dr.gather(mi.UInt32, d["t_P"], m)
+                    s2, ok = _hits_plane(scene, d["plane"], x, -w2, dr.gather(mi.UInt32, d["t_Q2"], m), ok)
+                    sa, ok = _hits_plane(scene, d["plane"], y2 + nQ2 * eps, -d1, dr.gather(mi.UInt32, d["t_Q1"], m), ok)
+                    s1, ok = _hits_plane(scene, d["plane"], y1 - nQ1 * eps, -wP, dr.gather(mi.UInt32, d["t_P"], m), ok)
                     ok &= ~scene.ray_test(mi.Ray3f(s1.p + nP * eps, -light), ok)
                     acc += dr.select(ok, c, 0.0)
                     m += 1
