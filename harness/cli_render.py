@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from harness.cli import main
+from harness.errors import HarnessError
 
 
 class PositiveFinite(click.ParamType):
@@ -32,10 +33,23 @@ class PositiveFinite(click.ParamType):
 
 @main.command("variants")
 @click.option("--all-settings", is_flag=True, help="print every setting, not only what differs from paper")
-def variants_cmd(all_settings):
-    """List the TSM variants: what each trades and how it differs from `paper` (the default)."""
+@click.option("--file", "files", multiple=True, type=click.Path(),
+              help="instead: validate and show variant TOML file(s) (exit 2 naming the key when invalid)")
+def variants_cmd(all_settings, files):
+    """List the TSM variants: what each trades and how it differs from `paper` (the default).
+    Your own: a TOML file with a [variant] table of switches, accepted wherever a variant name
+    is (`--variants paper,./mine.toml`, suites); see README "Validate your own method"."""
+    from tsm_gl import variant_files
     from tsm_gl.variants import TRADES, VARIANTS
 
+    if files:
+        for f in files:
+            v = variant_files.load(f)
+            d = v.settings() if all_settings else v.differences()
+            d.pop("name", None)
+            diff = ", ".join(f"{k}={val}" for k, val in d.items()) or "(the same settings as paper)"
+            click.echo(f"{f}: ok: variant {v.name} ({variant_files.content_hash(v)[:12]})\n   {diff}")
+        return
     for v in VARIANTS.values():
         d = v.settings() if all_settings else v.differences()
         d.pop("name", None)
@@ -143,7 +157,14 @@ def export_mitsuba(scene_file, output):
 @main.command("compare")
 @click.argument("scene_files", nargs=-1, required=True, type=click.Path())
 @click.option("--variants", default="paper", show_default=True,
-              help="comma-separated TSM variants, or `all` (every variant but the offline `exhaustive`)")
+              help="comma-separated methods: TSM variants (`tsmh variants`), variant files (*.toml), renderers "
+                   "declared with --renderer-cmd, installed plugins; or `all` (every built-in TSM variant but the "
+                   "offline `exhaustive`)")
+@click.option("--renderer-cmd", "renderer_cmds", multiple=True, metavar='NAME="CMD {scene_json} {out_exr}"',
+              help="declare an external renderer (repeatable); it is measured like a variant and added to "
+                   "--variants unless named there. Placeholders: {scene_json} {out_exr} {out_json} {workdir} {python}")
+@click.option("--renderer-timeout", type=PositiveFinite(), default=600.0, show_default=True,
+              help="seconds an external renderer may take per image")
 @click.option("--materials", default="", help="comma-separated Jensen presets, or `all`; default: the scene's")
 @click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True)
 @click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
@@ -158,10 +179,13 @@ def export_mitsuba(scene_file, output):
               help="exit 1 when a record's metric is worse than this (idiff-style)")
 @click.option("--warn", "warn_at", type=PositiveFinite(allow_zero=True), help="say WARN when worse than this")
 @click.option("--junit", "junit_out", type=click.Path(), help="write the verdicts as JUnit XML (one testcase per record)")
-def compare_cmd(scene_files, variants, materials, reference, spp, no_render_missing, json_out, out_dir, cluster,
-                metric, fail_at, warn_at, junit_out):
-    """Compare TSM variants with the references: SSIM, FLIP, RMSE, noise floors, error split.
-    With --fail/--warn: one PASS/WARN/FAIL line per record and exit 1 on any FAIL."""
+def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
+                json_out, out_dir, cluster, metric, fail_at, warn_at, junit_out):
+    """Compare methods with the references: SSIM, FLIP, RMSE, noise floors, error split.
+    Methods are TSM variants, variant files and your own renderers (--renderer-cmd).
+    With --fail/--warn: one PASS/WARN/FAIL line per record and exit 1 on any FAIL.
+    A renderer that fails is named with the tail of its stderr; the other records are kept and
+    the command exits 2."""
     from rich.console import Console
     from rich.table import Table
 
@@ -172,8 +196,18 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
     from harness import images
     from tsm_gl.variants import VARIANTS
 
+    from harness import external
+
+    renderers = {}
+    for decl in renderer_cmds:
+        r = external.parse_cli(decl, timeout_s=renderer_timeout)
+        if r.name in renderers:
+            raise HarnessError(f"--renderer-cmd: renderer {r.name} declared twice")
+        renderers[r.name] = r
     names = list(VARIANTS) if variants.strip() == "all" else [v for v in variants.split(",") if v]
-    variants = ",".join(n for n in names if not (variants.strip() == "all" and n == "exhaustive"))
+    names = [n for n in names if not (variants.strip() == "all" and n == "exhaustive")]
+    names += [n for n in renderers if n not in names]
+    variants = ",".join(names)
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here
     for f in (json_out, junit_out):
@@ -181,11 +215,11 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
             images.check_writable(Path(f))
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
                       Budget(spp=spp), render_missing=not no_render_missing,
-                      executor=executor.from_address(cluster))
+                      executor=executor.from_address(cluster), renderers=renderers, base_dir=Path.cwd())
     console = Console(width=max(Console().width, 140))
     for scene_name in dict.fromkeys(r["scene"] for r in res.records):
         cols, rows = compare.table_rows([r for r in res.records if r["scene"] == scene_name])
-        t = Table(title=f"{scene_name}: TSM vs reference (object pixels, silhouette band excluded)")
+        t = Table(title=f"{scene_name}: methods vs reference (object pixels, silhouette band excluded)")
         for c in cols:
             t.add_column(compare.COLUMN_TITLES.get(c, c), no_wrap=c in ("material", "variant"))
         for row in rows:
@@ -195,6 +229,7 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
         Path(json_out).write_text(json.dumps(res.records, indent=2))
         click.echo(f"wrote {json_out}")
     click.echo(f"images and plots in {out_dir}")
+    rows = []
     if fail_at is not None or warn_at is not None or junit_out:
         from harness import thresholds
 
@@ -204,8 +239,12 @@ def compare_cmd(scene_files, variants, materials, reference, spp, no_render_miss
         if junit_out:
             thresholds.write_junit(Path(junit_out), rows, metric, fail_at, warn_at)
             click.echo(f"wrote {junit_out}")
-        if any(r["verdict"] == "FAIL" for r in rows):
-            sys.exit(1)
+    if res.failures:   # before the verdicts' exit 1: a broken renderer is not a measured failure
+        click.echo(f"{len(res.failures)} render(s) failed: "
+                   + "; ".join(f"{f['variant']} on {f['scene']}/{f['material']}: {f['error']}" for f in res.failures), err=True)
+        sys.exit(2)
+    if fail_at is not None and any(r["verdict"] == "FAIL" for r in rows):
+        sys.exit(1)
 
 
 def _cell(v) -> str:
@@ -245,6 +284,10 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
     g = r["gate"]
     click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''}); "
                + (f"gated against run {g['baseline_run']}: {g['status']}" if g["gated"] else g["status"]))
+    for f in r["failures"]:
+        click.echo(f"FAILED {f['variant']} on {f['scene']}/{f['material']}: {f['error']}", err=True)
+    if r["failures"]:
+        sys.exit(2)
     sys.exit(1 if r["regressions"] or (require_baseline and not g["gated"]) else 0)
 
 

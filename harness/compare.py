@@ -26,6 +26,7 @@ HIGH_ERROR_FLIP = 0.2   # a pixel with FLIP above this counts as high error for 
 class CompareResult:
     records: list = field(default_factory=list)
     artifacts: dict = field(default_factory=dict)   # (scene, material) -> {name: path}
+    failures: list = field(default_factory=list)    # {scene, material, variant, error}: a method that failed
 
 
 def _materials(scene, materials):
@@ -38,14 +39,14 @@ def _materials(scene, materials):
     return materials
 
 
-def plan(scene_paths, variants, materials, out_dir=None) -> list:
+def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_dir=None) -> tuple[list, list]:
     """Validate everything a comparison needs before any rendering (minutes to hours later would
-    be too late): every scene loads with its mesh, every material and variant exists, the output
-    folder is writable. Returns the (scene, material) pairs. Raises HarnessError subclasses."""
-    from tsm_gl.variants import get_variant
+    be too late): every scene loads with its mesh, every material and method (TSM variant,
+    variant file, external renderer, plugin) exists, the output folder is writable. Returns the
+    scenes (one per scene x material) and the methods. Raises HarnessError subclasses."""
+    from harness import methods as methods_mod
 
-    for v in variants:
-        get_variant(v)
+    meths = methods_mod.resolve_all(variants, renderers, base_dir)
     if out_dir:
         images.check_writable_dir(Path(out_dir))
     pairs = []
@@ -54,7 +55,7 @@ def plan(scene_paths, variants, materials, out_dir=None) -> list:
         scene_geometry(base, require_closed=False)     # the mesh loads, the camera is outside
         for m in _materials(base, list(materials) if materials else None):
             pairs.append(base.with_material(m) if m else base)
-    return pairs
+    return pairs, meths
 
 
 def _plain(obj):
@@ -70,19 +71,19 @@ def _fin(x):
 
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
         out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = settings.DIPOLE_SAMPLES,
-        render_missing: bool = True, progress: bool = True, log=print, executor=None) -> CompareResult:
-    """`executor` (harness.executor) runs the missing Mitsuba references' passes, all of them in
-    one fan-out before any comparison; the local default renders them in this process."""
-    import tsm_gl.renderer as tsm
+        render_missing: bool = True, progress: bool = True, log=print, executor=None,
+        renderers: dict | None = None, base_dir: Path | None = None) -> CompareResult:
+    """`variants` are method names (harness.methods: TSM variants, variant files, renderers
+    declared in `renderers` {name: ExternalRenderer}, plugins). `executor` (harness.executor)
+    runs the missing Mitsuba references' passes, all of them in one fan-out before any
+    comparison; the local default renders them in this process. A method that fails is recorded
+    in `failures` and the rest of the run goes on."""
+    from harness import external
 
-    plan(scene_paths, variants, materials, out_dir)
+    wanted, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
     if reference == "mitsuba" and render_missing:
-        wanted = []
-        for sp in scene_paths:
-            base = spec_mod.load(sp)
-            wanted += [base.with_material(m) if m else base for m in _materials(base, list(materials) if materials else None)]
         todo, secs = references.estimate_seconds(wanted, budget)
         if todo:
             eta = f"about {secs / 3600:.1f} h" if secs and secs > 3600 else (f"about {secs:.0f} s" if secs else "time unknown")
@@ -90,106 +91,115 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         n = references.render_missing(wanted, budget, executor, progress)
         if n:
             log(f"rendered {n} missing Mitsuba reference(s)")
-    for sp in scene_paths:
-        base = spec_mod.load(sp)
-        for mat in _materials(base, list(materials) if materials else None):
-            scene = base.with_material(mat) if mat else base
-            mname = scene.medium.name
-            geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
-            dip = references.get_dipole(scene, dipole_samples, progress=progress)
-            mit = references.get_mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
-            ref = mit if mit is not None else dip
-            if mit is None and reference == "mitsuba":
-                log(f"{scene.name}/{mname}: no cached Mitsuba reference and rendering disabled; using dipole")
-            ref_name = "mitsuba" if mit is not None else "dipole"
-            floor = metrics.noise_floor(*ref.halves)
-            dip_floor = metrics.noise_floor(*dip.halves) if ref is not dip else floor
-            model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba")) if mit is not None else None
-            flags = concavity.compute(scene, geom)
-            tag = f"{scene.name}-{mname}"
-            arts = {}
-            for vname in variants:
-                res = tsm.render(scene, vname)
-                total = metrics.compare(res.image, ref.mean, names=(f"tsm:{vname}", ref_name))
-                approx = metrics.compare(res.image, dip.mean, names=(f"tsm:{vname}", "dipole"))
-                fmap = total.maps["flip"]
-                m = total.mask
-                fl_in, fl_out = flags.flag & m, ~flags.flag & m
-                pp = concavity.predictive_power(flags.flag, fmap, m, HIGH_ERROR_FLIP)
-                pt_seconds = references.seconds_to_noise(ref, total.rel_rmse) if mit is not None else float("nan")
-                rec = {
-                    "scene": scene.name, "material": mname, "variant": vname, "reference": ref_name,
-                    "regime": scene.boundary.kind, "eta": scene.eta_effective,
-                    "reference_integrator": (ref.sidecar.get("settings") or {}).get("integrator"),
-                    "reference_omitted_source": _omitted(ref.sidecar),
-                    "frame_ms": res.sidecar["frame_ms"], "pass_ms": res.sidecar["pass_ms"],
-                    # every registered metric and its noise floor (harness/metric_registry.py)
-                    **{m: total.summary()[m] for m in metric_registry.METRICS},
-                    **{f"noise_floor_{m}": floor[m] for m in metric_registry.METRICS if m in floor},
-                    "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
-                    "significant": bool(total.flip > floor["flip"]),
-                    "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
-                    "noise_floor_dipole_flip": dip_floor["flip"],
-                    "model_error_flip": model.flip if model else None,
-                    "model_error_rmse": model.rmse if model else None,
-                    "flagged_fraction": flags.flagged_fraction,
-                    "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
-                    "flip_unflagged": float(fmap[fl_out].mean()) if fl_out.any() else None,
-                    "flag_precision": pp["precision"], "flag_recall": pp["recall"],
-                    "flag_high_error_threshold_flip": HIGH_ERROR_FLIP,
-                    "equal_error_pt_seconds": pt_seconds,
-                    "equal_error_ratio": pt_seconds / (res.sidecar["frame_ms"] / 1e3) if math.isfinite(pt_seconds) else None,
-                    "reference_spp": ref.sidecar.get("spp"), "reference_noise": ref.sidecar.get("relative_noise"),
-                    "reference_seconds": ref.sidecar.get("seconds"),
-                    "dipole_noise": dip.sidecar.get("relative_noise"),
-                    "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
-                    "scene_hash": spec_mod.content_hash(scene), "gl_renderer": res.sidecar["gl"]["renderer"],
-                    "metric_parameters": _plain(total.params),
-                }
-                out.records.append({k: _fin(v) for k, v in rec.items()})
-                if out_dir:
-                    out_dir.mkdir(parents=True, exist_ok=True)
-                    stem = f"{tag}-{vname}"
-                    images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar)
-                    images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32))
-                    arts[f"exr:tsm {vname}"] = out_dir / f"{stem}.exr"
-                    arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
-                    exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
-                    arts[f"strip:{vname}"] = plots.strip_png(
-                        out_dir / f"{stem}.strip.png",
-                        [(f"tsm {vname}", res.image), ("dipole", dip.mean), (ref_name, ref.mean),
-                         ("FLIP (0-1, magma)", plots.magma_rgb8(fmap)),
-                         ("flags", _overlay(ref.mean, flags.flag, exp))], exp)
-                    arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap,
-                                                                f"FLIP {stem}", 1.0)
-            mark_pareto([r for r in out.records if r["scene"] == scene.name and r["material"] == mname])
-            if out_dir and variants:
-                recs = [r for r in out.records if r["scene"] == scene.name and r["material"] == mname]
-                arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
-                                                  [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
-                                                  floor["flip"], f"{tag}: speed vs accuracy")
-                ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
-                if ratios:
-                    arts["equal_error"] = plots.bars_png(
-                        out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
-                        f"{tag}: path-tracer seconds to the TSM's error / TSM frame time", "ratio (log)", log=True)
-                images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, flags.flag,
-                                                                          0.9 / max(float(ref.mean.max()), 1e-12)))
-                arts["flags"] = out_dir / f"{tag}.flags.png"
-                # the references themselves, beside the TSM images, so the page links every input
-                images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance)
-                arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
-                arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
-                if ref is not dip:
-                    images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance)
-                    arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
-                # the flag map and its two scores as arrays: channel 0 flag (0/1), 1 segment score,
-                # 2 crossings before x_out along the light ray
-                images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
-                    [flags.flag.astype(np.float32), flags.segment_score.astype(np.float32),
-                     flags.crossings.astype(np.float32)], -1))
-                arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
-            out.artifacts[(scene.name, mname)] = arts
+    for scene in wanted:
+        mname = scene.medium.name
+        geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
+        dip = references.get_dipole(scene, dipole_samples, progress=progress)
+        mit = references.get_mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
+        ref = mit if mit is not None else dip
+        if mit is None and reference == "mitsuba":
+            log(f"{scene.name}/{mname}: no cached Mitsuba reference and rendering disabled; using dipole")
+        ref_name = "mitsuba" if mit is not None else "dipole"
+        floor = metrics.noise_floor(*ref.halves)
+        dip_floor = metrics.noise_floor(*dip.halves) if ref is not dip else floor
+        model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba")) if mit is not None else None
+        flags = concavity.compute(scene, geom)
+        tag = f"{scene.name}-{mname}"
+        arts = {}
+        for meth in meths:
+            vname = meth.name
+            try:
+                res = meth.render(scene, geom)
+            except external.RendererError as e:
+                log(f"{scene.name}/{mname}: {e}")
+                out.failures.append({"scene": scene.name, "material": mname, "variant": vname,
+                                     "error": e.what, "stderr_tail": e.stderr_tail})
+                continue
+            total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{vname}", ref_name))
+            approx = metrics.compare(res.image, dip.mean, names=(f"{meth.kind}:{vname}", "dipole"))
+            fmap = total.maps["flip"]
+            m = total.mask
+            fl_in, fl_out = flags.flag & m, ~flags.flag & m
+            pp = concavity.predictive_power(flags.flag, fmap, m, HIGH_ERROR_FLIP)
+            pt_seconds = references.seconds_to_noise(ref, total.rel_rmse) if mit is not None else float("nan")
+            rec = {
+                "scene": scene.name, "material": mname, "variant": vname, "reference": ref_name,
+                "regime": scene.boundary.kind, "eta": scene.eta_effective,
+                "reference_integrator": (ref.sidecar.get("settings") or {}).get("integrator"),
+                "reference_omitted_source": _omitted(ref.sidecar),
+                "method_kind": meth.kind, "method_hash": meth.content_hash,
+                "frame_ms": res.frame_ms, "pass_ms": res.pass_ms,
+                # every registered metric and its noise floor (harness/metric_registry.py)
+                **{m: total.summary()[m] for m in metric_registry.METRICS},
+                **{f"noise_floor_{m}": floor[m] for m in metric_registry.METRICS if m in floor},
+                "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
+                "significant": bool(total.flip > floor["flip"]),
+                "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
+                "noise_floor_dipole_flip": dip_floor["flip"],
+                "model_error_flip": model.flip if model else None,
+                "model_error_rmse": model.rmse if model else None,
+                "flagged_fraction": flags.flagged_fraction,
+                "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
+                "flip_unflagged": float(fmap[fl_out].mean()) if fl_out.any() else None,
+                "flag_precision": pp["precision"], "flag_recall": pp["recall"],
+                "flag_high_error_threshold_flip": HIGH_ERROR_FLIP,
+                "equal_error_pt_seconds": pt_seconds,
+                "equal_error_ratio": pt_seconds / (res.frame_ms / 1e3) if math.isfinite(pt_seconds) else None,
+                "reference_spp": ref.sidecar.get("spp"), "reference_noise": ref.sidecar.get("relative_noise"),
+                "reference_seconds": ref.sidecar.get("seconds"),
+                "dipole_noise": dip.sidecar.get("relative_noise"),
+                "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
+                "scene_hash": spec_mod.content_hash(scene), "gl_renderer": res.device,
+                "frame_ms_source": res.sidecar.get("frame_ms_source", "median of 3 frames after 1 warm-up"),
+                "metric_parameters": _plain(total.params),
+            }
+            out.records.append({k: _fin(v) for k, v in rec.items()})
+            if out_dir:
+                out_dir.mkdir(parents=True, exist_ok=True)
+                stem = f"{tag}-{vname}"
+                images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar)
+                if res.coverage is not None:
+                    images.write_exr(out_dir / f"{stem}.coverage.exr", res.coverage.astype(np.float32))
+                    arts[f"exr:coverage {vname}"] = out_dir / f"{stem}.coverage.exr"
+                images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32))
+                arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
+                arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
+                exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
+                arts[f"strip:{vname}"] = plots.strip_png(
+                    out_dir / f"{stem}.strip.png",
+                    [(vname if meth.kind in ("external", "plugin") else f"tsm {vname}", res.image), ("dipole", dip.mean), (ref_name, ref.mean),
+                     ("FLIP (0-1, magma)", plots.magma_rgb8(fmap)),
+                     ("flags", _overlay(ref.mean, flags.flag, exp))], exp)
+                arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap,
+                                                            f"FLIP {stem}", 1.0)
+        mark_pareto([r for r in out.records if r["scene"] == scene.name and r["material"] == mname])
+        if out_dir and meths and any(r["scene"] == scene.name and r["material"] == mname for r in out.records):
+            recs = [r for r in out.records if r["scene"] == scene.name and r["material"] == mname]
+            arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
+                                              [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
+                                              floor["flip"], f"{tag}: speed vs accuracy")
+            ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
+            if ratios:
+                arts["equal_error"] = plots.bars_png(
+                    out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
+                    f"{tag}: path-tracer seconds to the TSM's error / TSM frame time", "ratio (log)", log=True)
+            images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, flags.flag,
+                                                                      0.9 / max(float(ref.mean.max()), 1e-12)))
+            arts["flags"] = out_dir / f"{tag}.flags.png"
+            # the references themselves, beside the TSM images, so the page links every input
+            images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance)
+            arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
+            arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
+            if ref is not dip:
+                images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance)
+                arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
+            # the flag map and its two scores as arrays: channel 0 flag (0/1), 1 segment score,
+            # 2 crossings before x_out along the light ray
+            images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
+                [flags.flag.astype(np.float32), flags.segment_score.astype(np.float32),
+                 flags.crossings.astype(np.float32)], -1))
+            arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
+        out.artifacts[(scene.name, mname)] = arts
     return out
 
 

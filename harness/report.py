@@ -48,6 +48,17 @@ class Suite:
     reference_spp: int
     reference_seconds: float | None
     dipole_samples: int
+    renderers: dict = None          # name -> harness.external.ExternalRenderer ([[renderers]])
+    base_dir: Path | None = None    # the suite file's folder: variant files and commands are relative to it
+
+
+class RendererSpec(spec_mod._Strict):
+    """One `[[renderers]]` entry: an external renderer (harness/external.py, the protocol)."""
+
+    name: str = Field(..., description="the method's name in records and the report")
+    command: str = Field(..., description="command template: {scene_json} {out_exr} {out_json} {workdir} {python}; "
+                                          "run in the suite file's folder")
+    timeout_s: float = Field(600.0, gt=0, description="seconds per image before it is killed")
 
 
 class SuiteSpec(spec_mod._Strict):
@@ -61,6 +72,8 @@ class SuiteSpec(spec_mod._Strict):
     reference_spp: int = Field(settings.REFERENCE_SPP, ge=2, description="budget of a reference that is not cached (>= 2 passes)")
     reference_seconds: Optional[float] = Field(None, gt=0)
     dipole_samples: int = Field(settings.DIPOLE_SAMPLES, ge=1)
+    renderers: tuple[RendererSpec, ...] = Field((), description="external renderers; each is also a method unless "
+                                                                 "`variants` names them")
 
     @field_validator("materials")
     @classmethod
@@ -68,16 +81,6 @@ class SuiteSpec(spec_mod._Strict):
         from harness import materials as materials_mod
 
         return tuple(materials_mod.check_name(m) for m in v)
-
-    @field_validator("variants")
-    @classmethod
-    def _known_variants(cls, v):
-        from tsm_gl.variants import VARIANTS
-
-        bad = [x for x in v if x not in VARIANTS]
-        if bad:
-            raise ValueError(f"unknown TSM variant(s) {', '.join(bad)}; known: {', '.join(VARIANTS)}")
-        return v
 
 
 def load_suite(name_or_path: str) -> Suite:
@@ -110,8 +113,26 @@ def load_suite(name_or_path: str) -> Suite:
     for s in scenes:
         if not Path(s).is_file():
             raise spec_mod.SpecError(p, [("scenes", f"{s}: no such scene file")])
-    return Suite(p.stem, scenes, list(ss.materials), list(ss.variants), ss.reference_spp,
-                 ss.reference_seconds, ss.dipole_samples)
+    from harness import external, methods
+
+    renderers = {}
+    for i, r in enumerate(ss.renderers):
+        try:
+            if r.name in renderers:
+                raise HarnessError(f"renderer {r.name} declared twice")
+            renderers[r.name] = external.ExternalRenderer(r.name, r.command, r.timeout_s, str(p.parent.resolve()),
+                                                          declared_in=f"{p}: renderers[{i}]")
+        except HarnessError as e:
+            raise spec_mod.SpecError(p, [(f"renderers[{i}]", str(e).split(": ", 2)[-1])]) from None
+    variants = list(ss.variants) + [n for n in renderers if n not in ss.variants]
+    try:
+        methods.resolve_all(variants, renderers, p.parent.resolve())
+    except spec_mod.SpecError:
+        raise
+    except HarnessError as e:
+        raise spec_mod.SpecError(p, [("variants", str(e))]) from None
+    return Suite(p.stem, scenes, list(ss.materials), variants, ss.reference_spp,
+                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve())
 
 
 def _git_commit() -> str | None:
@@ -213,7 +234,8 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     base_info = history.baseline_info(history_path, suite.name, baseline_run)
     budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
-                      suite.dipole_samples, render_missing, progress, log, executor)
+                      suite.dipole_samples, render_missing, progress, log, executor,
+                      renderers=suite.renderers, base_dir=suite.base_dir)
     recs = res.records
     meta = {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
@@ -235,6 +257,8 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     sections = []
     for (scene, mat), arts in res.artifacts.items():
         srec = [r for r in recs if r["scene"] == scene and r["material"] == mat]
+        if not srec:   # every method failed here (report.json `failures` says why)
+            continue
         imgs = [str(Path(p).relative_to(out_dir)) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error")]
         files = [(k.removeprefix("exr:"), str(Path(p).relative_to(out_dir))) for k, p in arts.items() if k.startswith("exr:")]
         s0 = srec[0]
@@ -272,7 +296,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
                       ("failed: no baseline" if require_baseline else "not gated: no accepted baseline")}
     report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
               "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
-              "regime_summary": regime_summary, "slab_closed_forms": slab_rows}
+              "regime_summary": regime_summary, "slab_closed_forms": slab_rows, "failures": res.failures}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_atomic(out_dir / "report.json", json.dumps(report, indent=2, default=str), "report-json")
@@ -280,9 +304,10 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     html = env.get_template("report.html").render(
         suite=suite.name, records=recs, regressions=regs, worst=worst, sections=sections, summary_plots=summary_plots,
         has_baseline=bool(base), tolerance=tolerance, fmt=_fmt, pct=_pct,
-        regime_summary=regime_summary, slab_rows=slab_rows, gate=gate,
-        gl_renderer=recs[0]["gl_renderer"] if recs else "", **meta)
+        regime_summary=regime_summary, slab_rows=slab_rows, gate=gate, failures=res.failures,
+        gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta)
     _write_atomic(out_dir / "index.html", html)
     if own_folder:
         _link_latest(out_dir, suite.name)
-    return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id, "gate": gate}
+    return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id, "gate": gate,
+            "failures": res.failures}

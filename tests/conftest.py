@@ -1,4 +1,3 @@
-import os
 from pathlib import Path
 
 import pytest
@@ -33,3 +32,17 @@ def shared_meshes():
     if not SHARED_MESHES.is_dir():
         pytest.skip(f"test meshes not present ({SHARED_MESHES}); they live in the project's shared folder")
     return SHARED_MESHES
+
+
+def tiny_sphere(material="Skin1", res=16, boundary=None, light=(0.7071, -0.7071, 0.0)):
+    """The one tiny test scene: a 10 mm sphere lit from the upper left, res x res pixels.
+    `material`: a Jensen preset name or a material table; `boundary`: a boundary kind or None."""
+    from harness import spec
+
+    mat = {"preset": material} if isinstance(material, str) else material
+    d = {"object": {"primitive": "sphere", "size_mm": 10.0}, "material": mat,
+         "light": {"direction": list(light)},
+         "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [res, res]}}
+    if boundary:
+        d["boundary"] = {"kind": boundary}
+    return spec.parse(d)

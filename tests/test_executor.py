@@ -4,6 +4,8 @@ import os
 import numpy as np
 import pytest
 
+from tests.conftest import tiny_sphere
+
 from harness import cache, executor, spec
 from harness.errors import HarnessError
 from harness.reference import mitsuba
@@ -22,9 +24,7 @@ def cluster():
 
 
 def tiny(material):
-    return spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": {"preset": material},
-                       "light": {"direction": [0.7071, -0.7071, 0.0]},
-                       "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [16, 16]}})
+    return tiny_sphere(material)
 
 
 SCENES = [tiny("Skin1"), tiny("Ketchup")]

@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import tiny_sphere
+
 from harness import cache, optics, spec
 from harness.reference import dipole, mitsuba
 from tests.conftest import ROOT
@@ -22,9 +24,7 @@ def test_dipole_reference_on_slab_matches_closed_form():
 
 
 def tiny_scene(material="Skin1", res=16):
-    return spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": {"preset": material},
-                       "light": {"direction": [0.7071, -0.7071, 0.0]},
-                       "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [res, res]}})
+    return tiny_sphere(material, res)
 
 
 def test_cache_reuse_refinement_and_corruption(tmp_path):

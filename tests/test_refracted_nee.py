@@ -11,6 +11,8 @@ import math
 import numpy as np
 import pytest
 
+from tests.conftest import tiny_sphere
+
 from harness import optics, oracle, slabs, spec
 from harness.reference import beams, mitsuba
 
@@ -130,9 +132,7 @@ def test_slab_matches_adding_doubling_dense(albedo, eta, theta):
 
 def _tiny_sphere(boundary, res=20, material=None):
     mat = material or {"sigma_s_prime_per_mm": [1.0, 1.0, 1.0], "sigma_a_per_mm": [0.05, 0.1, 0.4], "eta": 1.0}
-    return spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": mat,
-                       "boundary": {"kind": boundary}, "light": {"direction": [0.7071, -0.7071, 0.0]},
-                       "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [res, res]}})
+    return tiny_sphere(mat, res, boundary)
 
 
 def _tiny_u_block(boundary, res=20):

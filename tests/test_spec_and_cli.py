@@ -129,7 +129,11 @@ def test_readme_quick_examples_run(tmp_path, monkeypatch):
     import shlex
 
     monkeypatch.chdir(ROOT)
-    lines = [ln.split("#")[0].strip() for ln in (ROOT / "README.md").read_text().splitlines()]
+    readme = (ROOT / "README.md").read_text()
+    # the README's variant file, as written there ("# mine.toml" opens its block)
+    block = readme.split("# mine.toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "mine.toml").write_text(block)
+    lines = [ln.split("#")[0].strip() for ln in readme.splitlines()]
     ran = 0
     for ln in lines:
         if not ln.startswith("tsmh ") or "|" in ln or "[" in ln or ln.endswith("\\"):
@@ -137,7 +141,7 @@ def test_readme_quick_examples_run(tmp_path, monkeypatch):
         args = shlex.split(ln.split(">")[0])[1:]  # shell redirection is not part of the command
         if not any(" ".join(args).startswith(q) for q in QUICK):
             continue
-        args = [str(tmp_path / a) if a.endswith((".xml", ".json")) or a == "my.toml" else a for a in args]
+        args = [str(tmp_path / a) if a.endswith((".xml", ".json")) or a in ("my.toml", "mine.toml") else a for a in args]
         if args[:2] == ["scene", "validate"]:
             args = args[:2] + [str(p) for p in sorted((ROOT / "scenes").glob("*.toml"))]
         r = CliRunner().invoke(main, args)

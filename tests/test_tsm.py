@@ -4,6 +4,8 @@ import math
 import numpy as np
 import pytest
 
+from tests.conftest import tiny_sphere
+
 from harness import materials, spec
 from harness.meshes import scene_geometry
 from harness.reference.dipole import camera_hits
@@ -95,9 +97,7 @@ def test_every_variant_renders_finite_and_nonnegative(gl, variant):
 
 def _tiny(material=None, density=1.0, light=(0.7071, -0.7071, 0.0), **mat):
     m = {"preset": material, "density": density} if material else {**mat, "density": density}
-    return spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": m,
-                       "light": {"direction": list(light)},
-                       "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [32, 32]}})
+    return tiny_sphere(m, 32, light=light)
 
 
 @pytest.mark.parametrize("material", [m for m in ["Apple", "Chicken1", "Chicken2", "Cream", "Ketchup", "Marble",

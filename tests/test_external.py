@@ -1,0 +1,263 @@
+"""Bring your own method: variant files, the external-renderer protocol, plugins, bad renderers,
+and the worked example (screen-space separable SSS) against the half-space closed form."""
+import json
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from harness import compare, external, methods, optics, spec
+from harness.cli import main
+from harness.errors import HarnessError, SpecError
+from harness.examples import ssss_blur
+from harness.meshes import scene_geometry
+from tests.conftest import ROOT, tiny_sphere
+from tsm_gl import variant_files
+
+EXAMPLE_CMD = "{python} -m harness.examples.ssss_blur {scene_json} {out_exr} {out_json}"
+
+
+def _scene_file(tmp_path, res=16, material="Skin1"):
+    p = tmp_path / "tiny.toml"
+    p.write_text(spec.dump(tiny_sphere(material, res)))
+    return p
+
+
+# ------------------------------------------------------------------ variant files
+
+def test_variant_file_equals_the_builtin_it_spells_out(tmp_path, gl):
+    f = tmp_path / "mine.toml"
+    f.write_text('[variant]\nname = "mine"\ntsm_resolution = 256\n')
+    m_file, m_builtin = methods.resolve(str(f)), methods.resolve("tsm_256")
+    assert m_file.kind == "tsm_file" and m_file.name == "mine"
+    assert m_file.content_hash == m_builtin.content_hash      # same switches, same hash
+    other = tmp_path / "other.toml"
+    other.write_text('[variant]\ntsm_resolution = 128\n')
+    assert methods.resolve(str(other)).content_hash != m_builtin.content_hash
+    sc = tiny_sphere("Marble", 24)
+    g = scene_geometry(sc)
+    a, b = m_file.render(sc, g), m_builtin.render(sc, g)
+    assert np.array_equal(a.image, b.image)
+
+
+@pytest.mark.parametrize("text,key", [
+    ('[variant]\ntsm_resoluton = 256\n', "variant.tsm_resoluton"),
+    ('[variant]\ntsm_resolution = "256"\n', "variant.tsm_resolution"),
+    ('[variant]\ntsm_resolution = 300\n', "variant.tsm_resolution"),
+    ('[variant]\nsamples = 10\n', "variant.samples"),
+    ('[variant]\nprecision = "float64"\n', "variant.precision"),
+    ('[variant]\nbase = "nope"\n', "variant.base"),
+    ('[variant]\nname = "paper"\n', "variant.name"),
+    ('tsm_resolution = 256\n', "(top level)"),
+    ('[variant\n', "(toml)"),
+])
+def test_bad_variant_files_exit_2_naming_file_and_key(tmp_path, text, key):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(SpecError) as e:
+        variant_files.load(f)
+    assert str(f) in str(e.value) and key in str(e.value)
+    r = CliRunner().invoke(main, ["variants", "--file", str(f)])
+    assert r.exit_code == 2 and key in r.output and "Traceback" not in r.output
+
+
+def test_variants_file_command_shows_the_differences(tmp_path):
+    f = tmp_path / "mine.toml"
+    f.write_text('[variant]\nbase = "fast_half"\nsamples = 13\n')
+    r = CliRunner().invoke(main, ["variants", "--file", str(f)])
+    assert r.exit_code == 0, r.output
+    assert "tsm_resolution=256" in r.output and "global_scale=2" in r.output and "samples=13" in r.output
+
+
+# ------------------------------------------------------------------ the protocol's scene document
+
+def test_scene_document_matrices_project_each_hit_to_its_pixel(tmp_path):
+    """Independent of the renderers: the document's view and projection matrices send the point
+    that the harness's primary ray of pixel (i, j) hits back to that pixel's centre."""
+    from harness.reference.dipole import camera_hits
+
+    sc = tiny_sphere("Marble", 24)
+    g = scene_geometry(sc)
+    doc = json.loads(json.dumps(external.scene_document(sc, g, tmp_path)))
+    mask, pos, _, _ = camera_hits(sc, g)
+    V, P = np.array(doc["camera"]["view_matrix"]), np.array(doc["camera"]["projection_matrix"])
+    clip = (P @ V @ np.c_[pos, np.ones(len(pos))].T).T
+    ndc = clip[:, :2] / clip[:, 3:4]
+    W, H = doc["camera"]["resolution"]
+    px = np.c_[(ndc[:, 0] + 1) / 2 * W - 0.5, (1 - ndc[:, 1]) / 2 * H - 0.5]
+    rows, cols = np.nonzero(mask)
+    assert np.allclose(px, np.c_[cols, rows], atol=1e-6)
+    # the PLY holds the world-space mesh the harness renders, with its normals
+    import trimesh
+
+    m = trimesh.load(doc["geometry"]["ply"], process=False)
+    assert np.allclose(m.vertices, g.vertices_mm) and np.allclose(m.vertex_normals, g.normals, atol=1e-6)
+    d = doc["material"]["derived"]
+    mat = sc.medium
+    assert d["rd_total"] == pytest.approx(list(optics.rd_total(
+        optics.albedo_prime(np.array(mat.sigma_s_prime_per_mm), np.array(mat.sigma_a_per_mm)),
+        optics.A_of_eta(sc.eta_effective))))
+
+
+# ------------------------------------------------------------------ the worked example vs closed form
+
+@pytest.mark.parametrize("eta,theta_deg", [(1.0, 0.0), (1.3, 0.0), (1.3, 45.0), (1.5, 60.0)])
+def test_ssss_on_a_half_space_matches_the_closed_form(tmp_path, eta, theta_deg):
+    """A wide slab (a half-space for this material) under parallel light at theta, seen from
+    above: the centre is L = Ft(0) / pi * Rd_total * Ft(theta) cos(theta) E (Schlick Fresnel), with
+    Rd_total from the closed form (the example integrates its own profile numerically)."""
+    t = np.radians(theta_deg)
+    sc = spec.parse({"object": {"primitive": "box", "size_mm": [60.0, 20.0, 60.0]},
+                     "material": {"sigma_s_prime_per_mm": [1.0, 2.0, 0.5], "sigma_a_per_mm": [0.1, 0.01, 0.3],
+                                  "eta": eta},
+                     "boundary": {"kind": "smooth_dielectric" if eta > 1 else "index_matched"},
+                     "light": {"direction": [float(np.sin(t)), float(-np.cos(t)), 0.0]},
+                     "camera": {"origin_mm": [0.0, 60.0, 0.001], "target_mm": [0.0, 10.0, 0.0],
+                                "up": [0.0, 0.0, -1.0], "fov_deg": 10.0, "resolution": [32, 32]}})
+    doc = json.loads(json.dumps(external.scene_document(sc, scene_geometry(sc), tmp_path)))
+    img, side = ssss_blur.render(doc)
+    m = sc.medium
+    alb = optics.albedo_prime(np.array(m.sigma_s_prime_per_mm), np.array(m.sigma_a_per_mm))
+    rd = optics.rd_total(alb, optics.A_of_eta(eta))
+    expected = (optics.schlick_transmittance(eta, 1.0) / np.pi * rd
+                * optics.schlick_transmittance(eta, np.cos(t)) * np.cos(t))
+    assert img[16, 16, :3] == pytest.approx(expected, rel=2e-3)
+    assert img[16, 16, 3] == 1.0 and side["frame_ms"] > 0
+
+
+# ------------------------------------------------------------------ through compare and the CLI
+
+def test_external_command_appears_with_every_field_of_a_builtin(tmp_path, gl):
+    scene = _scene_file(tmp_path)
+    r = external.ExternalRenderer("ssss", EXAMPLE_CMD, 120)
+    res = compare.run([str(scene)], ["paper", "ssss"], None, "dipole", tmp_path / "out", dipole_samples=2000,
+                      progress=False, log=lambda *a: None, renderers={"ssss": r})
+    assert not res.failures
+    paper, ext = res.records
+    assert ext["variant"] == "ssss" and ext["method_kind"] == "external" and paper["method_kind"] == "tsm"
+    assert set(paper) == set(ext)
+    for k in ("flip", "ssim", "rmse", "noise_floor_flip", "flagged_fraction", "frame_ms", "pareto_optimal"):
+        assert ext[k] is not None, k
+    assert ext["frame_ms_source"] == "the renderer's own sidecar"
+    assert (tmp_path / "out" / "tiny-Skin1-ssss.coverage.exr").exists()
+    assert (tmp_path / "out" / "tiny-Skin1-ssss.strip.png").exists()
+
+
+def test_cli_renderer_cmd_is_measured_and_added_to_the_methods(tmp_path, gl):
+    scene = _scene_file(tmp_path)
+    out = tmp_path / "r.json"
+    r = CliRunner().invoke(main, ["compare", str(scene), "--reference", "dipole", "--out", str(tmp_path / "o"),
+                                  "--renderer-cmd", f"mine={EXAMPLE_CMD}", "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    recs = json.loads(out.read_text())
+    assert [x["variant"] for x in recs] == ["paper", "mine"]
+
+
+BAD_RENDERER = textwrap.dedent('''
+    import sys, time
+    import numpy as np
+    import OpenImageIO as oiio
+    mode, scene_json, out = sys.argv[1], sys.argv[2], sys.argv[3]
+    print("bad renderer starting", mode, file=sys.stderr)
+    def write(a):
+        o = oiio.ImageOutput.create(out)
+        o.open(out, oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT))
+        o.write_image(a.astype(np.float32)); o.close()
+    if mode == "crash":
+        print("ValueError: my shader did not compile", file=sys.stderr); sys.exit(3)
+    if mode == "hang":
+        time.sleep(60)
+    if mode == "size":
+        write(np.zeros((5, 7, 3)))
+    if mode == "nan":
+        a = np.zeros((16, 16, 3)); a[3, 4, 1] = np.nan; write(a)
+    if mode == "negative":
+        a = np.zeros((16, 16, 3)); a[3, 4, 1] = -1.0; write(a)
+    if mode == "garbage":
+        open(out, "w").write("not an exr")
+''')
+
+
+@pytest.mark.parametrize("mode,what", [
+    ("crash", "exited with status 3"), ("hang", "timed out after 2 s"), ("missing", "wrote no image"),
+    ("size", "7 x 5 pixels; the camera is 16 x 16"), ("nan", "NaN or inf"), ("negative", "negative values"),
+    ("garbage", "not a readable EXR"),
+])
+def test_bad_renderers_are_named_with_their_stderr_and_the_run_is_kept(tmp_path, gl, mode, what):
+    script = tmp_path / "bad.py"
+    script.write_text(BAD_RENDERER)
+    scene = _scene_file(tmp_path)
+    r = CliRunner().invoke(main, ["compare", str(scene), "--reference", "dipole", "--out", str(tmp_path / "o"),
+                                  "--variants", "paper", "--renderer-timeout", "2", "--json", str(tmp_path / "r.json"),
+                                  "--renderer-cmd", f"broken={sys.executable} {script} {mode} {{scene_json}} {{out_exr}}"])
+    assert r.exit_code == 2, r.output
+    assert "renderer broken" in r.output and what in r.output and "Traceback" not in r.output
+    assert "bad renderer starting" in r.output               # the tail of its stderr
+    if mode == "crash":
+        assert "my shader did not compile" in r.output
+    recs = json.loads((tmp_path / "r.json").read_text())
+    assert [x["variant"] for x in recs] == ["paper"]          # the rest of the run is kept
+
+
+def test_renderer_declarations_are_checked_before_any_work(tmp_path):
+    for decl, what in [("noequals", "NAME="), ("x=run {scene_json}", "{out_exr}"),
+                       ("x=run {out_exr} {sceen_json}", "unknown placeholder"), ("b@d=run {out_exr}", "renderer name")]:
+        r = CliRunner().invoke(main, ["compare", str(_scene_file(tmp_path)), "--renderer-cmd", decl,
+                                      "--out", str(tmp_path / "o")])
+        assert r.exit_code == 2 and what in r.output, (decl, r.output)
+    r = CliRunner().invoke(main, ["compare", str(_scene_file(tmp_path)), "--variants", "nosuch",
+                                  "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "unknown method 'nosuch'" in r.output and "--renderer-cmd" in r.output
+
+
+def test_plugin_entry_point_is_a_method(monkeypatch, tmp_path, gl):
+    from importlib import metadata
+
+    ep = metadata.EntryPoint(name="ssss_inproc", value="harness.examples.ssss_blur:render", group=external.PLUGIN_GROUP)
+    real = metadata.entry_points
+    monkeypatch.setattr(metadata, "entry_points", lambda **kw: [ep] if kw.get("group") == external.PLUGIN_GROUP
+                        else real(**kw))
+    m = methods.resolve("ssss_inproc")
+    assert m.kind == "plugin"
+    res = compare.run([str(_scene_file(tmp_path))], ["ssss_inproc"], None, "dipole", None, dipole_samples=1000,
+                      progress=False, log=lambda *a: None)
+    assert res.records[0]["method_kind"] == "plugin" and res.records[0]["flip"] is not None
+
+
+# ------------------------------------------------------------------ suites
+
+def test_suite_renderers_and_variant_files_resolve_relative_to_the_suite(tmp_path):
+    from harness import report
+
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1")))
+    (tmp_path / "mine.toml").write_text("[variant]\nlocal_size = 5\n")
+    suite = tmp_path / "s.toml"
+    suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "mine.toml"]\n'
+                     f'[[renderers]]\nname = "ssss"\ncommand = "{EXAMPLE_CMD}"\n')
+    s = report.load_suite(str(suite))
+    assert s.variants == ["paper", "mine.toml", "ssss"] and s.renderers["ssss"].cwd == str(tmp_path)
+    suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "nosuch"]\n')
+    with pytest.raises(SpecError) as e:
+        report.load_suite(str(suite))
+    assert "variants" in str(e.value) and "nosuch" in str(e.value)
+    suite.write_text('scenes = ["tiny.toml"]\n[[renderers]]\nname = "x"\ncommand = "run {scene_json}"\n')
+    with pytest.raises(SpecError) as e:
+        report.load_suite(str(suite))
+    assert "renderers[0]" in str(e.value) and "{out_exr}" in str(e.value)
+
+
+def test_default_suite_has_the_worked_example():
+    from harness import report
+
+    s = report.load_suite("default")
+    assert "ssss" in s.variants and s.renderers["ssss"].command.startswith("{python} -m harness.examples.ssss_blur")
+
+
+def test_check_image_refuses_coverage_above_one():
+    with pytest.raises(HarnessError, match="coverage"):
+        external.check_image("r", np.full((2, 2, 4), 2.0), (2, 2))
+    rgb, cov = external.check_image("r", np.full((2, 2, 4), 0.5), (2, 2))
+    assert rgb.shape == (2, 2, 3) and cov.shape == (2, 2)
+    _ = ROOT

@@ -1,0 +1,105 @@
+"""TSM variants from TOML files: any combination of the `Variant` switches, validated like a scene.
+
+    # mine.toml
+    [variant]
+    name = "mine"          # optional: the file's stem
+    base = "paper"         # optional: the built-in variant the switches start from
+    tsm_resolution = 256
+    global_scale = 2
+
+Unknown keys, wrong types (no "256" for 256) and impossible combinations are errors naming the
+file and the key (exit 2 in the CLI). `content_hash` is the sha256 of the resolved settings, so
+two files that mean the same variant hash alike and every record says exactly what ran.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import typing
+from pathlib import Path
+
+from pydantic import ValidationError, create_model
+
+from harness.errors import HarnessError, SpecError
+from tsm_gl.variants import VARIANTS, Variant
+
+
+def looks_like_file(name: str) -> bool:
+    """A variant argument that names a file rather than a built-in variant."""
+    return name.endswith(".toml") or "/" in name
+
+
+def _model():
+    """A strict pydantic model with one optional field per Variant switch (types from the dataclass)."""
+    from harness.spec import _Strict
+
+    hints = typing.get_type_hints(Variant)
+    fields = {f.name: (typing.Optional[hints[f.name]], None) for f in dataclasses.fields(Variant) if f.name != "name"}
+    return create_model("VariantFile", __base__=_Strict, name=(typing.Optional[str], None),
+                        base=(typing.Optional[str], None), **fields)
+
+
+def load(path: str | Path, base_dir: Path | None = None) -> Variant:
+    """Read a variant file (relative paths from `base_dir`, default the working folder)."""
+    p = Path(path)
+    if not p.is_absolute() and base_dir is not None:
+        p = base_dir / p
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SpecError(p, [("(file)", "no such variant file")]) from None
+    except IsADirectoryError:
+        raise SpecError(p, [("(file)", "is a directory; give a variant file (.toml)")]) from None
+    except UnicodeDecodeError:
+        raise SpecError(p, [("(file)", "is not a text file (not UTF-8); a variant file is TOML text")]) from None
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(p, [("(toml)", str(e))]) from None
+    if set(data) != {"variant"} or not isinstance(data["variant"], dict):
+        extra = ", ".join(sorted(set(data) - {"variant"})) or "(none)"
+        raise SpecError(p, [("(top level)", f"a variant file has one table, [variant]; found keys: {extra}")])
+    Model = _model()
+    try:
+        m = Model.model_validate(data["variant"])
+    except ValidationError as e:
+        from harness.spec import _loc
+
+        problems = []
+        for err in e.errors():
+            key = "variant." + (_loc(err["loc"]) or "?")
+            msg = err["msg"].removeprefix("Value error, ")
+            if err["type"] == "extra_forbidden":
+                msg = f"unknown key; allowed: name, base, {', '.join(f.name for f in dataclasses.fields(Variant) if f.name != 'name')}"
+            elif "input" in err and err["type"] != "value_error":
+                msg += f" (got {err['input']!r})"
+            problems.append((key, msg))
+        raise SpecError(p, problems) from None
+    given = m.model_dump(exclude_none=True)
+    name = given.pop("name", None) or p.stem
+    base_name = given.pop("base", None) or "paper"
+    if base_name not in VARIANTS:
+        raise SpecError(p, [("variant.base", f"unknown built-in variant {base_name!r}; known: {', '.join(VARIANTS)}")])
+    if name in VARIANTS:
+        raise SpecError(p, [("variant.name", f"{name!r} is a built-in variant; give your variant another name")])
+    try:
+        return dataclasses.replace(VARIANTS[base_name], name=name, **given)
+    except HarnessError as e:   # Variant.__post_init__: an impossible combination
+        field = str(e).split(": ")[1].split(" ")[0] if ": " in str(e) else "?"
+        raise SpecError(p, [(f"variant.{field}", str(e).split(": ", 1)[1])]) from None
+
+
+def content_hash(v: Variant) -> str:
+    """sha256 over the variant's resolved settings (canonical JSON, name excluded)."""
+    d = v.settings()
+    d.pop("name", None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def resolve(name: str, base_dir: Path | None = None) -> Variant:
+    """A built-in variant by name, or a variant file by path."""
+    if looks_like_file(name):
+        return load(name, base_dir)
+    from tsm_gl.variants import get_variant
+
+    return get_variant(name)
