@@ -8,7 +8,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 # the benchmark meshes, when this checkout sits beside the project's shared folder (optional)
 export TSMH_MESH_PATH ?= $(wildcard $(CURDIR)/../shared/meshes)
 
-.PHONY: all deps system-deps venv test test-slow report bench clean
+.PHONY: all deps system-deps browser-deps venv test test-slow report bench clean
 
 all: test
 
@@ -26,6 +26,13 @@ system-deps:
 	  $$SUDO apt-get update -q && $$SUDO apt-get install -y -q $$need; \
 	fi
 
+# Debian's headless Chromium, for the test that opens the report in a real browser (tests/test_browser.py)
+browser-deps:
+	@command -v chromium >/dev/null || { \
+	  echo "installing Debian packages: chromium"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -q && $$SUDO apt-get install -y -q --no-install-recommends chromium; }
+
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
@@ -35,7 +42,7 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 deps: system-deps venv
 
-test: deps
+test: deps browser-deps
 	$(PY) -m pytest -q
 
 test-slow: deps

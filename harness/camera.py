@@ -63,3 +63,21 @@ def light_basis(direction):
     x = np.cross(a, z)
     x /= np.linalg.norm(x)
     return x, np.cross(z, x), z
+
+
+def pixel_coverage(cam, mesh, sub: int = 4) -> np.ndarray:
+    """Per pixel, the fraction of a sub x sub grid of camera rays that hit `mesh` (a trimesh in
+    world mm): the object's coverage, the same for every renderer (the EXRs' alpha, the metrics'
+    masks). (H, W) float32 in [0, 1]."""
+    w, h = cam.resolution
+    r, u, f = look_at_basis(cam.origin_mm, cam.target_mm, cam.up)
+    t = math.tan(math.radians(cam.fov_deg) / 2.0)
+    offs = (np.arange(sub) + 0.5) / sub
+    xs = ((np.arange(w)[:, None] + offs[None]).ravel() / w * 2.0 - 1.0) * t * w / h
+    ys = (1.0 - (np.arange(h)[:, None] + offs[None]).ravel() / h * 2.0) * t
+    X, Y = np.meshgrid(xs, ys)
+    d = X[..., None] * r + Y[..., None] * u + f
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    o = np.broadcast_to(np.asarray(cam.origin_mm, float), (d.shape[0] * d.shape[1], 3))
+    hit = mesh.ray.intersects_any(o, d.reshape(-1, 3)).reshape(h, sub, w, sub)
+    return hit.mean(axis=(1, 3)).astype(np.float32)

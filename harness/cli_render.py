@@ -95,7 +95,7 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
         import tsm_gl.renderer as tsm
 
         res = tsm.render(scene, variant)
-        images.save_render(output, res.image, res.sidecar, png=png)
+        images.save_render(output, res.image, res.sidecar, png=png, coverage=_coverage(scene))
         click.echo(f"wrote {output}: {res.sidecar['frame_ms']:.1f} ms/frame (median), "
                    + ", ".join(f"{k} {v:.1f} ms" for k, v in res.sidecar["pass_ms"].items()))
         return
@@ -111,9 +111,17 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
             spp = 1 << 30
         ref = mitsuba.render(scene, mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise),
                              fresh=fresh, progress=True)
-    images.save_render(output, ref.mean, ref.sidecar, variance=ref.variance, png=png)
+    images.save_render(output, ref.mean, ref.sidecar, variance=ref.variance, png=png, coverage=_coverage(scene))
     click.echo(f"wrote {output}: {ref.sidecar['spp']} samples, {ref.sidecar['seconds']:.1f} s, "
                f"relative noise {ref.sidecar['relative_noise']:.2%}")
+
+
+def _coverage(scene):
+    """The object's pixel coverage: the A channel of every EXR the harness writes."""
+    from harness import camera
+    from harness.meshes import scene_geometry
+
+    return camera.pixel_coverage(scene.camera, scene_geometry(scene, require_closed=False).mesh)
 
 
 @main.group("references")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import concavity, images, metric_registry, metrics, plots, references, settings
+from harness import camera, concavity, images, metric_registry, metrics, plots, references, settings
 from harness import spec as spec_mod
 from harness.meshes import scene_geometry
 from harness.reference.mitsuba import Budget
@@ -100,12 +100,15 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         if mit is None and reference == "mitsuba":
             log(f"{scene.name}/{mname}: no cached Mitsuba reference and rendering disabled; using dipole")
         ref_name = "mitsuba" if mit is not None else "dipole"
-        floor = metrics.noise_floor(*ref.halves)
-        dip_floor = metrics.noise_floor(*dip.halves) if ref is not dip else floor
-        model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba")) if mit is not None else None
+        # the object's pixel coverage (4 x 4 rays a pixel): every renderer's alpha, every metric's mask
+        cov = camera.pixel_coverage(scene.camera, geom.mesh)
+        floor = metrics.noise_floor(*ref.halves, coverage=cov)
+        dip_floor = metrics.noise_floor(*dip.halves, coverage=cov) if ref is not dip else floor
+        model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
         flags = concavity.compute(scene, geom)
         tag = f"{scene.name}-{mname}"
         arts = {}
+        shown = []      # (method, image, FLIP map, FLIP parameters) for the report's viewer
         for meth in meths:
             vname = meth.name
             try:
@@ -115,8 +118,8 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 out.failures.append({"scene": scene.name, "material": mname, "variant": vname,
                                      "error": e.what, "stderr_tail": e.stderr_tail})
                 continue
-            total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{vname}", ref_name))
-            approx = metrics.compare(res.image, dip.mean, names=(f"{meth.kind}:{vname}", "dipole"))
+            total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{vname}", ref_name), coverage=cov)
+            approx = metrics.compare(res.image, dip.mean, names=(f"{meth.kind}:{vname}", "dipole"), coverage=cov)
             fmap = total.maps["flip"]
             m = total.mask
             fl_in, fl_out = flags.flag & m, ~flags.flag & m
@@ -129,6 +132,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 "reference_omitted_source": _omitted(ref.sidecar),
                 "method_kind": meth.kind, "method_hash": meth.content_hash,
                 "frame_ms": res.frame_ms, "pass_ms": res.pass_ms,
+                "frame_ms_spread": _spread(res.sidecar.get("frame_ms_all")),
                 # every registered metric and its noise floor (harness/metric_registry.py)
                 **{m: total.summary()[m] for m in metric_registry.METRICS},
                 **{f"noise_floor_{m}": floor[m] for m in metric_registry.METRICS if m in floor},
@@ -154,30 +158,33 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 "metric_parameters": _plain(total.params),
             }
             out.records.append({k: _fin(v) for k, v in rec.items()})
+            shown.append((vname, res.image, fmap, total.params["flip"]))
             if out_dir:
                 out_dir.mkdir(parents=True, exist_ok=True)
                 stem = f"{tag}-{vname}"
-                images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar)
-                if res.coverage is not None:
-                    images.write_exr(out_dir / f"{stem}.coverage.exr", res.coverage.astype(np.float32))
-                    arts[f"exr:coverage {vname}"] = out_dir / f"{stem}.coverage.exr"
-                images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32))
+                # the method's own alpha when it gives one (external renderers), else the scene's coverage
+                images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar,
+                                   coverage=res.coverage if res.coverage is not None else cov)
+                images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32), channels=("flip",),
+                                 attributes={"metric": "FLIP", "test": vname, "reference": ref_name,
+                                             **{f"flip_{k}": v for k, v in total.params["flip"].items()}})
                 arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
                 arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
                 exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
                 arts[f"strip:{vname}"] = plots.strip_png(
                     out_dir / f"{stem}.strip.png",
                     [(vname if meth.kind in ("external", "plugin") else f"tsm {vname}", res.image), ("dipole", dip.mean), (ref_name, ref.mean),
-                     ("FLIP (0-1, magma)", plots.magma_rgb8(fmap)),
+                     ("FLIP vs " + ref_name, fmap, 1.0),
                      ("flags", _overlay(ref.mean, flags.flag, exp))], exp)
                 arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap,
-                                                            f"FLIP {stem}", 1.0)
+                                                            f"FLIP {stem}", 1.0, flip_label(total.params["flip"]))
         mark_pareto([r for r in out.records if r["scene"] == scene.name and r["material"] == mname])
         if out_dir and meths and any(r["scene"] == scene.name and r["material"] == mname for r in out.records):
             recs = [r for r in out.records if r["scene"] == scene.name and r["material"] == mname]
             arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
                                               [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
-                                              floor["flip"], f"{tag}: speed vs accuracy")
+                                              floor["flip"], f"{tag}: speed vs accuracy",
+                                              [r["pareto_optimal"] for r in recs], [r["frame_ms_spread"] for r in recs])
             ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
             if ratios:
                 arts["equal_error"] = plots.bars_png(
@@ -187,18 +194,30 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                                                                       0.9 / max(float(ref.mean.max()), 1e-12)))
             arts["flags"] = out_dir / f"{tag}.flags.png"
             # the references themselves, beside the TSM images, so the page links every input
-            images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance)
+            images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance,
+                               coverage=cov)
             arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
             arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
             if ref is not dip:
-                images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance)
+                images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance,
+                                   coverage=cov)
                 arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
-            # the flag map and its two scores as arrays: channel 0 flag (0/1), 1 segment score,
-            # 2 crossings before x_out along the light ray
+                arts["exr:dipole variance"] = images.variance_path(out_dir / f"{tag}-dipole.exr")
+            # the flag map and its two scores, as named channels: flag (0/1), segment_score,
+            # crossings (of the surface before x_out along the light ray)
             images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
                 [flags.flag.astype(np.float32), flags.segment_score.astype(np.float32),
-                 flags.crossings.astype(np.float32)], -1))
+                 flags.crossings.astype(np.float32)], -1), channels=("flag", "segment_score", "crossings"),
+                attributes={"scene": scene.name, "scene_hash": spec_mod.content_hash(scene)})
             arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
+            from harness import viewer
+
+            layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
+            layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
+            layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean}]
+            layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
+                        "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
+            arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, cov)
         out.artifacts[(scene.name, mname)] = arts
     return out
 
@@ -222,6 +241,23 @@ def mark_pareto(recs: list[dict], cost: str = "frame_ms", error: str = "flip") -
                 dominated = True
                 break
         r["pareto_optimal"] = not dominated
+
+
+def _spread(frames):
+    """(min, max) of the frame times measured, or None when only one was."""
+    if not frames or len(frames) < 2:
+        return None
+    return [float(min(frames)), float(max(frames))]
+
+
+def flip_label(params: dict) -> str:
+    """FLIP's parameters in words: mode, pixels per degree, the HDR exposure range."""
+    p = params
+    txt = f"{p.get('mode', 'HDR')} FLIP, {p.get('ppd', float('nan')):.1f} pixels per degree"
+    if "startExposure" in p:
+        txt += (f", exposures {p['startExposure']:+.2f} to {p['stopExposure']:+.2f} stops "
+                f"({p.get('numExposures')}, {p.get('tonemapper', '')} tonemapper)")
+    return txt
 
 
 def _omitted(sidecar: dict):

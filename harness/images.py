@@ -46,17 +46,31 @@ def check_writable_dir(path: str | Path) -> None:
     check_writable(path / ".tsmh-write-test")
 
 
-def write_exr(path: str | Path, img: np.ndarray) -> None:
-    """Write (H, W, C) float32 linear radiance to EXR, atomically (temp file, then rename)."""
+def write_exr(path: str | Path, img: np.ndarray, channels: tuple[str, ...] | None = None,
+              attributes: dict | None = None) -> None:
+    """Write (H, W, C) float32 linear values to EXR, atomically (temp file, then rename).
+    `channels`: names (default R, G, B[, A], or Y for one); `attributes`: header metadata
+    (strings and numbers; anything else as JSON), each stored as `tsmh:KEY`."""
     path = Path(path)
     a = np.ascontiguousarray(img, dtype=np.float32)
     if a.ndim == 2:
         a = a[..., None]
+    if channels is not None and len(channels) != a.shape[2]:
+        raise ValueError(f"{path}: {len(channels)} channel names for {a.shape[2]} channels")
     tmp = _atomic_path(path)
     try:
         out = oiio.ImageOutput.create(str(tmp))
         spec = oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT)
         spec.attribute("compression", "zip")
+        names = channels or {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}.get(a.shape[2])
+        if names:
+            spec.channelnames = tuple(names)
+            spec.alpha_channel = names.index("A") if "A" in names else -1
+        for k, v in (attributes or {}).items():
+            if v is None:
+                continue
+            spec.attribute(f"tsmh:{k}", v if isinstance(v, (str, int, float)) and not isinstance(v, bool)
+                           else json.dumps(v, default=_json_default, sort_keys=True))
         if out is None or not out.open(str(tmp), spec):
             raise ImageError(f"{path}: cannot write EXR ({oiio.geterror()})")
         ok = out.write_image(a)
@@ -69,17 +83,27 @@ def write_exr(path: str | Path, img: np.ndarray) -> None:
             tmp.unlink()   # never leave a partial temporary file behind
 
 
-def read_exr(path: str | Path) -> np.ndarray:
-    """Read an image as (H, W, C) float32."""
+def read_exr(path: str | Path, channels: tuple[str, ...] | None = None) -> np.ndarray:
+    """Read an image as (H, W, C) float32. With `channels`, those named channels in that order
+    (EXR stores channels sorted by name, so named maps are read by name)."""
     path = Path(path)
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise ImageError(f"{path}: cannot read image ({oiio.geterror()})")
+    names = list(inp.spec().channelnames)
     a = inp.read_image(format=oiio.FLOAT)
     inp.close()
     if a is None:
         raise ImageError(f"{path}: unreadable pixel data")
-    return np.asarray(a, np.float32)
+    a = np.asarray(a, np.float32)
+    if a.ndim == 2:
+        a = a[..., None]
+    if channels is not None:
+        missing = [c for c in channels if c not in names]
+        if missing:
+            raise ImageError(f"{path}: no channel(s) {', '.join(missing)} (it has {', '.join(names)})")
+        a = a[..., [names.index(c) for c in channels]]
+    return a
 
 
 def write_json(path: str | Path, data: dict) -> None:
@@ -108,12 +132,28 @@ def variance_path(exr: str | Path) -> Path:
     return p.with_name(p.stem + ".var.exr")
 
 
+HEADER_KEYS = ("renderer", "variant", "method", "scene", "scene_hash", "material", "spp", "relative_noise",
+               "frame_ms", "versions", "settings")
+
+
+def header_attributes(sidecar: dict) -> dict:
+    """What an EXR's header says about itself: the renderer, variant, spp, noise, scene hash,
+    versions and units (the sidecar JSON beside it has everything)."""
+    out = {k: sidecar[k] for k in HEADER_KEYS if sidecar.get(k) is not None}
+    out["units"] = "linear radiance relative to the light's irradiance; lengths in mm; A = pixel coverage"
+    return out
+
+
 def save_render(path: str | Path, img: np.ndarray, sidecar: dict, variance: np.ndarray | None = None,
-                png: bool = False) -> Path:
-    """Write OUT.exr (+ OUT.var.exr) and OUT.json; the sidecar last so that its presence means
-    the images are complete."""
+                png: bool = False, coverage: np.ndarray | None = None) -> Path:
+    """Write OUT.exr (RGBA with A = the object's pixel coverage when given; the sidecar's
+    renderer, variant, spp, noise, scene hash and versions in the header) (+ OUT.var.exr) and
+    OUT.json; the sidecar last so that its presence means the images are complete."""
     path = Path(path)
-    write_exr(path, img)
+    a = np.asarray(img, np.float32)[..., :3]
+    if coverage is not None:
+        a = np.concatenate([a, np.asarray(coverage, np.float32)[..., None]], -1)
+    write_exr(path, a, attributes=header_attributes(sidecar))
     if variance is not None:
         write_exr(variance_path(path), variance)
     if png:

@@ -32,9 +32,15 @@ def check_image(img, name: str) -> np.ndarray:
     return a.astype(np.float64)
 
 
-def object_masks(*imgs) -> tuple[np.ndarray, np.ndarray]:
-    """(interior mask, silhouette band): object = any image non-zero; the band is its one-pixel
-    inner border (pixels with a background 4-neighbour)."""
+def object_masks(*imgs, coverage=None) -> tuple[np.ndarray, np.ndarray]:
+    """(interior mask, silhouette band). With `coverage` (camera.pixel_coverage): the object is
+    every pixel with coverage > 0; the interior is fully covered and has no uncovered
+    4-neighbour. Without it (images from outside a scene): the object is guessed as any image
+    non-zero, the band being its one-pixel inner border."""
+    if coverage is not None:
+        obj = np.asarray(coverage) > 0
+        interior = ndimage.binary_erosion(obj, border_value=0) & (np.asarray(coverage) >= 1.0)
+        return interior, obj & ~interior
     obj = np.zeros(imgs[0].shape[:2], bool)
     for im in imgs:
         obj |= np.asarray(im).max(axis=-1) > 0
@@ -111,10 +117,11 @@ class Comparison:
                 "silhouette_pixels": self.silhouette_pixels, "silhouette_policy": "excluded"}
 
 
-def compare(test, ref, mask=None, names=("test", "reference")) -> Comparison:
-    """All metrics of `test` against `ref` on the interior object mask (silhouette excluded)."""
+def compare(test, ref, mask=None, names=("test", "reference"), coverage=None) -> Comparison:
+    """All metrics of `test` against `ref` on the interior object mask (silhouette excluded;
+    from the object's `coverage` when given)."""
     t, r = _pair(test, ref, names)
-    interior, band = object_masks(t, r)
+    interior, band = object_masks(t, r, coverage=coverage)
     mask = interior if mask is None else mask
     s, f, p = ssim(t, r, mask, names), flip(t, r, mask, names), pointwise(t, r, mask, names)
     return Comparison(s["value"], f["value"], p["rmse"], p["rel_rmse"], p["relmse"], p["signed_rel_error"],
@@ -122,11 +129,11 @@ def compare(test, ref, mask=None, names=("test", "reference")) -> Comparison:
                       {"ssim": s["params"], "flip": f["params"], "pointwise": p["params"]}, mask, int(band.sum()))
 
 
-def noise_floor(half_a, half_b, mask=None) -> dict:
+def noise_floor(half_a, half_b, mask=None, coverage=None) -> dict:
     """The same metrics between two independent halves of a Monte Carlo reference: what the
     reference's own noise alone gives. Each half has half the samples, so this is an upper
     bound on the full reference's contribution."""
-    c = compare(half_a, half_b, mask, ("reference half A", "reference half B"))
+    c = compare(half_a, half_b, mask, ("reference half A", "reference half B"), coverage)
     return {"ssim": c.ssim, "flip": c.flip, "rmse": c.rmse, "rel_rmse": c.rel_rmse}
 
 

@@ -12,12 +12,18 @@ import numpy as np  # noqa: E402
 from harness import images  # noqa: E402
 
 
-def error_map_png(path: Path, err: np.ndarray, title: str, vmax: float | None = None) -> Path:
-    fig, ax = plt.subplots(figsize=(3.2, 2.8), dpi=100)
-    im = ax.imshow(err, cmap="magma", vmin=0, vmax=vmax or (float(np.percentile(err, 99.5)) or 1.0))
+def error_map_png(path: Path, err: np.ndarray, title: str, vmax: float | None = None, label: str = "") -> Path:
+    """A false-colour map with its colour bar and range; `label` (e.g. FLIP's parameters) under it."""
+    fig, ax = plt.subplots(figsize=(3.6, 3.2), dpi=100)
+    vmax = vmax or (float(np.percentile(err, 99.5)) or 1.0)
+    im = ax.imshow(err, cmap="magma", vmin=0, vmax=vmax, interpolation="nearest")
     ax.set_title(title, fontsize=8)
     ax.axis("off")
-    fig.colorbar(im, ax=ax, fraction=0.046)
+    cb = fig.colorbar(im, ax=ax, fraction=0.046)
+    cb.ax.tick_params(labelsize=7)
+    cb.set_label(f"0 to {vmax:g} (values above saturate)", fontsize=7)
+    if label:
+        fig.text(0.02, 0.01, label, fontsize=5.5, wrap=True)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -54,11 +60,18 @@ def error_by_material_png(path: Path, records: list, metric: str = "flip") -> Pa
     return path
 
 
-def strip_png(path: Path, tiles: list[tuple[str, np.ndarray]], exposure: float) -> Path:
-    """Side-by-side images with a common exposure (radiance) or as-is (uint8 RGB)."""
-    fig, axes = plt.subplots(1, len(tiles), figsize=(2.2 * len(tiles), 2.4), dpi=100)
-    for ax, (name, img) in zip(np.atleast_1d(axes), tiles):
-        ax.imshow(img if img.dtype == np.uint8 else images.tonemap(img, exposure), interpolation="nearest")
+def strip_png(path: Path, tiles: list[tuple], exposure: float) -> Path:
+    """Side-by-side images with a common exposure (radiance) or as-is (uint8 RGB). A tile
+    (name, error_map, vmax) is a false-colour map (magma) with its colour bar."""
+    fig, axes = plt.subplots(1, len(tiles), figsize=(2.2 * len(tiles), 2.6), dpi=100)
+    for ax, tile in zip(np.atleast_1d(axes), tiles):
+        name, img = tile[0], tile[1]
+        if len(tile) == 3:
+            im = ax.imshow(img, cmap="magma", vmin=0, vmax=tile[2], interpolation="nearest")
+            cb = fig.colorbar(im, ax=ax, orientation="horizontal", fraction=0.05, pad=0.03)
+            cb.ax.tick_params(labelsize=6)
+        else:
+            ax.imshow(img if img.dtype == np.uint8 else images.tonemap(img, exposure), interpolation="nearest")
         ax.set_title(name, fontsize=8)
         ax.axis("off")
     fig.tight_layout()
@@ -76,11 +89,20 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     return front
 
 
-def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, title: str) -> Path:
+def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, title: str,
+               optimal=None, spreads=None) -> Path:
+    """Frame time vs FLIP, one point per method. `optimal`: the records' Pareto marks (ties
+    within the noise floor, compare.mark_pareto); `spreads`: (min, max) frame ms over the
+    frames timed, drawn as horizontal bars (timings are noisy on a shared machine)."""
+    from matplotlib import ticker
+
     pts = list(zip(frame_ms, flip_vals))
-    front = set(pareto_front(pts))
-    fig, ax = plt.subplots(figsize=(4, 3), dpi=100)
+    front = {i for i, o in enumerate(optimal) if o} if optimal is not None else set(pareto_front(pts))
+    fig, ax = plt.subplots(figsize=(4.6, 3.4), dpi=100)
     for i, (lab, (t, e)) in enumerate(zip(labels, pts)):
+        if spreads and spreads[i]:
+            lo, hi = spreads[i]
+            ax.plot([lo, hi], [e, e], color="C3" if i in front else "C0", lw=1, alpha=0.6)
         ax.scatter([t], [e], c="C3" if i in front else "C0", zorder=3)
         ax.annotate(lab, (t, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
     fr = sorted(pts[i] for i in front)
@@ -90,8 +112,12 @@ def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, tit
         ax.axhline(floor, color="grey", ls=":", lw=1, label="reference noise floor")
         ax.legend(fontsize=7)
     ax.set_xscale("log")
-    ax.set_xlabel("TSM frame time (ms)")
-    ax.set_ylabel("FLIP vs reference")
+    ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(ticker.NullFormatter())
+    ax.tick_params(labelsize=7)
+    ax.set_xlabel("frame time (ms, median; bar: min-max over frames)", fontsize=8)
+    ax.set_ylabel("FLIP vs reference", fontsize=8)
     ax.set_title(title, fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
@@ -107,6 +133,41 @@ def bars_png(path: Path, labels, values, title: str, ylabel: str, log: bool = Fa
     ax.set_xticks(range(len(values)), labels, rotation=45, ha="right", fontsize=7)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def history_png(path: Path, rows, metric: str, baseline_run: int | None, max_panels: int = 12) -> Path | None:
+    """Small multiples of one suite's history: a panel per (scene, material), a line per method,
+    integer run ids on the x-axis, the noise floor shaded, the baseline run marked.
+    `rows`: history.trend's (run id, date, suite, scene, material, variant, value, floor)."""
+    from matplotlib import ticker
+
+    series: dict = {}
+    for run_id, _date, _suite, scene, material, variant, value, floor in rows:
+        series.setdefault((scene, material), {}).setdefault(variant, []).append((run_id, value, floor))
+    if len({r[0] for r in rows}) < 2 or not series:
+        return None
+    keys = sorted(series)[:max_panels]
+    cols = min(3, len(keys))
+    nrows = (len(keys) + cols - 1) // cols
+    fig, axes = plt.subplots(nrows, cols, figsize=(3.4 * cols, 2.5 * nrows), dpi=100, squeeze=False)
+    for ax, key in zip(axes.ravel(), keys):
+        for j, (variant, pts) in enumerate(sorted(series[key].items())):
+            xs, ys, fl = zip(*pts)
+            ax.plot(xs, ys, marker="o", ms=3, lw=1, color=f"C{j % 10}", label=variant)
+        if baseline_run is not None:
+            ax.axvline(baseline_run, color="k", ls=":", lw=1)
+        ax.set_title(f"{key[0]} / {key[1]}", fontsize=8)
+        ax.xaxis.set_major_locator(ticker.MaxNLocator(integer=True, nbins=6))
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("run id" + (f" (dotted: baseline run {baseline_run})" if baseline_run is not None else ""), fontsize=7)
+        ax.set_ylabel(metric.upper(), fontsize=7)
+    for ax in axes.ravel()[len(keys):]:
+        ax.axis("off")
+    axes.ravel()[0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -183,6 +183,15 @@ def summarise_regimes(recs: list[dict]) -> list[dict]:
     return out
 
 
+def missing_artefacts(out_dir: Path, sections: list, summary_plots: list) -> list[str]:
+    """Every file the page refers to that is not there (shown as a labelled placeholder on
+    the page and counted in report.json `report_errors`)."""
+    refs = list(summary_plots)
+    for sec in sections:
+        refs += sec["images"] + [f for _, f in sec["files"]] + ([sec["viewer_js"]] if sec["viewer_js"] else [])
+    return [f"missing artefact: {r}" for r in refs if not (out_dir / r).is_file()]
+
+
 def default_out_dir(suite_name: str, now) -> Path:
     """reports/<date>-<time>-<suite>[-n]/: every run its own folder, two concurrent runs never share."""
     root = PROJECT_ROOT / "reports"
@@ -260,9 +269,11 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         if not srec:   # every method failed here (report.json `failures` says why)
             continue
         imgs = [str(Path(p).relative_to(out_dir)) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error")]
+        viewer_js = str(Path(arts["viewer"]).relative_to(out_dir)) if "viewer" in arts else None
         files = [(k.removeprefix("exr:"), str(Path(p).relative_to(out_dir))) for k, p in arts.items() if k.startswith("exr:")]
         s0 = srec[0]
         sections.append({"scene": scene, "material": mat, "records": srec, "images": imgs, "files": files,
+                         "key": f"{scene}-{mat}", "viewer_js": viewer_js,
                          "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
                          "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
                          "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
@@ -273,28 +284,17 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         log(f"warning: the run was not added to the history ({e}); report.json keeps every record")
         run_id = None
     tr = history.trend(history_path, "flip", suite=suite.name)
-    if len({t[0] for t in tr}) > 1:
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(5, 3), dpi=100)
-        # the paper variant per scene and material (or the first variant run): one line each
-        main_variant = "paper" if any(t[5] == "paper" for t in tr) else tr[0][5]
-        keys = sorted({(t[3], t[4], t[5]) for t in tr if t[5] == main_variant})
-        for k in keys[:12]:
-            pts = [(t[0], t[6]) for t in tr if (t[3], t[4], t[5]) == k]
-            ax.plot(*zip(*pts), marker="o", label="/".join(k))
-        ax.set_xlabel("run")
-        ax.set_ylabel("FLIP")
-        ax.legend(fontsize=6)
-        fig.tight_layout()
-        fig.savefig(img_dir / "history.png")
-        plt.close(fig)
+    if plots.history_png(img_dir / "history.png", tr, "flip", base_info and base_info["run_id"]):
         summary_plots.append("images/history.png")
     gate = {"gated": bool(base_info), "baseline_run": base_info and base_info["run_id"],
             "baseline_date": base_info and base_info["date"], "require_baseline": require_baseline,
             "status": ("regressed" if regs else "passed") if base_info else
                       ("failed: no baseline" if require_baseline else "not gated: no accepted baseline")}
+    report_errors = missing_artefacts(out_dir, sections, summary_plots)
+    for e in report_errors:
+        log(f"report error: {e}")
     report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
+              "report_errors": report_errors,
               "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
               "regime_summary": regime_summary, "slab_closed_forms": slab_rows, "failures": res.failures}
     validate_report(report)
@@ -305,7 +305,14 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         suite=suite.name, records=recs, regressions=regs, worst=worst, sections=sections, summary_plots=summary_plots,
         has_baseline=bool(base), tolerance=tolerance, fmt=_fmt, pct=_pct,
         regime_summary=regime_summary, slab_rows=slab_rows, gate=gate, failures=res.failures,
+        exists=lambda rel: (out_dir / rel).is_file(), report_errors=report_errors,
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta)
+    import shutil
+
+    from harness import viewer
+
+    shutil.copyfile(viewer.VIEWER_JS, out_dir / "viewer.js")
+    (out_dir / "viewer.js").chmod(0o644)
     _write_atomic(out_dir / "index.html", html)
     if own_folder:
         _link_latest(out_dir, suite.name)

@@ -141,7 +141,10 @@ def test_external_command_appears_with_every_field_of_a_builtin(tmp_path, gl):
     for k in ("flip", "ssim", "rmse", "noise_floor_flip", "flagged_fraction", "frame_ms", "pareto_optimal"):
         assert ext[k] is not None, k
     assert ext["frame_ms_source"] == "the renderer's own sidecar"
-    assert (tmp_path / "out" / "tiny-Skin1-ssss.coverage.exr").exists()
+    from harness import images
+
+    alpha = images.read_exr(tmp_path / "out" / "tiny-Skin1-ssss.exr")[..., 3]   # the renderer's own coverage
+    assert set(np.unique(alpha)) == {0.0, 1.0}
     assert (tmp_path / "out" / "tiny-Skin1-ssss.strip.png").exists()
 
 

@@ -6,25 +6,14 @@ import sqlite3
 import pytest
 from click.testing import CliRunner
 
-from harness import history
+from harness import history, spec
 from harness.cli import main
+from tests.conftest import tiny_sphere
 
 
 @pytest.fixture
 def tiny_suite(tmp_path):
-    (tmp_path / "tiny.toml").write_text("""
-[object]
-primitive = "sphere"
-size_mm = 10.0
-[material]
-preset = "Skin1"
-[light]
-direction = [0.7071, -0.7071, 0.0]
-[camera]
-origin_mm = [0.0, 0.0, 40.0]
-fov_deg = 18.0
-resolution = [16, 16]
-""")
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
     suite = tmp_path / "suite.toml"
     suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "tsm_256"]\nreference_spp = 64\ndipole_samples = 500\n')
     return suite
@@ -135,8 +124,20 @@ def test_compare_cli_end_to_end_json_keys(tmp_path, tiny_suite):
     assert (out_dir / "tiny-Skin1.pareto.png").exists() and (out_dir / "tiny-Skin1-paper.strip.png").exists()
     from harness import images
 
-    flags = images.read_exr(out_dir / "tiny-Skin1.flags.exr")
-    assert flags.shape[-1] == 3 and flags[..., 0].max() == 0.0  # convex: nothing flagged
+    flags = images.read_exr(out_dir / "tiny-Skin1.flags.exr", ("flag", "segment_score", "crossings"))
+    assert flags[..., 0].max() == 0.0  # convex: nothing flagged
+    # every render is RGBA with A = the object's coverage, and says what it is in its header
+    import OpenImageIO as oiio
+
+    for name in ("tiny-Skin1-paper.exr", "tiny-Skin1-mitsuba.exr", "tiny-Skin1-dipole.exr"):
+        inp = oiio.ImageInput.open(str(out_dir / name))
+        sp = inp.spec()
+        inp.close()
+        assert sp.channelnames == ("R", "G", "B", "A"), name
+        assert sp.getattribute("tsmh:renderer") and sp.getattribute("tsmh:scene_hash") and sp.getattribute("tsmh:units")
+    a = images.read_exr(out_dir / "tiny-Skin1-paper.exr")[..., 3]
+    assert a.max() == 1.0 and a.min() == 0.0 and ((a > 0) & (a < 1)).any()   # fractional at the silhouette
+    assert images.read_exr(out_dir / "tiny-Skin1-paper.flip.exr", ("flip",)).shape[-1] == 1
     assert "flip" in r.output.lower()
 
 

@@ -1,0 +1,72 @@
+"""The report page in a real browser (Debian's headless Chromium; nothing is downloaded): every
+image loads, the viewer changes the image on a click, no console errors; a screenshot is saved.
+Skipped when no Chromium is installed, unless TSMH_REQUIRE_BROWSER=1 (set by .ci/run)."""
+import json
+import os
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from harness import report, spec
+from tests.conftest import tiny_sphere
+
+
+def _chromium():
+    exe = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if exe:
+        return exe
+    if os.environ.get("TSMH_REQUIRE_BROWSER") == "1":
+        pytest.fail("TSMH_REQUIRE_BROWSER=1 but no chromium on PATH (`make test` installs Debian's chromium)")
+    pytest.skip("no chromium on PATH: the browser test needs Debian's chromium package (`make test` installs it)")
+
+
+def _run(exe, *args, timeout=120):
+    return subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                           "--virtual-time-budget=8000", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def _tiny_report(tmp_path, monkeypatch=None):
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
+    suite = tmp_path / "suite.toml"
+    suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "tsm_256"]\nreference_spp = 32\ndipole_samples = 500\n'
+                     '[[renderers]]\nname = "ssss"\n'
+                     'command = "{python} -m harness.examples.ssss_blur {scene_json} {out_exr} {out_json}"\n')
+    return report.run(str(suite), tmp_path / "rep", tmp_path / "h.sqlite", progress=False, log=lambda *a: None)
+
+
+@pytest.mark.gl
+def test_report_page_in_headless_chromium(tmp_path):
+    exe = _chromium()
+    r = _tiny_report(tmp_path)
+    page = r["out_dir"] / "index.html"
+    dom = _run(exe, "--dump-dom", f"file://{page}#selftest")
+    m = re.search(r'<pre id="tsmh-selftest">([^<]*)</pre>', dom.stdout)
+    assert m, f"the page's self-test did not run: {dom.stderr[-2000:]}"
+    res = json.loads(m.group(1).replace("&quot;", '"'))
+    assert res["viewers"] == 1 and res["changed_on_click"] == 1, res
+    assert res["images"] >= 4 and res["broken_images"] == [], res
+    assert res["errors"] == [], res
+    shot = tmp_path / "report.png"
+    _run(exe, "--window-size=1200,2000", f"--screenshot={shot}", f"file://{page}")
+    assert shot.stat().st_size > 10_000
+    print(f"screenshot: {shot}")
+    # the page links every EXR of the run and report.json
+    html = page.read_text()
+    exrs = sorted(p.relative_to(r["out_dir"]).as_posix() for p in (r["out_dir"] / "images").glob("*.exr"))
+    assert exrs and all(f'href="{e}"' in html for e in exrs), [e for e in exrs if f'href="{e}"' not in html]
+    assert 'href="report.json"' in html
+
+
+@pytest.mark.gl
+def test_a_missing_artefact_is_a_labelled_placeholder_and_a_report_error(tmp_path, monkeypatch):
+    from harness import plots
+
+    monkeypatch.setattr(plots, "pareto_png", lambda path, *a, **k: path)   # "written", but not there
+    r = _tiny_report(tmp_path)
+    errs = r["report"]["report_errors"]
+    assert errs and all("pareto.png" in e for e in errs)
+    html = (r["out_dir"] / "index.html").read_text()
+    assert 'class="missing">missing: images/tiny-Skin1.pareto.png' in html
+    assert "report error(s)" in html
