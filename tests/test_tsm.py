@@ -143,8 +143,9 @@ def test_shaders_compile_and_unknown_shader_is_an_error(gl):
 
 
 def test_lut_variant_tracks_analytic_exhaustive_on_a_sphere(gl):
-    """The paper variant is biased by design; it must stay within the error the harness reports
-    for it on the default sphere (measured: mean |paper - exhaustive| / mean exhaustive ~ 0.2)."""
+    """The paper variant is biased by design (pattern, LUT, local/global split); it must stay
+    within what was measured for it on the default sphere: mean |paper - exhaustive| / mean
+    exhaustive = 0.136 (2026-12-14, llvmpipe, after the zero-border sampler; 0.169 before)."""
     import tsm_gl.renderer as tsm
 
     sc = spec.load(ROOT / "scenes" / "sphere.toml")
@@ -152,7 +153,7 @@ def test_lut_variant_tracks_analytic_exhaustive_on_a_sphere(gl):
     b = tsm.render(sc, "exhaustive", frames=1, warmup=0).image
     m = b.max(-1) > 0
     rel = np.abs(a[m] - b[m]).mean() / b[m].mean()
-    assert rel < 0.35
+    assert rel < 0.18
 
 
 def test_golden_image_of_the_paper_variant(gl):
@@ -202,3 +203,27 @@ def test_low_resolution_global_response_keeps_the_energy(gl, variant):
     assert (ma == mb).all()
     np.testing.assert_allclose(b.image[mb].mean(0), a.image[ma].mean(0), rtol=0.03)
     assert "global" in b.sidecar["pass_ms"] and np.abs(b.image - a.image).max() > 0
+
+
+def test_global_response_has_no_jumps_on_a_smooth_sphere(gl):
+    """B is smooth on a smooth sphere under parallel light. The global response used to drop a
+    pattern sample the moment it left the map, so the image jumped wherever lo.xy + offset
+    crossed the map's edge (rings and lines of constant light-space x or y; max |second
+    difference| / mean was 0.79 at 128^2). With the zero-border sampler a sample fades out
+    instead (measured 0.11). Checked on analytic Rd (the LUT's normal bins are steps of their own)."""
+    from scipy import ndimage
+
+    from tsm_gl.renderer import TSMRenderer
+
+    sc = spec.load(ROOT / "scenes" / "sphere.toml")
+    sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (128, 128)})})
+    r = TSMRenderer(sc, "analytic_rd")
+    try:
+        r.frame(terms=2)
+        img = r.read().mean(-1)
+    finally:
+        r.release()
+    m = ndimage.binary_erosion(img > 0, iterations=3)
+    d2 = np.abs(img[:, 2:] - 2 * img[:, 1:-1] + img[:, :-2])
+    inner = m[:, 1:-1] & m[:, 2:] & m[:, :-2]
+    assert d2[inner].max() / img[m].mean() < 0.25

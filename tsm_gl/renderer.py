@@ -21,7 +21,7 @@ from harness.meshes import Geometry, scene_geometry
 from tsm_gl import context, lut as lutmod, shaders
 from tsm_gl.variants import Variant, get_variant
 
-RENDERER_VERSION = "tsm-gl-1"
+RENDERER_VERSION = "tsm-gl-2"  # 2: zero-border sampler for the global response (no jumps at the map edge)
 
 
 @dataclass
@@ -165,6 +165,11 @@ class TSMRenderer:
             t.build_mipmaps(0, self.levels - 1)
             t.filter = (mgl.LINEAR_MIPMAP_NEAREST, mgl.LINEAR)  # pattern lods are integers
             t.repeat_x = t.repeat_y = False
+        # the global response's filtered reads: outside the map there is nothing (a zero
+        # border), so a pattern sample fades out as it leaves the map instead of being dropped
+        # at its edge (dropping it made the image jump where lo.xy + offset crossed the edge:
+        # rings and lines of constant light-space x or y, measured on the sphere)
+        self.s_tsm = ctx.sampler(filter=(mgl.LINEAR_MIPMAP_NEAREST, mgl.LINEAR), border_color=(0.0, 0.0, 0.0, 0.0))
         self.peel_fbos = []
         self.t_layers = []
         if v.peel_layers > 1:
@@ -319,6 +324,8 @@ class TSMRenderer:
             self.t_geo.build_mipmaps(0, self.levels - 1)
         self.t_irr.use(0)
         self.t_geo.use(1)
+        self.s_tsm.use(0)
+        self.s_tsm.use(1)
         if self.t_lut is not None:
             self.t_lut.use(2)
         if self.peel_fbos:
@@ -355,6 +362,8 @@ class TSMRenderer:
             self.p_cam["u_terms"].value = self.terms
         ctx.finish()
         ran = tuple(k for k in q if not (self.forward and k == "camera"))
+        self.s_tsm.clear(0)
+        self.s_tsm.clear(1)
         return {k: q[k].elapsed / 1e6 for k in ran}
 
     def read(self) -> np.ndarray:

@@ -144,7 +144,7 @@ vec3 global_response(vec3 lo) {
     for (int k = 1; k < N_SAMPLES; ++k) {
         vec4 p = u_pattern[k];
         vec2 uv = (lo.xy + p.xy) / u_tsm_size;
-        if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) continue;
+        // no bounds test: the sampler's zero border fades a sample out as it leaves the map
         vec4 irr = textureLod(u_tsm_irr, uv, p.z);
         vec4 geo = textureLod(u_tsm_geo, uv, p.z);
         float alpha = irr.a;
