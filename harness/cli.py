@@ -71,7 +71,7 @@ def scene_schema():
 
 @scene.command("new")
 @click.option("--mesh", type=click.Path(), help="mesh file for the object")
-@click.option("--primitive", type=click.Choice(["sphere", "box", "torus", "u_block", "bowl"]))
+@click.option("--primitive", type=click.Choice(["sphere", "box", "torus", "u_block", "bowl"]), help="procedural object instead of a mesh")
 @click.option("--material", default="Marble", show_default=True, help="Jensen 2001 preset name")
 @click.option("--size-mm", type=float, default=10.0, show_default=True, help="largest extent in mm")
 @click.option("--resolution", type=int, default=128, show_default=True, help="square image size")
@@ -93,25 +93,28 @@ def scene_new(mesh, primitive, material, size_mm, resolution, output, force):
 @main.command("materials")
 @click.option("--json", "as_json", is_flag=True, help="JSON list of objects instead of a table")
 def materials_cmd(as_json):
-    """The Jensen et al. 2001 measured materials with derived quantities (1/mm, mm)."""
+    """List Jensen 2001's measured materials, with derived quantities (1/mm, mm).
+
+    One line per colour channel (R, G, B), readable at 80 columns. Rd_total is the dipole's
+    total diffuse reflectance at the material's own eta."""
     from harness import materials
 
     rows = [m.derived() for m in materials.jensen2001().values()]
     if as_json:
         click.echo(json.dumps(rows, indent=2))
         return
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title="Jensen et al. 2001 (reduced, isotropic); Rd_total at the material's eta")
-    for col in ("name", "sigma_s' 1/mm", "sigma_a 1/mm", "eta", "albedo'", "sigma_tr 1/mm",
-                "mfp mm", "Rd_total"):
-        t.add_column(col)
-    f3 = lambda v: "/".join(f"{x:.3g}" for x in v)  # noqa: E731
+    click.echo("Jensen et al. 2001: reduced isotropic coefficients; Rd_total at its own eta")
+    head = f"{'material':<11}{'ch':<3}{'sigma_s_p':>10}{'sigma_a':>9}{'eta':>5}{'albedo_p':>9}{'sigma_tr':>9}" \
+           f"{'mfp':>8}{'Rd_total':>9}"
+    click.echo(head)
+    click.echo(f"{'':<14}{'1/mm':>10}{'1/mm':>9}{'':>5}{'':>9}{'1/mm':>9}{'mm':>8}")
     for r in rows:
-        t.add_row(r["name"], f3(r["sigma_s_prime_per_mm"]), f3(r["sigma_a_per_mm"]), f"{r['eta']:g}",
-                  f3(r["albedo_prime"]), f3(r["sigma_tr_per_mm"]), f3(r["mfp_mm"]), f3(r["rd_total"]))
-    Console().print(t)
+        for c, ch in enumerate("RGB"):
+            name = r["name"] if c == 0 else ""
+            eta = f"{r['eta']:g}" if c == 0 else ""
+            click.echo(f"{name:<11}{ch:<3}{r['sigma_s_prime_per_mm'][c]:>10.4g}{r['sigma_a_per_mm'][c]:>9.4g}"
+                       f"{eta:>5}{r['albedo_prime'][c]:>9.4f}{r['sigma_tr_per_mm'][c]:>9.4g}{r['mfp_mm'][c]:>8.3g}"
+                       f"{r['rd_total'][c]:>9.4f}")
 
 
 # ------------------------------------------------------------------------------------ meshes
@@ -120,13 +123,25 @@ def mesh():
     """Check and repair meshes for use as closed volumes."""
 
 
-@mesh.command("check")
-@click.argument("file", type=click.Path(exists=True, dir_okay=False))
-def mesh_check(file):
-    """Report closedness, winding, orientation; exit 0 if FILE can bound a medium, 1 if not."""
+def _mesh_arg(file) -> Path:
+    """A mesh file given as a path, or a name found on the mesh search path (like a spec's
+    `object.mesh`: here, scenes/meshes, TSMH_MESH_PATH)."""
     from harness import meshes
 
-    rep = meshes.check(meshes.load_file(Path(file)), file)
+    try:
+        return meshes.find_mesh(file, Path.cwd())
+    except FileNotFoundError as e:
+        raise HarnessError(f"{file}: {e}") from None
+
+
+@mesh.command("check")
+@click.argument("file")
+def mesh_check(file):
+    """Report closedness, winding, orientation; exit 0 if FILE can bound a medium, 1 if not.
+    FILE is a path or a name on the mesh search path (scenes/meshes, TSMH_MESH_PATH)."""
+    from harness import meshes
+
+    rep = meshes.check(meshes.load_file(_mesh_arg(file)), file)
     click.echo(f"{file}: {rep.triangles} triangles, watertight={rep.watertight}, "
                f"winding_consistent={rep.winding_consistent}, outward={rep.outward}, "
                f"open_edges={rep.open_edges}, bodies={rep.bodies}")
@@ -137,15 +152,17 @@ def mesh_check(file):
 
 
 @mesh.command("repair")
-@click.argument("file", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path())
+@click.argument("file")
+@click.option("-o", "--output", required=True, type=click.Path(), help="the repaired mesh file (PLY, OBJ or STL)")
 @click.option("--no-reconstruct", is_flag=True, help="never fall back to voxel reconstruction")
 def mesh_repair(file, output, no_reconstruct):
-    """Fix winding and orientation, fill holes; reconstruct watertight if that is not enough."""
+    """Fix winding and orientation, fill holes; reconstruct watertight if that is not enough.
+    FILE is a path or a name on the mesh search path (scenes/meshes, TSMH_MESH_PATH)."""
     from harness import images, meshes
 
+    src = _mesh_arg(file)
     images.check_writable(Path(output))
-    fixed, log = meshes.repair(meshes.load_file(Path(file)), allow_reconstruction=not no_reconstruct)
+    fixed, log = meshes.repair(meshes.load_file(src), allow_reconstruction=not no_reconstruct)
     for line in log or ["nothing to repair"]:
         click.echo(f"  {line}")
     rep = meshes.check(fixed, output)

@@ -59,7 +59,7 @@ def variants_cmd(all_settings, files):
 
 @main.command("render")
 @click.argument("scene_file", type=click.Path())
-@click.option("--renderer", type=click.Choice(["tsm", "dipole", "mitsuba"]), default="tsm", show_default=True)
+@click.option("--renderer", type=click.Choice(["tsm", "dipole", "mitsuba"]), default="tsm", show_default=True, help="tsm (milliseconds), dipole (its exact integral, seconds), mitsuba (the path-traced reference)")
 @click.option("--variant", default="paper", show_default=True, help="TSM variant (`tsmh variants`)")
 @click.option("--material", help="override the scene's material with a Jensen preset")
 @click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
@@ -71,7 +71,7 @@ def variants_cmd(all_settings, files):
               help="dipole: surface samples per half")
 @click.option("--straight-path", type=click.Choice(["through_anything", "inside_only"]), default="through_anything",
               show_default=True, help="dipole: keep every (x_in, x_out) pair, or only those whose segment stays inside")
-@click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True)
+@click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True, help="the linear EXR to write (RGBA, A = coverage); a JSON sidecar goes beside it")
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
 @click.option("--fresh", is_flag=True, help="mitsuba: ignore a cached reference and render anew (the cache is replaced)")
 def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, straight_path,
@@ -151,15 +151,25 @@ def references_build(suite, into, seconds, target_noise, scenes, materials):
 
 @main.command("export-mitsuba")
 @click.argument("scene_file", type=click.Path())
-@click.option("-o", "--output", type=click.Path(), required=True)
-def export_mitsuba(scene_file, output):
-    """Write SCENE_FILE as Mitsuba 3 XML (same conversion as the reference renderer)."""
+@click.option("-o", "--output", type=click.Path(), required=True, help="the XML file; the mesh goes into meshes/ beside it")
+@click.option("--material", help="override the scene's material with a Jensen preset")
+@click.option("--spp", type=click.IntRange(min=1), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
+              show_default=True, help="the sampler's sample_count")
+def export_mitsuba(scene_file, output, material, spp):
+    """Write SCENE_FILE as portable Mitsuba 3 XML (Mitsuba's own writer, the same conversion as
+    the reference renderer): the mesh is copied beside it and referenced relatively, so the
+    folder renders anywhere with `mitsuba OUTPUT`."""
     from harness import images, spec
     from harness.reference import mitsuba
 
     images.check_writable(Path(output))
-    mitsuba.export_xml(spec.load(scene_file), Path(output))
-    click.echo(f"wrote {output}")
+    scene = spec.load(scene_file)
+    if material:
+        scene = scene.with_material(material)
+    path, notes = mitsuba.export_xml(scene, Path(output), spp)
+    click.echo(f"wrote {output} (mesh in {path.parent / 'meshes'})")
+    for n in notes:
+        click.echo(f"note: {n}")
 
 
 @main.command("compare")
@@ -174,12 +184,12 @@ def export_mitsuba(scene_file, output):
 @click.option("--renderer-timeout", type=PositiveFinite(), default=600.0, show_default=True,
               help="seconds an external renderer may take per image")
 @click.option("--materials", default="", help="comma-separated Jensen presets, or `all`; default: the scene's")
-@click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True)
+@click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True, help="what the methods are measured against: the path tracer, or the dipole's exact integral (no path tracer)")
 @click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
               show_default=True, help="budget for a missing Mitsuba reference (at least 2)")
 @click.option("--no-render-missing", is_flag=True, help="never render a missing Mitsuba reference")
 @click.option("--json", "json_out", type=click.Path(), help="write one record per (scene, material, variant)")
-@click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True)
+@click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True, help="folder for the EXRs, error maps, strips and plots")
 @click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
 @click.option("--metric", default="flip", show_default=True, type=click.Choice(list(__import__(
     "harness.metric_registry", fromlist=["METRICS"]).METRICS)), help="the metric --fail and --warn judge")
@@ -312,11 +322,12 @@ def accept_cmd(run_id, history_path):
 
 @main.command("history")
 @click.option("--metric", default="flip", show_default=True,
-              type=click.Choice(list(__import__("harness.metric_registry", fromlist=["tracked"]).tracked())))
-@click.option("--scene")
-@click.option("--suite")
-@click.option("--material")
-@click.option("--variant")
+              type=click.Choice(list(__import__("harness.metric_registry", fromlist=["tracked"]).tracked())),
+              help="the metric whose trend to print")
+@click.option("--scene", help="only this scene")
+@click.option("--suite", help="only this suite")
+@click.option("--material", help="only this material")
+@click.option("--variant", help="only this method")
 @click.option("--db", "history_path", type=click.Path(), help="default: reports/history.sqlite")
 def history_cmd(metric, scene, suite, material, variant, history_path):
     """Print the trend of a metric over report runs (filtered by suite, scene, material, variant)."""
@@ -329,9 +340,9 @@ def history_cmd(metric, scene, suite, material, variant, history_path):
 
 
 @main.command("bench")
-@click.option("--json", "json_out", type=click.Path())
-@click.option("--frames", type=int, default=10, show_default=True)
-@click.option("--variant", default="paper", show_default=True)
+@click.option("--json", "json_out", type=click.Path(), help="write the measurements as JSON")
+@click.option("--frames", type=int, default=10, show_default=True, help="frames timed per measurement (the median is reported)")
+@click.option("--variant", default="paper", show_default=True, help="TSM variant to time")
 @click.option("--variants", "pair_variants", help="instead: time these comma-separated variants side by side")
 @click.option("--sweep", is_flag=True, help="also sweep camera and TSM resolution 256..2048 on one model")
 @click.option("--references", "ref_scene", type=click.Path(), help="instead: measure the reference rules on this scene")

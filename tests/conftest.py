@@ -3,7 +3,16 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-SHARED_MESHES = ROOT.parent / "shared" / "meshes"
+
+def _benchmark_meshes():
+    """The folder of the benchmark meshes: the first TSMH_MESH_PATH entry holding horse.ply (the
+    Makefile points TSMH_MESH_PATH at the project's shared meshes when they sit beside it)."""
+    from harness import settings
+
+    for d in settings.mesh_path():
+        if (d / "horse.ply").is_file():
+            return d
+    return None
 
 
 @pytest.fixture(autouse=True)
@@ -29,9 +38,11 @@ def gl(gl_ctx):
 
 @pytest.fixture
 def shared_meshes():
-    if not SHARED_MESHES.is_dir():
-        pytest.skip(f"test meshes not present ({SHARED_MESHES}); they live in the project's shared folder")
-    return SHARED_MESHES
+    d = _benchmark_meshes()
+    if d is None:
+        pytest.skip("benchmark meshes (horse.ply, stanford-bunny.obj, ...) not on TSMH_MESH_PATH; `make test` sets it "
+                    "to the project's shared meshes when they are beside the checkout")
+    return d
 
 
 def tiny_sphere(material="Skin1", res=16, boundary=None, light=(0.7071, -0.7071, 0.0)):

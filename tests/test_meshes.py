@@ -36,3 +36,18 @@ def test_open_teapot_is_refused_for_a_medium(shared_meshes, tmp_path, monkeypatc
     s = spec.load(p)
     with pytest.raises(MeshError, match="cannot bound a medium.*open"):
         meshes.scene_geometry(s, require_closed=True)
+
+
+def test_mesh_cli_finds_names_on_the_mesh_search_path(shared_meshes, monkeypatch, tmp_path):
+    from click.testing import CliRunner
+
+    from harness.cli import main
+
+    monkeypatch.setenv("TSMH_MESH_PATH", str(shared_meshes))
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(main, ["mesh", "check", "horse.ply"])
+    assert r.exit_code == 1 and "inward" in r.output          # found by name; its known defect named
+    r = CliRunner().invoke(main, ["mesh", "repair", "horse.ply", "-o", str(tmp_path / "h.ply")])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, ["mesh", "check", "nosuch.ply"])
+    assert r.exit_code == 2 and "TSMH_MESH_PATH" in r.output and "Traceback" not in r.output

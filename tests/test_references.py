@@ -6,11 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import tiny_sphere
-
 from harness import cache, optics, spec
 from harness.reference import dipole, mitsuba
-from tests.conftest import ROOT
+from tests.conftest import ROOT, tiny_sphere
 
 
 def test_dipole_reference_on_slab_matches_closed_form():
@@ -218,3 +216,35 @@ def test_sidecar_says_whether_the_noise_target_was_reached_and_fresh_ignores_the
     ok = mitsuba.render(sc, mitsuba.Budget(spp=1 << 20, target_noise=0.9, spp_per_pass=8), progress=False,
                         use_cache=False)
     assert ok.sidecar["target_reached"] is True and ok.sidecar["stopped_by"] == "target noise"
+
+
+def test_exported_xml_is_portable_and_renders_the_same_scene(tmp_path):
+    """`tsmh export-mitsuba` writes XML with Mitsuba's own writer; the folder renders from any
+    working directory with stock Mitsuba, and gives the harness's own reference within noise."""
+    import subprocess
+    import sys
+
+    from click.testing import CliRunner
+
+    from harness.cli import main
+    from harness.reference.mitsuba import Budget
+
+    sc = tiny_scene("Skin1", 16)
+    src = tmp_path / "tiny.toml"
+    src.write_text(spec.dump(sc))
+    out = tmp_path / "export" / "tiny.xml"
+    r = CliRunner().invoke(main, ["export-mitsuba", str(src), "-o", str(out), "--material", "Marble", "--spp", "64"])
+    assert r.exit_code == 0, r.output
+    text = out.read_text()
+    assert 'name="spp" value="64"' in text and 'value="meshes/' in text and str(tmp_path) not in text
+    script = ("import sys, numpy as np, mitsuba as mi; mi.set_variant('scalar_rgb'); "
+              "s = mi.load_file(sys.argv[1]); np.save(sys.argv[2], np.array(mi.render(s, seed=7)))")
+    npy = tmp_path / "img.npy"
+    p = subprocess.run([sys.executable, "-c", script, "tiny.xml", str(npy)], cwd=out.parent, capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    img = np.load(npy)
+    ref = mitsuba.render(sc.with_material("Marble"), Budget(spp=256), progress=False)
+    m = ref.mean.max(-1) > 0
+    assert img.shape == ref.mean.shape
+    assert img[m].mean() == pytest.approx(ref.mean[m].mean(), rel=0.05)

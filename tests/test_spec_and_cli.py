@@ -5,6 +5,7 @@ import pytest
 from click.testing import CliRunner
 
 from harness import spec
+from pathlib import Path
 from harness.cli import main
 from tests.conftest import ROOT
 
@@ -88,8 +89,33 @@ def _commands(group, prefix=()):
 
 @pytest.mark.parametrize("cmd", list(_commands(main)), ids=lambda c: " ".join(c))
 def test_every_command_has_help(cmd):
+    """Each command's help has a summary sentence that is not cut mid-phrase in `tsmh --help`
+    (click cuts the list at the first period), and documents every option it takes."""
     r = CliRunner().invoke(main, [*cmd, "--help"])
-    assert r.exit_code == 0 and "Usage" in r.output and len(r.output) > 80
+    assert r.exit_code == 0 and "Usage" in r.output
+    c = main
+    for part in cmd:
+        c = c.commands[part]
+    short = c.get_short_help_str(limit=200)
+    assert len(short.split()) >= 4 and not short.endswith((" et al.", " e.g.", " i.e.")), short
+    for p in c.params:
+        if isinstance(p, __import__("click").Option) and not p.hidden:
+            assert p.help and p.opts[-1] in r.output, (cmd, p.opts)
+
+
+def test_materials_table_fits_80_columns_and_matches_the_data_table():
+    from harness import materials
+
+    r = CliRunner().invoke(main, ["materials"])
+    assert r.exit_code == 0
+    lines = r.output.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    for name, m in materials.jensen2001().items():
+        i = next(i for i, ln in enumerate(lines) if ln.startswith(name + " "))
+        for c, line in enumerate(lines[i:i + 3]):
+            cols = line.split()[-8:] if c == 0 else line.split()[-7:]   # [channel, sigma_s_p, sigma_a, ...]
+            assert float(cols[1]) == pytest.approx(m.sigma_s_prime_per_mm[c], rel=1e-3)
+            assert float(cols[2]) == pytest.approx(m.sigma_a_per_mm[c], rel=1e-3, abs=1e-12)
 
 
 def test_density_multiplies_both_coefficients(tmp_path):
@@ -148,3 +174,27 @@ def test_readme_quick_examples_run(tmp_path, monkeypatch):
         assert r.exit_code == 0, (ln, r.output)
         ran += 1
     assert ran >= 5
+
+
+def test_every_project_file_the_readme_names_exists():
+    """README "Where things live" and the prose name files; each must exist (a bare name in a
+    table row is relative to the row's previous path)."""
+    import re
+
+    missing = []
+    for line in (ROOT / "README.md").read_text().splitlines():
+        base = None
+        for name in re.findall(r"`([A-Za-z0-9_./-]+\.(?:py|toml|md|html|js|json|glsl|csv))`", line):
+            if "/" in name:
+                base = Path(name).parent
+                path = ROOT / name
+            elif base is not None:
+                path = ROOT / base / name
+            else:
+                continue   # a bare file name of the user's (scene.json, report.json, my.toml)
+            if name.startswith(("reports/",)) or not path.parent.exists() and not name.startswith(
+                    ("harness/", "tsm_gl/", "tests/", "scenes/")):
+                continue
+            if not path.exists():
+                missing.append(name)
+    assert not missing, missing

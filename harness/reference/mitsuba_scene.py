@@ -111,53 +111,45 @@ def _instantiate(d: dict):
     return mi.load_dict(conv(d))
 
 
-def export_xml(scene, out: Path) -> Path:
-    """Write the scene as Mitsuba 3 XML (same conversion as the renderer uses)."""
-    import xml.etree.ElementTree as ET
+def export_xml(scene, out: Path, spp: int = 1024) -> tuple[Path, list[str]]:
+    """Write the scene as portable Mitsuba 3 XML with Mitsuba's own writer (mitsuba.parser):
+    the same conversion as the renderer uses, the mesh copied beside it (`meshes/`, referenced
+    relatively), `sample_count` = spp. Returns the path and notes for the user.
 
+    A smooth-dielectric scene is rendered here by this project's refracted-NEE integrator, a
+    Python plugin whose beam tables no XML file can carry; the export uses Mitsuba's own
+    `volpathmis` instead (the same physics, unbiased, much slower to converge), and says so."""
+    import mitsuba as mi
+
+    notes = []
     settings = choose_settings(scene)
     d = scene_dict(scene, settings)
-    root = ET.Element("scene", version="3.0.0")
-
-    def add(parent, name, v):
-        if isinstance(v, dict):
-            tag = {"integrator": "integrator", "sensor": "sensor", "emitter": "emitter", "film": "film",
-                   "sampler": "sampler", "rfilter": "rfilter", "bsdf": "bsdf", "phase": "phase"}.get(name)
-            if name == "interior":
-                el = ET.SubElement(parent, "medium", type=v["type"], name="interior")
-            elif name in ("sigma_t", "albedo", "irradiance"):
-                ET.SubElement(parent, "rgb", name=name, value=", ".join(f"{x:.9g}" for x in v["value"]))
-                return
-            elif name == "object":
-                el = ET.SubElement(parent, "shape", type=v["type"])
-            else:
-                el = ET.SubElement(parent, tag or name, type=v["type"])
-            for k, x in v.items():
-                if k != "type":
-                    add(el, k, x)
-        elif isinstance(v, tuple) and v[0] == "look_at":
-            t = ET.SubElement(parent, "transform", name=name)
-            ET.SubElement(t, "lookat", origin=",".join(map(str, v[1])), target=",".join(map(str, v[2])),
-                          up=",".join(map(str, v[3])))
-        elif isinstance(v, bool):
-            ET.SubElement(parent, "boolean", name=name, value=str(v).lower())
-        elif isinstance(v, int):
-            ET.SubElement(parent, "integer", name=name, value=str(v))
-        elif isinstance(v, float):
-            ET.SubElement(parent, "float", name=name, value=f"{v:.9g}")
-        elif isinstance(v, list):
-            ET.SubElement(parent, "vector", name=name, x=str(v[0]), y=str(v[1]), z=str(v[2]))
-        else:
-            ET.SubElement(parent, "string", name=name, value=str(v))
-
     if settings.integrator == refracted_nee.NAME:
-        root.append(ET.Comment(
-            " refracted_nee is this project's Python integrator: register it before loading, "
-            "`import mitsuba as mi; mi.set_variant('llvm_ad_rgb'); from harness.reference import refracted_nee; "
-            "refracted_nee.register('llvm_ad_rgb'); mi.load_file(...)` "))
-    for k, v in d.items():
-        if k != "type":
-            add(root, k, v)
-    ET.indent(root)
-    out.write_text(ET.tostring(root, encoding="unicode"))
-    return out
+        d["integrator"] = {"type": "volpathmis", "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
+        notes.append("integrator: volpathmis (Mitsuba's own) instead of this project's refracted_nee, which is a "
+                     "Python plugin; same physics, slower to converge")
+    d["sensor"]["sampler"]["sample_count"] = int(spp)
+    import contextlib
+
+    if mi.variant() is None:          # nothing to restore afterwards (scoped_set_variant needs one)
+        mi.set_variant("scalar_rgb")
+    with mi.scoped_set_variant("scalar_rgb") if mi.variant() != "scalar_rgb" else contextlib.nullcontext():
+        import mitsuba.parser as mp
+
+        def conv(v):
+            if isinstance(v, dict):
+                return {k: conv(x) for k, x in v.items()}
+            if isinstance(v, tuple) and v and v[0] == "look_at":
+                return mi.ScalarTransform4f().look_at(origin=v[1], target=v[2], up=v[3])
+            return v
+
+        cfg = mp.ParserConfig("scalar_rgb")
+        state = mp.parse_dict(cfg, conv(d))
+        out = Path(out).resolve()
+        mp.transform_relocate(cfg, state, mi.filesystem.path(str(out.parent)))
+        from harness import images
+
+        tmp = images._atomic_path(out)
+        mp.write_file(state, mi.filesystem.path(str(tmp)))
+        tmp.replace(out)
+    return out, notes
