@@ -81,3 +81,26 @@ def pixel_coverage(cam, mesh, sub: int = 4) -> np.ndarray:
     o = np.broadcast_to(np.asarray(cam.origin_mm, float), (d.shape[0] * d.shape[1], 3))
     hit = mesh.ray.intersects_any(o, d.reshape(-1, 3)).reshape(h, sub, w, sub)
     return hit.mean(axis=(1, 3)).astype(np.float32)
+
+
+def interp_normals(geom, points, tri):
+    """Shading normals at surface points of triangles `tri` (barycentric interpolation)."""
+    import trimesh
+
+    tris = geom.vertices_mm[geom.faces[tri]]
+    bary = trimesh.triangles.points_to_barycentric(tris, points)
+    n = np.einsum("ij,ijk->ik", bary, geom.normals[geom.faces[tri]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def camera_hits(scene, geom):
+    """Per pixel centre: mask (H, W) and, for object pixels, positions and normals (M, 3)."""
+    o, d = primary_rays(scene.camera)
+    H, W = d.shape[:2]
+    loc, ray_idx, tri = geom.shading_mesh.ray.intersects_location(o.reshape(-1, 3), d.reshape(-1, 3),
+                                                          multiple_hits=False)
+    mask = np.zeros(H * W, bool)
+    mask[ray_idx] = True
+    order = np.argsort(ray_idx)
+    pos, tri = loc[order], tri[order]
+    return mask.reshape(H, W), pos, interp_normals(geom, pos, tri), d.reshape(-1, 3)[np.sort(ray_idx)]

@@ -173,9 +173,13 @@ def mesh_repair(file, output, no_reconstruct):
     sys.exit(0 if rep.closed_volume else 1)
 
 
-def _register_optional():
-    """Commands of the upper layers register themselves here (render, compare, report...)."""
-    from harness import cli_render  # noqa: F401
+def _add_upper_commands():
+    """The upper layers' commands (render, compare, report...), defined in harness/cli_render.py
+    without importing this module, are added here explicitly."""
+    from harness import cli_render
+
+    for cmd in cli_render.commands.commands.values():
+        main.add_command(cmd)
 
 
-_register_optional()
+_add_upper_commands()

@@ -1,4 +1,5 @@
-"""CLI commands for rendering, comparing, reporting and benchmarking (registered on `tsmh`)."""
+"""CLI commands for rendering, comparing, reporting and benchmarking. They are collected on
+`commands` and added to `tsmh` by harness/cli.py (this module does not import it: no cycle)."""
 from __future__ import annotations
 
 import json
@@ -7,8 +8,10 @@ from pathlib import Path
 
 import click
 
-from harness.cli import main
 from harness.errors import HarnessError
+
+# every command of this module; harness/cli.py adds them to `tsmh`
+commands = click.Group("commands")
 
 
 class PositiveFinite(click.ParamType):
@@ -31,7 +34,7 @@ class PositiveFinite(click.ParamType):
         return x
 
 
-@main.command("variants")
+@commands.command("variants")
 @click.option("--all-settings", is_flag=True, help="print every setting, not only what differs from paper")
 @click.option("--file", "files", multiple=True, type=click.Path(),
               help="instead: validate and show variant TOML file(s) (exit 2 naming the key when invalid)")
@@ -57,7 +60,7 @@ def variants_cmd(all_settings, files):
         click.echo(f"{v.name:20s} {TRADES.get(v.name, '')}\n{'':20s}   {diff}")
 
 
-@main.command("render")
+@commands.command("render")
 @click.argument("scene_file", type=click.Path())
 @click.option("--renderer", type=click.Choice(["tsm", "dipole", "mitsuba"]), default="tsm", show_default=True, help="tsm (milliseconds), dipole (its exact integral, seconds), mitsuba (the path-traced reference)")
 @click.option("--variant", default="paper", show_default=True, help="TSM variant (`tsmh variants`)")
@@ -124,7 +127,7 @@ def _coverage(scene):
     return camera.pixel_coverage(scene.camera, scene_geometry(scene, require_closed=False).mesh)
 
 
-@main.group("references")
+@commands.group("references")
 def references_group():
     """Build the path-traced references (e.g. the committed ones under scenes/references)."""
 
@@ -149,7 +152,7 @@ def references_build(suite, into, seconds, target_noise, scenes, materials):
                      materials=materials.split(",") if materials else None, log=click.echo)
 
 
-@main.command("export-mitsuba")
+@commands.command("export-mitsuba")
 @click.argument("scene_file", type=click.Path())
 @click.option("-o", "--output", type=click.Path(), required=True, help="the XML file; the mesh goes into meshes/ beside it")
 @click.option("--material", help="override the scene's material with a Jensen preset")
@@ -172,7 +175,7 @@ def export_mitsuba(scene_file, output, material, spp):
         click.echo(f"note: {n}")
 
 
-@main.command("compare")
+@commands.command("compare")
 @click.argument("scene_files", nargs=-1, required=True, type=click.Path())
 @click.option("--variants", default="paper", show_default=True,
               help="comma-separated methods: TSM variants (`tsmh variants`), variant files (*.toml), renderers "
@@ -275,7 +278,7 @@ def _cell(v) -> str:
     return str(v)
 
 
-@main.command("report")
+@commands.command("report")
 @click.option("--suite", default="default", show_default=True, help="default, nightly, or a suite TOML file")
 @click.option("--out", "out_dir", type=click.Path(), help="default: reports/<date>-<suite>/")
 @click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
@@ -309,7 +312,7 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
     sys.exit(1 if r["regressions"] or (require_baseline and not g["gated"]) else 0)
 
 
-@main.command("accept")
+@commands.command("accept")
 @click.argument("run_id", type=int)
 @click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
 def accept_cmd(run_id, history_path):
@@ -320,7 +323,7 @@ def accept_cmd(run_id, history_path):
     click.echo(f"accepted run {info['run_id']} ({info['suite']}, {info['date']}) as the baseline")
 
 
-@main.command("history")
+@commands.command("history")
 @click.option("--metric", default="flip", show_default=True,
               type=click.Choice(list(__import__("harness.metric_registry", fromlist=["tracked"]).tracked())),
               help="the metric whose trend to print")
@@ -339,7 +342,7 @@ def history_cmd(metric, scene, suite, material, variant, history_path):
         click.echo(f"{run_id:4d} {date} {su:8s} {sc:10s} {mat:10s} {var:12s} {metric}={val:.4f} floor={floor or 0:.4f}")
 
 
-@main.command("bench")
+@commands.command("bench")
 @click.option("--json", "json_out", type=click.Path(), help="write the measurements as JSON")
 @click.option("--frames", type=int, default=10, show_default=True, help="frames timed per measurement (the median is reported)")
 @click.option("--variant", default="paper", show_default=True, help="TSM variant to time")
@@ -354,7 +357,7 @@ def bench_cmd(json_out, frames, variant, pair_variants, sweep, ref_scene, materi
     """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times;
     with --references, the cost and bias of each Mitsuba boundary/integrator choice."""
     if fidelity:
-        from harness import bench_fidelity
+        from harness.bench import fidelity as bench_fidelity
 
         rows = bench_fidelity.WHAT[fidelity](log=click.echo)
     elif pair_variants:
@@ -362,7 +365,7 @@ def bench_cmd(json_out, frames, variant, pair_variants, sweep, ref_scene, materi
 
         rows = bench.compare_variants(pair_variants.split(","), frames=frames, log=click.echo)
     elif ref_scene:
-        from harness import bench_references
+        from harness.bench import references as bench_references
 
         rows = bench_references.run(ref_scene, material, log=click.echo)
     else:

@@ -69,156 +69,217 @@ def _fin(x):
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
 
 
+@dataclass
+class Against:
+    """What every method of one (scene, material) is measured against."""
+
+    scene: object
+    geom: object
+    dip: object              # the dipole reference (Reference)
+    mit: object | None       # the path-traced reference, when there is one
+    coverage: np.ndarray     # the object's pixel coverage: every EXR's alpha, every metric's mask
+    floor: dict              # the reference's noise floor, per metric
+    dip_floor: dict
+    model: object | None     # dipole vs path tracer (the model error)
+    flags: object            # concavity flags
+
+    @property
+    def ref(self):
+        return self.mit if self.mit is not None else self.dip
+
+    @property
+    def ref_name(self) -> str:
+        return "mitsuba" if self.mit is not None else "dipole"
+
+    @property
+    def tag(self) -> str:
+        return f"{self.scene.name}-{self.scene.medium.name}"
+
+
+def ensure_references(scenes, reference, budget, render_missing, executor, progress, log) -> None:
+    """Render the missing Mitsuba references, all in one fan-out, before any comparison."""
+    if reference != "mitsuba" or not render_missing:
+        return
+    todo, secs = references.estimate_seconds(scenes, budget)
+    if todo:
+        eta = f"about {secs / 3600:.1f} h" if secs and secs > 3600 else (f"about {secs:.0f} s" if secs else "time unknown")
+        log(f"{todo} of {len(scenes)} Mitsuba references to render ({eta} at the rate measured on this machine)")
+    n = references.render_missing(scenes, budget, executor, progress)
+    if n:
+        log(f"rendered {n} missing Mitsuba reference(s)")
+
+
+def against(scene, reference, budget, dipole_samples, render_missing, progress, log) -> Against:
+    geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
+    dip = references.get_dipole(scene, dipole_samples, progress=progress)
+    mit = references.get_mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
+    if mit is None and reference == "mitsuba":
+        log(f"{scene.name}/{scene.medium.name}: no cached Mitsuba reference and rendering disabled; using dipole")
+    cov = camera.pixel_coverage(scene.camera, geom.mesh)
+    ref = mit if mit is not None else dip
+    floor = metrics.noise_floor(*ref.halves, coverage=cov)
+    dip_floor = metrics.noise_floor(*dip.halves, coverage=cov) if ref is not dip else floor
+    model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
+    return Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom))
+
+
+def compare_one(a: Against, meth, res) -> tuple[dict, object]:
+    """One method's render against everything: (the record, the Comparison with its maps)."""
+    scene, ref = a.scene, a.ref
+    total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{meth.name}", a.ref_name), coverage=a.coverage)
+    approx = metrics.compare(res.image, a.dip.mean, names=(f"{meth.kind}:{meth.name}", "dipole"), coverage=a.coverage)
+    fmap, m, flag = total.maps["flip"], total.mask, a.flags.flag
+    fl_in, fl_out = flag & m, ~flag & m
+    pp = concavity.predictive_power(flag, fmap, m, HIGH_ERROR_FLIP)
+    pt_seconds = references.seconds_to_noise(ref, total.rel_rmse) if a.mit is not None else float("nan")
+    model = a.model
+    rec = {
+        "scene": scene.name, "material": scene.medium.name, "variant": meth.name, "reference": a.ref_name,
+        "regime": scene.boundary.kind, "eta": scene.eta_effective,
+        "reference_integrator": (ref.sidecar.get("settings") or {}).get("integrator"),
+        "reference_omitted_source": _omitted(ref.sidecar),
+        "method_kind": meth.kind, "method_hash": meth.content_hash,
+        "frame_ms": res.frame_ms, "pass_ms": res.pass_ms,
+        "frame_ms_spread": _spread(res.sidecar.get("frame_ms_all")),
+        # every registered metric and its noise floor (harness/metric_registry.py)
+        **{k: total.summary()[k] for k in metric_registry.METRICS},
+        **{f"noise_floor_{k}": a.floor[k] for k in metric_registry.METRICS if k in a.floor},
+        "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
+        "significant": bool(total.flip > a.floor["flip"]),
+        "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
+        "noise_floor_dipole_flip": a.dip_floor["flip"],
+        "model_error_flip": model.flip if model else None,
+        "model_error_rmse": model.rmse if model else None,
+        "dominant": "–" if model is None else ("approximation (TSM)" if approx.flip > model.flip else "model (dipole)"),
+        "flagged_fraction": a.flags.flagged_fraction,
+        "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
+        "flip_unflagged": float(fmap[fl_out].mean()) if fl_out.any() else None,
+        "flag_precision": pp["precision"], "flag_recall": pp["recall"],
+        "flag_high_error_threshold_flip": HIGH_ERROR_FLIP,
+        "equal_error_pt_seconds": pt_seconds,
+        "equal_error_ratio": pt_seconds / (res.frame_ms / 1e3) if math.isfinite(pt_seconds) else None,
+        "reference_spp": ref.sidecar.get("spp"), "reference_noise": ref.sidecar.get("relative_noise"),
+        "reference_seconds": ref.sidecar.get("seconds"),
+        "dipole_noise": a.dip.sidecar.get("relative_noise"),
+        "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
+        "scene_hash": spec_mod.content_hash(scene), "gl_renderer": res.device,
+        "frame_ms_source": res.sidecar.get("frame_ms_source", "median of 3 frames after 1 warm-up"),
+        "metric_parameters": _plain(total.params),
+        "versions": _plain({**(res.sidecar.get("versions") or {}), "reference": (ref.sidecar.get("versions") or {})}),
+    }
+    return {k: _fin(v) for k, v in rec.items()}, total
+
+
+def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
+    """The method's EXR (RGBA), its FLIP map (EXR + PNG with colour bar) and its image strip."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem, vname, ref, fmap = f"{a.tag}-{meth.name}", meth.name, a.ref, total.maps["flip"]
+    arts = {}
+    # the method's own alpha when it gives one (external renderers), else the scene's coverage
+    images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar,
+                       coverage=res.coverage if res.coverage is not None else a.coverage)
+    images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32), channels=("flip",),
+                     attributes={"metric": "FLIP", "test": vname, "reference": a.ref_name,
+                                 **{f"flip_{k}": v for k, v in total.params["flip"].items()}})
+    arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
+    arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
+    m = total.mask
+    exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
+    label = vname if meth.kind in ("external", "plugin") else f"tsm {vname}"
+    arts[f"strip:{vname}"] = plots.strip_png(
+        out_dir / f"{stem}.strip.png",
+        [(label, res.image), ("dipole", a.dip.mean), (a.ref_name, ref.mean), ("FLIP vs " + a.ref_name, fmap, 1.0),
+         ("flags", _overlay(ref.mean, a.flags.flag, exp))], exp)
+    arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap, f"FLIP {stem}", 1.0,
+                                                flip_label(total.params["flip"]))
+    return arts
+
+
+def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) -> dict:
+    """Per (scene, material): the Pareto and equal-error plots, the references' EXRs, the flag
+    maps and the viewer's data (`shown`: (method, image, FLIP map, FLIP parameters))."""
+    from harness import viewer
+
+    tag, ref, dip, ref_name = a.tag, a.ref, a.dip, a.ref_name
+    arts = {}
+    arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
+                                      [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
+                                      a.floor["flip"], f"{tag}: speed vs accuracy",
+                                      [r["pareto_optimal"] for r in recs], [r["frame_ms_spread"] for r in recs])
+    ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
+    if ratios:
+        arts["equal_error"] = plots.bars_png(
+            out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
+            f"{tag}: path-tracer seconds to the method's error / its frame time", "ratio (log)", log=True)
+    images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, a.flags.flag, 0.9 / max(float(ref.mean.max()), 1e-12)))
+    arts["flags"] = out_dir / f"{tag}.flags.png"
+    # the references themselves, beside the methods' images, so the page links every input
+    images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance,
+                       coverage=a.coverage)
+    arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
+    arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
+    if ref is not dip:
+        images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance,
+                           coverage=a.coverage)
+        arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
+        arts["exr:dipole variance"] = images.variance_path(out_dir / f"{tag}-dipole.exr")
+    # the flag map and its two scores, as named channels: flag (0/1), segment_score,
+    # crossings (of the surface before x_out along the light ray)
+    f = a.flags
+    images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
+        [f.flag.astype(np.float32), f.segment_score.astype(np.float32), f.crossings.astype(np.float32)], -1),
+        channels=("flag", "segment_score", "crossings"),
+        attributes={"scene": a.scene.name, "scene_hash": spec_mod.content_hash(a.scene)})
+    arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
+    layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
+    layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
+    layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean}]
+    layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
+                "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
+    arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, a.coverage)
+    return arts
+
+
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
         out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = settings.DIPOLE_SAMPLES,
         render_missing: bool = True, progress: bool = True, log=print, executor=None,
         renderers: dict | None = None, base_dir: Path | None = None) -> CompareResult:
-    """`variants` are method names (harness.methods: TSM variants, variant files, renderers
+    """plan -> ensure_references -> per (scene, material): against, then per method: render,
+    compare_one, write_method_artifacts; write_scene_artifacts.
+
+    `variants` are method names (harness.methods: TSM variants, variant files, renderers
     declared in `renderers` {name: ExternalRenderer}, plugins). `executor` (harness.executor)
-    runs the missing Mitsuba references' passes, all of them in one fan-out before any
-    comparison; the local default renders them in this process. A method that fails is recorded
-    in `failures` and the rest of the run goes on."""
+    runs the missing Mitsuba references' passes; the local default renders them in this
+    process. A method that fails is recorded in `failures` and the rest of the run goes on."""
     from harness import external
 
     wanted, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
-    if reference == "mitsuba" and render_missing:
-        todo, secs = references.estimate_seconds(wanted, budget)
-        if todo:
-            eta = f"about {secs / 3600:.1f} h" if secs and secs > 3600 else (f"about {secs:.0f} s" if secs else "time unknown")
-            log(f"{todo} of {len(wanted)} Mitsuba references to render ({eta} at the rate measured on this machine)")
-        n = references.render_missing(wanted, budget, executor, progress)
-        if n:
-            log(f"rendered {n} missing Mitsuba reference(s)")
+    ensure_references(wanted, reference, budget, render_missing, executor, progress, log)
     for scene in wanted:
-        mname = scene.medium.name
-        geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
-        dip = references.get_dipole(scene, dipole_samples, progress=progress)
-        mit = references.get_mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
-        ref = mit if mit is not None else dip
-        if mit is None and reference == "mitsuba":
-            log(f"{scene.name}/{mname}: no cached Mitsuba reference and rendering disabled; using dipole")
-        ref_name = "mitsuba" if mit is not None else "dipole"
-        # the object's pixel coverage (4 x 4 rays a pixel): every renderer's alpha, every metric's mask
-        cov = camera.pixel_coverage(scene.camera, geom.mesh)
-        floor = metrics.noise_floor(*ref.halves, coverage=cov)
-        dip_floor = metrics.noise_floor(*dip.halves, coverage=cov) if ref is not dip else floor
-        model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
-        flags = concavity.compute(scene, geom)
-        tag = f"{scene.name}-{mname}"
-        arts = {}
-        shown = []      # (method, image, FLIP map, FLIP parameters) for the report's viewer
+        a = against(scene, reference, budget, dipole_samples, render_missing, progress, log)
+        arts, shown, recs = {}, [], []
         for meth in meths:
-            vname = meth.name
             try:
-                res = meth.render(scene, geom)
+                res = meth.render(scene, a.geom)
             except external.RendererError as e:
-                log(f"{scene.name}/{mname}: {e}")
-                out.failures.append({"scene": scene.name, "material": mname, "variant": vname,
+                log(f"{a.tag}: {e}")
+                out.failures.append({"scene": scene.name, "material": scene.medium.name, "variant": meth.name,
                                      "error": e.what, "stderr_tail": e.stderr_tail})
                 continue
-            total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{vname}", ref_name), coverage=cov)
-            approx = metrics.compare(res.image, dip.mean, names=(f"{meth.kind}:{vname}", "dipole"), coverage=cov)
-            fmap = total.maps["flip"]
-            m = total.mask
-            fl_in, fl_out = flags.flag & m, ~flags.flag & m
-            pp = concavity.predictive_power(flags.flag, fmap, m, HIGH_ERROR_FLIP)
-            pt_seconds = references.seconds_to_noise(ref, total.rel_rmse) if mit is not None else float("nan")
-            rec = {
-                "scene": scene.name, "material": mname, "variant": vname, "reference": ref_name,
-                "regime": scene.boundary.kind, "eta": scene.eta_effective,
-                "reference_integrator": (ref.sidecar.get("settings") or {}).get("integrator"),
-                "reference_omitted_source": _omitted(ref.sidecar),
-                "method_kind": meth.kind, "method_hash": meth.content_hash,
-                "frame_ms": res.frame_ms, "pass_ms": res.pass_ms,
-                "frame_ms_spread": _spread(res.sidecar.get("frame_ms_all")),
-                # every registered metric and its noise floor (harness/metric_registry.py)
-                **{m: total.summary()[m] for m in metric_registry.METRICS},
-                **{f"noise_floor_{m}": floor[m] for m in metric_registry.METRICS if m in floor},
-                "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
-                "significant": bool(total.flip > floor["flip"]),
-                "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
-                "noise_floor_dipole_flip": dip_floor["flip"],
-                "model_error_flip": model.flip if model else None,
-                "model_error_rmse": model.rmse if model else None,
-                "flagged_fraction": flags.flagged_fraction,
-                "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
-                "flip_unflagged": float(fmap[fl_out].mean()) if fl_out.any() else None,
-                "flag_precision": pp["precision"], "flag_recall": pp["recall"],
-                "flag_high_error_threshold_flip": HIGH_ERROR_FLIP,
-                "equal_error_pt_seconds": pt_seconds,
-                "equal_error_ratio": pt_seconds / (res.frame_ms / 1e3) if math.isfinite(pt_seconds) else None,
-                "reference_spp": ref.sidecar.get("spp"), "reference_noise": ref.sidecar.get("relative_noise"),
-                "reference_seconds": ref.sidecar.get("seconds"),
-                "dipole_noise": dip.sidecar.get("relative_noise"),
-                "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
-                "scene_hash": spec_mod.content_hash(scene), "gl_renderer": res.device,
-                "frame_ms_source": res.sidecar.get("frame_ms_source", "median of 3 frames after 1 warm-up"),
-                "metric_parameters": _plain(total.params),
-            }
-            out.records.append({k: _fin(v) for k, v in rec.items()})
-            shown.append((vname, res.image, fmap, total.params["flip"]))
+            rec, total = compare_one(a, meth, res)
+            recs.append(rec)
+            shown.append((meth.name, res.image, total.maps["flip"], total.params["flip"]))
             if out_dir:
-                out_dir.mkdir(parents=True, exist_ok=True)
-                stem = f"{tag}-{vname}"
-                # the method's own alpha when it gives one (external renderers), else the scene's coverage
-                images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar,
-                                   coverage=res.coverage if res.coverage is not None else cov)
-                images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32), channels=("flip",),
-                                 attributes={"metric": "FLIP", "test": vname, "reference": ref_name,
-                                             **{f"flip_{k}": v for k, v in total.params["flip"].items()}})
-                arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
-                arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
-                exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
-                arts[f"strip:{vname}"] = plots.strip_png(
-                    out_dir / f"{stem}.strip.png",
-                    [(vname if meth.kind in ("external", "plugin") else f"tsm {vname}", res.image), ("dipole", dip.mean), (ref_name, ref.mean),
-                     ("FLIP vs " + ref_name, fmap, 1.0),
-                     ("flags", _overlay(ref.mean, flags.flag, exp))], exp)
-                arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap,
-                                                            f"FLIP {stem}", 1.0, flip_label(total.params["flip"]))
-        mark_pareto([r for r in out.records if r["scene"] == scene.name and r["material"] == mname])
-        if out_dir and meths and any(r["scene"] == scene.name and r["material"] == mname for r in out.records):
-            recs = [r for r in out.records if r["scene"] == scene.name and r["material"] == mname]
-            arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
-                                              [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
-                                              floor["flip"], f"{tag}: speed vs accuracy",
-                                              [r["pareto_optimal"] for r in recs], [r["frame_ms_spread"] for r in recs])
-            ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
-            if ratios:
-                arts["equal_error"] = plots.bars_png(
-                    out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
-                    f"{tag}: path-tracer seconds to the TSM's error / TSM frame time", "ratio (log)", log=True)
-            images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, flags.flag,
-                                                                      0.9 / max(float(ref.mean.max()), 1e-12)))
-            arts["flags"] = out_dir / f"{tag}.flags.png"
-            # the references themselves, beside the TSM images, so the page links every input
-            images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance,
-                               coverage=cov)
-            arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
-            arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
-            if ref is not dip:
-                images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance,
-                                   coverage=cov)
-                arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
-                arts["exr:dipole variance"] = images.variance_path(out_dir / f"{tag}-dipole.exr")
-            # the flag map and its two scores, as named channels: flag (0/1), segment_score,
-            # crossings (of the surface before x_out along the light ray)
-            images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
-                [flags.flag.astype(np.float32), flags.segment_score.astype(np.float32),
-                 flags.crossings.astype(np.float32)], -1), channels=("flag", "segment_score", "crossings"),
-                attributes={"scene": scene.name, "scene_hash": spec_mod.content_hash(scene)})
-            arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
-            from harness import viewer
-
-            layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
-            layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
-            layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean}]
-            layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
-                        "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
-            arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, cov)
-        out.artifacts[(scene.name, mname)] = arts
+                m_arts = write_method_artifacts(a, meth, res, total, out_dir)
+                rec["maps"] = {k: str(v) for k, v in m_arts.items() if k.startswith(("exr:", "flip:", "strip:"))}
+                arts.update(m_arts)
+        mark_pareto(recs)
+        out.records += recs
+        if out_dir and recs:
+            arts.update(write_scene_artifacts(a, recs, shown, out_dir))
+        out.artifacts[(scene.name, scene.medium.name)] = arts
     return out
 
 

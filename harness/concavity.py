@@ -18,7 +18,7 @@ import numpy as np
 
 from harness import optics
 from harness.meshes import Geometry
-from harness.reference.dipole import camera_hits
+from harness.camera import camera_hits
 
 
 @dataclass

@@ -162,14 +162,6 @@ def save_render(path: str | Path, img: np.ndarray, sidecar: dict, variance: np.n
     return path
 
 
-def load_render(path: str | Path) -> tuple[np.ndarray, dict]:
-    path = Path(path)
-    sc = sidecar_path(path)
-    if not sc.exists():
-        raise ImageError(f"{path}: missing sidecar {sc.name} (every render writes one; re-render it)")
-    return read_exr(path)[..., :3], json.loads(sc.read_text())
-
-
 def tonemap(img: np.ndarray, exposure: float | None = None) -> np.ndarray:
     """Linear radiance -> 8-bit sRGB for previews only. exposure: scale so the 99th percentile of
     non-zero pixels maps to 0.9 when None."""

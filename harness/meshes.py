@@ -280,10 +280,6 @@ class Geometry:
     source: str
     report: MeshReport
 
-    @property
-    def bounds_mm(self) -> np.ndarray:
-        return self.mesh.bounds
-
     @functools.cached_property
     def shading_mesh(self) -> trimesh.Trimesh:
         """The split-vertex mesh whose triangle indices match `faces` (for ray queries that
@@ -319,14 +315,12 @@ def _split_smooth(m: trimesh.Trimesh, angle_deg: float = 40.0):
 def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
     """Build the scene's object in world space. With require_closed, refuse (MeshError) a mesh
     that cannot bound a medium, naming the problem and the fix."""
-    from harness import spec as spec_mod
-
     obj = scene.object
     if obj.primitive:
         base = primitive(obj.primitive, obj.tube_ratio)
         source = f"primitive:{obj.primitive}"
     else:
-        path = find_mesh(obj.mesh, spec_mod.source_dir(scene))
+        path = find_mesh(obj.mesh, scene.source_dir)
         base = load_file(path)
         source = str(path)
     rep = check(base, source)
@@ -351,14 +345,13 @@ def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
 def _refuse_camera_inside(scene, world: trimesh.Trimesh, source: str) -> None:
     """A camera inside the medium sees no surface: the renderers model light leaving through the
     boundary towards an outside camera, so such a scene is refused (SpecError, camera.origin_mm)."""
-    from harness import spec as spec_mod
     from harness.errors import SpecError
 
     o = np.asarray(scene.camera.origin_mm, float)
     lo, hi = world.bounds
     if np.all(o > lo) and np.all(o < hi) and world.is_watertight:
         if bool(world.contains(o[None])[0]):
-            raise SpecError(spec_mod.source_file(scene), [(
+            raise SpecError(scene.source_file, [(
                 "camera.origin_mm", f"{list(scene.camera.origin_mm)} is inside the object ({source}); move the "
                                     "camera outside it (the renderers model light leaving the object towards an "
                                     "outside camera)")])

@@ -249,9 +249,6 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     meta = {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
     regs = history.regressions(recs, base, tolerance)
-    for r in recs:
-        a, m = r.get("approx_error_flip"), r.get("model_error_flip")
-        r["dominant"] = "–" if a is None or m is None else ("approximation (TSM)" if a > m else "model (dipole)")
     worst = sorted(recs, key=lambda r: -(r["flip"] or 0))[:5]
     regime_summary = summarise_regimes(recs)
     from harness import materials as materials_mod

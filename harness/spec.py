@@ -273,6 +273,16 @@ class Scene(_Strict):
         return self
 
     @property
+    def source_dir(self) -> Path | None:
+        """The folder of the file this scene was loaded from (None for a scene built in code)."""
+        return self._source_dir
+
+    @property
+    def source_file(self) -> str:
+        """The file this scene was loaded from, or `<scene NAME>` for one built in code."""
+        return str(self._source_file) if self._source_file is not None else f"<scene {self.name}>"
+
+    @property
     def medium(self) -> materials_mod.Material:
         return self.material.resolve()
 
@@ -302,13 +312,13 @@ class Scene(_Strict):
 
 
 def source_dir(scene: Scene) -> Path | None:
-    """The directory of the file a scene was loaded from (None for a scene built in code)."""
-    return scene._source_dir
+    """Kept for callers of the function form: `scene.source_dir`."""
+    return scene.source_dir
 
 
 def source_file(scene: Scene) -> str:
-    """The file a scene was loaded from, or `<scene NAME>` for one built in code."""
-    return str(scene._source_file) if scene._source_file is not None else f"<scene {scene.name}>"
+    """Kept for callers of the function form: `scene.source_file`."""
+    return scene.source_file
 
 
 def content_hash(scene: Scene) -> str:

@@ -76,7 +76,7 @@ def test_variants_file_command_shows_the_differences(tmp_path):
 def test_scene_document_matrices_project_each_hit_to_its_pixel(tmp_path):
     """Independent of the renderers: the document's view and projection matrices send the point
     that the harness's primary ray of pixel (i, j) hits back to that pixel's centre."""
-    from harness.reference.dipole import camera_hits
+    from harness.camera import camera_hits
 
     sc = tiny_sphere("Marble", 24)
     g = scene_geometry(sc)

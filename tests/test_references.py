@@ -113,7 +113,7 @@ def test_reference_masks_align_with_the_ray_cast_silhouette():
     from scipy import ndimage
 
     from harness.meshes import scene_geometry
-    from harness.reference.dipole import camera_hits
+    from harness.camera import camera_hits
 
     sc = tiny_scene("Skin1", 32)
     r = mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), use_cache=False, progress=False)
@@ -130,7 +130,8 @@ def test_export_mitsuba_xml_loads_in_mitsuba(tmp_path):
     import mitsuba as mi
 
     sc = tiny_scene()
-    out = mitsuba.export_xml(sc, tmp_path / "s.xml")
+    out, notes = mitsuba.export_xml(sc, tmp_path / "s.xml")
+    assert notes == []          # index-matched: Mitsuba's own integrator, nothing substituted
     mitsuba.set_variant("scalar_rgb")
     scene = mi.load_file(str(out))
     assert len(scene.shapes()) == 1 and len(scene.emitters()) == 1

@@ -8,7 +8,7 @@ from tests.conftest import tiny_sphere
 
 from harness import materials, spec
 from harness.meshes import scene_geometry
-from harness.reference.dipole import camera_hits
+from harness.camera import camera_hits
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.gl

@@ -136,7 +136,6 @@ class TSMRenderer:
             defines["FILTER_EXHAUSTIVE"] = None
             defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
             self.terms = 3
-        self._defines = defines
         self.forward = v.global_per == "vertex" or v.camera_pass == "forward"
         if self.forward and v.filter == "exhaustive":
             from harness.errors import HarnessError

@@ -16,7 +16,7 @@ import numpy as np
 import trimesh
 from drjit.llvm import Array3f, Bool, Float, UInt32
 
-from harness import camera as cammod
+from harness.camera import camera_hits, interp_normals as _interp_normals  # noqa: F401  (re-exported)
 from harness import settings
 from harness import optics
 from harness import spec as spec_mod
@@ -24,26 +24,6 @@ from harness.meshes import Geometry, scene_geometry
 from harness.reference.mitsuba import Reference
 
 RENDERER_VERSION = "dipole-ref-2"  # 2: the rough boundary's surface lobe, as the TSM
-
-
-def _interp_normals(geom: Geometry, points, tri):
-    tris = geom.vertices_mm[geom.faces[tri]]
-    bary = trimesh.triangles.points_to_barycentric(tris, points)
-    n = np.einsum("ij,ijk->ik", bary, geom.normals[geom.faces[tri]])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
-def camera_hits(scene, geom: Geometry):
-    """Per pixel centre: mask (H, W) and, for object pixels, positions and normals (M, 3)."""
-    o, d = cammod.primary_rays(scene.camera)
-    H, W = d.shape[:2]
-    loc, ray_idx, tri = geom.shading_mesh.ray.intersects_location(o.reshape(-1, 3), d.reshape(-1, 3),
-                                                          multiple_hits=False)
-    mask = np.zeros(H * W, bool)
-    mask[ray_idx] = True
-    order = np.argsort(ray_idx)
-    pos, tri = loc[order], tri[order]
-    return mask.reshape(H, W), pos, _interp_normals(geom, pos, tri), d.reshape(-1, 3)[np.sort(ray_idx)]
 
 
 def lit_samples(scene, geom: Geometry, n: int, rng):

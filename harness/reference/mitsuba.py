@@ -158,6 +158,7 @@ class _Job:
         d["object"] = dict(d["object"], filename="")
         self.scene_dict = d
         self.pending: dict[int, PassResult] = {}
+        self.workers: set[str] = set()     # the hosts that rendered this run's passes
         self.planned = self.acc.passes
         self.planned_spp = self.acc.spp
 
@@ -196,6 +197,7 @@ class _Job:
             p = self.pending.pop(self.acc.passes)
             self.acc.add(p.image, p.spp, p.seed)
             self.seconds += p.seconds
+            self.workers.add(p.worker)
             if self.use_cache:
                 cache.store(self.key, self.acc.to_arrays(),
                             _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)
@@ -207,7 +209,7 @@ class _Job:
         stop = ("target noise" if reached else "seconds" if b.seconds is not None and self.seconds >= b.seconds
                 else "spp" if self.acc.spp >= b.spp else "unknown")
         return {"target_noise": b.target_noise, "target_reached": reached, "stopped_by": stop,
-                "from_cache_spp": self.cached_spp}
+                "from_cache_spp": self.cached_spp, "rendered_on": sorted(self.workers)}
 
     def result(self) -> Reference:
         meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), dict(self.extra, **self.status()))

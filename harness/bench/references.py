@@ -12,6 +12,7 @@ import numpy as np
 
 from harness import spec as spec_mod
 from harness.reference import mitsuba
+from harness.references import seconds_to_noise
 
 CONFIGS = [
     ("index_matched", None, "volpathmis", True),
@@ -37,7 +38,8 @@ def run(scene_path: str, material: str, spp: int = 256, resolution: int = 48, lo
         n, t = r.sidecar["relative_noise"], r.sidecar["seconds"]
         row = {"boundary": kind, "roughness": rough, "integrator": integ, "sample_emitters": nee,
                "eta": sc.eta_effective, "mean_radiance": r.mean[m].mean(axis=0).tolist(), "spp": r.sidecar["spp"],
-               "relative_noise": n, "seconds": t, "s_to_5pct": t * (n / 0.05) ** 2, "s_to_1pct": t * (n / 0.01) ** 2}
+               "relative_noise": n, "seconds": t, "s_to_5pct": seconds_to_noise(r, 0.05),
+               "s_to_1pct": seconds_to_noise(r, 0.01)}
         rows.append(row)
         log(f"{kind:17s} alpha={rough!s:4s} {integ:10s} nee={nee!s:5s} mean={np.round(row['mean_radiance'], 4)} "
             f"noise={n:.2%} {t:.1f}s -> 5%: {row['s_to_5pct']:.3g}s, 1%: {row['s_to_1pct']:.3g}s")

@@ -56,7 +56,7 @@ def run(frames: int = 10, variant: str = "paper", resolution: int = 512, log=pri
 def _object_pixels(scene) -> int:
     """Pixels of the camera image that see the object (the ray-cast silhouette)."""
     from harness.meshes import scene_geometry
-    from harness.reference.dipole import camera_hits
+    from harness.camera import camera_hits
 
     return int(camera_hits(scene, scene_geometry(scene, require_closed=False))[0].sum())
 

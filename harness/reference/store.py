@@ -1,0 +1,159 @@
+"""The reference store: the one owner of every reference's cache key, its reads and its writes.
+
+Where references live: the user cache (`$TSMH_CACHE`, default .cache/references; also the
+path tracer's mesh PLYs, in its `meshes/` folder), then the small references committed under
+scenes/references (read-only here; `tsmh references build` writes them). Entries are keyed by
+everything that determines an image (harness/cache.py checks checksum, key, finiteness and
+shapes before use). Both references are stored alike: the dipole's two halves are its
+accumulator passes.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harness import cache, settings
+from harness import spec as spec_mod
+from harness.reference import dipole, mitsuba
+from harness.reference.accumulate import Accumulator, Reference
+from harness.reference.mitsuba import Budget
+
+
+def seconds_to_noise(ref: Reference, target: float) -> float:
+    """Path-tracer seconds to reach relative noise `target`, from noise ~ 1/sqrt(time)."""
+    n, t = ref.sidecar.get("relative_noise", np.inf), ref.sidecar.get("seconds", np.nan)
+    return float(t * (n / target) ** 2) if np.isfinite(n) and target > 0 else float("nan")
+
+
+@dataclass(frozen=True)
+class ReferenceStore:
+    """`root`: where new references are written and first looked up (None: the user cache, then
+    the committed references). `mesh_root`: where the path tracer's PLY copies go."""
+
+    root: Path | None = None
+
+    # ------------------------------------------------------------------ keys
+    @staticmethod
+    def mitsuba_key(scene) -> str:
+        return mitsuba.cache_key(scene, mitsuba.choose_settings(scene))
+
+    @staticmethod
+    def dipole_key(scene, samples: int, seed: int = 0) -> str:
+        return cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
+                              "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed})
+
+    @property
+    def mesh_root(self) -> Path:
+        return cache.mesh_root()
+
+    def roots(self) -> list[Path]:
+        return [self.root] if self.root is not None else [cache.cache_root(), cache.COMMITTED_ROOT]
+
+    # ------------------------------------------------------------------ the path tracer
+    def _mitsuba_hit(self, scene):
+        return cache.load(self.mitsuba_key(scene), self.root, shapes=mitsuba.accumulator_shapes(scene))
+
+    def mitsuba(self, scene, budget: Budget | None = None, render_missing: bool = True, progress: bool = True):
+        """The Mitsuba reference: the stored entry when it meets `budget` (or no budget is
+        given); else rendered or refined to the budget. None when nothing is stored and
+        render_missing is False."""
+        hit = self._mitsuba_hit(scene)
+        if hit is not None:
+            acc = Accumulator.from_arrays(hit[0])
+            if budget is None or acc.spp >= budget.spp or not render_missing:
+                return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), hit[1])
+        if not render_missing:
+            return None
+        # mitsuba.render picks up the stored passes itself and adds to them
+        return mitsuba.render(scene, budget or Budget(), progress=progress, cache_root=self.root)
+
+    def needs_render(self, scene, budget: Budget | None) -> bool:
+        """True when no stored Mitsuba reference meets `budget` (any stored one does if None)."""
+        hit = self._mitsuba_hit(scene)
+        if hit is None:
+            return True
+        return budget is not None and Accumulator.from_arrays(hit[0]).spp < budget.spp
+
+    def measured_rate(self) -> float | None:
+        """Seconds per sample per pixel of the Mitsuba references stored here (median), or None."""
+        rates = []
+        for root in self.roots():
+            for p in root.glob("*.json") if root.exists() else []:
+                try:
+                    m = json.loads(p.read_text())
+                except (OSError, ValueError):
+                    continue
+                if m.get("renderer") == "mitsuba" and m.get("spp") and m.get("seconds"):
+                    res = m.get("resolution") or [64, 64]
+                    rates.append(m["seconds"] / (m["spp"] * res[0] * res[1]))
+        return float(np.median(rates)) if rates else None
+
+    def estimate_seconds(self, scenes, budget: Budget | None) -> tuple[int, float | None]:
+        """(references to render, expected seconds) for the scenes whose reference is missing."""
+        budget = budget or Budget()
+        todo = [s for s in scenes if self.needs_render(s, budget)]
+        rate = self.measured_rate()
+        if rate is None:
+            return len(todo), None
+        total = 0.0
+        for s in todo:
+            w, h = s.camera.resolution
+            t = rate * budget.spp * w * h
+            total += min(t, budget.seconds) if budget.seconds else t
+        return len(todo), total
+
+    def render_missing(self, scenes, budget: Budget | None, executor=None, progress: bool = True) -> int:
+        """Render every missing or too-shallow reference in one fan-out over `executor`."""
+        todo = [s for s in scenes if self.needs_render(s, budget)]
+        if todo:
+            mitsuba.render_many(todo, budget or Budget(), executor=executor, progress=progress, cache_root=self.root)
+        return len(todo)
+
+    # ------------------------------------------------------------------ the dipole
+    def dipole(self, scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progress: bool = True) -> Reference:
+        key = self.dipole_key(scene, samples, seed)
+        w, h = scene.camera.resolution
+        hit = cache.load(key, self.root, shapes={k: (h, w, 3) for k in ("mean", "var", "h0", "h1")})
+        if hit is not None:
+            a = hit[0]
+            return Reference(a["mean"], a["var"], (a["h0"], a["h1"]), hit[1])
+        r = dipole.render(scene, samples, seed, progress=progress)
+        cache.store(key, {"mean": r.mean, "var": r.variance, "h0": r.halves[0], "h1": r.halves[1]}, r.sidecar, self.root)
+        return r
+
+
+def build(suite_name: str, into, seconds: float, target_noise: float, scenes=None, materials=None,
+          spp_per_pass: int = 64, log=print) -> list[dict]:
+    """Render (or refine) the Mitsuba references of a suite's scenes x materials into the store
+    folder `into` (e.g. scenes/references, the committed ones), each until `target_noise` or
+    `seconds` of rendering (cumulative with what is already there). `scenes`/`materials` narrow
+    the suite (scene file stems, material names). Returns one row per reference."""
+    from harness import report
+
+    store = ReferenceStore(Path(into))
+    suite = report.load_suite(suite_name)
+    rows = []
+    for sp in suite.scenes:
+        if scenes and Path(sp).stem not in scenes:
+            continue
+        base = spec_mod.load(sp)
+        for m in suite.materials or [None]:
+            if materials and m not in materials:
+                continue
+            sc = base.with_material(m) if m else base
+            r = mitsuba.render(sc, Budget(spp=1 << 24, seconds=seconds, target_noise=target_noise,
+                                          spp_per_pass=spp_per_pass), progress=False, cache_root=store.root)
+            sd = r.sidecar
+            row = {"scene": sc.name, "material": sc.medium.name, "spp": sd["spp"], "seconds": sd["seconds"],
+                   "relative_noise": sd["relative_noise"],
+                   "left_out": (sd.get("beams") or {}).get("omitted", {}).get("fraction")}
+            rows.append(row)
+            log(f"{row['scene']} {row['material']}: {row['spp']} spp, {row['seconds']:.0f} s, "
+                f"noise {row['relative_noise']:.2%}" + (f", left out {max(row['left_out']):.2g}" if row["left_out"] else ""))
+    return rows
+
+
+DEFAULT = ReferenceStore()
