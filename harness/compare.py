@@ -14,10 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import camera, concavity, images, metric_registry, metrics, plots, references, settings
+from harness import camera, concavity, images, metric_registry, metrics, plots, settings
 from harness import spec as spec_mod
 from harness.meshes import scene_geometry
 from harness.reference.mitsuba import Budget
+from harness.reference.store import DEFAULT as DEFAULT_STORE
+from harness.reference.store import ReferenceStore, seconds_to_noise
 
 HIGH_ERROR_FLIP = 0.2   # a pixel with FLIP above this counts as high error for flag precision/recall
 
@@ -96,23 +98,23 @@ class Against:
         return f"{self.scene.name}-{self.scene.medium.name}"
 
 
-def ensure_references(scenes, reference, budget, render_missing, executor, progress, log) -> None:
+def ensure_references(store: ReferenceStore, scenes, reference, budget, render_missing, executor, progress, log) -> None:
     """Render the missing Mitsuba references, all in one fan-out, before any comparison."""
     if reference != "mitsuba" or not render_missing:
         return
-    todo, secs = references.estimate_seconds(scenes, budget)
+    todo, secs = store.estimate_seconds(scenes, budget)
     if todo:
         eta = f"about {secs / 3600:.1f} h" if secs and secs > 3600 else (f"about {secs:.0f} s" if secs else "time unknown")
         log(f"{todo} of {len(scenes)} Mitsuba references to render ({eta} at the rate measured on this machine)")
-    n = references.render_missing(scenes, budget, executor, progress)
+    n = store.render_missing(scenes, budget, executor, progress)
     if n:
         log(f"rendered {n} missing Mitsuba reference(s)")
 
 
-def against(scene, reference, budget, dipole_samples, render_missing, progress, log) -> Against:
+def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log) -> Against:
     geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
-    dip = references.get_dipole(scene, dipole_samples, progress=progress)
-    mit = references.get_mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
+    dip = store.dipole(scene, dipole_samples, progress=progress)
+    mit = store.mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
     if mit is None and reference == "mitsuba":
         log(f"{scene.name}/{scene.medium.name}: no cached Mitsuba reference and rendering disabled; using dipole")
     cov = camera.pixel_coverage(scene.camera, geom.mesh)
@@ -131,7 +133,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
     fmap, m, flag = total.maps["flip"], total.mask, a.flags.flag
     fl_in, fl_out = flag & m, ~flag & m
     pp = concavity.predictive_power(flag, fmap, m, HIGH_ERROR_FLIP)
-    pt_seconds = references.seconds_to_noise(ref, total.rel_rmse) if a.mit is not None else float("nan")
+    pt_seconds = seconds_to_noise(ref, total.rel_rmse) if a.mit is not None else float("nan")
     model = a.model
     rec = {
         "scene": scene.name, "material": scene.medium.name, "variant": meth.name, "reference": a.ref_name,
@@ -243,7 +245,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
         out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = settings.DIPOLE_SAMPLES,
         render_missing: bool = True, progress: bool = True, log=print, executor=None,
-        renderers: dict | None = None, base_dir: Path | None = None) -> CompareResult:
+        renderers: dict | None = None, base_dir: Path | None = None, store: ReferenceStore = DEFAULT_STORE) -> CompareResult:
     """plan -> ensure_references -> per (scene, material): against, then per method: render,
     compare_one, write_method_artifacts; write_scene_artifacts.
 
@@ -256,9 +258,9 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     wanted, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
-    ensure_references(wanted, reference, budget, render_missing, executor, progress, log)
+    ensure_references(store, wanted, reference, budget, render_missing, executor, progress, log)
     for scene in wanted:
-        a = against(scene, reference, budget, dipole_samples, render_missing, progress, log)
+        a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log)
         arts, shown, recs = {}, [], []
         for meth in meths:
             try:

@@ -93,10 +93,10 @@ def test_committed_reference_passes_a_z_test_against_a_fresh_render():
     of the committed sphere/Skin1 reference against a fresh 256 spp render."""
     from scipy import stats
 
-    from harness import references
+    from harness.reference.store import DEFAULT as store
 
     sc = spec.load(ROOT / "scenes" / "sphere.toml").with_material("Skin1")
-    ref = references.get_mitsuba(sc, None, render_missing=False)
+    ref = store.mitsuba(sc, None, render_missing=False)
     if ref is None:
         pytest.skip("committed reference for sphere/Skin1 not present")
     fresh = mitsuba.render(sc, mitsuba.Budget(spp=256, spp_per_pass=16, seed=7), use_cache=False, progress=False)

@@ -259,14 +259,15 @@ def test_compare_thresholds_exit_codes_and_junit(tmp_path, tiny_suite):
 
 def test_compare_plans_before_any_rendering(tmp_path, tiny_suite, monkeypatch):
     """An unknown variant or material fails at once: no reference, dipole or TSM work first."""
-    from harness import compare, references
+    from harness import compare
     from harness.errors import HarnessError
+    from harness.reference.store import ReferenceStore
 
     def boom(*a, **k):
         raise AssertionError("rendering started before the plan was checked")
 
-    monkeypatch.setattr(references, "get_dipole", boom)
-    monkeypatch.setattr(references, "render_missing", boom)
+    monkeypatch.setattr(ReferenceStore, "dipole", boom)
+    monkeypatch.setattr(ReferenceStore, "render_missing", boom)
     scene = tiny_suite.parent / "tiny.toml"
     for variants, mats in ((["paper", "nope"], None), (["paper"], ["Skin1", "Nope"])):
         with pytest.raises(HarnessError):

@@ -58,7 +58,8 @@ def slab(materials=("Marble", "Skin1", "Ketchup", "Wholemilk", "Apple"), angles=
 
 
 def scenes(variants=("paper", "exhaustive"), log=print) -> list[dict]:
-    from harness import metrics, references, spec
+    from harness import metrics, spec
+    from harness.reference.store import DEFAULT as store
     import tsm_gl.renderer as tsm
 
     rows = []
@@ -66,7 +67,7 @@ def scenes(variants=("paper", "exhaustive"), log=print) -> list[dict]:
         base = spec.load(PROJECT_ROOT / "scenes" / f"{name}.toml")
         for mat in MATERIALS:
             sc = base.with_material(mat)
-            dip = references.get_dipole(sc, 8000, progress=False)
+            dip = store.dipole(sc, 8000, progress=False)
             for v in variants:
                 r = tsm.render(sc, v, frames=5, warmup=1)
                 m = (r.image.max(-1) > 0) & (dip.mean.max(-1) > 0)

@@ -12,7 +12,7 @@ import numpy as np
 
 from harness import spec as spec_mod
 from harness.reference import mitsuba
-from harness.references import seconds_to_noise
+from harness.reference.store import seconds_to_noise
 
 CONFIGS = [
     ("index_matched", None, "volpathmis", True),
