@@ -119,6 +119,14 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
                f"relative noise {ref.sidecar['relative_noise']:.2%}")
 
 
+def _executor(cluster):
+    """Where reference passes run: a Dask cluster (workers' versions checked) or this machine."""
+    from harness import executor
+    from harness.reference import mitsuba
+
+    return executor.from_address(cluster, versions=mitsuba.worker_versions)
+
+
 def _coverage(scene):
     """The object's pixel coverage: the A channel of every EXR the harness writes."""
     from harness import camera
@@ -211,7 +219,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     from rich.console import Console
     from rich.table import Table
 
-    from harness import compare, executor
+    from harness import compare
     from harness.reference.mitsuba import Budget
 
     mats = [m for m in materials.split(",") if m] or None
@@ -237,7 +245,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
             images.check_writable(Path(f))
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
                       Budget(spp=spp), render_missing=not no_render_missing,
-                      executor=executor.from_address(cluster), renderers=renderers, base_dir=Path.cwd())
+                      executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd())
     console = Console(width=max(Console().width, 140))
     for scene_name in dict.fromkeys(r["scene"] for r in res.records):
         cols, rows = compare.table_rows([r for r in res.records if r["scene"] == scene_name])
@@ -295,9 +303,9 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
     (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
     appends to the history database; exits 1 when a metric regressed (or, with
     --require-baseline, when there was no baseline to gate against)."""
-    from harness import executor, report
+    from harness import report
 
-    ex = executor.from_address(cluster)
+    ex = _executor(cluster)
     r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
                    accept, baseline, tolerance, executor=ex, require_baseline=require_baseline)
     for reg in r["regressions"]:
@@ -348,13 +356,17 @@ def history_cmd(metric, scene, suite, material, variant, history_path):
 @click.option("--frames", type=int, default=10, show_default=True, help="frames timed per measurement (the median is reported)")
 @click.option("--variant", default="paper", show_default=True, help="TSM variant to time")
 @click.option("--variants", "pair_variants", help="instead: time these comma-separated variants side by side")
+@click.option("--on", "on_scenes", multiple=True, type=click.Path(),
+              help="with --variants: time them on these scene files instead, interleaved round by round "
+                   "(repeatable; --materials narrows), with the speed-up over the first variant")
+@click.option("--materials", "bench_materials", default="", help="with --on: comma-separated Jensen presets")
 @click.option("--sweep", is_flag=True, help="also sweep camera and TSM resolution 256..2048 on one model")
 @click.option("--references", "ref_scene", type=click.Path(), help="instead: measure the reference rules on this scene")
 @click.option("--material", default="Marble", show_default=True, help="with --references")
 @click.option("--fidelity", type=click.Choice(["oracle", "slab", "scenes", "frames"]),
               help="instead: a fidelity measurement of BENCHMARKS.md (path tracer vs adding-doubling, TSM vs the "
                    "slab closed form, TSM vs dipole on the default scenes, frame times)")
-def bench_cmd(json_out, frames, variant, pair_variants, sweep, ref_scene, material, fidelity):
+def bench_cmd(json_out, frames, variant, pair_variants, on_scenes, bench_materials, sweep, ref_scene, material, fidelity):
     """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times;
     with --references, the cost and bias of each Mitsuba boundary/integrator choice."""
     if fidelity:
@@ -364,7 +376,11 @@ def bench_cmd(json_out, frames, variant, pair_variants, sweep, ref_scene, materi
     elif pair_variants:
         from harness import bench
 
-        rows = bench.compare_variants(pair_variants.split(","), frames=frames, log=click.echo)
+        if on_scenes:
+            rows = bench.interleaved(list(on_scenes), pair_variants.split(","), rounds=frames,
+                                     materials=[m for m in bench_materials.split(",") if m] or None, log=click.echo)
+        else:
+            rows = bench.compare_variants(pair_variants.split(","), frames=frames, log=click.echo)
     elif ref_scene:
         from harness.bench import references as bench_references
 

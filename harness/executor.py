@@ -12,28 +12,11 @@ the connection is refused when a worker's versions differ from the coordinator's
 from __future__ import annotations
 
 import os
-import platform
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from harness.errors import HarnessError
 
 MAX_RETRIES = 3
-
-
-def worker_versions() -> dict:
-    """What must match between coordinator and workers for bit-identical references (this is
-    the function the workers run; `versions` is the coordinator's view of the same)."""
-    import drjit
-    import mitsuba
-
-    from harness import __version__
-    from harness.reference.mitsuba import RENDERER_VERSION
-
-    return {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "tsm-harness": __version__,
-            "reference": RENDERER_VERSION, "python": platform.python_version()}
-
-
-versions = worker_versions
 
 
 def _stats(done, running, failed):
@@ -82,7 +65,10 @@ class LocalExecutor:
 class DaskExecutor:
     """Passes as tasks on a dask.distributed cluster; the coordinator merges and caches."""
 
-    def __init__(self, address: str, check_versions: bool = True):
+    def __init__(self, address: str, versions=None, coordinator_versions: dict | None = None):
+        """`versions`: a picklable callable returning what must match between this machine and
+        every worker (harness.reference.mitsuba.worker_versions for references); None skips the
+        check. `coordinator_versions`: this machine's view (default: `versions()` here)."""
         try:
             from dask.distributed import Client
         except ImportError:  # pragma: no cover - dask is a pinned dependency
@@ -91,15 +77,14 @@ class DaskExecutor:
             self.client = Client(address, timeout="20s")
         except Exception as e:
             raise HarnessError(f"cannot connect to the Dask scheduler at {address}: {e}") from None
-        if check_versions:
-            self.check_versions()
+        if versions is not None:
+            self.check_versions(versions, coordinator_versions or versions())
         n = sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values())
         self.slots = max(1, n)
 
-    def check_versions(self) -> None:
-        mine = versions()
+    def check_versions(self, versions, mine: dict) -> None:
         try:
-            theirs = self.client.run(worker_versions)
+            theirs = self.client.run(versions)
         except Exception as e:
             raise HarnessError(f"cannot ask the workers for their versions ({e}); is tsm-harness installed on them?") from None
         bad = {w: v for w, v in theirs.items() if v != mine}
@@ -129,9 +114,10 @@ class DaskExecutor:
         self.client.close()
 
 
-def from_address(address: str | None):
-    """DaskExecutor for an address (or $TSMH_CLUSTER); the local default otherwise."""
+def from_address(address: str | None, versions=None):
+    """DaskExecutor for an address (or $TSMH_CLUSTER), refusing workers whose `versions()`
+    differ from this machine's; the local default otherwise."""
     from harness import settings
 
     address = address or settings.cluster_address()
-    return DaskExecutor(address) if address else LocalExecutor()
+    return DaskExecutor(address, versions) if address else LocalExecutor()

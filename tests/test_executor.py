@@ -42,7 +42,7 @@ def entries(root):
 def test_dask_gives_bit_identical_cache_entries(cluster, tmp_path):
     local_root, dask_root = tmp_path / "local", tmp_path / "dask"
     mitsuba.render_many(SCENES, BUDGET, progress=False, cache_root=local_root)
-    ex = executor.DaskExecutor(cluster.scheduler_address)
+    ex = executor.DaskExecutor(cluster.scheduler_address, mitsuba.worker_versions)
     try:
         assert ex.slots == 2
         mitsuba.render_many(SCENES, BUDGET, executor=ex, progress=False, cache_root=dask_root)
@@ -88,10 +88,9 @@ def test_losing_a_worker_mid_run_still_completes(cluster, tmp_path):
 
 
 def test_version_mismatch_is_refused(cluster, monkeypatch):
-    real = executor.versions
-    monkeypatch.setattr(executor, "versions", lambda: dict(real(), mitsuba="0.0.0"))
+    mine = dict(mitsuba.worker_versions(), mitsuba="0.0.0")   # this machine, pretending another Mitsuba
     with pytest.raises(HarnessError, match="other versions.*mitsuba"):
-        executor.DaskExecutor(cluster.scheduler_address)
+        executor.DaskExecutor(cluster.scheduler_address, mitsuba.worker_versions, coordinator_versions=mine)
 
 
 def test_unreachable_scheduler_is_a_clear_error():

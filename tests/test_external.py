@@ -264,3 +264,20 @@ def test_check_image_refuses_coverage_above_one():
     rgb, cov = external.check_image("r", np.full((2, 2, 4), 0.5), (2, 2))
     assert rgb.shape == (2, 2, 3) and cov.shape == (2, 2)
     _ = ROOT
+
+
+def test_variant_files_work_in_render_and_bench(tmp_path, gl):
+    scene = _scene_file(tmp_path)
+    f = tmp_path / "mine.toml"
+    f.write_text('[variant]\nname = "mine"\ntsm_resolution = 128\nglobal_scale = 4\n')
+    out = tmp_path / "o.exr"
+    r = CliRunner().invoke(main, ["render", str(scene), "--variant", str(f), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert json.loads(out.with_suffix(".json").read_text())["variant"] == "mine"
+    j = tmp_path / "b.json"
+    r = CliRunner().invoke(main, ["bench", "--variants", f"paper,{f}", "--on", str(scene), "--frames", "3",
+                                  "--json", str(j)])
+    assert r.exit_code == 0, r.output
+    rows = json.loads(j.read_text())
+    assert [x["variant"] for x in rows] == ["paper", str(f)] and rows[0]["speedup_vs_first"] == 1.0
+    assert all(x["frame_ms_q1"] <= x["frame_ms"] <= x["frame_ms_q3"] for x in rows)

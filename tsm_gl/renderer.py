@@ -19,7 +19,8 @@ from harness import camera as cammod
 from harness import spec as spec_mod
 from harness.meshes import Geometry, scene_geometry
 from tsm_gl import context, lut as lutmod, shaders
-from tsm_gl.variants import Variant, get_variant
+from tsm_gl import variant_files
+from tsm_gl.variants import Variant
 
 RENDERER_VERSION = "tsm-gl-2"  # 2: zero-border sampler for the global response (no jumps at the map edge)
 
@@ -92,7 +93,8 @@ class TSMRenderer:
 
         self.mgl = moderngl
         self.scene = scene
-        self.variant = get_variant(variant) if isinstance(variant, str) else variant
+        # a built-in variant's name or a variant file's path (tsm_gl/variant_files.py)
+        self.variant = variant_files.resolve(variant) if isinstance(variant, str) else variant
         self.ctx = context.get_context()
         self.geom = geom or scene_geometry(scene, require_closed=False)
         v = self.variant

@@ -106,6 +106,7 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="fast", tsm_resolution=256, samples=13, local_size=5),
     replace(_PAPER, name="fast_half", tsm_resolution=256, global_scale=2),
     replace(_PAPER, name="tsm_128_half", tsm_resolution=128, global_scale=2),
+    replace(_PAPER, name="tsm_128_quarter", tsm_resolution=128, global_scale=4),
     replace(_PAPER, name="fastest", tsm_resolution=128, samples=9, local_size=3),
 ]}
 
@@ -135,6 +136,7 @@ TRADES = {
     "global_quarter": "global response at 1/4 camera resolution, joint-bilateral upsampled",
     "fast_half": "TSM 256 and the global response at 1/2 resolution",
     "tsm_128_half": "TSM 128 and the global response at 1/2 resolution",
+    "tsm_128_quarter": "TSM 128 and the global response at 1/4 resolution (BENCHMARKS.md: 1.9-2.3x, FLIP within paper's)",
     "fastest": "TSM 128, 9 samples, 3 x 3 window",
 }
 

@@ -89,7 +89,7 @@ def sweep(frames: int = 5, variant: str = "paper", log=print) -> list[dict]:
     """Camera and TSM resolution 256..2048 on the horse (the 20k sphere when it is absent)."""
     from dataclasses import replace
 
-    from tsm_gl.variants import get_variant
+    from tsm_gl.variant_files import resolve as get_variant
 
     try:
         find_mesh("horse.ply")
@@ -171,8 +171,46 @@ def texel_fetch_limit(size: int = 512, fetches: int = 128, repeats: int = 5) -> 
 def shade_fetches_per_pixel(variant) -> int:
     """Texel reads of one shade-pass pixel: the local window, two TSM reads and (LUT variants) two
     LUT reads per global sample, one G-buffer read of position and normal each."""
-    from tsm_gl.variants import get_variant
+    from tsm_gl.variant_files import resolve as get_variant
 
     v = get_variant(variant) if isinstance(variant, str) else variant
     per_sample = 2 + (2 if v.rd == "lut" else 0)
     return v.local_size ** 2 + (v.samples - 1) * per_sample + 2
+
+
+def interleaved(scene_paths, variants: list[str], rounds: int = 15, materials=None, log=print) -> list[dict]:
+    """Frame times of `variants` on the given scene files, interleaved (round r times every
+    variant once, so load on a shared machine hits all alike): per (scene, material, variant)
+    the median wall ms to glFinish, its quartiles, and the speed-up over the first variant."""
+    import numpy as np
+
+    import tsm_gl.renderer as tsm
+
+    rows = []
+    for sp in scene_paths:
+        base = spec.load(sp)
+        for mat in materials or [None]:
+            sc = base.with_material(mat) if mat else base
+            rs = {v: tsm.TSMRenderer(sc, v) for v in variants}
+            try:
+                for r in rs.values():
+                    r.frame()
+                    r.frame()
+                walls = {v: [] for v in variants}
+                for _ in range(rounds):
+                    for v, r in rs.items():
+                        t0 = time.perf_counter()
+                        r.frame()
+                        walls[v].append((time.perf_counter() - t0) * 1e3)
+            finally:
+                for r in rs.values():
+                    r.release()
+            base_ms = statistics.median(walls[variants[0]])
+            for v in variants:
+                q1, med, q3 = np.percentile(walls[v], [25, 50, 75])
+                rows.append({"scene": sc.name, "material": sc.medium.name, "variant": v, "frame_ms": float(med),
+                             "frame_ms_q1": float(q1), "frame_ms_q3": float(q3), "rounds": rounds,
+                             "speedup_vs_first": base_ms / float(med)})
+                log(f"{sc.name:10s} {sc.medium.name:8s} {v:16s} {med:7.2f} ms (IQR {q1:.2f}-{q3:.2f})  "
+                    f"x{base_ms / med:.2f} vs {variants[0]}")
+    return rows

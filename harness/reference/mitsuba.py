@@ -97,6 +97,18 @@ class PassTask:
     ply_name: str
 
 
+def worker_versions() -> dict:
+    """What must match between coordinator and Dask workers for bit-identical references (run
+    on every worker by harness.executor.DaskExecutor, and here for the coordinator's view)."""
+    import drjit
+    import mitsuba
+
+    from harness import __version__
+
+    return {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "tsm-harness": __version__,
+            "reference": RENDERER_VERSION, "python": platform.python_version()}
+
+
 @dataclass(frozen=True)
 class PassResult:
     key: str
