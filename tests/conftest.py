@@ -31,9 +31,16 @@ def gl_ctx():
 
 @pytest.fixture
 def gl(gl_ctx):
+    """The shared context, checked for GL errors before and after the test and reset after it
+    (default state, no framebuffer of the test's left bound), so no test sees another's state."""
+    from tsm_gl import context
+
     assert gl_ctx.error == "GL_NO_ERROR"
     yield gl_ctx
-    assert gl_ctx.error == "GL_NO_ERROR"
+    err = gl_ctx.error
+    context.idle_framebuffer().use()
+    gl_ctx.disable(gl_ctx.DEPTH_TEST | gl_ctx.CULL_FACE | gl_ctx.BLEND)
+    assert err == "GL_NO_ERROR"
 
 
 @pytest.fixture

@@ -88,10 +88,14 @@ def test_medium_conversion_normalises_sigma_t():
     assert max(d["sigma_t"]["value"]) == 1.0
 
 
-def test_committed_reference_passes_a_z_test_against_a_fresh_render():
+def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
     """STYLE.md item 6: per-pixel z-test with Sidak-corrected significance and a minimum pass rate,
-    of the committed sphere/Skin1 reference against a fresh 256 spp render."""
+    of the committed sphere/Skin1 reference against a fresh 256 spp render. On failure the fresh
+    image, the reference and the p-values are written as EXRs (as Mitsuba's own
+    RenderingRegressionTest does) and named in the message."""
     from scipy import stats
+
+    from harness import images
 
     from harness.reference.store import DEFAULT as store
 
@@ -105,8 +109,14 @@ def test_committed_reference_passes_a_z_test_against_a_fresh_render():
     z = (fresh.mean[m] - ref.mean[m]) / np.sqrt(np.maximum(var, 1e-20))
     p = 2 * stats.norm.sf(np.abs(z))
     alpha = 1 - (1 - 0.01) ** (1 / p.size)  # Sidak
-    assert (p > alpha).mean() > 0.99
-    assert abs(float(np.mean(z))) < 0.2  # no systematic offset between renders
+    ok = (p > alpha).mean() > 0.99 and abs(float(np.mean(z))) < 0.2   # and no systematic offset
+    if not ok:
+        pmap = np.ones(ref.mean.shape, np.float32)
+        pmap[m] = p
+        for name, img in (("fresh", fresh.mean), ("reference", ref.mean), ("p_value", pmap)):
+            images.write_exr(tmp_path / f"ztest-{name}.exr", img)
+    assert ok, (f"z-test failed: pass rate {(p > alpha).mean():.4f} (need > 0.99), mean z {np.mean(z):+.3f}; "
+                f"see {tmp_path}/ztest-{{fresh,reference,p_value}}.exr")
 
 
 def test_reference_masks_align_with_the_ray_cast_silhouette():
