@@ -132,11 +132,13 @@ def test_grazing_light_and_rough_boundary_are_finite(gl):
 
 def test_shaders_compile_and_unknown_shader_is_an_error(gl):
     from harness.errors import HarnessError
+    import tsm_gl.renderer as tsm
     from tsm_gl import shaders
 
     for vert, frag in [("tsm.vert", "tsm.frag"), ("gbuffer.vert", "gbuffer.frag"),
                        ("fullscreen.vert", "shade.frag"), ("forward.vert", "forward.frag")]:
-        p = shaders.program(gl, vert, frag, {"N_SAMPLES": 21, "LOCAL_HALF": 3, "RD_LUT": None})
+        p = shaders.program(gl, vert, frag, {"N_SAMPLES": 21, "LOCAL_HALF": 3, "RD_LUT": None,
+                                             "TERM_LOCAL": tsm.TERM_LOCAL, "TERM_GLOBAL": tsm.TERM_GLOBAL})
         p.release()
     with pytest.raises(HarnessError, match="unknown shader"):
         shaders.read("nope.frag")

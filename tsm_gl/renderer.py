@@ -22,6 +22,11 @@ from tsm_gl import context, lut as lutmod, shaders
 from tsm_gl import variant_files
 from tsm_gl.variants import Variant
 
+# The shaders' constants, defined once here and passed to them as #defines and sampler units.
+TERM_LOCAL, TERM_GLOBAL = 1, 2         # bits of u_terms: which responses a frame evaluates
+UNITS = {"u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4, "u_peel": 5,
+         "u_layer0": 6, "u_global_lr": 7}   # texture unit of each sampler; depth peeling's layer i
+# (and the previous layer in the peel pass) use u_layer0 + i: they are bound only in the peel passes
 RENDERER_VERSION = "tsm-gl-2"  # 2: zero-border sampler for the global response (no jumps at the map edge)
 
 
@@ -117,11 +122,12 @@ class TSMRenderer:
         self.proximity_mm = max(float(np.mean(mfp_rgb)), 2.0 * h)
         # a pass runs only if its term can matter: the global response is skipped when Rd has
         # fallen off inside the local window (very dense media)
-        self.terms = 1 | (0 if reach < 0.5 * v.local_size * h else 2)
+        self.terms = TERM_LOCAL | (0 if reach < 0.5 * v.local_size * h else TERM_GLOBAL)
         self.notes = []
-        if not self.terms & 2:
+        if not self.terms & TERM_GLOBAL:
             self.notes.append(f"global response skipped: Rd reach {reach:.3g} mm is inside the local window")
-        defines = {"N_SAMPLES": v.samples, "LOCAL_HALF": v.local_size // 2}
+        defines = {"N_SAMPLES": v.samples, "LOCAL_HALF": v.local_size // 2,
+                   "TERM_LOCAL": TERM_LOCAL, "TERM_GLOBAL": TERM_GLOBAL}
         if v.rd == "lut":
             defines["RD_LUT"] = None
         if v.global_per == "vertex":
@@ -137,7 +143,7 @@ class TSMRenderer:
         if v.filter == "exhaustive":
             defines["FILTER_EXHAUSTIVE"] = None
             defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
-            self.terms = 3
+            self.terms = TERM_LOCAL | TERM_GLOBAL
         self.forward = v.global_per == "vertex" or v.camera_pass == "forward"
         if self.forward and v.filter == "exhaustive":
             from harness.errors import HarnessError
@@ -270,21 +276,21 @@ class TSMRenderer:
                        "u_lut_dz_mm": float(getattr(self, "lut_dz_mm", 1.0)),
                        "u_lut_dz_scale_mm": float(getattr(self, "lut_dz_scale_mm", 1.0)),
                        "u_lut_T": int(self.variant.lut_shape[1]),
-                       "u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4,
-                       "u_global_lr": 7, "u_cam_pos_lr": tuple(cam.origin_mm)}.items():
+                       **{k: UNITS[k] for k in ("u_tsm_irr", "u_tsm_geo", "u_lut", "u_gpos", "u_gnormal", "u_global_lr")},
+                       "u_cam_pos_lr": tuple(cam.origin_mm)}.items():
             for prog in shading:
                 _set(prog, k, val)
-        _set(p, "u_peel", 5)
+        _set(p, "u_peel", UNITS["u_peel"])
         _set(p, "u_peel_layers", int(self.variant.peel_layers))
         if self.peel_fbos:
             for prog in (self.p_peel,):
                 prog["u_light_mvp"].write(_mat(fl.mvp()))
                 for k in ("u_lx", "u_ly", "u_lz", "u_zmax"):
                     _set(prog, k, common[k])
-            _set(self.p_peel, "u_prev_depth", 6)
+            _set(self.p_peel, "u_prev_depth", UNITS["u_layer0"])
             _set(self.p_peel, "u_peel_eps_mm", float(1e-3 * fl.depth_range_mm))
             for i in range(4):
-                _set(self.p_pack, f"u_layer{i}", 6 + i)
+                _set(self.p_pack, f"u_layer{i}", UNITS["u_layer0"] + i)
             _set(self.p_pack, "u_layers", int(self.variant.peel_layers))
         for prog in shading:
             _set(prog, "u_pattern", self.pattern)
@@ -312,25 +318,25 @@ class TSMRenderer:
                 for i, fbo in enumerate(self.peel_fbos):
                     fbo.use()
                     fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-                    self.t_layers[i].use(6)
+                    self.t_layers[i].use(UNITS["u_layer0"])
                     self.vao_peel.render(mgl.TRIANGLES)
                 ctx.disable(mgl.DEPTH_TEST)
                 for i, t in enumerate(self.t_layers):
-                    t.use(6 + i)
+                    t.use(UNITS["u_layer0"] + i)
                 self.fbo_pack.use()
                 self.vao_pack.render(mgl.TRIANGLES, vertices=3)
                 ctx.enable(mgl.DEPTH_TEST)
         with q["mipmap"]:
             self.t_irr.build_mipmaps(0, self.levels - 1)
             self.t_geo.build_mipmaps(0, self.levels - 1)
-        self.t_irr.use(0)
-        self.t_geo.use(1)
-        self.s_tsm.use(0)
-        self.s_tsm.use(1)
+        self.t_irr.use(UNITS["u_tsm_irr"])
+        self.t_geo.use(UNITS["u_tsm_geo"])
+        self.s_tsm.use(UNITS["u_tsm_irr"])
+        self.s_tsm.use(UNITS["u_tsm_geo"])
         if self.t_lut is not None:
-            self.t_lut.use(2)
+            self.t_lut.use(UNITS["u_lut"])
         if self.peel_fbos:
-            self.t_peel.use(5)
+            self.t_peel.use(UNITS["u_peel"])
         if terms is not None:
             self.p_cam["u_terms"].value = terms
         cull = mgl.CULL_FACE if self.variant.cull_back_faces else 0
@@ -349,13 +355,13 @@ class TSMRenderer:
                 self.fbo_g.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
                 self.vao_g.render(mgl.TRIANGLES)
             ctx.disable(mgl.DEPTH_TEST)
-            self.t_gpos.use(3)
-            self.t_gnrm.use(4)
+            self.t_gpos.use(UNITS["u_gpos"])
+            self.t_gnrm.use(UNITS["u_gnormal"])
             if getattr(self, "p_glr", None) is not None:
                 with q["global"]:
                     self.fbo_glr.use()
                     self.vao_glr.render(mgl.TRIANGLES, vertices=3)
-                self.t_glr.use(7)
+                self.t_glr.use(UNITS["u_global_lr"])
             with q["shade"]:
                 self.fbo_out.use()
                 self.vao_cam.render(mgl.TRIANGLES, vertices=3)
@@ -363,8 +369,8 @@ class TSMRenderer:
             self.p_cam["u_terms"].value = self.terms
         ctx.finish()
         ran = tuple(k for k in q if not (self.forward and k == "camera"))
-        self.s_tsm.clear(0)
-        self.s_tsm.clear(1)
+        self.s_tsm.clear(UNITS["u_tsm_irr"])
+        self.s_tsm.clear(UNITS["u_tsm_geo"])
         return {k: q[k].elapsed / 1e6 for k in ran}
 
     def read(self) -> np.ndarray:
@@ -415,7 +421,7 @@ def render(scene, variant: Variant | str = "paper", *, frames: int = 3, warmup: 
             "frame_ms": statistics.median(walls), "frame_ms_all": walls, "pass_ms": med,
             "gl": context.describe(r.ctx), "machine": platform.node(),
             "tsm": {"texel_mm": r.frame_l.texel_mm, "extent_mm": r.frame_l.extent_mm,
-                    "proximity_mm": r.proximity_mm, "terms": {"local": bool(r.terms & 1), "global": bool(r.terms & 2)},
+                    "proximity_mm": r.proximity_mm, "terms": {"local": bool(r.terms & TERM_LOCAL), "global": bool(r.terms & TERM_GLOBAL)},
                     "pattern": r.pattern.tolist(), "eta_effective": r.eta, "notes": r.notes},
             "versions": {"tsm_gl": RENDERER_VERSION},
         }

@@ -11,13 +11,12 @@ out vec4 out_color;
 void main() {
     vec3 lo = to_light(v_pos);
     vec3 B = vec3(0.0);
-    if ((u_terms & 1) != 0) B += local_response(lo);
+    if ((u_terms & TERM_LOCAL) != 0) B += local_response(lo);
 #ifdef GLOBAL_PER_VERTEX
-    if ((u_terms & 2) != 0) B += v_global;
+    if ((u_terms & TERM_GLOBAL) != 0) B += v_global;
 #else
-    if ((u_terms & 2) != 0) B += global_response(lo);
+    if ((u_terms & TERM_GLOBAL) != 0) B += global_response(lo);
 #endif
-    float d_first = texelFetch(u_tsm_geo, clamp(ivec2(floor(lo.xy)), ivec2(0), ivec2(int(u_tsm_size) - 1)), 0).x;
-    bool lit = abs(d_first - lo.z) < u_proximity_mm;
+    bool lit = directly_lit(lo);
     out_color = vec4(compose(B, v_pos, normalize(v_normal), lit), 1.0);
 }

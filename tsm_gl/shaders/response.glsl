@@ -139,6 +139,13 @@ float path_inside_fraction(vec3 x_in_l, vec3 x_out_l) {
 // centre cell, which is exactly the local window) is not read here: the local response takes
 // every texel of the window, those outside the depth proximity with their own depth (see
 // local_response), so that no texel is lost between the two or counted twice.
+// Is x_out (light space) the surface the light reaches first? Its depth is within the proximity
+// window of the TSM's first surface at its texel (shade.frag and forward.frag alike).
+bool directly_lit(vec3 lo) {
+    float d_first = texelFetch(u_tsm_geo, clamp(ivec2(floor(lo.xy)), ivec2(0), ivec2(int(u_tsm_size) - 1)), 0).x;
+    return abs(d_first - lo.z) < u_proximity_mm;
+}
+
 vec3 global_response(vec3 lo) {
     vec3 B = vec3(0.0);
     for (int k = 1; k < N_SAMPLES; ++k) {

@@ -54,14 +54,13 @@ void main() {
     vec3 B = exhaustive_response(lo);
 #else
     vec3 B = vec3(0.0);
-    if ((u_terms & 1) != 0) B += local_response(lo);
+    if ((u_terms & TERM_LOCAL) != 0) B += local_response(lo);
 #ifdef GLOBAL_SCALE
-    if ((u_terms & 2) != 0) B += upsampled_global(px, n, length(gp.xyz - u_cam_pos));
+    if ((u_terms & TERM_GLOBAL) != 0) B += upsampled_global(px, n, length(gp.xyz - u_cam_pos));
 #else
-    if ((u_terms & 2) != 0) B += global_response(lo);
+    if ((u_terms & TERM_GLOBAL) != 0) B += global_response(lo);
 #endif
 #endif
-    float d_first = texelFetch(u_tsm_geo, clamp(ivec2(floor(lo.xy)), ivec2(0), ivec2(int(u_tsm_size) - 1)), 0).x;
-    bool lit = abs(d_first - lo.z) < u_proximity_mm;
+    bool lit = directly_lit(lo);
     out_color = vec4(compose(B, gp.xyz, n, lit), 1.0);
 }
