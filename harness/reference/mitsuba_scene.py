@@ -97,18 +97,23 @@ def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | 
     }
 
 
+def _with_transforms(v):
+    """The plain dict with its ("look_at", origin, target, up) tuples as Mitsuba transforms
+    (under the current variant)."""
+    import mitsuba as mi
+
+    if isinstance(v, dict):
+        return {k: _with_transforms(x) for k, x in v.items()}
+    if isinstance(v, tuple) and v and v[0] == "look_at":
+        return mi.ScalarTransform4f().look_at(origin=v[1], target=v[2], up=v[3])
+    return v
+
+
 def _instantiate(d: dict):
     """Turn the plain dict into Mitsuba objects under the current variant."""
     import mitsuba as mi
 
-    def conv(v):
-        if isinstance(v, dict):
-            return {k: conv(x) for k, x in v.items()}
-        if isinstance(v, tuple) and v and v[0] == "look_at":
-            return mi.ScalarTransform4f().look_at(origin=v[1], target=v[2], up=v[3])
-        return v
-
-    return mi.load_dict(conv(d))
+    return mi.load_dict(_with_transforms(d))
 
 
 def export_xml(scene, out: Path, spp: int = 1024) -> tuple[Path, list[str]]:
@@ -136,15 +141,8 @@ def export_xml(scene, out: Path, spp: int = 1024) -> tuple[Path, list[str]]:
     with mi.scoped_set_variant("scalar_rgb") if mi.variant() != "scalar_rgb" else contextlib.nullcontext():
         import mitsuba.parser as mp
 
-        def conv(v):
-            if isinstance(v, dict):
-                return {k: conv(x) for k, x in v.items()}
-            if isinstance(v, tuple) and v and v[0] == "look_at":
-                return mi.ScalarTransform4f().look_at(origin=v[1], target=v[2], up=v[3])
-            return v
-
         cfg = mp.ParserConfig("scalar_rgb")
-        state = mp.parse_dict(cfg, conv(d))
+        state = mp.parse_dict(cfg, _with_transforms(d))
         out = Path(out).resolve()
         mp.transform_relocate(cfg, state, mi.filesystem.path(str(out.parent)))
         from harness import images
