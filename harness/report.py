@@ -247,7 +247,10 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
                       renderers=suite.renderers, base_dir=suite.base_dir)
     recs = res.records
     meta = {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
-            "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
+            "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()},
+            "settings": {**settings.snapshot(), "suite_reference_spp": suite.reference_spp,
+                         "suite_reference_seconds": suite.reference_seconds,
+                         "suite_dipole_samples": suite.dipole_samples}}
     regs = history.regressions(recs, base, tolerance)
     worst = sorted(recs, key=lambda r: -(r["flip"] or 0))[:5]
     regime_summary = summarise_regimes(recs)

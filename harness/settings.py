@@ -58,3 +58,11 @@ def point_drjit_at_llvm19() -> None:
     """Mitsuba 3.9.1's LLVM variant crashes with Debian 12's LLVM 15 (DESIGN.md)."""
     if "DRJIT_LIBLLVM_PATH" not in os.environ and os.path.exists(LLVM19):
         os.environ["DRJIT_LIBLLVM_PATH"] = LLVM19
+
+
+def snapshot() -> dict:
+    """The settings in effect, for the record of every run (report.json `settings`)."""
+    return {"TSMH_CACHE": str(cache_root()), "TSMH_MESH_PATH": [str(p) for p in mesh_path()],
+            "TSMH_CLUSTER": cluster_address(), "TSMH_MITSUBA_VARIANT": mitsuba_variant_override(),
+            "TSMH_FORCE_CUDA": force_cuda(), "DRJIT_LIBLLVM_PATH": env("DRJIT_LIBLLVM_PATH"),
+            "REFERENCE_SPP": REFERENCE_SPP, "DIPOLE_SAMPLES": DIPOLE_SAMPLES, "SPP_PER_PASS": SPP_PER_PASS}

@@ -34,6 +34,8 @@ def test_report_end_to_end(tmp_path, tiny_suite):
         jsonschema.validate({**rep, "records": [{"scene": "s"}]}, report_schema())
     for rec in rep["records"]:
         assert rec["reference_spp"] == 64
+        assert rec["versions"]["tsm_gl"] and rec["maps"]["exr:" + rec["variant"]].endswith(".exr")
+    assert rep["settings"]["suite_reference_spp"] == 64 and rep["settings"]["TSMH_CACHE"]   # what the run used
     html = (out / "index.html").read_text()
     srcs = re.findall(r'src="([^"]+)"', html)
     assert srcs and all((out / s).exists() for s in srcs)
