@@ -104,7 +104,11 @@ def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, tit
             lo, hi = spreads[i]
             ax.plot([lo, hi], [e, e], color="C3" if i in front else "C0", lw=1, alpha=0.6)
         ax.scatter([t], [e], c="C3" if i in front else "C0", zorder=3)
-        ax.annotate(lab, (t, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    # labels: points close together get alternating offsets, so their names do not overlap
+    order = sorted(range(len(pts)), key=lambda i: (pts[i][0], pts[i][1]))
+    for rank, i in enumerate(order):
+        dy = 3 if rank % 2 == 0 else -10
+        ax.annotate(labels[i], pts[i], fontsize=7, xytext=(3, dy), textcoords="offset points")
     fr = sorted(pts[i] for i in front)
     if fr:
         ax.plot(*zip(*fr), "C3--", lw=1)
@@ -112,7 +116,7 @@ def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, tit
         ax.axhline(floor, color="grey", ls=":", lw=1, label="reference noise floor")
         ax.legend(fontsize=7)
     ax.set_xscale("log")
-    ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 1.5, 2.0, 3.0, 5.0, 7.0)))
     ax.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
     ax.xaxis.set_minor_formatter(ticker.NullFormatter())
     ax.tick_params(labelsize=7)
