@@ -74,3 +74,20 @@ def test_filter_integrates_rd_to_rd_total_on_a_flat_surface(name, eta):
     # the cells tile the plane exactly (the first ring excludes the window); what is left is the
     # quadrature and the float32 sums, bounded here at 0.2%
     np.testing.assert_allclose(total, want, rtol=2e-3)
+
+
+@pytest.mark.parametrize("samples", [9, 13, 21])
+@pytest.mark.parametrize("tsm_size", [128, 512, 1024])
+def test_no_pattern_sample_reads_a_block_reaching_back_over_x_out(samples, tsm_size):
+    """A ring sample at distance r stands for light from beyond the cells nearer to x_out; its
+    mip block (2^lod texels wide) must not be wider than r, or it counts x_out's own
+    neighbourhood (the local window) again. Before the cap the first ring read 16-texel blocks at
+    8.9 texels and the outer ring the whole map's mean (the 1 x 1 level)."""
+    import math
+
+    from tsm_gl import lut
+
+    p = lut.pattern(samples, 7, tsm_size, reach_texels=1e9)
+    r = np.hypot(p[1:, 0], p[1:, 1])
+    assert (2.0 ** p[1:, 2] <= r).all()
+    assert p[:, 2].max() < math.log2(tsm_size)          # never the 1 x 1 level

@@ -147,7 +147,8 @@ def test_shaders_compile_and_unknown_shader_is_an_error(gl):
 def test_lut_variant_tracks_analytic_exhaustive_on_a_sphere(gl):
     """The paper variant is biased by design (pattern, LUT, local/global split); it must stay
     within what was measured for it on the default sphere: mean |paper - exhaustive| / mean
-    exhaustive = 0.136 (2026-12-14, llvmpipe, after the zero-border sampler; 0.169 before)."""
+    exhaustive = 0.065 (2026-12-14, llvmpipe, with the lod cap of lut.pattern; 0.136 with the
+    zero-border sampler alone, 0.169 before either)."""
     import tsm_gl.renderer as tsm
 
     sc = spec.load(ROOT / "scenes" / "sphere.toml")
@@ -155,7 +156,7 @@ def test_lut_variant_tracks_analytic_exhaustive_on_a_sphere(gl):
     b = tsm.render(sc, "exhaustive", frames=1, warmup=0).image
     m = b.max(-1) > 0
     rel = np.abs(a[m] - b[m]).mean() / b[m].mean()
-    assert rel < 0.18
+    assert rel < 0.1
 
 
 def test_golden_image_of_the_paper_variant(gl):

@@ -125,15 +125,20 @@ def dz_scale_mm(medium) -> float:
 def pattern(samples: int, local_size: int, tsm_size: int, reach_texels: float) -> np.ndarray:
     """(samples, 4) float32: offset x, y (level-0 texels), mip lod, cell area (texels^2), one
     row per cell of `cells` (same arguments): the sample sits at the sector's geometric-mean
-    radius and mid-angle and reads the mip level nearest the cell's size, an integer so that a
-    lookup is one bilinear tap per level (LINEAR_MIPMAP_NEAREST), not a trilinear blend."""
+    radius r and mid-angle and reads the mip level nearest the cell's size, an integer so that a
+    lookup is one bilinear tap per level (LINEAR_MIPMAP_NEAREST), not a trilinear blend, but
+    never one whose block (2^lod texels) is wider than r: a wider block reaches back over x_out
+    and the cells nearer to it, whose light they already count (the first ring, at 8.9 texels,
+    read 16-texel blocks; the outer ring read the 1 x 1 level, the whole map's mean). Capping it
+    at floor(log2 r) halved the paper variant's error against its own exhaustive integral on the
+    default scenes (BENCHMARKS.md, second session of 2026-12-14)."""
     max_lod = math.log2(tsm_size)
     out = [(0.0, 0.0, float(min(round(math.log2(local_size)), max_lod)), float(local_size * local_size))]
     for cell in cells(samples, local_size, tsm_size, reach_texels)[1:]:
         _, r0, r1, a0, a1, _ = cell
         area = cell_quadrature(cell)[2]
         r, a = math.sqrt(r0 * r1), 0.5 * (a0 + a1)
-        lod = float(min(max(round(math.log2(math.sqrt(area))), 0), max_lod))
+        lod = float(min(max(round(math.log2(math.sqrt(area))), 0), max_lod, max(math.floor(math.log2(max(r, 1.0))), 0)))
         out.append((r * math.cos(a), r * math.sin(a), lod, area))
     return np.asarray(out, np.float32)
 

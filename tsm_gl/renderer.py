@@ -27,7 +27,7 @@ TERM_LOCAL, TERM_GLOBAL = 1, 2         # bits of u_terms: which responses a fram
 UNITS = {"u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4, "u_peel": 5,
          "u_layer0": 6, "u_global_lr": 7}   # texture unit of each sampler; depth peeling's layer i
 # (and the previous layer in the peel pass) use u_layer0 + i: they are bound only in the peel passes
-RENDERER_VERSION = "tsm-gl-2"  # 2: zero-border sampler for the global response (no jumps at the map edge)
+RENDERER_VERSION = "tsm-gl-3"  # 3: pattern lods capped at floor(log2 r); 2: zero-border sampler for the global response
 
 
 @dataclass

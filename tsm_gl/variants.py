@@ -136,7 +136,7 @@ TRADES = {
     "global_quarter": "global response at 1/4 camera resolution, joint-bilateral upsampled",
     "fast_half": "TSM 256 and the global response at 1/2 resolution",
     "tsm_128_half": "TSM 128 and the global response at 1/2 resolution",
-    "tsm_128_quarter": "TSM 128 and the global response at 1/4 resolution (BENCHMARKS.md: 1.9-2.3x, FLIP within paper's)",
+    "tsm_128_quarter": "TSM 128 and the global response at 1/4 resolution (BENCHMARKS.md: 2.0-2.4x, FLIP within paper's)",
     "fastest": "TSM 128, 9 samples, 3 x 3 window",
 }
 
