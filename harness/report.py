@@ -221,12 +221,70 @@ def _link_latest(out_dir: Path, suite_name: str) -> None:
         pass
 
 
+def _meta(suite, now) -> dict:
+    """What the run was: date, commit, machine, versions, and the settings and budgets it used."""
+    import drjit
+    import mitsuba
+
+    return {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
+            "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()},
+            "settings": {**settings.snapshot(), "suite_reference_spp": suite.reference_spp,
+                         "suite_reference_seconds": suite.reference_seconds,
+                         "suite_dipole_samples": suite.dipole_samples}}
+
+
+def sections_of(res, out_dir: Path) -> list[dict]:
+    """One page section per (scene, material) with records: its images, files, viewer data and
+    the reference it was measured against."""
+    sections = []
+    for (scene, mat), arts in res.artifacts.items():
+        srec = [r for r in res.records if r["scene"] == scene and r["material"] == mat]
+        if not srec:   # every method failed here (report.json `failures` says why)
+            continue
+        rel = lambda p: str(Path(p).relative_to(out_dir))  # noqa: E731
+        s0 = srec[0]
+        sections.append({
+            "scene": scene, "material": mat, "records": srec, "key": f"{scene}-{mat}",
+            "images": [rel(p) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error")],
+            "files": [(k.removeprefix("exr:"), rel(p)) for k, p in arts.items() if k.startswith("exr:")],
+            "viewer_js": rel(arts["viewer"]) if "viewer" in arts else None,
+            "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
+            "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
+            "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
+            "omitted": s0.get("reference_omitted_source")})
+    return sections
+
+
+def gate_of(base_info, regs, require_baseline: bool) -> dict:
+    return {"gated": bool(base_info), "baseline_run": base_info and base_info["run_id"],
+            "baseline_date": base_info and base_info["date"], "require_baseline": require_baseline,
+            "status": ("regressed" if regs else "passed") if base_info else
+                      ("failed: no baseline" if require_baseline else "not gated: no accepted baseline")}
+
+
+def write_page(out_dir: Path, context: dict) -> None:
+    """index.html (jinja2, templates/report.html) and the viewer's script beside it."""
+    import shutil
+
+    from harness import viewer
+
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"), autoescape=True)
+    html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, exists=lambda rel: (out_dir / rel).is_file(),
+                                                  **context)
+    shutil.copyfile(viewer.VIEWER_JS, out_dir / "viewer.js")
+    (out_dir / "viewer.js").chmod(0o644)
+    _write_atomic(out_dir / "index.html", html)
+
+
 def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
         accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
         render_missing: bool = True, progress: bool = True, log=print, executor=None,
         require_baseline: bool = False) -> dict:
-    import drjit
-    import mitsuba
+    """load the suite -> check every output -> compare.run -> history and gate -> report.json,
+    index.html."""
+    from harness import images
+    from harness import materials as materials_mod
+    from harness import oracle
 
     suite = load_suite(suite_name)
     now = dt.datetime.now()
@@ -235,8 +293,6 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     history_path = Path(history_path or settings.DEFAULT_HISTORY)
     img_dir = out_dir / "images"
     # every output and the baseline are checked before any work (hours, on a nightly suite)
-    from harness import images
-
     images.check_writable_dir(out_dir)
     history.connect(history_path).close()
     base = history.baseline(history_path, suite.name, run_id=baseline_run)
@@ -246,38 +302,16 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
                       suite.dipole_samples, render_missing, progress, log, executor,
                       renderers=suite.renderers, base_dir=suite.base_dir)
     recs = res.records
-    meta = {"date": now.isoformat(timespec="seconds"), "git_commit": _git_commit(), "machine": platform.node(),
-            "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()},
-            "settings": {**settings.snapshot(), "suite_reference_spp": suite.reference_spp,
-                         "suite_reference_seconds": suite.reference_seconds,
-                         "suite_dipole_samples": suite.dipole_samples}}
+    meta = _meta(suite, now)
     regs = history.regressions(recs, base, tolerance)
-    worst = sorted(recs, key=lambda r: -(r["flip"] or 0))[:5]
     regime_summary = summarise_regimes(recs)
-    from harness import materials as materials_mod
-    from harness import oracle
-
     mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
     slab_rows = oracle.slab_closed_forms(mats, sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"}))
     summary_plots = []
     if recs:
         plots.error_by_material_png(img_dir / "flip_by_material.png", recs, "flip")
         summary_plots.append("images/flip_by_material.png")
-    sections = []
-    for (scene, mat), arts in res.artifacts.items():
-        srec = [r for r in recs if r["scene"] == scene and r["material"] == mat]
-        if not srec:   # every method failed here (report.json `failures` says why)
-            continue
-        imgs = [str(Path(p).relative_to(out_dir)) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error")]
-        viewer_js = str(Path(arts["viewer"]).relative_to(out_dir)) if "viewer" in arts else None
-        files = [(k.removeprefix("exr:"), str(Path(p).relative_to(out_dir))) for k, p in arts.items() if k.startswith("exr:")]
-        s0 = srec[0]
-        sections.append({"scene": scene, "material": mat, "records": srec, "images": imgs, "files": files,
-                         "key": f"{scene}-{mat}", "viewer_js": viewer_js,
-                         "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
-                         "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
-                         "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
-                         "omitted": s0.get("reference_omitted_source")})
+    sections = sections_of(res, out_dir)
     try:
         run_id = history.append_run(history_path, suite.name, recs, meta, accept=accept)
     except (history.HistoryError, OSError) as e:   # the report is still written: nothing computed is lost
@@ -286,10 +320,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     tr = history.trend(history_path, "flip", suite=suite.name)
     if plots.history_png(img_dir / "history.png", tr, "flip", base_info and base_info["run_id"]):
         summary_plots.append("images/history.png")
-    gate = {"gated": bool(base_info), "baseline_run": base_info and base_info["run_id"],
-            "baseline_date": base_info and base_info["date"], "require_baseline": require_baseline,
-            "status": ("regressed" if regs else "passed") if base_info else
-                      ("failed: no baseline" if require_baseline else "not gated: no accepted baseline")}
+    gate = gate_of(base_info, regs, require_baseline)
     report_errors = missing_artefacts(out_dir, sections, summary_plots)
     for e in report_errors:
         log(f"report error: {e}")
@@ -300,20 +331,12 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_atomic(out_dir / "report.json", json.dumps(report, indent=2, default=str), "report-json")
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"), autoescape=True)
-    html = env.get_template("report.html").render(
-        suite=suite.name, records=recs, regressions=regs, worst=worst, sections=sections, summary_plots=summary_plots,
-        has_baseline=bool(base), tolerance=tolerance, fmt=_fmt, pct=_pct,
+    write_page(out_dir, dict(
+        suite=suite.name, records=recs, regressions=regs, worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
+        sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,
         regime_summary=regime_summary, slab_rows=slab_rows, gate=gate, failures=res.failures,
-        exists=lambda rel: (out_dir / rel).is_file(), report_errors=report_errors,
-        gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta)
-    import shutil
-
-    from harness import viewer
-
-    shutil.copyfile(viewer.VIEWER_JS, out_dir / "viewer.js")
-    (out_dir / "viewer.js").chmod(0o644)
-    _write_atomic(out_dir / "index.html", html)
+        report_errors=report_errors,
+        gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
     if own_folder:
         _link_latest(out_dir, suite.name)
     return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id, "gate": gate,
