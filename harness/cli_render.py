@@ -216,9 +216,6 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     With --fail/--warn: one PASS/WARN/FAIL line per record and exit 1 on any FAIL.
     A renderer that fails is named with the tail of its stderr; the other records are kept and
     the command exits 2."""
-    from rich.console import Console
-    from rich.table import Table
-
     from harness import compare
     from harness.reference.mitsuba import Budget
 
@@ -246,15 +243,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
                       Budget(spp=spp), render_missing=not no_render_missing,
                       executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd())
-    console = Console(width=max(Console().width, 140))
-    for scene_name in dict.fromkeys(r["scene"] for r in res.records):
-        cols, rows = compare.table_rows([r for r in res.records if r["scene"] == scene_name])
-        t = Table(title=f"{scene_name}: methods vs reference (object pixels, silhouette band excluded)")
-        for c in cols:
-            t.add_column(compare.COLUMN_TITLES.get(c, c), no_wrap=c in ("material", "variant"))
-        for row in rows:
-            t.add_row(*[_cell(v) for v in row])
-        console.print(t)
+    _print_tables(res.records)
     if json_out:
         Path(json_out).write_text(json.dumps(res.records, indent=2))
         click.echo(f"wrote {json_out}")
@@ -275,6 +264,24 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
         sys.exit(2)
     if fail_at is not None and any(r["verdict"] == "FAIL" for r in rows):
         sys.exit(1)
+
+
+def _print_tables(records) -> None:
+    """One rich table per scene: the records' main columns (compare.table_rows)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from harness import compare
+
+    console = Console(width=max(Console().width, 140))
+    for scene_name in dict.fromkeys(r["scene"] for r in records):
+        cols, rows = compare.table_rows([r for r in records if r["scene"] == scene_name])
+        t = Table(title=f"{scene_name}: methods vs reference (object pixels, silhouette band excluded)")
+        for c in cols:
+            t.add_column(compare.COLUMN_TITLES.get(c, c), no_wrap=c in ("material", "variant"))
+        for row in rows:
+            t.add_row(*[_cell(v) for v in row])
+        console.print(t)
 
 
 def _cell(v) -> str:

@@ -267,9 +267,12 @@ class Scene(_Strict):
 
     @model_validator(mode="after")
     def _rough_needs_an_interface(self):
-        if self.boundary.kind == "rough_dielectric" and self.medium.eta == 1.0:
-            raise ValueError("boundary.kind: a rough_dielectric at eta = 1 is no interface (nothing refracts or "
-                             "reflects); use kind = \"index_matched\", or give the material an eta > 1")
+        # compared in float32, the renderers' precision: an eta of 1 + 2e-16 is 1 to Mitsuba and the
+        # GPU (found by the property test: Mitsuba refused such a rough interface at load time)
+        if self.boundary.kind == "rough_dielectric" and abs(self.medium.eta - 1.0) < 1e-6:
+            raise ValueError(f"boundary.kind: a rough_dielectric at eta = {self.medium.eta!r} is no interface (eta "
+                             "must differ from 1 by at least 1e-6 for anything to refract or reflect); use kind = "
+                             "\"index_matched\", or give the material an eta > 1")
         return self
 
     @property

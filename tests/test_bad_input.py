@@ -44,6 +44,9 @@ SPEC_CASES = [
     ("smooth alias", GOOD + '[boundary]\nkind = "smooth"\n', "boundary.kind", "smooth"),
     ("roughness on smooth", GOOD + '[boundary]\nkind = "smooth_dielectric"\nroughness = 0.3\n', "boundary", None),
     ("rough at eta 1", GOOD + 'eta = 1.0\n[boundary]\nkind = "rough_dielectric"\nroughness = 0.3\n', "boundary.kind", None),
+    # 1 + 2e-16 is 1 in float32 (the renderers'): found by the property test, refused like eta = 1
+    ("rough at eta 1 + 2e-16", GOOD + 'eta = 1.0000000000000002\n[boundary]\nkind = "rough_dielectric"\nroughness = 0.3\n',
+     "boundary.kind", None),
     ("camera inside", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [0.0, 0.0, 1.0]"), "camera.origin_mm", None),
 ]
 
