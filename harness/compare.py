@@ -235,7 +235,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
     arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
     layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
     layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
-    layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean}]
+    layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean, "reference": True}]
     layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
                 "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
     arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, a.coverage)

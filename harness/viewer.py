@@ -22,7 +22,8 @@ def _b64(a: np.ndarray) -> str:
 
 
 def write_data(path: Path, key: str, layers: list[dict], reference: np.ndarray, coverage: np.ndarray) -> Path:
-    """layers: {name, kind ('radiance' | 'error'), image (H, W, 3) or (H, W), [range, label]}.
+    """layers: {name, kind ('radiance' | 'error'), image (H, W, 3) or (H, W), [range, label,
+    reference (the one every read-out also shows)]}.
     The default exposure puts the reference's 99th percentile over the object at 0.9."""
     from harness import images
 
@@ -35,7 +36,8 @@ def write_data(path: Path, key: str, layers: list[dict], reference: np.ndarray, 
         if a.shape[:2] != (H, W):
             raise ValueError(f"viewer layer {ly['name']}: {a.shape[:2]} is not {(H, W)}")
         out.append({"name": ly["name"], "kind": ly["kind"], "channels": 1 if a.ndim == 2 else 3,
-                    "range": ly.get("range"), "label": ly.get("label", ""), "data": _b64(a)})
+                    "range": ly.get("range"), "label": ly.get("label", ""), "data": _b64(a),
+                    "reference": bool(ly.get("reference", False))})
     doc = {"w": W, "h": H, "exposure_ev": math.log2(0.9 / max(p99, 1e-12)), "layers": out,
            "coverage": _b64(coverage)}
     text = f"(window.TSMH_VIEWER_DATA = window.TSMH_VIEWER_DATA || {{}})[{json.dumps(key)}] = {json.dumps(doc)};\n"

@@ -34,6 +34,7 @@
     this.ev = 0;
     this.arrays = data.layers.map(function (l) { return f32(l.data); });
     this.coverage = f32(data.coverage);
+    this.refIndex = data.layers.findIndex(function (l) { return l.reference; });
     el.innerHTML = "";
     var bar = document.createElement("div"); bar.className = "vbtns"; el.appendChild(bar);
     this.buttons = data.layers.map(function (l, i) {
@@ -125,6 +126,11 @@
     var k = y * this.d.w + x, l = this.d.layers[this.layer], a = this.arrays[this.layer];
     var v = l.kind === "error" ? l.name + " " + fmt(a[k]) :
       l.name + " RGB " + fmt(a[3 * k]) + ", " + fmt(a[3 * k + 1]) + ", " + fmt(a[3 * k + 2]);
+    var ri = this.refIndex;
+    if (ri >= 0 && ri !== this.layer) {
+      var r = this.arrays[ri];
+      v += "; " + this.d.layers[ri].name + " RGB " + fmt(r[3 * k]) + ", " + fmt(r[3 * k + 1]) + ", " + fmt(r[3 * k + 2]);
+    }
     this.readout.textContent = "pixel (" + x + ", " + y + "), coverage " + this.coverage[k].toFixed(2) + ": " + v;
   };
 
@@ -146,6 +152,8 @@
       var before = v.canvas.toDataURL();
       v.buttons[1].click();
       if (v.canvas.toDataURL() !== before && v.canvas.dataset.layer === v.d.layers[1].name) res.changed_on_click++;
+      v.read(Math.floor(v.d.w / 2), Math.floor(v.d.h / 2));
+      if (v.readout.textContent.indexOf("RGB") < 0) errors.push("no read-out for " + v.el.dataset.key);
       v.buttons[0].click();
     });
     Array.prototype.forEach.call(document.images, function (im) {
