@@ -317,9 +317,11 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     except (history.HistoryError, OSError) as e:   # the report is still written: nothing computed is lost
         log(f"warning: the run was not added to the history ({e}); report.json keeps every record")
         run_id = None
-    tr = history.trend(history_path, "flip", suite=suite.name)
-    if plots.history_png(img_dir / "history.png", tr, "flip", base_info and base_info["run_id"]):
-        summary_plots.append("images/history.png")
+    for metric in ("flip", "ssim"):   # small multiples per metric, this suite's runs only
+        tr = history.trend(history_path, metric, suite=suite.name)
+        name = "history.png" if metric == "flip" else f"history_{metric}.png"
+        if plots.history_png(img_dir / name, tr, metric, base_info and base_info["run_id"]):
+            summary_plots.append(f"images/{name}")
     gate = gate_of(base_info, regs, require_baseline)
     report_errors = missing_artefacts(out_dir, sections, summary_plots)
     for e in report_errors:
