@@ -5,7 +5,6 @@ import datetime as dt
 import json
 import platform
 import subprocess
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -91,12 +90,7 @@ def load_suite(name_or_path: str) -> Suite:
         known = ", ".join(sorted(x.stem for x in SUITES_DIR.glob("*.toml")))
         what = "is a directory" if p.is_dir() else "no such suite"
         raise HarnessError(f"{p}: {what} (known suites: {known}, or give a suite TOML file)")
-    try:
-        d = tomllib.loads(p.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise spec_mod.SpecError(p, [("(file)", "is not a text file (not UTF-8); a suite is TOML text")]) from None
-    except tomllib.TOMLDecodeError as e:
-        raise spec_mod.SpecError(p, [("(toml)", str(e))]) from None
+    d = spec_mod.read_toml(p, "a suite")
     try:
         ss = SuiteSpec.model_validate(d)
     except ValidationError as e:

@@ -368,21 +368,27 @@ def parse(data: dict, path: str | Path = "<scene>") -> Scene:
     return scene
 
 
-def load(path: str | Path, *, check_mesh: bool = True) -> Scene:
-    """Load and validate a scene TOML file. Raises SpecError (exit code 2 in the CLI)."""
-    path = Path(path)
+def read_toml(path: Path, what: str, missing: str | None = None) -> dict:
+    """The TOML file's table, or SpecError naming the file: missing, a folder, not UTF-8 text,
+    unreadable, or not TOML. `what` ("a scene spec", "a suite", ...) goes into the messages."""
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise SpecError(path, [("(file)", "no such file")]) from None
+        raise SpecError(path, [("(file)", missing or f"no such file ({what} was expected)")]) from None
     except IsADirectoryError:
-        raise SpecError(path, [("(file)", "is a directory; give a scene spec file (.toml)")]) from None
+        raise SpecError(path, [("(file)", f"is a directory; give {what} file (.toml)")]) from None
     except UnicodeDecodeError:
-        raise SpecError(path, [("(file)", "is not a text file (not UTF-8); a scene spec is TOML text")]) from None
+        raise SpecError(path, [("(file)", f"is not a text file (not UTF-8); {what} is TOML text")]) from None
     except OSError as e:
         raise SpecError(path, [("(file)", f"cannot be read: {e.strerror or e}")]) from None
     except tomllib.TOMLDecodeError as e:
         raise SpecError(path, [("(toml)", str(e))]) from None
+
+
+def load(path: str | Path, *, check_mesh: bool = True) -> Scene:
+    """Load and validate a scene TOML file. Raises SpecError (exit code 2 in the CLI)."""
+    path = Path(path)
+    data = read_toml(path, "a scene spec", missing="no such file")
     data.setdefault("name", path.stem)
     scene = parse(data, path)
     scene._source_dir = path.parent.resolve()

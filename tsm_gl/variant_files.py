@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import tomllib
 import typing
 from pathlib import Path
 
@@ -46,16 +45,9 @@ def load(path: str | Path, base_dir: Path | None = None) -> Variant:
     p = Path(path)
     if not p.is_absolute() and base_dir is not None:
         p = base_dir / p
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SpecError(p, [("(file)", "no such variant file")]) from None
-    except IsADirectoryError:
-        raise SpecError(p, [("(file)", "is a directory; give a variant file (.toml)")]) from None
-    except UnicodeDecodeError:
-        raise SpecError(p, [("(file)", "is not a text file (not UTF-8); a variant file is TOML text")]) from None
-    except tomllib.TOMLDecodeError as e:
-        raise SpecError(p, [("(toml)", str(e))]) from None
+    from harness.spec import read_toml
+
+    data = read_toml(p, "a variant", missing="no such variant file")
     if set(data) != {"variant"} or not isinstance(data["variant"], dict):
         extra = ", ".join(sorted(set(data) - {"variant"})) or "(none)"
         raise SpecError(p, [("(top level)", f"a variant file has one table, [variant]; found keys: {extra}")])

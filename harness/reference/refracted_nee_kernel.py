@@ -23,6 +23,12 @@ def _U(a):
     return mi.UInt32(np.ascontiguousarray(a, np.uint32).ravel())
 
 
+def _back_to_plane(x, w, p_plane, n_plane):
+    """Distance L back along the beam direction w such that x - L w lies on the plane through
+    p_plane with normal n_plane (each beam leg of the reflected and re-entry chains)."""
+    return dr.dot(x - p_plane, n_plane) / dr.dot(w, n_plane)
+
+
 def _hits_plane(scene, plane_of_face, o, d, plane, ok):
     """(hit, ok): the first surface the ray (o, d) meets, and ok narrowed to lanes where that
     hit exists and lies on `plane` (plane ids of the mesh's faces in `plane_of_face`). This is
@@ -136,9 +142,9 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                     wPQ = dr.gather(mi.Vector3f, d["r_wPQ"], k)
                     nP = dr.gather(mi.Vector3f, d["r_nP"], k)
                     nQ = dr.gather(mi.Vector3f, d["r_nQ"], k)
-                    L1 = dr.dot(x - dr.gather(mi.Vector3f, d["r_pQ"], k), nQ) / dr.dot(wPQ, nQ)
+                    L1 = _back_to_plane(x, wPQ, dr.gather(mi.Vector3f, d["r_pQ"], k), nQ)
                     y = x - L1 * wPQ
-                    L2 = dr.dot(y - dr.gather(mi.Vector3f, d["r_pP"], k), nP) / dr.dot(wP, nP)
+                    L2 = _back_to_plane(y, wP, dr.gather(mi.Vector3f, d["r_pP"], k), nP)
                     c = dr.gather(mi.Color3f, d["r_irr"], k) * dr.exp(-sig_t * (L1 + L2))
                     ok = (L1 > 0) & (L2 > 0) & (dr.max(c) > cut)
                     si1, ok = _hits_plane(scene, d["plane"], x, -wPQ, dr.gather(mi.UInt32, d["r_Q"], k), ok)
@@ -156,11 +162,11 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                     nP = dr.gather(mi.Vector3f, d["t_nP"], m)
                     nQ1 = dr.gather(mi.Vector3f, d["t_nQ1"], m)
                     nQ2 = dr.gather(mi.Vector3f, d["t_nQ2"], m)
-                    L2 = dr.dot(x - dr.gather(mi.Vector3f, d["t_pQ2"], m), nQ2) / dr.dot(w2, nQ2)
+                    L2 = _back_to_plane(x, w2, dr.gather(mi.Vector3f, d["t_pQ2"], m), nQ2)
                     y2 = x - L2 * w2
-                    La = dr.dot(y2 - dr.gather(mi.Vector3f, d["t_pQ1"], m), nQ1) / dr.dot(d1, nQ1)
+                    La = _back_to_plane(y2, d1, dr.gather(mi.Vector3f, d["t_pQ1"], m), nQ1)
                     y1 = y2 - La * d1
-                    L1 = dr.dot(y1 - dr.gather(mi.Vector3f, d["t_pP"], m), nP) / dr.dot(wP, nP)
+                    L1 = _back_to_plane(y1, wP, dr.gather(mi.Vector3f, d["t_pP"], m), nP)
                     c = dr.gather(mi.Color3f, d["t_irr"], m) * dr.exp(-sig_t * (L1 + L2))
                     ok = (L2 > 0) & (La > 0) & (L1 > 0) & (dr.max(c) > cut)
                     s2, ok = _hits_plane(scene, d["plane"], x, -w2, dr.gather(mi.UInt32, d["t_Q2"], m), ok)
