@@ -26,6 +26,30 @@ import numpy as np
 
 from harness import optics
 
+# light chains by their surface events (each a base-5 digit, first event most significant):
+# T refraction in, R internal reflection, O refraction out, X reflection off the outside
+EVENT_CODE = {"T": 1, "R": 2, "O": 3, "X": 4}
+
+
+def signature(events: str) -> int:
+    """The code of a chain of surface events, e.g. "TR" (enter, reflect inside once)."""
+    s = 0
+    for e in events:
+        s = s * 5 + EVENT_CODE[e]
+    return s
+
+
+SIG_DIRECT = signature("T")
+
+
+def _chain_name(code: int) -> str:
+    inv = {v: k for k, v in EVENT_CODE.items()}
+    out = ""
+    while code:
+        code, digit = divmod(code, 5)
+        out = inv[digit] + out
+    return out
+PLANAR_SIGNATURES = tuple(signature(e) for e in ("T", "TR", "TOT", "XT"))
 PRUNE = 1e-5               # beam terms below this fraction of the incident irradiance are dropped
 PLANAR_MAX_PLANES = 24       # up to this many planes: one-reflection beams are exact (ray-cast)
 GRID_TARGET_CANDIDATES = 24  # aim for about this many candidate faces per grid cell
@@ -99,6 +123,8 @@ class BeamTables:
     transmitted: dict = field(default_factory=dict)
     convex: bool = True
     omitted: dict = field(default_factory=dict)
+    outer: dict = field(default_factory=dict)
+    covered_signatures: tuple = (SIG_DIRECT,)
     prism: np.ndarray | None = None   # (F, 3, 4): s, alpha, beta as affine functions of x
 
 
@@ -107,6 +133,8 @@ class BeamTables:
         return {"lit_faces": int(len(self.v0)), "planes": self.n_planes, "planar": self.planar,
                 "convex": self.convex, "reflected_beams": int(len(self.reflected.get("P", []))),
                 "reentry_beams": int(len(self.transmitted.get("P", []))),
+                "outer_reflected_beams": int(len(self.outer.get("P", []))),
+                "tabled_chains": [_chain_name(c) for c in self.covered_signatures],
                 "grid_dims": [int(x) for x in self.grid_dims],
                 "candidates_per_cell_mean": float(counts.mean()) if len(counts) else 0.0,
                 "candidates_per_cell_max": int(counts.max()) if len(counts) else 0,
@@ -256,6 +284,8 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
         tables.reflected = _reflected_beams(tri, nrm, pid, n_planes, lit, d, E, eta)
         if not convex:
             tables.transmitted = _transmitted_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta)
+            tables.outer = _outer_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta)
+        tables.covered_signatures = PLANAR_SIGNATURES
     tables.omitted = omitted_light(v, f, d, E, eta, sigma_t, planar, trace_rays=trace_rays)
     return tables
 
@@ -328,6 +358,37 @@ def _transmitted_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta) -> dict:
                                ("irr", irr), ("nP", normals[P]), ("pP", points[P]), ("nQ1", normals[Q1]),
                                ("pQ1", points[Q1]), ("nQ2", normals[Q2]), ("pQ2", points[Q2])):
                     out[k].append(val)
+    return {k: np.asarray(x) for k, x in out.items()} if out["P"] else {}
+
+
+def _outer_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta) -> dict:
+    """Beams of light reflected off the outside of lit plane P that then enter plane Q (concave
+    planar objects): direction in the air r = d - 2 (d.n_P) n_P, irradiance normal to it E R_P;
+    inside w = refract(r, n_Q), irradiance E R_P T_Q cos_iQ / cos_tQ. Only pairs where some
+    vertex of Q lies in front of P are kept; the integrator checks each leg with a ray."""
+    normals, points = _plane_table(tri, nrm, pid, n_planes)
+    lit_planes = sorted({int(pid[j]) for j in np.nonzero(lit)[0]})
+    plane_vertices = [v[np.unique(f[pid == k])] for k in range(n_planes)]
+    out = {k: [] for k in ("P", "Q", "r", "w", "irr", "nP", "pP", "nQ", "pQ")}
+    for P in lit_planes:
+        ci = -float(d @ normals[P])
+        RP = float(optics.fresnel_dielectric(eta, ci))
+        if RP <= 0.0:
+            continue
+        r = d - 2.0 * float(d @ normals[P]) * normals[P]
+        r /= np.linalg.norm(r)
+        for Q in range(n_planes):
+            c = -float(r @ normals[Q])
+            if Q == P or c <= 1e-9:
+                continue
+            if not np.any((plane_vertices[Q] - points[P]) @ normals[P] > 1e-9):
+                continue   # Q lies wholly behind P: the reflected light cannot reach it
+            w, ci2, ct2 = refract_in(r, normals[Q:Q + 1], eta)
+            TQ = 1.0 - float(optics.fresnel_dielectric(eta, ci2[0]))
+            irr = E * RP * TQ * (ci2[0] / max(ct2[0], 1e-12))
+            for k, val in (("P", P), ("Q", Q), ("r", r), ("w", w[0]), ("irr", irr), ("nP", normals[P]),
+                           ("pP", points[P]), ("nQ", normals[Q]), ("pQ", points[Q])):
+                out[k].append(val)
     return {k: np.asarray(x) for k, x in out.items()} if out["P"] else {}
 
 

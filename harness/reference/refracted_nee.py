@@ -33,7 +33,7 @@ import json
 import numpy as np
 
 NAME = "refracted_nee"
-VERSION = 1  # bump when the estimator changes for every scene: part of the cache key
+VERSION = 2  # bump when the estimator changes for every scene: part of the cache key
 _REGISTERED: dict = {}
 
 

@@ -90,6 +90,18 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                     self.dev["t_" + k] = _F(tr[k])
                 for k in ("P", "Q1", "Q2"):
                     self.dev["t_" + k] = _U(tr[k])
+            to = t.outer
+            self.n_outer = int(len(to.get("P", [])))
+            if self.n_outer:
+                for k in ("r", "w", "irr", "nP", "pP", "nQ", "pQ"):
+                    self.dev["o_" + k] = _F(to[k])
+                for k in ("P", "Q"):
+                    self.dev["o_" + k] = _U(to[k])
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            self.b_centre = [float(c) for c in 0.5 * (lo + hi)]
+            self.b_radius = float(0.5 * np.linalg.norm(hi - lo) * 1.001 + self.eps)
+            self.covered = [int(c) for c in t.covered_signatures]
+            self.walk = bool(self.cfg.get("light_walk", True))
             self._key = id(scene)
 
         def summary(self) -> dict:
@@ -175,7 +187,149 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                     ok &= ~scene.ray_test(mi.Ray3f(s1.p + nP * eps, -light), ok)
                     acc += dr.select(ok, c, 0.0)
                     m += 1
+            if self.n_outer > 0:
+                q = mi.UInt32(0)
+                while active & (q < self.n_outer):
+                    w = dr.gather(mi.Vector3f, d["o_w"], q)
+                    r = dr.gather(mi.Vector3f, d["o_r"], q)
+                    nP = dr.gather(mi.Vector3f, d["o_nP"], q)
+                    nQ = dr.gather(mi.Vector3f, d["o_nQ"], q)
+                    L1 = _back_to_plane(x, w, dr.gather(mi.Vector3f, d["o_pQ"], q), nQ)
+                    c = dr.gather(mi.Color3f, d["o_irr"], q) * dr.exp(-sig_t * L1)
+                    ok = (L1 > 0) & (dr.max(c) > cut)
+                    sb, ok = _hits_plane(scene, d["plane"], x, -w, dr.gather(mi.UInt32, d["o_Q"], q), ok)
+                    sa, ok = _hits_plane(scene, d["plane"], sb.p + nQ * eps, -r, dr.gather(mi.UInt32, d["o_P"], q), ok)
+                    ok &= ~scene.ray_test(mi.Ray3f(sa.p + nP * eps, -light), ok)
+                    acc += dr.select(ok, c, 0.0)
+                    q += 1
             return acc
+
+        # ------------------------------------------------------------------ the light walk
+        @dr.syntax
+        def light_walk(self, scene, sampler, active):
+            """One light subpath per camera sample, for the light that the tables do not hold.
+
+            Starts on a disk normal to the light that covers the object (flux E x disk area),
+            follows Fresnel-sampled reflections and refractions and free flights (channel-mixture
+            density), and keeps ONE eligible inside segment by weighted reservoir sampling:
+            a segment of the uncollided light whose chain (event signature) is not in the tables,
+            or any segment after a surface event since the walk's last medium vertex. A free
+            flight that collides ends the walk where the link from the previous vertex was
+            straight or the chain was a table's (those paths are the camera walk's). Returns the
+            segment (origin, direction, length, flux per RGB channel; zero flux: none)."""
+            eta = float(self.cfg["eta"])
+            st, ss = self.st, self.ss
+            sig_t = mi.Color3f(st[0], st[1], st[2])
+            sig_s = mi.Color3f(ss[0], ss[1], ss[2])
+            light = mi.Vector3f(self.light[0], self.light[1], self.light[2])
+            frame = mi.Frame3f(light)
+            R = self.b_radius
+            ctr = mi.Point3f(self.b_centre[0], self.b_centre[1], self.b_centre[2])
+            E = [float(c) for c in self.cfg["irradiance"]]
+            area = float(np.pi) * R * R
+            flux = mi.Color3f(E[0] * area, E[1] * area, E[2] * area)
+            ref = float(max(E)) * area
+            disk = mi.warp.square_to_uniform_disk_concentric(sampler.next_2d(active)) * R
+            o = ctr - 2.0 * R * light + frame.s * disk.x + frame.t * disk.y
+            ray = mi.Ray3f(o, light)
+            alive = mi.Bool(active)
+            inside = mi.Bool(False)
+            stage = mi.UInt32(0)
+            sig = mi.UInt32(0)
+            nev = mi.UInt32(0)
+            surf_since = mi.Bool(False)
+            W = mi.Float(0.0)
+            s_o = mi.Point3f(0.0)
+            s_d = mi.Vector3f(0.0)
+            s_len = mi.Float(0.0)
+            s_phi = mi.Color3f(0.0)
+            covered = self.covered
+            while alive:
+                si = scene.ray_intersect(ray, alive)
+                alive &= si.is_valid()
+                seg = alive & inside
+                table = mi.Bool(False)
+                for code in covered:
+                    table |= sig == code
+                eligible = seg & dr.select(stage == 0, ~table, surf_since)
+                wk = dr.max(flux)
+                W += dr.select(eligible, wk, 0.0)
+                take = eligible & (sampler.next_1d(seg) * W < wk)
+                s_o = dr.select(take, ray.o, s_o)
+                s_d = dr.select(take, ray.d, s_d)
+                s_len = dr.select(take, si.t, s_len)
+                s_phi = dr.select(take, flux, s_phi)
+                # free flight along the segment (density: the mean over channels)
+                ch = dr.minimum(mi.UInt32(sampler.next_1d(seg) * 3.0), 2)
+                sc = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
+                tf = -dr.log(1.0 - sampler.next_1d(seg)) / sc
+                collide = seg & (tf < si.t)
+                tr_c = dr.exp(-sig_t * tf)
+                pdf_c = (sig_t.x * tr_c.x + sig_t.y * tr_c.y + sig_t.z * tr_c.z) * (1.0 / 3.0)
+                tr_p = dr.exp(-sig_t * si.t)
+                p_pass = (tr_p.x + tr_p.y + tr_p.z) * (1.0 / 3.0)
+                # a collision continues the walk only after a specular link of a non-table chain
+                go_on = collide & dr.select(stage == 0, ~table, surf_since)
+                alive &= ~(collide & ~go_on)
+                flux *= dr.select(collide, sig_s * tr_c / dr.maximum(pdf_c, 1e-30),
+                                  dr.select(seg, tr_p / dr.maximum(p_pass, 1e-30), 1.0))
+                y = ray.o + tf * ray.d
+                new_d = mi.warp.square_to_uniform_sphere(sampler.next_2d(go_on))
+                # surface event where no collision happened
+                surf = alive & ~collide
+                cos_i = dr.dot(-ray.d, si.n)
+                alive &= collide | (inside == (cos_i < 0))
+                surf &= alive
+                fr, cos_t, eta_it, eta_ti = mi.fresnel(cos_i, eta)
+                refl = sampler.next_1d(surf) < fr
+                d_refl = ray.d - 2.0 * dr.dot(ray.d, si.n) * si.n
+                d_refr = -eta_ti * (-ray.d) + (eta_ti * cos_i + cos_t) * si.n
+                d_surf = dr.normalize(dr.select(refl, d_refl, d_refr))
+                ev = dr.select(inside, dr.select(refl, mi.UInt32(2), mi.UInt32(3)), dr.select(refl, mi.UInt32(4), mi.UInt32(1)))
+                sig = dr.select(surf & (stage == 0), dr.select(nev < 4, sig * 5 + ev, 99999), sig)
+                nev = dr.select(surf, nev + 1, nev)
+                inside = dr.select(surf & ~refl, ~inside, inside)
+                surf_since = dr.select(go_on, False, dr.select(surf, True, surf_since))
+                stage = dr.select(go_on, stage + 1, stage)
+                ray = dr.select(go_on, mi.Ray3f(y, new_d), si.spawn_ray(d_surf))
+                # Russian roulette on the flux (exact in expectation)
+                q = dr.minimum(dr.max(flux) / ref, 1.0)
+                rr = alive & (nev > 2)
+                survive = sampler.next_1d(rr) < q
+                alive &= ~rr | survive
+                flux = dr.select(rr & survive, flux / q, flux)
+                alive &= nev < 100000
+            phi = dr.select(W > 0, s_phi * (W / dr.maximum(dr.max(s_phi), 1e-30)), 0.0)
+            return s_o, s_d, s_len, phi
+
+        @dr.syntax
+        def connect(self, scene, sampler, x, s_o, s_d, s_len, phi, active):
+            """Irradiance at camera vertex x from the first-collision source on the light-walk
+            segment (o, d, length, flux): equiangular sampling of one point y on the segment
+            (pdf proportional to 1 / |x - y|^2), isotropic scattering at y, a straight link
+            inside the medium (a shadow ray). E = phi sigma_s/(4 pi) e^(-sigma_t (s + r))
+            (theta_b - theta_a) / h."""
+            st, ss = self.st, self.ss
+            sig_t = mi.Color3f(st[0], st[1], st[2])
+            sig_s = mi.Color3f(ss[0], ss[1], ss[2])
+            ok = active & (dr.max(phi) > 0)
+            delta = dr.dot(x - s_o, s_d)
+            foot = s_o + delta * s_d
+            h = dr.maximum(dr.norm(x - foot), self.eps * 1e-3)
+            ta = dr.atan2(-delta, h)
+            tb = dr.atan2(s_len - delta, h)
+            th = dr.lerp(ta, tb, sampler.next_1d(ok))
+            t = h * dr.tan(th)
+            s = dr.clip(delta + t, 0.0, s_len)
+            y = s_o + s * s_d
+            to_y = y - x
+            dist = dr.norm(to_y)
+            ok &= dist > 0
+            vis = mi.Ray3f(x, to_y / dr.maximum(dist, 1e-30))
+            vis.maxt = dist * (1.0 - 1e-4)
+            ok &= ~scene.ray_test(vis, ok)
+            e = phi * sig_s * dr.exp(-sig_t * (s + dist)) * ((tb - ta) / h * (1.0 / (4.0 * np.pi)))
+            return dr.select(ok, e, 0.0)
 
         # ------------------------------------------------------------------ camera paths
         @dr.syntax
@@ -199,6 +353,10 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             depth = mi.UInt32(0)
             ch = dr.minimum(mi.UInt32(sampler.next_1d(active) * 3.0), 2)
             sig_c = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
+            walk = self.walk
+            s_o, s_d, s_len, phi = mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0)
+            if walk:
+                s_o, s_d, s_len, phi = self.light_walk(scene, sampler, active)
 
             while active:
                 si = scene.ray_intersect(ray, active)
@@ -223,6 +381,8 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 # --- medium vertex: the refracted beams, then a new isotropic direction
                 x = ray.o + tt * ray.d
                 nee = self.beams_at(scene, x, scatter & active)
+                if walk:
+                    nee += self.connect(scene, sampler, x, s_o, s_d, s_len, phi, scatter & active)
                 L += dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
                 wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
 
