@@ -9,14 +9,17 @@ refracted prism contains x, nothing in between) and P's entry point sees the lig
 refracted-NEE integrator (`refracted_nee.py`) adds every such beam at every medium vertex.
 
 What these tables hold, all in the (re-centred) coordinates of the Mitsuba scene, float64:
-- `direct`: one beam per lit triangle (origin, dual barycentric basis, normal, w, E_P);
-- a uniform grid over the object listing, per cell, every lit triangle whose refracted prism may
-  overlap the cell (conservative: a tube around the prism axis, so no face is ever missed);
-- `reflected`: for objects with few planes (box, slab, u_block), the beam of every lit plane P
-  after one internal reflection (Fresnel or total) off every plane Q it reaches;
-- `omitted`: what the tables leave out, estimated per scene by tracing the uncollided beams
-  (higher internal reflections, light that leaves and re-enters a concave object, and for
-  tessellated meshes the first internal reflection), as a fraction of the first-collision source.
+- *entries*: one direct beam per lit triangle (origin, dual barycentric basis, normal, w, E_P),
+  then one entry per triangle of the last plane of every tabled chain (`chains.py`: light that
+  reflects and refracts at the boundary before its first collision, found by tracing the
+  uncollided light with Fresnel splitting), with the chain's *legs*: the planes that tracing
+  back from x along the chain's directions must meet, in order, each checked by a ray;
+- a uniform grid over the object listing, per cell, every entry whose refracted prism may
+  overlap the cell (conservative: a cell is dropped only when it lies wholly outside the prism);
+- `tabled_keys`: the chains the entries hold (64-bit keys), so that the light walk of the
+  integrator carries exactly the others;
+- `chains`: the source each kind of chain holds, tabled or not (`omitted`: the untabled part,
+  whose single scattering the estimator leaves out).
 """
 from __future__ import annotations
 
@@ -26,30 +29,6 @@ import numpy as np
 
 from harness import optics
 
-# light chains by their surface events (each a base-5 digit, first event most significant):
-# T refraction in, R internal reflection, O refraction out, X reflection off the outside
-EVENT_CODE = {"T": 1, "R": 2, "O": 3, "X": 4}
-
-
-def signature(events: str) -> int:
-    """The code of a chain of surface events, e.g. "TR" (enter, reflect inside once)."""
-    s = 0
-    for e in events:
-        s = s * 5 + EVENT_CODE[e]
-    return s
-
-
-SIG_DIRECT = signature("T")
-
-
-def _chain_name(code: int) -> str:
-    inv = {v: k for k, v in EVENT_CODE.items()}
-    out = ""
-    while code:
-        code, digit = divmod(code, 5)
-        out = inv[digit] + out
-    return out
-PLANAR_SIGNATURES = tuple(signature(e) for e in ("T", "TR", "TOT", "XT"))
 PRUNE = 1e-5               # beam terms below this fraction of the incident irradiance are dropped
 PLANAR_MAX_PLANES = 24       # up to this many planes: one-reflection beams are exact (ray-cast)
 GRID_TARGET_CANDIDATES = 24  # aim for about this many candidate faces per grid cell
@@ -119,22 +98,24 @@ class BeamTables:
     face_plane: np.ndarray
     n_planes: int
     planar: bool
-    reflected: dict = field(default_factory=dict)
-    transmitted: dict = field(default_factory=dict)
     convex: bool = True
     omitted: dict = field(default_factory=dict)
-    outer: dict = field(default_factory=dict)
-    covered_signatures: tuple = (SIG_DIRECT,)
+    n_direct: int = 0
+    first_normal: np.ndarray | None = None
+    legs: dict = field(default_factory=dict)
+    tabled_keys: np.ndarray | None = None
+    key_base: int = 0
+    key_events: int = 0
+    chains: dict = field(default_factory=dict)
     prism: np.ndarray | None = None   # (F, 3, 4): s, alpha, beta as affine functions of x
 
 
     def summary(self) -> dict:
         counts = np.diff(self.cell_start)
-        return {"lit_faces": int(len(self.v0)), "planes": self.n_planes, "planar": self.planar,
-                "convex": self.convex, "reflected_beams": int(len(self.reflected.get("P", []))),
-                "reentry_beams": int(len(self.transmitted.get("P", []))),
-                "outer_reflected_beams": int(len(self.outer.get("P", []))),
-                "tabled_chains": [_chain_name(c) for c in self.covered_signatures],
+        return {"lit_faces": int(self.n_direct), "planes": self.n_planes, "planar": self.planar,
+                "convex": self.convex, "chain_entries": int(len(self.v0) - self.n_direct),
+                "tabled_chains": int(len(self.tabled_keys)) if self.tabled_keys is not None else 0,
+                "chains": self.chains,
                 "grid_dims": [int(x) for x in self.grid_dims],
                 "candidates_per_cell_mean": float(counts.mean()) if len(counts) else 0.0,
                 "candidates_per_cell_max": int(counts.max()) if len(counts) else 0,
@@ -242,13 +223,24 @@ def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None):
     return lo, cell, grid_dims, start, ffc.astype(np.uint32)
 
 
-def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=None, trace_rays=None) -> BeamTables:
+CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power
+PLANAR_MAX_EVENTS = 4       # chains of up to this many surface events are tabled on planar objects
+MESH_MAX_EVENTS = 2         # ... and on tessellated meshes
+DISCOVERY_POINTS = 40000    # start points of the chain discovery (at least 7 per lit face)
+
+
+def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=None, trace_rays=None,
+          max_events=None, min_source=CHAIN_MIN_SOURCE) -> BeamTables:
     """Beam tables for a closed, outward-facing triangle mesh (vertices (V, 3), faces (F, 3)).
 
-    light_dir: unit travel direction; irradiance: RGB normal to the beam; sigma_t: RGB 1/mm
-    (only used for the omitted-light estimate). grid_dims forces the candidate grid (a (1, 1, 1)
-    grid is the brute-force loop over every lit face). trace_rays(origins, dirs) -> (t, face) is
-    the ray caster used for the omitted-light estimate (None: trimesh/embree on this mesh)."""
+    light_dir: unit travel direction; irradiance: RGB normal to the beam; sigma_t: RGB 1/mm.
+    The entries are the direct beams (one per lit triangle) and the tabled chains (`chains.py`:
+    found by tracing the uncollided light with Fresnel splitting; one entry per triangle of the
+    chain's last plane), all listed in one candidate grid. grid_dims forces the grid (a (1, 1, 1)
+    grid is the brute-force loop over every entry). trace_rays(origins, dirs) -> (t, face) is the
+    ray caster for the discovery (None: trimesh/embree on this mesh)."""
+    from harness.reference import chains as chains_mod
+
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
     d = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
@@ -260,60 +252,109 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     nrm = nrm / np.maximum(area2, 1e-300)[:, None]
     scale = float(np.ptp(v, axis=0).max())
     pid, n_planes = plane_ids(nrm, np.einsum("ij,ij->i", nrm, tri[:, 0]), scale)
+    planar = n_planes <= PLANAR_MAX_PLANES
+    convex = is_convex(v, f)
     lit = keep & ((nrm @ d) < -1e-12)
     li = np.nonzero(lit)[0]
     w, cos_i, cos_t = refract_in(d, nrm[li], eta)
     T = 1.0 - optics.fresnel_dielectric(eta, cos_i)
     irr = E[None, :] * (T * cos_i / np.maximum(cos_t, 1e-12))[:, None]
-    a, b = _dual_basis(tri[li])
+    # ---- the chains: found, tabled, one entry per triangle of the chain's last plane
+    K = max_events or (PLANAR_MAX_EVENTS if planar else MESH_MAX_EVENTS)
+    K = min(K, chains_mod.max_key_events(n_planes))
+    per_face = int(np.clip(np.ceil(DISCOVERY_POINTS / max(len(li), 1)), 7, 4000))
+    disc = chains_mod.discover(v, f, pid, n_planes, d, eta, sigma_t, max_events=K, per_face=per_face,
+                               trace_rays=trace_rays)
+    selected = chains_mod.select(disc, min_source)
+    plane_normal, _ = _plane_table(tri, nrm, pid, n_planes)
+    tri_of_plane = [np.nonzero((pid == k) & keep)[0] for k in range(n_planes)]
+    ent_face, ent_w, ent_irr, ent_n, ent_first_n, leg_start = [], [], [], [], [], [0]
+    leg_dir, leg_off, leg_plane, leg_inside = [], [], [], []
+    tabled = []
+    for key in selected:
+        c = disc.chains[key]
+        planes, events = c["planes"], c["events"]
+        dirs, factor = chains_mod.chain_beam(d, plane_normal, planes, events, eta)
+        if factor <= 0.0:
+            continue
+        tabled.append(key)
+        for t_ in tri_of_plane[planes[-1]]:
+            ent_face.append(t_)
+            ent_w.append(dirs[-1])
+            ent_irr.append(E * factor)
+            ent_n.append(plane_normal[planes[-1]])
+            ent_first_n.append(plane_normal[planes[0]])
+            # back-trace legs: from event k's plane back along the beam before it to plane k-1
+            for k in range(len(planes) - 1, 0, -1):
+                side_inside = events[k] in "RO"      # the segment before event k lies inside
+                leg_dir.append(dirs[k])
+                leg_off.append(plane_normal[planes[k]] * (-1.0 if side_inside else 1.0))
+                leg_plane.append(planes[k - 1])
+                leg_inside.append(1.0 if side_inside else 0.0)
+            leg_start.append(len(leg_dir))
+    n_direct = len(li)
+    faces_all = np.concatenate([li, np.asarray(ent_face, np.int64)])
+    w_all = np.concatenate([w, np.asarray(ent_w, float).reshape(-1, 3)])
+    irr_all = np.concatenate([irr, np.asarray(ent_irr, float).reshape(-1, 3)])
+    n_all = nrm[faces_all]
+    first_n = np.concatenate([nrm[li], np.asarray(ent_first_n, float).reshape(-1, 3)])
+    legs_per_entry = np.concatenate([np.zeros(n_direct, np.int64), np.diff(leg_start)])
+    a, b = _dual_basis(tri[faces_all])
     lo, hi = v.min(axis=0), v.max(axis=0)
     pad = 1e-4 * scale
-    S, Al, Be = prism_coefficients(tri[li, 0], a, b, nrm[li], w)
-    # beyond s_max along its beam a face's light is below PRUNE of the incident irradiance in
+    S, Al, Be = prism_coefficients(tri[faces_all, 0], a, b, n_all, w_all)
+    # beyond s_max along its beam an entry's light is below PRUNE of the incident irradiance in
     # every channel; the source left out that way is at most PRUNE of the beam's (exactly:
     # integral of exp(-sigma s) beyond s_max / integral from 0)
     st_min = max(float(np.min(sigma_t)), 1e-12)
-    ratio = np.maximum(irr.max(axis=1) / max(float(E.max()), 1e-300), 1e-300)
+    ratio = np.maximum(irr_all.max(axis=1) / max(float(E.max()), 1e-300), 1e-300)
     s_max = np.maximum(np.log(ratio / PRUNE), 0.0) / st_min
     go, gc, gd, start, cf = _grid(S, Al, Be, s_max, lo - pad, hi + pad, grid_dims)
-    convex = is_convex(v, f)
-    planar = n_planes <= PLANAR_MAX_PLANES
-    tables = BeamTables(tri[li, 0], a, b, nrm[li], w, irr, go, gc, gd, start, cf, pid, n_planes, planar,
+    tables = BeamTables(tri[faces_all, 0], a, b, n_all, w_all, irr_all, go, gc, gd, start, cf, pid, n_planes, planar,
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))
-    if planar:
-        tables.reflected = _reflected_beams(tri, nrm, pid, n_planes, lit, d, E, eta)
-        if not convex:
-            tables.transmitted = _transmitted_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta)
-            tables.outer = _outer_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta)
-        tables.covered_signatures = PLANAR_SIGNATURES
-    tables.omitted = omitted_light(v, f, d, E, eta, sigma_t, planar, trace_rays=trace_rays)
+    tables.n_direct = n_direct
+    tables.first_normal = first_n
+    ls = np.concatenate([[0], np.cumsum(legs_per_entry)]).astype(np.uint32)
+    tables.legs = {"start": ls, "dir": np.asarray(leg_dir, float).reshape(-1, 3),
+                   "off": np.asarray(leg_off, float).reshape(-1, 3), "plane": np.asarray(leg_plane, np.uint32),
+                   "inside": np.asarray(leg_inside, float)}
+    direct_keys = [chains_mod.key_of([int(p)], "T", n_planes) for p in np.unique(pid[li])]
+    tables.tabled_keys = np.unique(np.asarray(direct_keys + tabled, np.uint64))
+    tables.key_base = chains_mod.key_base(n_planes)
+    tables.key_events = K
+    tables.chains = _chain_summary(disc, set(tabled), K)
+    tables.omitted = tables.chains["untabled"]
     return tables
 
 
-def _reflected_beams(tri, nrm, pid, n_planes, lit, d, E, eta) -> dict:
-    """One-reflection beams (P lit plane, Q plane the refracted beam of P reaches)."""
-    normals = np.zeros((n_planes, 3))
-    points = np.zeros((n_planes, 3))
-    for k in range(n_planes):
-        j = np.nonzero(pid == k)[0][0]
-        normals[k], points[k] = nrm[j], tri[j, 0]
-    lit_planes = sorted({int(pid[j]) for j in np.nonzero(lit)[0]})
-    out = {k: [] for k in ("P", "Q", "wP", "wPQ", "irr", "nP", "pP", "nQ", "pQ")}
-    for P in lit_planes:
-        wP, ci, ct = refract_in(d, normals[P:P + 1], eta)
-        irrP = E * float((1.0 - optics.fresnel_dielectric(eta, ci[0])) * ci[0] / max(ct[0], 1e-12))
-        for Q in range(n_planes):
-            c = float(wP[0] @ normals[Q])
-            if Q == P or c <= 1e-9:
-                continue
-            R = float(fresnel_internal(eta, c))
-            if R <= 0.0:
-                continue
-            wPQ = wP[0] - 2.0 * c * normals[Q]
-            for k, val in (("P", P), ("Q", Q), ("wP", wP[0]), ("wPQ", wPQ), ("irr", irrP * R),
-                           ("nP", normals[P]), ("pP", points[P]), ("nQ", normals[Q]), ("pQ", points[Q])):
-                out[k].append(val)
-    return {k: np.asarray(x) for k, x in out.items()} if out["P"] else {}
+def _chain_summary(disc, tabled: set, K: int) -> dict:
+    """What the chain discovery found: source per event signature, tabled or not, per unit
+    incident power; `untabled` is what the tables leave to the light walk (which carries it for
+    every path with a straight medium link) plus what lies beyond K events."""
+    inc = max(disc.incident, 1e-300)
+    by = {}
+    untabled = np.asarray(disc.beyond, float).copy()
+    for k, c in disc.chains.items():
+        e = c["events"]
+        row = by.setdefault(e, {"chains": 0, "tabled": 0, "source": np.zeros(3), "tabled_source": np.zeros(3)})
+        row["chains"] += 1
+        row["source"] = row["source"] + c["source"] / inc
+        if k in tabled or e == "T":
+            row["tabled"] += 1
+            row["tabled_source"] = row["tabled_source"] + c["source"] / inc
+        else:
+            untabled += c["source"]
+    total = np.asarray(disc.total_source, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(total > 0, untabled / total, 0.0)
+    return {"by_events": {e: {"chains": r["chains"], "tabled": r["tabled"], "source": r["source"].tolist(),
+                              "tabled_source": r["tabled_source"].tolist()} for e, r in sorted(by.items())},
+            "max_events": K, "start_points": disc.rays,
+            "untabled": {"fraction": frac.tolist(), "source": (untabled / inc).tolist(),
+                         "definition": "first-collision source in chains the tables do not hold (found but below "
+                                       "the threshold, or beyond max_events) / all first-collision source found, "
+                                       "per RGB channel. The light walk carries it for every path with a straight "
+                                       "medium link; its single scattering is left out"}}
 
 
 def _plane_table(tri, nrm, pid, n_planes):
@@ -323,73 +364,6 @@ def _plane_table(tri, nrm, pid, n_planes):
         j = np.nonzero(pid == k)[0][0]
         normals[k], points[k] = nrm[j], tri[j, 0]
     return normals, points
-
-
-def _transmitted_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta) -> dict:
-    """Re-entry beams of a concave planar object: lit plane P refracts the light in; the beam
-    leaves through plane Q1 (where not totally reflected), crosses air, and enters plane Q2.
-    Irradiance normal to the final beam: E_P T1 (cos_i1 / cos_o1) T2 (cos_i2 / cos_t2). Only
-    pairs where some vertex of Q2 lies ahead of Q1 are kept; the integrator checks each leg with
-    a ray."""
-    normals, points = _plane_table(tri, nrm, pid, n_planes)
-    lit_planes = sorted({int(pid[j]) for j in np.nonzero(lit)[0]})
-    plane_vertices = [v[np.unique(f[pid == k])] for k in range(n_planes)]
-    out = {k: [] for k in ("P", "Q1", "Q2", "wP", "d1", "w2", "irr", "nP", "pP", "nQ1", "pQ1", "nQ2", "pQ2")}
-    for P in lit_planes:
-        wP, ci, ct = refract_in(d, normals[P:P + 1], eta)
-        irrP = E * float((1.0 - optics.fresnel_dielectric(eta, ci[0])) * ci[0] / max(ct[0], 1e-12))
-        for Q1 in range(n_planes):
-            c1 = float(wP[0] @ normals[Q1])
-            if Q1 == P or c1 <= 1e-9 or eta * eta * (1.0 - c1 * c1) >= 1.0:
-                continue
-            T1 = 1.0 - float(fresnel_internal(eta, c1))
-            d1 = _refract_out(wP, normals[Q1:Q1 + 1], eta)[0]
-            co1 = float(d1 @ normals[Q1])
-            for Q2 in range(n_planes):
-                c2 = -float(d1 @ normals[Q2])
-                if Q2 == Q1 or c2 <= 1e-9:
-                    continue
-                if not np.any((plane_vertices[Q2] - points[Q1]) @ normals[Q1] > 1e-9):
-                    continue   # Q2 lies wholly behind Q1: the air leg cannot reach it
-                w2, ci2, ct2 = refract_in(d1, normals[Q2:Q2 + 1], eta)
-                T2 = 1.0 - float(optics.fresnel_dielectric(eta, ci2[0]))
-                irr = irrP * T1 * (c1 / max(co1, 1e-12)) * T2 * (ci2[0] / max(ct2[0], 1e-12))
-                for k, val in (("P", P), ("Q1", Q1), ("Q2", Q2), ("wP", wP[0]), ("d1", d1), ("w2", w2[0]),
-                               ("irr", irr), ("nP", normals[P]), ("pP", points[P]), ("nQ1", normals[Q1]),
-                               ("pQ1", points[Q1]), ("nQ2", normals[Q2]), ("pQ2", points[Q2])):
-                    out[k].append(val)
-    return {k: np.asarray(x) for k, x in out.items()} if out["P"] else {}
-
-
-def _outer_chains(v, f, tri, nrm, pid, n_planes, lit, d, E, eta) -> dict:
-    """Beams of light reflected off the outside of lit plane P that then enter plane Q (concave
-    planar objects): direction in the air r = d - 2 (d.n_P) n_P, irradiance normal to it E R_P;
-    inside w = refract(r, n_Q), irradiance E R_P T_Q cos_iQ / cos_tQ. Only pairs where some
-    vertex of Q lies in front of P are kept; the integrator checks each leg with a ray."""
-    normals, points = _plane_table(tri, nrm, pid, n_planes)
-    lit_planes = sorted({int(pid[j]) for j in np.nonzero(lit)[0]})
-    plane_vertices = [v[np.unique(f[pid == k])] for k in range(n_planes)]
-    out = {k: [] for k in ("P", "Q", "r", "w", "irr", "nP", "pP", "nQ", "pQ")}
-    for P in lit_planes:
-        ci = -float(d @ normals[P])
-        RP = float(optics.fresnel_dielectric(eta, ci))
-        if RP <= 0.0:
-            continue
-        r = d - 2.0 * float(d @ normals[P]) * normals[P]
-        r /= np.linalg.norm(r)
-        for Q in range(n_planes):
-            c = -float(r @ normals[Q])
-            if Q == P or c <= 1e-9:
-                continue
-            if not np.any((plane_vertices[Q] - points[P]) @ normals[P] > 1e-9):
-                continue   # Q lies wholly behind P: the reflected light cannot reach it
-            w, ci2, ct2 = refract_in(r, normals[Q:Q + 1], eta)
-            TQ = 1.0 - float(optics.fresnel_dielectric(eta, ci2[0]))
-            irr = E * RP * TQ * (ci2[0] / max(ct2[0], 1e-12))
-            for k, val in (("P", P), ("Q", Q), ("r", r), ("w", w[0]), ("irr", irr), ("nP", normals[P]),
-                           ("pP", points[P]), ("nQ", normals[Q]), ("pQ", points[Q])):
-                out[k].append(val)
-    return {k: np.asarray(x) for k, x in out.items()} if out["P"] else {}
 
 
 def _embree_caster(v, f):
@@ -416,83 +390,3 @@ def _embree_caster(v, f):
     return cast
 
 
-def omitted_light(v, f, d, E, eta, sigma_t, planar, *, n_rays=20000, seed=7, trace_rays=None) -> dict:
-    """Fraction of the first-collision source that the tables leave out, per RGB channel.
-
-    Traces `n_rays` entry points (chosen in proportion to the refracted power) along their
-    uncollided beams. At the k-th surface meeting, a fraction R stays inside (reflected) and 1-R
-    leaves; leaving light that hits the object again (concave shapes) is also left out. The
-    source each beam segment deposits is its power times (1 - exp(-sigma_t L)). Returns
-    included/omitted source per channel and their ratio (the relative error in the scattered
-    source, an estimate of the image's relative bias of this origin)."""
-    rng = np.random.default_rng(seed)
-    tri = v[f]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = 0.5 * np.linalg.norm(nrm, axis=1)
-    nrm = nrm / np.maximum(2 * area, 1e-300)[:, None]
-    cos_i = -(nrm @ d)
-    lit = cos_i > 1e-12
-    power = np.where(lit, area * np.maximum(cos_i, 0) * (1.0 - optics.fresnel_dielectric(eta, np.clip(cos_i, 0, 1))), 0.0)
-    st = np.asarray(sigma_t, float)
-    if power.sum() <= 0:
-        return {"included": [0.0] * 3, "omitted": [0.0] * 3, "fraction": [0.0] * 3, "rays": 0}
-    cast = trace_rays or _embree_caster(v, f)
-    fi = rng.choice(len(f), size=n_rays, p=power / power.sum())
-    u, w2 = rng.random(n_rays), rng.random(n_rays)
-    s = np.sqrt(u)
-    p = (1 - s)[:, None] * tri[fi, 0] + (s * (1 - w2))[:, None] * tri[fi, 1] + (s * w2)[:, None] * tri[fi, 2]
-    dirs, _, _ = refract_in(d, nrm[fi], eta)
-    scale = float(np.ptp(v, axis=0).max())
-    eps = 1e-6 * scale
-    weight = np.ones(n_rays)                   # uncollided power fraction (grey part, Fresnel products)
-    atten = np.ones((n_rays, 3))               # exp(-sigma_t L) so far, per channel
-    included = np.zeros(3)
-    omitted = np.zeros(3)
-    alive = np.ones(n_rays, bool)
-    for bounce in range(8):
-        idx = np.nonzero(alive)[0]
-        if len(idx) == 0:
-            break
-        t, hit = cast(p[idx] + eps * dirs[idx], dirs[idx])
-        t = np.where(np.isfinite(t), t + eps, 0.0)
-        seg = atten[idx] * (1.0 - np.exp(-st[None, :] * t[:, None])) * weight[idx, None]
-        # segment 0 is the direct beam (always included); segment 1 (one reflection) is included
-        # only for planar objects
-        if bounce == 0 or (bounce == 1 and planar):
-            included += seg.sum(0)
-        else:
-            omitted += seg.sum(0)
-        ok = hit >= 0
-        atten[idx] *= np.exp(-st[None, :] * t[:, None])
-        hp = p[idx] + dirs[idx] * t[:, None]
-        n_hit = nrm[np.maximum(hit, 0)]
-        c = np.einsum("ij,ij->i", dirs[idx], n_hit)
-        R = fresnel_internal(eta, c)
-        # the part that leaves: does it meet the object again?
-        out_dir = _refract_out(dirs[idx], n_hit, eta)
-        t2, hit2 = cast(hp + eps * n_hit, out_dir)
-        reenter = ok & (hit2 >= 0) & (R < 1.0)
-        if not (planar and bounce == 0):   # planar objects: the direct beam's re-entry is a chain beam
-            omitted += (atten[idx] * (weight[idx] * (1.0 - R) * reenter)[:, None]).sum(0)
-        weight[idx] *= np.where(ok, R, 0.0)
-        dirs[idx] = dirs[idx] - 2.0 * c[:, None] * n_hit
-        p[idx] = hp
-        alive[idx] = ok & (weight[idx] * atten[idx].max(axis=1) > 1e-9)
-    # what is still alive after the last bounce would deposit at most its remaining power
-    omitted += (atten * weight[:, None])[alive].sum(0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac = np.where(included > 0, omitted / included, 0.0)
-    return {"included": (included / n_rays).tolist(), "omitted": (omitted / n_rays).tolist(),
-            "fraction": frac.tolist(), "rays": int(n_rays),
-            "definition": "left-out first-collision source / included first-collision source, per RGB "
-                          "channel; the re-entering part is counted at full (upper bound)"}
-
-
-def _refract_out(dirs, n, eta):
-    """Directions leaving through outward normals n (where not totally reflected; else reflect)."""
-    c = np.einsum("ij,ij->i", dirs, n)  # > 0 inside -> out
-    st2 = eta * eta * (1.0 - c * c)
-    ct = np.sqrt(np.maximum(0.0, 1.0 - st2))
-    out = eta * dirs + (ct - eta * c)[:, None] * n
-    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
-    return out

@@ -62,17 +62,17 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             f = np.asarray(params["faces"], np.int64).reshape(-1, 3)
             t = tables_for(v, f, self.cfg, self.grid_dims)
             self.tables = t
+            lg = t.legs
             self.dev = {
-                "prism": _F(t.prism), "n": _F(t.normal), "w": _F(t.w),
+                "prism": _F(t.prism), "n": _F(t.normal), "w": _F(t.w), "n1": _F(t.first_normal),
                 "irr": _F(t.irradiance), "start": _U(t.cell_start), "faces": _U(t.cell_faces),
-                "plane": _U(t.face_plane),
+                "plane": _U(t.face_plane), "leg_start": _U(lg["start"]),
+                "keys": mi.UInt64(np.ascontiguousarray(t.tabled_keys, np.uint64)),
             }
-            r = t.reflected
-            self.n_reflected = int(len(r.get("P", [])))
-            if self.n_reflected > 0:
-                for k in ("wP", "wPQ", "irr", "nP", "pP", "nQ", "pQ"):
-                    self.dev["r_" + k] = _F(r[k])
-                self.dev["r_P"], self.dev["r_Q"] = _U(r["P"]), _U(r["Q"])
+            self.has_legs = len(lg["dir"]) > 0
+            if self.has_legs:
+                self.dev.update({"leg_dir": _F(lg["dir"]), "leg_off": _F(lg["off"]),
+                                 "leg_plane": _U(lg["plane"]), "leg_inside": _F(lg["inside"])})
             cfg = self.cfg
             self.ss = [float(v) for v in cfg["sigma_s"]]
             self.st = [float(a) + float(b) for a, b in zip(cfg["sigma_s"], cfg["sigma_a"])]
@@ -83,25 +83,15 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             self.g_origin = [float(c) for c in t.grid_origin]
             self.g_cell = [float(c) for c in t.grid_cell]
             self.convex = bool(t.convex)
-            tr = t.transmitted
-            self.n_transmitted = int(len(tr.get("P", [])))
-            if self.n_transmitted:
-                for k in ("wP", "d1", "w2", "irr", "nP", "pP", "nQ1", "pQ1", "nQ2", "pQ2"):
-                    self.dev["t_" + k] = _F(tr[k])
-                for k in ("P", "Q1", "Q2"):
-                    self.dev["t_" + k] = _U(tr[k])
-            to = t.outer
-            self.n_outer = int(len(to.get("P", [])))
-            if self.n_outer:
-                for k in ("r", "w", "irr", "nP", "pP", "nQ", "pQ"):
-                    self.dev["o_" + k] = _F(to[k])
-                for k in ("P", "Q"):
-                    self.dev["o_" + k] = _U(to[k])
             lo, hi = v.min(axis=0), v.max(axis=0)
             self.b_centre = [float(c) for c in 0.5 * (lo + hi)]
             self.b_radius = float(0.5 * np.linalg.norm(hi - lo) * 1.001 + self.eps)
-            self.covered = [int(c) for c in t.covered_signatures]
+            self.n_keys = int(len(t.tabled_keys))
+            self.key_base = int(t.key_base)
+            self.key_events = int(t.key_events)
+            self.n_entries_max = int(len(t.v0)) if self.cfg.get("tabled", "all") == "all" else int(t.n_direct)
             self.walk = bool(self.cfg.get("light_walk", True))
+            self.min_vertices = int(self.cfg.get("min_vertices", 1))
             self._key = id(scene)
 
         def summary(self) -> dict:
@@ -110,6 +100,8 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
         # ------------------------------------------------------------------ the beams at x
         @dr.syntax
         def beams_at(self, scene, x, active):
+            """Sum over the grid cell's entries whose prism holds x: irradiance x exp(-sigma_t
+            inside length), where the back-traced chain meets its planes and sees the light."""
             d = self.dev
             sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
             light = mi.Vector3f(self.light[0], self.light[1], self.light[2])
@@ -126,6 +118,8 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             end = dr.gather(mi.UInt32, d["start"], cid + 1, active)
             acc = mi.Color3f(0.0)
             convex = self.convex
+            has_legs = self.has_legs
+            n_max = self.n_entries_max
             while active & (j < end):
                 fi = dr.gather(mi.UInt32, d["faces"], j)
                 ps = dr.gather(mi.Vector4f, d["prism"], fi * 3)
@@ -134,75 +128,57 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 s = x.x * ps.x + x.y * ps.y + x.z * ps.z - ps.w
                 al = x.x * pa.x + x.y * pa.y + x.z * pa.z - pa.w
                 be = x.x * pb.x + x.y * pb.y + x.z * pb.z - pb.w
-                ok = (s > 0) & (al >= 0) & (be >= 0) & (al + be <= 1)
+                ok = (s > 0) & (al >= 0) & (be >= 0) & (al + be <= 1) & (fi < n_max)
                 c = dr.gather(mi.Color3f, d["irr"], fi, ok) * dr.exp(-sig_t * s)
                 ok &= dr.max(c) > cut
-                if not convex:
-                    w = dr.gather(mi.Vector3f, d["w"], fi, ok)
-                    n = dr.gather(mi.Vector3f, d["n"], fi, ok)
+                if (not convex) or has_legs:
+                    l0 = dr.gather(mi.UInt32, d["leg_start"], fi, ok)
+                    l1 = dr.gather(mi.UInt32, d["leg_start"], fi + 1, ok)
+                    check = ok & ((l1 > l0) | (not convex))
+                    w = dr.gather(mi.Vector3f, d["w"], fi, check)
                     vis = mi.Ray3f(x, -w)
                     vis.maxt = s * (1.0 - 1e-5) - eps
-                    ok &= ~scene.ray_test(vis, ok)
-                    sh = mi.Ray3f(x - s * w + n * eps, -light)
-                    ok &= ~scene.ray_test(sh, ok)
+                    ok &= ~scene.ray_test(vis, check)
+                    check &= ok
+                    p = mi.Point3f(x - s * w)
+                    if has_legs:
+                        k = mi.UInt32(l0)
+                        while check & (k < l1):
+                            ld = dr.gather(mi.Vector3f, d["leg_dir"], k)
+                            lo_ = dr.gather(mi.Vector3f, d["leg_off"], k)
+                            si, check = _hits_plane(scene, d["plane"], p + lo_ * eps, -ld,
+                                                    dr.gather(mi.UInt32, d["leg_plane"], k), check)
+                            ins = dr.gather(mi.Float, d["leg_inside"], k) > 0.5
+                            c *= dr.select(ins, dr.exp(-sig_t * si.t), 1.0)
+                            check &= dr.max(c) > cut
+                            p = si.p
+                            k += 1
+                    n1 = dr.gather(mi.Vector3f, d["n1"], fi, check)
+                    sh = mi.Ray3f(p + n1 * eps, -light)
+                    check &= ~scene.ray_test(sh, check)
+                    ok = dr.select((l1 > l0) | (not convex), check, ok)
                 acc += dr.select(ok, c, 0.0)
                 j += 1
-            if self.n_reflected > 0:
-                k = mi.UInt32(0)
-                while active & (k < self.n_reflected):
-                    wP = dr.gather(mi.Vector3f, d["r_wP"], k)
-                    wPQ = dr.gather(mi.Vector3f, d["r_wPQ"], k)
-                    nP = dr.gather(mi.Vector3f, d["r_nP"], k)
-                    nQ = dr.gather(mi.Vector3f, d["r_nQ"], k)
-                    L1 = _back_to_plane(x, wPQ, dr.gather(mi.Vector3f, d["r_pQ"], k), nQ)
-                    y = x - L1 * wPQ
-                    L2 = _back_to_plane(y, wP, dr.gather(mi.Vector3f, d["r_pP"], k), nP)
-                    c = dr.gather(mi.Color3f, d["r_irr"], k) * dr.exp(-sig_t * (L1 + L2))
-                    ok = (L1 > 0) & (L2 > 0) & (dr.max(c) > cut)
-                    si1, ok = _hits_plane(scene, d["plane"], x, -wPQ, dr.gather(mi.UInt32, d["r_Q"], k), ok)
-                    si2, ok = _hits_plane(scene, d["plane"], y - nQ * eps, -wP, dr.gather(mi.UInt32, d["r_P"], k), ok)
-                    if not convex:
-                        ok &= ~scene.ray_test(mi.Ray3f(si2.p + nP * eps, -light), ok)
-                    acc += dr.select(ok, c, 0.0)
-                    k += 1
-            if self.n_transmitted > 0:
-                m = mi.UInt32(0)
-                while active & (m < self.n_transmitted):
-                    wP = dr.gather(mi.Vector3f, d["t_wP"], m)
-                    d1 = dr.gather(mi.Vector3f, d["t_d1"], m)
-                    w2 = dr.gather(mi.Vector3f, d["t_w2"], m)
-                    nP = dr.gather(mi.Vector3f, d["t_nP"], m)
-                    nQ1 = dr.gather(mi.Vector3f, d["t_nQ1"], m)
-                    nQ2 = dr.gather(mi.Vector3f, d["t_nQ2"], m)
-                    L2 = _back_to_plane(x, w2, dr.gather(mi.Vector3f, d["t_pQ2"], m), nQ2)
-                    y2 = x - L2 * w2
-                    La = _back_to_plane(y2, d1, dr.gather(mi.Vector3f, d["t_pQ1"], m), nQ1)
-                    y1 = y2 - La * d1
-                    L1 = _back_to_plane(y1, wP, dr.gather(mi.Vector3f, d["t_pP"], m), nP)
-                    c = dr.gather(mi.Color3f, d["t_irr"], m) * dr.exp(-sig_t * (L1 + L2))
-                    ok = (L2 > 0) & (La > 0) & (L1 > 0) & (dr.max(c) > cut)
-                    s2, ok = _hits_plane(scene, d["plane"], x, -w2, dr.gather(mi.UInt32, d["t_Q2"], m), ok)
-                    sa, ok = _hits_plane(scene, d["plane"], y2 + nQ2 * eps, -d1, dr.gather(mi.UInt32, d["t_Q1"], m), ok)
-                    s1, ok = _hits_plane(scene, d["plane"], y1 - nQ1 * eps, -wP, dr.gather(mi.UInt32, d["t_P"], m), ok)
-                    ok &= ~scene.ray_test(mi.Ray3f(s1.p + nP * eps, -light), ok)
-                    acc += dr.select(ok, c, 0.0)
-                    m += 1
-            if self.n_outer > 0:
-                q = mi.UInt32(0)
-                while active & (q < self.n_outer):
-                    w = dr.gather(mi.Vector3f, d["o_w"], q)
-                    r = dr.gather(mi.Vector3f, d["o_r"], q)
-                    nP = dr.gather(mi.Vector3f, d["o_nP"], q)
-                    nQ = dr.gather(mi.Vector3f, d["o_nQ"], q)
-                    L1 = _back_to_plane(x, w, dr.gather(mi.Vector3f, d["o_pQ"], q), nQ)
-                    c = dr.gather(mi.Color3f, d["o_irr"], q) * dr.exp(-sig_t * L1)
-                    ok = (L1 > 0) & (dr.max(c) > cut)
-                    sb, ok = _hits_plane(scene, d["plane"], x, -w, dr.gather(mi.UInt32, d["o_Q"], q), ok)
-                    sa, ok = _hits_plane(scene, d["plane"], sb.p + nQ * eps, -r, dr.gather(mi.UInt32, d["o_P"], q), ok)
-                    ok &= ~scene.ray_test(mi.Ray3f(sa.p + nP * eps, -light), ok)
-                    acc += dr.select(ok, c, 0.0)
-                    q += 1
             return acc
+
+        @dr.syntax
+        def tabled(self, key, valid):
+            """Whether a chain key (UInt64) is among the tables' (binary search)."""
+            n = self.n_keys
+            lo = mi.UInt32(0)
+            hi = mi.UInt32(n)
+            steps = max(1, int(np.ceil(np.log2(n + 1))) + 1)
+            i = 0
+            while i < steps:
+                open_ = lo < hi
+                mid = (lo + hi) >> 1
+                km = dr.gather(mi.UInt64, self.dev["keys"], mid, open_ & valid)
+                right = km < key
+                lo = dr.select(open_ & right, mid + 1, lo)
+                hi = dr.select(open_ & ~right, mid, hi)
+                i += 1
+            found = valid & (lo < n)
+            return found & (dr.gather(mi.UInt64, self.dev["keys"], lo, found) == key)
 
         # ------------------------------------------------------------------ the light walk
         @dr.syntax
@@ -243,14 +219,18 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             s_d = mi.Vector3f(0.0)
             s_len = mi.Float(0.0)
             s_phi = mi.Color3f(0.0)
-            covered = self.covered
+            key = mi.UInt64(0)
+            base = self.key_base
+            kmax = self.key_events
+            only_direct = self.cfg.get("tabled", "all") == "direct"
             while alive:
                 si = scene.ray_intersect(ray, alive)
                 alive &= si.is_valid()
                 seg = alive & inside
-                table = mi.Bool(False)
-                for code in covered:
-                    table |= sig == code
+                if only_direct:
+                    table = seg & (nev == 1) & (sig == 1)
+                else:
+                    table = self.tabled(key + 1, seg & (nev <= kmax))
                 eligible = seg & dr.select(stage == 0, ~table, surf_since)
                 wk = dr.max(flux)
                 W += dr.select(eligible, wk, 0.0)
@@ -287,6 +267,9 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 d_surf = dr.normalize(dr.select(refl, d_refl, d_refr))
                 ev = dr.select(inside, dr.select(refl, mi.UInt32(2), mi.UInt32(3)), dr.select(refl, mi.UInt32(4), mi.UInt32(1)))
                 sig = dr.select(surf & (stage == 0), dr.select(nev < 4, sig * 5 + ev, 99999), sig)
+                pl = dr.gather(mi.UInt32, self.dev["plane"], si.prim_index, surf & (stage == 0))
+                key = dr.select(surf & (stage == 0) & (nev < kmax),
+                                key * base + mi.UInt64(pl * 4 + (ev - 1)), key)
                 nev = dr.select(surf, nev + 1, nev)
                 inside = dr.select(surf & ~refl, ~inside, inside)
                 surf_since = dr.select(go_on, False, dr.select(surf, True, surf_since))
@@ -351,6 +334,7 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             p = mi.Color3f(1.0)      # path density under each channel's free-flight strategy
             inside = mi.Bool(False)
             depth = mi.UInt32(0)
+            n_scat = mi.UInt32(0)
             ch = dr.minimum(mi.UInt32(sampler.next_1d(active) * 3.0), 2)
             sig_c = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
             walk = self.walk
@@ -380,7 +364,8 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
 
                 # --- medium vertex: the refracted beams, then a new isotropic direction
                 x = ray.o + tt * ray.d
-                nee = self.beams_at(scene, x, scatter & active)
+                n_scat += dr.select(scatter & active, 1, 0)
+                nee = self.beams_at(scene, x, scatter & active & (n_scat >= self.min_vertices))
                 if walk:
                     nee += self.connect(scene, sampler, x, s_o, s_d, s_len, phi, scatter & active)
                 L += dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)

@@ -1,0 +1,234 @@
+"""Light chains: the uncollided light's paths through the smooth boundary, found and tabled.
+
+A *chain* is the sequence of surface events that parallel light undergoes before its first
+collision in the medium: T refraction in, R internal reflection, O refraction out, X reflection
+off the outside, each at a plane of the mesh (coplanar triangles form one plane). On a flat-faced
+mesh every chain is again a parallel beam, so a medium vertex x receives it along a fixed
+direction with a fixed irradiance (normal to the beam) times exp(-sigma_t x inside length), when
+tracing back from x along the chain's directions meets its planes in order and the first plane
+sees the light.
+
+This module
+- traces the uncollided light from every lit face with Fresnel *splitting* (both branches at
+  every event) up to `max_events` events, and returns the chains found with the first-collision
+  source each deposits (`discover`);
+- computes a chain's direction and irradiance from its planes exactly (`chain_beam`);
+- encodes a chain as a 64-bit key (plane ids and events), so the integrator's light walk can tell
+  a tabled chain from one it must carry itself (`key_of`).
+
+Which chains are tabled (`select`): every chain found with at most `max_events` events whose
+source reaches `min_source` of the incident power. A chain not found or not tabled is not lost:
+the light walk carries it for every path with a straight medium link; only its single-scattered
+part (and paths whose every medium link is specular) is left out, and `discover` says how much
+source such chains hold.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harness import optics
+
+EVENTS = "TROX"          # event index 0..3 in keys (T=0, R=1, O=2, X=3)
+INSIDE_AFTER = {"T": True, "R": True, "O": False, "X": False}
+
+
+def key_base(n_planes: int) -> int:
+    return 4 * int(n_planes)
+
+
+def key_of(planes, events, n_planes: int) -> int:
+    """A chain's key: digits (plane * 4 + event) in base 4 n_planes, first event most significant,
+    plus 1 so that no key is 0. Fits 64 bits for up to `max_key_events(n_planes)` events."""
+    base = key_base(n_planes)
+    k = 0
+    for p, e in zip(planes, events):
+        k = k * base + (int(p) * 4 + EVENTS.index(e))
+    return k + 1
+
+
+def max_key_events(n_planes: int) -> int:
+    base = key_base(n_planes)
+    n = 0
+    while base ** (n + 1) + 1 < 2 ** 63:
+        n += 1
+    return n
+
+
+def _refract(dirs, n, eta_ratio):
+    """Refract unit `dirs` through surfaces with unit normals `n` facing against them, with
+    eta_ratio = n_from / n_to. Returns (out dirs, cos_i, cos_t, tir mask)."""
+    cos_i = -np.einsum("ij,ij->i", dirs, n)
+    eta_ratio = np.broadcast_to(np.asarray(eta_ratio, float), cos_i.shape)
+    s2 = eta_ratio * eta_ratio * (1.0 - cos_i * cos_i)
+    tir = s2 >= 1.0
+    cos_t = np.sqrt(np.maximum(0.0, 1.0 - s2))
+    out = eta_ratio[:, None] * dirs + (eta_ratio * cos_i - cos_t)[:, None] * n
+    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+    return out, cos_i, cos_t, tir
+
+
+def _fresnel(eta, cos_i, inside):
+    """Unpolarised Fresnel reflectance at cos_i (>= 0) from outside or from inside."""
+    from harness.reference.beams import fresnel_internal
+
+    return np.where(inside, fresnel_internal(eta, cos_i), optics.fresnel_dielectric(eta, np.clip(cos_i, 0, 1)))
+
+
+def chain_beam(d, normals, planes, events, eta):
+    """The chain's beam direction after each event (K + 1 directions, the first the light's)
+    and its irradiance normal to the final beam per unit incident irradiance (0 when the chain is
+    impossible: a refraction beyond the critical angle, a plane met from the wrong side)."""
+    b = np.asarray(d, float) / np.linalg.norm(d)
+    dirs = [b]
+    factor = 1.0
+    inside = False
+    for p, e in zip(planes, events):
+        n = normals[p]
+        c = float(b @ n)
+        if (inside and c <= 0) or (not inside and c >= 0):
+            return dirs, 0.0
+        if e in "RX":
+            r = float(_fresnel(eta, np.array([abs(c)]), inside)[0])
+            factor *= r
+            b = b - 2.0 * c * n
+        else:
+            nn = -n if inside else n
+            out, ci, ct, tir = _refract(b[None], nn[None], eta if inside else 1.0 / eta)
+            if tir[0]:
+                return dirs, 0.0
+            r = float(_fresnel(eta, np.array([ci[0]]), inside)[0])
+            factor *= (1.0 - r) * ci[0] / max(ct[0], 1e-12)
+            b = out[0]
+            inside = not inside
+        if (e in "TR") != inside:
+            return dirs, 0.0
+        dirs.append(b / np.linalg.norm(b))
+    return dirs, factor
+
+
+@dataclass
+class Discovery:
+    chains: dict          # key -> {"planes": tuple, "events": str, "source": (3,) per unit irradiance}
+    total_source: np.ndarray   # (3,) first-collision source of all light traced (up to max_events)
+    beyond: np.ndarray    # (3,) uncollided power still inside after max_events events (upper bound)
+    incident: float       # power entering the object's lit faces per unit irradiance (grey)
+    rays: int
+
+
+def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_face: int = 7,
+             trace_rays=None, seed: int = 7) -> Discovery:
+    """Trace the uncollided light from `per_face` points of every lit triangle (its centroid and
+    points pulled towards each vertex and edge midpoint) with Fresnel splitting, up to
+    `max_events` events; a start point the light cannot see is dropped. The source of a segment
+    is its power x (1 - exp(-sigma_t length)) per channel."""
+    from harness.reference.beams import _embree_caster
+
+    v = np.asarray(v, float)
+    f = np.asarray(f, np.int64)
+    d = np.asarray(d, float) / np.linalg.norm(d)
+    st = np.asarray(sigma_t, float)
+    tri = v[f]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(nrm, axis=1)
+    nrm = nrm / np.maximum(2 * area, 1e-300)[:, None]
+    cos_l = -(nrm @ d)
+    lit = np.nonzero((cos_l > 1e-12) & (area > 0))[0]
+    cast = trace_rays or _embree_caster(v, f)
+    scale = float(np.ptp(v, axis=0).max())
+    eps = 1e-6 * scale
+    # sample points: barycentric patterns (centroid, towards vertices, towards edge midpoints)
+    pats = [(1 / 3, 1 / 3, 1 / 3), (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.1, 0.8),
+            (0.45, 0.45, 0.1), (0.1, 0.45, 0.45), (0.45, 0.1, 0.45)][:max(1, per_face)]
+    bary = np.asarray(pats)
+    fi = np.repeat(lit, len(bary))
+    bw = np.tile(bary, (len(lit), 1))
+    p = np.einsum("ij,ijk->ik", bw, tri[fi])
+    w = (area[fi] * cos_l[fi]) / len(bary)
+    incident = float((area[lit] * cos_l[lit]).sum())
+    # the start must see the light
+    t_sh, _ = cast(p + nrm[fi] * eps, -np.broadcast_to(d, p.shape).copy())
+    seen = ~np.isfinite(t_sh)
+    p, fi, w = p[seen], fi[seen], w[seen]
+    n0 = len(p)
+    dirs = np.broadcast_to(d, p.shape).copy()
+    inside = np.zeros(n0, bool)
+    atten = np.ones((n0, 3))
+    planes = np.full((n0, max_events), -1, np.int64)
+    events = np.full((n0, max_events), -1, np.int64)
+    hitf = fi.copy()
+    chains: dict = {}
+    total = np.zeros(3)
+    beyond = np.zeros(3)
+    for k in range(max_events):
+        if len(p) == 0:
+            break
+        # the event at face hitf (p lies on it): split into reflection and refraction
+        n = nrm[hitf]
+        c = np.einsum("ij,ij->i", dirs, n)
+        ok = np.where(inside, c > 0, c < 0)
+        p, dirs, inside, atten, planes, events, hitf, w, n, c = (a[ok] for a in (p, dirs, inside, atten, planes,
+                                                                               events, hitf, w, n, c))
+        R = _fresnel(eta, np.abs(c), inside)
+        refl_dir = dirs - 2.0 * c[:, None] * n
+        nn = np.where(inside[:, None], -n, n)
+        refr_dir, _, _, tir = _refract(dirs, nn, np.where(inside, eta, 1.0 / eta))
+        # branch arrays: reflection then refraction
+        b_p = np.concatenate([p, p])
+        b_dir = np.concatenate([refl_dir, refr_dir])
+        b_w = np.concatenate([w * R, w * np.where(tir, 0.0, 1.0 - R)])
+        b_in = np.concatenate([inside, ~inside])
+        b_ev = np.concatenate([np.where(inside, 1, 3), np.where(inside, 2, 0)])
+        b_at = np.concatenate([atten, atten])
+        b_pl = np.concatenate([planes, planes])
+        b_evs = np.concatenate([events, events])
+        b_pl[:, k] = np.concatenate([pid[hitf], pid[hitf]])
+        b_evs[:, k] = b_ev
+        keep = b_w > 0
+        b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs = (a[keep] for a in (b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs))
+        off = np.where(b_in[:, None], -1.0, 1.0) * np.concatenate([n, n])[keep] * eps
+        t, hit = cast(b_p + off, b_dir)
+        fin = np.isfinite(t) & (hit >= 0)
+        t = np.where(fin, t, 0.0)
+        # source of inside segments, per chain
+        src = (b_w[:, None] * b_at * (1.0 - np.exp(-st[None, :] * t[:, None]))) * b_in[:, None]
+        total += src.sum(0)
+        if np.any(b_in):
+            idx = np.nonzero(b_in)[0]
+            digits = b_pl[idx, :k + 1] * 4 + b_evs[idx, :k + 1]
+            keys = np.zeros(len(idx), np.int64)
+            for j in range(k + 1):
+                keys = keys * key_base(n_planes) + digits[:, j]
+            keys += 1
+            uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+            sums = np.zeros((len(uk), 3))
+            np.add.at(sums, inv.ravel(), src[idx])
+            for j, kk in enumerate(uk.tolist()):
+                ent = chains.get(kk)
+                if ent is None:
+                    i = idx[first[j]]
+                    chains[kk] = {"planes": tuple(int(x) for x in b_pl[i, :k + 1]),
+                                  "events": "".join(EVENTS[e] for e in b_evs[i, :k + 1]), "source": sums[j]}
+                else:
+                    ent["source"] = ent["source"] + sums[j]
+        b_at = b_at * np.where(b_in[:, None], np.exp(-st[None, :] * t[:, None]), 1.0)
+        alive = fin & (b_w * b_at.max(axis=1) > 1e-12)
+        if k == max_events - 1:
+            beyond += (b_w[:, None] * b_at)[alive & b_in].sum(0)
+        p = (b_p + off + b_dir * t[:, None])[alive]
+        dirs, inside, atten, planes, events, hitf, w = (b_dir[alive], b_in[alive], b_at[alive], b_pl[alive],
+                                                        b_evs[alive], hit[alive], b_w[alive])
+    return Discovery(chains, total, beyond, incident, int(n0))
+
+
+def select(disc: Discovery, min_source: float, skip_events=("T",)) -> list:
+    """Keys of the chains to table: found, source >= min_source x incident power in some channel,
+    and not a kind the tables hold otherwise (`skip_events`: the direct beams live in the grid)."""
+    out = []
+    for k, c in disc.chains.items():
+        if c["events"] in skip_events:
+            continue
+        if float(np.max(c["source"])) >= min_source * disc.incident:
+            out.append(k)
+    return sorted(out)
