@@ -84,17 +84,25 @@ def test_grid_lists_every_face_whose_prism_contains_a_point():
         assert set(np.nonzero(inside[k])[0].tolist()) <= listed
 
 
-def test_box_one_reflection_beams_exist_where_the_light_is_totally_reflected():
+def test_box_chains_include_the_totally_reflected_beam():
     import trimesh
 
     m = trimesh.creation.box(extents=(10.0, 10.0, 10.0))
     d = np.array([math.sin(math.radians(45)), -math.cos(math.radians(45)), 0.0])
     t = beams.build(m.vertices, m.faces, d, (1, 1, 1), 1.3, (1.0, 1.0, 1.0))
     assert t.planar and t.convex and t.n_planes == 6
-    r = t.reflected
+    first_entry = {}
+    for k, (planes, events) in enumerate(t.entry_chains):
+        first_entry.setdefault((planes, events), k)
+    plane_n = {int(t.face_plane[f]): n for f, n in enumerate(np.cross(m.triangles[:, 1] - m.triangles[:, 0],
+                                                                      m.triangles[:, 2] - m.triangles[:, 0]))}
+    unit = {p: n / np.linalg.norm(n) for p, n in plane_n.items()}
+    top = [p for p, n in unit.items() if np.allclose(n, [0, 1, 0])][0]
+    side = [p for p, n in unit.items() if np.allclose(n, [1, 0, 0])][0]
     # top (+y) refracts to about 33 degrees; the +x side meets it at about 57 > 50.3 degrees: TIR
-    tir = [i for i in range(len(r["P"])) if np.allclose(r["nP"][i], [0, 1, 0]) and np.allclose(r["nQ"][i], [1, 0, 0])]
-    assert tir and np.allclose(r["irr"][tir[0]] / t.irradiance[0], 1.0)
+    k = first_entry[((top, side), "TR")]
+    direct = [i for i in range(t.n_direct) if t.entry_chains[i][0] == (top,)][0]
+    assert np.allclose(t.irradiance[k] / t.irradiance[direct], 1.0)
 
 
 # ------------------------------------------------------------------ the path tracer

@@ -107,6 +107,7 @@ class BeamTables:
     key_base: int = 0
     key_events: int = 0
     chains: dict = field(default_factory=dict)
+    entry_chains: list = field(default_factory=list)   # per entry: (plane ids, events)
     prism: np.ndarray | None = None   # (F, 3, 4): s, alpha, beta as affine functions of x
 
 
@@ -270,7 +271,7 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     tri_of_plane = [np.nonzero((pid == k) & keep)[0] for k in range(n_planes)]
     ent_face, ent_w, ent_irr, ent_n, ent_first_n, leg_start = [], [], [], [], [], [0]
     leg_dir, leg_off, leg_plane, leg_inside = [], [], [], []
-    tabled = []
+    tabled, ent_chain = [], []
     for key in selected:
         c = disc.chains[key]
         planes, events = c["planes"], c["events"]
@@ -279,6 +280,7 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
             continue
         tabled.append(key)
         for t_ in tri_of_plane[planes[-1]]:
+            ent_chain.append((planes, events))
             ent_face.append(t_)
             ent_w.append(dirs[-1])
             ent_irr.append(E * factor)
@@ -313,6 +315,7 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     tables = BeamTables(tri[faces_all, 0], a, b, n_all, w_all, irr_all, go, gc, gd, start, cf, pid, n_planes, planar,
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))
     tables.n_direct = n_direct
+    tables.entry_chains = [((int(pid[fi_]),), "T") for fi_ in li] + ent_chain
     tables.first_normal = first_n
     ls = np.concatenate([[0], np.cumsum(legs_per_entry)]).astype(np.uint32)
     tables.legs = {"start": ls, "dir": np.asarray(leg_dir, float).reshape(-1, 3),

@@ -92,6 +92,9 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             self.n_entries_max = int(len(t.v0)) if self.cfg.get("tabled", "all") == "all" else int(t.n_direct)
             self.walk = bool(self.cfg.get("light_walk", True))
             self.min_vertices = int(self.cfg.get("min_vertices", 1))
+            # for tests: no surface events after the camera path's first scattering, and a light
+            # walk that ends at its first collision (the straight-link paths alone)
+            self.straight_only = bool(self.cfg.get("straight_links_only", False))
             self._key = id(scene)
 
         def summary(self) -> dict:
@@ -250,6 +253,8 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 p_pass = (tr_p.x + tr_p.y + tr_p.z) * (1.0 / 3.0)
                 # a collision continues the walk only after a specular link of a non-table chain
                 go_on = collide & dr.select(stage == 0, ~table, surf_since)
+                if self.straight_only:
+                    go_on &= False
                 alive &= ~(collide & ~go_on)
                 flux *= dr.select(collide, sig_s * tr_c / dr.maximum(pdf_c, 1e-30),
                                   dr.select(seg, tr_p / dr.maximum(p_pass, 1e-30), 1.0))
@@ -376,6 +381,8 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 cos_i = dr.dot(wi, si.n)
                 consistent = inside == (cos_i < 0)
                 active &= scatter | consistent
+                if self.straight_only:
+                    active &= scatter | (n_scat == 0)
                 r, cos_t, eta_it, eta_ti = mi.fresnel(cos_i, eta)
                 refl = sampler.next_1d(active) < r
                 d_refl = ray.d - 2.0 * dr.dot(ray.d, si.n) * si.n

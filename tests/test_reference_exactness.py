@@ -1,0 +1,156 @@
+"""The smooth-dielectric reference is exact on concave and tessellated objects (issue #22).
+
+Closed forms first: the chain discovery on a slab under normal light, where every chain's source
+is a geometric series. Then the two estimators of the same paths inside the integrator (the
+tabled chains and the light walk) against each other, on the straight-link paths both reach.
+Then the independent check: stock Mitsuba under a cone light against the mean of the directional
+references over the cone (harness/reference/cone_check.py), at eta = 1 first.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from harness import optics, spec
+from harness.reference import beams, chains, cone_check, mitsuba
+
+
+def _slab_discovery(sigma_t, eta, H=2.0):
+    import trimesh
+
+    m = trimesh.creation.box(extents=(40.0, H, 40.0))
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    tri = v[f]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    pid, npl = beams.plane_ids(n, np.einsum("ij,ij->i", n, tri[:, 0]), 40.0)
+    return chains.discover(v, f, pid, npl, (0.0, -1.0, 0.0), eta, sigma_t, max_events=4, per_face=50)
+
+
+@pytest.mark.parametrize("eta", [1.3, 1.5])
+def test_chain_discovery_reproduces_the_slab_geometric_series(eta):
+    """Normal light on a slab of thickness H: the refracted power (1 - R0) enters; each traverse
+    deposits (1 - a) of what is left (a = exp(-sigma_t H)) and a fraction R0 reflects back.
+    Chain T: (1-R0)(1-a); TR: (1-R0) a R0 (1-a); TRR: (1-R0) a^2 R0^2 (1-a); TRRR likewise."""
+    st = np.array([0.2, 0.5, 1.0])
+    H = 2.0
+    disc = _slab_discovery(st, eta, H)
+    R0 = float(optics.fresnel_dielectric(eta, 1.0))
+    a = np.exp(-st * H)
+    by = {}
+    for c in disc.chains.values():
+        by[c["events"]] = by.get(c["events"], 0.0) + c["source"] / disc.incident
+    # tolerance: each ray starts 1e-6 x the object's size (40 mm) off the surface, so a traverse
+    # is H - 4e-5 mm long: a relative change of sigma_t x 4e-5 / (1 - a) < 1e-4 per event
+    for k, ev in enumerate(["T", "TR", "TRR", "TRRR"]):
+        want = (1 - R0) * a ** k * R0 ** k * (1 - a)
+        np.testing.assert_allclose(by[ev], want, rtol=1e-4 * (k + 1), err_msg=ev)
+    # what is left inside after the last event is the series' tail
+    np.testing.assert_allclose(disc.beyond / disc.incident, (1 - R0) * a ** 4 * R0 ** 3, rtol=5e-4)
+
+
+def test_chain_beam_irradiance_follows_the_refractions_and_reflections():
+    """A chain's irradiance normal to the final beam is the product of its events' factors:
+    T (1-F) cos_i / cos_t, R the internal Fresnel, O (1-F_int) cos_i / cos_t, X the external."""
+    normals = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    d = np.array([0.6, -0.8, 0.0])
+    dirs, f = chains.chain_beam(d, normals, (0, 1), "TR", 1.3)
+    w, ci, ct = beams.refract_in(d, normals[:1], 1.3)
+    T = 1 - optics.fresnel_dielectric(1.3, ci[0])
+    R = beams.fresnel_internal(1.3, w[0] @ normals[1])
+    assert f == pytest.approx(T * ci[0] / ct[0] * R)
+    np.testing.assert_allclose(dirs[-1], w[0] - 2 * (w[0] @ normals[1]) * normals[1])
+    # a plane met from the wrong side is no chain
+    assert chains.chain_beam(d, normals, (1, 0), "TR", 1.3)[1] == 0.0
+
+
+def _u_block(material, res, eta=None):
+    mat = {"preset": material}
+    if eta is not None:
+        from harness import materials
+
+        m = materials.jensen2001()[material]
+        mat = {"sigma_s_prime_per_mm": list(m.sigma_s_prime_per_mm), "sigma_a_per_mm": list(m.sigma_a_per_mm),
+               "eta": float(eta)}
+    return spec.parse({"object": {"primitive": "u_block", "size_mm": [12.0, 8.0, 6.0]},
+                       "material": mat, "boundary": {"kind": "smooth_dielectric"},
+                       "light": {"direction": [0.5, -0.866, 0.0]},
+                       "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [res, res]}})
+
+
+def _passes(scene, cfg_update, spp, passes, seed0):
+    import mitsuba as mi
+
+    st = mitsuba.choose_settings(scene)
+    mitsuba.set_variant(st.variant, st.integrator)
+    d = mitsuba.scene_dict(scene, st)
+    cfg = json.loads(d["integrator"]["config"])
+    cfg.update(cfg_update)
+    sc = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg))))
+    imgs = np.stack([np.asarray(mi.render(sc, spp=spp, seed=seed0 + k), np.float64)[..., :3] for k in range(passes)])
+    return imgs.mean(0), imgs.var(0, ddof=1) / passes
+
+
+def test_light_walk_equals_the_tables_on_straight_link_paths():
+    """Two estimators of the same paths: with the tables holding every found chain, the camera
+    walk reaches a chain's light by next-event estimation at its last vertex; with the tables
+    holding the direct beams only, the light walk carries every other chain and the camera
+    connects to it. Restricted to paths with at least two medium vertices and straight links
+    (where both reach every path), the images must agree within noise (chromatic medium,
+    concave object, chains up to four events)."""
+    sc = _u_block("Ketchup", 16)
+    restrict = {"min_vertices": 2, "straight_links_only": True}
+    a, va = _passes(sc, dict(restrict, tabled="all"), 512, 12, 10)
+    b, vb = _passes(sc, dict(restrict, tabled="direct"), 512, 12, 500)
+    m = a.max(-1) > 0
+    A, B = a[m].sum(0), b[m].sum(0)
+    sig = np.sqrt(va[m].sum(0) + vb[m].sum(0))
+    assert np.all(A > 0)
+    assert np.all(np.abs(B - A) < 4 * sig), (B / A, (B - A) / sig)
+    assert np.all(np.abs(B / A - 1) < 0.05), B / A
+
+
+def _check(scene, spp_stock, spp_dir, rel_all=0.02, rel_region=0.06, z=3.0):
+    res = cone_check.run(scene, half_angle_deg=15.0, bands=3, azimuths=6, spp_directional=spp_dir,
+                         spp_stock=spp_stock, spp_per_pass_stock=max(spp_stock // 16, 256),
+                         spp_per_pass_directional=max(spp_dir // 4, 16))
+    assert res["setup"]["integrator"] == "refracted_nee"
+    bad = []
+    if not cone_check.agrees(res["all"], rel_all, z):
+        bad.append(("all", res["all"]))
+    for name, row in res["regions"].items():
+        if not cone_check.agrees(row, rel_region, z):
+            bad.append((name, row))
+    assert not bad, bad
+    return res
+
+
+def test_cone_light_check_at_eta_1_on_the_u_block():
+    """The control: at eta = 1 the boundary does nothing, so the check tests the cone quadrature,
+    the albedo-0 subtraction and the re-entry through the slot."""
+    _check(_u_block("Ketchup", 16, eta=1.0), 16384, 64)
+
+
+def test_cone_light_check_on_the_u_block_slot_floor():
+    """Jensen's eta: light reflected off the lit slot wall's outside enters the floor (measured
+    15% dark before chains were tabled), and internally reflected chains in Ketchup's red."""
+    res = _check(_u_block("Ketchup", 20), 32768, 96)
+    floor = [r for name, r in res["regions"].items() if "n=(-0,+1,+0) n.x=-1.5" in name or
+             "n=(+0,+1,+0) n.x=-1.5" in name]
+    assert floor, list(res["regions"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("material", ["Ketchup", "Skin1", "Marble"])
+def test_cone_light_check_u_block_dense(material):
+    _check(_u_block(material, 32), 131072, 512)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("primitive", ["sphere", "torus"])
+def test_cone_light_check_tessellated(primitive):
+    sc = spec.parse({"object": {"primitive": primitive, "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},
+                     "material": {"preset": "Ketchup"}, "boundary": {"kind": "smooth_dielectric"},
+                     "light": {"direction": [0.5, -0.866, 0.0]},
+                     "camera": {"origin_mm": [0, 14, 40], "fov_deg": 20.0, "resolution": [32, 32]}})
+    _check(sc, 131072, 256)
