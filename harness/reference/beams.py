@@ -151,7 +151,7 @@ def prism_coefficients(v0, a, b, n, w):
     return np.concatenate([n_, s0[:, None]], axis=1), out[0], out[1]
 
 
-def _overlaps(centres, half, S, Al, Be, s_max):
+def _overlaps(centres, half, S, Al, Be, s_max, AB=None):
     """(cells, faces) booleans: may the box (centre, half-extents) meet face f's prism, up to
     s_max along the beam? Each affine function's range over a box is centre value +- |vec|.half,
     so a box is dropped only when it lies wholly outside one of the prism's half-spaces."""
@@ -162,11 +162,12 @@ def _overlaps(centres, half, S, Al, Be, s_max):
     s_lo, s_hi = rng(S)
     a_lo, a_hi = rng(Al)
     b_lo, b_hi = rng(Be)
-    ab_lo, _ = rng(np.concatenate([Al[:, :3] + Be[:, :3], (Al[:, 3] + Be[:, 3])[:, None]], axis=1))
+    ab_lo, _ = rng(AB if AB is not None else np.concatenate([Al[:, :3] + Be[:, :3], (Al[:, 3] + Be[:, 3])[:, None]],
+                                                             axis=1))
     return (s_hi > 0) & (s_lo < s_max[None, :]) & (a_hi >= 0) & (b_hi >= 0) & (ab_lo <= 1)
 
 
-def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None):
+def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None, AB=None):
     """Conservative candidate lists (CSR) over a uniform grid: cell c lists face f unless the
     cell lies wholly outside f's refracted prism (or wholly beyond s_max along its beam). Built in
     two levels (coarse cells, then 4^3 sub-cells of each) to keep the pair tests few."""
@@ -189,7 +190,7 @@ def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None):
     pairs_c, pairs_f = [], []
     for s in range(0, F, 512):
         ok = _overlaps(lo + (cc + 0.5) * cell * sub, coarse_half, S[s:s + 512], Al[s:s + 512], Be[s:s + 512],
-                       s_max[s:s + 512])
+                       s_max[s:s + 512], None if AB is None else AB[s:s + 512])
         ci, fi = np.nonzero(ok)
         pairs_c.append(ci)
         pairs_f.append(fi + s)
@@ -210,8 +211,8 @@ def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None):
         s_lo, s_hi = rng1(S)
         a_lo, a_hi = rng1(Al)
         b_lo, b_hi = rng1(Be)
-        AB = np.concatenate([Al[:, :3] + Be[:, :3], (Al[:, 3] + Be[:, 3])[:, None]], axis=1)
-        ab_lo, _ = rng1(AB)
+        ab_lo, _ = rng1(AB if AB is not None else np.concatenate([Al[:, :3] + Be[:, :3], (Al[:, 3] + Be[:, 3])[:, None]],
+                                                                 axis=1))
         ok = (s_hi > 0) & (s_lo < s_max[ff]) & (a_hi >= 0) & (b_hi >= 0) & (ab_lo <= 1)
         lin = (idx[:, 0] * grid_dims[1] + idx[:, 1]) * grid_dims[2] + idx[:, 2]
         fine_c.append(lin[ok])
@@ -222,6 +223,64 @@ def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None):
     counts = np.bincount(fc, minlength=int(grid_dims.prod()))
     start = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
     return lo, cell, grid_dims, start, ffc.astype(np.uint32)
+
+
+def camera_grid(vertices, faces, cam_origin, eta, *, grid_dims=None):
+    """Candidate faces for connecting a medium point y to the pinhole through one refraction:
+    per grid cell, every camera-facing triangle F whose refracted camera frustum may reach the
+    cell. The frustum {c + t w(c): c in F}, w(c) = refract(c - o), is bounded by the prism of F
+    along the centroid's refracted direction w_c whose triangle grows with the depth s along
+    w_c by the largest lateral drift of the corner and edge-midpoint directions (x 1.5): an
+    affine bound, so the same conservative grid as the light's beams. Returns (origin, cell,
+    dims, CSR start, face ids)."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    o = np.asarray(cam_origin, float)
+    tri = v[f]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(n, axis=1)
+    n = n / np.maximum(area2, 1e-300)[:, None]
+    cen = tri.mean(axis=1)
+    facing = np.nonzero((area2 > 1e-300) & (np.einsum("ij,ij->i", n, o[None] - cen) > 0))[0]
+    tri, n, cen = tri[facing], n[facing], cen[facing]
+
+    def w_at(pts):
+        dd = pts - o[None]
+        dd /= np.linalg.norm(dd, axis=1, keepdims=True)
+        w, _, _ = _refract_dirs(dd, n, eta)
+        return w
+    wc = w_at(cen)
+    drift = np.zeros(len(facing))
+    for pts in (tri[:, 0], tri[:, 1], tri[:, 2], 0.5 * (tri[:, 0] + tri[:, 1]), 0.5 * (tri[:, 1] + tri[:, 2]),
+                0.5 * (tri[:, 2] + tri[:, 0])):
+        w = w_at(pts)
+        ratio = np.einsum("ij,ij->i", wc, n) / np.minimum(np.einsum("ij,ij->i", w, n), -1e-12)
+        drift = np.maximum(drift, np.linalg.norm(w * ratio[:, None] - wc, axis=1))
+    drift = 1.5 * drift + 1e-6
+    a, b = _dual_basis(tri)
+    S, Al, Be = prism_coefficients(tri[:, 0], a, b, n, wc)
+    ma = (drift * np.linalg.norm(a, axis=1))[:, None]
+    mb = (drift * np.linalg.norm(b, axis=1))[:, None]
+    mg = (drift * np.linalg.norm(a + b, axis=1))[:, None]
+    Al2, Be2 = Al + ma * S, Be + mb * S
+    AB = np.concatenate([Al[:, :3] + Be[:, :3], (Al[:, 3] + Be[:, 3])[:, None]], axis=1) - mg * S
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    pad = 1e-4 * float(np.ptp(v, axis=0).max())
+    s_max = np.full(len(facing), np.inf)
+    go, gc, gd, start, cf = _grid(S, Al2, Be2, s_max, lo - pad, hi + pad, grid_dims, AB=AB)
+    return go, gc, gd, start, facing[cf].astype(np.uint32)
+
+
+def _refract_dirs(d, n, eta):
+    """Refract unit travel directions d (N, 3) into faces with outward normals n (N, 3) from
+    outside into a medium of relative index eta."""
+    e = float(eta)
+    cos_i = -np.einsum("ij,ij->i", d, n)
+    inv = 1.0 / e
+    cos_t = np.sqrt(np.maximum(0.0, 1.0 - inv * inv * (1.0 - cos_i * cos_i)))
+    w = inv * d + (inv * cos_i - cos_t)[:, None] * n
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    return w, cos_i, cos_t
 
 
 CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power

@@ -138,7 +138,10 @@ def render_pass(task: PassTask) -> PassResult:
         _WORKER_SCENES.clear()  # one scene at a time per worker process keeps memory flat
         _WORKER_SCENES[ck] = scene
     t0 = time.perf_counter()
-    img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
+    if task.scene_dict["integrator"]["type"] == refracted_nee.NAME:
+        img = refracted_nee.render_image(scene, task.spp, task.seed)
+    else:
+        img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
     dt = time.perf_counter() - t0
     if not np.isfinite(img).all():
         raise HarnessError(f"Mitsuba produced non-finite pixels (reference {task.key}, pass {task.index})")

@@ -72,14 +72,16 @@ def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | 
     else:
         bsdf = {"type": "roughdielectric", "distribution": "ggx", "alpha": scene.boundary.roughness,
                 "int_ior": scene.medium.eta, "ext_ior": 1.0}
-    if settings.integrator == refracted_nee.NAME:
-        integ = {"type": settings.integrator,
-                 "config": refracted_nee.config(scene, settings.rr_depth, settings.max_depth)}
-    else:
-        integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
     shift = origin_shift(geom)
     cam_origin = (np.asarray(cam.origin_mm, float) - shift).tolist()
     cam_target = (np.asarray(cam.target_mm, float) - shift).tolist()
+    if settings.integrator == refracted_nee.NAME:
+        camera = {"origin": cam_origin, "target": cam_target, "up": list(cam.up), "fov_deg": cam.fov_deg,
+                  "resolution": list(cam.resolution)}
+        integ = {"type": settings.integrator,
+                 "config": refracted_nee.config(scene, settings.rr_depth, settings.max_depth, camera)}
+    else:
+        integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
     near, far = clip_planes(cam_origin, geom.mesh.bounds - shift)
     return {
         "type": "scene",

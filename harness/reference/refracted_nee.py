@@ -37,10 +37,12 @@ VERSION = 2  # bump when the estimator changes for every scene: part of the cach
 _REGISTERED: dict = {}
 
 
-def config(scene, rr_depth: int, max_depth: int = -1) -> str:
-    """The integrator's parameters as a JSON string (Mitsuba plugin properties are scalars)."""
+def config(scene, rr_depth: int, max_depth: int = -1, camera: dict | None = None) -> str:
+    """The integrator's parameters as a JSON string (Mitsuba plugin properties are scalars).
+    camera: origin, target, up (in the Mitsuba scene's re-centred mm), fov_deg (vertical),
+    resolution, for the light-traced part."""
     m = scene.medium
-    return json.dumps({"sigma_s": list(m.sigma_s_prime_per_mm), "sigma_a": list(m.sigma_a_per_mm),
+    return json.dumps({"camera": camera,"sigma_s": list(m.sigma_s_prime_per_mm), "sigma_a": list(m.sigma_a_per_mm),
                        "eta": float(scene.eta_effective), "light_dir": list(scene.light.direction),
                        "irradiance": list(scene.light.irradiance), "rr_depth": int(rr_depth),
                        "max_depth": int(max_depth)})
@@ -89,7 +91,8 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
 
     v = np.ascontiguousarray(vertices, np.float64)
     f = np.ascontiguousarray(faces, np.int64)
-    key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([cfg, grid_dims], sort_keys=True,
+    what = {k: cfg[k] for k in ("sigma_s", "sigma_a", "eta", "light_dir", "irradiance")}
+    key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([what, grid_dims], sort_keys=True,
                                                                   default=list).encode()).hexdigest()
     if key not in _TABLES:
         st = np.add(cfg["sigma_s"], cfg["sigma_a"])
@@ -99,3 +102,36 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
     return _TABLES[key]
 
 
+
+
+def render_image(scene_obj, spp: int, seed: int) -> np.ndarray:
+    """One pass of the estimator: the camera walk (Mitsuba's render loop over this integrator)
+    plus the light-traced part (one light path per camera sample). (H, W, 3) float32."""
+    import mitsuba as mi
+
+    img = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
+    integ = scene_obj.integrator()
+    if getattr(integ, "cam", None) is not None and integ.cfg.get("light_trace", True):
+        h, w = img.shape[:2]
+        img = img + integ.light_trace(scene_obj, int(spp) * w * h, int(seed))
+    return img.astype(np.float32)
+
+
+_CAMERA_GRIDS: dict = {}
+
+
+def camera_grid_for(vertices, faces, cam_origin, eta):
+    """The camera grid for a mesh, pinhole and eta (the last few kept per process)."""
+    import hashlib
+
+    from harness.reference import beams
+
+    v = np.ascontiguousarray(vertices, np.float64)
+    f = np.ascontiguousarray(faces, np.int64)
+    key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([list(map(float, cam_origin)), float(eta)]).encode()
+                         ).hexdigest()
+    if key not in _CAMERA_GRIDS:
+        if len(_CAMERA_GRIDS) >= 4:
+            _CAMERA_GRIDS.pop(next(iter(_CAMERA_GRIDS)))
+        _CAMERA_GRIDS[key] = beams.camera_grid(v, f, cam_origin, eta)
+    return _CAMERA_GRIDS[key]

@@ -12,7 +12,7 @@ import mitsuba as mi
 import numpy as np
 
 from harness.reference.beams import PRUNE
-from harness.reference.refracted_nee import NAME, tables_for
+from harness.reference.refracted_nee import NAME, camera_grid_for, tables_for
 
 
 def _F(a):
@@ -89,9 +89,37 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             self.n_keys = int(len(t.tabled_keys))
             self.key_base = int(t.key_base)
             self.key_events = int(t.key_events)
-            self.n_entries_max = int(len(t.v0)) if self.cfg.get("tabled", "all") == "all" else int(t.n_direct)
+            tab = self.cfg.get("tabled", "all")
+            self.n_entries_max = int(len(t.v0)) if tab == "all" else int(t.n_direct) if tab == "direct" else 0
             self.walk = bool(self.cfg.get("light_walk", True))
+            cam = self.cfg.get("camera")
+            if cam:
+                o, tgt, upv = (np.asarray(cam[k], float) for k in ("origin", "target", "up"))
+                fw = (tgt - o) / np.linalg.norm(tgt - o)
+                rt = np.cross(fw, upv)
+                rt /= np.linalg.norm(rt)
+                self.cam = {"origin": o.tolist(), "forward": fw.tolist(), "right": rt.tolist(),
+                            "up": np.cross(rt, fw).tolist(), "tan_half": float(np.tan(np.radians(cam["fov_deg"]) / 2)),
+                            "res": [int(cam["resolution"][0]), int(cam["resolution"][1])]}
+            else:
+                self.cam = None
+            tri = v[f]
+            fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+            self.dev["face_n"], self.dev["face_p"] = _F(fn), _F(tri[:, 0])
+            if self.cam is not None and not t.planar:
+                cg = camera_grid_for(v, f, self.cam["origin"], float(cfg["eta"]))
+                self.cg = {"origin": [float(c) for c in cg[0]], "cell": [float(c) for c in cg[1]],
+                           "dims": [int(k) for k in cg[2]]}
+                self.dev["cg_start"], self.dev["cg_faces"] = _U(cg[3]), _U(cg[4])
+            pn, pp = np.zeros((t.n_planes, 3)), np.zeros((t.n_planes, 3))
+            pn[t.face_plane], pp[t.face_plane] = fn, tri[:, 0]
+            self.dev["pl_n"], self.dev["pl_p"] = _F(pn), _F(pp)
             self.min_vertices = int(self.cfg.get("min_vertices", 1))
+            # for tests: single scattering alone (camera NEE at the first vertex, light tracing at
+            # the first collision), and camera paths whose only surface event is the entry
+            self.single_only = int(self.cfg.get("max_vertices", 0)) == 1
+            self.cam_single = bool(self.cfg.get("camera_single_refraction", False))
             # for tests: no surface events after the camera path's first scattering, and a light
             # walk that ends at its first collision (the straight-link paths alone)
             self.straight_only = bool(self.cfg.get("straight_links_only", False))
@@ -185,7 +213,7 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
 
         # ------------------------------------------------------------------ the light walk
         @dr.syntax
-        def light_walk(self, scene, sampler, active):
+        def light_walk(self, scene, sampler, active, image=None, n_paths=1):
             """One light subpath per camera sample, for the light that the tables do not hold.
 
             Starts on a disk normal to the light that covers the object (flux E x disk area),
@@ -226,11 +254,14 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             base = self.key_base
             kmax = self.key_events
             only_direct = self.cfg.get("tabled", "all") == "direct"
+            no_tables = self.cfg.get("tabled", "all") == "none"
             while alive:
                 si = scene.ray_intersect(ray, alive)
                 alive &= si.is_valid()
                 seg = alive & inside
-                if only_direct:
+                if no_tables:
+                    table = seg & False
+                elif only_direct:
                     table = seg & (nev == 1) & (sig == 1)
                 else:
                     table = self.tabled(key + 1, seg & (nev <= kmax))
@@ -255,10 +286,16 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 go_on = collide & dr.select(stage == 0, ~table, surf_since)
                 if self.straight_only:
                     go_on &= False
+                if self.single_only:
+                    go_on &= stage == 0
                 alive &= ~(collide & ~go_on)
                 flux *= dr.select(collide, sig_s * tr_c / dr.maximum(pdf_c, 1e-30),
                                   dr.select(seg, tr_p / dr.maximum(p_pass, 1e-30), 1.0))
                 y = ray.o + tf * ray.d
+                if image is not None:
+                    # light tracing: every vertex the camera walk cannot reach (a chain the tables do
+                    # not hold, specular links only) connects to the pinhole through one refraction
+                    self.connect_camera(scene, y, flux * (1.0 / (4.0 * np.pi * n_paths)), image, go_on & alive)
                 new_d = mi.warp.square_to_uniform_sphere(sampler.next_2d(go_on))
                 # surface event where no collision happened
                 surf = alive & ~collide
@@ -319,6 +356,127 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             e = phi * sig_s * dr.exp(-sig_t * (s + dist)) * ((tb - ta) / h * (1.0 / (4.0 * np.pi)))
             return dr.select(ok, e, 0.0)
 
+        # ------------------------------------------------------------------ light tracing
+        @dr.syntax
+        def _through_plane(self, scene, y, n, p0, plane, active, face=None):
+            """The refracted connection from medium point y to the pinhole through the plane
+            (n outward, point p0) with id `plane`: Snell's law in the plane of incidence, solved by
+            bisection (f(u) = eta sin t1 - sin t2 is monotone on [0, D]); valid where the camera
+            ray meets that plane first at the solution and y sees it from inside. Returns (c, ok,
+            geometry factor G = T exp(-sigma_t r1) / (eta^2 dA_y/dw_o), pixel index)."""
+            cam = self.cam
+            o = mi.Point3f(cam["origin"][0], cam["origin"][1], cam["origin"][2])
+            eta = float(self.cfg["eta"])
+            h1 = dr.dot(p0 - y, n)
+            h2 = dr.dot(o - p0, n)
+            ok = active & (h1 > 0) & (h2 > 0)
+            yp = y + h1 * n
+            op = o - h2 * n
+            dvec = op - yp
+            D = dr.norm(dvec)
+            udir = dvec / dr.maximum(D, 1e-30)
+            lo = mi.Float(0.0)
+            hi = mi.Float(D)
+            i = 0
+            while i < 40:
+                mid = 0.5 * (lo + hi)
+                fm = eta * mid / dr.sqrt(mid * mid + h1 * h1) - (D - mid) / dr.sqrt((D - mid) * (D - mid) + h2 * h2)
+                lo = dr.select(fm < 0, mid, lo)
+                hi = dr.select(fm < 0, hi, mid)
+                i += 1
+            u = 0.5 * (lo + hi)
+            c = yp + u * udir
+            r1 = dr.sqrt(u * u + h1 * h1)
+            r2 = dr.sqrt((D - u) * (D - u) + h2 * h2)
+            cos1 = h1 / r1
+            cos2 = h2 / r2
+            # the camera ray towards c must meet this plane first, at c
+            to_c = c - o
+            wo = dr.normalize(to_c)
+            si = scene.ray_intersect(mi.Ray3f(o, wo), ok)
+            ok &= si.is_valid()
+            if face is None:
+                ok &= dr.gather(mi.UInt32, self.dev["plane"], si.prim_index, ok) == plane
+            else:
+                ok &= si.prim_index == face
+            ok &= dr.norm(si.p - c) < 1e-3 * (r1 + r2) + 10.0 * self.eps
+            # y must see c from inside the medium
+            vis = mi.Ray3f(y, (c - y) / r1)
+            vis.maxt = r1 * (1.0 - 1e-4) - self.eps
+            ok &= ~scene.ray_test(vis, ok)
+            # pixel and importance of the direction wo
+            f_ = mi.Vector3f(cam["forward"][0], cam["forward"][1], cam["forward"][2])
+            rt = mi.Vector3f(cam["right"][0], cam["right"][1], cam["right"][2])
+            up = mi.Vector3f(cam["up"][0], cam["up"][1], cam["up"][2])
+            cz = dr.dot(wo, f_)
+            ok &= cz > 0
+            tanh = cam["tan_half"]
+            W, H = cam["res"][0], cam["res"][1]
+            px = (dr.dot(wo, rt) / cz / (tanh * W / H) + 1.0) * 0.5 * W
+            py = (1.0 - dr.dot(wo, up) / cz / tanh) * 0.5 * H
+            ok &= (px >= 0) & (px < W) & (py >= 0) & (py < H)
+            pix = mi.UInt32(dr.clip(mi.Int32(dr.floor(py)), 0, H - 1) * W + dr.clip(mi.Int32(dr.floor(px)), 0, W - 1))
+            a_px = (2.0 * tanh / H) ** 2
+            importance = 1.0 / (a_px * cz * cz * cz)
+            fr, _, _, _ = mi.fresnel(cos2, eta)
+            jac = (r2 + r1 / eta) * (r2 * cos1 / cos2 + r1 * cos2 / (eta * cos1))
+            sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
+            g = (1.0 - fr) * dr.exp(-sig_t * r1) * importance / (eta * eta * jac)
+            return c, ok, dr.select(ok, g, 0.0), pix
+
+        def _splat(self, image, value, pix, ok):
+            ok = ok & (dr.max(value) > 0)
+            dr.scatter_reduce(dr.ReduceOp.Add, image, value.x, pix * 3, ok)
+            dr.scatter_reduce(dr.ReduceOp.Add, image, value.y, pix * 3 + 1, ok)
+            dr.scatter_reduce(dr.ReduceOp.Add, image, value.z, pix * 3 + 2, ok)
+
+        @dr.syntax
+        def connect_camera(self, scene, y, weight, image, active):
+            """Splat weight x geometry factor into the image at every pixel that sees y through
+            one refraction: through every plane of a planar object, else through every candidate
+            face of y's cell in the camera grid (`beams.camera_grid`, conservative); each is
+            checked exactly (Snell's solution on the face, seen by the camera, seeing y)."""
+            d = self.dev
+            cam = self.cam
+            o = mi.Point3f(cam["origin"][0], cam["origin"][1], cam["origin"][2])
+            if self.tables.planar:
+                k = mi.UInt32(0)
+                while active & (k < self.tables.n_planes):
+                    n = dr.gather(mi.Vector3f, d["pl_n"], k)
+                    p0 = dr.gather(mi.Point3f, d["pl_p"], k)
+                    c, ok, gk, pk = self._through_plane(scene, y, n, p0, k, active)
+                    self._splat(image, weight * gk, pk, ok)
+                    k += 1
+            else:
+                cg = self.cg
+                dims = cg["dims"]
+                rel = (y - mi.Vector3f(cg["origin"][0], cg["origin"][1], cg["origin"][2])) / \
+                    mi.Vector3f(cg["cell"][0], cg["cell"][1], cg["cell"][2])
+                ix = dr.clip(mi.Int32(dr.floor(rel.x)), 0, dims[0] - 1)
+                iy = dr.clip(mi.Int32(dr.floor(rel.y)), 0, dims[1] - 1)
+                iz = dr.clip(mi.Int32(dr.floor(rel.z)), 0, dims[2] - 1)
+                cid = mi.UInt32((ix * dims[1] + iy) * dims[2] + iz)
+                j = dr.gather(mi.UInt32, d["cg_start"], cid, active)
+                end = dr.gather(mi.UInt32, d["cg_start"], cid + 1, active)
+                while active & (j < end):
+                    face = dr.gather(mi.UInt32, d["cg_faces"], j)
+                    n = dr.gather(mi.Vector3f, d["face_n"], face)
+                    p0 = dr.gather(mi.Point3f, d["face_p"], face)
+                    c, ok, gk, pk = self._through_plane(scene, y, n, p0, face, active, face=face)
+                    self._splat(image, weight * gk, pk, ok)
+                    j += 1
+
+        def light_trace(self, scene, n_paths: int, seed: int) -> np.ndarray:
+            """The light-traced part of the image: (H, W, 3) float64, the mean over n_paths light
+            paths (each starts on the disk normal to the light over the object)."""
+            self.prepare(scene)
+            W, H = self.cam["res"]
+            image = dr.zeros(mi.Float, W * H * 3)
+            sampler = mi.load_dict({"type": "independent"})
+            sampler.seed(int(seed) + 0x5EED, int(n_paths))
+            self.light_walk(scene, sampler, mi.Bool(True), image=image, n_paths=int(n_paths))
+            return np.asarray(image, np.float64).reshape(H, W, 3)
+
         # ------------------------------------------------------------------ camera paths
         @dr.syntax
         def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -370,8 +528,10 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 # --- medium vertex: the refracted beams, then a new isotropic direction
                 x = ray.o + tt * ray.d
                 n_scat += dr.select(scatter & active, 1, 0)
-                nee = self.beams_at(scene, x, scatter & active & (n_scat >= self.min_vertices))
-                if walk:
+                first_only = self.single_only
+                nee = self.beams_at(scene, x, scatter & active & (n_scat >= self.min_vertices) &
+                                    ((n_scat == 1) | (not first_only)))
+                if walk and not first_only:
                     nee += self.connect(scene, sampler, x, s_o, s_d, s_len, phi, scatter & active)
                 L += dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
                 wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
@@ -383,8 +543,12 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                 active &= scatter | consistent
                 if self.straight_only:
                     active &= scatter | (n_scat == 0)
+                if self.single_only:
+                    active &= n_scat == 0
                 r, cos_t, eta_it, eta_ti = mi.fresnel(cos_i, eta)
                 refl = sampler.next_1d(active) < r
+                if self.cam_single:
+                    active &= ~(surface & (n_scat == 0) & (refl | inside))
                 d_refl = ray.d - 2.0 * dr.dot(ray.d, si.n) * si.n
                 d_refr = -eta_ti * wi + (eta_ti * cos_i + cos_t) * si.n
                 d_surf = dr.normalize(dr.select(refl, d_refl, d_refr))
