@@ -110,6 +110,48 @@ def test_light_walk_equals_the_tables_on_straight_link_paths():
     assert np.all(np.abs(B / A - 1) < 0.05), B / A
 
 
+def _render_full(scene, cfg_update, spp, passes, seed0):
+    """Mean and variance of the mean of the whole estimator (camera walk + light tracing)."""
+    from harness.reference import refracted_nee
+
+    st = mitsuba.choose_settings(scene)
+    mitsuba.set_variant(st.variant, st.integrator)
+    d = mitsuba.scene_dict(scene, st)
+    cfg = json.loads(d["integrator"]["config"])
+    cfg.update(cfg_update)
+    sc = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg))))
+    imgs = np.stack([refracted_nee.render_image(sc, spp, seed0 + k).astype(np.float64) for k in range(passes)])
+    return imgs.mean(0), imgs.var(0, ddof=1) / passes
+
+
+def _torus(res):
+    return spec.parse({"object": {"primitive": "torus", "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},
+                       "material": {"preset": "Ketchup"}, "boundary": {"kind": "smooth_dielectric"},
+                       "light": {"direction": [0.5, -0.866, 0.0]},
+                       "camera": {"origin_mm": [0, 14, 40], "fov_deg": 20.0, "resolution": [res, res]}})
+
+
+@pytest.mark.parametrize("make", [lambda: _u_block("Ketchup", 16), lambda: _torus(16)], ids=["u_block", "torus"])
+def test_light_tracing_equals_the_tables_on_single_scattering(make):
+    """Single scattering through a single entry refraction, two ways: next-event estimation of
+    the tabled chains at the camera path's first vertex, and light tracing with no tables at all
+    (every chain's first collision splatted to the pinhole through one refraction: every plane of
+    the u_block, every candidate face of the torus's camera grid). Region by region."""
+    sc = make()
+    restrict = {"max_vertices": 1, "camera_single_refraction": True}
+    a, va = _render_full(sc, dict(restrict, tabled="all"), 128, 12, 20)
+    b, vb = _render_full(sc, dict(restrict, tabled="none"), 128, 12, 900)
+    lab, names = cone_check.region_labels(sc)
+    for i, name in enumerate(["all"] + names):
+        m = (lab >= 0) if i == 0 else (lab == i - 1)
+        if m.sum() < 6:
+            continue
+        A, B = a[m].sum(0), b[m].sum(0)
+        sig = np.sqrt(va[m].sum(0) + vb[m].sum(0))
+        assert np.all(A > 0), name
+        assert np.all((np.abs(B - A) < 4 * sig) | (np.abs(B / A - 1) < 0.01)), (name, B / A, (B - A) / sig)
+
+
 def _check(scene, spp_stock, spp_dir, rel_all=0.02, rel_region=0.06, z=3.0):
     res = cone_check.run(scene, half_angle_deg=15.0, bands=3, azimuths=6, spp_directional=spp_dir,
                          spp_stock=spp_stock, spp_per_pass_stock=max(spp_stock // 16, 256),

@@ -65,8 +65,6 @@ def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None) ->
              "variant_family": "cuda" if settings.variant.startswith("cuda") else "cpu"}
     geom = geom or scene_geometry(scene, require_closed=False)
     shift = origin_shift(geom)
-    if settings.integrator == refracted_nee.NAME:
-        parts.update(refracted_nee.estimator_tag(geom.mesh.vertices, geom.mesh.faces))
     if np.abs(shift).max() > 1e-9:  # a re-centred scene renders (slightly) differently
         parts["origin_shift_mm"] = [round(float(x), 9) for x in shift]
     return cache.key_for(parts)

@@ -2,29 +2,38 @@
 
 A parallel light, a pinhole camera and a smooth (delta) interface leave some path classes with no
 edge between two non-specular vertices, so Mitsuba's stock integrators render such an object
-black (DESIGN.md). This integrator connects every medium vertex to the *refracted* light instead:
-inside the object, the uncollided light of each lit face P is itself a parallel beam (direction
-w_P, irradiance E_P; `beams.py`), so at a medium vertex x it adds
+black (DESIGN.md). This estimator covers every path from the light to the camera with at least
+one medium scattering by three strategies that partition the paths (nothing counted twice):
 
-    throughput x phase (1/4 pi) x E_P x exp(-sigma_t s_P(x))
+1. **Camera walk + tabled beams.** Camera paths are traced as usual (the smooth dielectric
+   reflects or refracts, Fresnel and total internal reflection included; radiance x eta^2 on
+   crossing; free flights and isotropic scattering). At each medium vertex x it adds
+       throughput x phase (1/4 pi) x E_c x exp(-sigma_t inside length)
+   for every tabled *chain* c whose beam reaches x (`beams.py`, `chains.py`): the direct beam of
+   every lit face, and on every mesh the chains of reflections and refractions (up to 4 events on
+   planar objects, 2 on tessellated meshes) that carry enough of the first-collision source.
+   All paths whose light ends in a tabled chain.
+2. **Light walk, straight links.** One light subpath per camera sample follows the uncollided
+   light through the boundary (Fresnel-sampled) and keeps one segment of a chain the tables do
+   not hold (or one after a specular link since its last collision); every camera vertex
+   connects to a point of it (equiangular sampling, a shadow ray inside the medium). All paths
+   with an untabled chain and at least one straight medium link.
+3. **Light tracing.** Separate light paths (one per camera sample) whose vertices the camera
+   cannot reach (an untabled chain, then specular links only) are splatted to the pinhole
+   through one refraction (Snell's law solved on every plane, or on every candidate face of a
+   conservative camera grid; the refracted pencil's exact Jacobian). All remaining paths whose
+   camera side is a single refraction.
 
-for every beam whose prism contains x (s_P: distance from P to x along the beam). Camera paths are
-traced as usual: the smooth dielectric reflects or refracts (Fresnel, total internal reflection
-included; radiance scaled by eta^2 on crossing), free flights and isotropic scattering in the
-medium. Nothing connects through a specular vertex, so every path class is reached.
+Left out: paths with an untabled chain, no straight medium link and a camera side that
+reflects inside before its first scattering (`beams.summary()["omitted"]` bounds the untabled
+source), and beam terms below PRUNE x the incident irradiance (beams.PRUNE).
 
 What it models: one closed flat-faced mesh (face normals), one homogeneous medium with the reduced
-isotropic coefficients, one parallel light, nothing else in the scene. Exact (unbiased) for the
-direct beams and, on objects of few planes, for the beams after one internal reflection and for
-the direct beams that leave through one face and re-enter through another (concave objects);
-what is left out (higher internal reflections and re-entries, and on tessellated meshes the first
-internal reflection and re-entry) is estimated per scene by `beams.omitted_light` and written
-into the sidecar. Beam terms below PRUNE x the incident irradiance are skipped before
-their visibility rays are traced (beams.PRUNE; the source so dropped is at most that fraction).
-
-Chromatic media: the free-flight channel is chosen once per path and the path is weighted by the
-balance heuristic over the three channels' path densities (one-sample spectral MIS, as Mitsuba's
-volpathmis). Russian roulette from `rr_depth` on (the harness' per-scene rule).
+isotropic coefficients, one parallel light, a pinhole camera with a box pixel filter, nothing
+else. Chromatic media: the free-flight channel is chosen once per path and the path is weighted
+by the balance heuristic over the three channels (one-sample spectral MIS, as volpathmis).
+Russian roulette from `rr_depth` on (the harness' per-scene rule); the light subpaths' roulette
+is on their flux (exact in expectation).
 """
 from __future__ import annotations
 
@@ -34,6 +43,8 @@ import numpy as np
 
 NAME = "refracted_nee"
 VERSION = 2  # bump when the estimator changes for every scene: part of the cache key
+# 2: tabled chains, light walk and light tracing (every path; version 1 left out light reflected
+#    off the outside, higher internal reflections and re-entries: the u_block's slot floor 15% dark)
 _REGISTERED: dict = {}
 
 
@@ -46,22 +57,6 @@ def config(scene, rr_depth: int, max_depth: int = -1, camera: dict | None = None
                        "eta": float(scene.eta_effective), "light_dir": list(scene.light.direction),
                        "irradiance": list(scene.light.irradiance), "rr_depth": int(rr_depth),
                        "max_depth": int(max_depth)})
-
-
-def estimator_tag(vertices, faces) -> dict:
-    """Cache-key parts for what the estimator includes on this mesh beyond VERSION 1: re-entry
-    beams exist for concave planar objects only (added later; convex and tessellated objects'
-    references are unchanged by them, so their keys are too)."""
-    from harness.reference import beams
-
-    v, f = np.asarray(vertices, float), np.asarray(faces)
-    tri = v[f]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    _, planes = beams.plane_ids(n, np.einsum("ij,ij->i", n, tri[:, 0]), float(np.ptp(v, axis=0).max()))
-    if planes <= beams.PLANAR_MAX_PLANES and not beams.is_convex(v, f):
-        return {"refracted_nee_reentry": 1}
-    return {}
 
 
 def register(variant: str) -> None:
