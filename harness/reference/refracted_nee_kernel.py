@@ -213,7 +213,7 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
 
         # ------------------------------------------------------------------ the light walk
         @dr.syntax
-        def light_walk(self, scene, sampler, active, image=None, n_paths=1):
+        def light_walk(self, scene, sampler, active, image=None, n_paths=None):
             """One light subpath per camera sample, for the light that the tables do not hold.
 
             Starts on a disk normal to the light that covers the object (flux E x disk area),
@@ -473,8 +473,10 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             W, H = self.cam["res"]
             image = dr.zeros(mi.Float, W * H * 3)
             sampler = mi.load_dict({"type": "independent"})
-            sampler.seed(int(seed) + 0x5EED, int(n_paths))
-            self.light_walk(scene, sampler, mi.Bool(True), image=image, n_paths=int(n_paths))
+            # seed and path count as opaque values: one kernel for every pass
+            sampler.seed(dr.opaque(mi.UInt32, (int(seed) + 0x5EED) & 0xFFFFFFFF), int(n_paths))
+            self.light_walk(scene, sampler, dr.full(mi.Bool, True, int(n_paths)), image=image,
+                            n_paths=dr.opaque(mi.Float, float(n_paths)))
             return np.asarray(image, np.float64).reshape(H, W, 3)
 
         # ------------------------------------------------------------------ camera paths
