@@ -174,6 +174,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
 
 def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
     """The method's EXR (RGBA), its FLIP map (EXR + PNG with colour bar) and its image strip."""
+    _inside(out_dir, meth.name, f"{a.tag}-{meth.name}")
     out_dir.mkdir(parents=True, exist_ok=True)
     stem, vname, ref, fmap = f"{a.tag}-{meth.name}", meth.name, a.ref, total.maps["flip"]
     arts = {}
@@ -197,12 +198,23 @@ def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
     return arts
 
 
+def _inside(out_dir: Path, *parts: str) -> None:
+    """Every name that becomes part of an output file follows the one rule (harness.names) and
+    the file stays inside out_dir."""
+    from harness import names
+
+    for p in parts:
+        names.check(p, "output name")
+        names.inside(out_dir, Path(out_dir) / f"{p}.exr")
+
+
 def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) -> dict:
     """Per (scene, material): the Pareto and equal-error plots, the references' EXRs, the flag
     maps and the viewer's data (`shown`: (method, image, FLIP map, FLIP parameters))."""
     from harness import viewer
 
     tag, ref, dip, ref_name = a.tag, a.ref, a.dip, a.ref_name
+    _inside(out_dir, tag, f"{tag}-{ref_name}")
     arts = {}
     arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
                                       [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
@@ -325,7 +337,9 @@ def flip_label(params: dict) -> str:
 
 def _omitted(sidecar: dict):
     """The largest per-channel fraction of the first-collision source a refracted-NEE reference
-    leaves out (its sidecar's beams.omitted), plus what its pruning may drop; None otherwise."""
+    does not table (its sidecar's beams.omitted: carried by the light walk and light tracing
+    except for paths with no straight medium link whose camera side reflects inside first, so an
+    upper bound on what it leaves out), plus what its pruning may drop; None otherwise."""
     b = sidecar.get("beams")
     if not b:
         return None

@@ -178,8 +178,9 @@ class ExternalRenderer:
     declared_in: str = "--renderer-cmd"
 
     def __post_init__(self):
-        if not self.name or not self.name.replace("_", "").replace("-", "").isalnum():
-            raise HarnessError(f"{self.declared_in}: renderer name {self.name!r}: use letters, digits, - and _")
+        from harness import names
+
+        names.check(self.name, f"{self.declared_in}: renderer name")
         try:
             parts = shlex.split(self.command)
         except ValueError as e:
@@ -294,7 +295,11 @@ def plugins() -> dict[str, PluginRenderer]:
     """Every installed in-process renderer, by entry-point name."""
     from importlib.metadata import entry_points
 
-    return {e.name: PluginRenderer(e.name, e.value) for e in entry_points(group=PLUGIN_GROUP)}
+    from harness import names
+
+    # a plugin whose entry-point name cannot name a file is not offered (it could not be written)
+    return {e.name: PluginRenderer(e.name, e.value) for e in entry_points(group=PLUGIN_GROUP)
+            if names.problem(e.name) is None}
 
 
 def parse_cli(decl: str, cwd: str | None = None, timeout_s: float = DEFAULT_TIMEOUT_S) -> ExternalRenderer:

@@ -70,13 +70,21 @@ def resolve(name: str, renderers: dict | None = None, base_dir: Path | None = No
 
     renderers = renderers or {}
     if name in renderers:
+        clash = ("a built-in TSM variant" if name in VARIANTS else
+                 "an installed plugin" if name in external.plugins() else None)
+        if clash:
+            raise HarnessError(f"renderer {name!r} ({renderers[name].declared_in}) has the name of {clash}; a "
+                               "declared renderer cannot replace it: give the renderer another NAME")
         r = renderers[name]
         return Method(r.name, "external", r.settings(), r)
     if variant_files.looks_like_file(name):
         return _tsm(variant_files.load(name, base_dir), "tsm_file")
-    if name in VARIANTS:
-        return _tsm(VARIANTS[name], "tsm")
     plug = external.plugins()
+    if name in VARIANTS:
+        if name in plug:
+            raise HarnessError(f"plugin {name!r} (entry point {plug[name].settings()}) has the name of a built-in TSM "
+                               "variant; rename the plugin's entry point")
+        return _tsm(VARIANTS[name], "tsm")
     if name in plug:
         return Method(name, "plugin", plug[name].settings(), plug[name])
     extra = f"; declared renderers: {', '.join(renderers)}" if renderers else ""
@@ -90,8 +98,8 @@ def resolve_all(names, renderers=None, base_dir=None) -> list[Method]:
     out = [resolve(n, renderers, base_dir) for n in names]
     seen = {}
     for m in out:
-        if m.name in seen and seen[m.name] != m.settings:
-            raise HarnessError(f"two different methods are both called {m.name!r}; rename one (its variant file's "
-                               "`name`, or the renderer's NAME)")
-        seen[m.name] = m.settings
+        if m.name in seen and (seen[m.name][0] != m.kind or seen[m.name][1] != m.settings):
+            raise HarnessError(f"two different methods are both called {m.name!r} (a {seen[m.name][0]} and a {m.kind}); "
+                               "rename one (its variant file's `name`, or the renderer's NAME)")
+        seen[m.name] = (m.kind, m.settings)
     return out

@@ -265,6 +265,15 @@ class Scene(_Strict):
     _source_dir: Optional[Path] = PrivateAttr(None)
     _source_file: Optional[Path] = PrivateAttr(None)
 
+    @field_validator("name")
+    @classmethod
+    def _file_safe_name(cls, v):
+        from harness import names
+
+        if names.problem(v):
+            raise ValueError(names.problem(v) + " (the scene's name, default the file's stem, names its outputs)")
+        return v
+
     @model_validator(mode="after")
     def _rough_needs_an_interface(self):
         # compared in float32, the renderers' precision: an eta of 1 + 2e-16 is 1 to Mitsuba and the

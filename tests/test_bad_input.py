@@ -47,6 +47,8 @@ SPEC_CASES = [
     # 1 + 2e-16 is 1 in float32 (the renderers'): found by the property test, refused like eta = 1
     ("rough at eta 1 + 2e-16", GOOD + 'eta = 1.0000000000000002\n[boundary]\nkind = "rough_dielectric"\nroughness = 0.3\n',
      "boundary.kind", None),
+    ("name escapes", 'name = "../../escaped"\n' + GOOD, "name", "../../escaped"),
+    ("name with shell characters", 'name = "a b;c<d>"\n' + GOOD, "name", "a b;c<d>"),
     ("camera inside", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [0.0, 0.0, 1.0]"), "camera.origin_mm", None),
 ]
 
@@ -99,6 +101,39 @@ def test_bad_render_options_exit_2(tmp_path, what, extra, named):
     r = _run(args + extra)
     assert r.exit_code == 2, r.output
     assert named in r.output, r.output
+
+
+@pytest.mark.parametrize("name", ["../../../../../escaped_deep", "a b;c<d>", "x/y", "..", ".hidden", "a" * 65, ""])
+def test_a_name_never_leaves_its_folder(tmp_path, name):
+    """A variant file's or a renderer's name becomes part of output file names: one rule
+    (harness.names) refuses every name that could leave --out, with exit 2 naming the key."""
+    out = tmp_path / "A" / "B"
+    v = tmp_path / "mine.toml"
+    v.write_text(f'[variant]\nname = "{name}"\nsamples = 13\n')
+    r = _run(["compare", str(_good(tmp_path)), "--variants", str(v), "--out", str(out), "--reference", "dipole"])
+    assert r.exit_code == 2, r.output
+    assert "variant.name" in r.output and "mine.toml" in r.output, r.output
+    r = _run(["compare", str(_good(tmp_path)), "--variants", "paper", "--out", str(out), "--reference", "dipole",
+              "--renderer-cmd", f"{name}=python x.py {{scene_json}} {{out_exr}}"])
+    assert r.exit_code == 2 and "renderer name" in r.output, r.output
+    written = [p for p in tmp_path.rglob("*") if p.is_file() and p.suffix in (".exr", ".png", ".json")]
+    assert not written, written
+
+
+def test_a_built_in_cannot_be_replaced_by_a_renderer(tmp_path):
+    r = _run(["compare", str(_good(tmp_path)), "--variants", "paper", "--out", str(tmp_path / "o"),
+              "--reference", "dipole", "--renderer-cmd", "paper=python x.py {scene_json} {out_exr}"])
+    assert r.exit_code == 2, r.output
+    assert "'paper'" in r.output and "built-in" in r.output and "--renderer-cmd" in r.output, r.output
+
+
+def test_output_paths_are_checked_to_lie_inside_the_output_folder(tmp_path):
+    from harness import names
+    from harness.errors import HarnessError
+
+    names.inside(tmp_path, tmp_path / "a" / "b.exr")
+    with pytest.raises(HarnessError, match="outside the output folder"):
+        names.inside(tmp_path / "out", tmp_path / "out" / ".." / "x.exr")
 
 
 def test_unwritable_outputs_exit_2_before_any_work(tmp_path):

@@ -196,3 +196,16 @@ def test_cone_light_check_tessellated(primitive):
                      "light": {"direction": [0.5, -0.866, 0.0]},
                      "camera": {"origin_mm": [0, 14, 40], "fov_deg": 20.0, "resolution": [32, 32]}})
     _check(sc, 131072, 256)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="known limit (BENCHMARKS.md, 2026-12-15): a thin shell at eta 1.3 guides red's uncollided "
+                          "light and its camera rays by total internal reflection; paths with an untabled chain, no "
+                          "straight medium link and a camera side that reflects inside first are left out (measured "
+                          "0.879 of red)", strict=False)
+def test_cone_light_check_thin_shell_bowl():
+    sc = spec.parse({"object": {"primitive": "bowl", "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},
+                     "material": {"preset": "Ketchup"}, "boundary": {"kind": "smooth_dielectric"},
+                     "light": {"direction": [0.5, -0.866, 0.0]},
+                     "camera": {"origin_mm": [0, 14, 40], "fov_deg": 20.0, "resolution": [32, 32]}})
+    _check(sc, 131072, 256)

@@ -68,7 +68,14 @@ def load(path: str | Path, base_dir: Path | None = None) -> Variant:
             problems.append((key, msg))
         raise SpecError(p, problems) from None
     given = m.model_dump(exclude_none=True)
-    name = given.pop("name", None) or p.stem
+    raw_keys = set(given)
+    name = given.pop("name", None)
+    name = p.stem if name is None else name
+    from harness import names
+
+    if names.problem(name):
+        raise SpecError(p, [("variant.name" if "name" in raw_keys else "(file name)",
+                             names.problem(name) + "; set `name` in the [variant] table")])
     base_name = given.pop("base", None) or "paper"
     if base_name not in VARIANTS:
         raise SpecError(p, [("variant.base", f"unknown built-in variant {base_name!r}; known: {', '.join(VARIANTS)}")])
