@@ -78,8 +78,13 @@ def _u_block(material, res, eta=None):
                        "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [res, res]}})
 
 
-def _passes(scene, cfg_update, spp, passes, seed0):
+def _passes(scene, cfg_update, spp, passes, seed0, full=False):
+    """Mean and variance of the mean over `passes` independent passes of the integrator with
+    its config updated; the camera walk alone (mi.render) or the whole estimator (`full`: light
+    tracing added)."""
     import mitsuba as mi
+
+    from harness.reference import refracted_nee
 
     st = mitsuba.choose_settings(scene)
     mitsuba.set_variant(st.variant, st.integrator)
@@ -87,7 +92,12 @@ def _passes(scene, cfg_update, spp, passes, seed0):
     cfg = json.loads(d["integrator"]["config"])
     cfg.update(cfg_update)
     sc = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg))))
-    imgs = np.stack([np.asarray(mi.render(sc, spp=spp, seed=seed0 + k), np.float64)[..., :3] for k in range(passes)])
+
+    def one(seed):
+        if full:
+            return refracted_nee.render_image(sc, spp, seed).astype(np.float64)
+        return np.asarray(mi.render(sc, spp=spp, seed=seed), np.float64)[..., :3]
+    imgs = np.stack([one(seed0 + k) for k in range(passes)])
     return imgs.mean(0), imgs.var(0, ddof=1) / passes
 
 
@@ -110,20 +120,6 @@ def test_light_walk_equals_the_tables_on_straight_link_paths():
     assert np.all(np.abs(B / A - 1) < 0.05), B / A
 
 
-def _render_full(scene, cfg_update, spp, passes, seed0):
-    """Mean and variance of the mean of the whole estimator (camera walk + light tracing)."""
-    from harness.reference import refracted_nee
-
-    st = mitsuba.choose_settings(scene)
-    mitsuba.set_variant(st.variant, st.integrator)
-    d = mitsuba.scene_dict(scene, st)
-    cfg = json.loads(d["integrator"]["config"])
-    cfg.update(cfg_update)
-    sc = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg))))
-    imgs = np.stack([refracted_nee.render_image(sc, spp, seed0 + k).astype(np.float64) for k in range(passes)])
-    return imgs.mean(0), imgs.var(0, ddof=1) / passes
-
-
 def _torus(res):
     return spec.parse({"object": {"primitive": "torus", "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},
                        "material": {"preset": "Ketchup"}, "boundary": {"kind": "smooth_dielectric"},
@@ -139,8 +135,8 @@ def test_light_tracing_equals_the_tables_on_single_scattering(make):
     the u_block, every candidate face of the torus's camera grid). Region by region."""
     sc = make()
     restrict = {"max_vertices": 1, "camera_single_refraction": True}
-    a, va = _render_full(sc, dict(restrict, tabled="all"), 128, 12, 20)
-    b, vb = _render_full(sc, dict(restrict, tabled="none"), 128, 12, 900)
+    a, va = _passes(sc, dict(restrict, tabled="all"), 128, 12, 20, full=True)
+    b, vb = _passes(sc, dict(restrict, tabled="none"), 128, 12, 900, full=True)
     lab, names = cone_check.region_labels(sc)
     for i, name in enumerate(["all"] + names):
         m = (lab >= 0) if i == 0 else (lab == i - 1)

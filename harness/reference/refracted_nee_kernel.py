@@ -29,6 +29,16 @@ def _back_to_plane(x, w, p_plane, n_plane):
     return dr.dot(x - p_plane, n_plane) / dr.dot(w, n_plane)
 
 
+def _cell_of(x, origin, cell, dims):
+    """Linear index of the uniform-grid cell (origin, cell size, dims: Python lists) holding x,
+    clamped to the grid."""
+    rel = (x - mi.Vector3f(origin[0], origin[1], origin[2])) / mi.Vector3f(cell[0], cell[1], cell[2])
+    ix = dr.clip(mi.Int32(dr.floor(rel.x)), 0, dims[0] - 1)
+    iy = dr.clip(mi.Int32(dr.floor(rel.y)), 0, dims[1] - 1)
+    iz = dr.clip(mi.Int32(dr.floor(rel.z)), 0, dims[2] - 1)
+    return mi.UInt32((ix * dims[1] + iy) * dims[2] + iz)
+
+
 def _hits_plane(scene, plane_of_face, o, d, plane, ok):
     """(hit, ok): the first surface the ray (o, d) meets, and ok narrowed to lanes where that
     hit exists and lies on `plane` (plane ids of the mesh's faces in `plane_of_face`). This is
@@ -138,13 +148,7 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
             light = mi.Vector3f(self.light[0], self.light[1], self.light[2])
             cut = self.cut
             eps = self.eps
-            dims = self.dims
-            rel = (x - mi.Vector3f(self.g_origin[0], self.g_origin[1], self.g_origin[2])) / \
-                mi.Vector3f(self.g_cell[0], self.g_cell[1], self.g_cell[2])
-            ix = dr.clip(mi.Int32(dr.floor(rel.x)), 0, dims[0] - 1)
-            iy = dr.clip(mi.Int32(dr.floor(rel.y)), 0, dims[1] - 1)
-            iz = dr.clip(mi.Int32(dr.floor(rel.z)), 0, dims[2] - 1)
-            cid = mi.UInt32((ix * dims[1] + iy) * dims[2] + iz)
+            cid = _cell_of(x, self.g_origin, self.g_cell, self.dims)
             j = dr.gather(mi.UInt32, d["start"], cid, active)
             end = dr.gather(mi.UInt32, d["start"], cid + 1, active)
             acc = mi.Color3f(0.0)
@@ -449,13 +453,7 @@ def make_class():  # noqa: C901 - one integrator, kept in one place (the variant
                     k += 1
             else:
                 cg = self.cg
-                dims = cg["dims"]
-                rel = (y - mi.Vector3f(cg["origin"][0], cg["origin"][1], cg["origin"][2])) / \
-                    mi.Vector3f(cg["cell"][0], cg["cell"][1], cg["cell"][2])
-                ix = dr.clip(mi.Int32(dr.floor(rel.x)), 0, dims[0] - 1)
-                iy = dr.clip(mi.Int32(dr.floor(rel.y)), 0, dims[1] - 1)
-                iz = dr.clip(mi.Int32(dr.floor(rel.z)), 0, dims[2] - 1)
-                cid = mi.UInt32((ix * dims[1] + iy) * dims[2] + iz)
+                cid = _cell_of(y, cg["origin"], cg["cell"], cg["dims"])
                 j = dr.gather(mi.UInt32, d["cg_start"], cid, active)
                 end = dr.gather(mi.UInt32, d["cg_start"], cid + 1, active)
                 while active & (j < end):
