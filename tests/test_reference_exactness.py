@@ -64,6 +64,49 @@ def test_chain_beam_irradiance_follows_the_refractions_and_reflections():
     assert chains.chain_beam(d, normals, (1, 0), "TR", 1.3)[1] == 0.0
 
 
+def test_camera_grid_lists_every_face_that_shows_a_point():
+    """Conservativeness of the camera grid: for random interior points of a faceted sphere, every
+    face through which the pinhole sees the point (Snell's law solved on the face's plane, the
+    solution inside the triangle: brute force over all faces) is listed in the point's cell."""
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=2, radius=5.0)
+    o, eta = np.array([3.0, 8.0, 30.0]), 1.3
+    go, gc, gd, start, cf = beams.camera_grid(m.vertices, m.faces, o, eta)
+    tri, n = m.vertices[m.faces], m.face_normals
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-5, 5, (3000, 3))
+    pts = pts[np.linalg.norm(pts, axis=1) < 4.95][:300]
+
+    def shows(y, k):
+        h1, h2 = (tri[k, 0] - y) @ n[k], (o - tri[k, 0]) @ n[k]
+        if h1 <= 0 or h2 <= 0:
+            return False
+        yp, op = y + h1 * n[k], o - h2 * n[k]
+        D = np.linalg.norm(op - yp)
+        lo, hi = 0.0, D
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if eta * mid / np.hypot(mid, h1) - (D - mid) / np.hypot(D - mid, h2) < 0:
+                lo = mid
+            else:
+                hi = mid
+        c = yp + 0.5 * (lo + hi) * (op - yp) / max(D, 1e-30)
+        return bool(np.all(trimesh.triangles.points_to_barycentric(tri[k:k + 1], c[None])[0] >= -1e-9))
+
+    found = 0
+    for y in pts:
+        ijk = np.clip(np.floor((y - go) / gc).astype(int), 0, gd - 1)
+        cid = (ijk[0] * gd[1] + ijk[1]) * gd[2] + ijk[2]
+        listed = set(cf[start[cid]:start[cid + 1]].tolist())
+        for k in range(len(m.faces)):
+            if shows(y, k):
+                found += 1
+                assert k in listed, (y, k)
+    assert found > len(pts)   # not vacuous: points are seen through more than one face on average
+    assert np.diff(start).mean() < 0.5 * len(m.faces)   # and the grid prunes
+
+
 def _u_block(material, res, eta=None):
     mat = {"preset": material}
     if eta is not None:
