@@ -64,6 +64,33 @@ def test_chain_beam_irradiance_follows_the_refractions_and_reflections():
     assert chains.chain_beam(d, normals, (1, 0), "TR", 1.3)[1] == 0.0
 
 
+def test_beam_tables_are_cached_on_disk_and_reload_identically(tmp_path, monkeypatch):
+    """Tables are built once per mesh and light (cache folder, checksummed); a reload equals the
+    build array for array, and a corrupted entry is rebuilt, not trusted."""
+    import trimesh
+
+    from harness import cache
+    from harness.reference import refracted_nee
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "c"))
+    m = trimesh.creation.box(extents=(10.0, 6.0, 4.0))
+    cfg = {"sigma_s": [0.5, 0.5, 0.5], "sigma_a": [0.1, 0.2, 0.3], "eta": 1.3, "light_dir": [0.6, -0.8, 0.0],
+           "irradiance": [1.0, 1.0, 1.0]}
+    a = refracted_nee.tables_for(m.vertices, m.faces, cfg)
+    refracted_nee._TABLES.clear()
+    files = sorted((cache.cache_root() / "beams").glob("*.npz"))
+    assert len(files) == 1
+    b = refracted_nee.tables_for(m.vertices, m.faces, cfg)
+    for name in ("prism", "irradiance", "w", "cell_start", "cell_faces", "tabled_keys", "first_normal"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.legs["dir"], b.legs["dir"])
+    assert a.entry_chains == b.entry_chains and a.summary() == b.summary()
+    files[0].write_bytes(files[0].read_bytes()[:-40])   # truncated: rebuilt, not trusted
+    refracted_nee._TABLES.clear()
+    c = refracted_nee.tables_for(m.vertices, m.faces, cfg)
+    np.testing.assert_array_equal(a.prism, c.prism)
+
+
 def test_camera_grid_lists_every_face_that_shows_a_point():
     """Conservativeness of the camera grid: for random interior points of a faceted sphere, every
     face through which the pinhole sees the point (Snell's law solved on the face's plane, the

@@ -111,6 +111,39 @@ class BeamTables:
     prism: np.ndarray | None = None   # (F, 3, 4): s, alpha, beta as affine functions of x
 
 
+    def to_bytes(self) -> bytes:
+        """The tables as one .npz (arrays; the rest as JSON), for the on-disk cache."""
+        import io
+        import json
+        import dataclasses
+
+        arrays, meta = {}, {}
+        for f in dataclasses.fields(self):
+            val = getattr(self, f.name)
+            if isinstance(val, np.ndarray):
+                arrays[f.name] = val
+            elif f.name == "legs":
+                arrays.update({"legs." + k: np.asarray(x) for k, x in val.items()})
+            else:
+                meta[f.name] = val
+        meta["entry_chains"] = [[list(p), e] for p, e in self.entry_chains]
+        arrays["meta.json"] = np.frombuffer(json.dumps(meta, default=float).encode(), np.uint8)
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "BeamTables":
+        import io
+        import json
+
+        with np.load(io.BytesIO(data)) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(bytes(arrays.pop("meta.json")).decode())
+        meta["entry_chains"] = [(tuple(p), e) for p, e in meta["entry_chains"]]
+        legs = {k[5:]: arrays.pop(k) for k in list(arrays) if k.startswith("legs.")}
+        return cls(**arrays, **meta, legs=legs)
+
     def summary(self) -> dict:
         counts = np.diff(self.cell_start)
         return {"lit_faces": int(self.n_direct), "planes": self.n_planes, "planar": self.planar,
@@ -283,6 +316,7 @@ def _refract_dirs(d, n, eta):
     return w, cos_i, cos_t
 
 
+BUILD_VERSION = 2           # bump when build() changes what it returns: part of the on-disk key
 CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power
 PLANAR_MAX_EVENTS = 4       # chains of up to this many surface events are tabled on planar objects
 MESH_MAX_EVENTS = 2         # ... and on tessellated meshes

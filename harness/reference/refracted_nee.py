@@ -87,16 +87,49 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
     v = np.ascontiguousarray(vertices, np.float64)
     f = np.ascontiguousarray(faces, np.int64)
     what = {k: cfg[k] for k in ("sigma_s", "sigma_a", "eta", "light_dir", "irradiance")}
+    what["build"] = beams.BUILD_VERSION
     key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([what, grid_dims], sort_keys=True,
                                                                   default=list).encode()).hexdigest()
     if key not in _TABLES:
-        st = np.add(cfg["sigma_s"], cfg["sigma_a"])
         if len(_TABLES) >= 4:
             _TABLES.pop(next(iter(_TABLES)))
-        _TABLES[key] = beams.build(v, f, cfg["light_dir"], cfg["irradiance"], cfg["eta"], st, grid_dims=grid_dims)
+        _TABLES[key] = _tables_on_disk(key, lambda: beams.build(v, f, cfg["light_dir"], cfg["irradiance"], cfg["eta"],
+                                                                 np.add(cfg["sigma_s"], cfg["sigma_a"]),
+                                                                 grid_dims=grid_dims))
     return _TABLES[key]
 
 
+
+
+def _tables_on_disk(key: str, build):
+    """Beam tables from the cache folder (`beams/KEY.npz` beside its sha256, keyed by the mesh's
+    bytes and what the tables depend on), else built and stored atomically; an entry that is
+    missing, fails its checksum or does not load is rebuilt."""
+    import hashlib
+    import os
+
+    from harness import cache
+    from harness.reference import beams
+
+    folder = cache.cache_root() / "beams"
+    path, sums = folder / f"{key[:32]}.npz", folder / f"{key[:32]}.sha256"
+    try:
+        data = path.read_bytes()
+        if hashlib.sha256(data).hexdigest() == sums.read_text().strip():
+            return beams.BeamTables.from_bytes(data)
+    except Exception:   # missing, truncated, swapped or from an older layout: build it again
+        pass
+    tables = build()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        data = tables.to_bytes()
+        for p, content in ((path, data), (sums, hashlib.sha256(data).hexdigest().encode())):
+            tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+            tmp.write_bytes(content)
+            os.replace(tmp, p)
+    except OSError:
+        pass   # a read-only or full cache folder costs a rebuild next time, nothing else
+    return tables
 
 
 def render_image(scene_obj, spp: int, seed: int) -> np.ndarray:
