@@ -120,6 +120,47 @@ def test_a_name_never_leaves_its_folder(tmp_path, name):
     assert not written, written
 
 
+EXH = 'filter = "exhaustive"\nrd = "analytic"\nprecision = "float32"\n'
+VARIANT_CASES = [
+    # (what is wrong, [variant] body, key that must be named, a word of the fix that must appear)
+    ("exhaustive level -1 (looped forever)", EXH + "exhaustive_tsm_max = -1", "exhaustive_tsm_max", ">= 1"),
+    ("exhaustive level 0 (rendered black)", EXH + "exhaustive_tsm_max = 0", "exhaustive_tsm_max", ">= 1"),
+    ("exhaustive level 1e9 (7.5x too dark)", EXH + "exhaustive_tsm_max = 1000000000", "exhaustive_tsm_max", "32 to 128"),
+    ("exhaustive level too fine", EXH + "exhaustive_tsm_max = 8", "exhaustive_tsm_max", "32 to 128"),
+    ("TSM of 1048576 (framebuffer incomplete)", "tsm_resolution = 1048576", "tsm_resolution", "4096"),
+    ("TSM not a power of two", "tsm_resolution = 500", "tsm_resolution", "power of two"),
+    ("LUT of 28.6 GiB", "lut_shape = [40000, 2000, 32]", "lut_shape", "33"),
+    ("LUT too many entries", "lut_shape = [1089, 256, 32]", "lut_shape", "entries"),
+    ("LUT of 2 x 2 normal bins (+41% on the slab)", "lut_shape = [4, 64, 32]", "lut_shape", "odd"),
+    ("LUT of two numbers", "lut_shape = [81, 64]", "lut_shape", None),
+    ("2001 samples (no result in 120 s)", "samples = 2001", "samples", "101"),
+    ("samples beyond the LUT", "samples = 41", "lut_shape", "R (sample index)"),
+    ("201 x 201 window (GLSL link error)", "local_size = 201", "local_size", "31"),
+    ("even window", "local_size = 4", "local_size", "odd"),
+    ("proximity inf", "proximity_mfp = inf", "proximity_mfp", "finite"),
+    ("proximity 1e6", "proximity_mfp = 1e6", "proximity_mfp", "10"),
+    ("proximity nan", "proximity_mfp = nan", "proximity_mfp", None),
+    ("peel layers 9", "peel_layers = 9", "peel_layers", "1..4"),
+]
+
+
+@pytest.mark.parametrize("what,body,key,fix", VARIANT_CASES, ids=[c[0] for c in VARIANT_CASES])
+def test_bad_variant_files_exit_2_before_any_work(tmp_path, what, body, key, fix):
+    """Every switch has a bounded range (tsm_gl.variants.LIMITS), checked by `tsmh variants
+    --file` and by render before anything is built: the cases the audit found validated and then
+    hung, rendered black or too dark, or gave GL tracebacks."""
+    v = tmp_path / "mine.toml"
+    v.write_text(f"[variant]\n{body}\n")
+    for args in (["variants", "--file", str(v)],
+                 ["render", str(_good(tmp_path)), "--variant", str(v), "-o", str(tmp_path / "o.exr")]):
+        r = _run(args)
+        assert r.exit_code == 2, (args[0], r.output)
+        assert f"variant.{key}" in r.output and "mine.toml" in r.output, r.output
+        if fix:
+            assert fix in r.output, r.output
+    assert not (tmp_path / "o.exr").exists()
+
+
 def test_a_built_in_cannot_be_replaced_by_a_renderer(tmp_path):
     r = _run(["compare", str(_good(tmp_path)), "--variants", "paper", "--out", str(tmp_path / "o"),
               "--reference", "dipole", "--renderer-cmd", "paper=python x.py {scene_json} {out_exr}"])
@@ -214,7 +255,7 @@ def test_bad_history_databases_exit_2(tmp_path, kind):
 
 
 def test_matrix_size():
-    n = len(SPEC_CASES) + len(CLI_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4 + 3 + 1 + 4 + 2
+    n = len(SPEC_CASES) + len(CLI_CASES) + len(VARIANT_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4 + 3 + 1 + 4 + 2
     print(f"bad-input matrix: {n} cases")
     assert n >= 45
 

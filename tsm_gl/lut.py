@@ -173,6 +173,31 @@ def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int
     return w.reshape(-1, 3).astype(np.float32)
 
 
+def point_normalisation(medium, eta: float, cell_list: list, pat: np.ndarray, texel_mm: float) -> np.ndarray:
+    """(samples, 3) float32: per ring sample, Rd averaged over its cell on a flat surface lit
+    along its normal, divided by Rd at the sample point (1 for the centre window, which the
+    local response's integrated weights cover, and where Rd underflows).
+
+    Rd at a single point stands for its cell only if Rd is nearly linear across it, which the
+    steep dipole is not: point values alone put the slab's energy at 1.37x its closed form for
+    the 21-sample pattern and at 12.8x for 5 samples (Skin1, measured), so a finer or coarser
+    pattern changed the answer. With this factor the point rule is exact on the flat surface at
+    every sample count, window and TSM size; what it still measures is how Rd varies with depth
+    and normal across a cell, which the LUT's cell integral resolves and a point value does not."""
+    ss, sa = medium.sigma_s_prime_per_mm, medium.sigma_a_per_mm
+    out = np.ones((len(pat), 3))
+    for k, cell in enumerate(cell_list):
+        if cell[0] == "square":
+            continue
+        pts, wts, _ = cell_quadrature(cell)
+        r = np.linalg.norm(pts, axis=1)[:, None] * texel_mm
+        mean = (wts[:, None] * optics.rd_radial(r, ss, sa, eta)).sum(0)
+        at = optics.rd_radial(np.array([[float(np.hypot(*pat[k, :2])) * texel_mm]]), ss, sa, eta)[0]
+        ok = (at > 1e-300) & np.isfinite(mean)
+        out[k] = np.where(ok, mean / np.where(ok, at, 1.0), 1.0)
+    return out.astype(np.float32)
+
+
 def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm: float,
               shape=(81, 64, 32), cell_list: list | None = None,
               exclude_near_mm: float | None = None, integrate: bool = True,
@@ -188,8 +213,8 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
     With `cell_list` (from `cells`) and `integrate`, each entry is Rd averaged over the sample's
     cell (a flat surface at that depth difference and normal; Gauss-Legendre, `cell_quadrature`)
     rather than Rd at the sample point: the filter weight of the region the sample stands for.
-    Otherwise Rd at the sample point (the analytic variant's quadrature; variant `lut_point`
-    isolates the LUT's quantisation from that choice).
+    Otherwise Rd at the sample point, scaled by the cell's `point_normalisation` (the analytic
+    variant's quadrature; variant `lut_point` isolates the LUT's quantisation from that choice).
     """
     S, T, R = shape
     nb = int(math.isqrt(S))
@@ -204,12 +229,15 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
     normals = np.concatenate([nxy, nz[:, None]], -1)    # (S, 3)
     dz = dz_nodes(T, dz_range_mm, dz_scale if dz_scale is not None else dz_scale_mm(medium))
     lut = np.zeros((R, T, S, 3), np.float32)
+    norm = point_normalisation(medium, eta, cell_list, pat, texel_mm) if cell_list is not None else None
     for k, p in enumerate(pat):
         if cell_list is not None and integrate:
             pts, wts, _ = cell_quadrature(cell_list[k])
         else:
             pts, wts = p[None, :2], np.ones(1)
         lut[k] = _cell_average(medium, eta, normals, dz, pts * texel_mm, wts, p[:2] * texel_mm)
+        if norm is not None and not integrate:
+            lut[k] *= norm[k]
         if exclude_near_mm is not None and cell_list is not None and cell_list[k][0] == "square":
             # the paper's "adapting the lookup texture": small depth differences of the centre
             # cell belong to the local response

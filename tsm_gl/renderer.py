@@ -17,6 +17,7 @@ import numpy as np
 
 from harness import camera as cammod
 from harness import spec as spec_mod
+from harness.errors import HarnessError
 from harness.meshes import Geometry, scene_geometry
 from tsm_gl import context, lut as lutmod, shaders
 from tsm_gl import variant_files
@@ -90,6 +91,44 @@ def _mat(m: np.ndarray) -> bytes:
     return np.ascontiguousarray(m.T, np.float32).tobytes()  # column-major for GL
 
 
+# uniforms other than the pattern, the point factors and the local weights, in vec4 slots (about
+# 40 are declared; the margin covers a driver's own)
+_OTHER_UNIFORM_VECTORS = 64
+
+
+def check_context_limits(ctx, v: Variant, camera_resolution) -> None:
+    """Refuse, before any GL object exists, a variant whose resources this context cannot hold:
+    the shading program's uniform vectors, the TSM's and the camera's texture sizes, the LUT's 3D
+    texture. The static bounds in `tsm_gl.variants.LIMITS` hold on common contexts; a context with
+    less (GL 4.1 guarantees 256 fragment uniform vectors) is caught here, naming the key."""
+    info = ctx.info
+
+    def limit(key, default):
+        try:
+            return int(info.get(key, default))
+        except (TypeError, ValueError):
+            return default
+
+    need = v.samples * (1 if v.rd == "lut" else 2) + v.local_size ** 2 + _OTHER_UNIFORM_VECTORS
+    have = limit("GL_MAX_FRAGMENT_UNIFORM_VECTORS", 256)
+    if v.global_per == "vertex":
+        have = min(have, limit("GL_MAX_VERTEX_UNIFORM_VECTORS", 256))
+    if need > have:
+        raise HarnessError(f"variant {v.name}: samples {v.samples} and local_size {v.local_size} need about {need} "
+                           f"uniform vectors; this GL context has {have}: lower local_size (its square counts) "
+                           f"or samples")
+    tex = min(limit("GL_MAX_TEXTURE_SIZE", 16384), limit("GL_MAX_RENDERBUFFER_SIZE", 16384))
+    if v.tsm_resolution > tex:
+        raise HarnessError(f"variant {v.name}: tsm_resolution {v.tsm_resolution}: this GL context's textures "
+                           f"are at most {tex}; use {tex} or less")
+    if max(camera_resolution) > tex:
+        raise HarnessError(f"camera.resolution {tuple(camera_resolution)}: this GL context's textures are at most "
+                           f"{tex} pixels wide; lower the camera's resolution")
+    if v.rd == "lut" and max(v.lut_shape) > limit("GL_MAX_3D_TEXTURE_SIZE", 2048):
+        raise HarnessError(f"variant {v.name}: lut_shape {list(v.lut_shape)}: this GL context's 3D textures are "
+                           f"at most {limit('GL_MAX_3D_TEXTURE_SIZE', 2048)} on a side")
+
+
 class TSMRenderer:
     """GL resources for one (scene, variant); `frame()` runs every pass once."""
 
@@ -113,6 +152,7 @@ class TSMRenderer:
         self.pattern = lutmod.pattern(v.samples, v.local_size, N, reach / h)
         self.cells = lutmod.cells(v.samples, v.local_size, N, reach / h)
         self.local_w = lutmod.local_weights(med, self.eta, v.local_size, h)
+        self.point_norm = lutmod.point_normalisation(med, self.eta, self.cells, self.pattern, h)
         mfp_rgb = 1.0 / (np.asarray(med.sigma_s_prime_per_mm) + np.asarray(med.sigma_a_per_mm))
         # the local response's depth window, per channel (a window from the channel-averaged mean
         # free path was 2.8 blue mean free paths for Ketchup); at least one texel
@@ -132,10 +172,6 @@ class TSMRenderer:
             defines["RD_LUT"] = None
         if v.global_per == "vertex":
             defines["GLOBAL_PER_VERTEX"] = None
-        if not 1 <= v.peel_layers <= 4:
-            from harness.errors import HarnessError
-
-            raise HarnessError(f"variant {v.name}: peel_layers must be 1..4, got {v.peel_layers}")
         if v.peel_layers > 1:
             defines["DEPTH_PEEL"] = None
         if v.global_scale > 1:
@@ -146,10 +182,18 @@ class TSMRenderer:
             self.terms = TERM_LOCAL | TERM_GLOBAL
         self.forward = v.global_per == "vertex" or v.camera_pass == "forward"
         if self.forward and v.filter == "exhaustive":
-            from harness.errors import HarnessError
-
             raise HarnessError(f"variant {v.name}: the exhaustive filter runs in the deferred camera pass only")
-        self._build(defines)
+        check_context_limits(self.ctx, v, scene.camera.resolution)
+        try:
+            self._build(defines)
+        except HarnessError:
+            raise
+        except Exception as e:   # a driver refusal the limits above did not foresee
+            self.release()
+            raise HarnessError(f"variant {v.name}: the GL context ({context.describe(self.ctx)['renderer']}) "
+                               f"refused its resources: {str(e).strip().splitlines()[0][:300]}; try a smaller "
+                               f"tsm_resolution, lut_shape, samples or local_size (`tsmh variants` lists the "
+                               f"bounds)") from None
 
     # ------------------------------------------------------------------ resources
     def _build(self, defines):
@@ -295,6 +339,7 @@ class TSMRenderer:
         for prog in shading:
             _set(prog, "u_pattern", self.pattern)
             _set(prog, "u_local_w", self.local_w)
+            _set(prog, "u_point_norm", self.point_norm)
         self.mvp = mvp
 
     # ------------------------------------------------------------------ one frame

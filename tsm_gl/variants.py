@@ -11,6 +11,29 @@ from typing import Literal
 from harness.errors import HarnessError
 
 
+# The range of every switch, checked when a variant is made (a variant file is refused before any
+# work). What bounds each:
+# - tsm_resolution: 4096^2 float32 targets with mip chains and depth-peel layers are about 1.4 GB;
+# - samples, lut R: 101 samples build their LUT in about 3 s (2001 gave no result in 120 s);
+# - local_size: a 31 x 31 window is 961 uniform vectors (GL 4.1 contexts guarantee 256, the common
+#   ones 1024-4096; the renderer checks the context's own number);
+# - lut_shape: 33 x 33 normal bins, 256 depth nodes, and 2^22 entries in all (about 30 s of numpy);
+#   an even bin count of at least 8 (no bin on the light axis: the slab reads +3 to +6% at 8 x 8);
+# - exhaustive filter: Mesa llvmpipe silently stops any shader loop after 65,535 iterations per
+#   invocation, summed over its entries (measured: a 256 x 256 level read the slab at 0.72, a
+#   512 x 512 at 0.003 of its closed form), so the far field has at most 128 x 128 cells; the near
+#   field's 5 x 5 coarse cells of 16 sub-texel evaluations per texel bound the level at lod 4, so
+#   that a pixel costs at most 2^17 dipole evaluations.
+LIMITS = {
+    "tsm_resolution_min": 16, "tsm_resolution_max": 4096,
+    "samples_min": 5, "samples_max": 101,
+    "local_size_max": 31,
+    "lut_normal_bins_max": 33, "lut_even_normal_bins_min": 8, "lut_depth_nodes_max": 256, "lut_entries_max": 1 << 22,
+    "proximity_mfp_max": 10.0,
+    "exhaustive_cells_max": 128, "exhaustive_lod_max": 4, "exhaustive_evaluations_max": 1 << 17,
+}
+
+
 @dataclass(frozen=True)
 class Variant:
     name: str = "paper"
@@ -35,31 +58,72 @@ class Variant:
     peel_layers: int = 1
 
     def __post_init__(self):
-        """Refuse impossible settings at construction, naming the variant and the field."""
+        """Refuse impossible settings at construction, naming the variant and the field. Every
+        switch has a bounded range (LIMITS), so a valid variant renders in bounded time and
+        memory; what a particular GL context allows on top (uniform space, texture sizes) the
+        renderer checks before it builds anything (`tsm_gl.renderer.check_context_limits`)."""
         import math
 
         def bad(field, why):
             raise HarnessError(f"variant {self.name}: {field} {getattr(self, field)!r}: {why}")
 
+        L = LIMITS
+        for field in ("tsm_resolution", "exhaustive_tsm_max", "samples", "local_size", "peel_layers", "global_scale"):
+            if isinstance(getattr(self, field), bool) or not isinstance(getattr(self, field), int):
+                bad(field, "must be an integer")
         n = self.tsm_resolution
-        if n < 16 or n & (n - 1):
-            bad("tsm_resolution", "must be a power of two >= 16 (the mip chain halves it)")
-        if self.local_size < 1 or self.local_size % 2 == 0:
-            bad("local_size", "must be odd (a window centred on x_out)")
-        if self.samples < 5 or (self.samples - 1) % 4:
-            bad("samples", "must be 1 + 4k with k >= 1 (5, 9, 13, ..., 21)")
+        if not L["tsm_resolution_min"] <= n <= L["tsm_resolution_max"] or n & (n - 1):
+            bad("tsm_resolution", f"must be a power of two from {L['tsm_resolution_min']} to "
+                f"{L['tsm_resolution_max']} (the mip chain halves it; the paper's is 512)")
+        if not 1 <= self.local_size <= L["local_size_max"] or self.local_size % 2 == 0:
+            bad("local_size", f"must be odd, 1 to {L['local_size_max']} (a window centred on x_out; the paper's is 7)")
+        if not L["samples_min"] <= self.samples <= L["samples_max"] or (self.samples - 1) % 4:
+            bad("samples", f"must be 1 + 4k from {L['samples_min']} to {L['samples_max']} (5, 9, 13, ..., "
+                "21 is the paper's)")
+        if len(self.lut_shape) != 3 or not all(isinstance(x, int) and not isinstance(x, bool) for x in self.lut_shape):
+            bad("lut_shape", "must be three integers [S, T, R]")
         S, T, R = self.lut_shape
-        if math.isqrt(S) ** 2 != S or T < 2 or R < self.samples:
-            bad("lut_shape", f"needs S a square number, T >= 2 and R >= samples ({self.samples})")
+        nb = math.isqrt(max(S, 0))
+        if nb * nb != S or not 1 <= nb <= L["lut_normal_bins_max"]:
+            bad("lut_shape", f"S (normal bins) must be a square number k * k with k from 1 to "
+                f"{L['lut_normal_bins_max']} (81 = 9 x 9 is the default)")
+        if nb % 2 == 0 and nb < L["lut_even_normal_bins_min"]:
+            bad("lut_shape", f"S = {nb} x {nb}: an even number of normal bins has none on the light axis, so a "
+                f"surface facing the light reads as tilted by {math.degrees(math.asin(1.0 / nb)):.0f} degrees "
+                f"(the slab's energy +10 to +41% at 4 x 4 and 2 x 2, measured); use an odd k, or k >= "
+                f"{L['lut_even_normal_bins_min']} (the paper's 8 x 8: +3 to +6%)")
+        if not 2 <= T <= L["lut_depth_nodes_max"]:
+            bad("lut_shape", f"T (depth nodes) must be 2 to {L['lut_depth_nodes_max']} (64 is the default)")
+        if not self.samples <= R <= L["samples_max"]:
+            bad("lut_shape", f"R (sample index) must be from samples ({self.samples}) to {L['samples_max']}")
+        if S * T * R > L["lut_entries_max"]:
+            bad("lut_shape", f"S x T x R = {S * T * R:,} entries; at most {L['lut_entries_max']:,} "
+                "(about 30 s to build and 50 MB)")
         if not 1 <= self.peel_layers <= 4:
             bad("peel_layers", "must be 1..4")
-        if not self.proximity_mfp > 0:
-            bad("proximity_mfp", "must be > 0")
+        if not 0 < self.proximity_mfp <= L["proximity_mfp_max"]:
+            bad("proximity_mfp", f"must be > 0 and at most {L['proximity_mfp_max']} mean free paths (the paper's "
+                "window is a fraction of one; 0.25 is the default)")
         if self.global_scale not in (1, 2, 4):
             bad("global_scale", "must be 1, 2 or 4")
         if self.global_scale > 1 and (self.global_per != "fragment" or self.camera_pass != "deferred"
                                       or self.filter != "hierarchical"):
             bad("global_scale", "needs the deferred camera pass, per-fragment global response, hierarchical filter")
+        if self.exhaustive_tsm_max < 1:
+            bad("exhaustive_tsm_max", "must be >= 1 (the edge, in texels, of the mip level the exhaustive filter "
+                "sums over)")
+        if self.filter == "exhaustive":
+            lod, cells = self.exhaustive_lod, n >> self.exhaustive_lod
+            near = 16 * (5 << lod) ** 2
+            if cells > L["exhaustive_cells_max"] or cells * cells + near > L["exhaustive_evaluations_max"]:
+                lo = max(n >> L["exhaustive_lod_max"], 1)
+                hi = min(n, L["exhaustive_cells_max"])
+                fix = (f"use {lo} to {hi} for tsm_resolution {n}" if lo <= hi else
+                       f"the exhaustive filter needs tsm_resolution <= {L['exhaustive_cells_max'] << L['exhaustive_lod_max']}")
+                bad("exhaustive_tsm_max", f"selects a {cells} x {cells} level (lod {lod}): {cells * cells:,} far "
+                    f"cells and {near:,} near-field evaluations per pixel, over the bound of "
+                    f"{L['exhaustive_cells_max']}^2 cells and {L['exhaustive_evaluations_max']:,} evaluations "
+                    f"(GL loop limits, LIMITS in tsm_gl/variants.py); {fix}")
 
     def settings(self) -> dict:
         return asdict(self)
@@ -71,11 +135,10 @@ class Variant:
 
     @property
     def exhaustive_lod(self) -> int:
-        lod, n = 0, self.tsm_resolution
-        while n > self.exhaustive_tsm_max:
-            n //= 2
-            lod += 1
-        return lod
+        """The first mip level whose edge is at most exhaustive_tsm_max texels (0 when the map's
+        own edge is)."""
+        n, m = self.tsm_resolution, max(int(self.exhaustive_tsm_max), 1)
+        return 0 if n <= m else (n // m - 1).bit_length() if n % m == 0 else (n // m).bit_length()
 
 
 _PAPER = Variant()
@@ -114,8 +177,8 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
 TRADES = {
     "paper": "the paper's method and numbers",
     "fp32": "float32 irradiance target: storage precision",
-    "analytic_rd": "Rd at the sample point in the shader instead of the LUT's cell integral",
-    "lut_point": "LUT of point values: isolates the LUT's quantisation from its quadrature",
+    "analytic_rd": "Rd at the sample point in the shader, normalised to its cell's flat-surface integral, instead of the LUT's cell integral",
+    "lut_point": "LUT of those point values: isolates the LUT's quantisation from its quadrature",
     "lut_s64": "the paper's 8 x 8 normal bins (none on the light axis)",
     "tsm_256": "TSM of 256^2: less memory and TSM/mip time, coarser light-space sampling",
     "tsm_1024": "TSM of 1024^2: finer light-space sampling, 4x the TSM cost",

@@ -31,6 +31,9 @@ uniform float u_proximity_mm;  // depth tolerance of the lit and depth-peel test
 uniform vec3 u_proximity_rgb_mm;  // depth window of the local response, per channel
 uniform vec4 u_pattern[N_SAMPLES];          // offset (texels, level 0), lod, cell area (texels^2)
 uniform vec3 u_local_w[(2 * LOCAL_HALF + 1) * (2 * LOCAL_HALF + 1)];  // Rd * area, 1 (dimensionless)
+#ifndef RD_LUT
+uniform vec3 u_point_norm[N_SAMPLES];       // flat-surface cell mean of Rd / Rd at the sample (lut.point_normalisation)
+#endif
 uniform sampler3D u_lut;       // log Rd; S: quantised normal, T: depth difference, R: sample index
 uniform float u_lut_dz_mm;     // T covers depth differences in [-u_lut_dz_mm, +u_lut_dz_mm]
 uniform float u_lut_dz_scale_mm;  // fine spacing scale of the T axis near dz = 0 (lut.dz_nodes)
@@ -162,7 +165,7 @@ vec3 global_response(vec3 lo) {
 #ifdef RD_LUT
         vec3 rd = rd_lookup(k, n, dz);
 #else
-        vec3 rd = rd_oriented(vec3(-p.xy * u_texel_mm, dz), n);
+        vec3 rd = rd_oriented(vec3(-p.xy * u_texel_mm, dz), n) * u_point_norm[k];
 #endif
         float w = geo.w * (p.w * u_texel_mm * u_texel_mm);
 #ifdef DEPTH_PEEL
@@ -214,6 +217,14 @@ vec3 local_response(vec3 lo) {
 // dipole's peak is narrower than a texel at oblique light, and a lattice sum there read +8% at 75
 // degrees (measured). What remains is the TSM's discretisation itself (texel depth and normal
 // constant over a texel, coarse far field).
+// Rd summed over 4 sub-texel positions of one row (y offset sy within the texel).
+vec3 rd_row4(vec2 base, float sy, float dz, vec3 n) {
+    return rd_oriented(vec3((base - vec2(0.125, sy)) * u_texel_mm, dz), n)
+         + rd_oriented(vec3((base - vec2(0.375, sy)) * u_texel_mm, dz), n)
+         + rd_oriented(vec3((base - vec2(0.625, sy)) * u_texel_mm, dz), n)
+         + rd_oriented(vec3((base - vec2(0.875, sy)) * u_texel_mm, dz), n);
+}
+
 vec3 exhaustive_response(vec3 lo) {
     vec3 B = vec3(0.0);
     int M = int(u_tsm_size) >> EXHAUSTIVE_LOD;
@@ -240,12 +251,17 @@ vec3 exhaustive_response(vec3 lo) {
             vec4 geo = texelFetch(u_tsm_geo, ivec2(x, y), 0);
             if (geo.w <= 0.0) continue;
             vec3 n = normal_from_xy(geo.yz);
+            // the 4 x 4 sub-texel positions written out, not looped: Mesa llvmpipe stops every
+            // loop after 65,535 iterations per invocation, summed over all its entries (measured:
+            // a looped 4 x 4 here read the slab at 0.35 of its closed form at lod 5), so the
+            // loops left are the two over cells, whose counts Variant bounds
             vec3 acc = vec3(0.0);
-            for (int sy = 0; sy < 4; ++sy)
-                for (int sx = 0; sx < 4; ++sx) {
-                    vec2 lat = (lo.xy - (vec2(x, y) + (vec2(sx, sy) + 0.5) / 4.0)) * u_texel_mm;
-                    acc += rd_oriented(vec3(lat, geo.x - lo.z), n);
-                }
+            vec2 base = lo.xy - vec2(x, y);
+            float dzt = geo.x - lo.z;
+            acc += rd_row4(base, 0.125, dzt, n);
+            acc += rd_row4(base, 0.375, dzt, n);
+            acc += rd_row4(base, 0.625, dzt, n);
+            acc += rd_row4(base, 0.875, dzt, n);
             B += geo.w * u_irradiance * acc * (u_texel_mm * u_texel_mm / 16.0);
         }
     }
