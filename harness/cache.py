@@ -1,22 +1,28 @@
 """The reference cache: one entry per hash of everything that determines a reference image.
 
-An entry is `<root>/<key>.npz` (the pass accumulators) and `<key>.json` (metadata with the
-npz's sha256). Writes go to a temporary file and are renamed into place, so an interrupted
-render never leaves a half-written entry; a corrupt entry (bad checksum, unreadable) is reported
-and treated as missing. Root: $TSMH_CACHE, else `.cache/references` in the project.
+An entry is one file, `<root>/<key>.npz`: the pass accumulators and, as the array `__meta__`, the
+metadata (JSON). It is written to a temporary file and renamed into place, so a crash at any point
+leaves the old entry or the new one, never a mix (an entry of two files, renamed one after the
+other, could lose every checkpointed pass to a kill between the renames). The zip's CRC-32 of each
+member covers the arrays and the metadata alike. `<key>.json` beside it is a readable copy of the
+metadata, for people and the time estimate; it is never trusted. Entries of the older two-file
+format (metadata in the .json, with the .npz's sha256) are still read. A corrupt entry (bad
+checksum, unreadable) is reported and treated as missing. Root: $TSMH_CACHE, else
+`.cache/references` in the project.
 """
 from __future__ import annotations
 
 import hashlib
 import io
 import json
-import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from harness.images import _atomic_path
+from harness import images
+
+META = "__meta__"
 
 
 def cache_root() -> Path:
@@ -52,17 +58,22 @@ def load(key: str, root: Path | None = None, shapes: dict | None = None) -> tupl
                 return hit
         return None
     npz, meta_p = root / f"{key}.npz", root / f"{key}.json"
-    if not npz.exists() or not meta_p.exists():
+    if not npz.exists():
         return None
     try:
-        meta = json.loads(meta_p.read_text())
         raw = npz.read_bytes()
-        if hashlib.sha256(raw).hexdigest() != meta.get("npz_sha256"):
-            raise ValueError("checksum mismatch")
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}   # reading a member checks its CRC-32
+        if META in arrays:
+            meta = json.loads(arrays.pop(META).tobytes().decode())
+        elif meta_p.exists():                      # the older two-file format
+            meta = json.loads(meta_p.read_text())
+            if hashlib.sha256(raw).hexdigest() != meta.get("npz_sha256"):
+                raise ValueError("checksum mismatch")
+        else:
+            return None
         if meta.get("key", key) != key:
             raise ValueError(f"it belongs to key {meta.get('key')}")
-        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
         for name, a in arrays.items():
             if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
                 raise ValueError(f"array {name!r} holds NaN or inf")
@@ -93,26 +104,25 @@ def put_file(folder: Path, data: bytes, suffix: str) -> Path:
             return p
     except OSError:
         pass
-    tmp = _atomic_path(p)
-    tmp.write_bytes(data)
-    os.replace(tmp, p)
+    images.write_atomic(p, data)
     return p
 
 
 def store(key: str, arrays: dict, meta: dict, root: Path | None = None) -> Path:
-    """Write an entry atomically: npz first, then the metadata that vouches for it."""
+    """Write an entry: one file, renamed into place (the module docstring), then its readable
+    metadata copy. ImageError naming the path on a full disk (the previous entry stays)."""
     root = root or cache_root()
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        from harness.errors import ImageError, os_error_message
+
+        raise ImageError(os_error_message(root, e)) from None
+    meta = dict(meta, key=key, format="tsmh-cache/2 (metadata inside the npz)")
+    text = images.json_text(meta)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    raw = buf.getvalue()
+    np.savez_compressed(buf, **arrays, **{META: np.frombuffer(text.encode(), np.uint8)})
     npz = root / f"{key}.npz"
-    tmp = _atomic_path(npz)
-    tmp.write_bytes(raw)
-    os.replace(tmp, npz)
-    meta = dict(meta, npz_sha256=hashlib.sha256(raw).hexdigest(), key=key)
-    mp = root / f"{key}.json"
-    tmp = _atomic_path(mp)
-    tmp.write_text(json.dumps(meta, indent=2, sort_keys=True, default=str))
-    os.replace(tmp, mp)
+    images.write_atomic(npz, buf.getvalue())
+    images.write_atomic(root / f"{key}.json", text, fault="cache-json-copy")
     return npz

@@ -18,6 +18,11 @@ class _Group(click.Group):
         except HarnessError as e:
             click.echo(str(e), err=True)
             sys.exit(e.exit_code)
+        except OSError as e:   # a file the library did not foresee (full disk, permissions): named, no traceback
+            from harness.errors import os_error_message
+
+            click.echo(os_error_message(e.filename or "(a file)", e), err=True)
+            sys.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted: every finished reference pass is kept in the cache; the history "
                        "database has no partial run. Run the same command again to continue.", err=True)

@@ -2,7 +2,6 @@
 `commands` and added to `tsmh` by harness/cli.py (this module does not import it: no cycle)."""
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -245,7 +244,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
                       executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd())
     _print_tables(res.records)
     if json_out:
-        Path(json_out).write_text(json.dumps(res.records, indent=2))
+        images.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
     click.echo(f"images and plots in {out_dir}")
     rows = []
@@ -399,5 +398,6 @@ def bench_cmd(json_out, frames, variant, pair_variants, on_scenes, bench_materia
         if sweep:
             rows += bench.sweep(frames=frames, variant=variant, log=click.echo)
     if json_out:
-        Path(json_out).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_out).write_text(json.dumps(rows, indent=2))
+        from harness import images
+
+        images.write_json(json_out, rows, sort_keys=False)

@@ -68,7 +68,8 @@ def _plain(obj):
 
 
 def _fin(x):
-    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+    """x with every non-finite float (at any depth) as None: records go to JSON, which has no NaN."""
+    return images.finite_json(x)
 
 
 @dataclass
@@ -277,12 +278,18 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         for meth in meths:
             try:
                 res = meth.render(scene, a.geom)
+                cov_check = (external.check_coverage(meth.name, res.image, res.coverage, a.coverage)
+                             if meth.kind in ("external", "plugin") else None)
             except external.RendererError as e:
                 log(f"{a.tag}: {e}")
                 out.failures.append({"scene": scene.name, "material": scene.medium.name, "variant": meth.name,
                                      "error": e.what, "stderr_tail": e.stderr_tail})
                 continue
             rec, total = compare_one(a, meth, res)
+            rec["coverage_check"] = cov_check   # external renderers: their coverage against the scene's
+            if cov_check is not None:
+                if cov_check.get("note"):
+                    log(f"{a.tag}: renderer {meth.name}: {cov_check['note']}")
             recs.append(rec)
             shown.append((meth.name, res.image, total.maps["flip"], total.params["flip"]))
             if out_dir:

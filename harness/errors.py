@@ -22,3 +22,17 @@ class MeshError(HarnessError):
 
 class ImageError(HarnessError):
     pass
+
+
+def os_error_message(path, e: OSError) -> str:
+    """`PATH: cannot write (REASON); FIX` for an OSError met while writing `path`."""
+    import errno
+
+    why = e.strerror or str(e)
+    if e.errno in (errno.ENOSPC, errno.EDQUOT):
+        fix = "free space on that disk or choose another output folder (nothing half-written was kept)"
+    elif e.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        fix = "choose a folder you can write to"
+    else:
+        fix = "choose another output path"
+    return f"{path}: cannot write ({why}); {fix}"

@@ -8,11 +8,17 @@ The protocol (version `tsmh-external/1`, README "Validate your own method"):
 2. It runs the user's command, a template with placeholders `{scene_json}`, `{out_exr}`,
    `{out_json}`, `{workdir}` and `{python}` (this interpreter), split like a shell line
    (`shlex`) but never run through a shell. Working folder: where the command was declared (the
-   suite file's folder, or the folder `tsmh` ran in). A timeout kills the whole process group.
-3. It reads back `{out_exr}`: linear float radiance, the camera's resolution, row 0 at the top,
-   RGB or RGBA (A = the pixel's coverage of the object, 0..1), every value finite and >= 0; and
-   an optional `{out_json}` sidecar: `frame_ms` (the method's own frame time; without it, the
-   process's wall time is used and said to be), `pass_ms` ({pass: ms}), `device`, `settings`.
+   suite file's folder, or the folder `tsmh` ran in). When the command exits (or times out), every
+   process it started and left running is killed: its process group, and any descendant that
+   carries its TSMH_RENDER_TOKEN environment variable (also after setsid).
+3. It reads back `{out_exr}`: an OpenEXR file of linear float radiance, the camera's resolution,
+   row 0 at the top, channels R, G, B and optionally A (the pixel's coverage of the object, 0..1),
+   every value finite, >= 0 and at most 1000 x the light's irradiance. Its coverage (A, else its
+   non-zero pixels) is compared with the scene's: a flipped or mirrored image is refused, a
+   disagreement is said in the record; and
+   an optional `{out_json}` sidecar: `frame_ms` (the method's own frame time, ms in (0, 1 day];
+   without it, the process's wall time is used and said to be), `pass_ms` ({pass: ms}), `device`
+   (a string), `settings` (an object). A field of the wrong type is an error naming it.
 
 Radiance is in the harness's unit: the light's `irradiance` is the irradiance on a surface facing
 it, and a white Lambertian surface facing the light would have radiance irradiance / pi.
@@ -150,19 +156,131 @@ def check_image(renderer: str, img, resolution, stderr: str = "", what: str = "i
     return np.ascontiguousarray(a[..., :3]), cov
 
 
+# A frame or pass time above a day is not a measurement (1e308 was accepted, `true` read as 1 ms).
+MAX_TIME_MS = 86_400_000.0
+
+
+def _time_ms(value) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            and 0.0 <= value <= MAX_TIME_MS)
+
+
+def check_sidecar(renderer: str, d, where: str = "its sidecar", stderr: str = "") -> dict:
+    """The sidecar's fields, or RendererError naming the field: `frame_ms` a number of ms in
+    (0, 1 day], `pass_ms` {name: ms in [0, 1 day]}, `device` a string, `settings` an object.
+    Booleans are not numbers here, and NaN never reaches a record (it would make --json invalid)."""
+    if not isinstance(d, dict):
+        raise RendererError(renderer, f"{where} must be a JSON object (got {type(d).__name__})", stderr)
+    fm = d.get("frame_ms")
+    if fm is not None and not (_time_ms(fm) and fm > 0):
+        raise RendererError(renderer, f"{where}: frame_ms must be a number of milliseconds, > 0 and at most "
+                            f"{MAX_TIME_MS:.0f} (got {fm!r})", stderr)
+    pm = d.get("pass_ms")
+    if pm is not None:
+        if not isinstance(pm, dict):
+            raise RendererError(renderer, f"{where}: pass_ms must be an object {{pass name: milliseconds}} "
+                                f"(got {pm!r:.80})", stderr)
+        for k, v in pm.items():
+            if not _time_ms(v):
+                raise RendererError(renderer, f"{where}: pass_ms[{k!r}] must be a number of milliseconds, >= 0 and "
+                                    f"at most {MAX_TIME_MS:.0f} (got {v!r:.80})", stderr)
+    if d.get("device") is not None and not isinstance(d["device"], str):
+        raise RendererError(renderer, f"{where}: device must be a string (got {d['device']!r:.80})", stderr)
+    if d.get("settings") is not None and not isinstance(d["settings"], dict):
+        raise RendererError(renderer, f"{where}: settings must be an object (got {type(d['settings']).__name__})",
+                            stderr)
+    return d
+
+
 def _sidecar(renderer: str, path: Path, stderr: str) -> dict:
     if not path.exists():
         return {}
     try:
-        d = json.loads(path.read_text())
+        d = json.loads(path.read_text(), parse_constant=lambda c: float("nan"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise RendererError(renderer, f"its sidecar {path.name} is not JSON ({e})", stderr) from None
-    if not isinstance(d, dict):
-        raise RendererError(renderer, f"its sidecar {path.name} must be a JSON object", stderr)
-    fm = d.get("frame_ms")
-    if fm is not None and not (isinstance(fm, (int, float)) and math.isfinite(fm) and fm > 0):
-        raise RendererError(renderer, f"its sidecar's frame_ms must be a positive number (got {fm!r})", stderr)
-    return d
+    return check_sidecar(renderer, d, f"its sidecar {path.name}", stderr)
+
+
+def read_output_image(renderer: str, path: Path, stderr: str = "") -> np.ndarray:
+    """{out_exr} as (H, W, 3 | 4) float32 R, G, B[, A], or RendererError: it must be an OpenEXR
+    file (a PNG there is display-referred 8-bit, not radiance) whose channels are R, G, B and
+    optionally A (XYZ or Y would be read as RGB)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise RendererError(renderer, f"its image is not a readable EXR ({oiio.geterror() or path.name})", stderr)
+    try:
+        fmt, names = inp.format_name(), list(inp.spec().channelnames)
+    finally:
+        inp.close()
+    if fmt != "openexr":
+        raise RendererError(renderer, f"{{out_exr}} holds a {fmt} image, not OpenEXR: write linear float radiance "
+                            "as EXR (a PNG or JPEG is tonemapped 8-bit, not radiance)", stderr)
+    upper = [n.upper() for n in names]
+    want = ["R", "G", "B"] + (["A"] if "A" in upper else [])
+    if not all(c in upper for c in ("R", "G", "B")) or len(upper) != len(want):
+        raise RendererError(renderer, f"its EXR has channels {', '.join(names)}; the harness reads linear RGB: "
+                            "channels R, G, B and optionally A (coverage). Convert other colour spaces (XYZ, Y) "
+                            "to linear Rec.709 RGB first", stderr)
+    from harness import images
+
+    return images.read_exr(path, tuple(names[upper.index(c)] for c in want))
+
+
+# A pixel brighter than this many times the light's irradiance is not radiance from a lit object
+# (a white Lambertian surface facing the light reads irradiance / pi); 3e38 was accepted.
+MAX_RADIANCE_PER_IRRADIANCE = 1000.0
+
+
+def check_radiance(renderer: str, rgb: np.ndarray, irradiance, stderr: str = "") -> None:
+    cap = MAX_RADIANCE_PER_IRRADIANCE * max(float(max(irradiance)), 1e-30)
+    if rgb.size and float(rgb.max()) > cap:
+        n = int((rgb > cap).any(-1).sum())
+        raise RendererError(renderer, f"its image has {n} pixels above {cap:.3g} (max {float(rgb.max()):.3g}): "
+                            f"more than {MAX_RADIANCE_PER_IRRADIANCE:g} x the light's irradiance; radiance is in "
+                            "the harness's unit (a white Lambertian surface facing the light reads irradiance / pi)",
+                            stderr)
+
+
+# The renderer's coverage (its alpha, or where its image is non-zero) and the scene's true one
+# disagree on more than this fraction of the object's pixels: said in the record and the log.
+COVERAGE_MISMATCH_WARN = 0.1
+
+
+def check_coverage(renderer: str, rgb: np.ndarray, cov: np.ndarray | None, true_cov: np.ndarray) -> dict:
+    """Compare the renderer's coverage with the scene's (ray-cast pixel coverage): a
+    {source, mismatch} record, RendererError when a flipped or mirrored image matches far better
+    (row 0 must be the top, column 0 the left). Symmetric views cannot show a flip; only where
+    the silhouette is asymmetric is one caught."""
+    t = np.asarray(true_cov, float)
+    if cov is not None:
+        c, source = np.clip(np.asarray(cov, float), 0.0, 1.0), "alpha"
+    elif (rgb.max(-1) <= 0).any():
+        c, source = (rgb.max(-1) > 0).astype(float), "non-zero pixels"
+    else:
+        return {"source": None, "mismatch": None, "note": "no alpha and no zero background: not checked"}
+    area = max(float(t.sum()), 1.0)
+
+    def mismatch(x):
+        return float(np.abs(x - t).sum()) / area
+
+    m0 = mismatch(c)
+    if m0 > 2 * COVERAGE_MISMATCH_WARN:
+        flips = {"upside down (row 0 must be the top of the image)": c[::-1],
+                 "mirrored left to right": c[:, ::-1], "rotated by 180 degrees": c[::-1, ::-1]}
+        if c.shape[0] == c.shape[1]:
+            flips["transposed (rows and columns swapped)"] = c.T
+        what, best = min(((k, mismatch(v)) for k, v in flips.items()), key=lambda kv: kv[1])
+        if best < 0.5 * m0 and best < COVERAGE_MISMATCH_WARN:
+            raise RendererError(renderer, f"its image is {what}: its {source} matches the object's silhouette on "
+                                f"{1 - best:.0%} of the pixels that way round and on {1 - min(m0, 1):.0%} as given")
+    rec = {"source": source, "mismatch": round(m0, 4)}
+    if m0 > COVERAGE_MISMATCH_WARN:
+        rec["note"] = (f"its {source} differs from the object's coverage on {m0:.0%} of the object's area "
+                       "(camera, geometry or alpha convention?)")
+    return rec
 
 
 # ------------------------------------------------------------------ renderers
@@ -217,32 +335,103 @@ class ExternalRenderer:
             (wd / "scene.json").write_text(json.dumps(doc, indent=2))
             argv = self.argv(wd)
             t0 = time.perf_counter()
-            try:
-                proc = subprocess.Popen(argv, cwd=self.cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                        text=True, start_new_session=True)
-            except OSError as e:
-                raise RendererError(self.name, f"cannot start {argv[0]!r} ({e.strerror or e}; working folder "
-                                    f"{self.cwd})") from None
-            try:
-                _, err = proc.communicate(timeout=self.timeout_s)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                _, err = proc.communicate()
+            token = f"{os.getpid()}-{time.monotonic_ns()}-{self.name}"
+            err_path = wd / "stderr.txt"
+            # output to files, not pipes: a child the command leaves behind (in its group, or
+            # escaped by setsid) would hold a pipe open and keep the harness waiting on it
+            with open(wd / "stdout.txt", "wb") as fo, open(err_path, "wb") as fe:
+                try:
+                    proc = subprocess.Popen(argv, cwd=self.cwd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
+                                            start_new_session=True, env={**os.environ, TOKEN_VAR: token})
+                except OSError as e:
+                    raise RendererError(self.name, _start_failure(argv, self.cwd, e)) from None
+                timed_out = False
+                try:
+                    proc.wait(timeout=self.timeout_s)
+                except subprocess.TimeoutExpired:
+                    timed_out = True
+                wall_ms = (time.perf_counter() - t0) * 1e3
+                left = reap(proc.pid, token)
+                proc.wait()
+            err = err_path.read_text(errors="replace")
+            if left:
+                err += f"\n(tsmh: killed {left} process(es) the command left running)"
+            out = wd / "out.exr"
+            if timed_out and not out.exists():
                 raise RendererError(self.name, f"timed out after {self.timeout_s:g} s (raise timeout_s, or make "
                                     "it faster)", err) from None
-            wall_ms = (time.perf_counter() - t0) * 1e3
+            if timed_out:
+                raise RendererError(self.name, f"did not exit within {self.timeout_s:g} s although its image was "
+                                    "written: end the command when its image is done", err)
             if proc.returncode != 0:
                 raise RendererError(self.name, f"exited with status {proc.returncode}: {shlex.join(argv)}", err)
-            out = wd / "out.exr"
             if not out.exists():
                 raise RendererError(self.name, f"exited 0 but wrote no image at {{out_exr}} ({out.name})", err)
-            try:
-                img = images.read_exr(out)
-            except HarnessError as e:
-                raise RendererError(self.name, f"its image is not a readable EXR ({e})", err) from None
+            img = read_output_image(self.name, out, err)
             rgb, cov = check_image(self.name, img, scene.camera.resolution, err)
+            check_radiance(self.name, rgb, scene.light.irradiance, err)
             sc = _sidecar(self.name, wd / "out.json", err)
+            if left:
+                sc = {**sc, "processes_left_running": left}
         return rgb, cov, _timed(sc, wall_ms)
+
+
+# Set in every external renderer's environment; descendants inherit it, even those that leave the
+# process group with setsid, so that `reap` finds every process the command started.
+TOKEN_VAR = "TSMH_RENDER_TOKEN"
+
+
+def reap(pgid: int, token: str) -> int:
+    """Kill what a finished (or timed-out) command left behind: any process whose environment
+    carries its token (Linux /proc; descendants that left the group with setsid included), and
+    its process group (descendants that cleared their environment). The number found alive."""
+    needle = f"{TOKEN_VAR}={token}".encode()
+    pids = []
+    proc_dir = Path("/proc")
+    if proc_dir.is_dir():
+        for d in proc_dir.iterdir():
+            if d.name.isdigit() and int(d.name) != os.getpid():
+                try:
+                    if needle in (d / "environ").read_bytes().split(b"\0"):
+                        pids.append(int(d.name))
+                except OSError:
+                    continue
+    try:
+        os.killpg(pgid, 0)
+        group_alive = True
+    except OSError:
+        group_alive = False
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    if group_alive:
+        try:
+            os.killpg(pgid, signal.SIGKILL)
+        except OSError:
+            pass
+    return max(len(pids), int(group_alive))
+
+
+def _start_failure(argv: list[str], cwd: str, e: OSError) -> str:
+    """Why the command could not start, and the fix."""
+    import errno
+
+    prog = argv[0]
+    here = Path(prog) if os.path.isabs(prog) else Path(cwd) / prog
+    hint = f"start it through an interpreter: {{python}} {prog} ... ({{python}} is this harness's Python)"
+    if here.is_file():
+        if "/" not in prog and e.errno == errno.ENOENT:
+            return (f"cannot start {prog!r}: a command without a '/' is looked up on PATH, and the file {here} in "
+                    f"the working folder is not on it; write ./{prog} (if it is executable) or {hint}")
+        if e.errno == errno.EACCES:
+            return f"cannot start {prog!r}: the file {here} is not executable (chmod +x it) or {hint}"
+        if e.errno == errno.ENOEXEC:
+            return f"cannot start {prog!r}: the file {here} is not a program (no #! line); {hint}"
+        if e.errno == errno.ENOENT:
+            return f"cannot start {prog!r}: the interpreter on its #! line was not found; {hint}"
+    return f"cannot start {prog!r} ({e.strerror or e}; working folder {cwd})"
 
 
 def _timed(sc: dict, wall_ms: float) -> dict:
@@ -286,9 +475,10 @@ class PluginRenderer:
                 raise RendererError(self.name, f"raised {type(e).__name__}: {e}", traceback.format_exc()) from None
             wall_ms = (time.perf_counter() - t0) * 1e3
         rgb, cov = check_image(self.name, img, scene.camera.resolution)
+        check_radiance(self.name, rgb, scene.light.irradiance)
         if not isinstance(sc, dict):
             raise RendererError(self.name, f"returned a sidecar of type {type(sc).__name__}; give a dict")
-        return rgb, cov, _timed(sc, wall_ms)
+        return rgb, cov, _timed(check_sidecar(self.name, sc, "its sidecar"), wall_ms)
 
 
 def plugins() -> dict[str, PluginRenderer]:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from harness.errors import ImageError
+from harness.errors import ImageError, os_error_message
 
 
 def _atomic_path(path: Path) -> Path:
@@ -27,6 +27,33 @@ def _atomic_path(path: Path) -> Path:
     os.close(fd)
     os.chmod(tmp, 0o644)
     return Path(tmp)
+
+
+def write_atomic(path: str | Path, content, fault: str | None = None) -> None:
+    """Write a whole file or nothing: `content` (str, bytes, or a function that writes the
+    temporary path it is given) goes to a temporary file beside `path`, which is renamed over
+    `path` when complete. A crash at any point leaves the old file or the new one, never a part;
+    a full disk or any other OSError is an ImageError naming `path`, and the temporary is
+    removed. `fault`: a test fault point (harness.faults) just before the rename."""
+    path = Path(path)
+    tmp = _atomic_path(path)
+    try:
+        if callable(content):
+            content(tmp)
+        elif isinstance(content, bytes):
+            tmp.write_bytes(content)
+        else:
+            tmp.write_text(content)
+        if fault:
+            from harness import faults
+
+            faults.point(fault)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise ImageError(os_error_message(path, e)) from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()   # never leave a partial temporary file behind
 
 
 def check_writable(path: str | Path) -> None:
@@ -57,8 +84,8 @@ def write_exr(path: str | Path, img: np.ndarray, channels: tuple[str, ...] | Non
         a = a[..., None]
     if channels is not None and len(channels) != a.shape[2]:
         raise ValueError(f"{path}: {len(channels)} channel names for {a.shape[2]} channels")
-    tmp = _atomic_path(path)
-    try:
+
+    def write(tmp: Path):
         out = oiio.ImageOutput.create(str(tmp))
         spec = oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT)
         spec.attribute("compression", "zip")
@@ -76,11 +103,12 @@ def write_exr(path: str | Path, img: np.ndarray, channels: tuple[str, ...] | Non
         ok = out.write_image(a)
         out.close()
         if not ok:
-            raise ImageError(f"{path}: writing the EXR failed ({oiio.geterror()})")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()   # never leave a partial temporary file behind
+            err = oiio.geterror()
+            if "space" in err.lower():
+                raise OSError(28, "No space left on device")
+            raise ImageError(f"{path}: writing the EXR failed ({err})")
+
+    write_atomic(path, write)
 
 
 def read_exr(path: str | Path, channels: tuple[str, ...] | None = None) -> np.ndarray:
@@ -106,11 +134,27 @@ def read_exr(path: str | Path, channels: tuple[str, ...] | None = None) -> np.nd
     return a
 
 
-def write_json(path: str | Path, data: dict) -> None:
-    path = Path(path)
-    tmp = _atomic_path(path)
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default))
-    os.replace(tmp, path)
+def finite_json(x):
+    """x with every non-finite float (at any depth) as None: JSON has no NaN or Infinity, and a
+    `NaN` token makes a file that strict readers refuse."""
+    if isinstance(x, dict):
+        return {k: finite_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_json(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not np.isfinite(x):
+        return None
+    if isinstance(x, np.ndarray):
+        return finite_json(x.tolist())
+    return x
+
+
+def json_text(data, sort_keys: bool = True) -> str:
+    """Strict JSON (no NaN tokens: non-finite numbers become null), indented."""
+    return json.dumps(finite_json(data), indent=2, sort_keys=sort_keys, default=_json_default, allow_nan=False)
+
+
+def write_json(path: str | Path, data, sort_keys: bool = True) -> None:
+    write_atomic(path, json_text(data, sort_keys))
 
 
 def _json_default(o):
@@ -153,12 +197,21 @@ def save_render(path: str | Path, img: np.ndarray, sidecar: dict, variance: np.n
     a = np.asarray(img, np.float32)[..., :3]
     if coverage is not None:
         a = np.concatenate([a, np.asarray(coverage, np.float32)[..., None]], -1)
-    write_exr(path, a, attributes=header_attributes(sidecar))
-    if variance is not None:
-        write_exr(variance_path(path), variance)
-    if png:
-        write_png(path.with_suffix(".png"), tonemap(img))
-    write_json(sidecar_path(path), sidecar)
+    written = []
+    try:
+        write_exr(path, a, attributes=header_attributes(sidecar))
+        written.append(path)
+        if variance is not None:
+            write_exr(variance_path(path), variance)
+            written.append(variance_path(path))
+        if png:
+            write_png(path.with_suffix(".png"), tonemap(img))
+            written.append(path.with_suffix(".png"))
+        write_json(sidecar_path(path), sidecar)
+    except ImageError:
+        for p in written:   # an image without its sidecar would look complete to no one: remove it
+            p.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -175,13 +228,6 @@ def tonemap(img: np.ndarray, exposure: float | None = None) -> np.ndarray:
 
 
 def write_png(path: str | Path, rgb8: np.ndarray) -> None:
-    path = Path(path)
-    tmp = _atomic_path(path)
     from PIL import Image
 
-    try:
-        Image.fromarray(np.ascontiguousarray(rgb8)).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()   # never leave a partial temporary file behind
+    write_atomic(path, lambda tmp: Image.fromarray(np.ascontiguousarray(rgb8)).save(tmp, format="PNG"))

@@ -146,16 +146,10 @@ def _pct(v):
 
 
 def _write_atomic(path: Path, text: str, fault: str | None = None) -> None:
-    """Write a whole file or nothing: a temporary file renamed into place (0644)."""
-    import os
+    """Write a whole file or nothing (harness.images.write_atomic)."""
+    from harness import images
 
-    from harness import faults, images
-
-    tmp = images._atomic_path(path)
-    tmp.write_text(text)
-    if fault:
-        faults.point(fault)
-    os.replace(tmp, path)
+    images.write_atomic(path, text, fault)
 
 
 def summarise_regimes(recs: list[dict]) -> list[dict]:

@@ -204,6 +204,134 @@ def test_bad_renderers_are_named_with_their_stderr_and_the_run_is_kept(tmp_path,
     assert [x["variant"] for x in recs] == ["paper"]          # the rest of the run is kept
 
 
+ODD_RENDERER = textwrap.dedent('''
+    import json, os, subprocess, sys
+    import numpy as np
+    import OpenImageIO as oiio
+    from harness.examples import ssss_blur
+    mode, scene_json, out, out_json = sys.argv[1:5]
+    doc = json.load(open(scene_json))
+    img, side = ssss_blur.render(doc)
+    def write(a, names=None, path=out):
+        spec = oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT)
+        if names:
+            spec.channelnames = names
+        o = oiio.ImageOutput.create(path)
+        o.open(path, spec); o.write_image(np.ascontiguousarray(a, np.float32)); o.close()
+    if mode == "flip":
+        write(img[::-1])
+    elif mode == "mirror":
+        write(img[:, ::-1])
+    elif mode == "xyz":
+        write(img[..., :3], ("X", "Y", "Z"))
+    elif mode == "png":
+        tmp = out + ".png"
+        spec = oiio.ImageSpec(img.shape[1], img.shape[0], 3, oiio.UINT8)
+        o = oiio.ImageOutput.create(tmp); o.open(tmp, spec)
+        o.write_image(np.clip(img[..., :3] * 255, 0, 255).astype(np.uint8)); o.close(); os.replace(tmp, out)
+    elif mode == "huge":
+        a = img.copy(); a[2, 3, 0] = 3e38; write(a)
+    else:
+        write(img)
+    sc = {"frame_ms": 1.0}
+    if mode == "pass_garbage":
+        sc["pass_ms"] = "garbage"
+    if mode == "pass_nan":
+        open(out_json, "w").write('{"frame_ms": 1.0, "pass_ms": {"blur": NaN}}'); sys.exit(0)
+    if mode == "frame_true":
+        sc["frame_ms"] = True
+    if mode == "frame_huge":
+        sc["frame_ms"] = 1e308
+    json.dump(sc, open(out_json, "w"))
+    if mode == "orphans":   # one child in its group, one escaped by setsid: both outlive the command
+        subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+        subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"], start_new_session=True)
+''')
+
+
+def _odd_scene(tmp_path):
+    """A sphere off the image centre: its silhouette is not symmetric, so a flip shows."""
+    p = tmp_path / "odd.toml"
+    sc = tiny_sphere("Skin1", 24)
+    sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"target_mm": (4.0, 3.0, 0.0)})})
+    p.write_text(spec.dump(sc))
+    return p
+
+
+def _run_odd(tmp_path, mode):
+    """`tsmh compare` of the off-centre sphere with `paper` and the odd renderer in `mode`."""
+    script = tmp_path / "odd.py"
+    script.write_text(ODD_RENDERER)
+    out = tmp_path / "r.json"
+    r = CliRunner().invoke(main, ["compare", str(_odd_scene(tmp_path)), "--reference", "dipole", "--out",
+                                  str(tmp_path / "o"), "--variants", "paper", "--json", str(out), "--renderer-cmd",
+                                  f"odd={{python}} {script} {mode} {{scene_json}} {{out_exr}} {{out_json}}"])
+    return r, out
+
+
+@pytest.mark.parametrize("mode,what", [
+    ("flip", "upside down"), ("mirror", "mirrored left to right"),
+    ("xyz", "channels X, Y, Z"), ("png", "not OpenEXR"), ("huge", "more than 1000 x the light's irradiance"),
+    ("pass_garbage", "pass_ms must be an object"), ("pass_nan", "pass_ms['blur'] must be a number"),
+    ("frame_true", "frame_ms must be a number"), ("frame_huge", "frame_ms must be a number"),
+])
+def test_wrong_images_and_sidecars_are_refused_naming_the_fault(tmp_path, gl, mode, what):
+    """The audit's silently wrong external results: each is a named failure, the rest of the run
+    is kept and --json stays valid JSON."""
+    r, out = _run_odd(tmp_path, mode)
+    assert r.exit_code == 2, r.output
+    assert "renderer odd" in r.output and what in r.output and "Traceback" not in r.output, r.output
+    recs = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"invalid JSON token {c}"))
+    assert [x["variant"] for x in recs] == ["paper"]
+
+
+def test_a_good_external_image_passes_the_coverage_check(tmp_path, gl):
+    r, out = _run_odd(tmp_path, "good")
+    assert r.exit_code == 0, r.output
+    rec = json.loads(out.read_text())[1]
+    assert rec["coverage_check"]["source"] == "alpha" and rec["coverage_check"]["mismatch"] < 0.1
+
+
+def test_processes_a_renderer_leaves_behind_are_killed_and_do_not_hold_the_run(tmp_path, gl):
+    """A child in the command's group and one escaped by setsid, both sleeping 120 s: the render
+    returns when the command exits (not when they do, nor as a timeout), and both are killed."""
+    import time
+
+    script = tmp_path / "odd.py"
+    script.write_text(ODD_RENDERER)
+    r = external.ExternalRenderer("odd", f"{{python}} {script} orphans {{scene_json}} {{out_exr}} {{out_json}}", 60)
+    sc = spec.load(_odd_scene(tmp_path))
+    t0 = time.monotonic()
+    rgb, cov, side = r.render(sc, scene_geometry(sc))
+    assert time.monotonic() - t0 < 50
+    assert side["processes_left_running"] == 2
+    time.sleep(0.5)
+    left = [d for d in __import__("pathlib").Path("/proc").iterdir() if d.name.isdigit()
+            and b"TSMH_RENDER_TOKEN=" in _environ(d)]
+    assert not left, left
+
+
+def _environ(d):
+    try:
+        return (d / "environ").read_bytes()
+    except OSError:
+        return b""
+
+
+@pytest.mark.parametrize("how", ["bare", "not executable"])
+def test_a_script_that_cannot_start_is_told_how(tmp_path, how):
+    """`lambert.py ...` (a file here, but a bare name is looked up on PATH) and a file without
+    the executable bit: the message says to start it through {python}."""
+    script = tmp_path / "lambert.py"
+    script.write_text("print('hi')\n")
+    cmd = "lambert.py {scene_json} {out_exr}" if how == "bare" else "./lambert.py {scene_json} {out_exr}"
+    r = external.ExternalRenderer("lam", cmd, 30, str(tmp_path))
+    sc = tiny_sphere("Skin1", 8)
+    with pytest.raises(external.RendererError) as e:
+        r.render(sc, scene_geometry(sc))
+    assert "{python}" in str(e.value) and "lambert.py ..." in str(e.value), str(e.value)
+
+
 def test_renderer_declarations_are_checked_before_any_work(tmp_path):
     for decl, what in [("noequals", "NAME="), ("x=run {scene_json}", "{out_exr}"),
                        ("x=run {out_exr} {sceen_json}", "unknown placeholder"), ("b@d=run {out_exr}", "renderer name")]:

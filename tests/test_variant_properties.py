@@ -20,10 +20,13 @@ from tsm_gl.variants import LIMITS, VARIANTS
 
 pytestmark = pytest.mark.gl
 
-# The largest departure measured: an 8 x 8 normal lattice (even: no bin on the light axis, so the
-# slab's normal reads as tilted by 7 degrees) at 9-13 samples, +5.7% in blue (Skin1); the error
-# falls as 1/k^2 (10 x 10: +3.6%, 16 x 16: +1.4%), and lattices of fewer even bins are refused.
-TOL_OF_BASE = 0.06
+# A lattice of normal bins with a bin on the light axis (odd k, or even k >= 10) keeps the slab
+# within 5% of its base. The paper's own 8 x 8 lattice (even: no bin on the axis, so the slab's
+# normal reads as tilted by 7 degrees) departs further: +5.7% at 9-13 samples, +6.4% with a 1 x 1
+# window (Skin1, measured; the error falls as 1/k^2: 10 x 10 +3.6%, 16 x 16 +1.4%); it is allowed
+# as the paper's choice and held to 8%. Lattices of fewer even bins are refused.
+TOL_OF_BASE = 0.05
+TOL_OF_BASE_PAPER_LATTICE = 0.08
 # The per-vertex global response interpolates the slab box's 8 corner vertices, 60 mm apart, far
 # beyond a diffusion length (per_vertex reads 0.29-0.50 of the closed form there): its slab energy
 # measures the mesh, not the switch, so only its finiteness is checked on the slab.
@@ -81,7 +84,9 @@ def _check(base_name, kw, base_energy={}):
     if base_name not in base_energy:
         base_energy[base_name] = _slab_energy(VARIANTS[base_name])
     ratio = _slab_energy(v) / base_energy[base_name]
-    assert np.all(np.abs(ratio - 1.0) < TOL_OF_BASE), f"{base_name} + {kw}: slab energy {ratio} of its base's"
+    k = int(round(v.lut_shape[0] ** 0.5))
+    tol = TOL_OF_BASE_PAPER_LATTICE if k % 2 == 0 and k < 10 else TOL_OF_BASE
+    assert np.all(np.abs(ratio - 1.0) < tol), f"{base_name} + {kw}: slab energy {ratio} of its base's"
 
 
 @settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])

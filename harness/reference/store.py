@@ -28,6 +28,14 @@ def seconds_to_noise(ref: Reference, target: float) -> float:
     return float(t * (n / target) ** 2) if np.isfinite(n) and target > 0 else float("nan")
 
 
+def held(acc: Accumulator, meta: dict) -> dict:
+    """The entry's metadata with what the arrays themselves say in place of what it claims: the
+    sample count, the passes, their seeds and the relative noise are derived from the
+    accumulator, so an entry can never report more samples or less noise than it holds."""
+    return {**meta, "spp": acc.spp, "passes": acc.passes, "seeds": acc.seeds,
+            "relative_noise": acc.relative_noise(mitsuba.object_mask_from(acc))}
+
+
 @dataclass(frozen=True)
 class ReferenceStore:
     """`root`: where new references are written and first looked up (None: the user cache, then
@@ -64,7 +72,7 @@ class ReferenceStore:
         if hit is not None:
             acc = Accumulator.from_arrays(hit[0])
             if budget is None or acc.spp >= budget.spp or not render_missing:
-                return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), hit[1])
+                return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), held(acc, hit[1]))
         if not render_missing:
             return None
         # mitsuba.render picks up the stored passes itself and adds to them
