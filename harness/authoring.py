@@ -11,9 +11,11 @@ from harness.errors import HarnessError
 
 
 def new_scene(out: Path, *, mesh=None, primitive=None, material="Marble", size_mm=10.0,
-              resolution=128, fov_deg=30.0) -> Path:
+              resolution=128, fov_deg=30.0, boundary: str = "smooth_dielectric") -> Path:
     """A spec whose camera frames the object (bounding sphere fills ~80% of the view) from the
-    front and slightly above, lit by a parallel light at 45 degrees. Validated before writing."""
+    front and slightly above, lit by a parallel light at 45 degrees, with an explicit [boundary]
+    (smooth_dielectric by default: the material's own eta, the harness's validation regime; a spec
+    without the table is index-matched). Validated before writing."""
     if (mesh is None) == (primitive is None):
         raise HarnessError("give exactly one of --mesh PATH or --primitive NAME")
     obj = {"size_mm": float(size_mm)}
@@ -32,6 +34,7 @@ def new_scene(out: Path, *, mesh=None, primitive=None, material="Marble", size_m
     data = {
         "object": obj,
         "material": {"preset": material},
+        "boundary": {"kind": boundary, **({"roughness": 0.3} if boundary == "rough_dielectric" else {})},
         "light": {"direction": [-math.sqrt(0.5), -math.sqrt(0.5), 0.0], "irradiance": [1.0, 1.0, 1.0]},
         "camera": {"origin_mm": [round(float(x), 4) for x in d * dist], "target_mm": [0.0, 0.0, 0.0],
                    "fov_deg": fov_deg, "resolution": [resolution, resolution]},

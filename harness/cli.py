@@ -58,7 +58,9 @@ def scene_validate(files):
             s = spec.load(f)
             # the mesh itself: readable, a closed volume the path tracer can fill, camera outside
             meshes.scene_geometry(s, require_closed=True)
-            click.echo(f"{f}: ok ({spec.content_hash(s)[:12]})")
+            implicit = "" if "boundary" in (s.model_fields_set or set()) else " (no [boundary] table: the default)"
+            click.echo(f"{f}: ok ({spec.content_hash(s)[:12]}); boundary {s.boundary.kind}{implicit}, eta "
+                       f"{s.eta_effective:g}")
         except HarnessError as e:
             bad += 1
             msg = str(e)
@@ -80,17 +82,22 @@ def scene_schema():
 @click.option("--material", default="Marble", show_default=True, help="Jensen 2001 preset name")
 @click.option("--size-mm", type=float, default=10.0, show_default=True, help="largest extent in mm")
 @click.option("--resolution", type=int, default=128, show_default=True, help="square image size")
+@click.option("--boundary", type=click.Choice(["smooth_dielectric", "index_matched", "rough_dielectric"]),
+              default="smooth_dielectric", show_default=True,
+              help="the object's boundary, written as an explicit [boundary] table: smooth_dielectric (the "
+                   "material's own eta, the default validation regime), index_matched (eta = 1), "
+                   "rough_dielectric (GGX, roughness 0.3; edit it)")
 @click.option("-o", "--output", required=True, type=click.Path(), help="spec file to write")
 @click.option("--force", is_flag=True, help="overwrite OUTPUT if it exists")
-def scene_new(mesh, primitive, material, size_mm, resolution, output, force):
-    """Write a valid starting spec: camera framing the object, light at 45 degrees. The mesh is
-    checked (readable, a closed volume) before anything is written."""
+def scene_new(mesh, primitive, material, size_mm, resolution, boundary, output, force):
+    """Write a valid starting spec: camera framing the object, light at 45 degrees, the boundary
+    explicit. The mesh is checked (readable, a closed volume) before anything is written."""
     from harness import authoring
 
     if Path(output).exists() and not force:
         raise HarnessError(f"{output}: exists; give --force to overwrite it")
     path = authoring.new_scene(Path(output), mesh=mesh, primitive=primitive, material=material,
-                               size_mm=size_mm, resolution=resolution)
+                               size_mm=size_mm, resolution=resolution, boundary=boundary)
     click.echo(f"wrote {path}")
 
 
@@ -149,7 +156,8 @@ def mesh_check(file):
     rep = meshes.check(meshes.load_file(_mesh_arg(file)), file)
     click.echo(f"{file}: {rep.triangles} triangles, watertight={rep.watertight}, "
                f"winding_consistent={rep.winding_consistent}, outward={rep.outward}, "
-               f"open_edges={rep.open_edges}, bodies={rep.bodies}")
+               f"open_edges={rep.open_edges}, nonmanifold_edges={rep.nonmanifold_edges}, "
+               f"degenerate_faces={rep.degenerate_faces}, bodies={rep.bodies}")
     for p in rep.problems():
         click.echo(f"  problem: {p}")
     click.echo("  closed volume: " + ("yes" if rep.closed_volume else "no"))

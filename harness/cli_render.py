@@ -131,7 +131,7 @@ def _coverage(scene):
     from harness import camera
     from harness.meshes import scene_geometry
 
-    return camera.pixel_coverage(scene.camera, scene_geometry(scene, require_closed=False).mesh)
+    return camera.pixel_coverage(scene.camera, scene_geometry(scene).mesh)
 
 
 @commands.group("references")

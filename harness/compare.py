@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import camera, concavity, images, metric_registry, metrics, plots, settings
+from harness import camera, concavity, images, metric_registry, metrics, plots, settings, validity
 from harness import spec as spec_mod
 from harness.meshes import scene_geometry
 from harness.reference.mitsuba import Budget
@@ -54,7 +54,7 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
     pairs = []
     for sp in scene_paths:
         base = spec_mod.load(sp)
-        scene_geometry(base, require_closed=False)     # the mesh loads, the camera is outside
+        scene_geometry(base)     # the mesh loads and bounds a medium, the camera is outside
         for m in _materials(base, list(materials) if materials else None):
             pairs.append(base.with_material(m) if m else base)
     return pairs, meths
@@ -85,6 +85,7 @@ class Against:
     dip_floor: dict
     model: object | None     # dipole vs path tracer (the model error)
     flags: object            # concavity flags
+    validity: dict           # where the diffusion models hold (harness.validity)
 
     @property
     def ref(self):
@@ -113,17 +114,25 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
 
 
 def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log) -> Against:
-    geom = scene_geometry(scene, require_closed=(reference == "mitsuba"))
+    geom = scene_geometry(scene)
+    valid = validity.diffusion_validity(scene, geom)
+    if valid["note"]:
+        log(f"{scene.name}/{scene.medium.name}: {valid['note']}")
     dip = store.dipole(scene, dipole_samples, progress=progress)
     mit = store.mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
     if mit is None and reference == "mitsuba":
         log(f"{scene.name}/{scene.medium.name}: no cached Mitsuba reference and rendering disabled; using dipole")
     cov = camera.pixel_coverage(scene.camera, geom.mesh)
     ref = mit if mit is not None else dip
-    floor = metrics.noise_floor(*ref.halves, coverage=cov)
-    dip_floor = metrics.noise_floor(*dip.halves, coverage=cov) if ref is not dip else floor
+    floor = metrics.noise_floor(*ref.halves, coverage=cov, samples=ref.sidecar.get("spp"), what=f"{ref_label(mit)} reference")
+    dip_floor = (metrics.noise_floor(*dip.halves, coverage=cov, samples=dip.sidecar.get("spp"), what="the dipole reference")
+                 if ref is not dip else floor)
     model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
-    return Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom))
+    return Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom), valid)
+
+
+def ref_label(mit) -> str:
+    return "the path-traced (mitsuba)" if mit is not None else "the dipole"
 
 
 def compare_one(a: Against, meth, res) -> tuple[dict, object]:
@@ -155,6 +164,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "model_error_rmse": model.rmse if model else None,
         "dominant": "–" if model is None else ("approximation (TSM)" if approx.flip > model.flip else "model (dipole)"),
         "flagged_fraction": a.flags.flagged_fraction,
+        "validity": a.validity,
         "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
         "flip_unflagged": float(fmap[fl_out].mean()) if fl_out.any() else None,
         "flag_precision": pp["precision"], "flag_recall": pp["recall"],

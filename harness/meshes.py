@@ -56,8 +56,61 @@ def find_mesh(name: str, spec_dir: Path | None = None) -> Path:
         "or add its folder to TSMH_MESH_PATH")
 
 
+# The largest mesh the harness takes: the checks, the TSM's rasterisation and the path tracer's
+# per-face tables grow with it (a 2,003,984-face OBJ took 48 s to check and 198 s for a 16 x 16 TSM
+# render, silently). Decimate larger scans first (e.g. Blender's Decimate modifier, or
+# trimesh's simplify_quadric_decimation).
+MAX_FACES = 1_000_000
+# Meshes above this many faces say what is taking the time (stderr) while they load and check.
+SLOW_FACES = 200_000
+
+
+def face_count_hint(path: Path) -> int | None:
+    """The face count a mesh file declares, read cheaply before loading it: a PLY header's
+    `element face N`, a binary STL's triangle count, or the `f ` lines of an OBJ. None when the
+    format does not say."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+            suffix = path.suffix.lower()
+            if head.startswith(b"ply"):
+                for line in head.split(b"\n"):
+                    parts = line.split()
+                    if len(parts) == 3 and parts[:2] == [b"element", b"face"]:
+                        return int(parts[2])
+                    if line.strip() == b"end_header":
+                        break
+                return None
+            if suffix == ".stl" and not head.lstrip().lower().startswith(b"solid") and len(head) >= 84:
+                return int(np.frombuffer(head[80:84], "<u4")[0])
+            if suffix == ".obj":
+                f.seek(0)
+                n = 0
+                for chunk in iter(lambda: f.read(1 << 24), b""):
+                    n += chunk.count(b"\nf ")
+                return n + int(head.startswith(b"f "))
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def _notice(text: str) -> None:
+    """A line on stderr about slow mesh work (the CLI's stdout stays the results)."""
+    import sys
+
+    print(text, file=sys.stderr, flush=True)
+
+
 def load_file(path: Path) -> trimesh.Trimesh:
-    """Load a mesh file as one Trimesh (merging vertices, no repair)."""
+    """Load a mesh file as one Trimesh (merging vertices, no repair). MeshError above MAX_FACES,
+    checked from the file's declared count before the (slow) load where the format says it."""
+    hint = face_count_hint(Path(path))
+    if hint is not None and hint > MAX_FACES:
+        raise MeshError(f"{path}: {hint:,} faces; the harness takes at most {MAX_FACES:,} (checks, TSM and path "
+                        "tracer grow with it). Decimate it first (Blender's Decimate modifier, or trimesh's "
+                        "simplify_quadric_decimation) and point object.mesh at the result")
+    if hint is not None and hint > SLOW_FACES:
+        _notice(f"loading {path} ({hint:,} faces) ...")
     try:
         m = trimesh.load(str(path), force="mesh", process=False)
         # geometry only: texture seams must not split the surface into open pieces
@@ -66,6 +119,9 @@ def load_file(path: Path) -> trimesh.Trimesh:
         raise MeshError(f"{path}: cannot read mesh ({e})") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
         raise MeshError(f"{path}: no triangles found")
+    if len(m.faces) > MAX_FACES:
+        raise MeshError(f"{path}: {len(m.faces):,} faces; the harness takes at most {MAX_FACES:,}. Decimate it "
+                        "first (Blender's Decimate modifier, or trimesh's simplify_quadric_decimation)")
     return m
 
 
@@ -128,15 +184,23 @@ class MeshReport:
     open_edges: int
     bodies: int
     overlapping: bool = False
+    nonmanifold_edges: int = 0      # edges shared by more than two faces
+    degenerate_faces: int = 0       # faces of zero area (harmless in a closed mesh: no ray hits them; reported)
 
     @property
     def closed_volume(self) -> bool:
-        return self.watertight and self.winding_consistent and self.outward and not self.overlapping
+        return (self.watertight and self.winding_consistent and self.outward and not self.overlapping
+                and self.nonmanifold_edges == 0)
 
     def problems(self) -> list[str]:
         out = []
-        if not self.watertight:
+        if self.open_edges:
             out.append(f"not closed: {self.open_edges} open (boundary) edges")
+        if self.nonmanifold_edges:
+            out.append(f"non-manifold: {self.nonmanifold_edges} edges are shared by more than two faces (inside and "
+                       "outside are ambiguous there)")
+        if not self.watertight and not self.open_edges and not self.nonmanifold_edges:
+            out.append("not closed")
         if not self.winding_consistent:
             out.append("winding is inconsistent between neighbouring triangles")
         if self.watertight and self.winding_consistent and not self.outward:
@@ -148,16 +212,23 @@ class MeshReport:
 
 
 def check(mesh: trimesh.Trimesh, path: str = "<mesh>") -> MeshReport:
+    """What keeps `mesh` from bounding a medium. This one check serves every renderer
+    (scene_geometry refuses a mesh that fails it for the TSM, the dipole and the path tracer)."""
+    if len(mesh.faces) > SLOW_FACES:
+        _notice(f"checking {path} ({len(mesh.faces):,} faces) ...")
     edges = mesh.edges_sorted
     _, counts = np.unique(edges, axis=0, return_counts=True)
     open_edges = int(np.sum(counts == 1))
+    nonmanifold = int(np.sum(counts > 2))
+    degenerate = int(np.sum(mesh.area_faces <= 1e-12 * max(float(mesh.area), 1e-300)))
     vol = float(mesh.volume) if mesh.is_watertight else float("nan")
     parts = mesh.split(only_watertight=False) if len(mesh.faces) < 300000 else None
     return MeshReport(path, int(len(mesh.faces)), bool(mesh.is_watertight),
                       bool(mesh.is_winding_consistent), vol,
                       bool(mesh.is_watertight and vol > 0), open_edges,
                       int(len(parts)) if parts is not None else -1,
-                      _bodies_overlap(parts) if parts is not None and mesh.is_watertight else False)
+                      _bodies_overlap(parts) if parts is not None and mesh.is_watertight else False,
+                      nonmanifold, degenerate)
 
 
 def _bodies_overlap(parts) -> bool:

@@ -129,10 +129,18 @@ def compare(test, ref, mask=None, names=("test", "reference"), coverage=None) ->
                       {"ssim": s["params"], "flip": f["params"], "pointwise": p["params"]}, mask, int(band.sum()))
 
 
-def noise_floor(half_a, half_b, mask=None, coverage=None) -> dict:
+def noise_floor(half_a, half_b, mask=None, coverage=None, samples=None, what: str = "the reference") -> dict:
     """The same metrics between two independent halves of a Monte Carlo reference: what the
     reference's own noise alone gives. Each half has half the samples, so this is an upper
-    bound on the full reference's contribution."""
+    bound on the full reference's contribution. A half with no light at all (too few samples
+    for a thin or dark object) is an ImageError that says to render more."""
+    for name, h in (("A", half_a), ("B", half_b)):
+        if not (np.asarray(h) > 0).any():
+            at = f" at {samples} samples" if samples else ""
+            raise ImageError(f"{what}: its half {name} has no non-zero pixel{at}: too few of its samples reached the "
+                             "camera (an optically thin, very dark or tiny object?). Render it with more samples "
+                             "(`--spp`, or the suite's reference_spp / dipole_samples), and see the record's "
+                             "`validity` (harness/validity.py) for whether diffusion applies at all")
     c = compare(half_a, half_b, mask, ("reference half A", "reference half B"), coverage)
     return {"ssim": c.ssim, "flip": c.flip, "rmse": c.rmse, "rel_rmse": c.rel_rmse}
 

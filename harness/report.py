@@ -239,7 +239,7 @@ def sections_of(res, out_dir: Path) -> list[dict]:
             "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
             "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
             "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
-            "omitted": s0.get("reference_omitted_source")})
+            "omitted": s0.get("reference_omitted_source"), "validity": s0.get("validity") or {}})
     return sections
 
 

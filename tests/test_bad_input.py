@@ -333,3 +333,49 @@ def test_scene_new_checks_the_mesh_and_never_overwrites_silently(tmp_path):
     assert "sphere" in out.read_text()
     r = _run(["scene", "new", "--primitive", "box", "-o", str(out), "--force"])
     assert r.exit_code == 0 and "box" in out.read_text()
+
+
+def test_an_optically_thin_object_is_said_to_be_outside_the_models_validity(tmp_path):
+    """The audit's 10 x 0.001 x 10 mm box (path tracer 1600x below the TSM and the dipole, no
+    warning): the record's `validity` says outside, with the thickness in transport mean free
+    paths, and the log says so; the default sphere is inside."""
+    import json
+
+    thin = tmp_path / "thin.toml"
+    thin.write_text('[object]\nprimitive = "box"\nsize_mm = [10.0, 0.001, 10.0]\n[material]\npreset = "Skin1"\n'
+                    '[camera]\norigin_mm = [0.0, 30.0, 20.0]\nresolution = [16, 16]\n')
+    r = _run(["compare", str(thin), str(_good(tmp_path)), "--variants", "paper", "--reference", "dipole",
+              "--out", str(tmp_path / "o"), "--json", str(tmp_path / "r.json")])
+    assert r.exit_code == 0, r.output
+    recs = {x["scene"]: x for x in json.loads((tmp_path / "r.json").read_text())}
+    v = recs["thin"]["validity"]
+    assert v["diffusion"] == "outside" and v["optical_thickness"] < 0.01 and "optically thin" in v["note"]
+    assert "optically thin" in r.output
+    assert recs["good"]["validity"]["diffusion"] == "valid"
+
+
+def test_an_all_zero_reference_half_says_to_render_more_samples():
+    import numpy as np
+
+    from harness import metrics
+    from harness.errors import ImageError
+
+    a = np.zeros((8, 8, 3))
+    b = np.zeros((8, 8, 3))
+    a[3, 3] = 1.0
+    with pytest.raises(ImageError) as e:
+        metrics.noise_floor(a, b, coverage=np.ones((8, 8)), samples=64, what="the path-traced (mitsuba) reference")
+    msg = str(e.value)
+    assert "half B" in msg and "at 64 samples" in msg and "more samples" in msg and "--spp" in msg, msg
+
+
+def test_scene_new_writes_an_explicit_boundary(tmp_path):
+    import tomllib
+
+    for extra, kind in [([], "smooth_dielectric"), (["--boundary", "index_matched"], "index_matched")]:
+        out = tmp_path / f"{kind}.toml"
+        r = _run(["scene", "new", "--primitive", "sphere", "-o", str(out)] + extra)
+        assert r.exit_code == 0, r.output
+        assert tomllib.loads(out.read_text())["boundary"]["kind"] == kind
+        v = _run(["scene", "validate", str(out)])
+        assert v.exit_code == 0 and f"boundary {kind}" in v.output and "the default" not in v.output, v.output

@@ -140,7 +140,7 @@ class TSMRenderer:
         # a built-in variant's name or a variant file's path (tsm_gl/variant_files.py)
         self.variant = variant_files.resolve(variant) if isinstance(variant, str) else variant
         self.ctx = context.get_context()
-        self.geom = geom or scene_geometry(scene, require_closed=False)
+        self.geom = geom or scene_geometry(scene)   # the one mesh check (harness.meshes.check)
         v = self.variant
         N = v.tsm_resolution
         self.frame_l = LightFrame.fit(self.geom, scene.light.direction, N)

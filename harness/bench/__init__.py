@@ -58,7 +58,7 @@ def _object_pixels(scene) -> int:
     from harness.meshes import scene_geometry
     from harness.camera import camera_hits
 
-    return int(camera_hits(scene, scene_geometry(scene, require_closed=False))[0].sum())
+    return int(camera_hits(scene, scene_geometry(scene))[0].sum())
 
 
 def _scene_for(obj: dict, resolution: int):

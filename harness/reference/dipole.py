@@ -142,7 +142,7 @@ def render(scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progres
     if straight_path not in STRAIGHT_PATHS:
         raise ValueError(f"straight_path must be one of {STRAIGHT_PATHS}")
     t0 = time.perf_counter()
-    geom = scene_geometry(scene, require_closed=False)
+    geom = scene_geometry(scene)
     mask, x_out, n_out, dirs = camera_hits(scene, geom)
     rng = np.random.default_rng(seed)
     eta = scene.eta_effective
