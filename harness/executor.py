@@ -1,6 +1,6 @@
 """Where reference passes run: in-process, a local process pool, or a Dask cluster.
 
-Every executor has `slots` (how many passes it can run at once) and `run(fn, tasks, on_result)`,
+Every executor has `slots` (how many passes it can run at once) and `run(fn, tasks, on_result, log)`,
 which runs `fn(task)` for every task and calls `on_result(result, stats)` in the coordinating
 process as results arrive. A failed task is retried a bounded number of times and then reported
 (HarnessError naming it); nothing is silently dropped. The cache is never written by workers.
@@ -17,6 +17,11 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from harness.errors import HarnessError
 
 MAX_RETRIES = 3
+# Dask: how often the coordinator looks at the cluster while it waits, and how long a cluster with
+# no worker at all is waited for before the run fails with a message (a SIGKILLed lone worker
+# left the report silent and waiting for ever).
+POLL_S = 2.0
+NO_WORKERS_TIMEOUT_S = 60.0
 
 
 def _stats(done, running, failed):
@@ -28,7 +33,7 @@ class InlineExecutor:
 
     slots = 1
 
-    def run(self, fn, tasks, on_result):
+    def run(self, fn, tasks, on_result, log=None):
         for i, t in enumerate(tasks):
             on_result(fn(t), _stats(i + 1, 0, 0))
 
@@ -41,7 +46,7 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None):
         self.slots = workers or max(1, (os.cpu_count() or 1) // 8)
 
-    def run(self, fn, tasks, on_result):
+    def run(self, fn, tasks, on_result, log=None):
         if self.slots == 1:
             return InlineExecutor().run(fn, tasks, on_result)
         done = failed = 0
@@ -95,20 +100,59 @@ class DaskExecutor:
             raise HarnessError(f"{len(bad)} Dask worker(s) run other versions, e.g. {w}: {diff}. Install the same "
                                "commit and pins on every worker (pip install -e . from this checkout)")
 
-    def run(self, fn, tasks, on_result):
-        from dask.distributed import as_completed as dask_completed
+    def workers(self) -> set:
+        """The workers the scheduler knows now (asked, not the client's cached view)."""
+        try:
+            return set(self.client.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.workers)))
+        except Exception:
+            return set(self.client.scheduler_info().get("workers", {}))
 
+    def run(self, fn, tasks, on_result, log=None):
+        """Submit every pass and merge results as they arrive. A worker that dies mid-pass has its
+        passes rescheduled by the scheduler (up to its allowed failures); a pass that kills
+        workers repeatedly, or a cluster left with no worker for NO_WORKERS_TIMEOUT_S, is a
+        HarnessError naming it, within bounded time: the passes already merged stay cached."""
+        import time
+
+        from dask.distributed import wait
+
+        say = log or (lambda m: None)
         futs = [self.client.submit(fn, t, retries=MAX_RETRIES, pure=False, key=f"tsmh-{t.key}-{t.index}-{t.seed}")
                 for t in tasks]
-        done = failed = 0
-        for f in dask_completed(futs):
+        pending, done, failed = set(futs), 0, 0
+        known, empty_since = self.workers(), None
+        while pending:
             try:
-                r = f.result()
-            except Exception as e:
-                failed += 1
-                raise HarnessError(f"reference pass {f.key} failed after {MAX_RETRIES} retries: {e}") from None
-            done += 1
-            on_result(r, _stats(done, len(futs) - done - failed, failed))
+                finished, pending = wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
+            except Exception:   # dask raises its TimeoutError when nothing finished in POLL_S
+                finished = set()
+            for f in finished:
+                try:
+                    r = f.result()
+                except Exception as e:
+                    failed += 1
+                    kind = type(e).__name__
+                    why = ("the workers running it died repeatedly (the pass may exhaust their memory)"
+                           if kind == "KilledWorker" else f"{kind}: {e}")
+                    raise HarnessError(f"reference pass {f.key} failed after {MAX_RETRIES} retries: {why}. "
+                                       "The passes already merged are in the cache; rerun to continue") from None
+                done += 1
+                on_result(r, _stats(done, len(pending), failed))
+            now_workers = self.workers()
+            for w in sorted(known - now_workers):
+                say(f"Dask worker {w} lost; the scheduler reschedules its passes")
+            known = now_workers
+            if now_workers:
+                empty_since = None
+            else:
+                empty_since = empty_since or time.monotonic()
+                if time.monotonic() - empty_since > NO_WORKERS_TIMEOUT_S:
+                    for f in pending:
+                        f.cancel()
+                    raise HarnessError(f"the Dask cluster has had no worker for {NO_WORKERS_TIMEOUT_S:g} s with "
+                                       f"{len(pending)} reference pass(es) left ({done} done and cached): start "
+                                       "workers (`dask worker ADDRESS --nthreads 1`) and rerun, or run without "
+                                       "--cluster")
 
     def close(self):
         self.client.close()

@@ -58,7 +58,7 @@ def test_dask_gives_bit_identical_cache_entries(cluster, tmp_path):
 class KillingExecutor(executor.DaskExecutor):
     """Kills one worker process as soon as the first pass result arrives."""
 
-    def run(self, fn, tasks, on_result):
+    def run(self, fn, tasks, on_result, log=None):
         killed = []
 
         def wrapped(r, stats):
@@ -71,7 +71,7 @@ class KillingExecutor(executor.DaskExecutor):
                 killed.append(victim)
             on_result(r, stats)
 
-        super().run(fn, tasks, wrapped)
+        super().run(fn, tasks, wrapped, log)
 
 
 def test_losing_a_worker_mid_run_still_completes(cluster, tmp_path):
@@ -122,3 +122,43 @@ def test_report_with_cluster_equals_local_report(cluster, tmp_path, monkeypatch)
     for a, b in zip(reports["local"], reports["cluster"]):
         for k in ("flip", "ssim", "rmse", "noise_floor_flip", "model_error_flip", "reference_spp"):
             assert a[k] == b[k], k
+
+
+def test_a_cluster_left_with_no_worker_fails_with_a_message_in_bounded_time(tmp_path, monkeypatch):
+    """Every worker gone mid-run (a SIGKILLed lone worker and its nanny): the run ends within
+    NO_WORKERS_TIMEOUT_S with a message that says what to do, and the passes merged before
+    are in the cache (a rerun continues from them)."""
+    import time
+
+    from dask.distributed import LocalCluster
+
+    monkeypatch.setattr(executor, "NO_WORKERS_TIMEOUT_S", 4.0)
+    monkeypatch.setattr(executor, "POLL_S", 0.5)
+    c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None, silence_logs=50)
+    ex = executor.DaskExecutor(c.scheduler_address)
+
+    real_run = ex.run
+
+    def run(fn, tasks, on_result, log=None):
+        gone = []
+
+        def wrapped(r, stats):
+            on_result(r, stats)
+            if not gone:
+                gone.append(1)
+                c.scale(0)
+        return real_run(fn, tasks, wrapped, log)
+
+    ex.run = run
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(HarnessError, match="no worker for 4 s.*start workers"):
+            mitsuba.render_many(SCENES[:1], mitsuba.Budget(spp=256, spp_per_pass=16, seed=7), executor=ex,
+                                progress=False, cache_root=tmp_path / "c")
+    finally:
+        ex.close()
+        c.close()
+    assert time.monotonic() - t0 < 120
+    hit = cache.load(mitsuba.cache_key(SCENES[0], mitsuba.choose_settings(SCENES[0])), tmp_path / "c")
+    assert hit is not None and int(hit[0]["passes"]) >= 1

@@ -286,7 +286,7 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
                     say(f"{job.scene.name}/{job.scene.medium.name}: pass {r.index}: {job.acc.spp:,} spp, "
                         f"{job.seconds:.0f} s, noise {_noise_text(job.noise())}")
 
-            executor.run(render_pass, tasks, on_result)
+            executor.run(render_pass, tasks, on_result, log=say)
     out = [j.result() for j in jobs]
     for j, r in zip(jobs, out):
         st = r.sidecar
