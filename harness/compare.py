@@ -16,6 +16,7 @@ import numpy as np
 
 from harness import camera, concavity, images, metric_registry, metrics, plots, settings, validity
 from harness import spec as spec_mod
+from harness.errors import SpecError
 from harness.meshes import scene_geometry
 from harness.reference.mitsuba import Budget
 from harness.reference.store import DEFAULT as DEFAULT_STORE
@@ -115,6 +116,12 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
 
 def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log) -> Against:
     geom = scene_geometry(scene)
+    cov = camera.pixel_coverage(scene.camera, geom.mesh)
+    if not (cov >= 0.5).any():
+        W, H = scene.camera.resolution
+        raise SpecError(scene.source_file, [(
+            "camera", f"the object covers no pixel of the {W} x {H} image (largest coverage {float(cov.max()):.0%}): "
+                      "nothing to compare; raise camera.resolution, narrow fov_deg or aim target_mm at the object")])
     valid = validity.diffusion_validity(scene, geom)
     if valid["note"]:
         log(f"{scene.name}/{scene.medium.name}: {valid['note']}")
@@ -122,7 +129,6 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
     mit = store.mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
     if mit is None and reference == "mitsuba":
         log(f"{scene.name}/{scene.medium.name}: no cached Mitsuba reference and rendering disabled; using dipole")
-    cov = camera.pixel_coverage(scene.camera, geom.mesh)
     ref = mit if mit is not None else dip
     floor = metrics.noise_floor(*ref.halves, coverage=cov, samples=ref.sidecar.get("spp"), what=f"{ref_label(mit)} reference")
     dip_floor = (metrics.noise_floor(*dip.halves, coverage=cov, samples=dip.sidecar.get("spp"), what="the dipole reference")
@@ -180,7 +186,19 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "metric_parameters": _plain(total.params),
         "versions": _plain({**(res.sidecar.get("versions") or {}), "reference": (ref.sidecar.get("versions") or {})}),
     }
+    rec["metrics_undefined"] = undefined_metrics_reason(total, scene)
     return {k: _fin(v) for k, v in rec.items()}, total
+
+
+def undefined_metrics_reason(total, scene) -> str | None:
+    """Why the metrics are undefined (None in the record) when they are: no object pixel outside
+    the silhouette band, or an image too small for SSIM's window."""
+    W, H = scene.camera.resolution
+    if not total.mask.any():
+        return (f"no object pixel outside the silhouette band at {W} x {H} (every covered pixel is an edge pixel): "
+                "raise camera.resolution")
+    und = (total.params.get("ssim") or {}).get("undefined")
+    return f"SSIM: {und}" if und else None
 
 
 def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
@@ -296,6 +314,8 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                                      "error": e.what, "stderr_tail": e.stderr_tail})
                 continue
             rec, total = compare_one(a, meth, res)
+            if rec["metrics_undefined"] and meth is meths[0]:
+                log(f"{a.tag}: metrics undefined: {rec['metrics_undefined']}")
             rec["coverage_check"] = cov_check   # external renderers: their coverage against the scene's
             if cov_check is not None:
                 if cov_check.get("note"):

@@ -19,6 +19,7 @@ from scipy import ndimage
 from harness.errors import ImageError
 
 SSIM_PARAMS = {"gaussian_weights": True, "sigma": 1.5, "use_sample_covariance": False, "data_range": 1.0}
+SSIM_MIN_SIDE = 3   # below, SSIM is undefined (NaN in the record, with the reason in its parameters)
 
 
 def check_image(img, name: str) -> np.ndarray:
@@ -62,10 +63,16 @@ def ssim(test, ref, mask, names=("test", "reference")) -> dict:
     t, r = _pair(test, ref, names)
     scale = float(np.percentile(r[mask], 99)) if mask.any() else 1.0
     scale = scale if scale > 0 else 1.0
-    val, smap = structural_similarity(t / scale, r / scale, channel_axis=-1, full=True, **SSIM_PARAMS)
+    side = min(r.shape[:2])
+    if side < SSIM_MIN_SIDE:   # its window needs 7 x 7 pixels (3 x 3 at the least)
+        return {"value": float("nan"), "map": np.full(r.shape[:2], np.nan),
+                "params": dict(SSIM_PARAMS, undefined=f"image {r.shape[1]} x {r.shape[0]}: SSIM needs at least "
+                               f"{SSIM_MIN_SIDE} pixels on each side")}
+    win = min(7, side if side % 2 else side - 1)
+    val, smap = structural_similarity(t / scale, r / scale, channel_axis=-1, full=True, win_size=win, **SSIM_PARAMS)
     smap = smap.mean(axis=-1)
     return {"value": float(smap[mask].mean()) if mask.any() else float("nan"), "map": smap,
-            "params": dict(SSIM_PARAMS, hdr_scale=scale, mapping="divide by reference p99 over object")}
+            "params": dict(SSIM_PARAMS, win_size=win, hdr_scale=scale, mapping="divide by reference p99 over object")}
 
 
 def flip(test, ref, mask, names=("test", "reference")) -> dict:

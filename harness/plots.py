@@ -96,9 +96,20 @@ def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, tit
     frames timed, drawn as horizontal bars (timings are noisy on a shared machine)."""
     from matplotlib import ticker
 
-    pts = list(zip(frame_ms, flip_vals))
-    front = {i for i, o in enumerate(optimal) if o} if optimal is not None else set(pareto_front(pts))
     fig, ax = plt.subplots(figsize=(4.6, 3.4), dpi=100)
+    keep = [i for i, (t, e) in enumerate(zip(frame_ms, flip_vals))
+            if t is not None and e is not None and np.isfinite(t) and np.isfinite(e) and t > 0]
+    if not keep:   # e.g. FLIP undefined on a tiny image: say so rather than fail
+        ax.text(0.5, 0.5, "no method has a finite frame time and FLIP here", ha="center", va="center", fontsize=8)
+        ax.set_axis_off()
+        fig.savefig(path)
+        plt.close(fig)
+        return path
+    labels = [labels[i] for i in keep]
+    spreads = [spreads[i] for i in keep] if spreads else spreads
+    optimal = [optimal[i] for i in keep] if optimal is not None else None
+    pts = [(frame_ms[i], flip_vals[i]) for i in keep]
+    front = {i for i, o in enumerate(optimal) if o} if optimal is not None else set(pareto_front(pts))
     for i, (lab, (t, e)) in enumerate(zip(labels, pts)):
         if spreads and spreads[i]:
             lo, hi = spreads[i]

@@ -128,7 +128,10 @@ class MaterialSpec(_Strict):
     @classmethod
     def _positive(cls, v):
         if v is not None and any(not (x > 0 and math.isfinite(x)) for x in v):
-            raise ValueError("reduced scattering must be > 0 in every channel (1/mm)")
+            raise ValueError("reduced scattering must be > 0 in every channel (1/mm): at albedo 0 no light "
+                             "scatters below the surface, so every renderer's image is black and there is "
+                             "nothing to compare; for the absorbing limit use a small positive value, e.g. "
+                             "1e-3 x sigma_a_per_mm")
         return v
 
     @field_validator("sigma_a_per_mm")

@@ -379,3 +379,72 @@ def test_scene_new_writes_an_explicit_boundary(tmp_path):
         assert tomllib.loads(out.read_text())["boundary"]["kind"] == kind
         v = _run(["scene", "validate", str(out)])
         assert v.exit_code == 0 and f"boundary {kind}" in v.output and "the default" not in v.output, v.output
+
+
+def _extreme(case):
+    import math
+
+    d = {"object": {"primitive": "sphere", "size_mm": 10.0}, "material": {"preset": "Skin1"},
+         "boundary": {"kind": "smooth_dielectric"}, "light": {"direction": [0.7071, -0.7071, 0.0]},
+         "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [12, 12]}}
+    t = math.radians(89.9)
+    if case == "albedo 0.9999":
+        d["material"] = {"sigma_s_prime_per_mm": [0.9999] * 3, "sigma_a_per_mm": [1e-4] * 3}
+    elif case == "albedo 1e-3":
+        d["material"] = {"sigma_s_prime_per_mm": [1e-3] * 3, "sigma_a_per_mm": [1.0] * 3}
+    elif case == "light at 89.9 degrees":
+        d["light"] = {"direction": [math.sin(t), -math.cos(t), 0.0]}
+    elif case == "camera 1e4 sizes away":
+        d["camera"] = {"origin_mm": [0, 0, 1e5], "fov_deg": 0.0072, "resolution": [12, 12]}
+    elif case == "1 x 1":
+        d["camera"]["resolution"] = [1, 1]
+    elif case == "1 x N":
+        d["camera"]["resolution"] = [1, 12]
+    elif case == "N x 1":
+        d["camera"] = {"origin_mm": [0, 0, 40], "fov_deg": 60.0, "resolution": [12, 1]}
+    return d
+
+
+EXTREMES = ["albedo 0.9999", "albedo 1e-3", "light at 89.9 degrees", "camera 1e4 sizes away", "1 x 1", "1 x N",
+            "N x 1"]
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("case", EXTREMES)
+def test_extremes_render_finite_and_the_metrics_are_finite_or_say_why_not(tmp_path, case):
+    """Albedo near 1 and near 0 with a smooth boundary, grazing light, a far camera, 1 x 1 and
+    1 x N images: every renderer gives finite, non-negative images; compare exits 0 with finite
+    metrics, or with None and `metrics_undefined` saying why (never a traceback)."""
+    import json
+
+    import numpy as np
+    import tomli_w
+
+    from harness import images
+
+    p = tmp_path / "x.toml"
+    p.write_text(tomli_w.dumps(_extreme(case)))
+    for renderer in ("tsm", "dipole", "mitsuba"):
+        o = tmp_path / f"{renderer}.exr"
+        r = _run(["render", str(p), "--renderer", renderer, "--spp", "4", "--samples", "500", "-o", str(o)])
+        assert r.exit_code == 0, (renderer, r.output)
+        a = images.read_exr(o)
+        assert np.isfinite(a).all() and (a >= 0).all(), renderer
+    r = _run(["compare", str(p), "--variants", "paper", "--reference", "dipole", "--out", str(tmp_path / "c"),
+              "--json", str(tmp_path / "r.json")])
+    if r.exit_code == 2:    # refused before any metric: it must say what to change
+        assert "camera" in r.output and "raise camera.resolution" in r.output, r.output
+        return
+    assert r.exit_code == 0, r.output
+    rec = json.loads((tmp_path / "r.json").read_text())[0]
+    for k in ("flip", "rmse", "ssim"):
+        assert rec[k] is None or np.isfinite(rec[k]), (k, rec[k])
+    if rec["flip"] is None or rec["ssim"] is None:
+        assert rec["metrics_undefined"], rec
+
+
+def test_albedo_0_is_refused_with_the_absorbing_limit_as_the_fix(tmp_path):
+    p = tmp_path / "a0.toml"
+    p.write_text(GOOD.replace('preset = "Marble"', "sigma_s_prime_per_mm = [0.0, 0.0, 0.0]\nsigma_a_per_mm = [1.0, 1.0, 1.0]"))
+    r = _run(["render", str(p), "-o", str(tmp_path / "o.exr")])
+    assert r.exit_code == 2 and "material.sigma_s_prime_per_mm" in r.output and "1e-3 x sigma_a_per_mm" in r.output
