@@ -203,20 +203,32 @@ def export_mitsuba(scene_file, output, material, spp):
 @click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True, help="folder for the EXRs, error maps, strips and plots")
 @click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
 @click.option("--metric", default="flip", show_default=True, type=click.Choice(list(__import__(
-    "harness.metric_registry", fromlist=["METRICS"]).METRICS)), help="the metric --fail and --warn judge")
-@click.option("--fail", "fail_at", type=PositiveFinite(allow_zero=True),
-              help="exit 1 when a record's metric is worse than this (idiff-style)")
-@click.option("--warn", "warn_at", type=PositiveFinite(allow_zero=True), help="say WARN when worse than this")
+    "harness.metric_registry", fromlist=["METRICS"]).METRICS)), help="the metric a bare --fail/--warn number judges")
+@click.option("--fail", "fail_at", metavar="GATE",
+              help="exit 1 when a record is worse: metric=threshold pairs (flip=0.3,signed=0.25,rel_rmse=0.4; "
+                   "`off` leaves one out), or a bare number for --metric, which also gates the signed error at "
+                   "0.25 so that brightness alone cannot pass")
+@click.option("--warn", "warn_at", metavar="GATE", help="say WARN when worse than this (same form as --fail)")
+@click.option("--allow-undecided", is_flag=True,
+              help="exit 0 when a verdict is UNDECIDED (the reference's noise floor reaches the threshold); "
+                   "by default an undecided gate exits 1 like a failure")
 @click.option("--junit", "junit_out", type=click.Path(), help="write the verdicts as JUnit XML (one testcase per record)")
 def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
-                json_out, out_dir, cluster, metric, fail_at, warn_at, junit_out):
-    """Compare methods with the references: SSIM, FLIP, RMSE, noise floors, error split.
-    Methods are TSM variants, variant files and your own renderers (--renderer-cmd).
-    With --fail/--warn: one PASS/WARN/FAIL line per record and exit 1 on any FAIL.
-    A renderer that fails is named with the tail of its stderr; the other records are kept and
-    the command exits 2."""
-    from harness import compare
+                json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out):
+    """Compare methods with the references: SSIM, FLIP, RMSE, signed error, noise floors, error
+    split, and the best method per scene x material under each metric. Methods are TSM variants,
+    variant files and your own renderers (--renderer-cmd).
+    With --fail/--warn: one PASS/WARN/UNDECIDED/FAIL line per record (FLIP and the signed error
+    always shown) and exit 1 on any FAIL or UNDECIDED. A renderer that fails is named with the
+    tail of its stderr; the other records are kept and the command exits 2."""
+    from harness import compare, thresholds
     from harness.reference.mitsuba import Budget
+
+    fail_gate = thresholds.parse_gate(fail_at, metric, "--fail")
+    warn_gate = thresholds.parse_gate(warn_at, metric, "--warn")
+    if warn_gate and fail_gate is not None and "=" not in str(warn_at):
+        warn_gate.pop("signed", None)   # a bare --warn number warns on --metric only
+    thresholds.check_order(fail_gate, warn_gate)
 
     mats = [m for m in materials.split(",") if m] or None
     from harness import images
@@ -247,22 +259,39 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
         images.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
     click.echo(f"images and plots in {out_dir}")
+    _print_best(res.records)
     rows = []
-    if fail_at is not None or warn_at is not None or junit_out:
-        from harness import thresholds
-
-        rows = thresholds.judge(res.records, metric, fail_at, warn_at)
+    if fail_gate is not None or warn_gate is not None or junit_out:
+        gate = fail_gate if fail_gate is not None else {metric: None}
+        rows = thresholds.judge(res.records, metric, gate, warn_gate)
         for r in rows:
             click.echo(r["line"])
+        if any(r["verdict"] == "UNDECIDED" for r in rows):
+            click.echo("UNDECIDED: the reference's noise floor reaches the threshold, or the value is within the "
+                       "floor of it; render the reference with more samples (--spp) to decide", err=True)
         if junit_out:
-            thresholds.write_junit(Path(junit_out), rows, metric, fail_at, warn_at)
+            thresholds.write_junit(Path(junit_out), rows, metric, fail_gate, warn_gate)
             click.echo(f"wrote {junit_out}")
     if res.failures:   # before the verdicts' exit 1: a broken renderer is not a measured failure
         click.echo(f"{len(res.failures)} render(s) failed: "
                    + "; ".join(f"{f['variant']} on {f['scene']}/{f['material']}: {f['error']}" for f in res.failures), err=True)
         sys.exit(2)
-    if fail_at is not None and any(r["verdict"] == "FAIL" for r in rows):
+    if fail_gate is not None and any(r["verdict"] == "FAIL" for r in rows):
         sys.exit(1)
+    if fail_gate is not None and not allow_undecided and any(r["verdict"] == "UNDECIDED" for r in rows):
+        sys.exit(1)
+
+
+def _print_best(records) -> None:
+    """The best method per scene x material under each metric (ties within the noise floor)."""
+    from harness import compare
+
+    for b in compare.best_methods(records):
+        names = ", ".join(b["best"])
+        tie = " (tied within the noise floor)" if len(b["best"]) > 1 else ""
+        click.echo(f"best {b['scene']}/{b['material']} by {b['metric']}: {names}{tie}")
+        if b.get("disagree"):
+            click.echo(f"  note: {b['disagree']}")
 
 
 def _print_tables(records) -> None:

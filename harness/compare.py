@@ -168,7 +168,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "noise_floor_dipole_flip": a.dip_floor["flip"],
         "model_error_flip": model.flip if model else None,
         "model_error_rmse": model.rmse if model else None,
-        "dominant": "–" if model is None else ("approximation (TSM)" if approx.flip > model.flip else "model (dipole)"),
+        **split_fields(res.image, a, meth, total.mask),
         "flagged_fraction": a.flags.flagged_fraction,
         "validity": a.validity,
         "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
@@ -188,6 +188,98 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
     }
     rec["metrics_undefined"] = undefined_metrics_reason(total, scene)
     return {k: _fin(v) for k, v in rec.items()}, total
+
+
+def split_fields(image, a: "Against", meth, mask) -> dict:
+    """The error split as parts of one additive quantity: per channel, the signed relative error
+    (sum over object pixels of method - reference, over the reference's sum) is exactly the
+    method's own part (method - dipole) plus the model's (dipole - path tracer), both over the
+    same sum. `dominant` names the part with the larger mean magnitude over R, G, B; FLIP of each
+    part stays beside it as the perceptual view (approx/model_error_flip), but FLIPs do not add
+    (Ketchup sphere: total 0.249 from parts 0.511 and 0.312), so they no longer decide it.
+    Methods other than TSM variants are labelled by their own kind."""
+    kind = "TSM" if meth.kind.startswith("tsm") else meth.kind
+    if a.mit is None or not mask.any():
+        return {"split_signed": None, "dominant": "–"}
+    t = np.asarray(image, float)[..., :3][mask].sum(axis=0)
+    d = np.asarray(a.dip.mean, float)[..., :3][mask].sum(axis=0)
+    r = np.asarray(a.mit.mean, float)[..., :3][mask].sum(axis=0)
+    ok = r > 0
+    rs = np.where(ok, r, 1.0)
+    method_part = np.where(ok, (t - d) / rs, 0.0)
+    model_part = np.where(ok, (d - r) / rs, 0.0)
+    dom = (f"approximation ({kind})" if np.abs(method_part).mean() > np.abs(model_part).mean()
+           else "model (dipole)")
+    return {"split_signed": {"total": (method_part + model_part).tolist(), "approximation": method_part.tolist(),
+                             "model": model_part.tolist(),
+                             "definition": "per channel, (sum method - sum reference) / sum reference over object "
+                                           "pixels = (method - dipole) part + (dipole - path tracer) part"},
+            "dominant": dom}
+
+
+BEST_METRICS = ("flip", "rel_rmse", "signed", "ssim")
+
+
+def best_methods(records: list[dict]) -> list[dict]:
+    """Per scene x material and metric: the most accurate method(s). Methods within the
+    reference's noise floor of the best are tied with it (a difference the reference cannot
+    see is not a ranking). The FLIP row notes where FLIP's best and the signed error's or
+    relative RMSE's best do not overlap (brightness can game FLIP)."""
+    from harness import metric_registry
+
+    out = []
+    groups: dict = {}
+    for r in records:
+        groups.setdefault((r["scene"], r["material"]), []).append(r)
+    for (scene, mat), rs in groups.items():
+        rows = {}
+        for m in BEST_METRICS:
+            vals = [(x["variant"], x.get(m)) for x in rs if isinstance(x.get(m), (int, float))]
+            if not vals:
+                continue
+            hi = metric_registry.higher_is_worse(m)
+            best = min(v for _, v in vals) if hi else max(v for _, v in vals)
+            floor = next((x.get(f"noise_floor_{m}") for x in rs if isinstance(x.get(f"noise_floor_{m}"), (int, float))),
+                         0.0)
+            margin = floor if hi else 1.0 - floor
+            tied = [n for n, v in vals if abs(v - best) <= max(margin, 0.0)]
+            rows[m] = {"scene": scene, "material": mat, "metric": m, "best": tied, "value": best, "floor": floor,
+                       "methods": len(vals)}
+        if "flip" in rows:
+            for other in ("signed", "rel_rmse"):
+                if other in rows and not set(rows["flip"]["best"]) & set(rows[other]["best"]):
+                    rows["flip"]["disagree"] = (f"FLIP ranks {', '.join(rows['flip']['best'])} best, "
+                                                f"{other} ranks {', '.join(rows[other]['best'])} best: the metrics "
+                                                "disagree (FLIP can reward a brighter image)")
+                    break
+        out += list(rows.values())
+    return out
+
+
+def mark_rank_disagreement(recs: list[dict]) -> None:
+    """Set `rank_disagreement` on each record of one scene x material: the metrics under which
+    its rank differs from its FLIP rank (ranks count the methods better beyond the noise floor),
+    or None when they agree."""
+    from harness import metric_registry
+
+    def ranks(m):
+        hi = metric_registry.higher_is_worse(m)
+        out = {}
+        for r in recs:
+            v, fl = r.get(m), r.get(f"noise_floor_{m}") or 0.0
+            margin = fl if hi else 1.0 - fl
+            if not isinstance(v, (int, float)):
+                continue
+            out[r["variant"]] = sum(1 for o in recs if isinstance(o.get(m), (int, float)) and
+                                    ((o[m] < v - margin) if hi else (o[m] > v + margin)))
+        return out
+
+    rk = {m: ranks(m) for m in ("flip", "signed", "rel_rmse")}
+    for r in recs:
+        f = rk["flip"].get(r["variant"])
+        dis = [m for m in ("signed", "rel_rmse") if f is not None and rk[m].get(r["variant"]) not in (None, f)]
+        r["rank_disagreement"] = ({m: {"flip_rank": f + 1, "rank": rk[m][r["variant"]] + 1} for m in dis}
+                                  if dis and len(recs) > 1 else None)
 
 
 def undefined_metrics_reason(total, scene) -> str | None:
@@ -327,6 +419,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 rec["maps"] = {k: str(v) for k, v in m_arts.items() if k.startswith(("exr:", "flip:", "strip:"))}
                 arts.update(m_arts)
         mark_pareto(recs)
+        mark_rank_disagreement(recs)
         out.records += recs
         if out_dir and recs:
             arts.update(write_scene_artifacts(a, recs, shown, out_dir))

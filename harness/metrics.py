@@ -118,9 +118,15 @@ class Comparison:
     mask: np.ndarray = field(repr=False)
     silhouette_pixels: int = 0
 
+    @property
+    def signed(self) -> float:
+        """The largest absolute signed relative error over the channels."""
+        vals = [abs(x) for x in self.signed_rel_error if x is not None and np.isfinite(x)]
+        return float(max(vals)) if vals else float("nan")
+
     def summary(self) -> dict:
         return {"ssim": self.ssim, "flip": self.flip, "rmse": self.rmse, "rel_rmse": self.rel_rmse,
-                "relmse": self.relmse, "signed_rel_error": self.signed_rel_error,
+                "relmse": self.relmse, "signed_rel_error": self.signed_rel_error, "signed": self.signed,
                 "silhouette_pixels": self.silhouette_pixels, "silhouette_policy": "excluded"}
 
 
@@ -149,7 +155,7 @@ def noise_floor(half_a, half_b, mask=None, coverage=None, samples=None, what: st
                              "(`--spp`, or the suite's reference_spp / dipole_samples), and see the record's "
                              "`validity` (harness/validity.py) for whether diffusion applies at all")
     c = compare(half_a, half_b, mask, ("reference half A", "reference half B"), coverage)
-    return {"ssim": c.ssim, "flip": c.flip, "rmse": c.rmse, "rel_rmse": c.rel_rmse}
+    return {"ssim": c.ssim, "flip": c.flip, "rmse": c.rmse, "rel_rmse": c.rel_rmse, "signed": c.signed}
 
 
 def significant(value: float, floor: float, higher_is_worse: bool = True) -> bool:

@@ -293,6 +293,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     meta = _meta(suite, now)
     regs = history.regressions(recs, base, tolerance)
     regime_summary = summarise_regimes(recs)
+    best = compare.best_methods(recs)
     mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
     slab_rows = oracle.slab_closed_forms(mats, sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"}))
     summary_plots = []
@@ -317,15 +318,18 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
               "report_errors": report_errors,
               "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
-              "regime_summary": regime_summary, "slab_closed_forms": slab_rows, "failures": res.failures}
+              "regime_summary": regime_summary, "slab_closed_forms": slab_rows, "failures": res.failures,
+              "best": best}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out_dir / "report.json", json.dumps(report, indent=2, default=str), "report-json")
+    from harness import images
+
+    _write_atomic(out_dir / "report.json", images.json_text(report, sort_keys=False), "report-json")
     write_page(out_dir, dict(
         suite=suite.name, records=recs, regressions=regs, worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,
         regime_summary=regime_summary, slab_rows=slab_rows, gate=gate, failures=res.failures,
-        report_errors=report_errors,
+        report_errors=report_errors, best=best,
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
     if own_folder:
         _link_latest(out_dir, suite.name)

@@ -238,25 +238,26 @@ def test_gate_without_baseline_says_so_and_accept_sets_one(tmp_path, tiny_suite,
 
 @pytest.mark.gl
 def test_compare_thresholds_exit_codes_and_junit(tmp_path, tiny_suite):
-    """idiff-style: --fail above every record's FLIP passes (exit 0), --fail below one fails
-    (exit 1); one PASS/WARN/FAIL line per record with its noise floor; JUnit XML with a failure
-    element per failing record."""
+    """idiff-style: --fail above every record's FLIP passes (exit 0), --fail below one fails or is
+    undecided (exit 1 either way); one verdict line per record with FLIP, its floor and the signed
+    error; JUnit XML with a failure element per failing or undecided record."""
     import xml.etree.ElementTree as ET
 
     scene = tiny_suite.parent / "tiny.toml"
     base = ["compare", str(scene), "--variants", "paper", "--materials", "Skin1", "--spp", "16",
             "--out", str(tmp_path / "cmp"), "--json", str(tmp_path / "r.json")]
-    r = CliRunner().invoke(main, base + ["--fail", "0.99", "--warn", "0.98"])
+    r = CliRunner().invoke(main, base + ["--fail", "flip=0.99", "--warn", "flip=0.98"])
     assert r.exit_code == 0, r.output
-    assert re.search(r"^PASS tiny/Skin1/paper flip=\d\.\d{4} \(noise floor", r.output, re.M), r.output
+    assert re.search(r"^PASS tiny/Skin1/paper flip=\d\.\d{4} \(floor \d\.\d{4}\) signed=", r.output, re.M), r.output
+    assert "signed RGB " in r.output
     flip = json.loads((tmp_path / "r.json").read_text())[0]["flip"]
-    r = CliRunner().invoke(main, base + ["--fail", f"{flip / 2:.6f}", "--junit", str(tmp_path / "j.xml")])
+    r = CliRunner().invoke(main, base + ["--fail", f"flip={flip / 2:.6f}", "--junit", str(tmp_path / "j.xml")])
     assert r.exit_code == 1, r.output
-    assert "FAIL tiny/Skin1/paper" in r.output
+    assert re.search(r"^(FAIL|UNDECIDED) tiny/Skin1/paper", r.output, re.M), r.output
     root = ET.parse(tmp_path / "j.xml").getroot()
     assert root.get("failures") == "1" and root.find("testcase/failure") is not None
     r = CliRunner().invoke(main, base + ["--metric", "ssim", "--warn", "0.9999"])
-    assert r.exit_code == 0 and "WARN tiny/Skin1/paper ssim=" in r.output, r.output
+    assert r.exit_code == 0 and re.search(r"^(WARN|UNDECIDED) tiny/Skin1/paper", r.output, re.M), r.output
 
 
 def test_compare_plans_before_any_rendering(tmp_path, tiny_suite, monkeypatch):

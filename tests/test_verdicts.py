@@ -1,0 +1,102 @@
+"""Honest verdicts: gates over several metrics, the signed error that brightness cannot game,
+UNDECIDED where the reference's noise reaches the threshold, the best method per scene x
+material with ties inside the noise floor, and an error split whose parts add up."""
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from harness import compare, metrics, thresholds
+from harness.cli import main
+from harness.errors import HarnessError
+
+
+def _rec(variant, flip, signed_rgb, floor_flip=0.02, floor_signed=0.002, rel_rmse=None):
+    signed = max(abs(x) for x in signed_rgb)
+    return {"scene": "s", "material": "m", "variant": variant, "reference": "mitsuba", "regime": "smooth_dielectric",
+            "reference_spp": 4096, "flip": flip, "noise_floor_flip": floor_flip, "signed": signed,
+            "noise_floor_signed": floor_signed, "signed_rel_error": list(signed_rgb),
+            "rel_rmse": rel_rmse if rel_rmse is not None else signed, "noise_floor_rel_rmse": 0.01,
+            "ssim": 0.9, "noise_floor_ssim": 0.99}
+
+
+def test_a_bare_number_gates_the_signed_error_too():
+    assert thresholds.parse_gate("0.3", "flip") == {"flip": 0.3, "signed": thresholds.DEFAULT_SIGNED}
+    assert thresholds.parse_gate("flip=0.3,rel_rmse=0.4", "flip") == {"flip": 0.3, "rel_rmse": 0.4}
+    assert thresholds.parse_gate("flip=0.3,signed=off", "flip") == {"flip": 0.3, "signed": None}
+    for bad in ("flop=0.3", "flip=abc", "flip=-1", "flip=inf", "x"):
+        with pytest.raises(HarnessError):
+            thresholds.parse_gate(bad, "flip")
+    with pytest.raises(HarnessError, match="beyond --fail"):
+        thresholds.check_order({"flip": 0.2}, {"flip": 0.3})
+
+
+@pytest.mark.parametrize("gate", ["0.2", "0.25", "0.3", "0.5", "flip=0.3,signed=0.1"])
+def test_a_bright_method_cannot_pass_a_gate_that_paper_fails(gate):
+    """The audit's case: a +55% method had the lower FLIP (0.22, PASS) while `paper` at -33%
+    (0.28) was flagged. With the default gate (FLIP and signed error), a method with +50% signed
+    error never passes where paper fails."""
+    paper = _rec("paper", 0.28, [-0.33, -0.32, -0.31])
+    bright = _rec("bright", 0.22, [0.50, 0.52, 0.55])
+    g = thresholds.parse_gate(gate, "flip")
+    v = {r["name"].split("/")[-1]: r["verdict"] for r in thresholds.judge([paper, bright], "flip", g)}
+    if v["paper"] == "FAIL":
+        assert v["bright"] == "FAIL", (gate, v)
+    assert v["bright"] == "FAIL"
+    # FLIP alone is what let it through
+    flip_only = {r["name"].split("/")[-1]: r["verdict"] for r in thresholds.judge([paper, bright], "flip", {"flip": 0.25})}
+    assert flip_only == {"paper": "FAIL", "bright": "PASS"}
+
+
+def test_a_noisy_reference_gives_undecided_never_pass():
+    """Against a 17% bunny reference the FLIP floor was 0.12: a halved radiance 'passed' a FLIP
+    gate of 0.3. With the floor above the threshold, or the value within the floor of it, the
+    verdict is UNDECIDED."""
+    halved = _rec("halved", 0.25, [-0.5, -0.5, -0.5], floor_flip=0.12)
+    assert thresholds.judge([halved], "flip", {"flip": 0.3})[0]["verdict"] == "UNDECIDED"
+    assert thresholds.judge([halved], "flip", {"flip": 0.1})[0]["verdict"] == "UNDECIDED"   # floor >= threshold
+    assert thresholds.judge([halved], "flip", {"flip": 0.6})[0]["verdict"] == "PASS"
+    assert thresholds.judge([halved], "flip", thresholds.parse_gate("0.6", "flip"))[0]["verdict"] == "FAIL"
+    clean = _rec("clean", 0.25, [-0.01, 0.0, 0.01], floor_flip=0.01)
+    assert thresholds.judge([clean], "flip", {"flip": 0.3})[0]["verdict"] == "PASS"
+
+
+def test_best_table_ties_within_the_floor_and_flags_disagreeing_metrics():
+    recs = [_rec("paper", 0.30, [-0.33, -0.32, -0.31]), _rec("close", 0.31, [-0.30, -0.30, -0.30]),
+            _rec("bright", 0.22, [0.50, 0.52, 0.55])]
+    best = {b["metric"]: b for b in compare.best_methods(recs)}
+    assert best["flip"]["best"] == ["bright"]
+    assert sorted(best["signed"]["best"]) == ["close"]
+    assert "disagree" in best["flip"]["disagree"] and "bright" in best["flip"]["disagree"]
+    recs[0]["flip"] = 0.225   # within bright's floor of 0.02: tied
+    assert sorted(compare.best_methods(recs)[0]["best"]) == ["bright", "paper"]
+    compare.mark_rank_disagreement(recs)
+    assert recs[2]["rank_disagreement"]["signed"]["rank"] == 3
+
+
+def test_the_error_split_adds_up_to_the_signed_error(tmp_path):
+    """`split_signed`: approximation + model = total = the record's signed relative error, per
+    channel, exactly; `dominant` is the part with the larger magnitude."""
+    import json
+
+    from tests.conftest import ROOT
+
+    out = tmp_path / "r.json"
+    r = CliRunner().invoke(main, ["compare", str(ROOT / "scenes" / "sphere.toml"), "--variants", "paper,fastest",
+                                  "--no-render-missing", "--out", str(tmp_path / "o"), "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    for rec in json.loads(out.read_text()):
+        sp = rec["split_signed"]
+        np.testing.assert_allclose(np.add(sp["approximation"], sp["model"]), sp["total"], atol=1e-12)
+        np.testing.assert_allclose(sp["total"], rec["signed_rel_error"], atol=1e-6)
+        big = "approximation" if np.abs(sp["approximation"]).mean() > np.abs(sp["model"]).mean() else "model"
+        assert rec["dominant"].startswith(big)
+    assert "best sphere/Marble by signed:" in r.output
+
+
+def test_signed_metric_and_its_floor_are_in_every_comparison():
+    rng = np.random.default_rng(0)
+    a = rng.random((16, 16, 3)) + 0.5
+    c = metrics.compare(a * 1.5, a, coverage=np.ones((16, 16)))
+    assert c.signed == pytest.approx(0.5) and c.summary()["signed"] == pytest.approx(0.5)
+    f = metrics.noise_floor(a, a * 1.01, coverage=np.ones((16, 16)))
+    assert f["signed"] == pytest.approx(0.01 / 1.01, rel=1e-6)
