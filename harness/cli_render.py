@@ -258,7 +258,14 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     if json_out:
         images.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
-    click.echo(f"images and plots in {out_dir}")
+    if res.records:
+        from harness import report
+
+        page = report.write_compare_page(res, Path(out_dir))
+        click.echo(f"page: {page} (open it in a browser); images and plots in {out_dir}")
+    else:
+        click.echo(f"images and plots in {out_dir}")
+    _print_references(res.records)
     _print_best(res.records)
     rows = []
     if fail_gate is not None or warn_gate is not None or junit_out:
@@ -280,6 +287,28 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
         sys.exit(1)
     if fail_gate is not None and not allow_undecided and any(r["verdict"] == "UNDECIDED" for r in rows):
         sys.exit(1)
+
+
+def _print_references(records) -> None:
+    """What each scene x material was measured against: the reference, its samples, its noise,
+    the light it does not table, and the object's optical thickness."""
+    seen = set()
+    for r in records:
+        k = (r["scene"], r["material"])
+        if k in seen:
+            continue
+        seen.add(k)
+        noise = r.get("reference_noise")
+        omitted = r.get("reference_omitted_source")
+        v = r.get("validity") or {}
+        parts = [f"reference {r.get('reference')}" + (f" ({r['reference_integrator']})" if r.get("reference_integrator") else ""),
+                 f"{r.get('reference_spp')} spp",
+                 f"relative noise {100 * noise:.2f}%" if isinstance(noise, (int, float)) else "noise n/a"]
+        if isinstance(omitted, (int, float)):
+            parts.append(f"untabled first-collision source {100 * omitted:.2g}% (carried by the light walk and tracing)")
+        if isinstance(v.get("optical_thickness"), (int, float)):
+            parts.append(f"object {v['optical_thickness']:.3g} transport mfp thick (diffusion {v.get('diffusion')})")
+        click.echo(f"{r['scene']}/{r['material']}: " + ", ".join(parts))
 
 
 def _print_best(records) -> None:

@@ -70,3 +70,29 @@ def test_a_missing_artefact_is_a_labelled_placeholder_and_a_report_error(tmp_pat
     html = (r["out_dir"] / "index.html").read_text()
     assert 'class="missing">missing: images/tiny-Skin1.pareto.png' in html
     assert "report error(s)" in html
+
+
+@pytest.mark.gl
+def test_compare_page_in_headless_chromium(tmp_path):
+    """`tsmh compare --out DIR` writes DIR/index.html: the report's sections (viewer, strips,
+    best table) for an ad-hoc compare, which the browser opens without errors."""
+    from click.testing import CliRunner
+
+    from harness.cli import main
+
+    exe = _chromium()
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
+    out = tmp_path / "cmp"
+    r = CliRunner().invoke(main, ["compare", str(tmp_path / "tiny.toml"), "--variants", "paper,tsm_256",
+                                  "--reference", "dipole", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    page = out / "index.html"
+    assert page.exists() and f"page: {page}" in r.output
+    dom = _run(exe, "--dump-dom", f"file://{page}#selftest")
+    m = re.search(r'<pre id="tsmh-selftest">([^<]*)</pre>', dom.stdout)
+    assert m, f"the page's self-test did not run: {dom.stderr[-2000:]}"
+    res = json.loads(m.group(1).replace("&quot;", '"'))
+    assert res["viewers"] == 1 and res["changed_on_click"] == 1 and res["broken_images"] == [] and res["errors"] == [], res
+    html = page.read_text()
+    assert "Best method per scene and material" in html and 'href="records.json"' in html
+    assert json.loads((out / "records.json").read_text())["records"]
