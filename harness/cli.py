@@ -68,6 +68,55 @@ def scene_validate(files):
     sys.exit(2 if bad else 0)
 
 
+@main.group()
+def external():
+    """The external-renderer protocol (README "Validate your own method"): the schemas of the
+    documents it exchanges, and a check of your renderer on a tiny scene."""
+
+
+@external.command("schema")
+@click.option("--doc", type=click.Choice(["scene.json", "out.json", "both"]), default="both", show_default=True,
+              help="which document's JSON Schema to print")
+def external_schema(doc):
+    """Print the JSON Schema of scene.json (what the harness writes for your renderer) and of
+    out.json (your renderer's optional sidecar), generated from the code that builds them."""
+    from harness.external_protocol import schemas
+
+    s = schemas()
+    click.echo(json.dumps(s if doc == "both" else s[doc], indent=2))
+
+
+@external.command("check")
+@click.argument("command")
+@click.option("--timeout", type=float, default=120.0, show_default=True, help="seconds the command may take")
+def external_check(command, timeout):
+    """Run COMMAND (a template: {scene_json} {out_exr} {out_json} {workdir} {python}) once on a
+    24 x 24 off-centre sphere and report its image's size, alpha, radiance range, coverage
+    agreement and orientation, and its timing. Exit 0 when a comparison would accept it, 2 with
+    the reason when not."""
+    from harness import external as ext
+
+    rep = ext.check_renderer(command, timeout)
+    c = rep["coverage"]
+    click.echo(f"image: {rep['resolution'][0]} x {rep['resolution'][1]} pixels, "
+               f"{'RGBA (alpha = coverage)' if rep['alpha'] else 'RGB (no alpha: coverage from non-zero pixels)'}")
+    mean = rep["radiance_mean_on_object"]
+    click.echo(f"radiance: max {rep['radiance_max']:.4g}, mean on the object "
+               f"{mean:.4g}" if mean is not None else f"radiance: max {rep['radiance_max']:.4g}")
+    if c.get("mismatch") is not None:
+        click.echo(f"coverage: {c['source']} differs from the object's on {c['mismatch']:.1%} of its area; "
+                   "orientation: as expected (row 0 at the top)")
+    else:
+        click.echo(f"coverage: {c.get('note')}")
+    if c.get("note") and c.get("mismatch") is not None:
+        click.echo(f"  note: {c['note']}")
+    fm = rep["frame_ms"]
+    click.echo(f"timing: {rep['wall_s']:.2f} s for the command; frame_ms {fm:.3g} ({rep['frame_ms_source']})")
+    if rep["processes_left_running"]:
+        click.echo(f"  note: it left {rep['processes_left_running']} process(es) running; they were killed")
+    click.echo("ok: a comparison would accept this renderer's output")
+
+
 @scene.command("schema")
 def scene_schema():
     """Print the scene spec's JSON Schema (for editor completion)."""

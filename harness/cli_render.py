@@ -213,8 +213,10 @@ def export_mitsuba(scene_file, output, material, spp):
               help="exit 0 when a verdict is UNDECIDED (the reference's noise floor reaches the threshold); "
                    "by default an undecided gate exits 1 like a failure")
 @click.option("--junit", "junit_out", type=click.Path(), help="write the verdicts as JUnit XML (one testcase per record)")
+@click.option("--dry-run", is_flag=True, help="print the plan and its estimated cost (references cached or to "
+              "render, from each scene's own rate or a probe of a few small passes) and render nothing else")
 def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
-                json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out):
+                json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run):
     """Compare methods with the references: SSIM, FLIP, RMSE, signed error, noise floors, error
     split, and the best method per scene x material under each metric. Methods are TSM variants,
     variant files and your own renderers (--renderer-cmd).
@@ -246,6 +248,10 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     names = [n for n in names if not (variants.strip() == "all" and n == "exhaustive")]
     names += [n for n in renderers if n not in names]
     variants = ",".join(names)
+    if dry_run:
+        compare.dry_run(scene_files, [v for v in variants.split(",") if v], mats, reference, Budget(spp=spp),
+                        renderers, Path.cwd(), log=click.echo)
+        return
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here
     for f in (json_out, junit_out):
@@ -362,12 +368,24 @@ def _cell(v) -> str:
 @click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
 @click.option("--require-baseline", is_flag=True,
               help="exit 1 when no accepted baseline exists (nothing could be gated): for nightly jobs")
-def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline):
+@click.option("--dry-run", is_flag=True, help="print the suite's plan and its estimated cost and render nothing "
+              "(but a probe of a few small passes per missing reference)")
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json
     (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
     appends to the history database; exits 1 when a metric regressed (or, with
     --require-baseline, when there was no baseline to gate against)."""
     from harness import report
+
+    if dry_run:
+        from harness import compare
+        from harness.reference.mitsuba import Budget
+
+        s = report.load_suite(suite)
+        compare.dry_run(s.scenes, s.variants, s.materials or None, "mitsuba",
+                        Budget(spp=s.reference_spp, seconds=s.reference_seconds), s.renderers, s.base_dir,
+                        log=click.echo)
+        return
 
     ex = _executor(cluster)
     r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
@@ -398,21 +416,39 @@ def accept_cmd(run_id, history_path):
 
 @commands.command("history")
 @click.option("--metric", default="flip", show_default=True,
-              type=click.Choice(list(__import__("harness.metric_registry", fromlist=["tracked"]).tracked())),
-              help="the metric whose trend to print")
+              type=click.Choice(list(__import__("harness.metric_registry", fromlist=["tracked"]).tracked()) + ["all"]),
+              help="the metric whose trend to print, or `all` for every registered one")
 @click.option("--scene", help="only this scene")
 @click.option("--suite", help="only this suite")
 @click.option("--material", help="only this material")
 @click.option("--variant", help="only this method")
 @click.option("--db", "history_path", type=click.Path(), help="default: reports/history.sqlite")
 def history_cmd(metric, scene, suite, material, variant, history_path):
-    """Print the trend of a metric over report runs (filtered by suite, scene, material, variant)."""
-    from harness import history, settings
+    """Print the trend of a metric over report runs (filtered by suite, scene, material, variant),
+    in aligned columns; `*` marks accepted (baseline) runs. Exit 2 when the filters match nothing."""
+    from harness import history, metric_registry, settings
 
     path = Path(history_path or settings.DEFAULT_HISTORY)
-    rows = history.trend(path, metric, scene, create=False, suite=suite, material=material, variant=variant)
-    for run_id, date, su, sc, mat, var, val, floor in rows:
-        click.echo(f"{run_id:4d} {date} {su:8s} {sc:10s} {mat:10s} {var:12s} {metric}={val:.4f} floor={floor or 0:.4f}")
+    metrics_ = list(metric_registry.tracked()) if metric == "all" else [metric]
+    rows = []
+    for m in metrics_:
+        for row in history.trend(path, m, scene, create=False, suite=suite, material=material, variant=variant,
+                                 with_accepted=True):
+            rows.append((m, *row))
+    if not rows:
+        given = ", ".join(f"{k} {v!r}" for k, v in (("suite", suite), ("scene", scene), ("material", material),
+                                                     ("variant", variant)) if v) or "no filter"
+        raise HarnessError(f"{path}: no {metric} records match ({given}); `tsmh history --db {path} --metric all` "
+                           "lists what is there")
+    head = ("run", "date", "suite", "scene", "material", "variant", "metric", "value", "noise floor")
+    table = [(f"{r[1]}{'*' if r[9] else ''}", r[2], r[3], r[4], r[5], r[6], r[0], f"{r[7]:.4f}",
+              f"{r[8]:.4f}" if r[8] is not None else "–") for r in rows]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *table)]
+    right = {0, 7, 8}
+    for line in (head, *table):
+        click.echo("  ".join(str(x).rjust(w) if i in right else str(x).ljust(w)
+                             for i, (x, w) in enumerate(zip(line, widths))).rstrip())
+    click.echo("* accepted run (the baseline its suite is gated against)")
 
 
 @commands.command("bench")

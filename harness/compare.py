@@ -61,6 +61,42 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
     return pairs, meths
 
 
+def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget=None, renderers=None,
+            base_dir=None, store: "ReferenceStore | None" = None, log=print) -> list[dict]:
+    """The plan and its cost, without rendering a reference or a method: every scene x material
+    with its methods, whether its Mitsuba reference is cached (spp, noise) or to render, and the
+    estimated seconds (from its cached entry's own rate, else a probe of a few small passes on the
+    scene, which is all that is rendered). Checks everything `plan` checks. Returns the rows."""
+    from harness.reference.mitsuba import Budget
+
+    store = store or DEFAULT_STORE
+    budget = budget or Budget()
+    wanted, meths = plan(scene_paths, variants, materials, None, renderers, base_dir)
+    log(f"plan: {len(wanted)} scene x material, {len(meths)} method(s): {', '.join(m.name for m in meths)}; "
+        f"reference: {reference}")
+    est = {(r["scene"], r["material"]): r for r in store.estimate(wanted, budget)} if reference == "mitsuba" else {}
+    rows = []
+    for sc in wanted:
+        e = est.get((sc.name, sc.medium.name))
+        if reference != "mitsuba":
+            status, secs = "dipole reference (its exact integral; seconds)", 0.0
+        elif e is None:
+            hit = store.mitsuba(sc, None, render_missing=False, progress=False)
+            status = (f"cached: {hit.sidecar.get('spp'):,} spp, relative noise {100 * hit.sidecar['relative_noise']:.2f}%"
+                      if hit is not None else "cached")
+            secs = 0.0
+        else:
+            status = (f"to render: {e['have_spp']:,} -> {e['want_spp']:,} spp, about {_duration(e['seconds'])} "
+                      f"(from {e['how']})")
+            secs = e["seconds"]
+        log(f"  {sc.name}/{sc.medium.name}: {status}")
+        rows.append({"scene": sc.name, "material": sc.medium.name, "status": status, "seconds": secs})
+    total = sum(r["seconds"] for r in rows)
+    log(f"estimated reference rendering: about {_duration(total)} on this machine (methods: seconds); nothing "
+        "else was rendered")
+    return rows
+
+
 def _plain(obj):
     """A JSON-safe copy (numpy scalars as Python numbers, anything else odd as text)."""
     import json
@@ -105,13 +141,20 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
     """Render the missing Mitsuba references, all in one fan-out, before any comparison."""
     if reference != "mitsuba" or not render_missing:
         return
-    todo, secs = store.estimate_seconds(scenes, budget)
-    if todo:
-        eta = f"about {secs / 3600:.1f} h" if secs and secs > 3600 else (f"about {secs:.0f} s" if secs else "time unknown")
-        log(f"{todo} of {len(scenes)} Mitsuba references to render ({eta} at the rate measured on this machine)")
+    rows = store.estimate(scenes, budget)
+    if rows:
+        secs = sum(r["seconds"] for r in rows)
+        log(f"{len(rows)} of {len(scenes)} Mitsuba references to render, about {_duration(secs)} on this machine:")
+        for r in rows:
+            log(f"  {r['scene']}/{r['material']}: {r['have_spp']:,} -> {r['want_spp']:,} spp, about "
+                f"{_duration(r['seconds'])} (from {r['how']})")
     n = store.render_missing(scenes, budget, executor, progress)
     if n:
         log(f"rendered {n} missing Mitsuba reference(s)")
+
+
+def _duration(secs: float) -> str:
+    return f"{secs / 3600:.1f} h" if secs > 3600 else f"{secs / 60:.1f} min" if secs > 120 else f"{secs:.0f} s"
 
 
 def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log) -> Against:

@@ -104,7 +104,10 @@ def scene_document(scene, geom, workdir: Path) -> dict:
     near, far = max(min(dist) * 0.5, 1e-3), max(dist) * 2.0
     eta = scene.eta_effective
     m = scene.medium
-    return {
+    from harness.external_protocol import SceneDocument
+
+    # built through the protocol's model: what is written is what `tsmh external schema` says
+    return SceneDocument.model_validate({
         "protocol": PROTOCOL,
         "units": {"length": "mm", "coefficients": "1/mm", "radiance": "relative to the light's irradiance "
                   "(a white Lambertian surface facing the light has radiance irradiance / pi)"},
@@ -126,7 +129,7 @@ def scene_document(scene, geom, workdir: Path) -> dict:
                      "sigma_a_per_mm": list(m.sigma_a_per_mm), "eta": m.eta, "eta_effective": eta,
                      "derived": derived_optics(m, eta)},
         "boundary": scene.boundary.model_dump(mode="json"),
-    }
+    }).model_dump(mode="json")
 
 
 # ------------------------------------------------------------------ reading the output
@@ -498,3 +501,31 @@ def parse_cli(decl: str, cwd: str | None = None, timeout_s: float = DEFAULT_TIME
     if not sep:
         raise HarnessError(f"--renderer-cmd {decl!r}: give NAME=\"command {{scene_json}} {{out_exr}}\"")
     return ExternalRenderer(name.strip(), cmd.strip(), timeout_s, cwd or os.getcwd())
+
+
+def check_renderer(command: str, timeout_s: float = 120.0, cwd: str | None = None, resolution: int = 24) -> dict:
+    """`tsmh external check`: run a renderer command once on a small off-centre sphere (its
+    silhouette is asymmetric, so a flipped or mirrored image shows) and say what the harness
+    makes of it: image size and channels, radiance range, coverage agreement and orientation,
+    timing. RendererError when the image would be refused in a comparison."""
+    from harness import camera, spec as spec_mod
+    from harness.meshes import scene_geometry
+
+    sc = spec_mod.parse({"name": "external_check", "object": {"primitive": "sphere", "size_mm": 10.0},
+                         "material": {"preset": "Skin1"}, "boundary": {"kind": "smooth_dielectric"},
+                         "light": {"direction": [0.7071, -0.7071, 0.0]},
+                         "camera": {"origin_mm": [0.0, 0.0, 40.0], "target_mm": [4.0, 3.0, 0.0], "fov_deg": 18.0,
+                                    "resolution": [resolution, resolution]}})
+    geom = scene_geometry(sc)
+    r = ExternalRenderer("check", command, timeout_s, cwd or os.getcwd(), "external check")
+    t0 = time.perf_counter()
+    rgb, cov, side = r.render(sc, geom)
+    wall = time.perf_counter() - t0
+    truth = camera.pixel_coverage(sc.camera, geom.mesh)
+    c = check_coverage("check", rgb, cov, truth)
+    obj = truth >= 0.5
+    return {"resolution": [int(rgb.shape[1]), int(rgb.shape[0])], "alpha": cov is not None,
+            "radiance_max": float(rgb.max()), "radiance_mean_on_object": float(rgb[obj].mean()) if obj.any() else None,
+            "background_max": float(rgb[truth == 0].max()) if (truth == 0).any() else None,
+            "coverage": c, "wall_s": wall, "frame_ms": side.get("frame_ms"),
+            "frame_ms_source": side.get("frame_ms_source"), "processes_left_running": side.get("processes_left_running", 0)}

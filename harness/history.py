@@ -122,11 +122,14 @@ def baseline(path: Path, suite: str, before_run: int | None = None, run_id: int 
 
 
 def trend(path: Path, metric: str = "flip", scene: str | None = None, create: bool = True,
-          suite: str | None = None, material: str | None = None, variant: str | None = None) -> list[tuple]:
-    """(run id, date, suite, scene, material, variant, value, floor) rows, oldest first, filtered."""
+          suite: str | None = None, material: str | None = None, variant: str | None = None,
+          with_accepted: bool = False) -> list[tuple]:
+    """(run id, date, suite, scene, material, variant, value, floor[, accepted]) rows, oldest
+    first, filtered."""
     con = connect(path, create=create)
     try:
-        q = ("SELECT runs.id, runs.date, runs.suite, scene, material, variant, value, noise_floor FROM records "
+        acc = ", runs.accepted" if with_accepted else ""
+        q = ("SELECT runs.id, runs.date, runs.suite, scene, material, variant, value, noise_floor" + acc + " FROM records "
              "JOIN runs ON runs.id = records.run_id WHERE metric = ?")
         args = [metric]
         for col, val in (("scene", scene), ("runs.suite", suite), ("material", material), ("variant", variant)):

@@ -24,8 +24,8 @@ METRICS: dict[str, Metric] = {m.name: m for m in [
     Metric("ssim", "SSIM", False, True, 4, "structural similarity (scikit-image), images divided by the "
                                           "reference's 99th percentile, mean over object pixels"),
     Metric("rmse", "RMSE", True, True, 5, "root mean square error of linear radiance, object pixels"),
-    Metric("rel_rmse", "rel. RMSE", True, False, 4, "RMSE / mean reference radiance, object pixels"),
-    Metric("signed", "|signed|", True, False, 4, "the largest absolute signed relative error over R, G, B: "
+    Metric("rel_rmse", "rel. RMSE", True, True, 4, "RMSE / mean reference radiance, object pixels"),
+    Metric("signed", "|signed|", True, True, 4, "the largest absolute signed relative error over R, G, B: "
                                                "(sum test - sum ref) / sum ref, object pixels; brightness "
                                                "cannot game it (FLIP rewarded a +55% method)"),
 ]}

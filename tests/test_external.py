@@ -409,3 +409,29 @@ def test_variant_files_work_in_render_and_bench(tmp_path, gl):
     rows = json.loads(j.read_text())
     assert [x["variant"] for x in rows] == ["paper", str(f)] and rows[0]["speedup_vs_first"] == 1.0
     assert all(x["frame_ms_q1"] <= x["frame_ms"] <= x["frame_ms_q3"] for x in rows)
+
+
+def test_the_committed_protocol_schema_is_the_codes_and_every_document_meets_it(tmp_path):
+    """harness/schemas/external_protocol.schema.json is what `tsmh external schema` prints (from
+    harness/external_protocol.py, through which every scene.json is built), and a real
+    scene.json validates against it."""
+    import jsonschema
+
+    from harness.external_protocol import schemas
+
+    committed = json.loads((ROOT / "harness" / "schemas" / "external_protocol.schema.json").read_text())
+    assert committed == json.loads(json.dumps(schemas())), "regenerate: tsmh external schema > harness/schemas/external_protocol.schema.json"
+    sc = spec.load(ROOT / "scenes" / "u_block.toml")
+    doc = external.scene_document(sc, scene_geometry(sc), tmp_path)
+    jsonschema.validate(doc, committed["scene.json"])
+    jsonschema.validate({"frame_ms": 3.0, "pass_ms": {"a": 1.0}, "device": "gpu"}, committed["out.json"])
+
+
+def test_external_check_reports_a_good_renderer_and_names_a_bad_one(tmp_path):
+    r = CliRunner().invoke(main, ["external", "check", EXAMPLE_CMD])
+    assert r.exit_code == 0, r.output
+    assert "image: 24 x 24 pixels, RGBA" in r.output and "orientation: as expected" in r.output and "timing:" in r.output
+    script = tmp_path / "odd.py"
+    script.write_text(ODD_RENDERER)
+    r = CliRunner().invoke(main, ["external", "check", f"{{python}} {script} flip {{scene_json}} {{out_exr}} {{out_json}}"])
+    assert r.exit_code == 2 and "upside down" in r.output, r.output

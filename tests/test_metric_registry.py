@@ -19,6 +19,6 @@ def test_every_registered_metric_is_computed_and_known_everywhere():
 
     hist = main.commands["history"]
     choices = [p for p in hist.params if p.name == "metric"][0].type.choices
-    assert tuple(choices) == metric_registry.tracked()
+    assert tuple(choices) == metric_registry.tracked() + ("all",)
     # the parameters each metric used travel with the comparison
     assert {"ssim", "flip", "pointwise"} <= set(c.params)

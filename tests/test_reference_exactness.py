@@ -91,6 +91,31 @@ def test_beam_tables_are_cached_on_disk_and_reload_identically(tmp_path, monkeyp
     np.testing.assert_array_equal(a.prism, c.prism)
 
 
+def test_camera_grid_is_cached_on_disk_and_reloads_identically(tmp_path, monkeypatch):
+    """The camera grid (55 s for the bunny) is stored once per mesh, pinhole and eta, and a
+    reload equals the build; a corrupted entry is rebuilt."""
+    import trimesh
+
+    from harness import cache
+    from harness.reference import beams, refracted_nee
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "c"))
+    m = trimesh.creation.icosphere(subdivisions=2, radius=5.0)
+    a = refracted_nee.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
+    refracted_nee._CAMERA_GRIDS.clear()
+    files = sorted((cache.cache_root() / "camera_grids").glob("*.npz"))
+    assert len(files) == 1
+    b = refracted_nee.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
+    fresh = beams.camera_grid(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
+    for x, y, z in zip(a, b, fresh):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(z))
+    files[0].write_bytes(files[0].read_bytes()[:-40])
+    refracted_nee._CAMERA_GRIDS.clear()
+    c = refracted_nee.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
+    np.testing.assert_array_equal(np.asarray(a[4]), np.asarray(c[4]))
+
+
 def test_camera_grid_lists_every_face_that_shows_a_point():
     """Conservativeness of the camera grid: for random interior points of a faceted sphere, every
     face through which the pinhole sees the point (Snell's law solved on the face's plane, the

@@ -100,3 +100,74 @@ def test_signed_metric_and_its_floor_are_in_every_comparison():
     assert c.signed == pytest.approx(0.5) and c.summary()["signed"] == pytest.approx(0.5)
     f = metrics.noise_floor(a, a * 1.01, coverage=np.ones((16, 16)))
     assert f["signed"] == pytest.approx(0.01 / 1.01, rel=1e-6)
+
+
+def test_dry_run_prints_the_plan_and_its_cost_and_renders_nothing(tmp_path, monkeypatch):
+    """`compare --dry-run`: every scene x material with its reference's state (cached: spp and
+    noise; to render: the estimate from its own rate or a probe) and nothing rendered beyond the
+    probe: no method, no dipole, no reference pass merged into the cache."""
+    from harness import spec
+    from harness.reference import mitsuba
+    from harness.reference.store import ReferenceStore
+    from tests.conftest import ROOT, tiny_sphere
+
+    def boom(*a, **k):
+        raise AssertionError("a dry run rendered")
+
+    monkeypatch.setattr(ReferenceStore, "dipole", boom)
+    monkeypatch.setattr(ReferenceStore, "render_missing", boom)
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 8)))
+    r = CliRunner().invoke(main, ["compare", str(ROOT / "scenes" / "sphere.toml"), str(tmp_path / "tiny.toml"),
+                                  "--variants", "paper,fastest", "--spp", "64", "--dry-run", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    assert "plan: 2 scene x material, 2 method(s): paper, fastest" in r.output
+    assert "sphere/Marble: cached: 11,776 spp" in r.output
+    assert "tiny/Skin1: to render: 0 -> 64 spp, about" in r.output and "a probe on the scene" in r.output
+    assert not (tmp_path / "o").exists()
+    assert not list((tmp_path / "cache").glob("*.npz"))     # the probe's passes are not a reference
+
+
+def test_the_probe_estimate_holds_on_the_default_sphere():
+    """The probe's rate against a real render of the same scene and budget, in one process:
+    within 2x (measured 1.01x on the sphere, 0.99x on the u_block; the bunny in BENCHMARKS.md)."""
+    import time
+
+    from harness import spec
+    from harness.reference import mitsuba
+    from tests.conftest import tiny_sphere
+
+    sc = tiny_sphere("Skin1", 24)
+    b = mitsuba.Budget(spp=96, spp_per_pass=32)
+    est = mitsuba.estimate_seconds(mitsuba.probe(sc, pass_spp=32), b)
+    t0 = time.perf_counter()
+    ref = mitsuba.render(sc, b, use_cache=False, progress=False)
+    took = ref.sidecar["seconds"]
+    assert time.perf_counter() - t0 >= took
+    assert 0.5 < est / took < 2.0, (est, took)
+
+
+def test_history_prints_aligned_columns_marks_the_baseline_and_refuses_empty_filters(tmp_path):
+    from harness import history
+
+    db = tmp_path / "h.sqlite"
+    rec = {"scene": "sphere", "material": "Marble", "variant": "paper", "flip": 0.31, "noise_floor_flip": 0.02,
+           "ssim": 0.8, "noise_floor_ssim": 0.97, "rmse": 0.02, "noise_floor_rmse": 0.001, "rel_rmse": 0.4,
+           "noise_floor_rel_rmse": 0.01, "signed": 0.33, "noise_floor_signed": 0.001}
+    history.append_run(db, "default", [rec], {"date": "2026-12-15T08:00:00"}, accept=True)
+    history.append_run(db, "default", [dict(rec, flip=0.30)], {"date": "2026-12-15T09:00:00"})
+    r = CliRunner().invoke(main, ["history", "--db", str(db), "--metric", "all"])
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip() and not ln.startswith("*")]
+    assert "1*" in r.output and "signed" in r.output and "rel_rmse" in r.output
+    assert len({ln.index("sphere") for ln in lines[1:]}) == 1      # aligned
+    r = CliRunner().invoke(main, ["history", "--db", str(db), "--scene", "nope"])
+    assert r.exit_code == 2 and "no flip records match (scene 'nope')" in r.output, r.output
+
+
+def test_inverted_thresholds_exit_2():
+    from tests.conftest import ROOT
+
+    r = CliRunner().invoke(main, ["compare", str(ROOT / "scenes" / "sphere.toml"), "--fail", "flip=0.2",
+                                  "--warn", "flip=0.3", "--no-render-missing"])
+    assert r.exit_code == 2 and "beyond --fail" in r.output, r.output

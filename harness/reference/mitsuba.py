@@ -258,6 +258,7 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     total = sum(max(budget.spp, j.acc.spp) for j in jobs)
+    started = (time.perf_counter(), sum(j.acc.spp for j in jobs))
     from rich.progress import TimeRemainingColumn
 
     prog = Progress(TextColumn("mitsuba references"), BarColumn(), TextColumn("{task.fields[info]}"),
@@ -284,7 +285,7 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
                 prog.update(bar, completed=done_spp, info=info)
                 if progress and not tty:   # a log line per pass where nobody watches a bar
                     say(f"{job.scene.name}/{job.scene.medium.name}: pass {r.index}: {job.acc.spp:,} spp, "
-                        f"{job.seconds:.0f} s, noise {_noise_text(job.noise())}")
+                        f"{job.seconds:.0f} s, noise {_noise_text(job.noise())}{_eta_text(jobs, started)}")
 
             executor.run(render_pass, tasks, on_result, log=say)
     out = [j.result() for j in jobs]
@@ -294,6 +295,68 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
             say(f"{j.scene.name}/{j.scene.medium.name}: target noise {st['target_noise']:.2%} NOT reached: stopped by "
                 f"{st['stopped_by']} at {st['spp']:,} spp, noise {_noise_text(st['relative_noise'])}")
     return out
+
+
+# The probe: after the scene's setup (tables, camera grid, and a first untimed 1-spp pass that
+# compiles the kernels), a timed pass of 1 spp and one of k spp, k chosen so that it takes about
+# PROBE_SECONDS (at most the budget's pass size). Their difference is the cost of a sample, the
+# rest a pass's fixed cost (0.35-0.85 s of Python tracing on these machines). Passes of 1 and 3
+# spp differ by less than the timing noise on a cheap scene; this keeps the difference large.
+PROBE_SECONDS = 15.0
+
+
+def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int = settings.SPP_PER_PASS) -> dict:
+    """Measure what a reference of `scene` costs on this machine: {setup_s (geometry, tables,
+    compilation: paid once per process), pass_s (the fixed cost of a pass), spp_s (seconds per
+    sample of the whole image)}. Passes on the scene itself, so a mesh's cost is in it (a median
+    over other scenes' references said "about 0 s" for a bunny that took 11 minutes)."""
+    t0 = time.perf_counter()
+    job = _Job(scene, Budget(spp=pass_spp, spp_per_pass=pass_spp), settings or choose_settings(scene),
+               use_cache=False, cache_root=None)
+    set_variant(job.settings.variant, job.settings.integrator)
+
+    def timed(i, n):
+        task = PassTask(job.key, i, 977 + i, int(n), job.settings.variant, job.scene_dict, job.ply_bytes, job.ply_name)
+        return render_pass(task).seconds
+
+    timed(0, 1)                       # compiles
+    t1 = timed(1, 1)
+    k = int(min(max(round(PROBE_SECONDS / max(t1, 1e-3)), 2), max(pass_spp, 2)))
+    tk = timed(2, k)
+    total = time.perf_counter() - t0
+    spp_s = max((tk - t1) / (k - 1), 1e-6)
+    pass_s = max(t1 - spp_s, 0.0)
+    return {"setup_s": max(total - t1 - tk, 0.0), "pass_s": pass_s, "spp_s": spp_s, "probe_s": total,
+            "probe_spp": [1, k], "resolution": list(scene.camera.resolution)}
+
+
+def estimate_seconds(rate: dict, budget: Budget, have_spp: int = 0) -> float:
+    """Seconds to take a reference from `have_spp` to the budget's spp (capped by its seconds),
+    from a probe's rates."""
+    need = max(budget.spp - have_spp, 0)
+    passes = -(-need // max(budget.spp_per_pass, 1))
+    t = passes * rate["pass_s"] + need * rate["spp_s"]
+    return min(t, budget.seconds) if budget.seconds else t
+
+
+def _eta_text(jobs, started) -> str:
+    """`, about N s left`: from this run's own rate (wall seconds per sample merged so far) times
+    the samples still to go (to the spp budget, or to the target noise at noise ~ 1/sqrt(spp))."""
+    t0, spp0 = started
+    done = sum(j.acc.spp for j in jobs) - spp0
+    if done <= 0:
+        return ""
+    left = 0.0
+    for j in jobs:
+        if j.done():
+            continue
+        want = j.budget.spp
+        n = j.noise()
+        if j.budget.target_noise and np.isfinite(n) and n > 0:
+            want = min(want, int(j.acc.spp * (n / j.budget.target_noise) ** 2) + 1)
+        left += max(want - j.acc.spp, 0)
+    secs = (time.perf_counter() - t0) / done * left
+    return f", about {secs:.0f} s left" if left else ""
 
 
 def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress: bool = True,
@@ -314,7 +377,10 @@ def beam_summary(scene, geom: Geometry) -> dict:
 
     shift = origin_shift(geom)
     cfg = json.loads(refracted_nee.config(scene, rr_depth(scene)))
-    t = refracted_nee.tables_for(np.asarray(geom.mesh.vertices) - shift, np.asarray(geom.mesh.faces), cfg)
+    # the vertices as the integrator sees them (Mitsuba stores positions in float32): the same
+    # bytes, so the summary and the render share one build (it was built twice: 31 s more, bunny)
+    v = (np.asarray(geom.mesh.vertices) - shift).astype(np.float32).astype(np.float64)
+    t = refracted_nee.tables_for(v, np.asarray(geom.mesh.faces), cfg)
     return t.summary()
 
 

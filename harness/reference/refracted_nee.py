@@ -93,43 +93,65 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
     if key not in _TABLES:
         if len(_TABLES) >= 4:
             _TABLES.pop(next(iter(_TABLES)))
-        _TABLES[key] = _tables_on_disk(key, lambda: beams.build(v, f, cfg["light_dir"], cfg["irradiance"], cfg["eta"],
-                                                                 np.add(cfg["sigma_s"], cfg["sigma_a"]),
-                                                                 grid_dims=grid_dims))
+        _TABLES[key] = _tables_on_disk(key, lambda: _built_with_notice(
+            "beam tables", len(f), lambda: beams.build(v, f, cfg["light_dir"], cfg["irradiance"], cfg["eta"],
+                                                       np.add(cfg["sigma_s"], cfg["sigma_a"]), grid_dims=grid_dims)))
     return _TABLES[key]
 
 
 
 
-def _tables_on_disk(key: str, build):
-    """Beam tables from the cache folder (`beams/KEY.npz` beside its sha256, keyed by the mesh's
-    bytes and what the tables depend on), else built and stored atomically; an entry that is
-    missing, fails its checksum or does not load is rebuilt."""
+# Meshes with more faces than this say on stderr when their tables or camera grid are built (the
+# bunny's took 80 s and 55 s, silently).
+SLOW_BUILD_FACES = 5000
+
+
+def _built_with_notice(what: str, n_faces: int, build):
+    import sys
+    import time
+
+    if n_faces < SLOW_BUILD_FACES:
+        return build()
+    print(f"building the {what} for {n_faces:,} faces (once; cached for the next run) ...", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    out = build()
+    print(f"built the {what} in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return out
+
+
+def _on_disk(folder_name: str, key: str, build, to_bytes, from_bytes):
+    """A derived structure from the cache folder (`FOLDER/KEY.npz` beside its sha256, keyed by
+    the mesh's bytes and what it depends on), else built and stored atomically; an entry that is
+    missing, fails its checksum or does not load is rebuilt. A read-only or full cache folder
+    costs a rebuild next time, nothing else."""
     import hashlib
-    import os
 
-    from harness import cache
-    from harness.reference import beams
+    from harness import cache, images
+    from harness.errors import HarnessError
 
-    folder = cache.cache_root() / "beams"
+    folder = cache.cache_root() / folder_name
     path, sums = folder / f"{key[:32]}.npz", folder / f"{key[:32]}.sha256"
     try:
         data = path.read_bytes()
         if hashlib.sha256(data).hexdigest() == sums.read_text().strip():
-            return beams.BeamTables.from_bytes(data)
+            return from_bytes(data)
     except Exception:   # missing, truncated, swapped or from an older layout: build it again
         pass
-    tables = build()
+    out = build()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        data = tables.to_bytes()
-        for p, content in ((path, data), (sums, hashlib.sha256(data).hexdigest().encode())):
-            tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(content)
-            os.replace(tmp, p)
-    except OSError:
-        pass   # a read-only or full cache folder costs a rebuild next time, nothing else
-    return tables
+        data = to_bytes(out)
+        images.write_atomic(path, data)
+        images.write_atomic(sums, hashlib.sha256(data).hexdigest())
+    except (OSError, HarnessError):
+        pass
+    return out
+
+
+def _tables_on_disk(key: str, build):
+    """Beam tables from the cache folder's `beams/` (see `_on_disk`)."""
+    from harness.reference import beams
+
+    return _on_disk("beams", key, build, lambda t: t.to_bytes(), beams.BeamTables.from_bytes)
 
 
 def render_image(scene_obj, spp: int, seed: int) -> np.ndarray:
@@ -158,8 +180,32 @@ def camera_grid_for(vertices, faces, cam_origin, eta):
     f = np.ascontiguousarray(faces, np.int64)
     key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([list(map(float, cam_origin)), float(eta)]).encode()
                          ).hexdigest()
+    key = hashlib.sha256(f"camera-grid/{CAMERA_GRID_VERSION}/{key}".encode()).hexdigest()
     if key not in _CAMERA_GRIDS:
         if len(_CAMERA_GRIDS) >= 4:
             _CAMERA_GRIDS.pop(next(iter(_CAMERA_GRIDS)))
-        _CAMERA_GRIDS[key] = beams.camera_grid(v, f, cam_origin, eta)
+        _CAMERA_GRIDS[key] = _on_disk(
+            "camera_grids", key,
+            lambda: _built_with_notice("camera grid", len(f), lambda: beams.camera_grid(v, f, cam_origin, eta)),
+            _grid_to_bytes, _grid_from_bytes)
     return _CAMERA_GRIDS[key]
+
+
+CAMERA_GRID_VERSION = 1   # bump when beams.camera_grid changes what it returns (part of its disk key)
+_GRID_PARTS = ("origin", "cell", "dims", "start", "faces")
+
+
+def _grid_to_bytes(grid) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(x) for k, x in zip(_GRID_PARTS, grid)})
+    return buf.getvalue()
+
+
+def _grid_from_bytes(data: bytes):
+    import io
+
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        out = tuple(z[k] for k in _GRID_PARTS)
+    return tuple(x.item() if x.ndim == 0 else x for x in out)

@@ -9,7 +9,6 @@ accumulator passes.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,33 +84,37 @@ class ReferenceStore:
             return True
         return budget is not None and Accumulator.from_arrays(hit[0]).spp < budget.spp
 
-    def measured_rate(self) -> float | None:
-        """Seconds per sample per pixel of the Mitsuba references stored here (median), or None."""
-        rates = []
-        for root in self.roots():
-            for p in root.glob("*.json") if root.exists() else []:
-                try:
-                    m = json.loads(p.read_text())
-                except (OSError, ValueError):
-                    continue
-                if m.get("renderer") == "mitsuba" and m.get("spp") and m.get("seconds"):
-                    res = m.get("resolution") or [64, 64]
-                    rates.append(m["seconds"] / (m["spp"] * res[0] * res[1]))
-        return float(np.median(rates)) if rates else None
+    def estimate(self, scenes, budget: Budget | None) -> list[dict]:
+        """Per scene whose Mitsuba reference is missing or short of `budget`: {scene, have_spp,
+        want_spp, seconds, how}. The rate is the scene's own: from its cached entry when one
+        exists (seconds per sample it took), else from a probe (`mitsuba.probe`: two small
+        passes on the scene, mesh cost included)."""
+        budget = budget or Budget()
+        out = []
+        for s in scenes:
+            if not self.needs_render(s, budget):
+                continue
+            hit = self._mitsuba_hit(s)
+            have = Accumulator.from_arrays(hit[0]).spp if hit is not None else 0
+            if hit is not None and hit[1].get("seconds") and have:
+                passes = max(int(hit[1].get("passes") or 1), 1)
+                rate = {"spp_s": float(hit[1]["seconds"]) / have, "pass_s": 0.0}
+                how = f"its cached entry ({have:,} spp in {float(hit[1]['seconds']):.0f} s over {passes} passes)"
+                setup = 0.0
+            else:
+                rate = mitsuba.probe(s, pass_spp=budget.spp_per_pass)
+                how = (f"a probe on the scene (passes of {rate['probe_spp'][0]} and {rate['probe_spp'][1]} spp: "
+                       f"{rate['spp_s']:.3g} s per spp, {rate['pass_s']:.2g} s per pass; setup "
+                       f"{rate['setup_s']:.0f} s)")
+                setup = rate["setup_s"]
+            out.append({"scene": s.name, "material": s.medium.name, "have_spp": have, "want_spp": budget.spp,
+                        "seconds": setup + mitsuba.estimate_seconds(rate, budget, have), "how": how})
+        return out
 
     def estimate_seconds(self, scenes, budget: Budget | None) -> tuple[int, float | None]:
         """(references to render, expected seconds) for the scenes whose reference is missing."""
-        budget = budget or Budget()
-        todo = [s for s in scenes if self.needs_render(s, budget)]
-        rate = self.measured_rate()
-        if rate is None:
-            return len(todo), None
-        total = 0.0
-        for s in todo:
-            w, h = s.camera.resolution
-            t = rate * budget.spp * w * h
-            total += min(t, budget.seconds) if budget.seconds else t
-        return len(todo), total
+        rows = self.estimate(scenes, budget)
+        return len(rows), (sum(r["seconds"] for r in rows) if rows else None)
 
     def render_missing(self, scenes, budget: Budget | None, executor=None, progress: bool = True) -> int:
         """Render every missing or too-shallow reference in one fan-out over `executor`."""
