@@ -414,7 +414,8 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
     layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean, "reference": True}]
     layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
                 "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
-    arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, a.coverage)
+    interior, _ = metrics.object_masks(ref.mean, coverage=a.coverage)
+    arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, a.coverage, interior)
     return arts
 
 

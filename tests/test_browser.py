@@ -81,7 +81,7 @@ def test_compare_page_in_headless_chromium(tmp_path):
     from harness.cli import main
 
     exe = _chromium()
-    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 64)))   # large enough to scroll when zoomed
     out = tmp_path / "cmp"
     r = CliRunner().invoke(main, ["compare", str(tmp_path / "tiny.toml"), "--variants", "paper,tsm_256",
                                   "--reference", "dipole", "--out", str(out)])
@@ -93,6 +93,9 @@ def test_compare_page_in_headless_chromium(tmp_path):
     assert m, f"the page's self-test did not run: {dom.stderr[-2000:]}"
     res = json.loads(m.group(1).replace("&quot;", '"'))
     assert res["viewers"] == 1 and res["changed_on_click"] == 1 and res["broken_images"] == [] and res["errors"] == [], res
+    # the viewer: the read-out follows key switches, zoom keeps the point under the pointer, and
+    # FLIP maps are dimmed where the metrics do not count (the silhouette band)
+    assert res.get("readout_follows_keys") == 1 and res.get("zoom_keeps_point") == 1 and res.get("masked_pixels", 0) > 0, res
     html = page.read_text()
     assert "Best method per scene and material" in html and 'href="records.json"' in html
     assert json.loads((out / "records.json").read_text())["records"]

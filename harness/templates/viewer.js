@@ -34,6 +34,8 @@
     this.ev = 0;
     this.arrays = data.layers.map(function (l) { return f32(l.data); });
     this.coverage = f32(data.coverage);
+    this.mask = data.mask ? f32(data.mask) : this.coverage;   // the pixels the metrics count
+    this.last = null;                                          // the last pixel under the pointer
     this.refIndex = data.layers.findIndex(function (l) { return l.reference; });
     el.innerHTML = "";
     var bar = document.createElement("div"); bar.className = "vbtns"; el.appendChild(bar);
@@ -59,11 +61,20 @@
     this.cbar = document.createElement("div"); this.cbar.className = "vcbar"; el.appendChild(this.cbar);
     this.readout = document.createElement("div"); this.readout.className = "vread";
     this.readout.textContent = "move the pointer over the image for linear values"; el.appendChild(this.readout);
+    this.wrap = wrap;
     this.canvas.addEventListener("mousemove", function (e) {
       var r = self.canvas.getBoundingClientRect();
       var x = Math.floor((e.clientX - r.left) / r.width * data.w), y = Math.floor((e.clientY - r.top) / r.height * data.h);
+      // the pointer's place, in image pixels (fractional) and in the scrolled window: zoom keeps it still
+      self.anchor = {ix: (e.clientX - r.left) / self.zoom, iy: (e.clientY - r.top) / self.zoom,
+                     cx: e.clientX - wrap.getBoundingClientRect().left, cy: e.clientY - wrap.getBoundingClientRect().top};
       self.read(x, y);
     });
+    this.canvas.addEventListener("wheel", function (e) {
+      if (!e.ctrlKey && !e.altKey) return;   // plain wheel scrolls; ctrl/alt + wheel zooms about the pointer
+      e.preventDefault();
+      self.setZoom(self.zoom + (e.deltaY < 0 ? 1 : -1));
+    }, {passive: false});
     el.tabIndex = 0;
     el.addEventListener("keydown", function (e) {
       var k = e.key;
@@ -81,8 +92,16 @@
     this.show(0);
   }
   Viewer.prototype.setZoom = function (z) {
+    // keep the image point under the pointer (or, without one, at the window's centre) in place
+    var w = this.wrap, a = this.anchor;
+    if (!a && w) a = {cx: w.clientWidth / 2, cy: w.clientHeight / 2,
+                      ix: (w.scrollLeft + w.clientWidth / 2) / this.zoom, iy: (w.scrollTop + w.clientHeight / 2) / this.zoom};
     this.zoom = Math.max(1, Math.min(16, z)); this.zoomIn.value = this.zoom;
     this.canvas.style.width = (this.d.w * this.zoom) + "px"; this.canvas.style.height = (this.d.h * this.zoom) + "px";
+    if (w && a) {
+      w.scrollLeft = a.ix * this.zoom - a.cx; w.scrollTop = a.iy * this.zoom - a.cy;
+      this.anchor = {ix: a.ix, iy: a.iy, cx: a.cx, cy: a.cy};
+    }
   };
   Viewer.prototype.setEv = function (ev) {
     this.ev = Math.max(-8, Math.min(8, ev)); this.evIn.value = this.ev;
@@ -98,12 +117,13 @@
       var lo = l.range ? l.range[0] : 0, hi = l.range ? l.range[1] : 1;
       this.cbar.innerHTML = '<div class="vgrad" style="background:' + gradient() + '"></div>' +
         '<div class="vticks"><span>' + lo + '</span><span>' + ((lo + hi) / 2) + '</span><span>' + hi + '</span></div>' +
-        '<div class="vlabel">' + (l.label || l.name) + '</div>';
+        '<div class="vlabel">' + (l.label || l.name) + '; dimmed: pixels the metrics do not count (silhouette band)</div>';
     } else {
       this.cbar.innerHTML = '<div class="vlabel">linear radiance, tonemapped for display: sRGB of value x 2^(' +
         this.d.exposure_ev.toFixed(2) + ' + EV); the read-out gives the linear value</div>';
     }
     this.draw();
+    if (this.last) this.read(this.last[0], this.last[1]);   // the read-out follows the image shown
   };
   Viewer.prototype.draw = function () {
     var l = this.d.layers[this.layer], a = this.arrays[this.layer], n = this.d.w * this.d.h;
@@ -114,6 +134,7 @@
       if (l.kind === "error") {
         var lo = l.range ? l.range[0] : 0, hi = l.range ? l.range[1] : 1;
         c = this.coverage[k] > 0 ? magma((a[k] - lo) / (hi - lo)) : [0, 0, 0];
+        if (this.coverage[k] > 0 && !(this.mask[k] > 0)) c = [c[0] * 0.3, c[1] * 0.3, c[2] * 0.3];
       } else {
         c = [srgb8(a[3 * k] * s), srgb8(a[3 * k + 1] * s), srgb8(a[3 * k + 2] * s)];
       }
@@ -123,6 +144,7 @@
   };
   Viewer.prototype.read = function (x, y) {
     if (x < 0 || y < 0 || x >= this.d.w || y >= this.d.h) return;
+    this.last = [x, y];
     var k = y * this.d.w + x, l = this.d.layers[this.layer], a = this.arrays[this.layer];
     var v = l.kind === "error" ? l.name + " " + fmt(a[k]) :
       l.name + " RGB " + fmt(a[3 * k]) + ", " + fmt(a[3 * k + 1]) + ", " + fmt(a[3 * k + 2]);
@@ -131,7 +153,8 @@
       var r = this.arrays[ri];
       v += "; " + this.d.layers[ri].name + " RGB " + fmt(r[3 * k]) + ", " + fmt(r[3 * k + 1]) + ", " + fmt(r[3 * k + 2]);
     }
-    this.readout.textContent = "pixel (" + x + ", " + y + "), coverage " + this.coverage[k].toFixed(2) + ": " + v;
+    this.readout.textContent = "pixel (" + x + ", " + y + "), coverage " + this.coverage[k].toFixed(2) +
+      (this.mask[k] > 0 ? "" : " (not counted by the metrics)") + ": " + v;
   };
 
   function init() {
@@ -154,6 +177,28 @@
       if (v.canvas.toDataURL() !== before && v.canvas.dataset.layer === v.d.layers[1].name) res.changed_on_click++;
       v.read(Math.floor(v.d.w / 2), Math.floor(v.d.h / 2));
       if (v.readout.textContent.indexOf("RGB") < 0) errors.push("no read-out for " + v.el.dataset.key);
+      // a key switch updates the read-out to the image now shown
+      v.el.dispatchEvent(new KeyboardEvent("keydown", {key: "1"}));
+      if (v.readout.textContent.indexOf(v.d.layers[0].name + " RGB") < 0) errors.push("read-out not updated on a key switch");
+      else res.readout_follows_keys = (res.readout_follows_keys || 0) + 1;
+      // zoom about a point keeps that point under it (where the zoomed image can scroll there)
+      var Z = 16, cx = 300, cy = 250;
+      v.setZoom(1); v.anchor = {ix: v.d.w / 2, iy: v.d.h / 2, cx: cx, cy: cy};
+      v.setZoom(Z);
+      var sx = Z * v.d.w / 2 - cx, sy = Z * v.d.h / 2 - cy;
+      if (sx >= 0 && sy >= 0 && sx <= v.wrap.scrollWidth - v.wrap.clientWidth && sy <= v.wrap.scrollHeight - v.wrap.clientHeight) {
+        var ix = (v.wrap.scrollLeft + cx) / v.zoom, iy = (v.wrap.scrollTop + cy) / v.zoom;
+        if (Math.abs(ix - v.d.w / 2) > 0.5 || Math.abs(iy - v.d.h / 2) > 0.5) errors.push("zoom moved the point under the pointer: " + ix + ", " + iy);
+        else res.zoom_keeps_point = (res.zoom_keeps_point || 0) + 1;
+      } else res.zoom_check_skipped = (res.zoom_check_skipped || 0) + 1;   // too small to scroll
+      v.anchor = null; v.setZoom(1);
+      // an error map is dimmed where the metrics do not count
+      var ei = v.d.layers.findIndex(function (l) { return l.kind === "error"; });
+      if (ei >= 0) {
+        var dim = 0, n = v.d.w * v.d.h;
+        for (var q = 0; q < n; q++) if (v.coverage[q] > 0 && !(v.mask[q] > 0)) dim++;
+        res.masked_pixels = (res.masked_pixels || 0) + dim;
+      }
       v.buttons[0].click();
     });
     Array.prototype.forEach.call(document.images, function (im) {
