@@ -336,15 +336,34 @@ def _print_tables(records) -> None:
 
     from harness import compare
 
-    console = Console(width=max(Console().width, 140))
+    # fit the terminal without cutting a number: where the columns do not fit, the table is split
+    # into parts that each repeat the material and the variant
+    console = Console()
     for scene_name in dict.fromkeys(r["scene"] for r in records):
         cols, rows = compare.table_rows([r for r in records if r["scene"] == scene_name])
-        t = Table(title=f"{scene_name}: methods vs reference (object pixels, silhouette band excluded)")
-        for c in cols:
-            t.add_column(compare.COLUMN_TITLES.get(c, c), no_wrap=c in ("material", "variant"))
-        for row in rows:
-            t.add_row(*[_cell(v) for v in row])
-        console.print(t)
+        cells = [[_cell(v) for v in row] for row in rows]
+        titles = [compare.COLUMN_TITLES.get(c, c) for c in cols]
+        width = [max([len(titles[i])] + [len(r[i]) for r in cells]) + 3 for i in range(len(cols))]
+        keys = [i for i, c in enumerate(cols) if c in ("material", "variant")]
+        rest = [i for i in range(len(cols)) if i not in keys]
+        room = max(console.width - sum(width[i] for i in keys) - 4, 20)
+        parts, cur, used = [], [], 0
+        for i in rest:
+            if cur and used + width[i] > room:
+                parts.append(cur)
+                cur, used = [], 0
+            cur.append(i)
+            used += width[i]
+        parts.append(cur)
+        for n, part in enumerate(parts):
+            idx = keys + part
+            suffix = f" ({n + 1}/{len(parts)})" if len(parts) > 1 else ""
+            t = Table(title=f"{scene_name}: methods vs reference (object pixels, silhouette band excluded){suffix}")
+            for i in idx:
+                t.add_column(titles[i], min_width=width[i] - 3, no_wrap=True, overflow="ignore")
+            for r in cells:
+                t.add_row(*[r[i] for i in idx])
+            console.print(t)
 
 
 def _cell(v) -> str:
@@ -393,6 +412,9 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
     for reg in r["regressions"]:
         click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "
                    f"{reg['baseline']:.4f} -> {reg['now']:.4f} (floor {reg['noise_floor']:.4f})")
+    gate_bad = [v for v in r.get("verdicts", []) if v["verdict"] in ("FAIL", "UNDECIDED")]
+    for v in gate_bad:
+        click.echo(v["line"])
     g = r["gate"]
     click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''}); "
                + (f"gated against run {g['baseline_run']}: {g['status']}" if g["gated"] else g["status"]))
@@ -400,7 +422,7 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
         click.echo(f"FAILED {f['variant']} on {f['scene']}/{f['material']}: {f['error']}", err=True)
     if r["failures"]:
         sys.exit(2)
-    sys.exit(1 if r["regressions"] or (require_baseline and not g["gated"]) else 0)
+    sys.exit(1 if r["regressions"] or gate_bad or (require_baseline and not g["gated"]) else 0)
 
 
 @commands.command("accept")

@@ -436,7 +436,10 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
     ensure_references(store, wanted, reference, budget, render_missing, executor, progress, log)
-    for scene in wanted:
+    import time
+
+    for n_done, scene in enumerate(wanted):
+        t_scene = time.perf_counter()
         a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log)
         arts, shown, recs = {}, [], []
         for meth in meths:
@@ -468,6 +471,9 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         if out_dir and recs:
             arts.update(write_scene_artifacts(a, recs, shown, out_dir))
         out.artifacts[(scene.name, scene.medium.name)] = arts
+        if progress:
+            log(f"[{n_done + 1}/{len(wanted)}] {a.tag}: {len(recs)} of {len(meths)} method(s) compared against "
+                f"{a.ref_name} in {time.perf_counter() - t_scene:.1f} s")
     return out
 
 

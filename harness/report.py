@@ -49,6 +49,7 @@ class Suite:
     dipole_samples: int
     renderers: dict = None          # name -> harness.external.ExternalRenderer ([[renderers]])
     base_dir: Path | None = None    # the suite file's folder: variant files and commands are relative to it
+    gate: dict = None               # [gate]: metric -> absolute fail threshold (harness.thresholds)
 
 
 class RendererSpec(spec_mod._Strict):
@@ -73,6 +74,23 @@ class SuiteSpec(spec_mod._Strict):
     dipole_samples: int = Field(settings.DIPOLE_SAMPLES, ge=1)
     renderers: tuple[RendererSpec, ...] = Field((), description="external renderers; each is also a method unless "
                                                                  "`variants` names them")
+    gate: dict[str, float] = Field({}, description="absolute fail thresholds, metric = value (e.g. flip = 0.6, "
+                                                   "signed = 0.25): a record worse than one fails the report; one the "
+                                                   "reference's noise floor cannot decide is UNDECIDED, not a pass")
+
+    @field_validator("gate")
+    @classmethod
+    def _known_gate_metrics(cls, v):
+        import math
+
+        from harness import metric_registry
+
+        for k, t in v.items():
+            if k not in metric_registry.METRICS:
+                raise ValueError(f"unknown metric {k!r}; known: {', '.join(metric_registry.METRICS)}")
+            if not (math.isfinite(t) and t >= 0):
+                raise ValueError(f"{k} = {t}: a threshold is a finite number >= 0")
+        return v
 
     @field_validator("materials")
     @classmethod
@@ -126,7 +144,7 @@ def load_suite(name_or_path: str) -> Suite:
     except HarnessError as e:
         raise spec_mod.SpecError(p, [("variants", str(e))]) from None
     return Suite(p.stem, scenes, list(ss.materials), variants, ss.reference_spp,
-                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve())
+                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve(), dict(ss.gate))
 
 
 def _git_commit() -> str | None:
@@ -317,6 +335,10 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     recs = res.records
     meta = _meta(suite, now)
     regs = history.regressions(recs, base, tolerance)
+    from harness import thresholds
+
+    verdicts = ([{k: v for k, v in row.items() if k != "metrics"} for row in thresholds.judge(recs, "flip", suite.gate)]
+                if suite.gate else [])
     regime_summary = summarise_regimes(recs)
     best = compare.best_methods(recs)
     mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
@@ -344,7 +366,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
               "report_errors": report_errors,
               "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
               "regime_summary": regime_summary, "slab_closed_forms": slab_rows, "failures": res.failures,
-              "best": best}
+              "best": best, "suite_gate": suite.gate or {}, "verdicts": verdicts}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     from harness import images
@@ -354,9 +376,9 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         suite=suite.name, records=recs, regressions=regs, worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,
         regime_summary=regime_summary, slab_rows=slab_rows, gate=gate, failures=res.failures,
-        report_errors=report_errors, best=best,
+        report_errors=report_errors, best=best, verdicts=verdicts, suite_gate=suite.gate or {},
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
     if own_folder:
         _link_latest(out_dir, suite.name)
     return {"out_dir": out_dir, "report": report, "regressions": regs, "run_id": run_id, "gate": gate,
-            "failures": res.failures}
+            "failures": res.failures, "verdicts": verdicts}

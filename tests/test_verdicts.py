@@ -171,3 +171,31 @@ def test_inverted_thresholds_exit_2():
     r = CliRunner().invoke(main, ["compare", str(ROOT / "scenes" / "sphere.toml"), "--fail", "flip=0.2",
                                   "--warn", "flip=0.3", "--no-render-missing"])
     assert r.exit_code == 2 and "beyond --fail" in r.output, r.output
+
+
+def test_a_suite_gate_fails_the_report_and_says_undecided_where_the_reference_cannot_tell(tmp_path):
+    """A suite's [gate] judges every record (FLIP and the signed error beside it): a threshold the
+    tiny 16-spp reference's noise floor reaches is UNDECIDED, never PASS, and the report exits 1;
+    a loose gate passes. An unknown gate metric is refused naming the key."""
+    import json
+
+    from harness import spec
+    from tests.conftest import tiny_sphere
+
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
+    base = 'scenes = ["tiny.toml"]\nvariants = ["paper"]\nreference_spp = 16\ndipole_samples = 300\n'
+    suite = tmp_path / "s.toml"
+    suite.write_text(base + "[gate]\nflip = 0.001\n")
+    r = CliRunner().invoke(main, ["report", "--suite", str(suite), "--out", str(tmp_path / "a"),
+                                  "--history", str(tmp_path / "h.sqlite")])
+    assert r.exit_code == 1, r.output
+    rep = json.loads((tmp_path / "a" / "report.json").read_text())
+    assert rep["verdicts"][0]["verdict"] == "UNDECIDED", rep["verdicts"]
+    assert "Suite gate" in (tmp_path / "a" / "index.html").read_text()
+    suite.write_text(base + "[gate]\nflip = 0.99\nsigned = 0.99\n")
+    r = CliRunner().invoke(main, ["report", "--suite", str(suite), "--out", str(tmp_path / "b"),
+                                  "--history", str(tmp_path / "h.sqlite")])
+    assert r.exit_code == 0, r.output
+    suite.write_text(base + "[gate]\nflop = 0.3\n")
+    r = CliRunner().invoke(main, ["report", "--suite", str(suite), "--history", str(tmp_path / "h.sqlite")])
+    assert r.exit_code == 2 and "gate" in r.output and "flop" in r.output, r.output
