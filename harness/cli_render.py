@@ -183,6 +183,46 @@ def export_mitsuba(scene_file, output, material, spp):
         click.echo(f"note: {n}")
 
 
+@commands.command("sweep")
+@click.argument("scene_file", type=click.Path())
+@click.option("--vary", required=True, metavar="KEY=VALUES",
+              help="the parameter and its values: a list (0.25,0.5,1,2,4), a linear range START:STOP:COUNT "
+                   "(0:360:13) or log:START:STOP:COUNT. KEY: material.density, material.eta, light.azimuth_deg, "
+                   "light.elevation_deg, object.size_mm, object.rotation_deg.x|y|z")
+@click.option("--variants", default="paper", show_default=True, help="comma-separated methods, as for compare")
+@click.option("--materials", default="", help="comma-separated Jensen presets; default: the scene's")
+@click.option("--reference", type=click.Choice(["mitsuba", "dipole"]), default="mitsuba", show_default=True,
+              help="what the methods are measured against at each step")
+@click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
+              show_default=True, help="budget of a step's Mitsuba reference that is not cached")
+@click.option("--out", "out_dir", type=click.Path(), default="reports/sweep", show_default=True,
+              help="folder for the steps' scene files, images, plots, strips and index.html")
+@click.option("--json", "json_out", type=click.Path(), help="write the records, as compare --json does")
+@click.option("--dry-run", is_flag=True, help="print the steps, the plan and its estimated cost, and stop")
+def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, dry_run):
+    """Compare methods over a series of one parameter (the paper's rotating light, increasing
+    density, back-lighting): every step is a scene of its own, every record carries `sweep`, and
+    the page plots error (FLIP with the noise-floor band, signed error, the signed split) and
+    frame time against the parameter, with an image strip per method."""
+    from harness import images, sweep
+    from harness.reference.mitsuba import Budget
+
+    key, values = sweep.parse_vary(vary)
+    if json_out:
+        images.check_writable(Path(json_out))
+    res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
+                    [m for m in materials.split(",") if m] or None, reference, Path(out_dir), Budget(spp=spp),
+                    log=click.echo, dry_run=dry_run)
+    if res is None:
+        return
+    if json_out:
+        images.write_json(json_out, res.records, sort_keys=False)
+        click.echo(f"wrote {json_out}")
+    click.echo(f"page: {Path(out_dir) / 'index.html'}")
+    if res.failures:
+        sys.exit(2)
+
+
 @commands.command("compare")
 @click.argument("scene_files", nargs=-1, required=True, type=click.Path())
 @click.option("--variants", default="paper", show_default=True,

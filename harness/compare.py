@@ -166,8 +166,8 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
             "camera", f"the object covers no pixel of the {W} x {H} image (largest coverage {float(cov.max()):.0%}): "
                       "nothing to compare; raise camera.resolution, narrow fov_deg or aim target_mm at the object")])
     valid = validity.diffusion_validity(scene, geom)
-    if valid["note"]:
-        log(f"{scene.name}/{scene.medium.name}: {valid['note']}")
+    for n in valid["notes"]:
+        log(f"{scene.name}/{scene.medium.name}: {n}")
     dip = store.dipole(scene, dipole_samples, progress=progress)
     mit = store.mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
     if mit is None and reference == "mitsuba":

@@ -261,7 +261,7 @@ def sections_of(res, out_dir: Path) -> list[dict]:
     return sections
 
 
-def write_compare_page(res, out_dir: Path) -> Path:
+def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
     """`tsmh compare --out DIR`: DIR/index.html, the same page as a report's sections (viewer,
     strips, best table, validity), with no gate or history, and DIR/records.json beside it."""
     import drjit
@@ -275,14 +275,16 @@ def write_compare_page(res, out_dir: Path) -> Path:
             "machine": platform.node(),
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
     images.write_json(out_dir / "records.json", {"records": recs, "failures": res.failures,
-                                                 "best": compare.best_methods(recs), **meta}, sort_keys=False)
+                                                 "best": compare.best_methods(recs), **meta, **(extra or {})},
+                      sort_keys=False)
     write_page(out_dir, dict(
-        suite="ad-hoc compare", records=recs, regressions=[], worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
+        suite=(extra or {}).get("page_title", "ad-hoc compare"), records=recs, regressions=[], worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections_of(res, out_dir), summary_plots=[], has_baseline=False, tolerance=0.0,
         regime_summary=summarise_regimes(recs), slab_rows=[], failures=res.failures, report_errors=[],
         gate={"gated": False, "adhoc": True, "require_baseline": False}, best=compare.best_methods(recs),
         data_file="records.json",
-        gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
+        gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""),
+        **meta, **(extra or {})))
     return out_dir / "index.html"
 
 

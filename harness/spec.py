@@ -198,11 +198,41 @@ class BoundarySpec(_Strict):
         return self
 
 
+def light_direction(azimuth_deg: float, elevation_deg: float) -> tuple[float, float, float]:
+    """The travel direction of a light that comes from azimuth `azimuth_deg` (about +y, from +z
+    towards +x) and elevation `elevation_deg` (above the x-z plane; 90 = from straight above)."""
+    a, e = math.radians(azimuth_deg), math.radians(elevation_deg)
+    frm = (math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a))
+    return tuple(-x for x in frm)
+
+
 class LightSpec(_Strict):
-    """One parallel (directional) light, as in the paper."""
+    """One parallel (directional) light, as in the paper. Give `direction` (the way it travels),
+    or `azimuth_deg` and `elevation_deg` (where it comes from: azimuth about +y from +z towards
+    +x, elevation above the x-z plane), which are turned into `direction` on load (so a spec
+    means one light however it was written, and hashes alike)."""
 
     direction: Vec3 = Field((-1.0, -1.0, 0.0), description="direction the light travels (normalised on load)")
     irradiance: Vec3 = Field((1.0, 1.0, 1.0), description="irradiance normal to the beam, RGB")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_angles(cls, data):
+        if not isinstance(data, dict) or not ({"azimuth_deg", "elevation_deg"} & set(data)):
+            return data
+        d = dict(data)
+        if "direction" in d:
+            raise ValueError("give `direction`, or `azimuth_deg` and `elevation_deg`, not both")
+        az, el = d.pop("azimuth_deg", None), d.pop("elevation_deg", None)
+        for name, v in (("azimuth_deg", az), ("elevation_deg", el)):
+            if v is None:
+                raise ValueError(f"`{name}` is missing: give both azimuth_deg and elevation_deg")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"`{name}` must be a finite number of degrees (got {v!r})")
+        if not -90.0 <= el <= 90.0:
+            raise ValueError(f"elevation_deg {el} must lie in [-90, 90]")
+        d["direction"] = light_direction(float(az), float(el))
+        return d
 
     @field_validator("direction")
     @classmethod

@@ -44,5 +44,44 @@ def diffusion_validity(scene, geom) -> dict:
         band, note = "outside", (f"the object is only {tau:.2g} transport mean free paths thick (mean chord "
                                  f"{chord:.3g} mm): optically thin, outside the diffusion models' validity "
                                  f"(dipole, TSM need >= {VALID_MFP:g}); their error here is the model's, not a bug")
+    notes = [note] if note else []
+    notes += _grazing(scene, mesh) + _thin_features(scene, mesh)
     return {"mean_chord_mm": chord, "transport_mfp_mm": [float(x) for x in mfp], "optical_thickness": tau,
-            "diffusion": band, "note": note}
+            "diffusion": band, "note": note, "notes": notes}
+
+
+# The lit area beyond this angle of incidence, above this fraction of all the lit area, is named
+# the TSM's constant local weights and the dipole's normal-incidence source depth assume light
+# near the normal (the paper variant read 4-24% high on the slab at 75 degrees, measured).
+GRAZING_DEG = 75.0
+GRAZING_FRACTION = 0.5   # a sphere has 26% of its lit area beyond 75 degrees: curvature alone is not grazing light
+# The TSM texel of the paper's 512^2 map; a feature thinner than two of them is not resolved.
+TSM_TEXELS = 512
+
+
+def _grazing(scene, mesh) -> list[str]:
+    light = -np.asarray(scene.light.direction, float)
+    cos = mesh.face_normals @ light
+    lit = cos > 0
+    if not lit.any():
+        return ["no face of the object faces the light"]
+    area = mesh.area_faces
+    frac = float(area[lit & (cos < np.cos(np.radians(GRAZING_DEG)))].sum() / area[lit].sum())
+    if frac > GRAZING_FRACTION:
+        return [f"grazing light: {frac:.0%} of the lit area sees the light at more than {GRAZING_DEG:g} degrees "
+                "(the TSM's local weights and the dipole's source depth assume light near the normal)"]
+    return []
+
+
+def _thin_features(scene, mesh) -> list[str]:
+    from harness.camera import light_basis
+
+    x, y, _ = light_basis(scene.light.direction)
+    pts = np.asarray(mesh.vertices, float)
+    extent = max(float(np.ptp(pts @ x)), float(np.ptp(pts @ y)))
+    texel = extent / TSM_TEXELS
+    thinnest = float(np.min(mesh.extents))
+    if thinnest < 2.0 * texel:
+        return [f"a feature thinner than the TSM's texel: the object is {thinnest:.3g} mm thin, the texel of a "
+                f"{TSM_TEXELS}^2 map {texel:.3g} mm"]
+    return []

@@ -148,10 +148,14 @@ def render(scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progres
     eta = scene.eta_effective
     ft_out = optics.schlick_transmittance(eta, np.abs(np.einsum("ij,ij->i", n_out, dirs)))
     halves = []
+    import sys
+
     from rich.progress import track
 
-    for h in track(range(2), description=f"dipole {scene.name}/{scene.medium.name}", disable=not progress,
-                   transient=True):
+    # a bar where someone watches one; where output is a log (make, CI) a transient bar left a
+    # blank line per reference
+    for h in track(range(2), description=f"dipole {scene.name}/{scene.medium.name}",
+                   disable=not (progress and sys.stderr.isatty()), transient=True):
         smp = lit_samples(scene, geom, samples, rng)
         vis = (straight_path_visible(geom, smp[0], smp[1], x_out, n_out)
                if straight_path == "inside_only" else None)
