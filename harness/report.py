@@ -50,6 +50,7 @@ class Suite:
     renderers: dict = None          # name -> harness.external.ExternalRenderer ([[renderers]])
     base_dir: Path | None = None    # the suite file's folder: variant files and commands are relative to it
     gate: dict = None               # [gate]: metric -> absolute fail threshold (harness.thresholds)
+    sweeps: list = None             # [[sweeps]]: SweepSpec, scene resolved against the suite's folder
 
 
 class RendererSpec(spec_mod._Strict):
@@ -59,6 +60,17 @@ class RendererSpec(spec_mod._Strict):
     command: str = Field(..., description="command template: {scene_json} {out_exr} {out_json} {workdir} {python}; "
                                           "run in the suite file's folder")
     timeout_s: float = Field(600.0, gt=0, description="seconds per image before it is killed")
+
+
+class SweepSpec(spec_mod._Strict):
+    """One `[[sweeps]]` entry: a scene with one parameter varied (harness/sweep.py)."""
+
+    name: str = Field(..., description="the sweep's name (its folder under sweeps/)")
+    scene: str = Field(..., description="the scene spec, relative to the suite file")
+    vary: str = Field(..., description="KEY=VALUES, as `tsmh sweep --vary` takes it")
+    variants: Optional[tuple[str, ...]] = Field(None, description="methods; default: the suite's")
+    materials: Optional[tuple[str, ...]] = Field(None, description="materials; default: the scene's")
+    reference_spp: Optional[int] = Field(None, ge=2, description="reference budget per step; default: the suite's")
 
 
 class SuiteSpec(spec_mod._Strict):
@@ -74,6 +86,9 @@ class SuiteSpec(spec_mod._Strict):
     dipole_samples: int = Field(settings.DIPOLE_SAMPLES, ge=1)
     renderers: tuple[RendererSpec, ...] = Field((), description="external renderers; each is also a method unless "
                                                                  "`variants` names them")
+    sweeps: tuple[SweepSpec, ...] = Field((), description="series of one parameter (the paper's Figs. 7-9): "
+                                                          "[[sweeps]] name, scene, vary, [variants, materials, "
+                                                          "reference_spp]")
     gate: dict[str, float] = Field({}, description="absolute fail thresholds, metric = value (e.g. flip = 0.6, "
                                                    "signed = 0.25): a record worse than one fails the report; one the "
                                                    "reference's noise floor cannot decide is UNDECIDED, not a pass")
@@ -143,8 +158,22 @@ def load_suite(name_or_path: str) -> Suite:
         raise
     except HarnessError as e:
         raise spec_mod.SpecError(p, [("variants", str(e))]) from None
+    sweeps = []
+    from harness import names, sweep as sweep_mod
+
+    for i, sw in enumerate(ss.sweeps):
+        where = f"sweeps[{i}]"
+        try:
+            names.check(sw.name, "name")
+            sweep_mod.parse_vary(sw.vary)
+        except HarnessError as e:
+            raise spec_mod.SpecError(p, [(where, str(e))]) from None
+        sp = (p.parent / sw.scene).resolve()
+        if not sp.is_file():
+            raise spec_mod.SpecError(p, [(f"{where}.scene", f"{sp}: no such scene file")])
+        sweeps.append(sw.model_copy(update={"scene": str(sp)}))
     return Suite(p.stem, scenes, list(ss.materials), variants, ss.reference_spp,
-                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve(), dict(ss.gate))
+                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve(), dict(ss.gate), sweeps)
 
 
 def _git_commit() -> str | None:
@@ -261,6 +290,29 @@ def sections_of(res, out_dir: Path) -> list[dict]:
     return sections
 
 
+def run_sweeps(suite, out_dir: Path, budget, render_missing: bool, log) -> list[dict]:
+    """The suite's [[sweeps]], each into OUT/sweeps/NAME (its own page, plots and strips); their
+    records join the report's (so history, gates and the best table cover them)."""
+    from harness import sweep as sweep_mod
+    from harness.reference.mitsuba import Budget
+
+    done = []
+    for sw in suite.sweeps or []:
+        key, values = sweep_mod.parse_vary(sw.vary)
+        b = Budget(spp=sw.reference_spp or budget.spp, seconds=budget.seconds)
+        folder = Path(out_dir) / "sweeps" / sw.name
+        log(f"sweep {sw.name}: {key} over {len(values)} values")
+        res = sweep_mod.run(sw.scene, key, values, list(sw.variants or suite.variants),
+                            list(sw.materials) if sw.materials else None, "mitsuba", folder, b,
+                            suite.dipole_samples, suite.renderers, log=log, base_dir=suite.base_dir)
+        for r in res.records:
+            r["sweep"]["name"] = sw.name
+        done.append({"name": sw.name, "key": key, "values": values, "records": res.records,
+                     "page": f"sweeps/{sw.name}/index.html",
+                     "images": [f"sweeps/{sw.name}/{q.name}" for q in sorted(folder.glob("sweep-*.png"))]})
+    return done
+
+
 def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
     """`tsmh compare --out DIR`: DIR/index.html, the same page as a report's sections (viewer,
     strips, best table, validity), with no gate or history, and DIR/records.json beside it."""
@@ -335,6 +387,9 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
                       suite.dipole_samples, render_missing, progress, log, executor,
                       renderers=suite.renderers, base_dir=suite.base_dir)
     recs = res.records
+    sweeps_done = run_sweeps(suite, out_dir, budget, render_missing, log)
+    for sw in sweeps_done:
+        recs = recs + sw["records"]
     meta = _meta(suite, now)
     regs = history.regressions(recs, base, tolerance)
     from harness import thresholds
@@ -368,7 +423,8 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
               "report_errors": report_errors,
               "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
               "regime_summary": regime_summary, "slab_closed_forms": slab_rows, "failures": res.failures,
-              "best": best, "suite_gate": suite.gate or {}, "verdicts": verdicts}
+              "best": best, "suite_gate": suite.gate or {}, "verdicts": verdicts,
+              "sweeps": [{k: v for k, v in sw.items() if k != "records"} for sw in sweeps_done]}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     from harness import images
@@ -379,6 +435,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,
         regime_summary=regime_summary, slab_rows=slab_rows, gate=gate, failures=res.failures,
         report_errors=report_errors, best=best, verdicts=verdicts, suite_gate=suite.gate or {},
+        suite_sweeps=sweeps_done,
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
     if own_folder:
         _link_latest(out_dir, suite.name)

@@ -129,11 +129,16 @@ def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list
 
 
 def tag_records(records: list[dict], steps, key: str) -> None:
-    """Add `sweep = {key, value, index}` to every record of a step."""
+    """Add `sweep = {key, value, index, material}` to every record of a step; `material` is the
+    series' material (a density step names its medium `NAMExDENSITY`, materials.Material.scaled),
+    so that a series is grouped by it across its steps."""
     by_name = {spec_mod.load(p).name: (i, v) for i, (v, p) in enumerate(steps)}
     for r in records:
         i, v = by_name[r["scene"]]
-        r["sweep"] = {"key": key, "value": v, "index": i}
+        base = r["material"]
+        if key == "material.density" and base.endswith(f"x{v:g}"):
+            base = base[: -len(f"x{v:g}")]
+        r["sweep"] = {"key": key, "value": v, "index": i, "material": base}
 
 
 def plots(records: list[dict], key: str, out_dir: Path, title: str) -> list[Path]:
@@ -145,10 +150,10 @@ def plots(records: list[dict], key: str, out_dir: Path, title: str) -> list[Path
     import matplotlib.pyplot as plt
 
     methods = list(dict.fromkeys(r["variant"] for r in records))
-    mats = list(dict.fromkeys(r["material"] for r in records))
+    mats = list(dict.fromkeys(r["sweep"]["material"] for r in records))
     paths = []
     for mat in mats:
-        rs = [r for r in records if r["material"] == mat]
+        rs = [r for r in records if r["sweep"]["material"] == mat]
         fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), dpi=90)
         xs_all = sorted({r["sweep"]["value"] for r in rs})
         floor = [next((r.get("noise_floor_flip") for r in rs if r["sweep"]["value"] == x), None) for x in xs_all]
@@ -210,16 +215,17 @@ def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:
     from harness import images
 
     out = []
-    for mat in dict.fromkeys(r["material"] for r in records):
-        rs = sorted((r for r in records if r["material"] == mat), key=lambda r: r["sweep"]["index"])
-        steps = list(dict.fromkeys((r["scene"], r["sweep"]["value"]) for r in rs))
+    for mat in dict.fromkeys(r["sweep"]["material"] for r in records):
+        rs = sorted((r for r in records if r["sweep"]["material"] == mat), key=lambda r: r["sweep"]["index"])
+        steps = list(dict.fromkeys((r["scene"], r["sweep"]["value"], r["material"]) for r in rs))
         methods = list(dict.fromkeys(r["variant"] for r in rs))
-        refs = {sc: (res.artifacts.get((sc, mat), {}).get("exr:mitsuba reference")
-                     or res.artifacts.get((sc, mat), {}).get("exr:dipole reference")) for sc, _ in steps}
+        arts_of = {sc: res.artifacts.get((sc, m), {}) for sc, _, m in steps}
+        refs = {sc: arts_of[sc].get("exr:mitsuba reference") or arts_of[sc].get("exr:dipole reference")
+                for sc, _, _ in steps}
         rows = [("reference", None)] + [(m, m) for m in methods]
         fig, axes = plt.subplots(len(rows), len(steps), figsize=(1.6 * len(steps) + 0.8, 1.6 * len(rows)),
                                  dpi=100, squeeze=False)
-        for j, (sc, v) in enumerate(steps):
+        for j, (sc, v, _) in enumerate(steps):
             ref_p = refs[sc]
             ref = images.read_exr(ref_p)[..., :3] if ref_p else None
             nz = ref[ref > 0] if ref is not None else np.zeros(0)
@@ -228,7 +234,7 @@ def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:
                 ax = axes[i][j]
                 ax.set_xticks([])
                 ax.set_yticks([])
-                p = ref_p if meth is None else res.artifacts.get((sc, mat), {}).get(f"exr:{meth}")
+                p = ref_p if meth is None else arts_of[sc].get(f"exr:{meth}")
                 if p is not None:
                     ax.imshow(images.tonemap(images.read_exr(p)[..., :3], expo), interpolation="nearest")
                 if i == 0:
@@ -241,7 +247,7 @@ def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:
 
 def run(scene_path, key: str, values: list[float], variants, materials=None, reference: str = "mitsuba",
         out_dir: Path = Path("reports/sweep"), budget=None, dipole_samples=None, renderers=None, log=print,
-        dry_run: bool = False):
+        dry_run: bool = False, base_dir: Path | None = None):
     """Plan the steps, print the plan and its cost, compare every method at every step, tag the
     records, plot and strip them, and write the page (OUT/index.html). Returns compare's result."""
     from harness import compare, report, settings
@@ -251,11 +257,12 @@ def run(scene_path, key: str, values: list[float], variants, materials=None, ref
     log(f"sweep of {spec_mod.load(scene_path).name}: {key} over {len(steps)} values "
         f"({', '.join(f'{v:g}' for v, _ in steps)})")
     paths = [str(p) for _, p in steps]
-    compare.dry_run(paths, variants, materials, reference, budget, renderers, Path.cwd(), log=log)
+    base_dir = base_dir or Path.cwd()
+    compare.dry_run(paths, variants, materials, reference, budget, renderers, base_dir, log=log)
     if dry_run:
         return None
     res = compare.run(paths, variants, materials, reference, out_dir / "images", budget,
-                      dipole_samples or settings.DIPOLE_SAMPLES, renderers=renderers, base_dir=Path.cwd(), log=log)
+                      dipole_samples or settings.DIPOLE_SAMPLES, renderers=renderers, base_dir=base_dir, log=log)
     tag_records(res.records, steps, key)
     pl = plots(res.records, key, out_dir, f"{spec_mod.load(scene_path).name}: {key}") if res.records else []
     st = strips(res, res.records, key, out_dir) if res.records else []

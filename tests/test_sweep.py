@@ -130,3 +130,26 @@ def test_validity_notes_name_the_assumption_and_the_quantity():
     assert any(n.startswith("grazing light: 75%") for n in validity.diffusion_validity(graze, scene_geometry(graze))["notes"])
     ok = spec.load(ROOT / "scenes" / "sphere.toml")
     assert validity.diffusion_validity(ok, scene_geometry(ok))["notes"] == []
+
+
+@pytest.mark.gl
+def test_a_suite_sweep_runs_in_the_report_and_its_records_join_it(tmp_path):
+    """`[[sweeps]]` in a suite: the report runs each into sweeps/NAME (its own page), shows its
+    plots, and adds its records (tagged with the sweep) to report.json, the history and the gate.
+    A bad sweep entry is refused at load, naming it."""
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
+    suite = tmp_path / "s.toml"
+    base = 'scenes = ["tiny.toml"]\nvariants = ["paper"]\nreference_spp = 16\ndipole_samples = 300\n'
+    suite.write_text(base + '[[sweeps]]\nname = "dens"\nscene = "tiny.toml"\nvary = "material.density=0.5,2"\n')
+    out = tmp_path / "rep"
+    r = CliRunner().invoke(main, ["report", "--suite", str(suite), "--out", str(out), "--history", str(tmp_path / "h.sqlite")])
+    assert r.exit_code == 0, r.output
+    rep = json.loads((out / "report.json").read_text())
+    assert [s["name"] for s in rep["sweeps"]] == ["dens"]
+    tagged = [x for x in rep["records"] if x.get("sweep")]
+    assert sorted(x["sweep"]["value"] for x in tagged) == [0.5, 2.0] and all(x["sweep"]["name"] == "dens" for x in tagged)
+    html = (out / "index.html").read_text()
+    assert 'id="sweeps"' in html and "sweeps/dens/sweep-Skin1.png" in html and (out / "sweeps" / "dens" / "index.html").exists()
+    suite.write_text(base + '[[sweeps]]\nname = "bad"\nscene = "tiny.toml"\nvary = "material.colour=1,2"\n')
+    r = CliRunner().invoke(main, ["report", "--suite", str(suite), "--history", str(tmp_path / "h.sqlite")])
+    assert r.exit_code == 2 and "sweeps[0]" in r.output and "KEY one of" in r.output, r.output
