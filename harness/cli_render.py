@@ -187,7 +187,7 @@ def export_mitsuba(scene_file, output, material, spp):
 @click.argument("scene_file", type=click.Path())
 @click.option("--vary", required=True, metavar="KEY=VALUES",
               help="the parameter and its values: a list (0.25,0.5,1,2,4), a linear range START:STOP:COUNT "
-                   "(0:360:13) or log:START:STOP:COUNT. KEY: material.density, material.eta, light.azimuth_deg, "
+                   "(0:360:13) or log:START:STOP:COUNT. KEY: material.density, material.eta, material.albedo, light.azimuth_deg, "
                    "light.elevation_deg, object.size_mm, object.rotation_deg.x|y|z")
 @click.option("--variants", default="paper", show_default=True, help="comma-separated methods, as for compare")
 @click.option("--materials", default="", help="comma-separated Jensen presets; default: the scene's")

@@ -3,7 +3,7 @@ step, and the error plotted against the parameter (the paper's Figs. 7-9 as meas
 
 `tsmh sweep SCENE --vary KEY=VALUES`. VALUES is a list (`0.25,0.5,1,2,4`), a linear range
 `START:STOP:COUNT` (both ends included: `0:360:13`), or a log range `log:START:STOP:COUNT`. The
-keys (SWEEP_KEYS) are the scene's own fields: `material.density`, `material.eta`,
+keys (SWEEP_KEYS) are the scene's own fields: `material.density`, `material.eta`, `material.albedo`,
 `light.azimuth_deg` and `light.elevation_deg` (the light's direction as angles, spec.LightSpec),
 `object.size_mm`, `object.rotation_deg.x|y|z`. Each step is a scene file of its own
 (OUT/steps/NAME.toml, with the mesh path made absolute), so its references are cached like any
@@ -23,6 +23,8 @@ from harness.errors import HarnessError
 SWEEP_KEYS = {
     "material.density": "multiplies both coefficients (paper Fig. 8, 9)",
     "material.eta": "the material's refractive index (1 to 3)",
+    "material.albedo": "the reduced albedo sigma_s' / (sigma_s' + sigma_a), every channel, at the material's own "
+                       "sigma_t' per channel",
     "light.azimuth_deg": "where the light comes from, about +y from +z towards +x (paper Fig. 7: a rotating light)",
     "light.elevation_deg": "the light's elevation above the x-z plane (90: from above; negative: from below, back-lit)",
     "object.size_mm": "the object's largest extent (with density / k: a similarity, which must change nothing)",
@@ -90,6 +92,13 @@ def step_dict(scene, key: str, value: float) -> dict:
         az, el = _angles(scene.light.direction)
         az, el = (value, el) if field == "azimuth_deg" else (az, value)
         d["light"] = {"azimuth_deg": az, "elevation_deg": el, "irradiance": d["light"]["irradiance"]}
+    elif field == "albedo":
+        if not 0.0 < value < 1.0:
+            raise HarnessError(f"--vary material.albedo={value:g}: an albedo lies strictly between 0 and 1")
+        m = scene.medium
+        st = [a + b for a, b in zip(m.sigma_s_prime_per_mm, m.sigma_a_per_mm)]
+        d["material"] = {"sigma_s_prime_per_mm": [value * x for x in st],
+                         "sigma_a_per_mm": [(1.0 - value) * x for x in st], "eta": m.eta}
     elif field == "rotation_deg":
         rot = list(d["object"].get("rotation_deg", [0.0, 0.0, 0.0]))
         rot["xyz".index(comp[0])] = value
