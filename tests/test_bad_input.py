@@ -405,8 +405,9 @@ def _extreme(case):
     return d
 
 
-EXTREMES = ["albedo 0.9999", "albedo 1e-3", "light at 89.9 degrees", "camera 1e4 sizes away", "1 x 1", "1 x N",
-            "N x 1"]
+# three in `make test`, the rest in `make test-slow` (each renders with all three renderers)
+EXTREMES = ["albedo 0.9999", "light at 89.9 degrees", "1 x N"] + [
+    pytest.param(c, marks=pytest.mark.slow) for c in ("albedo 1e-3", "camera 1e4 sizes away", "1 x 1", "N x 1")]
 
 
 @pytest.mark.gl
