@@ -216,6 +216,9 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     if res is None:
         return
     if json_out:
+        from harness import report as report_mod
+
+        report_mod.validate_records(res.records)
         images.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
     click.echo(f"page: {Path(out_dir) / 'index.html'}")
@@ -302,6 +305,9 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
                       executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd())
     _print_tables(res.records)
     if json_out:
+        from harness import report as report_mod
+
+        report_mod.validate_records(res.records)
         images.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
     if res.records:

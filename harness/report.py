@@ -28,6 +28,22 @@ def report_schema() -> dict:
     return json.loads(SCHEMA_PATH.read_text())
 
 
+def validate_records(records: list, what: str = "--json") -> None:
+    """The records `compare --json` and `sweep --json` write, checked against the same record
+    schema as report.json's (a bug, never user input, when they do not match)."""
+    import jsonschema
+
+    from harness import images
+
+    item = report_schema()["properties"]["records"]["items"]
+    for r in records:
+        try:
+            jsonschema.validate(json.loads(images.json_text(r)), item)
+        except jsonschema.ValidationError as e:
+            raise HarnessError(f"{what}: record {r.get('scene')}/{r.get('material')}/{r.get('variant')} does not match "
+                               f"the record schema at {list(e.absolute_path)}: {e.message}") from None
+
+
 def validate_report(report: dict) -> None:
     """Raise HarnessError if a report does not match its schema (a bug, never user input)."""
     import jsonschema
@@ -127,15 +143,8 @@ def load_suite(name_or_path: str) -> Suite:
     try:
         ss = SuiteSpec.model_validate(d)
     except ValidationError as e:
-        problems = []
-        for err in e.errors():
-            msg = err["msg"].removeprefix("Value error, ")
-            if err["type"] == "extra_forbidden":
-                msg = f"unknown key; allowed: {', '.join(SuiteSpec.model_fields)}"
-            elif err["type"] != "value_error" and "input" in err:
-                msg += f" (got {err['input']!r})"
-            problems.append((spec_mod._loc(err["loc"]) or "(top level)", msg))
-        raise spec_mod.SpecError(p, problems) from None
+        raise spec_mod.SpecError(p, spec_mod.problems_of(
+            e, unknown_key=f"unknown key; allowed: {', '.join(SuiteSpec.model_fields)}")) from None
     scenes = [str((p.parent / s).resolve()) for s in ss.scenes]
     for s in scenes:
         if not Path(s).is_file():

@@ -386,28 +386,36 @@ def _loc(loc) -> str:
     return ".".join(str(p) for p in loc if field_part(p))
 
 
+def problems_of(e: ValidationError, prefix: str = "", unknown_key: str | None = None) -> list[tuple[str, str]]:
+    """(key path, message) per pydantic error, the one translation of validation errors into what
+    SpecError reports (scenes, suites, variant files): the key named with `prefix` (e.g.
+    "variant."), an unknown key said with `unknown_key`, the offending input shown unless it is a
+    table, and a cross-field rule's message naming its own key."""
+    import re
+
+    problems = []
+    for err in e.errors():
+        key = _loc(err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            msg = unknown_key or "unknown key (check spelling; `tsmh scene schema` lists the valid keys)"
+        elif err["type"] != "value_error" and "input" in err and not isinstance(err["input"], dict):
+            msg += f" (got {err['input']!r})"
+        m = re.match(r"^([a-z_]+(?:\.[a-z_]+)+): (.*)$", msg, re.S)
+        if m and not key:   # a cross-field rule names its own key
+            key, msg = m.group(1), m.group(2)
+        key = (prefix + key) if key else (prefix.rstrip(".") or "(top level)")
+        if (key, msg) not in problems:
+            problems.append((key, msg))
+    return problems
+
+
 def parse(data: dict, path: str | Path = "<scene>") -> Scene:
     """Validate a dict; raise SpecError naming every bad key."""
     try:
-        scene = Scene.model_validate(data)
+        return Scene.model_validate(data)
     except ValidationError as e:
-        problems = []
-        for err in e.errors():
-            key = _loc(err["loc"]) or "(top level)"
-            msg = err["msg"].removeprefix("Value error, ")
-            if err["type"] == "extra_forbidden":
-                msg = "unknown key (check spelling; `tsmh scene schema` lists the valid keys)"
-            elif err["type"] != "value_error" and "input" in err and not isinstance(err["input"], dict):
-                msg += f" (got {err['input']!r})"
-            import re
-
-            m = re.match(r"^([a-z_]+(?:\.[a-z_]+)+): (.*)$", msg, re.S)
-            if m and key in ("(top level)", ""):   # a cross-field rule names its own key
-                key, msg = m.group(1), m.group(2)
-            if (key, msg) not in problems:
-                problems.append((key, msg))
-        raise SpecError(path, problems) from None
-    return scene
+        raise SpecError(path, problems_of(e)) from None
 
 
 def read_toml(path: Path, what: str, missing: str | None = None) -> dict:

@@ -55,18 +55,10 @@ def load(path: str | Path, base_dir: Path | None = None) -> Variant:
     try:
         m = Model.model_validate(data["variant"])
     except ValidationError as e:
-        from harness.spec import _loc
+        from harness.spec import problems_of
 
-        problems = []
-        for err in e.errors():
-            key = "variant." + (_loc(err["loc"]) or "?")
-            msg = err["msg"].removeprefix("Value error, ")
-            if err["type"] == "extra_forbidden":
-                msg = f"unknown key; allowed: name, base, {', '.join(f.name for f in dataclasses.fields(Variant) if f.name != 'name')}"
-            elif "input" in err and err["type"] != "value_error":
-                msg += f" (got {err['input']!r})"
-            problems.append((key, msg))
-        raise SpecError(p, problems) from None
+        allowed = ", ".join(f.name for f in dataclasses.fields(Variant) if f.name != "name")
+        raise SpecError(p, problems_of(e, "variant.", f"unknown key; allowed: name, base, {allowed}")) from None
     given = m.model_dump(exclude_none=True)
     raw_keys = set(given)
     name = given.pop("name", None)

@@ -149,7 +149,5 @@ def export_xml(scene, out: Path, spp: int = 1024) -> tuple[Path, list[str]]:
         mp.transform_relocate(cfg, state, mi.filesystem.path(str(out.parent)))
         from harness import images
 
-        tmp = images._atomic_path(out)
-        mp.write_file(state, mi.filesystem.path(str(tmp)))
-        tmp.replace(out)
+        images.write_atomic(out, lambda tmp: mp.write_file(state, mi.filesystem.path(str(tmp))))
     return out, notes
