@@ -132,7 +132,7 @@ def test_slab_matches_adding_doubling(albedo, eta, theta):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("albedo", [0.9, 0.99, 0.999])
-@pytest.mark.parametrize("eta", [1.3, 1.5])
+@pytest.mark.parametrize("eta", [1.3, 1.5, 3.0])   # 3.0: measured 1.0045 at albedo 0.9 (the extremes' eta)
 @pytest.mark.parametrize("theta", [0.0, 40.0, 75.0])
 def test_slab_matches_adding_doubling_dense(albedo, eta, theta):
     check_against_oracle(albedo, eta, theta, spp=1024 if albedo < 0.999 else 512)
