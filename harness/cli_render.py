@@ -151,11 +151,11 @@ def references_group():
 @click.option("--materials", help="comma-separated materials of the suite (default: all)")
 def references_build(suite, into, seconds, target_noise, scenes, materials):
     """Render every missing or too-noisy reference of SUITE into INTO, one line per reference."""
-    from harness import images
+    from harness import images, report
     from harness.reference import store
 
     images.check_writable_dir(Path(into))
-    store.build(suite, Path(into), seconds, target_noise,
+    store.build(report.load_suite(suite), Path(into), seconds, target_noise,
                      scenes=scenes.split(",") if scenes else None,
                      materials=materials.split(",") if materials else None, log=click.echo)
 

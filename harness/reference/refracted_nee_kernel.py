@@ -12,7 +12,7 @@ import mitsuba as mi
 import numpy as np
 
 from harness.reference.beams import PRUNE
-from harness.reference.refracted_nee import NAME, camera_grid_for, tables_for
+from harness.reference.beam_cache import camera_grid_for, tables_for
 
 
 def _F(a):
@@ -49,7 +49,7 @@ def _hits_plane(scene, plane_of_face, o, d, plane, ok):
     return si, ok
 
 
-def make_class():  # noqa: C901 - one integrator, kept in one place (the variant must be set)
+def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (the variant must be set)
     class RefractedNEE(mi.SamplingIntegrator):
         def __init__(self, props):
             super().__init__(props)

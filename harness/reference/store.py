@@ -136,16 +136,14 @@ class ReferenceStore:
         return r
 
 
-def build(suite_name: str, into, seconds: float, target_noise: float, scenes=None, materials=None,
+def build(suite, into, seconds: float, target_noise: float, scenes=None, materials=None,
           spp_per_pass: int = 64, log=print) -> list[dict]:
     """Render (or refine) the Mitsuba references of a suite's scenes x materials into the store
     folder `into` (e.g. scenes/references, the committed ones), each until `target_noise` or
-    `seconds` of rendering (cumulative with what is already there). `scenes`/`materials` narrow
-    the suite (scene file stems, material names). Returns one row per reference."""
-    from harness import report
-
+    `seconds` of rendering (cumulative with what is already there). `suite`: a loaded suite
+    (harness.report.load_suite: the store does not read suite files). `scenes`/`materials`
+    narrow it (scene file stems, material names). Returns one row per reference."""
     store = ReferenceStore(Path(into))
-    suite = report.load_suite(suite_name)
     rows = []
     for sp in suite.scenes:
         if scenes and Path(sp).stem not in scenes:
