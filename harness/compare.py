@@ -284,8 +284,8 @@ def best_methods(records: list[dict]) -> list[dict]:
             best = min(v for _, v in vals) if hi else max(v for _, v in vals)
             floor = next((x.get(f"noise_floor_{m}") for x in rs if isinstance(x.get(f"noise_floor_{m}"), (int, float))),
                          0.0)
-            margin = floor if hi else 1.0 - floor
-            tied = [n for n, v in vals if abs(v - best) <= max(margin, 0.0)]
+            margin = metric_registry.noise_margin(m, floor)
+            tied = [n for n, v in vals if abs(v - best) <= margin]
             rows[m] = {"scene": scene, "material": mat, "metric": m, "best": tied, "value": best, "floor": floor,
                        "methods": len(vals)}
         if "flip" in rows:
@@ -309,8 +309,8 @@ def mark_rank_disagreement(recs: list[dict]) -> None:
         hi = metric_registry.higher_is_worse(m)
         out = {}
         for r in recs:
-            v, fl = r.get(m), r.get(f"noise_floor_{m}") or 0.0
-            margin = fl if hi else 1.0 - fl
+            v = r.get(m)
+            margin = metric_registry.noise_margin(m, r.get(f"noise_floor_{m}"))
             if not isinstance(v, (int, float)):
                 continue
             out[r["variant"]] = sum(1 for o in recs if isinstance(o.get(m), (int, float)) and

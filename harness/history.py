@@ -157,7 +157,7 @@ def regressions(records: list, base: dict, tolerance: float) -> list[dict]:
             floor = r.get(f"noise_floor_{m}") or 0.0
             worse = (r[m] - old) if HIGHER_IS_WORSE[m] else (old - r[m])
             # the reference's own noise moves the metric by about its floor (SSIM: by 1 - floor)
-            slack = floor if HIGHER_IS_WORSE[m] else (1.0 - floor if floor else 0.0)
+            slack = metric_registry.noise_margin(m, r.get(f"noise_floor_{m}"))
             if worse > slack + tolerance:
                 out.append({"scene": r["scene"], "material": r["material"], "variant": r["variant"],
                             "metric": m, "baseline": old, "now": r[m], "noise_floor": floor, "tolerance": tolerance})

@@ -40,5 +40,14 @@ def higher_is_worse(name: str) -> bool:
     return METRICS[name].higher_is_worse
 
 
+def noise_margin(name: str, floor) -> float:
+    """How far the reference's own noise moves metric `name`: its floor (the metric between the
+    reference's two halves) where higher is worse, 1 - floor for SSIM; 0 without a floor. The one
+    rule for ties (best table, ranks), regressions and undecided verdicts."""
+    if not isinstance(floor, (int, float)) or isinstance(floor, bool) or floor != floor:
+        return 0.0
+    return max(float(floor) if higher_is_worse(name) else 1.0 - float(floor), 0.0)
+
+
 def titles() -> dict[str, str]:
     return {m.name: m.title for m in METRICS.values()}

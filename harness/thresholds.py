@@ -73,23 +73,18 @@ def verdict_one(value, floor, metric: str, fail: float | None, warn: float | Non
         return "FAIL"      # a metric that could not be computed is not a pass
     worse, hi = _worse(metric), metric_registry.higher_is_worse(metric)
     has_floor = isinstance(floor, (int, float)) and not isinstance(floor, bool) and math.isfinite(floor)
+    margin = metric_registry.noise_margin(metric, floor)
     for t, name in ((fail, "FAIL"), (warn, "WARN")):
         if t is None:
             continue
         if has_floor:
             # the reference cannot tell: a perfect method would score its floor, which reaches
             # the threshold, or the value lies within the floor's margin of the threshold
-            margin = floor if hi else 1.0 - floor
             if (floor >= t if hi else floor <= t) or abs(value - t) <= margin:
                 return "UNDECIDED"
         if worse(value, t):
             return name
     return "PASS"
-
-
-def verdict(value, metric: str, fail: float | None, warn: float | None, floor=None) -> str:
-    """One metric's verdict (kept for callers of the single-metric form)."""
-    return verdict_one(value, floor, metric, fail, warn)
 
 
 def judge(records: list[dict], metric: str | dict, fail, warn=None) -> list[dict]:
