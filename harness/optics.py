@@ -164,3 +164,32 @@ def ggx_reflection(n, wi, wo, alpha: float, eta):
     go = 2.0 * co / np.maximum(co + np.sqrt(a2 + (1.0 - a2) * co * co), 1e-12)
     F = schlick_reflectance(eta, np.maximum(np.sum(wi * h, axis=-1), 0.0))
     return np.where((ci > 0) & (co > 0), F * D * gi * go / np.maximum(4.0 * co, 1e-12), 0.0)
+
+
+def fresnel_internal(eta, cos_inside):
+    """Exact unpolarised Fresnel reflectance for light inside a medium of relative index eta >= 1
+    meeting the boundary to air at internal cosine `cos_inside`: 1 beyond the critical angle
+    (total internal reflection), 0 everywhere at eta = 1."""
+    eta = np.asarray(eta, float)
+    ci = np.clip(np.abs(np.asarray(cos_inside, float)), 0.0, 1.0)
+    st2 = (1.0 - ci * ci) * eta * eta
+    ct = np.sqrt(np.maximum(0.0, 1.0 - st2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rs = (eta * ci - ct) / (eta * ci + ct)
+        rp = (ci - eta * ct) / (ci + eta * ct)
+    r = np.where(st2 >= 1.0, 1.0, 0.5 * (rs * rs + rp * rp))
+    return np.where(eta == 1.0, 0.0, r)
+
+
+def fresnel_moment(eta: float, n: int, nodes: int = 4096) -> float:
+    """C_n = integral over mu in [0, 1] of F_internal(eta, mu) mu^n (d'Eon 2012's moments; 2 C_1
+    is the internal diffuse reflectance). Integrated numerically on the exact Fresnel term,
+    split at the critical cosine where it has a kink; 0 at eta = 1."""
+    if eta == 1.0:
+        return 0.0
+    mu_c = float(np.sqrt(max(0.0, 1.0 - 1.0 / (eta * eta))))
+    x, w = np.polynomial.legendre.leggauss(nodes // 2)
+    out = (mu_c ** (n + 1)) / (n + 1)            # F = 1 below the critical cosine
+    mu = 0.5 * (x + 1.0) * (1.0 - mu_c) + mu_c
+    out += float(np.sum(0.5 * (1.0 - mu_c) * w * fresnel_internal(eta, mu) * mu ** n))
+    return out

@@ -1,0 +1,46 @@
+"""Diffusion profiles as one concept (harness/profiles/base.py): a ladder from the classical dipole
+to the exact half-space, each with its total, its source and where it holds.
+
+    dipole         Jensen et al. 2001, the TSM paper's Rd (the default everywhere)
+    better_dipole  d'Eon 2012
+    pbd            photon beam diffusion, Habel et al. 2013 (multiple + exact single scattering)
+    cb15           Christensen & Burley 2015, searchlight fit
+    exact          the half-space by Monte Carlo, normalised to adding-doubling's normal view
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from harness.profiles.base import Medium, Profile, radii_mm
+from harness.profiles.diffusion import BetterDipole, Dipole, PhotonBeamDiffusion
+from harness.profiles.empirical import ChristensenBurley
+from harness.profiles.exact import Exact
+
+PROFILES: dict[str, Profile] = {p.name: p for p in (Dipole(), BetterDipole(), PhotonBeamDiffusion(),
+                                                     ChristensenBurley(), Exact())}
+NAMES = tuple(PROFILES)
+DEFAULT = "dipole"
+
+
+def get(name: str) -> Profile:
+    if name not in PROFILES:
+        raise KeyError(f"unknown profile {name!r}; the profiles are {', '.join(NAMES)}")
+    return PROFILES[name]
+
+
+def describe(name: str, m: Medium, r_mm: np.ndarray | None = None) -> dict:
+    """One profile's record for `tsmh profiles --json`: radii (mm), R(r) per channel, the total
+    per channel, its local part, source, validity and the notes where the medium is outside it."""
+    p = get(name)
+    r = radii_mm(m) if r_mm is None else np.asarray(r_mm, float)
+    R = p.radial(r, m)
+    out = {"name": p.name, "title": p.title, "source": p.source, "valid_when": p.valid_when,
+           "radii_mm": r.tolist(), "R_per_mm2": {c: R[:, i].tolist() for i, c in enumerate("RGB")},
+           "total": p.total(m).tolist(), "total_is_closed_form": p.total_is_closed_form,
+           "local": p.local(m).tolist(), "outside_validity": p.outside_validity(m)}
+    if hasattr(p, "describe"):
+        out["details"] = p.describe(m)
+    return out
+
+
+__all__ = ["Medium", "Profile", "PROFILES", "NAMES", "DEFAULT", "get", "describe", "radii_mm"]

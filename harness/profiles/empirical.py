@@ -1,0 +1,48 @@
+"""Christensen & Burley 2015 ("Approximate reflectance profiles for efficient subsurface
+scattering"): R(r) = A s (exp(-s r / l) + exp(-s r / 3l)) / (8 pi l r), whose total is exactly
+A, with the searchlight scaling s = 1.85 - A + 7 |A - 0.8|^3 (their fit to brute-force Monte
+Carlo under a normally incident beam) and l the mean free path 1/sigma_t'.
+
+The fit is parameterised by the surface albedo A, not by the medium. Here A is the exact
+half-space's total diffuse reflectance inside the boundary at the material's own eta (the
+Monte Carlo walk of `halfspace_mc`: the fraction of entering light that leaves), so that cb15
+has the physical total and only its shape is the fit's.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from harness.profiles import halfspace_mc
+from harness.profiles.base import Medium, Profile
+
+
+def surface_albedo(m: Medium) -> np.ndarray:
+    """A per channel: the exact walk's exitance total (see the module docstring)."""
+    return np.array([halfspace_mc.table(float(a), m.eta)["exitance_total"] for a in m.albedo_prime])
+
+
+def searchlight_scale(A) -> np.ndarray:
+    A = np.asarray(A, float)
+    return 1.85 - A + 7.0 * np.abs(A - 0.8) ** 3
+
+
+class ChristensenBurley(Profile):
+    name = "cb15"
+    title = "Christensen-Burley 2015"
+    source = ("Christensen & Burley 2015, searchlight configuration: s = 1.85 - A + 7|A - 0.8|^3, "
+              "d = l / s with l = 1/sigma_t'; A from the exact half-space walk at the material's eta")
+    valid_when = "an empirical fit for surface albedo A in (0, 1); its shape was fitted at one index of refraction"
+    total_is_closed_form = True
+
+    def radial(self, r_mm, m):
+        A = surface_albedo(m)
+        d = 1.0 / (m.sigma_t_prime * searchlight_scale(A))
+        r = np.asarray(r_mm, float)[:, None]
+        return A * (np.exp(-r / d) + np.exp(-r / (3.0 * d))) / (8.0 * np.pi * d * r)
+
+    def total(self, m):
+        return surface_albedo(m)
+
+    def outside_validity(self, m):
+        return ([f"index of refraction {m.eta:g}: the fit's shape does not change with eta (only A does)"]
+                if abs(m.eta - 1.4) > 0.15 else [])
