@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import click
+import numpy as np
 
 from harness.errors import HarnessError
 
@@ -563,3 +564,70 @@ def bench_cmd(json_out, frames, variant, pair_variants, on_scenes, bench_materia
         from harness import images
 
         images.write_json(json_out, rows, sort_keys=False)
+
+
+def _rgb(text: str, option: str) -> tuple:
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    import math
+
+    if len(v) != 3 or not all(math.isfinite(x) and x >= 0 for x in v):
+        raise HarnessError(f"{option} {text}: give three finite numbers >= 0 in 1/mm, R,G,B (e.g. 2.19,2.62,3.00)")
+    return v
+
+
+@commands.command("profiles")
+@click.argument("preset", required=False)
+@click.option("--sigma-s-prime", help="instead of PRESET: reduced scattering R,G,B in 1/mm")
+@click.option("--sigma-a", help="instead of PRESET: absorption R,G,B in 1/mm")
+@click.option("--eta", type=PositiveFinite(), help="relative index of refraction (default: the preset's)")
+@click.option("--models", help="comma-separated profiles (default: all of dipole, better_dipole, pbd, cb15, exact)")
+@click.option("--json", "json_out", type=click.Path(), help="write every profile's R(r) and totals as JSON")
+@click.option("--png", "png_out", type=click.Path(), help="write the log-log plot of r R(r), profiles side by side")
+def profiles_cmd(preset, sigma_s_prime, sigma_a, eta, models, json_out, png_out):
+    """The ladder of diffusion profiles for one medium: R(r) and its total per channel.
+
+    PRESET is a Jensen 2001 material (`Skin1`), or give --sigma-s-prime, --sigma-a and --eta.
+    `exact` is the half-space by Monte Carlo (seconds to a minute per channel the first time,
+    then cached). Prints each profile's total beside the exact one, and where the medium lies
+    outside the profile's published validity."""
+    from harness import images, materials, plots
+    from harness import profiles as prof
+
+    if preset and (sigma_s_prime or sigma_a):
+        raise HarnessError("give PRESET or --sigma-s-prime/--sigma-a, not both")
+    if preset:
+        try:
+            mat = materials.preset(preset)
+        except KeyError as e:
+            raise HarnessError(f"PRESET {preset}: {e.args[0]}") from None
+        m = prof.Medium.of(mat, eta if eta is not None else mat.eta)
+    elif sigma_s_prime and sigma_a:
+        ss, sa = _rgb(sigma_s_prime, "--sigma-s-prime"), _rgb(sigma_a, "--sigma-a")
+        if eta is None:
+            raise HarnessError("--eta is required with --sigma-s-prime/--sigma-a (e.g. --eta 1.3)")
+        if any(s + a <= 0 for s, a in zip(ss, sa)):
+            raise HarnessError("--sigma-s-prime + --sigma-a must be > 0 in every channel (an empty medium has no profile)")
+        m = prof.Medium(np.asarray(ss, float), np.asarray(sa, float), float(eta))
+    else:
+        raise HarnessError("give a PRESET (e.g. Skin1) or --sigma-s-prime R,G,B --sigma-a R,G,B --eta E")
+    if not 1.0 <= m.eta <= 10.0:
+        raise HarnessError(f"--eta {m.eta:g}: the profiles need a relative index in [1, 10]")
+    try:
+        names = prof.parse_models(models)
+    except ValueError as e:
+        raise HarnessError(f"--models: {e}") from None
+    doc = prof.document(m, names)
+    click.echo(f"{m.name}: albedo' {', '.join(f'{a:.4f}' for a in m.albedo_prime)}, eta {m.eta:g}")
+    click.echo(f"  {'profile':<14} {'total R':>9} {'total G':>9} {'total B':>9}  notes")
+    for d in doc["profiles"]:
+        notes = "; ".join(d["outside_validity"]) or "-"
+        click.echo(f"  {d['name']:<14} " + " ".join(f"{t:>9.4f}" for t in d["total"]) + f"  {notes}")
+    if json_out:
+        images.write_atomic(Path(json_out), images.json_text(doc))
+        click.echo(f"wrote {json_out}")
+    if png_out:
+        plots.profiles_png(Path(png_out), doc["profiles"], m.name)
+        click.echo(f"wrote {png_out}")

@@ -6,6 +6,8 @@ All functions are vectorised over numpy arrays and broadcast; lengths in mm, coe
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 FOUR_PI = 4.0 * np.pi
@@ -181,7 +183,8 @@ def fresnel_internal(eta, cos_inside):
     return np.where(eta == 1.0, 0.0, r)
 
 
-def fresnel_moment(eta: float, n: int, nodes: int = 4096) -> float:
+@functools.lru_cache(maxsize=256)
+def fresnel_moment(eta: float, n: int, nodes: int = 512) -> float:
     """C_n = integral over mu in [0, 1] of F_internal(eta, mu) mu^n (d'Eon 2012's moments; 2 C_1
     is the internal diffuse reflectance). Integrated numerically on the exact Fresnel term,
     split at the critical cosine where it has a kink; 0 at eta = 1."""

@@ -187,3 +187,34 @@ def history_png(path: Path, rows, metric: str, baseline_run: int | None, max_pan
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def profiles_png(path: Path, docs: list[dict], title: str) -> Path:
+    """r R(r) against r on log-log axes, one panel per colour channel, the profiles side by side
+    (the papers' way of showing a profile: r R(r) is the reflectance per unit log radius / 2 pi)."""
+    fig, axes = plt.subplots(1, 3, figsize=(10.5, 3.3), dpi=100, sharey=True)
+    for c, (ax, ch) in enumerate(zip(axes, "RGB")):
+        for d in docs:
+            r = np.asarray(d["radii_mm"], float)
+            R = np.asarray(d["R_per_mm2"][ch], float)
+            ok = R > 0
+            ax.loglog(r[ok], (r * R)[ok], lw=1.2, label=f"{d['name']} (total {d['total'][c]:.3g})")
+        ax.set_title(f"{title}: {ch}", fontsize=8)
+        ax.set_xlabel("r (mm)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6)
+        top = max(float(np.nanmax(np.asarray(d["radii_mm"]) * np.asarray(d["R_per_mm2"][ch]))) for d in docs)
+        ax.set_ylim(top * 1e-6, top * 3)
+    axes[0].set_ylabel("r R(r)  (1/mm)", fontsize=8)
+    fig.tight_layout()
+    images.write_atomic(Path(path), _fig_bytes(fig))
+    plt.close(fig)
+    return Path(path)
+
+
+def _fig_bytes(fig) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()

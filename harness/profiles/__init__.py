@@ -44,3 +44,24 @@ def describe(name: str, m: Medium, r_mm: np.ndarray | None = None) -> dict:
 
 
 __all__ = ["Medium", "Profile", "PROFILES", "NAMES", "DEFAULT", "get", "describe", "radii_mm"]
+
+
+def parse_models(text: str | None) -> list[str]:
+    """'a,b' -> ['a', 'b'] (every profile when empty); ValueError naming an unknown one."""
+    names = [n.strip() for n in (text or "").split(",") if n.strip()] or list(NAMES)
+    bad = [n for n in names if n not in PROFILES]
+    if bad:
+        raise ValueError(f"unknown profile(s) {', '.join(bad)}; the profiles are {', '.join(NAMES)}")
+    return names
+
+
+def document(m: Medium, names=NAMES) -> dict:
+    """Every named profile of one medium on one radius grid (what `tsmh profiles --json` writes)."""
+    r = radii_mm(m)
+    return {"medium": {"name": m.name, "sigma_s_prime_per_mm": m.sigma_s_prime_per_mm.tolist(),
+                       "sigma_a_per_mm": m.sigma_a_per_mm.tolist(), "eta": m.eta,
+                       "albedo_prime": m.albedo_prime.tolist()},
+            "definition": "R(r): reflectance per unit area (1/mm^2) at distance r from a normally incident beam "
+                          "of unit power entering a flat half-space; total = 2 pi integral of R r dr (+ local, "
+                          "a delta at r = 0)",
+            "profiles": [describe(n, m, r) for n in names]}

@@ -5,20 +5,29 @@ Carlo under a normally incident beam) and l the mean free path 1/sigma_t'.
 
 The fit is parameterised by the surface albedo A, not by the medium. Here A is the exact
 half-space's total diffuse reflectance inside the boundary at the material's own eta (the
-Monte Carlo walk of `halfspace_mc`: the fraction of entering light that leaves), so that cb15
-has the physical total and only its shape is the fit's.
+fraction of entering light that leaves: adding-doubling's diffuse reflectance over the entry
+transmittance 1 - F0, which the walk of `halfspace_mc` reproduces), so that cb15 has the
+physical total and only its shape is the fit's.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from harness.profiles import halfspace_mc
+from functools import lru_cache
+
+from harness import oracle
 from harness.profiles.base import Medium, Profile
 
 
+@lru_cache(maxsize=256)
+def _surface_albedo(albedo: float, eta: float) -> float:
+    f0 = ((eta - 1.0) / (eta + 1.0)) ** 2
+    return oracle.reflectance_total(albedo, eta)["diffuse"] / (1.0 - f0)
+
+
 def surface_albedo(m: Medium) -> np.ndarray:
-    """A per channel: the exact walk's exitance total (see the module docstring)."""
-    return np.array([halfspace_mc.table(float(a), m.eta)["exitance_total"] for a in m.albedo_prime])
+    """A per channel (see the module docstring)."""
+    return np.array([_surface_albedo(float(a), float(m.eta)) for a in m.albedo_prime])
 
 
 def searchlight_scale(A) -> np.ndarray:
@@ -30,7 +39,7 @@ class ChristensenBurley(Profile):
     name = "cb15"
     title = "Christensen-Burley 2015"
     source = ("Christensen & Burley 2015, searchlight configuration: s = 1.85 - A + 7|A - 0.8|^3, "
-              "d = l / s with l = 1/sigma_t'; A from the exact half-space walk at the material's eta")
+              "d = l / s with l = 1/sigma_t'; A the exact half-space's diffuse reflectance at the material's eta (adding-doubling)")
     valid_when = "an empirical fit for surface albedo A in (0, 1); its shape was fitted at one index of refraction"
     total_is_closed_form = True
 

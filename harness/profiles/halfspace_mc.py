@@ -17,7 +17,8 @@ Two radial tables come out, in annular bins of the exit radius r:
     lies on the beam's axis, so its share is a delta at r = 0 whose weight is known in closed
     form: albedo / (8 pi). `radiance_up` holds the other collisions only.
 Each bin's standard error comes from independent batches. Tables are cached on disk by
-(albedo, eta, photons, seed, VERSION).
+(albedo, eta, photons, seed, VERSION); those of the default materials are committed under
+scenes/references/profiles.
 """
 from __future__ import annotations
 
@@ -132,10 +133,12 @@ def table(albedo: float, eta: float, photons: int = 1 << 18, seed: int = 0, use_
                          "bins": N_BINS})
     root = settings.cache_root() / "profiles"
     if use_cache:
-        hit = cache.load(key, root)
-        if hit is not None:
-            arrays, meta = hit
-            return {**{k: v for k, v in arrays.items()}, **meta["scalars"]}
+        # the user's cache, then the tables committed beside the references (default materials)
+        for where in (root, cache.COMMITTED_ROOT / "profiles"):
+            hit = cache.load(key, where)
+            if hit is not None:
+                arrays, meta = hit
+                return {**{k: v for k, v in arrays.items()}, **meta["scalars"]}
     edges = edges_mfp(albedo)
     per = max(1, photons // BATCHES)
     ex, rad = [], []
