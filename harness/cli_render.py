@@ -69,16 +69,20 @@ def variants_cmd(all_settings, files):
               show_default=True, help="mitsuba: sample budget (at least 2: the variance needs two independent passes)")
 @click.option("--time-budget", type=PositiveFinite(), help="mitsuba: seconds budget")
 @click.option("--target-noise", type=PositiveFinite(), help="mitsuba: stop at this relative noise (e.g. 0.01)")
-@click.option("--samples", type=click.IntRange(min=1), default=__import__("harness.settings", fromlist=["x"]).DIPOLE_SAMPLES,
-              show_default=True,
-              help="dipole: surface samples per half")
+@click.option("--samples", type=click.IntRange(min=0),
+              help="dipole: area-uniform surface samples per half (default: chosen by the object's size; 0: none)")
+@click.option("--probes", type=click.IntRange(min=0),
+              help="dipole: probes per pixel per half (default: chosen by the object's size; with --samples: MIS)")
+@click.option("--profile", type=click.Choice(list(__import__("harness.profiles", fromlist=["x"]).NAMES)),
+              default="dipole", show_default=True,
+              help="dipole: the diffusion profile in Rd's role (`tsmh profiles` shows them)")
 @click.option("--straight-path", type=click.Choice(["through_anything", "inside_only"]), default="through_anything",
               show_default=True, help="dipole: keep every (x_in, x_out) pair, or only those whose segment stays inside")
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True, help="the linear EXR to write (RGBA, A = coverage); a JSON sidecar goes beside it")
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
 @click.option("--fresh", is_flag=True, help="mitsuba: ignore a cached reference and render anew (the cache is replaced)")
-def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, straight_path,
-               output, png, fresh):
+def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, probes, profile,
+               straight_path, output, png, fresh):
     """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr)."""
     from harness import images, spec
     from harness.errors import HarnessError
@@ -87,6 +91,9 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     if renderer != "tsm" and ctx.get_parameter_source("variant") == click.core.ParameterSource.COMMANDLINE:
         raise HarnessError(f"--variant {variant}: variants are TSM settings; the {renderer} renderer has none "
                            "(drop --variant, or use --renderer tsm)")
+    if renderer != "dipole" and ctx.get_parameter_source("profile") == click.core.ParameterSource.COMMANDLINE:
+        raise HarnessError(f"--profile {profile}: profiles are the straight-path integrator's; use --renderer dipole "
+                           "(the path tracer has none: it is the physics)")
     if not str(output).lower().endswith(".exr"):
         raise HarnessError(f"-o {output}: renders are linear radiance and are written as OpenEXR; name the "
                            "output *.exr (add --png for a tonemapped preview beside it)")
@@ -105,7 +112,9 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     if renderer == "dipole":
         from harness.reference import dipole
 
-        ref = dipole.render(scene, samples, straight_path=straight_path)
+        if samples == 0 and probes == 0:
+            raise HarnessError("--samples 0 --probes 0: the integrator needs one of them > 0")
+        ref = dipole.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes)
     else:
         from harness.reference import mitsuba
 

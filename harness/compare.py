@@ -420,7 +420,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
 
 
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
-        out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int = settings.DIPOLE_SAMPLES,
+        out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int | None = None,
         render_missing: bool = True, progress: bool = True, log=print, executor=None,
         renderers: dict | None = None, base_dir: Path | None = None, store: ReferenceStore = DEFAULT_STORE) -> CompareResult:
     """plan -> ensure_references -> per (scene, material): against, then per method: render,

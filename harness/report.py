@@ -62,7 +62,7 @@ class Suite:
     variants: list
     reference_spp: int
     reference_seconds: float | None
-    dipole_samples: int
+    dipole_samples: int | None
     renderers: dict = None          # name -> harness.external.ExternalRenderer ([[renderers]])
     base_dir: Path | None = None    # the suite file's folder: variant files and commands are relative to it
     gate: dict = None               # [gate]: metric -> absolute fail threshold (harness.thresholds)
@@ -99,7 +99,7 @@ class SuiteSpec(spec_mod._Strict):
     variants: tuple[str, ...] = ("paper",)
     reference_spp: int = Field(settings.REFERENCE_SPP, ge=2, description="budget of a reference that is not cached (>= 2 passes)")
     reference_seconds: Optional[float] = Field(None, gt=0)
-    dipole_samples: int = Field(settings.DIPOLE_SAMPLES, ge=1)
+    dipole_samples: int | None = Field(None, ge=1)   # None: the integrator picks its strategy
     renderers: tuple[RendererSpec, ...] = Field((), description="external renderers; each is also a method unless "
                                                                  "`variants` names them")
     sweeps: tuple[SweepSpec, ...] = Field((), description="series of one parameter (the paper's Figs. 7-9): "

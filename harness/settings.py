@@ -22,7 +22,8 @@ LLVM19 = "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1"
 
 # default budgets: one value each, used by the CLI, compare, report and the reference getters
 REFERENCE_SPP = 1024          # a Mitsuba reference that is not cached or committed
-DIPOLE_SAMPLES = 20000        # dipole reference surface samples per half
+DIPOLE_SAMPLES = 20000        # straight-path integrator: area-uniform surface samples per half
+DIPOLE_PROBES = 16            # straight-path integrator: probe rays per pixel per half
 SPP_PER_PASS = 64             # samples per independent pass (two halves, variance)
 
 

@@ -271,7 +271,7 @@ def run(scene_path, key: str, values: list[float], variants, materials=None, ref
     if dry_run:
         return None
     res = compare.run(paths, variants, materials, reference, out_dir / "images", budget,
-                      dipole_samples or settings.DIPOLE_SAMPLES, renderers=renderers, base_dir=base_dir, log=log)
+                      dipole_samples, renderers=renderers, base_dir=base_dir, log=log)
     tag_records(res.records, steps, key)
     pl = plots(res.records, key, out_dir, f"{spec_mod.load(scene_path).name}: {key}") if res.records else []
     st = strips(res, res.records, key, out_dir) if res.records else []

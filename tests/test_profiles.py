@@ -132,3 +132,27 @@ def test_cli_profiles_writes_json_and_png(tmp_path):
 def test_cli_profiles_bad_input(args, needle):
     r = CliRunner().invoke(main, ["profiles", *args])
     assert r.exit_code == 2 and needle in r.output and "Traceback" not in r.output
+
+
+@pytest.mark.parametrize("profile", ["exact", "dipole", "cb15"])
+def test_integrator_with_a_profile_reproduces_its_slab_value(profile):
+    """The straight-path integrator on a wide smooth-dielectric slab lit and viewed along the
+    normal, at an (albedo, eta) no table was prepared for: with `exact` it is adding-doubling's
+    value; with any profile it is Ft(0)^2 / pi x the profile's total (its own closed form)."""
+    from harness import slabs
+    from harness.reference import dipole
+
+    albedo, eta = 0.91, 1.37
+    sc, _ = slabs.oracle_slab(albedo, eta, 0.0, res=8)
+    ref = dipole.render(sc, progress=False, profile=profile)
+    assert ref.sidecar["strategy"].startswith("probes")
+    H, W = ref.mean.shape[:2]
+    c = ref.mean[H // 2 - 2:H // 2 + 2, W // 2 - 2:W // 2 + 2].reshape(-1, 3).mean(0)
+    se = np.sqrt(ref.variance[H // 2 - 2:H // 2 + 2, W // 2 - 2:W // 2 + 2].reshape(-1, 3).mean(0) / 16)
+    m = _medium(albedo, eta)
+    ft0 = float(optics.schlick_transmittance(eta, 1.0))
+    want = ft0 ** 2 / math.pi * profiles.get(profile).total(m)
+    assert np.all(np.abs(c - want) < 4 * se + 0.01 * want), (c, want, se)
+    if profile == "exact":
+        ad = oracle.radiance_normal_view(albedo, eta, 0.0)
+        assert np.all(np.abs(c - ad) < 4 * se + 0.012 * ad), (c, ad)

@@ -147,23 +147,57 @@ def test_export_mitsuba_xml_loads_in_mitsuba(tmp_path):
     assert len(scene.shapes()) == 1 and len(scene.emitters()) == 1
 
 
-def test_drjit_gather_equals_the_numpy_optics():
-    from harness import materials
+def test_drjit_pair_kernel_equals_the_numpy_estimator():
+    """The Dr.Jit pair sum (uniform samples, MIS-weighted against the probes) against the same
+    formula in numpy: the dipole in closed form, a tabled profile, and the probe density."""
+    from harness import materials, spec as spec_mod
+    from harness.reference import probe_sampling, straight_path_kernel
 
     rng = np.random.default_rng(2)
     m = materials.preset("Skin1")
     x_out = rng.normal(size=(37, 3))
+    n_out = rng.normal(size=(37, 3))
+    n_out /= np.linalg.norm(n_out, axis=1, keepdims=True)
     pts = rng.normal(size=(53, 3))
     nrm = rng.normal(size=(53, 3))
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    ng = rng.normal(size=(53, 3))
+    ng /= np.linalg.norm(ng, axis=1, keepdims=True)
     E = rng.random((53, 3))
-    got = dipole.gather(x_out, (pts, nrm, E, 0.7), m, 1.3)
-    rd = optics.rd_oriented(pts[None], nrm[None], x_out[:, None], m.sigma_s_prime_per_mm, m.sigma_a_per_mm, 1.3)
-    want = np.einsum("mks,ks->ms", rd, E) * 0.7
-    np.testing.assert_allclose(got, want, rtol=2e-4)
+    frames = (n_out, *probe_sampling.tangent_frames(n_out))
     vis = rng.random((53, 37)) > 0.5
-    got_v = dipole.gather(x_out, (pts, nrm, E, 0.7), m, 1.3, vis)
-    np.testing.assert_allclose(got_v, np.einsum("mks,ks,km->ms", rd, E, vis) * 0.7, rtol=2e-4)
+    for profile in ("dipole", "pbd"):
+        k = dipole.Kernel(profile, m, 1.3)
+        dens = k.density(12.0)
+        got = straight_path_kernel.pair_sum(
+            x_out, frames, (pts, nrm, ng, E), vis, 0.7, 3, dens,
+            dipole_coefficients=k.dipole_coefficients() if k.table is None else None, table=k.table)
+        pi, po = np.repeat(np.arange(53), 37), np.tile(np.arange(37), 53)
+        R = k(pts[pi], nrm[pi], x_out[po])
+        pp = 3 * probe_sampling.probe_pdf(pts[pi] - x_out[po], ng[pi], np.stack(frames, 1)[po], dens)
+        w = 0.7 / (0.7 ** 2 + pp ** 2) * vis.ravel()
+        want = np.zeros((37, 3))
+        np.add.at(want, po, E[pi] * R * w[:, None])
+        np.testing.assert_allclose(got, want, rtol=2e-3, atol=1e-7 * np.abs(want).max())
+
+
+def test_probe_density_is_what_it_samples():
+    """RadialDensity.sample draws radii with the density RadialDensity.pdf claims: the share of
+    samples in rings against the pdf's integral over them."""
+    from harness import materials
+    from harness.reference import probe_sampling
+
+    k = dipole.Kernel("better_dipole", materials.preset("Marble"), 1.3)
+    d = k.density(30.0)
+    rho = d.sample(400_000, np.random.default_rng(5))
+    edges = np.geomspace(1e-3, 60.0, 25)
+    got = np.histogram(rho, edges)[0] / len(rho)
+    fine = np.geomspace(1e-3, 60.0, 20001)
+    dens = d.pdf(fine) * 2 * np.pi * fine
+    cum = np.concatenate([[0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(fine))])
+    want = np.diff(np.interp(edges, fine, cum))
+    big = want > 1e-3
+    np.testing.assert_allclose(got[big], want[big], rtol=0.05)
 
 
 def test_inside_only_dipole_changes_nothing_on_a_convex_object_and_darkens_a_concave_one():

@@ -1,114 +1,148 @@
-"""Exact dipole reference: Equation 2 of the TSM paper integrated by Monte Carlo over the lit
-surface, with the TSM's own model (normal-oriented Rd, Schlick Fresnel, eta_effective).
+"""The straight-path integrator: Equation 2 of the TSM paper integrated by Monte Carlo over the
+lit surface, with the TSM's own model (Schlick Fresnel, eta_effective) and a diffusion profile
+from harness/profiles in the role of Rd (the default `dipole` is the paper's, with its sources
+along the entry normal).
 
-x_in: area-uniform samples on the mesh, kept where the parallel light reaches them (shadow rays
-with embree); E = Ft(eta, w_in) |N.w_in| I; B(x_out) = sum E Rd(x_in, x_out) A / n for every
-camera pixel centre on the object (primary rays); L = Ft(eta, w_out) B / pi. Two independent
-sample sets give two halves, so its own noise is estimated like the path tracer's.
+For every camera pixel centre on the object (primary rays), x_in is sampled around x_out by
+probe rays (harness/reference/probe_sampling.py: unbiased on any closed mesh); E = Ft(eta, w_in)
+|N.w_in| I where the light reaches x_in (shadow rays with embree); B(x_out) = the estimate of
+the integral of E R dA, plus the profile's local part; L = Ft(eta, w_out) B / pi. Eight
+independent batches give the variance, and two halves of four, so its noise is estimated like
+the path tracer's.
 """
 from __future__ import annotations
 
 import platform
 import time
 
-import drjit as dr
 import numpy as np
 import trimesh
-from drjit.llvm import Array3f, Bool, Float, UInt32
 
 from harness.camera import camera_hits, interp_normals as _interp_normals  # noqa: F401  (re-exported)
 from harness import settings
-from harness import optics
+from harness import optics, profiles
 from harness import spec as spec_mod
-from harness.meshes import Geometry, scene_geometry
+from harness.meshes import scene_geometry
+from harness.reference import probe_sampling, straight_path_kernel
 from harness.reference.mitsuba import Reference
 
-RENDERER_VERSION = "dipole-ref-2"  # 2: the rough boundary's surface lobe, as the TSM
+RENDERER_VERSION = "dipole-ref-3"  # 2: the rough boundary's surface lobe, as the TSM; 3: probe sampling, profiles
 
 
-def lit_samples(scene, geom: Geometry, n: int, rng):
-    """Area-uniform surface samples reached by the light: (points, normals, E (k, 3), area each)."""
+class Kernel:
+    """R(x_in, x_out) of one profile for pairs of points, per channel: the dipole with its sources
+    along the entry normal (the TSM paper's Rd), every other profile radially in the distance
+    |x_out - x_in| (log-log interpolation of its R(r) on a uniform log-r grid), plus its local
+    part (a delta at r = 0, added as E(x_out) times it)."""
+
+    GRID = 1024
+
+    def __init__(self, profile: str, medium, eta: float):
+        self.profile = profile
+        self.medium, self.eta = medium, eta
+        self.m = profiles.Medium.of(medium, eta)
+        p = profiles.get(profile)
+        self.local = p.local(self.m)
+        self.outside_validity = p.outside_validity(self.m)
+        self.table = None
+        self._density = None
+        if profile != "dipole":
+            st = self.m.sigma_t_prime
+            r = np.geomspace(1e-6 / float(st.max()), float(profiles.radii_mm(self.m)[-1]) * 5.0, self.GRID)
+            logR = np.log(np.maximum(p.radial(r, self.m), 1e-300)).T        # (3, GRID)
+            self.r, self.table = r, (logR, float(np.log(r[0])), float(np.log(r[1] / r[0])))
+
+    def density(self, diameter_mm: float) -> probe_sampling.RadialDensity:
+        """The probes' radial density, fitted to this profile's R(r) (the dipole's radial form)."""
+        if self._density is None or self._density[0] != diameter_mm:
+            m = self.m
+            r = profiles.radii_mm(m)
+            radial = (lambda x: optics.rd_radial(np.asarray(x)[:, None], m.sigma_s_prime_per_mm, m.sigma_a_per_mm,
+                                                 m.eta)) if self.table is None else (lambda x: self(np.zeros((len(x), 3)), None, np.stack([x, 0 * x, 0 * x], -1)))
+            self._density = (diameter_mm, probe_sampling.RadialDensity(m, radial, r, diameter_mm))
+        return self._density[1]
+
+    def dipole_coefficients(self):
+        ss, sa = self.medium.sigma_s_prime_per_mm, self.medium.sigma_a_per_mm
+        return (optics.z_r_mm(ss, sa), optics.z_v_mm(ss, sa, self.eta), optics.sigma_tr(ss, sa),
+                optics.albedo_prime(ss, sa))
+
+    def __call__(self, x_in, n_in, x_out) -> np.ndarray:
+        if self.table is None:
+            return optics.rd_oriented(x_in, n_in, x_out, self.medium.sigma_s_prime_per_mm,
+                                      self.medium.sigma_a_per_mm, self.eta)
+        logR, log_r0, dlog = self.table
+        d = np.linalg.norm(x_out - x_in, axis=-1)
+        x = np.clip((np.log(np.maximum(d, 1e-30)) - log_r0) / dlog, 0.0, self.GRID - 1 - 1e-4)
+        j = np.floor(x).astype(int)
+        f = (x - j)[:, None]
+        out = np.exp(logR.T[j] * (1 - f) + logR.T[j + 1] * f)
+        return np.where((d > self.r[-1])[:, None], 0.0, out)
+
+
+def uniform_samples(scene, geom, n: int, rng):
+    """n area-uniform surface samples, kept where the parallel light reaches them: (points,
+    shading normals, geometric normals, E (k, 3)), and the density 1/A of the full set."""
     pts, tri = trimesh.sample.sample_surface(geom.shading_mesh, n, seed=int(rng.integers(2**31)))
-    nrm = _interp_normals(geom, pts, tri)
-    wl = -np.asarray(scene.light.direction, float)
-    cos = nrm @ wl
-    front = cos > 0
-    eps = 1e-4 * float(geom.mesh.scale)
-    origins = pts[front] + wl * eps + nrm[front] * eps
-    blocked = geom.mesh.ray.intersects_any(origins, np.broadcast_to(wl, origins.shape))
-    keep = np.flatnonzero(front)[~blocked]
-    c = cos[keep]
-    eta = scene.eta_effective
-    E = (optics.schlick_transmittance(eta, c) * c)[:, None] * np.asarray(scene.light.irradiance)[None]
-    return pts[keep], nrm[keep], E, float(geom.mesh.area) / n
+    E, nrm = probe_sampling.irradiance_at(scene, geom, pts, tri)
+    keep = np.flatnonzero(E.max(-1) > 0)
+    return (pts[keep], nrm[keep], geom.shading_mesh.face_normals[tri[keep]], E[keep]), 1.0 / float(geom.shading_mesh.area)
 
 
-@dr.syntax
-def _rd_sum(xo, px, py, pz, nx, ny, nz, er, eg, eb, k, m, visible, zr, zv, st, alb):
-    """Dr.Jit kernel: per exit point (a lane), the sum over entry samples of E * Rd."""
-    B = Array3f(0.0)
-    lane = dr.arange(UInt32, dr.width(xo))
-    i = UInt32(0)
-    while i < k:
-        x = Array3f(dr.gather(Float, px, i), dr.gather(Float, py, i), dr.gather(Float, pz, i))
-        n = Array3f(dr.gather(Float, nx, i), dr.gather(Float, ny, i), dr.gather(Float, nz, i))
-        e = Array3f(dr.gather(Float, er, i), dr.gather(Float, eg, i), dr.gather(Float, eb, i))
-        ok = dr.gather(Bool, visible, i * m + lane)
-        v = xo - x
-        for c in range(3):
-            # same clamp as harness.optics.rd_oriented: d_r >= z_r, d_v >= z_v
-            d_r = dr.maximum(dr.norm(v + zr[c] * n), zr[c])
-            d_v = dr.maximum(dr.norm(v - zv[c] * n), zv[c])
-            rd = alb[c] / (4.0 * dr.pi) * (zr[c] * (st[c] * d_r + 1.0) * dr.exp(-st[c] * d_r) / (d_r * d_r * d_r)
-                                           + zv[c] * (st[c] * d_v + 1.0) * dr.exp(-st[c] * d_v) / (d_v * d_v * d_v))
-            B[c] += dr.select(ok, rd * e[c], 0.0)
-        i += 1
+def gather(scene, geom, x_out, n_out, kernel: Kernel, n_uniform: int, n_probe: int, rng, straight_path: str):
+    """B(x_out) = integral of E(x_in) R(x_in, x_out) dA over the lit surface, (M, 3), by two
+    strategies combined with multi-sample MIS (the power heuristic): n_uniform area-uniform
+    samples shared by every pixel (the Dr.Jit pair kernel) and n_probe probe rays per pixel
+    (harness/reference/probe_sampling.py); plus the profile's local part E(x_out) local."""
+    density = kernel.density(probe_sampling.object_diameter_mm(geom))
+    frames = (n_out, *probe_sampling.tangent_frames(n_out))
+    B = np.zeros((len(x_out), 3))
+    density_u = 0.0
+    if n_uniform:
+        smp, inv_area = uniform_samples(scene, geom, n_uniform, rng)
+        density_u = n_uniform * inv_area
+        vis = (straight_path_visible(geom, smp[0], smp[1], x_out, n_out)
+               if straight_path == "inside_only" else None)
+        B += straight_path_kernel.pair_sum(
+            x_out, frames, smp, vis, density_u, n_probe, density,
+            dipole_coefficients=kernel.dipole_coefficients() if kernel.table is None else None, table=kernel.table)
+    if n_probe:
+        pix, loc, tri, pdf = probe_sampling.probe_hits(geom, x_out, n_out, n_probe, density, rng)
+        E, n_in = probe_sampling.irradiance_at(scene, geom, loc, tri)
+        lit = np.flatnonzero(E.max(-1) > 0)
+        if len(lit):
+            pix, loc, n_in, E, pdf = pix[lit], loc[lit], n_in[lit], E[lit], pdf[lit]
+            pp = n_probe * pdf
+            f = E * kernel(loc, n_in, x_out[pix]) * (pp / (density_u * density_u + pp * pp))[:, None]
+            if straight_path == "inside_only":
+                f *= probe_sampling.segments_inside(geom, loc, n_in, x_out[pix], n_out[pix])[:, None]
+            for c in range(3):
+                B[:, c] += np.bincount(pix, weights=f[:, c], minlength=len(x_out))
+    if np.any(kernel.local):
+        E_out, _ = probe_sampling.irradiance_at(scene, geom, x_out, _faces_at(geom, x_out, n_out))
+        B += E_out * kernel.local[None, :]
     return B
 
 
-def gather(x_out, samples, medium, eta, visible=None) -> np.ndarray:
-    """B(x_out) = sum_i E_i Rd(x_in_i, x_out) A_i over the lit samples, (M, 3) float64.
-
-    Dr.Jit LLVM kernel, vectorised over exit points with a loop over entry samples (measured
-    ~2.5e8 sample pairs per second on 2 cores). `visible`, (K, M) bool, drops pairs whose straight
-    path leaves the object (the straight_path="inside_only" model); None keeps every pair."""
-    pts, nrm, E, area = samples
-    m, k = len(x_out), len(pts)
-    if m == 0 or k == 0:
-        return np.zeros((m, 3))
-    c = lambda a: Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
-    vis = np.ones(k * m, bool) if visible is None else np.ascontiguousarray(visible, bool).ravel()
-    ss, sa = np.asarray(medium.sigma_s_prime_per_mm, float), np.asarray(medium.sigma_a_per_mm, float)
-    coef = [list(map(float, optics.z_r_mm(ss, sa))), list(map(float, optics.z_v_mm(ss, sa, eta))),
-            list(map(float, optics.sigma_tr(ss, sa))), list(map(float, optics.albedo_prime(ss, sa)))]
-    B = _rd_sum(Array3f(c(x_out[:, 0]), c(x_out[:, 1]), c(x_out[:, 2])),
-               c(pts[:, 0]), c(pts[:, 1]), c(pts[:, 2]), c(nrm[:, 0]), c(nrm[:, 1]), c(nrm[:, 2]),
-               c(E[:, 0]), c(E[:, 1]), c(E[:, 2]), UInt32(k), UInt32(m), Bool(vis), *coef)
-    return np.stack([np.asarray(B[i], np.float64) for i in range(3)], -1) * area
+def _faces_at(geom, x_out, n_out):
+    """The triangle under each exit point (for its shading normal)."""
+    _, _, tri = trimesh.proximity.closest_point(geom.shading_mesh, x_out)
+    return tri
 
 
-def straight_path_visible(geom: Geometry, pts, nrm, x_out, n_out, chunk: int = 1 << 20) -> np.ndarray:
+def straight_path_visible(geom, pts, nrm, x_out, n_out, chunk: int = 1 << 20) -> np.ndarray:
     """(K, M) bool: does the segment from entry sample k to exit point m stay inside the mesh?
     A segment that crosses the surface between its endpoints (after a small inward offset of
     both) leaves the object: the pair is dropped by the "inside_only" dipole."""
-    mesh = geom.shading_mesh
-    eps = 1e-4 * float(geom.mesh.scale)
-    a = pts - nrm * eps          # just inside at x_in
-    b = x_out - n_out * eps      # just inside at x_out
-    K, M = len(a), len(b)
+    K, M = len(pts), len(x_out)
     out = np.ones((K, M), bool)
     rows = max(1, chunk // max(M, 1))
     for i in range(0, K, rows):
-        o = np.repeat(a[i:i + rows], M, axis=0)
-        seg = np.tile(b, (len(a[i:i + rows]), 1)) - o
-        length = np.linalg.norm(seg, axis=1)
-        d = seg / np.maximum(length, 1e-12)[:, None]
-        loc, ridx, _ = mesh.ray.intersects_location(o, d, multiple_hits=False)
-        if len(ridx):
-            t = np.einsum("ij,ij->i", loc - o[ridx], d[ridx])
-            blocked = np.zeros(len(o), bool)
-            blocked[ridx[t < length[ridx] - eps]] = True
-            out[i:i + rows] = ~blocked.reshape(-1, M)
+        a = np.repeat(pts[i:i + rows], M, axis=0)
+        na = np.repeat(nrm[i:i + rows], M, axis=0)
+        b = np.tile(x_out, (len(pts[i:i + rows]), 1))
+        nb = np.tile(n_out, (len(pts[i:i + rows]), 1))
+        out[i:i + rows] = probe_sampling.segments_inside(geom, a, na, b, nb).reshape(-1, M)
     return out
 
 
@@ -131,14 +165,48 @@ def surface_term(scene, geom: Geometry, x_out, n_out, dirs):
 STRAIGHT_PATHS = ("through_anything", "inside_only")
 
 
-def render(scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progress: bool = True,
-           straight_path: str = "through_anything") -> Reference:
-    """Dipole reference with `samples` surface samples in each of two independent halves.
+BATCHES = 8   # independent batches of probes: the variance comes from their spread
+WIDE = 30.0   # an object whose area exceeds WIDE x pi r90^2 of its profile is "wide": probes only
 
+
+def choose_strategy(geom, kernel: "Kernel", samples, probes) -> tuple[int, int, str]:
+    """(uniform samples per half, probes per pixel per half, why). Given explicitly, both are
+    kept (0 switches a strategy off; both > 0 combines them by MIS). Left as None, the object's
+    area against the profile's footprint pi r90^2 (r90: the radius holding 90% of R r dr, mean
+    over channels) decides: area-uniform samples on a compact object, where they serve every
+    pixel at once; probes on a wide one, where uniform samples rarely land near a pixel (a
+    60 mm slab at albedo 0.96: 11% noise from 20,000 uniform samples, 1.2% from 16 probes)."""
+    area = float(geom.shading_mesh.area)
+    d = kernel.density(probe_sampling.object_diameter_mm(geom))
+    cum = np.cumsum(d.mass)
+    r90 = float(d.edges[1:][np.searchsorted(cum, 0.9)])
+    ratio = area / (np.pi * r90 * r90)
+    if samples is None and probes is None:
+        if ratio > WIDE:
+            return 0, settings.DIPOLE_PROBES, f"probes: area {ratio:.0f} x pi r90^2 (> {WIDE:g}, a wide object)"
+        return settings.DIPOLE_SAMPLES, 0, f"area-uniform: area {ratio:.0f} x pi r90^2 (<= {WIDE:g}, a compact object)"
+    if probes is None:
+        probes = 0 if samples else settings.DIPOLE_PROBES
+    if samples is None:
+        samples = 0 if probes else settings.DIPOLE_SAMPLES
+    s, p = int(samples), int(probes)
+    why = "mis" if s and p else "area-uniform" if s else "probes"
+    return s, p, f"{why} (as asked); area {ratio:.0f} x pi r90^2"
+
+
+def render(scene, samples: int | None = None, seed: int = 0, progress: bool = True,
+           straight_path: str = "through_anything", profile: str = "dipole",
+           probes: int | None = None) -> Reference:
+    """The straight-path integral with `samples` area-uniform surface samples and `probes` probes
+    per pixel in each of two independent halves (each half is four batches; the variance is
+    that of the eight batches' mean). Both None: `choose_strategy` picks by the object's size.
+
+    profile: the R of Equation 2 (harness/profiles): `dipole` (default, the TSM paper's),
+    `better_dipole`, `pbd`, `cb15` or `exact`.
     straight_path: "through_anything" is Equation 2 as the paper states it (every lit x_in
     reaches every x_out, the assumption the TSM makes); "inside_only" drops pairs whose straight
-    segment leaves the object (what a depth-peeled TSM tries to approximate). Recorded in the
-    sidecar."""
+    segment leaves the object (what a depth-peeled TSM tries to approximate). Both are recorded
+    in the sidecar."""
     if straight_path not in STRAIGHT_PATHS:
         raise ValueError(f"straight_path must be one of {STRAIGHT_PATHS}")
     t0 = time.perf_counter()
@@ -146,38 +214,48 @@ def render(scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progres
     mask, x_out, n_out, dirs = camera_hits(scene, geom)
     rng = np.random.default_rng(seed)
     eta = scene.eta_effective
+    kernel = Kernel(profile, scene.medium, eta)
     ft_out = optics.schlick_transmittance(eta, np.abs(np.einsum("ij,ij->i", n_out, dirs)))
-    halves = []
+    samples, probes, strategy = choose_strategy(geom, kernel, samples, probes)
+    per_batch = max(1, -(-2 * samples // BATCHES)) if samples else 0
+    probes_per_batch = max(1, -(-2 * probes // BATCHES)) if probes else 0
+    if not (per_batch or probes_per_batch):
+        raise ValueError("the straight-path integrator needs samples or probes > 0")
+    batches = []
     import sys
 
     from rich.progress import track
 
     # a bar where someone watches one; where output is a log (make, CI) a transient bar left a
     # blank line per reference
-    for h in track(range(2), description=f"dipole {scene.name}/{scene.medium.name}",
+    for _ in track(range(BATCHES), description=f"{profile} integral {scene.name}/{scene.medium.name}",
                    disable=not (progress and sys.stderr.isatty()), transient=True):
-        smp = lit_samples(scene, geom, samples, rng)
-        vis = (straight_path_visible(geom, smp[0], smp[1], x_out, n_out)
-               if straight_path == "inside_only" else None)
-        B = gather(x_out, smp, scene.medium, eta, vis)
+        B = gather(scene, geom, x_out, n_out, kernel, per_batch, probes_per_batch, rng, straight_path)
         img = np.zeros((*mask.shape, 3), np.float32)
         img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
-        halves.append(img)
+        batches.append(img)
     surface = surface_term(scene, geom, x_out, n_out, dirs)
     if surface is not None:
-        for img in halves:
+        for img in batches:
             img[mask] += surface.astype(np.float32)
-    mean = 0.5 * (halves[0] + halves[1])
-    var = (0.25 * (halves[0] - halves[1]) ** 2).astype(np.float32)   # variance of the 2-sample mean
+    stack = np.stack(batches).astype(np.float64)
+    half = BATCHES // 2
+    halves = (stack[:half].mean(0).astype(np.float32), stack[half:].mean(0).astype(np.float32))
+    mean = stack.mean(0).astype(np.float32)
+    var = (stack.var(0, ddof=1) / BATCHES).astype(np.float32)      # variance of the mean
     m = mean[mask]
     noise = float(np.sqrt(var[mask].mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
-    meta = {"renderer": "dipole", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
-            "material": scene.medium.name, "samples_per_half": samples, "spp": 2 * samples,
-            "straight_path": straight_path,
+    meta = {"renderer": "dipole", "profile": profile, "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
+            "material": scene.medium.name, "samples_per_half": per_batch * half,
+            "probes_per_pixel_per_half": probes_per_batch * half, "spp": (per_batch + probes_per_batch) * BATCHES,
+            "strategy": strategy,
+            "sampling": ("area-uniform surface samples and probe rays per pixel, multi-sample MIS "
+                         "(harness/reference/straight_path_kernel.py, probe_sampling.py)"),
+            "straight_path": straight_path, "profile_outside_validity": kernel.outside_validity,
             "surface": ("GGX reflection lobe of the rough boundary (optics.ggx_reflection), where the light "
                         "reaches x_out: the TSM's own surface term" if surface is not None else "none"),
             "seed": seed, "seconds": time.perf_counter() - t0, "relative_noise": noise,
             "eta_effective": eta, "machine": platform.node(),
             "silhouette": "pixel centres only (no antialiasing), like the rasteriser",
             "versions": {"harness": RENDERER_VERSION}}
-    return Reference(mean, var, tuple(halves), meta)
+    return Reference(mean, var, halves, meta)

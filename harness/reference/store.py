@@ -48,9 +48,10 @@ class ReferenceStore:
         return mitsuba.cache_key(scene, mitsuba.choose_settings(scene))
 
     @staticmethod
-    def dipole_key(scene, samples: int, seed: int = 0) -> str:
+    def dipole_key(scene, samples: int | None, seed: int = 0, profile: str = "dipole", probes: int | None = None) -> str:
         return cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
-                              "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed})
+                              "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed,
+                              "profile": profile, "probes": probes})
 
     @property
     def mesh_root(self) -> Path:
@@ -124,14 +125,16 @@ class ReferenceStore:
         return len(todo)
 
     # ------------------------------------------------------------------ the dipole
-    def dipole(self, scene, samples: int = settings.DIPOLE_SAMPLES, seed: int = 0, progress: bool = True) -> Reference:
-        key = self.dipole_key(scene, samples, seed)
+    def dipole(self, scene, samples: int | None = None, seed: int = 0, progress: bool = True, profile: str = "dipole",
+               probes: int | None = None) -> Reference:
+        """The straight-path integral with `profile` (cached by everything that decides it)."""
+        key = self.dipole_key(scene, samples, seed, profile, probes)
         w, h = scene.camera.resolution
         hit = cache.load(key, self.root, shapes={k: (h, w, 3) for k in ("mean", "var", "h0", "h1")})
         if hit is not None:
             a = hit[0]
             return Reference(a["mean"], a["var"], (a["h0"], a["h1"]), hit[1])
-        r = dipole.render(scene, samples, seed, progress=progress)
+        r = dipole.render(scene, samples, seed, progress=progress, profile=profile, probes=probes)
         cache.store(key, {"mean": r.mean, "var": r.variance, "h0": r.halves[0], "h1": r.halves[1]}, r.sidecar, self.root)
         return r
 
