@@ -252,6 +252,8 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
 @click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
               show_default=True, help="budget for a missing Mitsuba reference (at least 2)")
 @click.option("--no-render-missing", is_flag=True, help="never render a missing Mitsuba reference")
+@click.option("--profiles", "ladder", default="", help="comma-separated diffusion profiles for the ladder (default: "
+              "all; dipole and exact are always integrated, for the three-way error split)")
 @click.option("--json", "json_out", type=click.Path(), help="write one record per (scene, material, variant)")
 @click.option("--out", "out_dir", type=click.Path(), default="reports/compare", show_default=True, help="folder for the EXRs, error maps, strips and plots")
 @click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
@@ -269,7 +271,7 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
 @click.option("--dry-run", is_flag=True, help="print the plan and its estimated cost (references cached or to "
               "render, from each scene's own rate or a probe of a few small passes) and render nothing else")
 def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
-                json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run):
+                ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run):
     """Compare methods with the references: SSIM, FLIP, RMSE, signed error, noise floors, error
     split, and the best method per scene x material under each metric. Methods are TSM variants,
     variant files and your own renderers (--renderer-cmd).
@@ -310,9 +312,15 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     for f in (json_out, junit_out):
         if f:
             images.check_writable(Path(f))
+    from harness import profiles as prof
+
+    try:
+        ladder_names = prof.parse_models(ladder) if ladder else None
+    except ValueError as e:
+        raise HarnessError(f"--profiles: {e}") from None
     res = compare.run(scene_files, [v for v in variants.split(",") if v], mats, reference, Path(out_dir),
                       Budget(spp=spp), render_missing=not no_render_missing,
-                      executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd())
+                      executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd(), profiles=ladder_names)
     _print_tables(res.records)
     if json_out:
         from harness import report as report_mod

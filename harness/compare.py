@@ -123,6 +123,8 @@ class Against:
     model: object | None     # dipole vs path tracer (the model error)
     flags: object            # concavity flags
     validity: dict           # where the diffusion models hold (harness.validity)
+    ladder: dict = field(default_factory=dict)    # profile -> the straight-path integral with it (Reference)
+    ladder_rows: list = field(default_factory=list)   # per profile: FLIP and signed error against the path tracer
 
     @property
     def ref(self):
@@ -157,7 +159,8 @@ def _duration(secs: float) -> str:
     return f"{secs / 3600:.1f} h" if secs > 3600 else f"{secs / 60:.1f} min" if secs > 120 else f"{secs:.0f} s"
 
 
-def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log) -> Against:
+def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log,
+            ladder=None) -> Against:
     geom = scene_geometry(scene)
     cov = camera.pixel_coverage(scene.camera, geom.mesh)
     if not (cov >= 0.5).any():
@@ -177,7 +180,55 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
     dip_floor = (metrics.noise_floor(*dip.halves, coverage=cov, samples=dip.sidecar.get("spp"), what="the dipole reference")
                  if ref is not dip else floor)
     model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
-    return Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom), valid)
+    a = Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom), valid)
+    if mit is not None:
+        a.ladder = {"dipole": dip}
+        for p in ladder_profiles(ladder):
+            if p not in a.ladder:
+                a.ladder[p] = store.dipole(scene, dipole_samples, progress=progress, profile=p)
+        a.ladder_rows = ladder_table(a)
+    return a
+
+
+def method_profile(meth) -> str:
+    """The profile a method's approximation part is measured against: a TSM variant's own
+    (`profile` in its LUT); `dipole` for renderers whose profile the harness cannot know."""
+    return getattr(meth.impl, "profile", "dipole") if meth.kind.startswith("tsm") else "dipole"
+
+
+def ladder_profiles(requested=None) -> list[str]:
+    """The profiles a comparison integrates: those asked for, always with `dipole` (the TSM's)
+    and `exact` (the three-way split needs it), in the ladder's order."""
+    from harness import profiles
+
+    want = set(requested or profiles.NAMES) | {"dipole", "exact"}
+    return [p for p in profiles.NAMES if p in want]
+
+
+def _signed_parts(image_a, image_b, var_a, var_b, ref_sum, mask):
+    """(sum a - sum b) / ref_sum per channel over mask, and its standard error from the images'
+    variances (independent renders)."""
+    a = np.asarray(image_a, float)[..., :3][mask].sum(0)
+    b = np.asarray(image_b, float)[..., :3][mask].sum(0)
+    va = np.asarray(var_a, float)[..., :3][mask].sum(0) if var_a is not None else 0.0
+    vb = np.asarray(var_b, float)[..., :3][mask].sum(0) if var_b is not None else 0.0
+    ok = ref_sum > 0
+    rs = np.where(ok, ref_sum, 1.0)
+    return np.where(ok, (a - b) / rs, 0.0), np.where(ok, np.sqrt(va + vb) / rs, 0.0)
+
+
+def ladder_table(a: "Against") -> list[dict]:
+    """Every integrated profile against the path tracer: FLIP (with the path tracer's floor
+    beside it in the record) and the signed relative error per channel with its noise."""
+    rows = []
+    for p, ref in a.ladder.items():
+        c = metrics.compare(ref.mean, a.mit.mean, names=(f"integral:{p}", "mitsuba"), coverage=a.coverage)
+        ref_sum = np.asarray(a.mit.mean, float)[..., :3][c.mask].sum(0)
+        signed, noise = _signed_parts(ref.mean, a.mit.mean, ref.variance, a.mit.variance, ref_sum, c.mask)
+        rows.append({"profile": p, "flip": c.flip, "signed": signed.tolist(), "signed_noise": noise.tolist(),
+                     "integrator_noise": ref.sidecar.get("relative_noise"),
+                     "outside_validity": ref.sidecar.get("profile_outside_validity") or []})
+    return rows
 
 
 def ref_label(mit) -> str:
@@ -212,6 +263,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "model_error_flip": model.flip if model else None,
         "model_error_rmse": model.rmse if model else None,
         **split_fields(res.image, a, meth, total.mask),
+        "profile_ladder": a.ladder_rows or None,
         "flagged_fraction": a.flags.flagged_fraction,
         "validity": a.validity,
         "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
@@ -234,30 +286,45 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
 
 
 def split_fields(image, a: "Against", meth, mask) -> dict:
-    """The error split as parts of one additive quantity: per channel, the signed relative error
-    (sum over object pixels of method - reference, over the reference's sum) is exactly the
-    method's own part (method - dipole) plus the model's (dipole - path tracer), both over the
-    same sum. `dominant` names the part with the larger mean magnitude over R, G, B; FLIP of each
-    part stays beside it as the perceptual view (approx/model_error_flip), but FLIPs do not add
-    (Ketchup sphere: total 0.249 from parts 0.511 and 0.312), so they no longer decide it.
-    Methods other than TSM variants are labelled by their own kind."""
-    kind = "TSM" if meth.kind.startswith("tsm") else meth.kind
-    if a.mit is None or not mask.any():
-        return {"split_signed": None, "dominant": "–"}
-    t = np.asarray(image, float)[..., :3][mask].sum(axis=0)
-    d = np.asarray(a.dip.mean, float)[..., :3][mask].sum(axis=0)
+    """The error split as parts of one additive quantity. Per channel, the signed relative
+    error (sum over object pixels of method - path tracer, over the path tracer's sum) is
+    exactly the sum of three parts over the same sum:
+      approximation = method - integral(P)      (P: the method's profile; `dipole` for the TSM)
+      profile       = integral(P) - integral(exact)
+      geometry      = integral(exact) - path tracer   (shape, incidence, internal reflection)
+    each with its standard error from the images' variances. `model` = profile + geometry (the
+    dipole against the path tracer, as before). `dominant` names the part with the larger mean
+    magnitude over R, G, B; the FLIP of each part stays beside it as the perceptual view
+    (approx/profile/geometry_error_flip), but FLIPs do not add, so they do not decide it."""
+    if a.mit is None or not mask.any() or "exact" not in a.ladder:
+        return {"split_signed": None, "dominant": "–", "profile": "dipole"}
+    prof = method_profile(meth)
+    integral_p, exact = a.ladder[prof], a.ladder["exact"]
     r = np.asarray(a.mit.mean, float)[..., :3][mask].sum(axis=0)
-    ok = r > 0
-    rs = np.where(ok, r, 1.0)
-    method_part = np.where(ok, (t - d) / rs, 0.0)
-    model_part = np.where(ok, (d - r) / rs, 0.0)
-    dom = (f"approximation ({kind})" if np.abs(method_part).mean() > np.abs(model_part).mean()
-           else "model (dipole)")
-    return {"split_signed": {"total": (method_part + model_part).tolist(), "approximation": method_part.tolist(),
-                             "model": model_part.tolist(),
-                             "definition": "per channel, (sum method - sum reference) / sum reference over object "
-                                           "pixels = (method - dipole) part + (dipole - path tracer) part"},
-            "dominant": dom}
+    approx, approx_n = _signed_parts(image, integral_p.mean, None, integral_p.variance, r, mask)
+    profile_part, profile_n = _signed_parts(integral_p.mean, exact.mean, integral_p.variance, exact.variance, r, mask)
+    geometry, geometry_n = _signed_parts(exact.mean, a.mit.mean, exact.variance, a.mit.variance, r, mask)
+    parts = {"approximation": approx, "profile": profile_part, "geometry": geometry}
+    dom = max(parts, key=lambda k: float(np.abs(parts[k]).mean()))
+    pf = metrics.compare(integral_p.mean, exact.mean, names=(f"integral:{prof}", "integral:exact"), coverage=a.coverage)
+    gf = metrics.compare(exact.mean, a.mit.mean, names=("integral:exact", "mitsuba"), coverage=a.coverage)
+    hi_geo = concavity.predictive_power(a.flags.flag, gf.maps["flip"], gf.mask, HIGH_ERROR_FLIP)
+    int_floor = lambda ref: metrics.noise_floor(*ref.halves, coverage=a.coverage, what="the integral")["flip"]  # noqa: E731
+    return {"profile": prof,
+            "split_signed": {"total": (approx + profile_part + geometry).tolist(), "approximation": approx.tolist(),
+                             "profile": profile_part.tolist(), "geometry": geometry.tolist(),
+                             "model": (profile_part + geometry).tolist(),
+                             "noise": {"approximation": approx_n.tolist(), "profile": profile_n.tolist(),
+                                       "geometry": geometry_n.tolist()},
+                             "definition": "per channel, (sum method - sum path tracer) / sum path tracer over object "
+                                           "pixels = approximation (method - integral with its profile) + profile "
+                                           "(that integral - integral with exact) + geometry (integral with exact - "
+                                           "path tracer); noise: each part's standard error"},
+            "dominant": dom,
+            "profile_error_flip": pf.flip, "geometry_error_flip": gf.flip,
+            "noise_floor_profile_flip": max(int_floor(integral_p), int_floor(exact)),
+            "noise_floor_geometry_flip": max(int_floor(exact), a.floor["flip"]),
+            "flag_precision_geometry": hi_geo["precision"], "flag_recall_geometry": hi_geo["recall"]}
 
 
 BEST_METRICS = ("flip", "rel_rmse", "signed", "ssim")
@@ -389,6 +456,18 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
         arts["equal_error"] = plots.bars_png(
             out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
             f"{tag}: path-tracer seconds to the method's error / its frame time", "ratio (log)", log=True)
+    if a.ladder:
+        from harness import profiles as prof
+
+        m = prof.Medium.of(a.scene.medium, a.scene.eta_effective)
+        arts["profiles"] = plots.profiles_png(out_dir / f"{tag}.profiles.png",
+                                              prof.document(m, list(a.ladder))["profiles"], f"{tag} profiles")
+        for p, ref_p in a.ladder.items():
+            if p == "dipole":
+                continue
+            images.save_render(out_dir / f"{tag}-integral-{p}.exr", ref_p.mean, ref_p.sidecar, variance=ref_p.variance,
+                               coverage=a.coverage)
+            arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
     images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, a.flags.flag, 0.9 / max(float(ref.mean.max()), 1e-12)))
     arts["flags"] = out_dir / f"{tag}.flags.png"
     # the references themselves, beside the methods' images, so the page links every input
@@ -422,7 +501,8 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
         out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int | None = None,
         render_missing: bool = True, progress: bool = True, log=print, executor=None,
-        renderers: dict | None = None, base_dir: Path | None = None, store: ReferenceStore = DEFAULT_STORE) -> CompareResult:
+        renderers: dict | None = None, base_dir: Path | None = None, store: ReferenceStore = DEFAULT_STORE,
+        profiles=None) -> CompareResult:
     """plan -> ensure_references -> per (scene, material): against, then per method: render,
     compare_one, write_method_artifacts; write_scene_artifacts.
 
@@ -440,7 +520,8 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
 
     for n_done, scene in enumerate(wanted):
         t_scene = time.perf_counter()
-        a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log)
+        a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log,
+                    ladder_profiles(list(profiles or []) + [method_profile(m) for m in meths]) if profiles else None)
         arts, shown, recs = {}, [], []
         for meth in meths:
             try:

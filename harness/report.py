@@ -67,6 +67,7 @@ class Suite:
     base_dir: Path | None = None    # the suite file's folder: variant files and commands are relative to it
     gate: dict = None               # [gate]: metric -> absolute fail threshold (harness.thresholds)
     sweeps: list = None             # [[sweeps]]: SweepSpec, scene resolved against the suite's folder
+    profiles: list | None = None    # the profile ladder (None: every profile)
 
 
 class RendererSpec(spec_mod._Strict):
@@ -100,6 +101,8 @@ class SuiteSpec(spec_mod._Strict):
     reference_spp: int = Field(settings.REFERENCE_SPP, ge=2, description="budget of a reference that is not cached (>= 2 passes)")
     reference_seconds: Optional[float] = Field(None, gt=0)
     dipole_samples: int | None = Field(None, ge=1)   # None: the integrator picks its strategy
+    profiles: tuple[str, ...] = Field((), description="diffusion profiles of the ladder (default: all of "
+                                                      "harness/profiles; dipole and exact are always integrated)")
     renderers: tuple[RendererSpec, ...] = Field((), description="external renderers; each is also a method unless "
                                                                  "`variants` names them")
     sweeps: tuple[SweepSpec, ...] = Field((), description="series of one parameter (the paper's Figs. 7-9): "
@@ -181,8 +184,14 @@ def load_suite(name_or_path: str) -> Suite:
         if not sp.is_file():
             raise spec_mod.SpecError(p, [(f"{where}.scene", f"{sp}: no such scene file")])
         sweeps.append(sw.model_copy(update={"scene": str(sp)}))
+    from harness import profiles as prof
+
+    try:
+        ladder = prof.parse_models(",".join(ss.profiles)) if ss.profiles else None
+    except ValueError as e:
+        raise spec_mod.SpecError(p, [("profiles", str(e))]) from None
     return Suite(p.stem, scenes, list(ss.materials), variants, ss.reference_spp,
-                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve(), dict(ss.gate), sweeps)
+                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve(), dict(ss.gate), sweeps, ladder)
 
 
 def _git_commit() -> str | None:
@@ -209,9 +218,10 @@ def _write_atomic(path: Path, text: str, fault: str | None = None) -> None:
 
 
 def summarise_regimes(recs: list[dict]) -> list[dict]:
-    """Per boundary regime: how many comparisons, mean FLIP against the reference, mean
-    approximation FLIP (TSM vs dipole), mean model FLIP (dipole vs path tracer), and how often
-    each error dominates."""
+    """Per boundary regime: how many comparisons, mean FLIP against the reference, mean FLIP of
+    each part of the error (approximation: TSM vs the integral with its profile; profile: that
+    integral vs the exact profile's; geometry: the exact profile's integral vs the path tracer;
+    model = profile + geometry), and how often each part dominates."""
     out = []
     for regime in sorted({r["regime"] for r in recs}):
         rs = [r for r in recs if r["regime"] == regime]
@@ -222,8 +232,11 @@ def summarise_regimes(recs: list[dict]) -> list[dict]:
 
         out.append({"regime": regime, "comparisons": len(rs), "flip": mean("flip"),
                     "approx_error_flip": mean("approx_error_flip"), "model_error_flip": mean("model_error_flip"),
-                    "approximation_dominates": sum(1 for r in rs if str(r.get("dominant", "")).startswith("approx")),
-                    "model_dominates": sum(1 for r in rs if str(r.get("dominant", "")).startswith("model"))})
+                    "profile_error_flip": mean("profile_error_flip"), "geometry_error_flip": mean("geometry_error_flip"),
+                    "approximation_dominates": sum(1 for r in rs if r.get("dominant") == "approximation"),
+                    "profile_dominates": sum(1 for r in rs if r.get("dominant") == "profile"),
+                    "geometry_dominates": sum(1 for r in rs if r.get("dominant") == "geometry"),
+                    "model_dominates": sum(1 for r in rs if r.get("dominant") in ("profile", "geometry"))})
     return out
 
 
@@ -289,7 +302,8 @@ def sections_of(res, out_dir: Path) -> list[dict]:
         s0 = srec[0]
         sections.append({
             "scene": scene, "material": mat, "records": srec, "key": f"{scene}-{mat}",
-            "images": [rel(p) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error")],
+            "images": [rel(p) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error", "profiles")],
+            "ladder": s0.get("profile_ladder") or [],
             "files": [(k.removeprefix("exr:"), rel(p)) for k, p in arts.items() if k.startswith("exr:")],
             "viewer_js": rel(arts["viewer"]) if "viewer" in arts else None,
             "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
@@ -394,7 +408,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
                       suite.dipole_samples, render_missing, progress, log, executor,
-                      renderers=suite.renderers, base_dir=suite.base_dir)
+                      renderers=suite.renderers, base_dir=suite.base_dir, profiles=suite.profiles)
     recs = res.records
     sweeps_done = run_sweeps(suite, out_dir, budget, render_missing, log)
     for sw in sweeps_done:
@@ -408,7 +422,8 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     regime_summary = summarise_regimes(recs)
     best = compare.best_methods(recs)
     mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
-    slab_rows = oracle.slab_closed_forms(mats, sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"}))
+    slab_rows = oracle.slab_closed_forms(mats, sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"}),
+                                         compare.ladder_profiles(suite.profiles))
     summary_plots = []
     if recs:
         plots.error_by_material_png(img_dir / "flip_by_material.png", recs, "flip")

@@ -156,3 +156,30 @@ def test_integrator_with_a_profile_reproduces_its_slab_value(profile):
     if profile == "exact":
         ad = oracle.radiance_normal_view(albedo, eta, 0.0)
         assert np.all(np.abs(c - ad) < 4 * se + 0.012 * ad), (c, ad)
+
+
+@pytest.mark.parametrize("variant", ["paper_better_dipole", "paper_pbd", "paper_cb15", "paper_exact"])
+def test_tsm_with_a_profile_in_its_lut_reproduces_that_profiles_slab_total(gl, variant):
+    """The real-time side: a TSM variant with another profile in its LUT and local window
+    gives, on the index-matched half-space lit along its normal, that profile's own total."""
+    import tsm_gl.renderer as tsm
+    from harness import slabs
+    from tsm_gl.variants import get_variant
+
+    sc, _, _ = slabs.half_space_slab("Skin1", 0.0)
+    B = slabs.centre_B_rgb(tsm.render(sc, variant).image)
+    m = profiles.Medium.of(materials.preset("Skin1"), 1.0)
+    want = profiles.get(get_variant(variant).profile).total(m)
+    np.testing.assert_allclose(B, want, rtol=0.015)
+
+
+def test_a_profile_the_shader_cannot_evaluate_is_refused():
+    from dataclasses import replace
+
+    from harness.errors import HarnessError
+    from tsm_gl.variants import get_variant
+
+    with pytest.raises(HarnessError, match="profile"):
+        replace(get_variant("paper"), name="x", profile="cb15", rd="analytic")
+    with pytest.raises(HarnessError, match="profile"):
+        replace(get_variant("paper"), name="x", profile="nope")

@@ -9,6 +9,7 @@ stands for its ring sector and reads the mip level whose texel matches that sect
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -158,9 +159,27 @@ def coefficients(medium, eta: float) -> dict:
             "sigma_tr": optics.sigma_tr(ss, sa), "albedo": optics.albedo_prime(ss, sa)}
 
 
-def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int = 16) -> np.ndarray:
+def radial(medium, eta: float, profile: str = "dipole"):
+    """R(r) of `profile` for this medium: r (mm, any shape) -> (r's shape, 3)."""
+    if profile == "dipole":
+        return lambda r: optics.rd_radial(np.asarray(r, float)[..., None], medium.sigma_s_prime_per_mm,
+                                          medium.sigma_a_per_mm, eta)
+    return _radial_cached(profile, tuple(map(float, medium.sigma_s_prime_per_mm)),
+                          tuple(map(float, medium.sigma_a_per_mm)), float(eta))
+
+
+@functools.lru_cache(maxsize=16)
+def _radial_cached(profile, ss, sa, eta):
+    from harness import profiles
+
+    return profiles.radial_function(profile, profiles.Medium(np.array(ss), np.array(sa), eta))
+
+
+def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int = 16,
+                  profile: str = "dipole") -> np.ndarray:
     """(local_size^2, 3): Rd integrated over each texel of the window (flat surface, depth
-    ignored, x_out at its texel's centre), row-major from (-h, -h). Dimensionless."""
+    ignored, x_out at its texel's centre), row-major from (-h, -h), plus the profile's local part
+    at the centre. Dimensionless."""
     h = local_size // 2
     u = (np.arange(sub) + 0.5) / sub - 0.5
     su, sv = np.meshgrid(u, u)
@@ -168,12 +187,21 @@ def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int
     for j in range(-h, h + 1):
         for i in range(-h, h + 1):
             r = np.hypot(i + su, j + sv).ravel() * texel_mm
-            rd = optics.rd_radial(r[:, None], medium.sigma_s_prime_per_mm, medium.sigma_a_per_mm, eta)
+            rd = radial(medium, eta, profile)(r)
             w[j + h, i + h] = rd.mean(axis=0) * texel_mm**2
+    if profile != "dipole":
+        # a profile's delta at r = 0 (the exact profile's on-axis single scattering) belongs to
+        # x_out's own texel
+        from harness import profiles
+
+        m = profiles.Medium(np.asarray(medium.sigma_s_prime_per_mm, float), np.asarray(medium.sigma_a_per_mm, float),
+                            float(eta))
+        w[h, h] += profiles.get(profile).local(m)
     return w.reshape(-1, 3).astype(np.float32)
 
 
-def point_normalisation(medium, eta: float, cell_list: list, pat: np.ndarray, texel_mm: float) -> np.ndarray:
+def point_normalisation(medium, eta: float, cell_list: list, pat: np.ndarray, texel_mm: float,
+                        profile: str = "dipole") -> np.ndarray:
     """(samples, 3) float32: per ring sample, Rd averaged over its cell on a flat surface lit
     along its normal, divided by Rd at the sample point (1 for the centre window, which the
     local response's integrated weights cover, and where Rd underflows).
@@ -184,15 +212,15 @@ def point_normalisation(medium, eta: float, cell_list: list, pat: np.ndarray, te
     pattern changed the answer. With this factor the point rule is exact on the flat surface at
     every sample count, window and TSM size; what it still measures is how Rd varies with depth
     and normal across a cell, which the LUT's cell integral resolves and a point value does not."""
-    ss, sa = medium.sigma_s_prime_per_mm, medium.sigma_a_per_mm
+    R = radial(medium, eta, profile)
     out = np.ones((len(pat), 3))
     for k, cell in enumerate(cell_list):
         if cell[0] == "square":
             continue
         pts, wts, _ = cell_quadrature(cell)
         r = np.linalg.norm(pts, axis=1)[:, None] * texel_mm
-        mean = (wts[:, None] * optics.rd_radial(r, ss, sa, eta)).sum(0)
-        at = optics.rd_radial(np.array([[float(np.hypot(*pat[k, :2])) * texel_mm]]), ss, sa, eta)[0]
+        mean = (wts[:, None] * R(r[:, 0])).sum(0)
+        at = R(np.array([float(np.hypot(*pat[k, :2])) * texel_mm]))[0]
         ok = (at > 1e-300) & np.isfinite(mean)
         out[k] = np.where(ok, mean / np.where(ok, at, 1.0), 1.0)
     return out.astype(np.float32)
@@ -201,7 +229,7 @@ def point_normalisation(medium, eta: float, cell_list: list, pat: np.ndarray, te
 def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm: float,
               shape=(81, 64, 32), cell_list: list | None = None,
               exclude_near_mm: float | None = None, integrate: bool = True,
-              dz_scale: float | None = None) -> np.ndarray:
+              dz_scale: float | None = None, profile: str = "dipole") -> np.ndarray:
     """(R, T, S, 3) float32 Rd values, 1/mm^2 (layout for a GL 3D texture of size S x T x R).
 
     S: the normal at x_in quantised into nbins x nbins bins of (n_x, n_y) (S = ix * nbins + iy);
@@ -229,13 +257,13 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
     normals = np.concatenate([nxy, nz[:, None]], -1)    # (S, 3)
     dz = dz_nodes(T, dz_range_mm, dz_scale if dz_scale is not None else dz_scale_mm(medium))
     lut = np.zeros((R, T, S, 3), np.float32)
-    norm = point_normalisation(medium, eta, cell_list, pat, texel_mm) if cell_list is not None else None
+    norm = point_normalisation(medium, eta, cell_list, pat, texel_mm, profile) if cell_list is not None else None
     for k, p in enumerate(pat):
         if cell_list is not None and integrate:
             pts, wts, _ = cell_quadrature(cell_list[k])
         else:
             pts, wts = p[None, :2], np.ones(1)
-        lut[k] = _cell_average(medium, eta, normals, dz, pts * texel_mm, wts, p[:2] * texel_mm)
+        lut[k] = _cell_average(medium, eta, normals, dz, pts * texel_mm, wts, p[:2] * texel_mm, profile)
         if norm is not None and not integrate:
             lut[k] *= norm[k]
         if exclude_near_mm is not None and cell_list is not None and cell_list[k][0] == "square":
@@ -253,7 +281,7 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
 MAX_PLANE_TILT_DEG = 60.0
 
 
-def _cell_average(medium, eta, normals, dz, pts_mm, wts, centre_mm):
+def _cell_average(medium, eta, normals, dz, pts_mm, wts, centre_mm, profile: str = "dipole"):
     """(T, S, 3): sum_i w_i Rd(v_i) over the cell's quadrature points q_i, for every normal and
     depth node: the lit surface is the plane through the sample point (lateral offset
     `centre_mm`, depth difference dz) with the bin's normal n, so that x_in(q) lies at depth
@@ -261,7 +289,7 @@ def _cell_average(medium, eta, normals, dz, pts_mm, wts, centre_mm):
     (A plane perpendicular to the light at every normal, as before, misread oblique light.)
     The tilt is capped at MAX_PLANE_TILT_DEG.
     Then v.n = dz n_z - n_xy.centre is constant over the cell. Vectorised over the Rd formula
-    directly (d_r, d_v from |v|^2 + 2 z v.n + z^2)."""
+    directly (d_r, d_v from |v|^2 + 2 z v.n + z^2). Any other profile is radial: R(|v|)."""
     ss, sa = np.asarray(medium.sigma_s_prime_per_mm, float), np.asarray(medium.sigma_a_per_mm, float)
     zr, zv = optics.z_r_mm(ss, sa), optics.z_v_mm(ss, sa, eta)
     st, alb = optics.sigma_tr(ss, sa), optics.albedo_prime(ss, sa)
@@ -276,6 +304,10 @@ def _cell_average(medium, eta, normals, dz, pts_mm, wts, centre_mm):
         d = dz[t0:t0 + 16, None, None].astype(np.float32)          # (t, 1, 1)
         vn = (d * normals[None, None, :, 2] - cdot[None, None, :]).astype(np.float32)   # (t, 1, S)
         v2 = (lat2[None] + (d + slope[None]) ** 2).astype(np.float32)                  # (t, k, S)
+        if profile != "dipole":
+            val = radial(medium, eta, profile)(np.sqrt(v2.astype(np.float64)))      # (t, k, S, 3)
+            out[t0:t0 + 16] = np.einsum("k,tksc->tsc", wts, val)
+            continue
         for c in range(3):
             dr = np.sqrt(np.maximum(v2 + np.float32(2.0 * zr[c]) * vn + np.float32(zr[c] ** 2), np.float32(zr[c] ** 2)))
             dv = np.sqrt(np.maximum(v2 - np.float32(2.0 * zv[c]) * vn + np.float32(zv[c] ** 2), np.float32(zv[c] ** 2)))

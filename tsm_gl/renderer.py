@@ -151,8 +151,8 @@ class TSMRenderer:
         reach = lutmod.reach_mm(med)
         self.pattern = lutmod.pattern(v.samples, v.local_size, N, reach / h)
         self.cells = lutmod.cells(v.samples, v.local_size, N, reach / h)
-        self.local_w = lutmod.local_weights(med, self.eta, v.local_size, h)
-        self.point_norm = lutmod.point_normalisation(med, self.eta, self.cells, self.pattern, h)
+        self.local_w = lutmod.local_weights(med, self.eta, v.local_size, h, profile=v.profile)
+        self.point_norm = lutmod.point_normalisation(med, self.eta, self.cells, self.pattern, h, v.profile)
         mfp_rgb = 1.0 / (np.asarray(med.sigma_s_prime_per_mm) + np.asarray(med.sigma_a_per_mm))
         # the local response's depth window, per channel (a window from the channel-averaged mean
         # free path was 2.8 blue mean free paths for Ketchup); at least one texel
@@ -272,7 +272,7 @@ class TSMRenderer:
             lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm,
                                    self.lut_dz_mm, v.lut_shape, self.cells,
                                    exclude_near_mm=self.proximity_mm, integrate=v.lut_weights == "cell",
-                                   dz_scale=self.lut_dz_scale_mm)
+                                   dz_scale=self.lut_dz_scale_mm, profile=v.profile)
             # stored as log(Rd) (floored at 1e-30 1/mm^2), interpolated in the shader in log space
             log_lut = np.log(np.maximum(lut, 1e-30)).astype(np.float32)
             self.t_lut = ctx.texture3d((S, T, R), 3, log_lut.tobytes(), dtype="f4")

@@ -56,6 +56,9 @@ class Variant:
     # beyond the paper (its section 6 future work): K light-space depth layers by depth peeling;
     # 1 = the paper's single first-surface TSM
     peel_layers: int = 1
+    # the diffusion profile in Rd's role in the LUT and the local window (harness/profiles);
+    # `dipole` is the paper's. Others need rd = "lut" (the shader's analytic Rd is the dipole)
+    profile: str = "dipole"
 
     def __post_init__(self):
         """Refuse impossible settings at construction, naming the variant and the field. Every
@@ -99,6 +102,13 @@ class Variant:
         if S * T * R > L["lut_entries_max"]:
             bad("lut_shape", f"S x T x R = {S * T * R:,} entries; at most {L['lut_entries_max']:,} "
                 "(about 30 s to build and 50 MB)")
+        from harness import profiles
+
+        if self.profile not in profiles.NAMES:
+            bad("profile", f"must be one of {', '.join(profiles.NAMES)} (`tsmh profiles`)")
+        if self.profile != "dipole" and (self.rd != "lut" or self.filter != "hierarchical"):
+            bad("profile", "needs rd = \"lut\" and the hierarchical filter: the analytic Rd and the exhaustive "
+                "filter evaluate the dipole in the shader")
         if not 1 <= self.peel_layers <= 4:
             bad("peel_layers", "must be 1..4")
         if not 0 < self.proximity_mfp <= L["proximity_mfp_max"]:
@@ -126,7 +136,10 @@ class Variant:
                     f"(GL loop limits, LIMITS in tsm_gl/variants.py); {fix}")
 
     def settings(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if d["profile"] == "dipole":   # the default: left out, so every existing method keeps its hash
+            d.pop("profile")
+        return d
 
     def differences(self) -> dict:
         """The settings in which this variant differs from `paper`."""
@@ -171,6 +184,11 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="tsm_128_half", tsm_resolution=128, global_scale=2),
     replace(_PAPER, name="tsm_128_quarter", tsm_resolution=128, global_scale=4),
     replace(_PAPER, name="fastest", tsm_resolution=128, samples=9, local_size=3),
+    # the profile ladder in the real-time method (harness/profiles)
+    replace(_PAPER, name="paper_better_dipole", profile="better_dipole"),
+    replace(_PAPER, name="paper_pbd", profile="pbd"),
+    replace(_PAPER, name="paper_cb15", profile="cb15"),
+    replace(_PAPER, name="paper_exact", profile="exact"),
 ]}
 
 # What each variant trades (shown by `tsmh variants`).
@@ -201,6 +219,10 @@ TRADES = {
     "tsm_128_half": "TSM 128 and the global response at 1/2 resolution",
     "tsm_128_quarter": "TSM 128 and the global response at 1/4 resolution (BENCHMARKS.md: 2.0-2.4x, FLIP within paper's)",
     "fastest": "TSM 128, 9 samples, 3 x 3 window",
+    "paper_better_dipole": "the paper's method with d'Eon's better dipole in the LUT (radial in |x_out - x_in|)",
+    "paper_pbd": "photon beam diffusion in the LUT (pbrt's profile)",
+    "paper_cb15": "Christensen-Burley 2015 in the LUT (RenderMan's and the game engines' profile)",
+    "paper_exact": "the exact half-space profile (Monte Carlo) in the LUT: what a perfect profile buys the TSM",
 }
 
 

@@ -43,7 +43,32 @@ def describe(name: str, m: Medium, r_mm: np.ndarray | None = None) -> dict:
     return out
 
 
-__all__ = ["Medium", "Profile", "PROFILES", "NAMES", "DEFAULT", "get", "describe", "radii_mm"]
+__all__ = ["Medium", "Profile", "PROFILES", "NAMES", "DEFAULT", "get", "describe", "radii_mm", "radial_function",
+           "parse_models", "document"]
+
+
+def radial_function(name: str, m: Medium, grid: int = 1024):
+    """R(r) of one profile as a fast callable, r in mm (any shape) -> (..., 3): the closed form
+    for the dipole, else log-log interpolation of R on `grid` log-spaced radii from 1e-6 mean free
+    paths to five times the plotting grid's end (0 beyond; constant below)."""
+    p = get(name)
+    if name == "dipole":
+        from harness import optics
+
+        return lambda r: optics.rd_radial(np.asarray(r, float)[..., None], m.sigma_s_prime_per_mm,
+                                          m.sigma_a_per_mm, m.eta)
+    st = m.sigma_t_prime
+    rr = np.geomspace(1e-6 / float(st.max()), float(radii_mm(m)[-1]) * 5.0, grid)
+    logR = np.log(np.maximum(p.radial(rr, m), 1e-300))
+    lr = np.log(rr)
+
+    def f(r):
+        r = np.asarray(r, float)
+        x = np.log(np.clip(r, rr[0], None)).ravel()
+        out = np.stack([np.interp(x, lr, logR[:, c]) for c in range(3)], -1)
+        return np.where((r.ravel() > rr[-1])[:, None], 0.0, np.exp(out)).reshape(*r.shape, 3)
+
+    return f
 
 
 def parse_models(text: str | None) -> list[str]:
