@@ -24,6 +24,7 @@ LLVM19 = "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1"
 REFERENCE_SPP = 1024          # a Mitsuba reference that is not cached or committed
 DIPOLE_SAMPLES = 20000        # straight-path integrator: area-uniform surface samples per half
 DIPOLE_PROBES = 16            # straight-path integrator: probe rays per pixel per half
+DIPOLE_TARGET_NOISE = 0.04    # compare and report: integrals refined to this relative noise (4 rounds at most)
 SPP_PER_PASS = 64             # samples per independent pass (two halves, variance)
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from harness import compare, metrics, thresholds
+from harness import compare, metrics, profiles, thresholds
 from harness.cli import main
 from harness.errors import HarnessError
 
@@ -74,8 +74,9 @@ def test_best_table_ties_within_the_floor_and_flags_disagreeing_metrics():
 
 
 def test_the_error_split_adds_up_to_the_signed_error(tmp_path):
-    """`split_signed`: approximation + model = total = the record's signed relative error, per
-    channel, exactly; `dominant` is the part with the larger magnitude."""
+    """`split_signed`: approximation + profile + geometry = total = the record's signed relative
+    error, per channel, exactly (model = profile + geometry); `dominant` is the part with the
+    largest magnitude; each part has a finite noise; the ladder has every profile."""
     import json
 
     from tests.conftest import ROOT
@@ -86,10 +87,15 @@ def test_the_error_split_adds_up_to_the_signed_error(tmp_path):
     assert r.exit_code == 0, r.output
     for rec in json.loads(out.read_text()):
         sp = rec["split_signed"]
-        np.testing.assert_allclose(np.add(sp["approximation"], sp["model"]), sp["total"], atol=1e-12)
+        parts = ("approximation", "profile", "geometry")
+        np.testing.assert_allclose(np.sum([sp[k] for k in parts], axis=0), sp["total"], atol=1e-12)
+        np.testing.assert_allclose(np.add(sp["profile"], sp["geometry"]), sp["model"], atol=1e-12)
         np.testing.assert_allclose(sp["total"], rec["signed_rel_error"], atol=1e-6)
-        big = "approximation" if np.abs(sp["approximation"]).mean() > np.abs(sp["model"]).mean() else "model"
-        assert rec["dominant"].startswith(big)
+        assert rec["dominant"] == max(parts, key=lambda k: np.abs(sp[k]).mean())
+        assert all(np.isfinite(sp["noise"][k]).all() and min(sp["noise"][k]) >= 0 for k in parts)
+        assert [row["profile"] for row in rec["profile_ladder"]] == list(profiles.NAMES)
+        for k in ("profile_error_flip", "geometry_error_flip", "noise_floor_profile_flip"):
+            assert isinstance(rec[k], float)
     assert "best sphere/Marble by signed:" in r.output
 
 

@@ -56,6 +56,9 @@ class Profile:
     source = ""
     valid_when = ""
     total_is_closed_form = False
+    # R(r) r does not vanish as r -> 0 (single scattering, a 1/r fit): area-uniform samples
+    # rarely land where it peaks, so the integrator adds probes around each pixel
+    singular_near_field = False
 
     def radial(self, r_mm, m: Medium) -> np.ndarray:
         """R(r) per channel, shape (len(r), 3), 1/mm^2, for r > 0."""

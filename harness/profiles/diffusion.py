@@ -132,6 +132,7 @@ class PhotonBeamDiffusion(Profile):
               "of density sigma_t' exp(-sigma_t' t) along the refracted beam, weight albedo'^2 and the "
               "near-source correction 1 - exp(-2 sigma_t' (d_r + t)), plus exact single scattering")
     valid_when = "multiple scattering by diffusion (reduced albedo near 1); single scattering exact"
+    singular_near_field = True
 
     def radial(self, r_mm, m):
         k = _better_dipole_constants(m)

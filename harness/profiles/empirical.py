@@ -42,6 +42,7 @@ class ChristensenBurley(Profile):
               "d = l / s with l = 1/sigma_t'; A the exact half-space's diffuse reflectance at the material's eta (adding-doubling)")
     valid_when = "an empirical fit for surface albedo A in (0, 1); its shape was fitted at one index of refraction"
     total_is_closed_form = True
+    singular_near_field = True
 
     def radial(self, r_mm, m):
         A = surface_albedo(m)

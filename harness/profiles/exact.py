@@ -80,6 +80,13 @@ class Exact(Profile):
             out[:, c] = v * st * st
         return out
 
+    def outside_validity(self, m):
+        from harness.profiles.halfspace_mc import LONG_WALK_ALBEDO
+
+        hi = [f"{c}: {a:.6f}" for c, a in zip("RGB", m.albedo_prime) if a >= LONG_WALK_ALBEDO]
+        return ([f"reduced albedo {', '.join(hi)}: without absorption the walk ends by a heavy-tailed roulette, "
+                 "and its normal view read 1.5% below adding-doubling (albedo 1, eta 1.3)"] if hi else [])
+
     def local(self, m):
         return np.array([tab["local"] for tab in self._tables(m)])
 

@@ -26,8 +26,15 @@ import math
 
 import numpy as np
 
-VERSION = 1
+VERSION = 2          # 2: the long-walk roulette (albedo 1 terminates)
 N_BINS = 72
+# without absorption (albedo 1: Spectralon) a walk ends only by leaving, and the return time to a
+# plane has no finite mean, so the longest of a batch never ends: past LONG_WALK collisions each
+# further one is a roulette (survive with LONG_WALK_SURVIVAL, weight divided by it). It is exact
+# in expectation but heavy-tailed, so it is used only where absorption cannot end the walks.
+LONG_WALK = 20000
+LONG_WALK_SURVIVAL = 0.9995
+LONG_WALK_ALBEDO = 0.99999
 R_MIN_MFP = 1e-3
 BATCHES = 8
 
@@ -66,12 +73,13 @@ def _walk(albedo: float, eta: float, photons: int, seed: int, edges: np.ndarray)
     w = Float(1.0)
     first = Bool(True)
     alive = Bool(True)
-    state = (p, d, w, first, alive, rng)
+    n = UInt32(0)
+    state = (p, d, w, first, alive, rng, n)
 
-    def cond(p, d, w, first, alive, rng):
+    def cond(p, d, w, first, alive, rng, n):
         return alive
 
-    def body(p, d, w, first, alive, rng):
+    def body(p, d, w, first, alive, rng, n):
         t = -dr.log(1.0 - rng.next_float32())
         z_new = p.z + t * d.z
         leaves = z_new < 0.0
@@ -111,7 +119,15 @@ def _walk(albedo: float, eta: float, photons: int, seed: int, edges: np.ndarray)
         survive = u3 < 0.5
         w = dr.select(low & survive, w * 2.0, w)
         alive = alive & ~escape & ~(low & ~survive) & (w > 0.0)
-        return p, d, w, first, alive, rng
+        # a walk that has not ended after LONG_WALK collisions (albedo 1 has no absorption, and
+        # the return time to a plane has no finite mean) meets a roulette at every further one:
+        # survive with LONG_WALK_SURVIVAL, weight divided by it (exact in expectation)
+        n = dr.select(coll, n + 1, n)
+        long = coll & (n > LONG_WALK) & (albedo >= LONG_WALK_ALBEDO)
+        u4 = rng.next_float32()
+        w = dr.select(long, w / LONG_WALK_SURVIVAL, w)
+        alive = alive & ~(long & (u4 >= LONG_WALK_SURVIVAL))
+        return p, d, w, first, alive, rng, n
 
     dr.while_loop(state, cond, body)
     return np.asarray(exit_acc, np.float64)[:n_bins], np.asarray(rad_acc, np.float64)[:n_bins]
@@ -159,5 +175,5 @@ def table(albedo: float, eta: float, photons: int = 1 << 18, seed: int = 0, use_
                "radiance_up_total_stderr": float(rad.sum(axis=1).std(ddof=1) / math.sqrt(len(rad))),
                "delta_radiance_up": float(albedo) / (8.0 * math.pi)}
     if use_cache:
-        cache.store(key, {k: np.asarray(v) for k, v in out.items()}, {"scalars": scalars, "version": VERSION})
+        cache.store(key, {k: np.asarray(v) for k, v in out.items()}, {"scalars": scalars, "version": VERSION}, root)
     return {**out, **scalars}

@@ -166,6 +166,7 @@ STRAIGHT_PATHS = ("through_anything", "inside_only")
 
 
 BATCHES = 8   # independent batches of probes: the variance comes from their spread
+MAX_ROUNDS = 4
 WIDE = 30.0   # an object whose area exceeds WIDE x pi r90^2 of its profile is "wide": probes only
 
 
@@ -175,18 +176,25 @@ def choose_strategy(geom, kernel: "Kernel", samples, probes) -> tuple[int, int, 
     area against the profile's footprint pi r90^2 (r90: the radius holding 90% of R r dr, mean
     over channels) decides: area-uniform samples on a compact object, where they serve every
     pixel at once; probes on a wide one, where uniform samples rarely land near a pixel (a
-    60 mm slab at albedo 0.96: 11% noise from 20,000 uniform samples, 1.2% from 16 probes)."""
+    60 mm slab at albedo 0.96: 11% noise from 20,000 uniform samples, 1.2% from 16 probes).
+    A profile whose R r peaks at r = 0 (pbd, cb15) adds half as many probes on a compact object
+    (Marble sphere, cb15: 29% noise from uniform samples alone, 16% with 8 probes per pixel)."""
     area = float(geom.shading_mesh.area)
     d = kernel.density(probe_sampling.object_diameter_mm(geom))
     cum = np.cumsum(d.mass)
     r90 = float(d.edges[1:][np.searchsorted(cum, 0.9)])
     ratio = area / (np.pi * r90 * r90)
+    near = profiles.get(kernel.profile).singular_near_field
     if samples is None and probes is None:
         if ratio > WIDE:
             return 0, settings.DIPOLE_PROBES, f"probes: area {ratio:.0f} x pi r90^2 (> {WIDE:g}, a wide object)"
+        if near:
+            return (settings.DIPOLE_SAMPLES, settings.DIPOLE_PROBES // 2,
+                    f"mis: area {ratio:.0f} x pi r90^2 (<= {WIDE:g}, a compact object), probes for the profile's "
+                    "singular near field")
         return settings.DIPOLE_SAMPLES, 0, f"area-uniform: area {ratio:.0f} x pi r90^2 (<= {WIDE:g}, a compact object)"
     if probes is None:
-        probes = 0 if samples else settings.DIPOLE_PROBES
+        probes = (settings.DIPOLE_PROBES // 2 if near else 0) if samples else settings.DIPOLE_PROBES
     if samples is None:
         samples = 0 if probes else settings.DIPOLE_SAMPLES
     s, p = int(samples), int(probes)
@@ -196,10 +204,12 @@ def choose_strategy(geom, kernel: "Kernel", samples, probes) -> tuple[int, int, 
 
 def render(scene, samples: int | None = None, seed: int = 0, progress: bool = True,
            straight_path: str = "through_anything", profile: str = "dipole",
-           probes: int | None = None) -> Reference:
+           probes: int | None = None, target_noise: float | None = None) -> Reference:
     """The straight-path integral with `samples` area-uniform surface samples and `probes` probes
     per pixel in each of two independent halves (each half is four batches; the variance is
     that of the eight batches' mean). Both None: `choose_strategy` picks by the object's size.
+With `target_noise`, rounds of eight more batches follow until the relative noise (RMS over
+object pixels / mean) is at most it, or MAX_ROUNDS rounds have run; the sidecar says which.
 
     profile: the R of Equation 2 (harness/profiles): `dipole` (default, the TSM paper's),
     `better_dipole`, `pbd`, `cb15` or `exact`.
@@ -224,30 +234,44 @@ def render(scene, samples: int | None = None, seed: int = 0, progress: bool = Tr
     batches = []
     import sys
 
-    from rich.progress import track
+    from rich.progress import Progress
+
+    def noise_of(stack):
+        m = stack.mean(0)[mask]
+        v = stack.var(0, ddof=1)[mask] / len(stack)
+        return float(np.sqrt(v.mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
 
     # a bar where someone watches one; where output is a log (make, CI) a transient bar left a
-    # blank line per reference
-    for _ in track(range(BATCHES), description=f"{profile} integral {scene.name}/{scene.medium.name}",
-                   disable=not (progress and sys.stderr.isatty()), transient=True):
-        B = gather(scene, geom, x_out, n_out, kernel, per_batch, probes_per_batch, rng, straight_path)
-        img = np.zeros((*mask.shape, 3), np.float32)
-        img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
-        batches.append(img)
+    # blank line per reference. Rounds of BATCHES batches until target_noise (or MAX_ROUNDS).
+    with Progress(transient=True, disable=not (progress and sys.stderr.isatty())) as bar:
+        task = bar.add_task(f"{profile} integral {scene.name}/{scene.medium.name}", total=BATCHES)
+        while True:
+            for _ in range(BATCHES):
+                B = gather(scene, geom, x_out, n_out, kernel, per_batch, probes_per_batch, rng, straight_path)
+                img = np.zeros((*mask.shape, 3), np.float32)
+                img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
+                batches.append(img)
+                bar.advance(task)
+            if (target_noise is None or len(batches) >= MAX_ROUNDS * BATCHES
+                    or noise_of(np.stack(batches).astype(np.float64)) <= target_noise):
+                break
+            bar.update(task, total=len(batches) + BATCHES)
     surface = surface_term(scene, geom, x_out, n_out, dirs)
     if surface is not None:
         for img in batches:
             img[mask] += surface.astype(np.float32)
     stack = np.stack(batches).astype(np.float64)
-    half = BATCHES // 2
+    half = len(batches) // 2
     halves = (stack[:half].mean(0).astype(np.float32), stack[half:].mean(0).astype(np.float32))
     mean = stack.mean(0).astype(np.float32)
-    var = (stack.var(0, ddof=1) / BATCHES).astype(np.float32)      # variance of the mean
+    var = (stack.var(0, ddof=1) / len(batches)).astype(np.float32)      # variance of the mean
     m = mean[mask]
     noise = float(np.sqrt(var[mask].mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
     meta = {"renderer": "dipole", "profile": profile, "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
             "material": scene.medium.name, "samples_per_half": per_batch * half,
-            "probes_per_pixel_per_half": probes_per_batch * half, "spp": (per_batch + probes_per_batch) * BATCHES,
+            "probes_per_pixel_per_half": probes_per_batch * half,
+            "spp": (per_batch + probes_per_batch) * len(batches), "batches": len(batches),
+            "target_noise": target_noise,
             "strategy": strategy,
             "sampling": ("area-uniform surface samples and probe rays per pixel, multi-sample MIS "
                          "(harness/reference/straight_path_kernel.py, probe_sampling.py)"),

@@ -48,10 +48,11 @@ class ReferenceStore:
         return mitsuba.cache_key(scene, mitsuba.choose_settings(scene))
 
     @staticmethod
-    def dipole_key(scene, samples: int | None, seed: int = 0, profile: str = "dipole", probes: int | None = None) -> str:
+    def dipole_key(scene, samples: int | None, seed: int = 0, profile: str = "dipole", probes: int | None = None,
+                   target_noise: float | None = None) -> str:
         return cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
                               "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed,
-                              "profile": profile, "probes": probes})
+                              "profile": profile, "probes": probes, "target_noise": target_noise})
 
     @property
     def mesh_root(self) -> Path:
@@ -126,15 +127,16 @@ class ReferenceStore:
 
     # ------------------------------------------------------------------ the dipole
     def dipole(self, scene, samples: int | None = None, seed: int = 0, progress: bool = True, profile: str = "dipole",
-               probes: int | None = None) -> Reference:
+               probes: int | None = None, target_noise: float | None = settings.DIPOLE_TARGET_NOISE) -> Reference:
         """The straight-path integral with `profile` (cached by everything that decides it)."""
-        key = self.dipole_key(scene, samples, seed, profile, probes)
+        key = self.dipole_key(scene, samples, seed, profile, probes, target_noise)
         w, h = scene.camera.resolution
         hit = cache.load(key, self.root, shapes={k: (h, w, 3) for k in ("mean", "var", "h0", "h1")})
         if hit is not None:
             a = hit[0]
             return Reference(a["mean"], a["var"], (a["h0"], a["h1"]), hit[1])
-        r = dipole.render(scene, samples, seed, progress=progress, profile=profile, probes=probes)
+        r = dipole.render(scene, samples, seed, progress=progress, profile=profile, probes=probes,
+                          target_noise=target_noise)
         cache.store(key, {"mean": r.mean, "var": r.variance, "h0": r.halves[0], "h1": r.halves[1]}, r.sidecar, self.root)
         return r
 
