@@ -68,7 +68,8 @@ def variants_cmd(all_settings, files):
 @click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.settings", fromlist=["x"]).REFERENCE_SPP,
               show_default=True, help="mitsuba: sample budget (at least 2: the variance needs two independent passes)")
 @click.option("--time-budget", type=PositiveFinite(), help="mitsuba: seconds budget")
-@click.option("--target-noise", type=PositiveFinite(), help="mitsuba: stop at this relative noise (e.g. 0.01)")
+@click.option("--target-noise", type=PositiveFinite(), help="mitsuba: stop at this relative noise (e.g. 0.01); "
+              "dipole: add rounds of batches until it (16 rounds at most)")
 @click.option("--samples", type=click.IntRange(min=0),
               help="dipole: area-uniform surface samples per half (default: chosen by the object's size; 0: none)")
 @click.option("--probes", type=click.IntRange(min=0),
@@ -114,7 +115,8 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
 
         if samples == 0 and probes == 0:
             raise HarnessError("--samples 0 --probes 0: the integrator needs one of them > 0")
-        ref = dipole.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes)
+        ref = dipole.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes,
+                            target_noise=target_noise, max_rounds=16 if target_noise else None)
     else:
         from harness.reference import mitsuba
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from harness import camera, concavity, images, metric_registry, metrics, plots, settings, validity
 from harness import spec as spec_mod
-from harness.errors import SpecError
+from harness.errors import HarnessError, MethodError, SpecError
 from harness.meshes import scene_geometry
 from harness.reference.mitsuba import Budget
 from harness.reference.store import DEFAULT as DEFAULT_STORE
@@ -239,7 +239,10 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
     """One method's render against everything: (the record, the Comparison with its maps)."""
     scene, ref = a.scene, a.ref
     total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{meth.name}", a.ref_name), coverage=a.coverage)
-    approx = metrics.compare(res.image, a.dip.mean, names=(f"{meth.kind}:{meth.name}", "dipole"), coverage=a.coverage)
+    # the approximation error: against the exact integral of the method's own profile
+    own = method_profile(meth)
+    approx = metrics.compare(res.image, a.ladder.get(own, a.dip).mean,
+                             names=(f"{meth.kind}:{meth.name}", f"integral:{own}"), coverage=a.coverage)
     fmap, m, flag = total.maps["flip"], total.mask, a.flags.flag
     fl_in, fl_out = flag & m, ~flag & m
     pp = concavity.predictive_power(flag, fmap, m, HIGH_ERROR_FLIP)
@@ -260,6 +263,9 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "significant": bool(total.flip > a.floor["flip"]),
         "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
         "noise_floor_dipole_flip": a.dip_floor["flip"],
+        "noise_floor_approx_flip": (a.dip_floor["flip"] if own == "dipole" or own not in a.ladder else
+                                    metrics.noise_floor(*a.ladder[own].halves, coverage=a.coverage,
+                                                        what=f"the {own} integral")["flip"]),
         "model_error_flip": model.flip if model else None,
         "model_error_rmse": model.rmse if model else None,
         **split_fields(res.image, a, meth, total.mask),
@@ -468,6 +474,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
             images.save_render(out_dir / f"{tag}-integral-{p}.exr", ref_p.mean, ref_p.sidecar, variance=ref_p.variance,
                                coverage=a.coverage)
             arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
+            arts[f"exr:integral, {p} variance"] = images.variance_path(out_dir / f"{tag}-integral-{p}.exr")
     images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, a.flags.flag, 0.9 / max(float(ref.mean.max()), 1e-12)))
     arts["flags"] = out_dir / f"{tag}.flags.png"
     # the references themselves, beside the methods' images, so the page links every input
@@ -525,10 +532,17 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         arts, shown, recs = {}, [], []
         for meth in meths:
             try:
-                res = meth.render(scene, a.geom)
-                cov_check = (external.check_coverage(meth.name, res.image, res.coverage, a.coverage)
-                             if meth.kind in ("external", "plugin") else None)
-            except external.RendererError as e:
+                try:
+                    res = meth.render(scene, a.geom)
+                    cov_check = (external.check_coverage(meth.name, res.image, res.coverage, a.coverage)
+                                 if meth.kind in ("external", "plugin") else None)
+                except MethodError:
+                    raise
+                except HarnessError as e:
+                    raise MethodError(meth.name, str(e)) from e
+                except Exception as e:   # any other failure of one method (GL, a plugin's bug) is that method's
+                    raise MethodError(meth.name, f"{type(e).__name__}: {e}") from e
+            except MethodError as e:
                 log(f"{a.tag}: {e}")
                 out.failures.append({"scene": scene.name, "material": scene.medium.name, "variant": meth.name,
                                      "error": e.what, "stderr_tail": e.stderr_tail})

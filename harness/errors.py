@@ -24,6 +24,15 @@ class ImageError(HarnessError):
     pass
 
 
+class MethodError(HarnessError):
+    """A method (TSM variant, variant file, external renderer, plugin) failed on one scene: a
+    reported failure of that record, not of the run (compare keeps every other record)."""
+
+    def __init__(self, method: str, what: str, stderr_tail: str = ""):
+        super().__init__(f"method {method}: {what}")
+        self.method, self.what, self.stderr_tail = method, what, stderr_tail
+
+
 def os_error_message(path, e: OSError) -> str:
     """`PATH: cannot write (REASON); FIX` for an OSError met while writing `path`."""
     import errno

@@ -45,7 +45,7 @@ import numpy as np
 
 from harness import camera as cammod
 from harness import optics
-from harness.errors import HarnessError
+from harness.errors import HarnessError, MethodError
 
 PROTOCOL = "tsmh-external/1"
 PLUGIN_GROUP = "tsmh.renderers"
@@ -54,7 +54,7 @@ DEFAULT_TIMEOUT_S = 600.0
 STDERR_TAIL_LINES = 15
 
 
-class RendererError(HarnessError):
+class RendererError(MethodError):
     """An external renderer failed; the message names it and shows the tail of its stderr."""
 
     def __init__(self, renderer: str, what: str, stderr: str = ""):
@@ -62,8 +62,9 @@ class RendererError(HarnessError):
         msg = f"renderer {renderer}: {what}"
         if tail:
             msg += "\n  --- last lines of its stderr ---\n  " + tail.replace("\n", "\n  ")
-        super().__init__(msg)
-        self.renderer, self.what, self.stderr_tail = renderer, what, tail
+        HarnessError.__init__(self, msg)
+        self.method = self.renderer = renderer
+        self.what, self.stderr_tail = what, tail
 
 
 # ------------------------------------------------------------------ the scene document

@@ -435,3 +435,23 @@ def test_external_check_reports_a_good_renderer_and_names_a_bad_one(tmp_path):
     script.write_text(ODD_RENDERER)
     r = CliRunner().invoke(main, ["external", "check", f"{{python}} {script} flip {{scene_json}} {{out_exr}} {{out_json}}"])
     assert r.exit_code == 2 and "upside down" in r.output, r.output
+
+
+def test_a_failing_tsm_variant_is_a_reported_failure_and_the_run_goes_on(tmp_path, gl, monkeypatch):
+    """Any kind of method that fails (here a TSM variant whose renderer raises an unforeseen
+    error) becomes a MethodError: one entry in `failures`, every other record kept."""
+    import tsm_gl.renderer as tsm
+
+    real = tsm.render
+
+    def flaky(scene, variant):
+        if getattr(variant, "name", variant) == "tsm_256":
+            raise RuntimeError("GL_OUT_OF_MEMORY (simulated)")
+        return real(scene, variant)
+
+    monkeypatch.setattr(tsm, "render", flaky)
+    res = compare.run([str(_scene_file(tmp_path))], ["paper", "tsm_256", "fastest"], None, "dipole", None,
+                      dipole_samples=1000, progress=False, log=lambda *a: None)
+    assert [r["variant"] for r in res.records] == ["paper", "fastest"]
+    assert len(res.failures) == 1 and res.failures[0]["variant"] == "tsm_256"
+    assert "GL_OUT_OF_MEMORY" in res.failures[0]["error"]

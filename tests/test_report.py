@@ -112,7 +112,8 @@ def test_compare_cli_end_to_end_json_keys(tmp_path, tiny_suite):
     scene = tiny_suite.parent / "tiny.toml"
     out_json, out_dir = tmp_path / "out.json", tmp_path / "cmp"
     r = CliRunner().invoke(main, ["compare", str(scene), "--variants", "paper,tsm_256", "--materials", "Skin1,Marble",
-                                  "--spp", "32", "--json", str(out_json), "--out", str(out_dir)])
+                                  "--spp", "32", "--json", str(out_json), "--out", str(out_dir),
+                                  "--profiles", "dipole,exact"])   # the smallest ladder (the full one: test_verdicts)
     assert r.exit_code == 0, r.output
     recs = json.loads(out_json.read_text())
     assert len(recs) == 4
@@ -245,7 +246,7 @@ def test_compare_thresholds_exit_codes_and_junit(tmp_path, tiny_suite):
 
     scene = tiny_suite.parent / "tiny.toml"
     base = ["compare", str(scene), "--variants", "paper", "--materials", "Skin1", "--spp", "16",
-            "--out", str(tmp_path / "cmp"), "--json", str(tmp_path / "r.json")]
+            "--out", str(tmp_path / "cmp"), "--json", str(tmp_path / "r.json"), "--profiles", "dipole,exact"]
     r = CliRunner().invoke(main, base + ["--fail", "flip=0.99", "--warn", "flip=0.98"])
     assert r.exit_code == 0, r.output
     assert re.search(r"^PASS tiny/Skin1/paper flip=\d\.\d{4} \(floor \d\.\d{4}\) signed=", r.output, re.M), r.output

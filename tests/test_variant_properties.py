@@ -74,7 +74,7 @@ def _check(base_name, kw, base_energy={}):
     try:
         v = dataclasses.replace(VARIANTS[base_name], name="drawn", **kw)
     except HarnessError as e:   # e.g. the exhaustive level's loop bound at a large TSM
-        assert "exhaustive_tsm_max" in str(e) or "global_scale" in str(e), str(e)
+        assert any(k in str(e) for k in ("exhaustive_tsm_max", "global_scale", "even lattice")), str(e)
         return
     img = tsm.render(tiny_sphere("Skin1", 16), v, frames=1, warmup=0).image
     assert np.isfinite(img).all() and (img >= 0).all() and img.max() > 0, (base_name, kw)

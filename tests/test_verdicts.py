@@ -175,7 +175,7 @@ def test_inverted_thresholds_exit_2():
     from tests.conftest import ROOT
 
     r = CliRunner().invoke(main, ["compare", str(ROOT / "scenes" / "sphere.toml"), "--fail", "flip=0.2",
-                                  "--warn", "flip=0.3", "--no-render-missing"])
+                                  "--warn", "flip=0.3", "--no-render-missing", "--profiles", "dipole,exact"])
     assert r.exit_code == 2 and "beyond --fail" in r.output, r.output
 
 

@@ -28,7 +28,7 @@ LIMITS = {
     "tsm_resolution_min": 16, "tsm_resolution_max": 4096,
     "samples_min": 5, "samples_max": 101,
     "local_size_max": 31,
-    "lut_normal_bins_max": 33, "lut_even_normal_bins_min": 8, "lut_depth_nodes_max": 256, "lut_entries_max": 1 << 22,
+    "lut_normal_bins_max": 33, "lut_even_normal_bins_min": 8, "lut_even_normal_bins_samples_min": 9, "lut_depth_nodes_max": 256, "lut_entries_max": 1 << 22,
     "proximity_mfp_max": 10.0,
     "exhaustive_cells_max": 128, "exhaustive_lod_max": 4, "exhaustive_evaluations_max": 1 << 17,
 }
@@ -95,6 +95,11 @@ class Variant:
                 f"surface facing the light reads as tilted by {math.degrees(math.asin(1.0 / nb)):.0f} degrees "
                 f"(the slab's energy +10 to +41% at 4 x 4 and 2 x 2, measured); use an odd k, or k >= "
                 f"{L['lut_even_normal_bins_min']} (the paper's 8 x 8: +3 to +6%)")
+        if nb % 2 == 0 and self.samples < L["lut_even_normal_bins_samples_min"]:
+            bad("lut_shape", f"S = {nb} x {nb} with {self.samples} samples: an even lattice's off-axis tilt over the "
+                f"coarse pattern's large cells reads the slab +17 to +24% bright (8 x 8 and 10 x 10 at 5 samples, "
+                f"measured; +2 to +6% from 9 samples on); use an odd k, or samples >= "
+                f"{L['lut_even_normal_bins_samples_min']}")
         if not 2 <= T <= L["lut_depth_nodes_max"]:
             bad("lut_shape", f"T (depth nodes) must be 2 to {L['lut_depth_nodes_max']} (64 is the default)")
         if not self.samples <= R <= L["samples_max"]:

@@ -204,12 +204,13 @@ def choose_strategy(geom, kernel: "Kernel", samples, probes) -> tuple[int, int, 
 
 def render(scene, samples: int | None = None, seed: int = 0, progress: bool = True,
            straight_path: str = "through_anything", profile: str = "dipole",
-           probes: int | None = None, target_noise: float | None = None) -> Reference:
+           probes: int | None = None, target_noise: float | None = None, max_rounds: int | None = None) -> Reference:
     """The straight-path integral with `samples` area-uniform surface samples and `probes` probes
     per pixel in each of two independent halves (each half is four batches; the variance is
     that of the eight batches' mean). Both None: `choose_strategy` picks by the object's size.
 With `target_noise`, rounds of eight more batches follow until the relative noise (RMS over
-object pixels / mean) is at most it, or MAX_ROUNDS rounds have run; the sidecar says which.
+object pixels / mean) is at most it, or `max_rounds` (MAX_ROUNDS) rounds have run; the sidecar
+says how many batches ran.
 
     profile: the R of Equation 2 (harness/profiles): `dipole` (default, the TSM paper's),
     `better_dipole`, `pbd`, `cb15` or `exact`.
@@ -252,7 +253,7 @@ object pixels / mean) is at most it, or MAX_ROUNDS rounds have run; the sidecar 
                 img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
                 batches.append(img)
                 bar.advance(task)
-            if (target_noise is None or len(batches) >= MAX_ROUNDS * BATCHES
+            if (target_noise is None or len(batches) >= (max_rounds or MAX_ROUNDS) * BATCHES
                     or noise_of(np.stack(batches).astype(np.float64)) <= target_noise):
                 break
             bar.update(task, total=len(batches) + BATCHES)

@@ -128,7 +128,11 @@ class ReferenceStore:
     # ------------------------------------------------------------------ the dipole
     def dipole(self, scene, samples: int | None = None, seed: int = 0, progress: bool = True, profile: str = "dipole",
                probes: int | None = None, target_noise: float | None = settings.DIPOLE_TARGET_NOISE) -> Reference:
-        """The straight-path integral with `profile` (cached by everything that decides it)."""
+        """The straight-path integral with `profile` (cached by everything that decides it).
+        `target_noise` refines it only where the sample count is the integrator's own choice:
+        an explicit `samples` (a suite's dipole_samples) is a budget and is kept."""
+        if samples is not None:
+            target_noise = None
         key = self.dipole_key(scene, samples, seed, profile, probes, target_noise)
         w, h = scene.camera.resolution
         hit = cache.load(key, self.root, shapes={k: (h, w, 3) for k in ("mean", "var", "h0", "h1")})
