@@ -68,17 +68,13 @@ def radiance_normal_view(albedo: float, eta: float, light_theta_deg: float,
     return float(c * pi_brdf(albedo, eta, np.array([c]), optical_thickness)[0] / math.pi)
 
 
-SLAB_ANGLES_DEG = (0.0, 30.0, 60.0)
-
-
-def slab_closed_forms(material_names, regimes=("index_matched", "smooth_dielectric"), profile_names=None) -> list[dict]:
-    """The slab's exact centre value beside each profile's, per material and boundary regime: a
-    half-space viewed along its normal, lit at SLAB_ANGLES_DEG, L/E per RGB channel. Exact:
-    adding-doubling. A profile P: Ft(theta) cos(theta) Ft(0) total_P / pi with Schlick Ft (what the
-    integrator with P, and for the dipole the TSM, compute there). The ratio is the profile's own
-    error at the slab (`profiles`, one entry per profile; the dipole's at normal incidence also
-    as `dipole_over_exact`)."""
-    from harness import materials, optics, profiles
+def slab_closed_forms(material_names, regimes=("index_matched", "smooth_dielectric")) -> list[dict]:
+    """The slab's exact centre value beside the dipole's, per material and boundary regime: a
+    half-space lit and viewed along its normal, L/E per RGB channel. Exact: adding-doubling.
+    Dipole: Ft(in) Ft(out) Rd_total(albedo', A) / pi with Schlick Ft (what the TSM and the dipole
+    reference compute there). Their ratio is the dipole model's own error at the slab (every
+    profile's, at several angles: harness/profiles/slab_table.py)."""
+    from harness import materials, optics
 
     rows = []
     for name in material_names:
@@ -90,18 +86,6 @@ def slab_closed_forms(material_names, regimes=("index_matched", "smooth_dielectr
             exact = np.array([radiance_normal_view(float(a), eta, 0.0) for a in alb])
             ft = float(optics.schlick_transmittance(eta, 1.0))
             dip = ft * ft * optics.rd_total(alb, optics.A_of_eta(eta)) / math.pi
-            med = profiles.Medium(ss, sa, eta, m.name)
-            by_angle = {t: np.array([radiance_normal_view(float(a), eta, t) for a in alb]) for t in SLAB_ANGLES_DEG}
-            prows = []
-            for p in profile_names or profiles.NAMES:
-                tot = profiles.get(p).total(med)
-                ratios = []
-                for t, ex in by_angle.items():
-                    c = math.cos(math.radians(t))
-                    val = float(optics.schlick_transmittance(eta, c)) * c * ft * tot / math.pi
-                    ratios.append((val / ex).tolist())
-                prows.append({"profile": p, "ratio_by_angle": ratios, "angles_deg": list(SLAB_ANGLES_DEG)})
             rows.append({"material": m.name, "regime": regime, "eta": eta, "exact_L_over_E": exact.tolist(),
-                         "dipole_L_over_E": dip.tolist(), "dipole_over_exact": (dip / exact).tolist(),
-                         "profiles": prows})
+                         "dipole_L_over_E": dip.tolist(), "dipole_over_exact": (dip / exact).tolist()})
     return rows

@@ -392,7 +392,6 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     index.html."""
     from harness import images
     from harness import materials as materials_mod
-    from harness import oracle
 
     suite = load_suite(suite_name)
     now = dt.datetime.now()
@@ -422,8 +421,10 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     regime_summary = summarise_regimes(recs)
     best = compare.best_methods(recs)
     mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
-    slab_rows = oracle.slab_closed_forms(mats, sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"}),
-                                         compare.ladder_profiles(suite.profiles))
+    from harness.profiles import slab_table
+
+    slab_rows = slab_table.slab_closed_forms(mats, sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"}),
+                                             compare.ladder_profiles(suite.profiles))
     summary_plots = []
     if recs:
         plots.error_by_material_png(img_dir / "flip_by_material.png", recs, "flip")

@@ -21,7 +21,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from harness.profiles import halfspace_mc
+import harness.profiles.halfspace_mc as halfspace_mc
 from harness.profiles.base import Medium, Profile
 from harness.profiles.diffusion import BetterDipole
 

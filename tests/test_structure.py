@@ -1,0 +1,67 @@
+"""Structure checks over the source (ast): no import cycle among the modules' top-level imports.
+
+`from package import module` counts as importing the module (the package's __init__ may import
+its own modules without that being a cycle). Imports inside functions are not counted: two
+function-level cycles remain (reference.beams <-> reference.chains, report <-> sweep; #24)."""
+import ast
+
+from tests.conftest import ROOT
+
+
+def _modules():
+    out = {}
+    for top in ("harness", "tsm_gl"):
+        for p in (ROOT / top).rglob("*.py"):
+            parts = p.relative_to(ROOT).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            out[name] = p
+    return out
+
+
+def _top_level_imports(path, mods):
+    found = set()
+    for n in ast.parse(path.read_text()).body:
+        if isinstance(n, ast.Import):
+            found |= {a.name for a in n.names}
+        elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+            subs = {f"{n.module}.{a.name}" for a in n.names} & set(mods)
+            found |= subs if subs else {n.module}
+    return {m for m in found if m in mods}
+
+
+def _cycles(graph: dict) -> list:
+    state, cycle = {}, []
+
+    def visit(v, stack):
+        state[v] = 1
+        for w in graph[v]:
+            if state.get(w) == 1:
+                cycle.append(stack[stack.index(w):] + [w])
+            elif w not in state:
+                visit(w, stack + [w])
+        state[v] = 2
+
+    for v in sorted(graph):
+        if v not in state:
+            visit(v, [v])
+    return cycle
+
+
+def test_no_import_cycle_among_top_level_imports():
+    mods = _modules()
+    cycles = _cycles({m: _top_level_imports(p, mods) - {m} for m, p in mods.items()})
+    assert not cycles, f"import cycles: {cycles[:3]}"
+
+
+def test_the_check_finds_a_cycle(tmp_path):
+    """The check itself: two modules importing each other, through `import` and `from ... import`,
+    are found; a chain without a loop is not."""
+    a, b, c = tmp_path / "a.py", tmp_path / "b.py", tmp_path / "c.py"
+    a.write_text("import b\n")
+    b.write_text("from a import x\n")
+    c.write_text("import a\n")
+    mods = {"a": a, "b": b, "c": c}
+    graph = {m: _top_level_imports(p, mods) for m, p in mods.items()}
+    assert graph == {"a": {"b"}, "b": {"a"}, "c": {"a"}}
+    assert _cycles(graph) and set(_cycles(graph)[0]) == {"a", "b"}
+    assert _cycles({"c": {"a"}, "a": set()}) == []
