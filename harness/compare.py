@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from harness import camera, concavity, images, metric_registry, metrics, plots, settings, validity
+from harness.case import Case
 from harness import spec as spec_mod
 from harness.errors import HarnessError, MethodError, SpecError
 from harness.meshes import scene_geometry
@@ -46,7 +47,8 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
     """Validate everything a comparison needs before any rendering (minutes to hours later would
     be too late): every scene loads with its mesh, every material and method (TSM variant,
     variant file, external renderer, plugin) exists, the output folder is writable. Returns the
-    scenes (one per scene x material) and the methods. Raises HarnessError subclasses."""
+    Cases (harness/case.py: one per scene x material, the mesh read and hashed once) and the
+    methods. Raises HarnessError subclasses."""
     from harness import methods as methods_mod
 
     meths = methods_mod.resolve_all(variants, renderers, base_dir)
@@ -57,7 +59,7 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
         base = spec_mod.load(sp)
         scene_geometry(base)     # the mesh loads and bounds a medium, the camera is outside
         for m in _materials(base, list(materials) if materials else None):
-            pairs.append(base.with_material(m) if m else base)
+            pairs.append(Case.of(base.with_material(m) if m else base))
     return pairs, meths
 
 
@@ -71,7 +73,8 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
 
     store = store or DEFAULT_STORE
     budget = budget or Budget()
-    wanted, meths = plan(scene_paths, variants, materials, None, renderers, base_dir)
+    cases, meths = plan(scene_paths, variants, materials, None, renderers, base_dir)
+    wanted = [c.scene for c in cases]
     log(f"plan: {len(wanted)} scene x material, {len(meths)} method(s): {', '.join(m.name for m in meths)}; "
         f"reference: {reference}")
     est = {(r["scene"], r["material"]): r for r in store.estimate(wanted, budget)} if reference == "mitsuba" else {}
@@ -124,6 +127,7 @@ class Against:
     flags: object            # concavity flags
     validity: dict           # where the diffusion models hold (harness.validity)
     ladder: dict = field(default_factory=dict)    # profile -> the straight-path integral with it (Reference)
+    case: Case | None = None                        # what this was built from (scene, geometry, hash, coverage)
     ladder_rows: list = field(default_factory=list)   # per profile: FLIP and signed error against the path tracer
 
     @property
@@ -160,9 +164,9 @@ def _duration(secs: float) -> str:
 
 
 def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log,
-            ladder=None) -> Against:
-    geom = scene_geometry(scene)
-    cov = camera.pixel_coverage(scene.camera, geom.mesh)
+            ladder=None, case: Case | None = None) -> Against:
+    case = case or Case.of(scene)
+    scene, geom, cov = case.scene, case.geometry, case.coverage
     if not (cov >= 0.5).any():
         W, H = scene.camera.resolution
         raise SpecError(scene.source_file, [(
@@ -180,7 +184,8 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
     dip_floor = (metrics.noise_floor(*dip.halves, coverage=cov, samples=dip.sidecar.get("spp"), what="the dipole reference")
                  if ref is not dip else floor)
     model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
-    a = Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom), valid)
+    a = Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom), valid,
+                case=case)
     if mit is not None:
         a.ladder = {"dipole": dip}
         for p in ladder_profiles(ladder):
@@ -282,7 +287,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "reference_seconds": ref.sidecar.get("seconds"),
         "dipole_noise": a.dip.sidecar.get("relative_noise"),
         "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
-        "scene_hash": spec_mod.content_hash(scene), "gl_renderer": res.device,
+        "scene_hash": a.case.scene_hash if a.case else spec_mod.content_hash(scene), "gl_renderer": res.device,
         "frame_ms_source": res.sidecar.get("frame_ms_source", "median of 3 frames after 1 warm-up"),
         "metric_parameters": _plain(total.params),
         "versions": _plain({**(res.sidecar.get("versions") or {}), "reference": (ref.sidecar.get("versions") or {})}),
@@ -519,16 +524,19 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     process. A method that fails is recorded in `failures` and the rest of the run goes on."""
     from harness import external
 
-    wanted, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
+    cases, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
+    wanted = [c.scene for c in cases]
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
     ensure_references(store, wanted, reference, budget, render_missing, executor, progress, log)
     import time
 
-    for n_done, scene in enumerate(wanted):
+    for n_done, case in enumerate(cases):
+        scene = case.scene
         t_scene = time.perf_counter()
         a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log,
-                    ladder_profiles(list(profiles or []) + [method_profile(m) for m in meths]) if profiles else None)
+                    ladder_profiles(list(profiles or []) + [method_profile(m) for m in meths]) if profiles else None,
+                    case=case)
         arts, shown, recs = {}, [], []
         for meth in meths:
             try:

@@ -383,9 +383,30 @@ def _split_smooth(m: trimesh.Trimesh, angle_deg: float = 40.0):
     return np.asarray(sm.vertices, float), np.asarray(sm.faces, np.int64), n
 
 
+_GEOMETRIES: dict = {}     # hash of object + camera, require_closed -> Geometry (the last few, in this process)
+_GEOMETRIES_KEPT = 8
+
+
 def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
     """Build the scene's object in world space. With require_closed, refuse (MeshError) a mesh
-    that cannot bound a medium, naming the problem and the fix."""
+    that cannot bound a medium, naming the problem and the fix. The same object (by content hash:
+    its resolved spec and its mesh file's bytes) gets the same Geometry back within a process,
+    with its ray-query structures, so that a run reads and builds each mesh once (every material
+    of a scene shares it: the key is the object, the camera and the mesh file). Callers must not
+    modify it."""
+    from harness import spec as spec_mod
+
+    key = (spec_mod.content_hash(scene, ("object", "camera")), require_closed)
+    hit = _GEOMETRIES.pop(key, None)
+    if hit is None:
+        hit = _build_geometry(scene, require_closed)
+    _GEOMETRIES[key] = hit
+    while len(_GEOMETRIES) > _GEOMETRIES_KEPT:
+        _GEOMETRIES.pop(next(iter(_GEOMETRIES)))
+    return hit
+
+
+def _build_geometry(scene, require_closed: bool) -> Geometry:
     obj = scene.object
     if obj.primitive:
         base = primitive(obj.primitive, obj.tube_ratio)

@@ -24,6 +24,7 @@ Example::
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -366,15 +367,26 @@ def source_file(scene: Scene) -> str:
     return scene.source_file
 
 
-def content_hash(scene: Scene) -> str:
-    """sha256 over the resolved scene (canonical JSON, sorted keys) and the mesh file's bytes."""
+@functools.lru_cache(maxsize=64)
+def _file_sha256(path: str, size: int, mtime_ns: int) -> str:
+    """sha256 of a mesh file, read once per (path, size, modification time) in a process: a run
+    hashes each mesh once however many times its scene's hash is asked for."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def content_hash(scene: Scene, parts: tuple[str, ...] | None = None) -> str:
+    """sha256 over the resolved scene (canonical JSON, sorted keys) and the mesh file's bytes.
+    `parts`: only these top-level tables (e.g. ("object", "camera"): what decides the geometry)."""
     from harness import meshes  # local import: meshes depends on spec
 
     payload = scene.resolved_dict()
+    if parts is not None:
+        payload = {k: v for k, v in payload.items() if k in parts}
     payload["geometry_version"] = meshes.GEOMETRY_VERSION  # tessellation of primitives, normals
-    if scene.object.mesh:
+    if scene.object.mesh and "object" in payload:
         path = meshes.find_mesh(scene.object.mesh, source_dir(scene))
-        payload["object"]["mesh"] = hashlib.sha256(path.read_bytes()).hexdigest()
+        st = path.stat()
+        payload["object"]["mesh"] = _file_sha256(str(path.resolve()), st.st_size, st.st_mtime_ns)
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 

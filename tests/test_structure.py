@@ -65,3 +65,29 @@ def test_the_check_finds_a_cycle(tmp_path):
     assert graph == {"a": {"b"}, "b": {"a"}, "c": {"a"}}
     assert _cycles(graph) and set(_cycles(graph)[0]) == {"a", "b"}
     assert _cycles({"c": {"a"}, "a": set()}) == []
+
+
+def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch):
+    """#24: the walk from compare to its records reads the mesh file once and hashes it once, for
+    every material and method (a Case is built per scene x material in `plan`; the geometry is
+    shared by the object and camera it comes from)."""
+    import trimesh
+
+    from harness import compare, meshes, spec
+    from tests.conftest import ROOT  # noqa: F401
+
+    mesh = tmp_path / "ball.ply"
+    trimesh.creation.icosphere(subdivisions=2, radius=1.0).export(mesh)
+    (tmp_path / "ball.toml").write_text(
+        '[object]\nmesh = "ball.ply"\nsize_mm = 10.0\n[material]\npreset = "Skin1"\n'
+        '[camera]\nresolution = [16, 16]\n')
+    loads = []
+    real_load = meshes.load_file
+    monkeypatch.setattr(meshes, "load_file", lambda p: loads.append(p) or real_load(p))
+    before = spec._file_sha256.cache_info().misses
+    res = compare.run([str(tmp_path / "ball.toml")], ["paper", "fastest"], ["Skin1", "Marble"], "dipole", None,
+                      dipole_samples=300, progress=False, log=lambda *a: None)
+    assert len(res.records) == 4 and not res.failures
+    assert len(loads) == 1, loads
+    assert spec._file_sha256.cache_info().misses - before == 1
+    assert len({r["scene_hash"] for r in res.records}) == 2     # one per material
