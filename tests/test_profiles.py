@@ -183,3 +183,26 @@ def test_a_profile_the_shader_cannot_evaluate_is_refused():
         replace(get_variant("paper"), name="x", profile="cb15", rd="analytic")
     with pytest.raises(HarnessError, match="profile"):
         replace(get_variant("paper"), name="x", profile="nope")
+
+
+@pytest.mark.parametrize("scene_name,material,profile", [("sphere", "Marble", "dipole"), ("u_block", "Skin1", "cb15")])
+def test_the_integrators_strategies_agree(scene_name, material, profile):
+    """Area-uniform samples, probes and their MIS are three estimators of one integral: their
+    totals over the image agree within their spread (independent seeds), on a convex and on a
+    concave planar object, for a smooth profile and a peaked one."""
+    from harness import spec
+    from harness.reference import dipole
+    from tests.conftest import ROOT
+
+    sc = spec.load(ROOT / "scenes" / f"{scene_name}.toml").with_material(material)
+    sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (16, 16)})})
+    means, errs = [], []
+    for n, p in ((6000, 0), (0, 24), (1500, 8)):
+        s = np.array([dipole.render(sc, n, seed=k, progress=False, probes=p, profile=profile).mean.sum()
+                      for k in range(4)])
+        means.append(s.mean())
+        errs.append(s.std(ddof=1) / 2.0)
+    for i in range(3):
+        for j in range(i + 1, 3):
+            z = (means[i] - means[j]) / np.hypot(errs[i], errs[j])
+            assert abs(z) < 4.0, (means, errs)
