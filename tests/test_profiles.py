@@ -206,3 +206,16 @@ def test_the_integrators_strategies_agree(scene_name, material, profile):
         for j in range(i + 1, 3):
             z = (means[i] - means[j]) / np.hypot(errs[i], errs[j])
             assert abs(z) < 4.0, (means, errs)
+
+
+def test_unknown_profiles_in_a_suite_or_compare_name_the_field(tmp_path):
+    from tests.test_external import _scene_file
+
+    _scene_file(tmp_path)
+    suite = tmp_path / "s.toml"
+    suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper"]\nprofiles = ["dipole", "bogus"]\n')
+    r = CliRunner().invoke(main, ["report", "--suite", str(suite), "--history", str(tmp_path / "h.sqlite")])
+    assert r.exit_code == 2 and "profiles" in r.output and "bogus" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(main, ["compare", str(tmp_path / "tiny.toml"), "--profiles", "dipole,nope",
+                                  "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "--profiles" in r.output and "nope" in r.output
