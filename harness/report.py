@@ -24,8 +24,19 @@ SCHEMA_PATH = Path(__file__).parent / "schemas" / "report.schema.json"
 
 
 def report_schema() -> dict:
-    """The JSON Schema of report.json (harness/schemas/report.schema.json)."""
+    """The JSON Schema of report.json (harness/schemas/report.schema.json); its records' part
+    is generated from the Record model (harness/records.py) and a test keeps the file equal to it."""
     return json.loads(SCHEMA_PATH.read_text())
+
+
+def generated_report_schema() -> dict:
+    """report.schema.json as it must read: the committed top level with the records' items
+    generated from `records.Record`."""
+    from harness import records
+
+    s = report_schema()
+    s["properties"]["records"]["items"] = records.record_schema()
+    return s
 
 
 def validate_records(records: list, what: str = "--json") -> None:
@@ -35,7 +46,9 @@ def validate_records(records: list, what: str = "--json") -> None:
 
     from harness import images
 
-    item = report_schema()["properties"]["records"]["items"]
+    from harness.records import record_schema
+
+    item = record_schema()
     for r in records:
         try:
             jsonschema.validate(json.loads(images.json_text(r)), item)

@@ -91,3 +91,29 @@ def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch
     assert len(loads) == 1, loads
     assert spec._file_sha256.cache_info().misses - before == 1
     assert len({r["scene_hash"] for r in res.records}) == 2     # one per material
+
+
+def test_the_record_schema_is_generated_from_the_record_model():
+    """harness/schemas/report.schema.json's records are `harness.records.Record`'s schema: change
+    the model, then regenerate the file with `report.generated_report_schema()`."""
+    import json
+
+    from harness import report
+
+    assert report.report_schema() == json.loads(json.dumps(report.generated_report_schema())), (
+        "report.schema.json is stale: write json.dumps(report.generated_report_schema(), indent=2) to it")
+
+
+def test_a_record_missing_a_required_field_is_refused():
+    import pytest
+
+    from harness import records, report
+    from harness.errors import HarnessError
+
+    rec = {k: None for k in records.record_schema()["required"]}
+    rec.update(scene="s", material="m", variant="v", reference="mitsuba", regime="smooth_dielectric",
+               signed_rel_error=[0.0, 0.0, 0.0])
+    report.validate_records([rec])
+    del rec["flip"]
+    with pytest.raises(HarnessError, match="flip"):
+        report.validate_records([rec])
