@@ -198,7 +198,9 @@ def profiles_png(path: Path, docs: list[dict], title: str) -> Path:
             r = np.asarray(d["radii_mm"], float)
             R = np.asarray(d["R_per_mm2"][ch], float)
             ok = R > 0
-            ax.loglog(r[ok], (r * R)[ok], lw=1.2, label=f"{d['name']} (total {d['total'][c]:.3g})")
+            loc = (d.get("local") or [0.0, 0.0, 0.0])[c]
+            extra = f"; {loc:.3g} of it a delta at r = 0" if loc > 0 else ""
+            ax.loglog(r[ok], (r * R)[ok], lw=1.2, label=f"{d['name']} (total {d['total'][c]:.3g}{extra})")
         ax.set_title(f"{title}: {ch}", fontsize=8)
         ax.set_xlabel("r (mm)", fontsize=8)
         ax.tick_params(labelsize=7)
