@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from harness import camera, concavity, images, metric_registry, metrics, plots, settings, validity
+from harness import records
 from harness.case import Case
 from harness import spec as spec_mod
 from harness.errors import HarnessError, MethodError, SpecError
@@ -635,13 +636,11 @@ def _overlay(img, flag, exposure):
     return rgb
 
 
-COLUMN_TITLES = {**metric_registry.titles(), "regime": "boundary", "pareto_optimal": "Pareto", "frame_ms": "ms",
-                 "signed_rel_error": "signed err RGB",
-                 "noise_floor_flip": "FLIP floor", "approx_error_flip": "approx FLIP", "model_error_flip": "model FLIP",
-                 "flip_flagged": "FLIP flagged", "flip_unflagged": "FLIP unflagged"}
+# the CLI's column titles: the metrics' own, then those the Record model declares (harness/records.py)
+COLUMN_TITLES = {**metric_registry.titles(), **records.column_titles()}
 
 
 def table_rows(records):
     cols = ["material", "regime", "variant", "pareto_optimal", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
-            "approx_error_flip", "model_error_flip", "flip_flagged", "flip_unflagged"]
+            "approx_error_flip", "geometry_error_flip", "dominant", "flip_flagged", "flip_unflagged"]
     return cols, [[r.get(c) for c in cols] for r in records]

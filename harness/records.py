@@ -14,25 +14,25 @@ from pydantic import BaseModel, ConfigDict, Field
 class Record(BaseModel):
     model_config = ConfigDict(extra="allow")
 
-    frame_ms: Optional[float] = Field(...)
+    frame_ms: Optional[float] = Field(..., title='ms')
     ssim: Optional[float] = Field(...)
     flip: Optional[float] = Field(...)
     rmse: Optional[float] = Field(...)
     rel_rmse: Optional[float] = Field(None)
     relmse: Optional[float] = Field(None)
     noise_floor_ssim: Optional[float] = Field(...)
-    noise_floor_flip: Optional[float] = Field(...)
+    noise_floor_flip: Optional[float] = Field(..., title='FLIP floor')
     noise_floor_rmse: Optional[float] = Field(None)
     noise_floor_dipole_flip: Optional[float] = Field(None)
-    approx_error_flip: Optional[float] = Field(..., description=(
+    approx_error_flip: Optional[float] = Field(..., title='approx FLIP', description=(
           'FLIP of the method against the exact integral of its own profile (the dipole for TSM '
           'variants without a profile switch and for external renderers)'))
     approx_error_rmse: Optional[float] = Field(None)
-    model_error_flip: Optional[float] = Field(...)
+    model_error_flip: Optional[float] = Field(..., title='model FLIP')
     model_error_rmse: Optional[float] = Field(None)
     flagged_fraction: Optional[float] = Field(...)
-    flip_flagged: Optional[float] = Field(...)
-    flip_unflagged: Optional[float] = Field(...)
+    flip_flagged: Optional[float] = Field(..., title='FLIP flagged')
+    flip_unflagged: Optional[float] = Field(..., title='FLIP unflagged')
     flag_precision: Optional[float] = Field(None)
     flag_recall: Optional[float] = Field(None)
     equal_error_pt_seconds: Optional[float] = Field(None)
@@ -45,18 +45,18 @@ class Record(BaseModel):
     variant: str = Field(...)
     reference: str = Field(...)
     reference_spp: Optional[int] = Field(...)
-    signed_rel_error: list[float] = Field(...)
+    signed_rel_error: list[float] = Field(..., title='signed err RGB')
     significant: Optional[bool] = Field(None)
     silhouette_policy: Optional[Any] = Field(None)
     pass_ms: Optional[dict] = Field(None)
-    regime: str = Field(..., description=(
+    regime: str = Field(..., title='boundary', description=(
           "the boundary of the comparison: index_matched (eta = 1) or the material's own eta"))
     eta: Optional[float] = Field(None, description='eta both renderers used')
     reference_integrator: Optional[str] = Field(None)
     reference_omitted_source: Optional[float] = Field(None, description=(
           'largest per-channel fraction of the first-collision source the reference leaves out '
           '(refracted NEE), null when not applicable'))
-    pareto_optimal: Optional[bool] = Field(None, description=(
+    pareto_optimal: Optional[bool] = Field(None, title='Pareto', description=(
           'no other variant of this scene and material is both faster and more accurate (FLIP within '
           'the noise floor counts as a tie)'))
     metric_parameters: Optional[dict] = Field(None, description=(
@@ -69,7 +69,7 @@ class Record(BaseModel):
     frame_ms_source: Optional[str] = Field(None)
     frame_ms_spread: Optional[list[float]] = Field(None, description=(
           'min and max frame ms over the frames timed (timings are noisy)'))
-    dominant: Optional[str] = Field(None, description=(
+    dominant: Optional[str] = Field(None, title='dominant part', description=(
           'the largest part of the signed split by mean magnitude over R, G, B: approximation (method'
           " vs the integral with its profile), profile (that integral vs the exact profile's) or "
           "geometry (the exact profile's integral vs the path tracer); '–' without a path tracer"))
@@ -94,9 +94,9 @@ class Record(BaseModel):
     profile: Optional[str] = Field(None, description=(
           "the diffusion profile the method's approximation part is measured against "
           '(harness/profiles)'))
-    profile_error_flip: Optional[float] = Field(None, description=(
+    profile_error_flip: Optional[float] = Field(None, title='profile FLIP', description=(
           "FLIP of the integral with the method's profile against the integral with `exact`"))
-    geometry_error_flip: Optional[float] = Field(None, description=(
+    geometry_error_flip: Optional[float] = Field(None, title='geometry FLIP', description=(
           'FLIP of the integral with `exact` against the path tracer'))
     noise_floor_profile_flip: Optional[float] = Field(None, description=(
           "the larger of the two integrals' own FLIP noise floors"))
@@ -116,4 +116,9 @@ class Record(BaseModel):
 def record_schema() -> dict:
     """The JSON Schema of one record, generated from `Record`."""
     return Record.model_json_schema()
+
+
+def column_titles() -> dict:
+    """{field: short column title} for the fields that declare one (the CLI's tables)."""
+    return {name: f.title for name, f in Record.model_fields.items() if f.title}
 
