@@ -44,22 +44,30 @@ def describe(name: str, m: Medium, r_mm: np.ndarray | None = None) -> dict:
 
 
 __all__ = ["Medium", "Profile", "PROFILES", "NAMES", "DEFAULT", "get", "describe", "radii_mm", "radial_function",
-           "parse_models", "document"]
+           "radial_table", "parse_models", "document"]
 
 
-def radial_function(name: str, m: Medium, grid: int = 1024):
+TABLE_GRID = 1024
+
+
+def radial_table(name: str, m: Medium, grid: int = TABLE_GRID) -> tuple[np.ndarray, np.ndarray]:
+    """(r (grid,), log R (grid, 3)): one profile on `grid` log-spaced radii (uniform in log r)
+    from 1e-6 mean free paths to five times the plotting grid's end; what `radial_function` and
+    the integrator's Dr.Jit kernel interpolate (0 beyond the end, constant below the start)."""
+    st = m.sigma_t_prime
+    rr = np.geomspace(1e-6 / float(st.max()), float(radii_mm(m)[-1]) * 5.0, grid)
+    return rr, np.log(np.maximum(get(name).radial(rr, m), 1e-300))
+
+
+def radial_function(name: str, m: Medium, grid: int = TABLE_GRID):
     """R(r) of one profile as a fast callable, r in mm (any shape) -> (..., 3): the closed form
-    for the dipole, else log-log interpolation of R on `grid` log-spaced radii from 1e-6 mean free
-    paths to five times the plotting grid's end (0 beyond; constant below)."""
-    p = get(name)
+    for the dipole, else log-log interpolation of `radial_table`."""
     if name == "dipole":
         from harness import optics
 
         return lambda r: optics.rd_radial(np.asarray(r, float)[..., None], m.sigma_s_prime_per_mm,
                                           m.sigma_a_per_mm, m.eta)
-    st = m.sigma_t_prime
-    rr = np.geomspace(1e-6 / float(st.max()), float(radii_mm(m)[-1]) * 5.0, grid)
-    logR = np.log(np.maximum(p.radial(rr, m), 1e-300))
+    rr, logR = radial_table(name, m, grid)
     lr = np.log(rr)
 
     def f(r):

@@ -35,8 +35,6 @@ class Kernel:
     |x_out - x_in| (log-log interpolation of its R(r) on a uniform log-r grid), plus its local
     part (a delta at r = 0, added as E(x_out) times it)."""
 
-    GRID = 1024
-
     def __init__(self, profile: str, medium, eta: float):
         self.profile = profile
         self.medium, self.eta = medium, eta
@@ -47,19 +45,15 @@ class Kernel:
         self.table = None
         self._density = None
         if profile != "dipole":
-            st = self.m.sigma_t_prime
-            r = np.geomspace(1e-6 / float(st.max()), float(profiles.radii_mm(self.m)[-1]) * 5.0, self.GRID)
-            logR = np.log(np.maximum(p.radial(r, self.m), 1e-300)).T        # (3, GRID)
-            self.r, self.table = r, (logR, float(np.log(r[0])), float(np.log(r[1] / r[0])))
+            r, logR = profiles.radial_table(profile, self.m)
+            self.r, self.table = r, (logR.T, float(np.log(r[0])), float(np.log(r[1] / r[0])))   # logR.T: (3, grid)
 
     def density(self, diameter_mm: float) -> probe_sampling.RadialDensity:
         """The probes' radial density, fitted to this profile's R(r) (the dipole's radial form)."""
         if self._density is None or self._density[0] != diameter_mm:
-            m = self.m
-            r = profiles.radii_mm(m)
-            radial = (lambda x: optics.rd_radial(np.asarray(x)[:, None], m.sigma_s_prime_per_mm, m.sigma_a_per_mm,
-                                                 m.eta)) if self.table is None else (lambda x: self(np.zeros((len(x), 3)), None, np.stack([x, 0 * x, 0 * x], -1)))
-            self._density = (diameter_mm, probe_sampling.RadialDensity(m, radial, r, diameter_mm))
+            radial = profiles.radial_function(self.profile, self.m)
+            self._density = (diameter_mm, probe_sampling.RadialDensity(self.m, radial, profiles.radii_mm(self.m),
+                                                                       diameter_mm))
         return self._density[1]
 
     def dipole_coefficients(self):
@@ -73,7 +67,7 @@ class Kernel:
                                       self.medium.sigma_a_per_mm, self.eta)
         logR, log_r0, dlog = self.table
         d = np.linalg.norm(x_out - x_in, axis=-1)
-        x = np.clip((np.log(np.maximum(d, 1e-30)) - log_r0) / dlog, 0.0, self.GRID - 1 - 1e-4)
+        x = np.clip((np.log(np.maximum(d, 1e-30)) - log_r0) / dlog, 0.0, len(self.r) - 1 - 1e-4)
         j = np.floor(x).astype(int)
         f = (x - j)[:, None]
         out = np.exp(logR.T[j] * (1 - f) + logR.T[j + 1] * f)
