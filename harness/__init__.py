@@ -6,6 +6,6 @@ Importing the package points Dr.Jit at Debian's LLVM 19 when the user has not sa
 
 __version__ = "0.1.0"
 
-from harness import settings as _settings  # noqa: E402
+from harness.core import settings as _settings  # noqa: E402
 
 _settings.point_drjit_at_llvm19()

@@ -7,7 +7,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def _benchmark_meshes():
     """The folder of the benchmark meshes: the first TSMH_MESH_PATH entry holding horse.ply (the
     Makefile points TSMH_MESH_PATH at the project's shared meshes when they sit beside it)."""
-    from harness import settings
+    from harness.core import settings
 
     for d in settings.mesh_path():
         if (d / "horse.ply").is_file():
@@ -55,7 +55,7 @@ def shared_meshes():
 def tiny_sphere(material="Skin1", res=16, boundary=None, light=(0.7071, -0.7071, 0.0)):
     """The one tiny test scene: a 10 mm sphere lit from the upper left, res x res pixels.
     `material`: a Jensen preset name or a material table; `boundary`: a boundary kind or None."""
-    from harness import spec
+    from harness.scene import spec
 
     mat = {"preset": material} if isinstance(material, str) else material
     d = {"object": {"primitive": "sphere", "size_mm": 10.0}, "material": mat,

@@ -107,7 +107,7 @@ def test_bad_render_options_exit_2(tmp_path, what, extra, named):
 @pytest.mark.parametrize("name", ["../../../../../escaped_deep", "a b;c<d>", "x/y", "..", ".hidden", "a" * 65, ""])
 def test_a_name_never_leaves_its_folder(tmp_path, name):
     """A variant file's or a renderer's name becomes part of output file names: one rule
-    (harness.names) refuses every name that could leave --out, with exit 2 naming the key."""
+    (harness.core.names) refuses every name that could leave --out, with exit 2 naming the key."""
     out = tmp_path / "A" / "B"
     v = tmp_path / "mine.toml"
     v.write_text(f'[variant]\nname = "{name}"\nsamples = 13\n')
@@ -170,8 +170,8 @@ def test_a_built_in_cannot_be_replaced_by_a_renderer(tmp_path):
 
 
 def test_output_paths_are_checked_to_lie_inside_the_output_folder(tmp_path):
-    from harness import names
-    from harness.errors import HarnessError
+    from harness.core import names
+    from harness.core.errors import HarnessError
 
     names.inside(tmp_path, tmp_path / "a" / "b.exr")
     with pytest.raises(HarnessError, match="outside the output folder"):
@@ -265,8 +265,8 @@ def test_matrix_size():
 def test_path_tracer_is_not_black_for_big_or_tiny_scenes(size_mm, distance_mm):
     """The clip planes follow the scene's bounds (Mitsuba's defaults, 0.01 to 10^4 units,
     rendered these black)."""
-    from harness import spec as spec_mod
     from harness.reference import mitsuba
+    from harness.scene import spec as spec_mod
 
     sc = spec_mod.parse({"object": {"primitive": "sphere", "size_mm": size_mm},
                          "material": {"sigma_s_prime_per_mm": [10.0 / size_mm] * 3, "sigma_a_per_mm": [1.0 / size_mm] * 3,
@@ -279,7 +279,7 @@ def test_path_tracer_is_not_black_for_big_or_tiny_scenes(size_mm, distance_mm):
 def test_overlapping_closed_bodies_are_not_a_closed_volume(tmp_path):
     import trimesh
 
-    from harness import meshes
+    from harness.scene import meshes
 
     a = trimesh.creation.box(extents=(1, 1, 1))
     b = trimesh.creation.box(extents=(1, 1, 1))
@@ -358,8 +358,8 @@ def test_an_optically_thin_object_is_said_to_be_outside_the_models_validity(tmp_
 def test_an_all_zero_reference_half_says_to_render_more_samples():
     import numpy as np
 
-    from harness import metrics
-    from harness.errors import ImageError
+    from harness.core.errors import ImageError
+    from harness.evaluate import metrics
 
     a = np.zeros((8, 8, 3))
     b = np.zeros((8, 8, 3))
@@ -422,7 +422,7 @@ def test_extremes_render_finite_and_the_metrics_are_finite_or_say_why_not(tmp_pa
     import numpy as np
     import tomli_w
 
-    from harness import images
+    from harness.core import images
 
     p = tmp_path / "x.toml"
     p.write_text(tomli_w.dumps(_extreme(case)))

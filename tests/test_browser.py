@@ -9,7 +9,8 @@ import subprocess
 
 import pytest
 
-from harness import report, spec
+from harness.pipeline import report
+from harness.scene import spec
 from tests.conftest import tiny_sphere
 
 
@@ -32,7 +33,7 @@ def _tiny_report(tmp_path, monkeypatch=None):
     suite = tmp_path / "suite.toml"
     suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "tsm_256"]\nreference_spp = 32\ndipole_samples = 500\n'
                      '[[renderers]]\nname = "ssss"\n'
-                     'command = "{python} -m harness.examples.ssss_blur {scene_json} {out_exr} {out_json}"\n')
+                     'command = "{python} -m harness.methods.examples.ssss_blur {scene_json} {out_exr} {out_json}"\n')
     return report.run(str(suite), tmp_path / "rep", tmp_path / "h.sqlite", progress=False, log=lambda *a: None)
 
 
@@ -61,7 +62,7 @@ def test_report_page_in_headless_chromium(tmp_path):
 
 @pytest.mark.gl
 def test_a_missing_artefact_is_a_labelled_placeholder_and_a_report_error(tmp_path, monkeypatch):
-    from harness import plots
+    from harness.present import plots
 
     monkeypatch.setattr(plots, "pareto_png", lambda path, *a, **k: path)   # "written", but not there
     r = _tiny_report(tmp_path)

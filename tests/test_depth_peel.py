@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from harness import concavity, spec
-from harness.meshes import scene_geometry
+from harness.evaluate import concavity
+from harness.scene import spec
+from harness.scene.meshes import scene_geometry
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.gl
@@ -17,7 +18,7 @@ def test_peeled_layers_are_the_surface_crossings_along_each_light_ray(gl):
     try:
         r.frame()
         N = r.variant.tsm_resolution
-        layers = np.frombuffer(r.t_peel.read(), np.float32).reshape(N, N, 4)
+        layers = np.frombuffer(r.peel.t_peel.read(), np.float32).reshape(N, N, 4)
         fl, mesh = r.frame_l, r.geom.mesh
     finally:
         r.release()

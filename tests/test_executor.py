@@ -4,11 +4,11 @@ import os
 import numpy as np
 import pytest
 
-from tests.conftest import tiny_sphere
-
-from harness import cache, executor, spec
-from harness.errors import HarnessError
+from harness.core import cache, executor
+from harness.core.errors import HarnessError
 from harness.reference import mitsuba
+from harness.scene import spec
+from tests.conftest import tiny_sphere
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -8,15 +8,18 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from harness import compare, external, methods, optics, spec
 from harness.cli import main
-from harness.errors import HarnessError, SpecError
-from harness.examples import ssss_blur
-from harness.meshes import scene_geometry
+from harness.core.errors import HarnessError, SpecError
+from harness.methods import external, registry as methods
+from harness.methods.examples import ssss_blur
+from harness.physics import optics
+from harness.pipeline import compare, suite as suite_mod
+from harness.scene import spec
+from harness.scene.meshes import scene_geometry
 from tests.conftest import ROOT, tiny_sphere
 from tsm_gl import variant_files
 
-EXAMPLE_CMD = "{python} -m harness.examples.ssss_blur {scene_json} {out_exr} {out_json}"
+EXAMPLE_CMD = "{python} -m harness.methods.examples.ssss_blur {scene_json} {out_exr} {out_json}"
 
 
 def _scene_file(tmp_path, res=16, material="Skin1"):
@@ -76,7 +79,7 @@ def test_variants_file_command_shows_the_differences(tmp_path):
 def test_scene_document_matrices_project_each_hit_to_its_pixel(tmp_path):
     """Independent of the renderers: the document's view and projection matrices send the point
     that the harness's primary ray of pixel (i, j) hits back to that pixel's centre."""
-    from harness.camera import camera_hits
+    from harness.scene.camera import camera_hits
 
     sc = tiny_sphere("Marble", 24)
     g = scene_geometry(sc)
@@ -141,7 +144,7 @@ def test_external_command_appears_with_every_field_of_a_builtin(tmp_path, gl):
     for k in ("flip", "ssim", "rmse", "noise_floor_flip", "flagged_fraction", "frame_ms", "pareto_optimal"):
         assert ext[k] is not None, k
     assert ext["frame_ms_source"] == "the renderer's own sidecar"
-    from harness import images
+    from harness.core import images
 
     alpha = images.read_exr(tmp_path / "out" / "tiny-Skin1-ssss.exr")[..., 3]   # the renderer's own coverage
     assert set(np.unique(alpha)) == {0.0, 1.0}
@@ -208,7 +211,7 @@ ODD_RENDERER = textwrap.dedent('''
     import json, os, subprocess, sys
     import numpy as np
     import OpenImageIO as oiio
-    from harness.examples import ssss_blur
+    from harness.methods.examples import ssss_blur
     mode, scene_json, out, out_json = sys.argv[1:5]
     doc = json.load(open(scene_json))
     img, side = ssss_blur.render(doc)
@@ -346,7 +349,7 @@ def test_renderer_declarations_are_checked_before_any_work(tmp_path):
 def test_plugin_entry_point_is_a_method(monkeypatch, tmp_path, gl):
     from importlib import metadata
 
-    ep = metadata.EntryPoint(name="ssss_inproc", value="harness.examples.ssss_blur:render", group=external.PLUGIN_GROUP)
+    ep = metadata.EntryPoint(name="ssss_inproc", value="harness.methods.examples.ssss_blur:render", group=external.PLUGIN_GROUP)
     real = metadata.entry_points
     monkeypatch.setattr(metadata, "entry_points", lambda **kw: [ep] if kw.get("group") == external.PLUGIN_GROUP
                         else real(**kw))
@@ -360,30 +363,26 @@ def test_plugin_entry_point_is_a_method(monkeypatch, tmp_path, gl):
 # ------------------------------------------------------------------ suites
 
 def test_suite_renderers_and_variant_files_resolve_relative_to_the_suite(tmp_path):
-    from harness import report
-
     (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1")))
     (tmp_path / "mine.toml").write_text("[variant]\nlocal_size = 5\n")
     suite = tmp_path / "s.toml"
     suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "mine.toml"]\n'
                      f'[[renderers]]\nname = "ssss"\ncommand = "{EXAMPLE_CMD}"\n')
-    s = report.load_suite(str(suite))
+    s = suite_mod.load_suite(str(suite))
     assert s.variants == ["paper", "mine.toml", "ssss"] and s.renderers["ssss"].cwd == str(tmp_path)
     suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "nosuch"]\n')
     with pytest.raises(SpecError) as e:
-        report.load_suite(str(suite))
+        suite_mod.load_suite(str(suite))
     assert "variants" in str(e.value) and "nosuch" in str(e.value)
     suite.write_text('scenes = ["tiny.toml"]\n[[renderers]]\nname = "x"\ncommand = "run {scene_json}"\n')
     with pytest.raises(SpecError) as e:
-        report.load_suite(str(suite))
+        suite_mod.load_suite(str(suite))
     assert "renderers[0]" in str(e.value) and "{out_exr}" in str(e.value)
 
 
 def test_default_suite_has_the_worked_example():
-    from harness import report
-
-    s = report.load_suite("default")
-    assert "ssss" in s.variants and s.renderers["ssss"].command.startswith("{python} -m harness.examples.ssss_blur")
+    s = suite_mod.load_suite("default")
+    assert "ssss" in s.variants and s.renderers["ssss"].command.startswith("{python} -m harness.methods.examples.ssss_blur")
 
 
 def test_check_image_refuses_coverage_above_one():
@@ -413,11 +412,11 @@ def test_variant_files_work_in_render_and_bench(tmp_path, gl):
 
 def test_the_committed_protocol_schema_is_the_codes_and_every_document_meets_it(tmp_path):
     """harness/schemas/external_protocol.schema.json is what `tsmh external schema` prints (from
-    harness/external_protocol.py, through which every scene.json is built), and a real
+    harness/methods/external_protocol.py, through which every scene.json is built), and a real
     scene.json validates against it."""
     import jsonschema
 
-    from harness.external_protocol import schemas
+    from harness.methods.external_protocol import schemas
 
     committed = json.loads((ROOT / "harness" / "schemas" / "external_protocol.schema.json").read_text())
     assert committed == json.loads(json.dumps(schemas())), "regenerate: tsmh external schema > harness/schemas/external_protocol.schema.json"

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from harness import materials, optics
+from harness.physics import materials, optics
 from tsm_gl import lut
 
 

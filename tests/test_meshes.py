@@ -1,8 +1,8 @@
 """Mesh checks and repair on the shared test meshes, and the procedural solids."""
 import pytest
 
-from harness import meshes, spec
-from harness.errors import MeshError
+from harness.core.errors import MeshError
+from harness.scene import meshes, spec
 
 
 @pytest.mark.parametrize("name", ["sphere", "box", "torus", "u_block", "bowl"])

@@ -1,7 +1,8 @@
 """The metric registry is the one list: the summary, history, gate, CLI and schema agree with it."""
 import numpy as np
 
-from harness import history, metric_registry, metrics, report
+from harness.evaluate import metric_registry, metrics
+from harness.pipeline import history, report
 
 
 def test_every_registered_metric_is_computed_and_known_everywhere():

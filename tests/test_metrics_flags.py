@@ -2,9 +2,10 @@
 import numpy as np
 import pytest
 
-from harness import concavity, metrics, spec
-from harness.errors import ImageError
-from harness.meshes import scene_geometry
+from harness.core.errors import ImageError
+from harness.evaluate import concavity, metrics
+from harness.scene import spec
+from harness.scene.meshes import scene_geometry
 from tests.conftest import ROOT
 
 

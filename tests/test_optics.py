@@ -1,11 +1,10 @@
 """Closed-form checks of the diffusion optics over the whole material table and beyond."""
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 from scipy import integrate
 
-from harness import materials, optics
+from harness.physics import materials, optics
 
 MATS = list(materials.jensen2001().values())
 

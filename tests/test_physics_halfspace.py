@@ -11,8 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from harness import optics, spec
+from harness.physics import optics
 from harness.reference import mitsuba
+from harness.scene import spec
 
 
 def chandrasekhar_H(w: float, n: int = 128):

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from harness import materials, optics, oracle, profiles
 from harness.cli import main
-from harness.profiles import base, halfspace_mc
+from harness.physics import materials, optics, oracle, profiles
+from harness.physics.profiles import base, halfspace_mc
 
 
 def _medium(albedo, eta, sigma_t=1.0):
@@ -44,7 +44,7 @@ def test_better_dipole_conserves_energy_without_absorption_or_boundary():
 def test_cb15_total_is_the_surface_albedo_it_was_given(albedo, eta):
     m = _medium(albedo, eta, sigma_t=1.7)
     p = profiles.get("cb15")
-    from harness.profiles.empirical import surface_albedo
+    from harness.physics.profiles.empirical import surface_albedo
 
     A = surface_albedo(m)
     assert np.allclose(base.numeric_total(p, m), A, rtol=3e-3)
@@ -139,8 +139,8 @@ def test_integrator_with_a_profile_reproduces_its_slab_value(profile):
     """The straight-path integrator on a wide smooth-dielectric slab lit and viewed along the
     normal, at an (albedo, eta) no table was prepared for: with `exact` it is adding-doubling's
     value; with any profile it is Ft(0)^2 / pi x the profile's total (its own closed form)."""
-    from harness import slabs
     from harness.reference import dipole
+    from harness.scene import slabs
 
     albedo, eta = 0.91, 1.37
     sc, _ = slabs.oracle_slab(albedo, eta, 0.0, res=8)
@@ -163,7 +163,7 @@ def test_tsm_with_a_profile_in_its_lut_reproduces_that_profiles_slab_total(gl, v
     """The real-time side: a TSM variant with another profile in its LUT and local window
     gives, on the index-matched half-space lit along its normal, that profile's own total."""
     import tsm_gl.renderer as tsm
-    from harness import slabs
+    from harness.scene import slabs
     from tsm_gl.variants import get_variant
 
     sc, _, _ = slabs.half_space_slab("Skin1", 0.0)
@@ -176,7 +176,7 @@ def test_tsm_with_a_profile_in_its_lut_reproduces_that_profiles_slab_total(gl, v
 def test_a_profile_the_shader_cannot_evaluate_is_refused():
     from dataclasses import replace
 
-    from harness.errors import HarnessError
+    from harness.core.errors import HarnessError
     from tsm_gl.variants import get_variant
 
     with pytest.raises(HarnessError, match="profile"):
@@ -190,8 +190,8 @@ def test_the_integrators_strategies_agree(scene_name, material, profile):
     """Area-uniform samples, probes and their MIS are three estimators of one integral: their
     totals over the image agree within their spread (independent seeds), on a convex and on a
     concave planar object, for a smooth profile and a peaked one."""
-    from harness import spec
     from harness.reference import dipole
+    from harness.scene import spec
     from tests.conftest import ROOT
 
     sc = spec.load(ROOT / "scenes" / f"{scene_name}.toml").with_material(material)

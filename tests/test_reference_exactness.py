@@ -11,8 +11,9 @@ import json
 import numpy as np
 import pytest
 
-from harness import optics, spec
+from harness.physics import optics
 from harness.reference import beams, chains, cone_check, mitsuba
+from harness.scene import spec
 
 
 def _slab_discovery(sigma_t, eta, H=2.0):
@@ -69,7 +70,7 @@ def test_beam_tables_are_cached_on_disk_and_reload_identically(tmp_path, monkeyp
     build array for array, and a corrupted entry is rebuilt, not trusted."""
     import trimesh
 
-    from harness import cache
+    from harness.core import cache
     from harness.reference import refracted_nee
 
     monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "c"))
@@ -96,7 +97,7 @@ def test_camera_grid_is_cached_on_disk_and_reloads_identically(tmp_path, monkeyp
     reload equals the build; a corrupted entry is rebuilt."""
     import trimesh
 
-    from harness import cache
+    from harness.core import cache
     from harness.reference import beams, refracted_nee
 
     monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "c"))
@@ -162,7 +163,7 @@ def test_camera_grid_lists_every_face_that_shows_a_point():
 def _u_block(material, res, eta=None):
     mat = {"preset": material}
     if eta is not None:
-        from harness import materials
+        from harness.physics import materials
 
         m = materials.jensen2001()[material]
         mat = {"sigma_s_prime_per_mm": list(m.sigma_s_prime_per_mm), "sigma_a_per_mm": list(m.sigma_a_per_mm),

@@ -6,8 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import cache, optics, spec
+from harness.core import cache
+from harness.physics import optics
 from harness.reference import dipole, mitsuba
+from harness.scene import spec
 from tests.conftest import ROOT, tiny_sphere
 
 
@@ -95,8 +97,7 @@ def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
     RenderingRegressionTest does) and named in the message."""
     from scipy import stats
 
-    from harness import images
-
+    from harness.core import images
     from harness.reference.store import DEFAULT as store
 
     sc = spec.load(ROOT / "scenes" / "sphere.toml").with_material("Skin1")
@@ -122,8 +123,8 @@ def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
 def test_reference_masks_align_with_the_ray_cast_silhouette():
     from scipy import ndimage
 
-    from harness.meshes import scene_geometry
-    from harness.camera import camera_hits
+    from harness.scene.camera import camera_hits
+    from harness.scene.meshes import scene_geometry
 
     sc = tiny_scene("Skin1", 32)
     r = mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), use_cache=False, progress=False)
@@ -150,8 +151,9 @@ def test_export_mitsuba_xml_loads_in_mitsuba(tmp_path):
 def test_drjit_pair_kernel_equals_the_numpy_estimator():
     """The Dr.Jit pair sum (uniform samples, MIS-weighted against the probes) against the same
     formula in numpy: the dipole in closed form, a tabled profile, and the probe density."""
-    from harness import materials, spec as spec_mod
+    from harness.physics import materials
     from harness.reference import probe_sampling, straight_path_kernel
+    from harness.scene import spec as spec_mod
 
     rng = np.random.default_rng(2)
     m = materials.preset("Skin1")
@@ -184,7 +186,7 @@ def test_drjit_pair_kernel_equals_the_numpy_estimator():
 def test_probe_density_is_what_it_samples():
     """RadialDensity.sample draws radii with the density RadialDensity.pdf claims: the share of
     samples in rings against the pdf's integral over them."""
-    from harness import materials
+    from harness.physics import materials
     from harness.reference import probe_sampling
 
     k = dipole.Kernel("better_dipole", materials.preset("Marble"), 1.3)
@@ -234,7 +236,7 @@ def test_cache_never_hands_back_an_entry_of_another_shape_or_with_nan(tmp_path):
 
 
 def test_mesh_files_live_in_the_cache_and_are_verified_not_reused_by_name(tmp_path, monkeypatch):
-    from harness.meshes import scene_geometry
+    from harness.scene.meshes import scene_geometry
 
     monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
     sc = tiny_scene()
@@ -304,7 +306,7 @@ def test_kill_9_between_the_entry_and_its_metadata_copy_keeps_every_pass(tmp_pat
     import sys
 
     scene = tmp_path / "tiny.toml"
-    from harness import spec
+    from harness.scene import spec
 
     scene.write_text(spec.dump(tiny_scene()))
     cache_dir = tmp_path / "cache"
@@ -361,8 +363,8 @@ def test_a_full_disk_is_named_and_leaves_no_partial_files(tmp_path, monkeypatch,
 
     from click.testing import CliRunner
 
-    from harness import spec
     from harness.cli import main
+    from harness.scene import spec
 
     scene = tmp_path / "tiny.toml"
     scene.write_text(spec.dump(tiny_scene()))

@@ -11,10 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from tests.conftest import tiny_sphere
-
-from harness import optics, oracle, slabs, spec
+from harness.physics import optics, oracle
 from harness.reference import beams, mitsuba
+from harness.scene import slabs, spec
+from tests.conftest import tiny_sphere
 
 # ------------------------------------------------------------------ the oracle itself
 
@@ -174,9 +174,8 @@ def test_eta_1_equals_the_index_matched_reference(make):
 
 def test_grid_search_equals_brute_force_loop(tmp_path):
     """Same seeds, same image: the candidate grid changes the work, never the answer."""
-    import trimesh
-
     import mitsuba as mi
+    import trimesh
 
     path = tmp_path / "ico2.ply"
     trimesh.creation.icosphere(subdivisions=2, radius=5.0).export(str(path))
@@ -217,7 +216,7 @@ def test_slab_closed_forms_put_the_dipole_beside_the_exact_value():
     discretisation: within a few percent at eta = 1 for high-albedo media (measured 3-5%), and
     up to about 20% either way at the materials' own eta (measured -10% Marble to +20% Ketchup
     blue); never a factor."""
-    from harness import materials
+    from harness.physics import materials
 
     rows = oracle.slab_closed_forms(list(materials.jensen2001()))
     assert len(rows) == 2 * 12

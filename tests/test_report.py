@@ -6,8 +6,9 @@ import sqlite3
 import pytest
 from click.testing import CliRunner
 
-from harness import history, spec
 from harness.cli import main
+from harness.pipeline import history
+from harness.scene import spec
 from tests.conftest import tiny_sphere
 
 
@@ -27,7 +28,7 @@ def test_report_end_to_end(tmp_path, tiny_suite):
     rep = json.loads((out / "report.json").read_text())
     import jsonschema
 
-    from harness.report import report_schema
+    from harness.pipeline.report import report_schema
 
     jsonschema.validate(rep, report_schema())
     with pytest.raises(jsonschema.ValidationError):  # the schema has teeth
@@ -125,7 +126,7 @@ def test_compare_cli_end_to_end_json_keys(tmp_path, tiny_suite):
         assert rec["flagged_fraction"] == 0.0  # a sphere is convex
     assert {x["material"] for x in recs} == {"Skin1", "Marble"}
     assert (out_dir / "tiny-Skin1.pareto.png").exists() and (out_dir / "tiny-Skin1-paper.strip.png").exists()
-    from harness import images
+    from harness.core import images
 
     flags = images.read_exr(out_dir / "tiny-Skin1.flags.exr", ("flag", "segment_score", "crossings"))
     assert flags[..., 0].max() == 0.0  # convex: nothing flagged
@@ -204,7 +205,7 @@ def test_gate_without_baseline_says_so_and_accept_sets_one(tmp_path, tiny_suite,
     import os
     import stat
 
-    from harness import report as report_mod
+    from harness.pipeline import report as report_mod
 
     monkeypatch.setattr(report_mod, "PROJECT_ROOT", tmp_path)
     db = str(tmp_path / "h.sqlite")
@@ -263,8 +264,8 @@ def test_compare_thresholds_exit_codes_and_junit(tmp_path, tiny_suite):
 
 def test_compare_plans_before_any_rendering(tmp_path, tiny_suite, monkeypatch):
     """An unknown variant or material fails at once: no reference, dipole or TSM work first."""
-    from harness import compare
-    from harness.errors import HarnessError
+    from harness.core.errors import HarnessError
+    from harness.pipeline import compare
     from harness.reference.store import ReferenceStore
 
     def boom(*a, **k):

@@ -1,12 +1,12 @@
 """Scene spec strictness, hashing, and the CLI's help and exit codes."""
 import json
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
-from harness import spec
-from pathlib import Path
 from harness.cli import main
+from harness.scene import spec
 from tests.conftest import ROOT
 
 GOOD = """
@@ -104,7 +104,7 @@ def test_every_command_has_help(cmd):
 
 
 def test_materials_table_fits_80_columns_and_matches_the_data_table():
-    from harness import materials
+    from harness.physics import materials
 
     r = CliRunner().invoke(main, ["materials"])
     assert r.exit_code == 0
@@ -125,7 +125,7 @@ def test_density_multiplies_both_coefficients(tmp_path):
 
 
 def test_bench_skips_absent_meshes_with_a_message(monkeypatch, tmp_path):
-    from harness import bench
+    from harness.pipeline import bench
 
     monkeypatch.setenv("TSMH_MESH_PATH", str(tmp_path))
     msgs = []
@@ -136,7 +136,7 @@ def test_bench_skips_absent_meshes_with_a_message(monkeypatch, tmp_path):
 
 
 def test_interrupt_is_a_message_not_a_traceback(monkeypatch):
-    from harness import materials
+    from harness.physics import materials
 
     def boom():
         raise KeyboardInterrupt

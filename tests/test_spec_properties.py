@@ -8,11 +8,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from harness import spec
-from harness.errors import HarnessError
+from harness.core.errors import HarnessError
+from harness.scene import spec
 
 
 def _unit(v):

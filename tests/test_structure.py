@@ -1,8 +1,10 @@
-"""Structure checks over the source (ast): no import cycle among the modules' top-level imports.
+"""Structure checks over the source (ast): no import cycle among the modules' top-level imports,
+and no import, at any level, that points up the layers.
 
 `from package import module` counts as importing the module (the package's __init__ may import
-its own modules without that being a cycle). Imports inside functions are not counted: two
-function-level cycles remain (reference.beams <-> reference.chains, report <-> sweep; #24)."""
+its own modules without that being a cycle). The layers, bottom to top, are harness's folders
+(LAYERS); `tsm_gl` sits on the methods layer. A module may import its own layer and the ones
+below it, never one above."""
 import ast
 
 from tests.conftest import ROOT
@@ -47,6 +49,62 @@ def _cycles(graph: dict) -> list:
     return cycle
 
 
+LAYERS = ["core", "physics", "scene", "reference", "methods", "evaluate", "present", "pipeline", "cli"]
+
+
+def _layer(module: str) -> int | None:
+    """The layer index of a module (None for the package's own __init__ and __main__)."""
+    parts = module.split(".")
+    if parts[0] == "tsm_gl":
+        return LAYERS.index("methods")
+    return LAYERS.index(parts[1]) if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+def _all_imports(path, mods):
+    """(line, module) for every import of a project module in the file, inside functions too."""
+    found = []
+    for n in ast.walk(ast.parse(path.read_text())):
+        if isinstance(n, ast.Import):
+            found += [(n.lineno, a.name) for a in n.names]
+        elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+            subs = [f"{n.module}.{a.name}" for a in n.names if f"{n.module}.{a.name}" in mods]
+            found += [(n.lineno, m) for m in (subs or [n.module])]
+    return [(line, m) for line, m in found if m.split(".")[0] in ("harness", "tsm_gl")]
+
+
+def _upward_imports(mods, root=ROOT) -> list[str]:
+    out = []
+    for m, p in sorted(mods.items()):
+        here = _layer(m)
+        for line, target in _all_imports(p, mods):
+            there = _layer(target)
+            if here is not None and (there is None and target != "harness" or there is not None and there > here):
+                out.append(f"{p.relative_to(root)}:{line}: {m} ({LAYERS[here]}) imports {target} "
+                           f"({LAYERS[there] if there is not None else 'not in a layer'})")
+    return out
+
+
+def test_every_module_is_in_a_layer():
+    loose = [m for m in _modules() if _layer(m) is None and m not in ("harness", "harness.__main__")]
+    assert not loose, f"modules outside the layer folders {LAYERS}: {loose}"
+
+
+def test_no_import_points_up_the_layers():
+    up = _upward_imports(_modules())
+    assert not up, "imports that point up:\n" + "\n".join(up)
+
+
+def test_the_layer_check_finds_an_upward_import(tmp_path):
+    """The check itself: a core module importing the pipeline is found, the reverse is not."""
+    (tmp_path / "low.py").write_text("from harness.pipeline import compare\n")
+    (tmp_path / "high.py").write_text("def f():\n    from harness.core import images\n")
+    (tmp_path / "empty.py").write_text("")
+    mods = {"harness.core.low": tmp_path / "low.py", "harness.pipeline.high": tmp_path / "high.py",
+            "harness.pipeline.compare": tmp_path / "empty.py", "harness.core.images": tmp_path / "empty.py"}
+    up = _upward_imports(mods, root=tmp_path)
+    assert len(up) == 1 and "harness.core.low (core) imports harness.pipeline.compare (pipeline)" in up[0]
+
+
 def test_no_import_cycle_among_top_level_imports():
     mods = _modules()
     cycles = _cycles({m: _top_level_imports(p, mods) - {m} for m, p in mods.items()})
@@ -73,7 +131,8 @@ def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch
     shared by the object and camera it comes from)."""
     import trimesh
 
-    from harness import compare, meshes, spec
+    from harness.pipeline import compare
+    from harness.scene import meshes, spec
     from tests.conftest import ROOT  # noqa: F401
 
     mesh = tmp_path / "ball.ply"
@@ -94,11 +153,11 @@ def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch
 
 
 def test_the_record_schema_is_generated_from_the_record_model():
-    """harness/schemas/report.schema.json's records are `harness.records.Record`'s schema: change
+    """harness/schemas/report.schema.json's records are `harness.evaluate.records.Record`'s schema: change
     the model, then regenerate the file with `report.generated_report_schema()`."""
     import json
 
-    from harness import report
+    from harness.pipeline import report
 
     assert report.report_schema() == json.loads(json.dumps(report.generated_report_schema())), (
         "report.schema.json is stale: write json.dumps(report.generated_report_schema(), indent=2) to it")
@@ -107,8 +166,9 @@ def test_the_record_schema_is_generated_from_the_record_model():
 def test_a_record_missing_a_required_field_is_refused():
     import pytest
 
-    from harness import records, report
-    from harness.errors import HarnessError
+    from harness.core.errors import HarnessError
+    from harness.evaluate import records
+    from harness.pipeline import report
 
     rec = {k: None for k in records.record_schema()["required"]}
     rec.update(scene="s", material="m", variant="v", reference="mitsuba", regime="smooth_dielectric",
@@ -117,3 +177,68 @@ def test_a_record_missing_a_required_field_is_refused():
     del rec["flip"]
     with pytest.raises(HarnessError, match="flip"):
         report.validate_records([rec])
+
+
+def test_the_readme_table_names_every_module_in_its_layer():
+    """README "Where things live" matches the folders: every module of harness/ and tsm_gl/ is in
+    the table, on a row of its own layer (a bare name in a row is relative to the row's previous
+    path)."""
+    import re
+    from pathlib import Path
+
+    text = (ROOT / "README.md").read_text()
+    table = text[text.index("## Where things live"):].split("\n## ")[0]
+    named = {}
+    for row in table.splitlines():
+        cells = [c.strip() for c in row.strip().strip("|").split("|")]
+        if len(cells) != 3 or cells[0] not in LAYERS:
+            continue
+        base = None
+        for name in re.findall(r"`([A-Za-z0-9_./-]+\.py)`", cells[2]):
+            if "/" in name:
+                base = Path(name).parent
+            if base is not None:
+                named[str(base / Path(name).name) if "/" not in name else name] = cells[0]
+        for folder in re.findall(r"`([A-Za-z0-9_/-]+/)`", cells[2]):
+            for p in (ROOT / folder).glob("*.py"):
+                named[str(p.relative_to(ROOT))] = cells[0]
+    problems = []
+    for m, p in _modules().items():
+        rel = str(p.relative_to(ROOT))
+        if p.name in ("__init__.py", "__main__.py") and rel not in named:
+            continue
+        if rel not in named:
+            problems.append(f"{rel}: not in the README table")
+        elif named[rel] != LAYERS[_layer(m)]:
+            problems.append(f"{rel}: on a {named[rel]} row, but it is in the {LAYERS[_layer(m)]} layer")
+    assert not problems, "\n".join(problems)
+
+
+MAX_FUNCTION_LINES = 60
+
+
+def _long_functions(path) -> list[str]:
+    """Functions longer than MAX_FUNCTION_LINES without a `# kernel loop: why` comment on the
+    line above them (or above their decorators): a Dr.Jit symbolic loop keeps its state in one
+    scope, nothing else has a reason to be long."""
+    lines = path.read_text().splitlines()
+    out = []
+    for n in ast.walk(ast.parse("\n".join(lines))):
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            length = n.end_lineno - n.lineno + 1
+            first = min([n.lineno] + [d.lineno for d in n.decorator_list])
+            marked = first >= 2 and lines[first - 2].strip().startswith("# kernel loop:")
+            if length > MAX_FUNCTION_LINES and not marked:
+                out.append(f"{path.name}:{n.lineno}: {n.name} is {length} lines")
+    return out
+
+
+def test_no_function_is_longer_than_60_lines_but_documented_kernel_loops():
+    long = [x for p in _modules().values() for x in _long_functions(p)]
+    assert not long, "split these (or mark a Dr.Jit loop `# kernel loop: why`):\n" + "\n".join(long)
+
+
+def test_the_length_check_finds_a_long_function(tmp_path):
+    body = "\n".join(f"    x{i} = {i}" for i in range(70))
+    (tmp_path / "m.py").write_text(f"def long():\n{body}\n\n\n# kernel loop: a test\ndef loop():\n{body}\n")
+    assert _long_functions(tmp_path / "m.py") == ["m.py:1: long is 71 lines"]

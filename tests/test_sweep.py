@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from harness import spec, sweep, validity
 from harness.cli import main
-from harness.errors import HarnessError
-from harness.meshes import scene_geometry
+from harness.core.errors import HarnessError
+from harness.pipeline import sweep
+from harness.scene import spec, validity
+from harness.scene.meshes import scene_geometry
 from tests.conftest import ROOT, tiny_sphere
 
 

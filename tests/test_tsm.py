@@ -4,12 +4,11 @@ import math
 import numpy as np
 import pytest
 
-from tests.conftest import tiny_sphere
-
-from harness import materials, spec
-from harness.meshes import scene_geometry
-from harness.camera import camera_hits
-from tests.conftest import ROOT
+from harness.physics import materials
+from harness.scene import spec
+from harness.scene.camera import camera_hits
+from harness.scene.meshes import scene_geometry
+from tests.conftest import ROOT, tiny_sphere
 
 pytestmark = pytest.mark.gl
 SLAB = ROOT / "scenes" / "slab.toml"
@@ -26,8 +25,7 @@ def centre_B(img):
     return math.pi * float(img[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1].mean())  # eta = 1: Ft(out) = 1
 
 
-from harness.slabs import centre_B_rgb, half_space_slab  # noqa: E402
-
+from harness.scene.slabs import centre_B_rgb, half_space_slab  # noqa: E402
 
 HALF_SPACE_MATERIALS = [m for m in materials.jensen2001() if min(materials.preset(m).sigma_a_per_mm) > 0]
 # Measured (llvmpipe, 2026-12, after the fidelity fixes of BENCHMARKS.md "TSM implementation
@@ -68,8 +66,9 @@ def test_paper_and_exhaustive_on_half_space_slabs_dense(gl, material):
 
 
 def test_object_mask_equals_ray_cast_silhouette(gl):
-    import tsm_gl.renderer as tsm
     from scipy import ndimage
+
+    import tsm_gl.renderer as tsm
 
     for f in ("sphere.toml", "u_block.toml"):
         sc = spec.load(ROOT / "scenes" / f)
@@ -131,8 +130,8 @@ def test_grazing_light_and_rough_boundary_are_finite(gl):
 
 
 def test_shaders_compile_and_unknown_shader_is_an_error(gl):
-    from harness.errors import HarnessError
     import tsm_gl.renderer as tsm
+    from harness.core.errors import HarnessError
     from tsm_gl import shaders
 
     for vert, frag in [("tsm.vert", "tsm.frag"), ("gbuffer.vert", "gbuffer.frag"),
@@ -172,7 +171,7 @@ def test_golden_image_of_the_paper_variant(gl):
     1e-3 relative between drivers: 0.5% relative + 1e-6.
     """
     import tsm_gl.renderer as tsm
-    from harness import images
+    from harness.core import images
 
     golden = images.read_exr(ROOT / "tests" / "golden" / "slab45_paper.exr")[..., :3]
     img = tsm.render(slab_at(45), "paper", frames=1, warmup=0).image

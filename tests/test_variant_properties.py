@@ -2,7 +2,7 @@
 non-negative, and a switch that only refines a discretisation (sample count, window, TSM size,
 LUT shape, exhaustive level) keeps the variant's energy on the half-space slab close to its base's.
 
-The slab's centre under normal light has a closed form (harness.slabs); before the point-value
+The slab's centre under normal light has a closed form (harness.scene.slabs); before the point-value
 normalisation (tsm_gl.lut.point_normalisation) `analytic_rd` with 13 samples read 1.42x its base
 there, and with 5 samples 12.8x. Values outside tsm_gl.variants.LIMITS are refused, which the
 bad-input matrix checks; here every drawn variant is inside them."""
@@ -10,11 +10,10 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from harness.errors import HarnessError
-from harness.slabs import centre_B_rgb, half_space_slab
+from harness.core.errors import HarnessError
+from harness.scene.slabs import centre_B_rgb, half_space_slab
 from tests.conftest import tiny_sphere
 from tsm_gl.variants import LIMITS, VARIANTS
 

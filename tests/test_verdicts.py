@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from harness import compare, metrics, profiles, thresholds
 from harness.cli import main
-from harness.errors import HarnessError
+from harness.core.errors import HarnessError
+from harness.evaluate import metrics, thresholds
+from harness.physics import profiles
+from harness.pipeline import compare
 
 
 def _rec(variant, flip, signed_rgb, floor_flip=0.02, floor_signed=0.002, rel_rmse=None):
@@ -112,9 +114,9 @@ def test_dry_run_prints_the_plan_and_its_cost_and_renders_nothing(tmp_path, monk
     """`compare --dry-run`: every scene x material with its reference's state (cached: spp and
     noise; to render: the estimate from its own rate or a probe) and nothing rendered beyond the
     probe: no method, no dipole, no reference pass merged into the cache."""
-    from harness import spec
     from harness.reference import mitsuba
     from harness.reference.store import ReferenceStore
+    from harness.scene import spec
     from tests.conftest import ROOT, tiny_sphere
 
     def boom(*a, **k):
@@ -139,8 +141,8 @@ def test_the_probe_estimate_holds_on_the_default_sphere():
     within 2x (measured 1.01x on the sphere, 0.99x on the u_block; the bunny in BENCHMARKS.md)."""
     import time
 
-    from harness import spec
     from harness.reference import mitsuba
+    from harness.scene import spec
     from tests.conftest import tiny_sphere
 
     sc = tiny_sphere("Skin1", 24)
@@ -154,7 +156,7 @@ def test_the_probe_estimate_holds_on_the_default_sphere():
 
 
 def test_history_prints_aligned_columns_marks_the_baseline_and_refuses_empty_filters(tmp_path):
-    from harness import history
+    from harness.pipeline import history
 
     db = tmp_path / "h.sqlite"
     rec = {"scene": "sphere", "material": "Marble", "variant": "paper", "flip": 0.31, "noise_floor_flip": 0.02,
@@ -185,7 +187,7 @@ def test_a_suite_gate_fails_the_report_and_says_undecided_where_the_reference_ca
     a loose gate passes. An unknown gate metric is refused naming the key."""
     import json
 
-    from harness import spec
+    from harness.scene import spec
     from tests.conftest import tiny_sphere
 
     (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))

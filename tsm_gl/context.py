@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import functools
 
-from harness.errors import HarnessError
+from harness.core.errors import HarnessError
 
 
 @functools.cache

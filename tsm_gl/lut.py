@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from harness import optics
+from harness.physics import optics, profiles
 
 
 def ring_counts(samples: int) -> list[int]:
@@ -170,8 +170,6 @@ def radial(medium, eta: float, profile: str = "dipole"):
 
 @functools.lru_cache(maxsize=16)
 def _radial_cached(profile, ss, sa, eta):
-    from harness import profiles
-
     return profiles.radial_function(profile, profiles.Medium(np.array(ss), np.array(sa), eta))
 
 
@@ -192,7 +190,6 @@ def local_weights(medium, eta: float, local_size: int, texel_mm: float, sub: int
     if profile != "dipole":
         # a profile's delta at r = 0 (the exact profile's on-axis single scattering) belongs to
         # x_out's own texel
-        from harness import profiles
 
         m = profiles.Medium(np.asarray(medium.sigma_s_prime_per_mm, float), np.asarray(medium.sigma_a_per_mm, float),
                             float(eta))

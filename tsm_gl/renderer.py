@@ -1,9 +1,11 @@
 """The TSM renderer: scene spec -> linear RGB image (H, W, 3) float32 + sidecar.
 
-Passes (each its own shader under tsm_gl/shaders): TSM from the light (tsm.*), mip-map
-(glGenerateMipmap), camera G-buffer (gbuffer.*), then local + global response and compose in
-one full-screen pass (shade.frag) or, for `global_per = "vertex"`, a forward pass whose vertex
-shader evaluates the global response (forward.*). Background pixels are 0.
+The passes are classes (tsm_gl/passes, each with its own shaders under tsm_gl/shaders): the TSM
+from the light (tsm.*), depth peeling when asked, the mip chain (glGenerateMipmap), then either
+the camera G-buffer (gbuffer.*), the optional low-resolution global response and the full-screen
+local + global response and compose (shade.frag), or one forward pass whose vertex shader may
+evaluate the global response (forward.*). This module fits the light frame, computes the
+response tables, builds the passes and sequences them. Background pixels are 0.
 """
 from __future__ import annotations
 
@@ -15,19 +17,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harness import camera as cammod
-from harness import spec as spec_mod
-from harness.errors import HarnessError
-from harness.meshes import Geometry, scene_geometry
-from tsm_gl import context, lut as lutmod, shaders
-from tsm_gl import variant_files
+from harness.core.errors import HarnessError
+from harness.scene import camera as cammod, spec as spec_mod
+from harness.scene.meshes import Geometry, scene_geometry
+from tsm_gl import context, lut as lutmod, passes, variant_files
+from tsm_gl.passes.base import UNITS, set_uniform
 from tsm_gl.variants import Variant
 
 # The shaders' constants, defined once here and passed to them as #defines and sampler units.
 TERM_LOCAL, TERM_GLOBAL = 1, 2         # bits of u_terms: which responses a frame evaluates
-UNITS = {"u_tsm_irr": 0, "u_tsm_geo": 1, "u_lut": 2, "u_gpos": 3, "u_gnormal": 4, "u_peel": 5,
-         "u_layer0": 6, "u_global_lr": 7}   # texture unit of each sampler; depth peeling's layer i
-# (and the previous layer in the peel pass) use u_layer0 + i: they are bound only in the peel passes
+PASS_ORDER = ("tsm", "peel", "mipmap", "camera", "shade", "global")   # the per-pass timings' keys, in order
 RENDERER_VERSION = "tsm-gl-3"  # 3: pattern lods capped at floor(log2 r); 2: zero-border sampler for the global response
 
 
@@ -78,19 +77,6 @@ class TSMResult:
     frame_ms: list = field(default_factory=list)
 
 
-def _set(prog, name, value):
-    if name in prog:
-        u = prog[name]
-        if isinstance(value, np.ndarray):
-            u.write(np.ascontiguousarray(value, np.float32).tobytes())
-        else:
-            u.value = value
-
-
-def _mat(m: np.ndarray) -> bytes:
-    return np.ascontiguousarray(m.T, np.float32).tobytes()  # column-major for GL
-
-
 # uniforms other than the pattern, the point factors and the local weights, in vec4 slots (about
 # 40 are declared; the margin covers a driver's own)
 _OTHER_UNIFORM_VECTORS = 64
@@ -130,7 +116,7 @@ def check_context_limits(ctx, v: Variant, camera_resolution) -> None:
 
 
 class TSMRenderer:
-    """GL resources for one (scene, variant); `frame()` runs every pass once."""
+    """GL resources for one (scene, variant); `frame()` runs every pass once, in order."""
 
     def __init__(self, scene, variant: Variant | str = "paper", geom: Geometry | None = None):
         import moderngl
@@ -140,14 +126,34 @@ class TSMRenderer:
         # a built-in variant's name or a variant file's path (tsm_gl/variant_files.py)
         self.variant = variant_files.resolve(variant) if isinstance(variant, str) else variant
         self.ctx = context.get_context()
-        self.geom = geom or scene_geometry(scene)   # the one mesh check (harness.meshes.check)
-        v = self.variant
-        N = v.tsm_resolution
-        self.frame_l = LightFrame.fit(self.geom, scene.light.direction, N)
-        med = scene.medium
+        self.geom = geom or scene_geometry(scene)   # the one mesh check (harness.scene.meshes.check)
+        self.frame_l = LightFrame.fit(self.geom, scene.light.direction, self.variant.tsm_resolution)
         self.eta = scene.eta_effective
+        self._response_tables()
+        self.defines = self._defines()
+        v = self.variant
+        self.forward = v.global_per == "vertex" or v.camera_pass == "forward"
+        if self.forward and v.filter == "exhaustive":
+            raise HarnessError(f"variant {v.name}: the exhaustive filter runs in the deferred camera pass only")
+        check_context_limits(self.ctx, v, scene.camera.resolution)
+        self.passes = []
+        try:
+            self._build()
+        except HarnessError:
+            raise
+        except Exception as e:   # a driver refusal the limits above did not foresee
+            self.release()
+            raise HarnessError(f"variant {v.name}: the GL context ({context.describe(self.ctx)['renderer']}) "
+                               f"refused its resources: {str(e).strip().splitlines()[0][:300]}; try a smaller "
+                               f"tsm_resolution, lut_shape, samples or local_size (`tsmh variants` lists the "
+                               f"bounds)") from None
+
+    def _response_tables(self) -> None:
+        """The medium's coefficients, the sample pattern, the local window's weights, the point
+        normalisation, the depth windows and which responses a frame evaluates."""
+        v, med = self.variant, self.scene.medium
+        N, h = v.tsm_resolution, self.frame_l.texel_mm
         self.coeff = lutmod.coefficients(med, self.eta)
-        h = self.frame_l.texel_mm
         reach = lutmod.reach_mm(med)
         self.pattern = lutmod.pattern(v.samples, v.local_size, N, reach / h)
         self.cells = lutmod.cells(v.samples, v.local_size, N, reach / h)
@@ -166,261 +172,138 @@ class TSMRenderer:
         self.notes = []
         if not self.terms & TERM_GLOBAL:
             self.notes.append(f"global response skipped: Rd reach {reach:.3g} mm is inside the local window")
+        if v.filter == "exhaustive":
+            self.terms = TERM_LOCAL | TERM_GLOBAL
+
+    def _defines(self) -> dict:
+        v = self.variant
         defines = {"N_SAMPLES": v.samples, "LOCAL_HALF": v.local_size // 2,
                    "TERM_LOCAL": TERM_LOCAL, "TERM_GLOBAL": TERM_GLOBAL}
-        if v.rd == "lut":
-            defines["RD_LUT"] = None
-        if v.global_per == "vertex":
-            defines["GLOBAL_PER_VERTEX"] = None
-        if v.peel_layers > 1:
-            defines["DEPTH_PEEL"] = None
+        switches = {"RD_LUT": v.rd == "lut", "GLOBAL_PER_VERTEX": v.global_per == "vertex",
+                    "DEPTH_PEEL": v.peel_layers > 1}
+        defines.update({k: None for k, on in switches.items() if on})
         if v.global_scale > 1:
             defines["GLOBAL_SCALE"] = v.global_scale
         if v.filter == "exhaustive":
             defines["FILTER_EXHAUSTIVE"] = None
             defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
-            self.terms = TERM_LOCAL | TERM_GLOBAL
-        self.forward = v.global_per == "vertex" or v.camera_pass == "forward"
-        if self.forward and v.filter == "exhaustive":
-            raise HarnessError(f"variant {v.name}: the exhaustive filter runs in the deferred camera pass only")
-        check_context_limits(self.ctx, v, scene.camera.resolution)
-        try:
-            self._build(defines)
-        except HarnessError:
-            raise
-        except Exception as e:   # a driver refusal the limits above did not foresee
-            self.release()
-            raise HarnessError(f"variant {v.name}: the GL context ({context.describe(self.ctx)['renderer']}) "
-                               f"refused its resources: {str(e).strip().splitlines()[0][:300]}; try a smaller "
-                               f"tsm_resolution, lut_shape, samples or local_size (`tsmh variants` lists the "
-                               f"bounds)") from None
+        return defines
 
     # ------------------------------------------------------------------ resources
-    def _build(self, defines):
+    def _build(self):
+        """The mesh buffers, the LUT, then each pass's GL objects, in the order they run."""
         ctx, v, g = self.ctx, self.variant, self.geom
-        mgl = self.mgl
-        N = v.tsm_resolution
-        dt = "f2" if v.precision == "float16" else "f4"
-        # the geometry target (depth, normal, Ft) is always float32: RGBA16F mip chains round
-        # depth down on llvmpipe (-0.02 mm by lod 3-6, +0.8% in B; driver-dependent), so half
-        # precision applies to the irradiance target only
         data = np.hstack([g.vertices_mm, g.normals]).astype("f4")
         self.vbo = ctx.buffer(data.tobytes())
         self.ibo = ctx.buffer(g.faces.astype("i4").tobytes())
-        self.p_tsm = shaders.program(ctx, "tsm.vert", "tsm.frag", defines)
-        self.vao_tsm = ctx.vertex_array(self.p_tsm, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
-        self.t_irr = ctx.texture((N, N), 4, dtype=dt)
-        self.t_geo = ctx.texture((N, N), 4, dtype="f4")
-        self.levels = int(math.log2(N)) + 1
-        for t in (self.t_irr, self.t_geo):
-            t.build_mipmaps(0, self.levels - 1)
-            t.filter = (mgl.LINEAR_MIPMAP_NEAREST, mgl.LINEAR)  # pattern lods are integers
-            t.repeat_x = t.repeat_y = False
-        # the global response's filtered reads: outside the map there is nothing (a zero
-        # border), so a pattern sample fades out as it leaves the map instead of being dropped
-        # at its edge (dropping it made the image jump where lo.xy + offset crossed the edge:
-        # rings and lines of constant light-space x or y, measured on the sphere)
-        self.s_tsm = ctx.sampler(filter=(mgl.LINEAR_MIPMAP_NEAREST, mgl.LINEAR), border_color=(0.0, 0.0, 0.0, 0.0))
-        self.peel_fbos = []
-        self.t_layers = []
-        if v.peel_layers > 1:
-            # layer 0 is written by the TSM pass itself (a float32 third target); the TSM pass
-            # then must not cull, since deeper layers need faces turned away from the light
-            self.p_peel = shaders.program(ctx, "tsm.vert", "peel.frag", defines)
-            self.vao_peel = ctx.vertex_array(self.p_peel, [(self.vbo, "3f 12x", "in_position")], self.ibo)
-            self.peel_depth = ctx.depth_renderbuffer((N, N))
-            self.t_layers = [ctx.texture((N, N), 1, dtype="f4") for _ in range(v.peel_layers)]
-            for t in self.t_layers:
-                t.filter = (mgl.NEAREST, mgl.NEAREST)
-            self.peel_fbos = [ctx.framebuffer([t], self.peel_depth) for t in self.t_layers[1:]]
-            self.t_peel = ctx.texture((N, N), 4, dtype="f4")
-            self.t_peel.filter = (mgl.NEAREST, mgl.NEAREST)
-            self.fbo_pack = ctx.framebuffer([self.t_peel])
-            self.p_pack = shaders.program(ctx, "fullscreen.vert", "peel_pack.frag", defines)
-            self.vao_pack = ctx.vertex_array(self.p_pack, [])
-        self.fbo_tsm = ctx.framebuffer([self.t_irr, self.t_geo, *self.t_layers[:1]], ctx.depth_renderbuffer((N, N)))
-        W, H = self.scene.camera.resolution
-        self.t_out = ctx.texture((W, H), 4, dtype="f4")
-        self.depth_cam = ctx.depth_renderbuffer((W, H))
+        self.t_lut = self._build_lut() if v.rd == "lut" else None
+        self.mvp = self._camera_mvp()
+        self.peel = passes.DepthPeelPass(self) if v.peel_layers > 1 else None
+        self.light = passes.LightMapPass(self, extra_target=self.peel.layer0 if self.peel else None)
+        self.light_passes = [self.light] + ([self.peel] if self.peel else []) + [passes.MipmapPass(self, self.light)]
         if self.forward:
-            self.p_cam = shaders.program(ctx, "forward.vert", "forward.frag", defines)
-            self.vao_cam = ctx.vertex_array(self.p_cam, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
-            self.fbo_out = ctx.framebuffer([self.t_out], self.depth_cam)
+            self.camera_passes = [passes.ForwardPass(self)]
         else:
-            self.p_g = shaders.program(ctx, "gbuffer.vert", "gbuffer.frag", defines)
-            self.vao_g = ctx.vertex_array(self.p_g, [(self.vbo, "3f 3f", "in_position", "in_normal")], self.ibo)
-            self.t_gpos = ctx.texture((W, H), 4, dtype="f4")
-            self.t_gnrm = ctx.texture((W, H), 4, dtype="f4")
-            for t in (self.t_gpos, self.t_gnrm):
-                t.filter = (mgl.NEAREST, mgl.NEAREST)
-            self.fbo_g = ctx.framebuffer([self.t_gpos, self.t_gnrm], self.depth_cam)
-            self.p_cam = shaders.program(ctx, "fullscreen.vert", "shade.frag", defines)
-            self.vao_cam = ctx.vertex_array(self.p_cam, [])
-            self.fbo_out = ctx.framebuffer([self.t_out])
-            if v.global_scale > 1:
-                s_ = v.global_scale
-                self.t_glr = ctx.texture(((W + s_ - 1) // s_, (H + s_ - 1) // s_), 4, dtype="f4")
-                self.t_glr.filter = (mgl.NEAREST, mgl.NEAREST)
-                self.fbo_glr = ctx.framebuffer([self.t_glr])
-                self.p_glr = shaders.program(ctx, "fullscreen.vert", "global_lowres.frag", defines)
-                self.vao_glr = ctx.vertex_array(self.p_glr, [])
-        self.t_lut = None
-        if v.rd == "lut":
-            S, T, R = v.lut_shape
-            self.lut_dz_mm = self.frame_l.depth_range_mm
-            self.lut_dz_scale_mm = lutmod.dz_scale_mm(self.scene.medium)
-            lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm,
-                                   self.lut_dz_mm, v.lut_shape, self.cells,
-                                   exclude_near_mm=self.proximity_mm, integrate=v.lut_weights == "cell",
-                                   dz_scale=self.lut_dz_scale_mm, profile=v.profile)
-            # stored as log(Rd) (floored at 1e-30 1/mm^2), interpolated in the shader in log space
-            log_lut = np.log(np.maximum(lut, 1e-30)).astype(np.float32)
-            self.t_lut = ctx.texture3d((S, T, R), 3, log_lut.tobytes(), dtype="f4")
-            self.t_lut.filter = (mgl.NEAREST, mgl.NEAREST)
+            self.camera_passes = [passes.GBufferPass(self)] + (
+                [passes.GlobalLowResPass(self)] if v.global_scale > 1 else []) + [passes.ShadePass(self)]
+        self.passes = self.light_passes + self.camera_passes
+        self.output = self.camera_passes[-1]
         self._uniforms()
-        names = ("tsm", "peel", "mipmap", "camera", "shade") if self.peel_fbos else ("tsm", "mipmap", "camera", "shade")
-        if getattr(self, "p_glr", None) is not None:
-            names = names + ("global",)
-        self.queries = {k: ctx.query(time=True) for k in names}
+        present = {p.name for p in self.passes}
+        self.queries = {k: ctx.query(time=True) for k in PASS_ORDER if k in present}
 
-    def _uniforms(self):
-        fl, sc = self.frame_l, self.scene
-        cam = sc.camera
-        # a sphere around the bounds (trimesh's minimal bounding sphere needs qhull, which fails on
-        # degenerate input)
+    def _build_lut(self):
+        S, T, R = self.variant.lut_shape
+        self.lut_dz_mm = self.frame_l.depth_range_mm
+        self.lut_dz_scale_mm = lutmod.dz_scale_mm(self.scene.medium)
+        lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm,
+                               self.lut_dz_mm, self.variant.lut_shape, self.cells,
+                               exclude_near_mm=self.proximity_mm, integrate=self.variant.lut_weights == "cell",
+                               dz_scale=self.lut_dz_scale_mm, profile=self.variant.profile)
+        # stored as log(Rd) (floored at 1e-30 1/mm^2), interpolated in the shader in log space
+        log_lut = np.log(np.maximum(lut, 1e-30)).astype(np.float32)
+        t = self.ctx.texture3d((S, T, R), 3, log_lut.tobytes(), dtype="f4")
+        t.filter = (self.mgl.NEAREST, self.mgl.NEAREST)
+        return t
+
+    def _camera_mvp(self) -> np.ndarray:
+        """The camera's projection x view, its depth range fitted to a sphere around the bounds
+        (trimesh's minimal bounding sphere needs qhull, which fails on degenerate input)."""
+        cam = self.scene.camera
         lo, hi = self.geom.mesh.bounds
         centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
         dist = np.linalg.norm(np.asarray(cam.origin_mm) - centre)
         near = max(dist - radius * 1.1, 1e-3 * dist)
         far = dist + radius * 1.1
-        mvp = cammod.projection_matrix(cam, near, far) @ cammod.view_matrix(cam)
+        return cammod.projection_matrix(cam, near, far) @ cammod.view_matrix(cam)
+
+    def _uniforms(self):
+        """The light and medium uniforms every program shares, the shading uniforms of the passes
+        that evaluate the responses, then each pass's own."""
+        fl, sc = self.frame_l, self.scene
         common = {"u_zr": tuple(self.coeff["zr"]), "u_zv": tuple(self.coeff["zv"]),
                   "u_sigma_tr": tuple(self.coeff["sigma_tr"]), "u_albedo": tuple(self.coeff["albedo"]),
                   "u_eta": float(self.eta), "u_irradiance": tuple(sc.light.irradiance),
                   "u_lx": tuple(fl.lx), "u_ly": tuple(fl.ly), "u_lz": tuple(fl.lz), "u_zmax": float(fl.zmax)}
-        progs = [self.p_tsm, self.p_cam] + ([self.p_g] if hasattr(self, "p_g") else []) + \
-            ([self.p_glr] if getattr(self, "p_glr", None) is not None else [])
-        for p in progs:
-            for k, val in common.items():
-                _set(p, k, val)
-        self.p_tsm["u_light_mvp"].write(_mat(fl.mvp()))
-        p = self.p_cam
-        if "u_mvp" in p:
-            p["u_mvp"].write(_mat(mvp))
-        if hasattr(self, "p_g"):
-            self.p_g["u_mvp"].write(_mat(mvp))
+        shading = self._shading_uniforms()
+        for p in self.passes:
+            for prog in p.programs():
+                for k, val in common.items():
+                    set_uniform(prog, k, val)
+                if p.shading:
+                    for k, val in shading.items():
+                        set_uniform(prog, k, val)
+            p.set_uniforms(common)
+
+    def _shading_uniforms(self) -> dict:
+        fl, sc, v = self.frame_l, self.scene, self.variant
+        cam = sc.camera
         rough = sc.boundary.roughness if sc.boundary.kind == "rough_dielectric" else 0.0
-        shading = [p] + ([self.p_glr] if getattr(self, "p_glr", None) is not None else [])
-        for k, val in {"u_tsm_size": float(self.variant.tsm_resolution), "u_texel_mm": float(fl.texel_mm),
-                       "u_lorigin_mm": tuple(fl.origin_mm), "u_proximity_mm": float(self.proximity_mm),
-                       "u_proximity_rgb_mm": tuple(float(x) for x in self.proximity_rgb_mm),
-                       "u_cam_pos": tuple(cam.origin_mm), "u_roughness": float(rough),
-                       "u_light_dir": tuple(sc.light.direction), "u_terms": int(self.terms),
-                       "u_lut_nbins": int(math.isqrt(self.variant.lut_shape[0])),
-                       "u_lut_dz_mm": float(getattr(self, "lut_dz_mm", 1.0)),
-                       "u_lut_dz_scale_mm": float(getattr(self, "lut_dz_scale_mm", 1.0)),
-                       "u_lut_T": int(self.variant.lut_shape[1]),
-                       **{k: UNITS[k] for k in ("u_tsm_irr", "u_tsm_geo", "u_lut", "u_gpos", "u_gnormal", "u_global_lr")},
-                       "u_cam_pos_lr": tuple(cam.origin_mm)}.items():
-            for prog in shading:
-                _set(prog, k, val)
-        _set(p, "u_peel", UNITS["u_peel"])
-        _set(p, "u_peel_layers", int(self.variant.peel_layers))
-        if self.peel_fbos:
-            for prog in (self.p_peel,):
-                prog["u_light_mvp"].write(_mat(fl.mvp()))
-                for k in ("u_lx", "u_ly", "u_lz", "u_zmax"):
-                    _set(prog, k, common[k])
-            _set(self.p_peel, "u_prev_depth", UNITS["u_layer0"])
-            _set(self.p_peel, "u_peel_eps_mm", float(1e-3 * fl.depth_range_mm))
-            for i in range(4):
-                _set(self.p_pack, f"u_layer{i}", UNITS["u_layer0"] + i)
-            _set(self.p_pack, "u_layers", int(self.variant.peel_layers))
-        for prog in shading:
-            _set(prog, "u_pattern", self.pattern)
-            _set(prog, "u_local_w", self.local_w)
-            _set(prog, "u_point_norm", self.point_norm)
-        self.mvp = mvp
+        return {"u_tsm_size": float(v.tsm_resolution), "u_texel_mm": float(fl.texel_mm),
+                "u_lorigin_mm": tuple(fl.origin_mm), "u_proximity_mm": float(self.proximity_mm),
+                "u_proximity_rgb_mm": tuple(float(x) for x in self.proximity_rgb_mm),
+                "u_cam_pos": tuple(cam.origin_mm), "u_roughness": float(rough),
+                "u_light_dir": tuple(sc.light.direction), "u_terms": int(self.terms),
+                "u_lut_nbins": int(math.isqrt(v.lut_shape[0])),
+                "u_lut_dz_mm": float(getattr(self, "lut_dz_mm", 1.0)),
+                "u_lut_dz_scale_mm": float(getattr(self, "lut_dz_scale_mm", 1.0)),
+                "u_lut_T": int(v.lut_shape[1]),
+                **{k: UNITS[k] for k in ("u_tsm_irr", "u_tsm_geo", "u_lut", "u_gpos", "u_gnormal", "u_global_lr")},
+                "u_cam_pos_lr": tuple(cam.origin_mm),
+                "u_pattern": self.pattern, "u_local_w": self.local_w, "u_point_norm": self.point_norm}
 
     # ------------------------------------------------------------------ one frame
+    def _timed(self, p) -> None:
+        p.bind()
+        with self.queries[p.name]:
+            p.run()
+
     def frame(self, terms: int | None = None) -> dict:
-        """Run every pass once; returns GPU milliseconds per pass (timer queries)."""
-        ctx, mgl, q = self.ctx, self.mgl, self.queries
+        """Run every pass once; returns GPU milliseconds per pass (timer queries). `terms`
+        (TERM_LOCAL | TERM_GLOBAL bits) overrides, for this frame, which responses are shaded."""
+        ctx, mgl = self.ctx, self.mgl
         ctx.enable(mgl.DEPTH_TEST)
-        # for a closed, outward mesh the surface nearest the light always faces it, so faces
-        # turned away from the light can be culled in the TSM pass (not for open meshes)
-        if self.variant.cull_back_faces and self.geom.mesh.is_watertight and not self.peel_fbos:
-            ctx.enable(mgl.CULL_FACE)
-        else:
-            ctx.disable(mgl.CULL_FACE)
-        with q["tsm"]:
-            self.fbo_tsm.use()
-            self.fbo_tsm.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            self.vao_tsm.render(mgl.TRIANGLES)
-        ctx.disable(mgl.CULL_FACE)
-        if self.peel_fbos:
-            with q["peel"]:  # every face: the layers alternate entries and exits
-                for i, fbo in enumerate(self.peel_fbos):
-                    fbo.use()
-                    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-                    self.t_layers[i].use(UNITS["u_layer0"])
-                    self.vao_peel.render(mgl.TRIANGLES)
-                ctx.disable(mgl.DEPTH_TEST)
-                for i, t in enumerate(self.t_layers):
-                    t.use(UNITS["u_layer0"] + i)
-                self.fbo_pack.use()
-                self.vao_pack.render(mgl.TRIANGLES, vertices=3)
-                ctx.enable(mgl.DEPTH_TEST)
-        with q["mipmap"]:
-            self.t_irr.build_mipmaps(0, self.levels - 1)
-            self.t_geo.build_mipmaps(0, self.levels - 1)
-        self.t_irr.use(UNITS["u_tsm_irr"])
-        self.t_geo.use(UNITS["u_tsm_geo"])
-        self.s_tsm.use(UNITS["u_tsm_irr"])
-        self.s_tsm.use(UNITS["u_tsm_geo"])
+        for p in self.light_passes:
+            self._timed(p)
+        self.light.bind_maps()
         if self.t_lut is not None:
             self.t_lut.use(UNITS["u_lut"])
-        if self.peel_fbos:
-            self.t_peel.use(UNITS["u_peel"])
+        if self.peel is not None:
+            self.peel.t_peel.use(UNITS["u_peel"])
+        camera_prog = self.output.p_cam
         if terms is not None:
-            self.p_cam["u_terms"].value = terms
-        cull = mgl.CULL_FACE if self.variant.cull_back_faces else 0
-        if self.forward:
-            with q["shade"]:  # one forward pass: G-buffer and shading together
-                if cull:
-                    ctx.enable(mgl.CULL_FACE)  # closed outward mesh: back faces are never visible
-                self.fbo_out.use()
-                self.fbo_out.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-                self.vao_cam.render(mgl.TRIANGLES)
-        else:
-            with q["camera"]:
-                if cull:
-                    ctx.enable(mgl.CULL_FACE)
-                self.fbo_g.use()
-                self.fbo_g.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-                self.vao_g.render(mgl.TRIANGLES)
-            ctx.disable(mgl.DEPTH_TEST)
-            self.t_gpos.use(UNITS["u_gpos"])
-            self.t_gnrm.use(UNITS["u_gnormal"])
-            if getattr(self, "p_glr", None) is not None:
-                with q["global"]:
-                    self.fbo_glr.use()
-                    self.vao_glr.render(mgl.TRIANGLES, vertices=3)
-                self.t_glr.use(UNITS["u_global_lr"])
-            with q["shade"]:
-                self.fbo_out.use()
-                self.vao_cam.render(mgl.TRIANGLES, vertices=3)
+            camera_prog["u_terms"].value = terms
+        for p in self.camera_passes:
+            self._timed(p)
         if terms is not None:
-            self.p_cam["u_terms"].value = self.terms
+            camera_prog["u_terms"].value = self.terms
         ctx.finish()
-        ran = tuple(k for k in q if not (self.forward and k == "camera"))
-        self.s_tsm.clear(UNITS["u_tsm_irr"])
-        self.s_tsm.clear(UNITS["u_tsm_geo"])
-        return {k: q[k].elapsed / 1e6 for k in ran}
+        self.light.unbind_maps()
+        return {k: q.elapsed / 1e6 for k, q in self.queries.items()}
 
     def read(self) -> np.ndarray:
         W, H = self.scene.camera.resolution
-        a = np.frombuffer(self.t_out.read(), np.float32).reshape(H, W, 4)[..., :3]
+        a = np.frombuffer(self.output.t_out.read(), np.float32).reshape(H, W, 4)[..., :3]
         return np.ascontiguousarray(a[::-1])
 
     def check_gl(self):
@@ -430,17 +313,14 @@ class TSMRenderer:
 
     def release(self):
         context.idle_framebuffer().use()
-        for name in list(vars(self)):
-            obj = getattr(self, name)
-            if hasattr(obj, "release") and name not in ("ctx", "mgl"):
+        for p in self.passes:
+            p.release()
+        for obj in [getattr(self, k, None) for k in ("vbo", "ibo", "t_lut")] + list(getattr(self, "queries", {}).values()):
+            if obj is not None:
                 try:
                     obj.release()
                 except Exception:
                     pass
-            if isinstance(obj, dict):
-                for x in obj.values():
-                    if hasattr(x, "release"):
-                        x.release()
 
 
 def render(scene, variant: Variant | str = "paper", *, frames: int = 3, warmup: int = 1) -> TSMResult:

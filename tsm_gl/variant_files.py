@@ -19,10 +19,12 @@ import json
 import typing
 from pathlib import Path
 
-from pydantic import ValidationError, create_model
+from pydantic import create_model
 
-from harness.errors import HarnessError, SpecError
-from tsm_gl.variants import VARIANTS, Variant
+from harness.core import names
+from harness.core.errors import HarnessError, SpecError
+from harness.scene.spec import _Strict, read_toml, validate as spec_validate
+from tsm_gl.variants import VARIANTS, Variant, get_variant
 
 
 def looks_like_file(name: str) -> bool:
@@ -32,8 +34,6 @@ def looks_like_file(name: str) -> bool:
 
 def _model():
     """A strict pydantic model with one optional field per Variant switch (types from the dataclass)."""
-    from harness.spec import _Strict
-
     hints = typing.get_type_hints(Variant)
     fields = {f.name: (typing.Optional[hints[f.name]], None) for f in dataclasses.fields(Variant) if f.name != "name"}
     return create_model("VariantFile", __base__=_Strict, name=(typing.Optional[str], None),
@@ -45,25 +45,17 @@ def load(path: str | Path, base_dir: Path | None = None) -> Variant:
     p = Path(path)
     if not p.is_absolute() and base_dir is not None:
         p = base_dir / p
-    from harness.spec import read_toml
-
     data = read_toml(p, "a variant", missing="no such variant file")
     if set(data) != {"variant"} or not isinstance(data["variant"], dict):
         extra = ", ".join(sorted(set(data) - {"variant"})) or "(none)"
         raise SpecError(p, [("(top level)", f"a variant file has one table, [variant]; found keys: {extra}")])
     Model = _model()
-    try:
-        m = Model.model_validate(data["variant"])
-    except ValidationError as e:
-        from harness.spec import problems_of
-
-        allowed = ", ".join(f.name for f in dataclasses.fields(Variant) if f.name != "name")
-        raise SpecError(p, problems_of(e, "variant.", f"unknown key; allowed: name, base, {allowed}")) from None
+    allowed = ", ".join(f.name for f in dataclasses.fields(Variant) if f.name != "name")
+    m = spec_validate(Model, data["variant"], p, "variant.", f"unknown key; allowed: name, base, {allowed}")
     given = m.model_dump(exclude_none=True)
     raw_keys = set(given)
     name = given.pop("name", None)
     name = p.stem if name is None else name
-    from harness import names
 
     if names.problem(name):
         raise SpecError(p, [("variant.name" if "name" in raw_keys else "(file name)",
@@ -91,6 +83,5 @@ def resolve(name: str, base_dir: Path | None = None) -> Variant:
     """A built-in variant by name, or a variant file by path."""
     if looks_like_file(name):
         return load(name, base_dir)
-    from tsm_gl.variants import get_variant
 
     return get_variant(name)

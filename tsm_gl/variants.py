@@ -8,8 +8,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
-from harness.errors import HarnessError
-
+from harness.core.errors import HarnessError
+from harness.physics import profiles
 
 # The range of every switch, checked when a variant is made (a variant file is refused before any
 # work). What bounds each:
@@ -56,7 +56,7 @@ class Variant:
     # beyond the paper (its section 6 future work): K light-space depth layers by depth peeling;
     # 1 = the paper's single first-surface TSM
     peel_layers: int = 1
-    # the diffusion profile in Rd's role in the LUT and the local window (harness/profiles);
+    # the diffusion profile in Rd's role in the LUT and the local window (harness/physics/profiles);
     # `dipole` is the paper's. Others need rd = "lut" (the shader's analytic Rd is the dipole)
     profile: str = "dipole"
 
@@ -65,12 +65,16 @@ class Variant:
         switch has a bounded range (LIMITS), so a valid variant renders in bounded time and
         memory; what a particular GL context allows on top (uniform space, texture sizes) the
         renderer checks before it builds anything (`tsm_gl.renderer.check_context_limits`)."""
-        import math
+        self._check_map_and_pattern()
+        self._check_lut()
+        self._check_profile_and_passes()
+        self._check_exhaustive()
 
-        def bad(field, why):
-            raise HarnessError(f"variant {self.name}: {field} {getattr(self, field)!r}: {why}")
+    def _bad(self, field, why):
+        raise HarnessError(f"variant {self.name}: {field} {getattr(self, field)!r}: {why}")
 
-        L = LIMITS
+    def _check_map_and_pattern(self):
+        bad, L = self._bad, LIMITS
         for field in ("tsm_resolution", "exhaustive_tsm_max", "samples", "local_size", "peel_layers", "global_scale"):
             if isinstance(getattr(self, field), bool) or not isinstance(getattr(self, field), int):
                 bad(field, "must be an integer")
@@ -83,6 +87,11 @@ class Variant:
         if not L["samples_min"] <= self.samples <= L["samples_max"] or (self.samples - 1) % 4:
             bad("samples", f"must be 1 + 4k from {L['samples_min']} to {L['samples_max']} (5, 9, 13, ..., "
                 "21 is the paper's)")
+
+    def _check_lut(self):
+        import math
+
+        bad, L = self._bad, LIMITS
         if len(self.lut_shape) != 3 or not all(isinstance(x, int) and not isinstance(x, bool) for x in self.lut_shape):
             bad("lut_shape", "must be three integers [S, T, R]")
         S, T, R = self.lut_shape
@@ -107,7 +116,9 @@ class Variant:
         if S * T * R > L["lut_entries_max"]:
             bad("lut_shape", f"S x T x R = {S * T * R:,} entries; at most {L['lut_entries_max']:,} "
                 "(about 30 s to build and 50 MB)")
-        from harness import profiles
+
+    def _check_profile_and_passes(self):
+        bad, L = self._bad, LIMITS
 
         if self.profile not in profiles.NAMES:
             bad("profile", f"must be one of {', '.join(profiles.NAMES)} (`tsmh profiles`)")
@@ -127,6 +138,9 @@ class Variant:
         if self.exhaustive_tsm_max < 1:
             bad("exhaustive_tsm_max", "must be >= 1 (the edge, in texels, of the mip level the exhaustive filter "
                 "sums over)")
+
+    def _check_exhaustive(self):
+        bad, L, n = self._bad, LIMITS, self.tsm_resolution
         if self.filter == "exhaustive":
             lod, cells = self.exhaustive_lod, n >> self.exhaustive_lod
             near = 16 * (5 << lod) ** 2
@@ -189,7 +203,7 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="tsm_128_half", tsm_resolution=128, global_scale=2),
     replace(_PAPER, name="tsm_128_quarter", tsm_resolution=128, global_scale=4),
     replace(_PAPER, name="fastest", tsm_resolution=128, samples=9, local_size=3),
-    # the profile ladder in the real-time method (harness/profiles)
+    # the profile ladder in the real-time method (harness/physics/profiles)
     replace(_PAPER, name="paper_better_dipole", profile="better_dipole"),
     replace(_PAPER, name="paper_pbd", profile="pbd"),
     replace(_PAPER, name="paper_cb15", profile="cb15"),

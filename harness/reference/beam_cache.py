@@ -11,6 +11,10 @@ import json
 
 import numpy as np
 
+from harness.core import cache, images
+from harness.core.errors import HarnessError
+from harness.reference import beams
+
 _TABLES: dict = {}
 
 
@@ -18,8 +22,6 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
     """Beam tables for a mesh and an integrator config (the last few kept per process: the
     coordinator's sidecar summary and an in-process render share one build)."""
     import hashlib
-
-    from harness.reference import beams
 
     v = np.ascontiguousarray(vertices, np.float64)
     f = np.ascontiguousarray(faces, np.int64)
@@ -63,9 +65,6 @@ def _on_disk(folder_name: str, key: str, build, to_bytes, from_bytes):
     costs a rebuild next time, nothing else."""
     import hashlib
 
-    from harness import cache, images
-    from harness.errors import HarnessError
-
     folder = cache.cache_root() / folder_name
     path, sums = folder / f"{key[:32]}.npz", folder / f"{key[:32]}.sha256"
     try:
@@ -86,8 +85,6 @@ def _on_disk(folder_name: str, key: str, build, to_bytes, from_bytes):
 
 def _tables_on_disk(key: str, build):
     """Beam tables from the cache folder's `beams/` (see `_on_disk`)."""
-    from harness.reference import beams
-
     return _on_disk("beams", key, build, lambda t: t.to_bytes(), beams.BeamTables.from_bytes)
 
 
@@ -97,8 +94,6 @@ _CAMERA_GRIDS: dict = {}
 def camera_grid_for(vertices, faces, cam_origin, eta):
     """The camera grid for a mesh, pinhole and eta (the last few kept per process)."""
     import hashlib
-
-    from harness.reference import beams
 
     v = np.ascontiguousarray(vertices, np.float64)
     f = np.ascontiguousarray(faces, np.int64)

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harness import optics
+from harness.physics import optics
+from harness.reference import chains as chains_mod
 
 PRUNE = 1e-5               # beam terms below this fraction of the incident irradiance are dropped
 PLANAR_MAX_PLANES = 24       # up to this many planes: one-reflection beams are exact (ray-cast)
@@ -35,19 +36,7 @@ GRID_TARGET_CANDIDATES = 24  # aim for about this many candidate faces per grid 
 BRUTE_FORCE_MAX_FACES = 48   # up to this many lit faces, one cell lists them all
 
 
-def fresnel_internal(eta, cos_i):
-    """Unpolarised Fresnel reflectance for light inside a medium of relative index eta >= 1
-    meeting its boundary at cos_i (to the normal), 1 beyond the critical angle."""
-    eta = float(eta)
-    ci = np.clip(np.abs(np.asarray(cos_i, float)), 0.0, 1.0)
-    st2 = eta * eta * (1.0 - ci * ci)
-    tir = st2 >= 1.0
-    ct = np.sqrt(np.maximum(0.0, 1.0 - st2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rs = (eta * ci - ct) / (eta * ci + ct)
-        rp = (ci - eta * ct) / (ci + eta * ct)
-    r = np.where(tir, 1.0, 0.5 * (rs * rs + rp * rp))
-    return np.where(eta == 1.0, 0.0, r)
+fresnel_internal = optics.fresnel_internal   # light inside meeting the boundary (1 beyond the critical angle)
 
 
 def refract_in(d, n, eta):
@@ -113,9 +102,9 @@ class BeamTables:
 
     def to_bytes(self) -> bytes:
         """The tables as one .npz (arrays; the rest as JSON), for the on-disk cache."""
+        import dataclasses
         import io
         import json
-        import dataclasses
 
         arrays, meta = {}, {}
         for f in dataclasses.fields(self):
@@ -333,18 +322,11 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     chain's last plane), all listed in one candidate grid. grid_dims forces the grid (a (1, 1, 1)
     grid is the brute-force loop over every entry). trace_rays(origins, dirs) -> (t, face) is the
     ray caster for the discovery (None: trimesh/embree on this mesh)."""
-    from harness.reference import chains as chains_mod
-
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
     d = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
     E = np.asarray(irradiance, float)
-    tri = v[f]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area2 = np.linalg.norm(nrm, axis=1)
-    keep = area2 > 1e-300
-    nrm = nrm / np.maximum(area2, 1e-300)[:, None]
-    scale = float(np.ptp(v, axis=0).max())
+    tri, nrm, keep, scale = _triangles(v, f)
     pid, n_planes = plane_ids(nrm, np.einsum("ij,ij->i", nrm, tri[:, 0]), scale)
     planar = n_planes <= PLANAR_MAX_PLANES
     convex = is_convex(v, f)
@@ -359,61 +341,27 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     per_face = int(np.clip(np.ceil(DISCOVERY_POINTS / max(len(li), 1)), 7, 4000))
     disc = chains_mod.discover(v, f, pid, n_planes, d, eta, sigma_t, max_events=K, per_face=per_face,
                                trace_rays=trace_rays)
-    selected = chains_mod.select(disc, min_source)
     plane_normal, _ = _plane_table(tri, nrm, pid, n_planes)
     tri_of_plane = [np.nonzero((pid == k) & keep)[0] for k in range(n_planes)]
-    ent_face, ent_w, ent_irr, ent_n, ent_first_n, leg_start = [], [], [], [], [], [0]
-    leg_dir, leg_off, leg_plane, leg_inside = [], [], [], []
-    tabled, ent_chain = [], []
-    for key in selected:
-        c = disc.chains[key]
-        planes, events = c["planes"], c["events"]
-        dirs, factor = chains_mod.chain_beam(d, plane_normal, planes, events, eta)
-        if factor <= 0.0:
-            continue
-        tabled.append(key)
-        for t_ in tri_of_plane[planes[-1]]:
-            ent_chain.append((planes, events))
-            ent_face.append(t_)
-            ent_w.append(dirs[-1])
-            ent_irr.append(E * factor)
-            ent_n.append(plane_normal[planes[-1]])
-            ent_first_n.append(plane_normal[planes[0]])
-            # back-trace legs: from event k's plane back along the beam before it to plane k-1
-            for k in range(len(planes) - 1, 0, -1):
-                side_inside = events[k] in "RO"      # the segment before event k lies inside
-                leg_dir.append(dirs[k])
-                leg_off.append(plane_normal[planes[k]] * (-1.0 if side_inside else 1.0))
-                leg_plane.append(planes[k - 1])
-                leg_inside.append(1.0 if side_inside else 0.0)
-            leg_start.append(len(leg_dir))
+    ent = _chain_entries(disc, chains_mod.select(disc, min_source), d, E, eta, plane_normal, tri_of_plane)
+    tabled = ent["tabled"]
     n_direct = len(li)
-    faces_all = np.concatenate([li, np.asarray(ent_face, np.int64)])
-    w_all = np.concatenate([w, np.asarray(ent_w, float).reshape(-1, 3)])
-    irr_all = np.concatenate([irr, np.asarray(ent_irr, float).reshape(-1, 3)])
+    faces_all = np.concatenate([li, np.asarray(ent["face"], np.int64)])
+    w_all = np.concatenate([w, np.asarray(ent["w"], float).reshape(-1, 3)])
+    irr_all = np.concatenate([irr, np.asarray(ent["irr"], float).reshape(-1, 3)])
     n_all = nrm[faces_all]
-    first_n = np.concatenate([nrm[li], np.asarray(ent_first_n, float).reshape(-1, 3)])
-    legs_per_entry = np.concatenate([np.zeros(n_direct, np.int64), np.diff(leg_start)])
+    first_n = np.concatenate([nrm[li], np.asarray(ent["first_n"], float).reshape(-1, 3)])
     a, b = _dual_basis(tri[faces_all])
     lo, hi = v.min(axis=0), v.max(axis=0)
     pad = 1e-4 * scale
     S, Al, Be = prism_coefficients(tri[faces_all, 0], a, b, n_all, w_all)
-    # beyond s_max along its beam an entry's light is below PRUNE of the incident irradiance in
-    # every channel; the source left out that way is at most PRUNE of the beam's (exactly:
-    # integral of exp(-sigma s) beyond s_max / integral from 0)
-    st_min = max(float(np.min(sigma_t)), 1e-12)
-    ratio = np.maximum(irr_all.max(axis=1) / max(float(E.max()), 1e-300), 1e-300)
-    s_max = np.maximum(np.log(ratio / PRUNE), 0.0) / st_min
-    go, gc, gd, start, cf = _grid(S, Al, Be, s_max, lo - pad, hi + pad, grid_dims)
+    go, gc, gd, start, cf = _grid(S, Al, Be, _reach_mm(irr_all, E, sigma_t), lo - pad, hi + pad, grid_dims)
     tables = BeamTables(tri[faces_all, 0], a, b, n_all, w_all, irr_all, go, gc, gd, start, cf, pid, n_planes, planar,
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))
     tables.n_direct = n_direct
-    tables.entry_chains = [((int(pid[fi_]),), "T") for fi_ in li] + ent_chain
+    tables.entry_chains = [((int(pid[fi_]),), "T") for fi_ in li] + ent["chain"]
     tables.first_normal = first_n
-    ls = np.concatenate([[0], np.cumsum(legs_per_entry)]).astype(np.uint32)
-    tables.legs = {"start": ls, "dir": np.asarray(leg_dir, float).reshape(-1, 3),
-                   "off": np.asarray(leg_off, float).reshape(-1, 3), "plane": np.asarray(leg_plane, np.uint32),
-                   "inside": np.asarray(leg_inside, float)}
+    tables.legs = _legs_table(ent, n_direct)
     direct_keys = [chains_mod.key_of([int(p)], "T", n_planes) for p in np.unique(pid[li])]
     tables.tabled_keys = np.unique(np.asarray(direct_keys + tabled, np.uint64))
     tables.key_base = chains_mod.key_base(n_planes)
@@ -421,6 +369,63 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     tables.chains = _chain_summary(disc, set(tabled), K)
     tables.omitted = tables.chains["untabled"]
     return tables
+
+
+def _triangles(v, f):
+    """Per face: its corners (F, 3, 3), unit outward normal, whether it has an area, and the
+    object's size (its bounding box's largest side)."""
+    tri = v[f]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(nrm, axis=1)
+    keep = area2 > 1e-300
+    nrm = nrm / np.maximum(area2, 1e-300)[:, None]
+    return tri, nrm, keep, float(np.ptp(v, axis=0).max())
+
+
+def _reach_mm(irr_all, E, sigma_t):
+    """Per entry, s_max: beyond it along its beam the entry's light is below PRUNE of the incident
+    irradiance in every channel; the source left out that way is at most PRUNE of the beam's
+    (exactly: integral of exp(-sigma s) beyond s_max / integral from 0)."""
+    st_min = max(float(np.min(sigma_t)), 1e-12)
+    ratio = np.maximum(irr_all.max(axis=1) / max(float(E.max()), 1e-300), 1e-300)
+    return np.maximum(np.log(ratio / PRUNE), 0.0) / st_min
+
+
+def _legs_table(ent: dict, n_direct: int) -> dict:
+    """The back-trace legs of every entry, flat: entry i's are start[i]..start[i + 1] (the
+    direct beams have none)."""
+    legs_per_entry = np.concatenate([np.zeros(n_direct, np.int64), np.diff(ent["leg_start"])])
+    ls = np.concatenate([[0], np.cumsum(legs_per_entry)]).astype(np.uint32)
+    return {"start": ls, "dir": np.asarray(ent["leg_dir"], float).reshape(-1, 3),
+            "off": np.asarray(ent["leg_off"], float).reshape(-1, 3), "plane": np.asarray(ent["leg_plane"], np.uint32),
+            "inside": np.asarray(ent["leg_inside"], float)}
+
+
+def _chain_entries(disc, selected, d, E, eta, plane_normal, tri_of_plane) -> dict:
+    """The selected chains as grid entries: each chain (a `chains.BeamChain`) that light can
+    follow gives one entry per triangle of its last plane, with its back-trace legs."""
+    out = {k: [] for k in ("face", "w", "irr", "first_n", "chain", "tabled", "leg_dir", "leg_off", "leg_plane",
+                           "leg_inside")}
+    out["leg_start"] = [0]
+    for key in selected:
+        c = disc.chains[key]
+        chain = chains_mod.BeamChain.of(d, plane_normal, c["planes"], c["events"], eta)
+        if chain.factor <= 0.0:
+            continue
+        out["tabled"].append(key)
+        for t_ in tri_of_plane[chain.planes[-1]]:
+            out["chain"].append((c["planes"], c["events"]))
+            out["face"].append(t_)
+            out["w"].append(chain.dirs[-1])
+            out["irr"].append(E * chain.factor)
+            out["first_n"].append(plane_normal[chain.planes[0]])
+            for leg_dir, leg_off, leg_plane, inside in chain.legs(plane_normal):
+                out["leg_dir"].append(leg_dir)
+                out["leg_off"].append(leg_off)
+                out["leg_plane"].append(leg_plane)
+                out["leg_inside"].append(inside)
+            out["leg_start"].append(len(out["leg_dir"]))
+    return out
 
 
 def _chain_summary(disc, tabled: set, K: int) -> dict:
@@ -460,29 +465,3 @@ def _plane_table(tri, nrm, pid, n_planes):
         j = np.nonzero(pid == k)[0][0]
         normals[k], points[k] = nrm[j], tri[j, 0]
     return normals, points
-
-
-def _embree_caster(v, f):
-    import trimesh
-
-    mesh = trimesh.Trimesh(v, f, process=False)
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-        ray = RayMeshIntersector(mesh)
-    except Exception:  # embree missing: trimesh's own (slower) caster
-        ray = mesh.ray
-
-    def cast(o, dirs):
-        t = np.full(len(o), np.inf)
-        fi = np.full(len(o), -1, np.int64)
-        if len(o) == 0:
-            return t, fi
-        loc, ir, it = ray.intersects_location(o, dirs, multiple_hits=False)
-        if len(ir):
-            t[ir] = np.einsum("ij,ij->i", loc - o[ir], dirs[ir])
-            fi[ir] = it
-        return t, fi
-
-    return cast
-
-

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness import optics
+from harness.physics import optics
 
 EVENTS = "TROX"          # event index 0..3 in keys (T=0, R=1, O=2, X=3)
 INSIDE_AFTER = {"T": True, "R": True, "O": False, "X": False}
@@ -71,9 +71,34 @@ def _refract(dirs, n, eta_ratio):
 
 def _fresnel(eta, cos_i, inside):
     """Unpolarised Fresnel reflectance at cos_i (>= 0) from outside or from inside."""
-    from harness.reference.beams import fresnel_internal
+    return np.where(inside, optics.fresnel_internal(eta, cos_i), optics.fresnel_dielectric(eta, np.clip(cos_i, 0, 1)))
 
-    return np.where(inside, fresnel_internal(eta, cos_i), optics.fresnel_dielectric(eta, np.clip(cos_i, 0, 1)))
+
+@dataclass(frozen=True)
+class BeamChain:
+    """One tabled chain of surface events from the light into the medium: the planes it meets,
+    its events there (T: refraction in, R: internal reflection, X: external reflection, O:
+    refraction out), the beam direction after each event and its irradiance factor (per unit
+    incident irradiance, normal to the final beam). Its `legs` are what the integrator walks
+    back from a vertex in the final beam to the light: one straight leg per earlier event."""
+
+    planes: tuple
+    events: str
+    dirs: tuple
+    factor: float
+
+    @classmethod
+    def of(cls, d, normals, planes, events, eta) -> "BeamChain":
+        dirs, factor = chain_beam(d, normals, planes, events, eta)
+        return cls(tuple(planes), events, tuple(dirs), factor)
+
+    def legs(self, normals):
+        """(direction, offset normal, plane to reach, inside) per leg, walked backwards: from
+        event k's plane back along the beam before it to plane k-1 (k = K-1 .. 1)."""
+        for k in range(len(self.planes) - 1, 0, -1):
+            side_inside = self.events[k] in "RO"      # the segment before event k lies inside
+            yield (self.dirs[k], normals[self.planes[k]] * (-1.0 if side_inside else 1.0),
+                   self.planes[k - 1], 1.0 if side_inside else 0.0)
 
 
 def chain_beam(d, normals, planes, events, eta):
@@ -123,8 +148,6 @@ def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_f
     points pulled towards each vertex and edge midpoint) with Fresnel splitting, up to
     `max_events` events; a start point the light cannot see is dropped. The source of a segment
     is its power x (1 - exp(-sigma_t length)) per channel."""
-    from harness.reference.beams import _embree_caster
-
     v = np.asarray(v, float)
     f = np.asarray(f, np.int64)
     d = np.asarray(d, float) / np.linalg.norm(d)
@@ -133,24 +156,9 @@ def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_f
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(nrm, axis=1)
     nrm = nrm / np.maximum(2 * area, 1e-300)[:, None]
-    cos_l = -(nrm @ d)
-    lit = np.nonzero((cos_l > 1e-12) & (area > 0))[0]
     cast = trace_rays or _embree_caster(v, f)
-    scale = float(np.ptp(v, axis=0).max())
-    eps = 1e-6 * scale
-    # sample points: barycentric patterns (centroid, towards vertices, towards edge midpoints)
-    pats = [(1 / 3, 1 / 3, 1 / 3), (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.1, 0.8),
-            (0.45, 0.45, 0.1), (0.1, 0.45, 0.45), (0.45, 0.1, 0.45)][:max(1, per_face)]
-    bary = np.asarray(pats)
-    fi = np.repeat(lit, len(bary))
-    bw = np.tile(bary, (len(lit), 1))
-    p = np.einsum("ij,ijk->ik", bw, tri[fi])
-    w = (area[fi] * cos_l[fi]) / len(bary)
-    incident = float((area[lit] * cos_l[lit]).sum())
-    # the start must see the light
-    t_sh, _ = cast(p + nrm[fi] * eps, -np.broadcast_to(d, p.shape).copy())
-    seen = ~np.isfinite(t_sh)
-    p, fi, w = p[seen], fi[seen], w[seen]
+    eps = 1e-6 * float(np.ptp(v, axis=0).max())
+    p, fi, w, incident = _start_points(tri, nrm, area, d, per_face, cast, eps)
     n0 = len(p)
     dirs = np.broadcast_to(d, p.shape).copy()
     inside = np.zeros(n0, bool)
@@ -170,24 +178,9 @@ def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_f
         ok = np.where(inside, c > 0, c < 0)
         p, dirs, inside, atten, planes, events, hitf, w, n, c = (a[ok] for a in (p, dirs, inside, atten, planes,
                                                                                events, hitf, w, n, c))
-        R = _fresnel(eta, np.abs(c), inside)
-        refl_dir = dirs - 2.0 * c[:, None] * n
-        nn = np.where(inside[:, None], -n, n)
-        refr_dir, _, _, tir = _refract(dirs, nn, np.where(inside, eta, 1.0 / eta))
-        # branch arrays: reflection then refraction
-        b_p = np.concatenate([p, p])
-        b_dir = np.concatenate([refl_dir, refr_dir])
-        b_w = np.concatenate([w * R, w * np.where(tir, 0.0, 1.0 - R)])
-        b_in = np.concatenate([inside, ~inside])
-        b_ev = np.concatenate([np.where(inside, 1, 3), np.where(inside, 2, 0)])
-        b_at = np.concatenate([atten, atten])
-        b_pl = np.concatenate([planes, planes])
-        b_evs = np.concatenate([events, events])
-        b_pl[:, k] = np.concatenate([pid[hitf], pid[hitf]])
-        b_evs[:, k] = b_ev
-        keep = b_w > 0
-        b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs = (a[keep] for a in (b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs))
-        off = np.where(b_in[:, None], -1.0, 1.0) * np.concatenate([n, n])[keep] * eps
+        b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs, b_n = _split(p, dirs, inside, atten, planes, events, w, n, c,
+                                                               pid[hitf], k, eta)
+        off = np.where(b_in[:, None], -1.0, 1.0) * b_n * eps
         t, hit = cast(b_p + off, b_dir)
         fin = np.isfinite(t) & (hit >= 0)
         t = np.where(fin, t, 0.0)
@@ -195,23 +188,7 @@ def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_f
         src = (b_w[:, None] * b_at * (1.0 - np.exp(-st[None, :] * t[:, None]))) * b_in[:, None]
         total += src.sum(0)
         if np.any(b_in):
-            idx = np.nonzero(b_in)[0]
-            digits = b_pl[idx, :k + 1] * 4 + b_evs[idx, :k + 1]
-            keys = np.zeros(len(idx), np.int64)
-            for j in range(k + 1):
-                keys = keys * key_base(n_planes) + digits[:, j]
-            keys += 1
-            uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
-            sums = np.zeros((len(uk), 3))
-            np.add.at(sums, inv.ravel(), src[idx])
-            for j, kk in enumerate(uk.tolist()):
-                ent = chains.get(kk)
-                if ent is None:
-                    i = idx[first[j]]
-                    chains[kk] = {"planes": tuple(int(x) for x in b_pl[i, :k + 1]),
-                                  "events": "".join(EVENTS[e] for e in b_evs[i, :k + 1]), "source": sums[j]}
-                else:
-                    ent["source"] = ent["source"] + sums[j]
+            _add_sources(chains, np.nonzero(b_in)[0], b_pl, b_evs, src, k, n_planes)
         b_at = b_at * np.where(b_in[:, None], np.exp(-st[None, :] * t[:, None]), 1.0)
         alive = fin & (b_w * b_at.max(axis=1) > 1e-12)
         if k == max_events - 1:
@@ -220,6 +197,68 @@ def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_f
         dirs, inside, atten, planes, events, hitf, w = (b_dir[alive], b_in[alive], b_at[alive], b_pl[alive],
                                                         b_evs[alive], hit[alive], b_w[alive])
     return Discovery(chains, total, beyond, incident, int(n0))
+
+
+def _split(p, dirs, inside, atten, planes, events, w, n, c, plane_k, k: int, eta):
+    """Fresnel splitting at event k: every path becomes its reflection (weight R) and its
+    refraction (weight 1 - R, none beyond the critical angle), recorded as plane `plane_k` and
+    the event's code; branches of weight 0 are dropped. Returns the branches' points,
+    directions, weights, inside flags, attenuations, planes, events and the face normals."""
+    R = _fresnel(eta, np.abs(c), inside)
+    refl_dir = dirs - 2.0 * c[:, None] * n
+    nn = np.where(inside[:, None], -n, n)
+    refr_dir, _, _, tir = _refract(dirs, nn, np.where(inside, eta, 1.0 / eta))
+    b_p = np.concatenate([p, p])                     # reflection first, then refraction
+    b_dir = np.concatenate([refl_dir, refr_dir])
+    b_w = np.concatenate([w * R, w * np.where(tir, 0.0, 1.0 - R)])
+    b_in = np.concatenate([inside, ~inside])
+    b_at = np.concatenate([atten, atten])
+    b_pl = np.concatenate([planes, planes])
+    b_evs = np.concatenate([events, events])
+    b_pl[:, k] = np.concatenate([plane_k, plane_k])
+    b_evs[:, k] = np.concatenate([np.where(inside, 1, 3), np.where(inside, 2, 0)])
+    keep = b_w > 0
+    return tuple(a[keep] for a in (b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs, np.concatenate([n, n])))
+
+
+def _start_points(tri, nrm, area, d, per_face, cast, eps):
+    """The discovery's start points on the lit triangles (barycentric patterns: the centroid,
+    towards the vertices, towards the edge midpoints) that see the light, their triangles, their
+    power weights, and the incident power."""
+    cos_l = -(nrm @ d)
+    lit = np.nonzero((cos_l > 1e-12) & (area > 0))[0]
+    pats = [(1 / 3, 1 / 3, 1 / 3), (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.1, 0.8),
+            (0.45, 0.45, 0.1), (0.1, 0.45, 0.45), (0.45, 0.1, 0.45)][:max(1, per_face)]
+    bary = np.asarray(pats)
+    fi = np.repeat(lit, len(bary))
+    bw = np.tile(bary, (len(lit), 1))
+    p = np.einsum("ij,ijk->ik", bw, tri[fi])
+    w = (area[fi] * cos_l[fi]) / len(bary)
+    incident = float((area[lit] * cos_l[lit]).sum())
+    t_sh, _ = cast(p + nrm[fi] * eps, -np.broadcast_to(d, p.shape).copy())
+    seen = ~np.isfinite(t_sh)
+    return p[seen], fi[seen], w[seen], incident
+
+
+def _add_sources(chains: dict, idx, b_pl, b_evs, src, k: int, n_planes: int) -> None:
+    """Add the inside segments `idx`'s sources to their chains (keyed by their first k + 1
+    planes and events), creating the chains met for the first time."""
+    digits = b_pl[idx, :k + 1] * 4 + b_evs[idx, :k + 1]
+    keys = np.zeros(len(idx), np.int64)
+    for j in range(k + 1):
+        keys = keys * key_base(n_planes) + digits[:, j]
+    keys += 1
+    uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    sums = np.zeros((len(uk), 3))
+    np.add.at(sums, inv.ravel(), src[idx])
+    for j, kk in enumerate(uk.tolist()):
+        ent = chains.get(kk)
+        if ent is None:
+            i = idx[first[j]]
+            chains[kk] = {"planes": tuple(int(x) for x in b_pl[i, :k + 1]),
+                          "events": "".join(EVENTS[e] for e in b_evs[i, :k + 1]), "source": sums[j]}
+        else:
+            ent["source"] = ent["source"] + sums[j]
 
 
 def select(disc: Discovery, min_source: float, skip_events=("T",)) -> list:
@@ -232,3 +271,30 @@ def select(disc: Discovery, min_source: float, skip_events=("T",)) -> list:
         if float(np.max(c["source"])) >= min_source * disc.incident:
             out.append(k)
     return sorted(out)
+
+
+def _embree_caster(v, f):
+    """The discovery's default ray caster on this mesh: (origins, dirs) -> (t, face; inf, -1 on a miss)."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(v, f, process=False)
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+        ray = RayMeshIntersector(mesh)
+    except Exception:  # embree missing: trimesh's own (slower) caster
+        ray = mesh.ray
+
+    def cast(o, dirs):
+        t = np.full(len(o), np.inf)
+        fi = np.full(len(o), -1, np.int64)
+        if len(o) == 0:
+            return t, fi
+        loc, ir, it = ray.intersects_location(o, dirs, multiple_hits=False)
+        if len(ir):
+            t[ir] = np.einsum("ij,ij->i", loc - o[ir], dirs[ir])
+            fi[ir] = it
+        return t, fi
+
+    return cast
+
+

@@ -26,6 +26,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harness.reference import beams, mitsuba, mitsuba as ref
+from harness.reference.mitsuba_rules import MitsubaSettings, choose_variant, rr_depth
+from harness.reference.mitsuba_scene import _instantiate, origin_shift, scene_dict
+from harness.scene.camera import primary_rays
+from harness.scene.meshes import scene_geometry
+
 FAR_DISTANCE_SIZES = 1e5   # the emitter sphere's distance in object sizes
 
 
@@ -76,8 +82,6 @@ def directional_mean(scene, half_angle_deg: float, bands: int, azimuths, spp: in
                      seed: int = 0, progress=None) -> Estimate:
     """The project's reference (whatever `mitsuba.render` picks for the scene) averaged over the
     cone's directions with the quadrature weights."""
-    from harness.reference import mitsuba
-
     dirs, w = cone_directions(scene.light.direction, half_angle_deg, bands, azimuths)
     mean = var = None
     t0 = time.perf_counter()
@@ -97,10 +101,6 @@ def directional_mean(scene, half_angle_deg: float, bands: int, azimuths, spp: in
 def stock_cone_dict(scene, half_angle_deg: float, albedo_zero: bool = False) -> dict:
     """The scene as a stock Mitsuba dict lit by a far uniform sphere emitter that subtends the
     cone (radiance E / Omega_c), rendered by `volpathmis` through Mitsuba's smooth dielectric."""
-    from harness.meshes import scene_geometry
-    from harness.reference.mitsuba_rules import MitsubaSettings, choose_variant, rr_depth
-    from harness.reference.mitsuba_scene import origin_shift, scene_dict
-
     geom = scene_geometry(scene, require_closed=True)
     st = MitsubaSettings(choose_variant(needs_jit=True), "volpathmis", -1, rr_depth(scene), False,
                          f"dielectric(eta={scene.eta_effective:g})")
@@ -126,9 +126,6 @@ def stock_cone(scene, half_angle_deg: float, spp: int, spp_per_pass: int, *, alb
     """Render the stock cone-light image in independent passes (mean and variance of the mean)."""
     import mitsuba as mi
 
-    from harness.reference import mitsuba as ref
-    from harness.reference.mitsuba_scene import _instantiate
-
     d = stock_cone_dict(scene, half_angle_deg, albedo_zero)
     ref.set_variant(ref.choose_variant(needs_jit=True))
     sc = _instantiate(d)
@@ -148,10 +145,6 @@ def region_labels(scene) -> tuple[np.ndarray, list[str]]:
     """Per pixel (H, W) int label (-1: background) and the labels' names: the visible plane of a
     planar object (few planes) at the pixel centre, else one of up to 3 x 3 image blocks over the
     object's pixels."""
-    from harness.camera import primary_rays
-    from harness.meshes import scene_geometry
-    from harness.reference import beams
-
     geom = scene_geometry(scene, require_closed=True)
     m = geom.mesh
     o, dd = primary_rays(scene.camera)

@@ -1,6 +1,6 @@
 """The straight-path integrator: Equation 2 of the TSM paper integrated by Monte Carlo over the
 lit surface, with the TSM's own model (Schlick Fresnel, eta_effective) and a diffusion profile
-from harness/profiles in the role of Rd (the default `dipole` is the paper's, with its sources
+from harness/physics/profiles in the role of Rd (the default `dipole` is the paper's, with its sources
 along the entry normal).
 
 For every camera pixel centre on the object (primary rays), x_in is sampled around x_out by
@@ -18,13 +18,13 @@ import time
 import numpy as np
 import trimesh
 
-from harness.camera import camera_hits, interp_normals as _interp_normals  # noqa: F401  (re-exported)
-from harness import settings
-from harness import optics, profiles
-from harness import spec as spec_mod
-from harness.meshes import scene_geometry
+from harness.core import settings
+from harness.physics import optics, profiles
 from harness.reference import probe_sampling, straight_path_kernel
 from harness.reference.mitsuba import Reference
+from harness.scene import meshes, spec as spec_mod
+from harness.scene.camera import camera_hits, interp_normals as _interp_normals  # noqa: F401  (re-exported)
+from harness.scene.meshes import scene_geometry
 
 RENDERER_VERSION = "dipole-ref-3"  # 2: the rough boundary's surface lobe, as the TSM; 3: probe sampling, profiles
 
@@ -140,7 +140,7 @@ def straight_path_visible(geom, pts, nrm, x_out, n_out, chunk: int = 1 << 20) ->
     return out
 
 
-def surface_term(scene, geom: Geometry, x_out, n_out, dirs):
+def surface_term(scene, geom: "meshes.Geometry", x_out, n_out, dirs):
     """(M, 3) surface reflection of a rough dielectric at the exit points (None for other
     boundaries: a smooth interface reflects the parallel light only into its mirror direction,
     and index matching has none). The same lobe as the TSM's compose.glsl, so that the
@@ -206,7 +206,7 @@ With `target_noise`, rounds of eight more batches follow until the relative nois
 object pixels / mean) is at most it, or `max_rounds` (MAX_ROUNDS) rounds have run; the sidecar
 says how many batches ran.
 
-    profile: the R of Equation 2 (harness/profiles): `dipole` (default, the TSM paper's),
+    profile: the R of Equation 2 (harness/physics/profiles): `dipole` (default, the TSM paper's),
     `better_dipole`, `pbd`, `cb15` or `exact`.
     straight_path: "through_anything" is Equation 2 as the paper states it (every lit x_in
     reaches every x_out, the assumption the TSM makes); "inside_only" drops pairs whose straight
@@ -226,31 +226,8 @@ says how many batches ran.
     probes_per_batch = max(1, -(-2 * probes // BATCHES)) if probes else 0
     if not (per_batch or probes_per_batch):
         raise ValueError("the straight-path integrator needs samples or probes > 0")
-    batches = []
-    import sys
-
-    from rich.progress import Progress
-
-    def noise_of(stack):
-        m = stack.mean(0)[mask]
-        v = stack.var(0, ddof=1)[mask] / len(stack)
-        return float(np.sqrt(v.mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
-
-    # a bar where someone watches one; where output is a log (make, CI) a transient bar left a
-    # blank line per reference. Rounds of BATCHES batches until target_noise (or MAX_ROUNDS).
-    with Progress(transient=True, disable=not (progress and sys.stderr.isatty())) as bar:
-        task = bar.add_task(f"{profile} integral {scene.name}/{scene.medium.name}", total=BATCHES)
-        while True:
-            for _ in range(BATCHES):
-                B = gather(scene, geom, x_out, n_out, kernel, per_batch, probes_per_batch, rng, straight_path)
-                img = np.zeros((*mask.shape, 3), np.float32)
-                img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
-                batches.append(img)
-                bar.advance(task)
-            if (target_noise is None or len(batches) >= (max_rounds or MAX_ROUNDS) * BATCHES
-                    or noise_of(np.stack(batches).astype(np.float64)) <= target_noise):
-                break
-            bar.update(task, total=len(batches) + BATCHES)
+    batches = _run_batches(scene, geom, mask, x_out, n_out, ft_out, kernel, per_batch, probes_per_batch, rng,
+                           straight_path, target_noise, max_rounds or MAX_ROUNDS, progress, profile)
     surface = surface_term(scene, geom, x_out, n_out, dirs)
     if surface is not None:
         for img in batches:
@@ -260,8 +237,7 @@ says how many batches ran.
     halves = (stack[:half].mean(0).astype(np.float32), stack[half:].mean(0).astype(np.float32))
     mean = stack.mean(0).astype(np.float32)
     var = (stack.var(0, ddof=1) / len(batches)).astype(np.float32)      # variance of the mean
-    m = mean[mask]
-    noise = float(np.sqrt(var[mask].mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
+    noise = _relative_noise(mean, var, mask)
     meta = {"renderer": "dipole", "profile": profile, "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
             "material": scene.medium.name, "samples_per_half": per_batch * half,
             "probes_per_pixel_per_half": probes_per_batch * half,
@@ -278,3 +254,38 @@ says how many batches ran.
             "silhouette": "pixel centres only (no antialiasing), like the rasteriser",
             "versions": {"harness": RENDERER_VERSION}}
     return Reference(mean, var, halves, meta)
+
+
+def _relative_noise(mean, var_of_mean, mask) -> float:
+    """RMS standard error over the object's pixels / their mean (inf where there is no signal)."""
+    m = mean[mask]
+    return float(np.sqrt(var_of_mean[mask].mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
+
+
+def _run_batches(scene, geom, mask, x_out, n_out, ft_out, kernel, per_batch, probes_per_batch, rng,
+                 straight_path, target_noise, max_rounds, progress, profile) -> list:
+    """Rounds of BATCHES independent batch images until the mean's relative noise is at most
+    `target_noise` (None: one round) or `max_rounds` rounds have run. A bar where someone
+    watches one; where output is a log (make, CI) a transient bar left a blank line per
+    reference."""
+    import sys
+
+    from rich.progress import Progress
+
+    batches = []
+    with Progress(transient=True, disable=not (progress and sys.stderr.isatty())) as bar:
+        task = bar.add_task(f"{profile} integral {scene.name}/{scene.medium.name}", total=BATCHES)
+        while True:
+            for _ in range(BATCHES):
+                B = gather(scene, geom, x_out, n_out, kernel, per_batch, probes_per_batch, rng, straight_path)
+                img = np.zeros((*mask.shape, 3), np.float32)
+                img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
+                batches.append(img)
+                bar.advance(task)
+            if target_noise is None or len(batches) >= max_rounds * BATCHES:
+                break
+            stack = np.stack(batches).astype(np.float64)
+            if _relative_noise(stack.mean(0), stack.var(0, ddof=1) / len(stack), mask) <= target_noise:
+                break
+            bar.update(task, total=len(batches) + BATCHES)
+    return batches

@@ -14,17 +14,32 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import cache, settings
-from harness import spec as spec_mod
-from harness.errors import HarnessError
-from harness.meshes import Geometry, scene_geometry
+from harness import __version__
+from harness.core import cache, settings
+from harness.core.errors import HarnessError
+from harness.core.executor import InlineExecutor
 from harness.reference import refracted_nee
 from harness.reference.accumulate import Accumulator, Reference  # noqa: F401  (re-exported)
+
 # the rules and the scene conversion live in their own modules; re-exported for callers
-from harness.reference.mitsuba_rules import (MitsubaSettings, choose_settings, choose_variant,  # noqa: F401
-                                             gpu_present, rr_depth)
-from harness.reference.mitsuba_scene import (_instantiate, _mesh_file, clip_planes, export_xml,  # noqa: F401
-                                             medium_dict, origin_shift, scene_dict)
+from harness.reference.mitsuba_rules import (  # noqa: F401
+    MitsubaSettings,
+    choose_settings,
+    choose_variant,
+    gpu_present,
+    rr_depth,
+)
+from harness.reference.mitsuba_scene import (  # noqa: F401
+    _instantiate,
+    _mesh_file,
+    clip_planes,
+    export_xml,
+    medium_dict,
+    origin_shift,
+    scene_dict,
+)
+from harness.scene import spec as spec_mod
+from harness.scene.meshes import Geometry, scene_geometry
 
 RENDERER_VERSION = "mitsuba-ref-1"
 
@@ -97,11 +112,9 @@ class PassTask:
 
 def worker_versions() -> dict:
     """What must match between coordinator and Dask workers for bit-identical references (run
-    on every worker by harness.executor.DaskExecutor, and here for the coordinator's view)."""
+    on every worker by harness.core.executor.DaskExecutor, and here for the coordinator's view)."""
     import drjit
     import mitsuba
-
-    from harness import __version__
 
     return {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "tsm-harness": __version__,
             "reference": RENDERER_VERSION, "python": platform.python_version()}
@@ -238,29 +251,23 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
                 settings: MitsubaSettings | None = None, fresh: bool = False, log=None) -> list[Reference]:
     """Render (or refine cached) references for several scenes until each meets the budget.
 
-    Passes are tasks for `executor` (harness.executor; in-process when None), issued in rounds
+    Passes are tasks for `executor` (harness.core.executor; in-process when None), issued in rounds
     that keep every slot busy; the coordinating process alone merges them and writes the cache
     (atomically, after every merged pass), so an interrupted run keeps every pass that finished
     and two workers never write one entry."""
-    from harness.executor import InlineExecutor
+    import sys
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     executor = executor or InlineExecutor()
     jobs = [_Job(sc, budget, settings or choose_settings(sc), use_cache, cache_root, fresh) for sc in scenes]
-    import sys
-
     tty = progress and sys.stderr.isatty()
     say = log or (lambda m: print(m, file=sys.stderr, flush=True))
-    for j in jobs:
-        if j.cached_spp and progress:
-            say(f"{j.scene.name}/{j.scene.medium.name}: cached: {j.cached_spp:,} spp, {_noise_text(j.noise())} noise, "
-                f"{j.seconds:.0f} s when rendered" + (" (meets the budget)" if j.done() else "; refining"))
+    if progress:
+        _say_cached(jobs, say)
     set_variant(jobs[0].settings.variant, jobs[0].settings.integrator) if jobs else None
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     total = sum(max(budget.spp, j.acc.spp) for j in jobs)
     started = (time.perf_counter(), sum(j.acc.spp for j in jobs))
-    from rich.progress import TimeRemainingColumn
-
     prog = Progress(TextColumn("mitsuba references"), BarColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), disable=not tty, transient=False)
     with prog:
@@ -289,12 +296,24 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
 
             executor.run(render_pass, tasks, on_result, log=say)
     out = [j.result() for j in jobs]
-    for j, r in zip(jobs, out):
+    if progress:
+        _say_unmet(jobs, out, say)
+    return out
+
+
+def _say_cached(jobs, say) -> None:
+    for j in jobs:
+        if j.cached_spp:
+            say(f"{j.scene.name}/{j.scene.medium.name}: cached: {j.cached_spp:,} spp, {_noise_text(j.noise())} noise, "
+                f"{j.seconds:.0f} s when rendered" + (" (meets the budget)" if j.done() else "; refining"))
+
+
+def _say_unmet(jobs, refs, say) -> None:
+    for j, r in zip(jobs, refs):
         st = r.sidecar
-        if progress and st.get("target_reached") is False:
+        if st.get("target_reached") is False:
             say(f"{j.scene.name}/{j.scene.medium.name}: target noise {st['target_noise']:.2%} NOT reached: stopped by "
                 f"{st['stopped_by']} at {st['spp']:,} spp, noise {_noise_text(st['relative_noise'])}")
-    return out
 
 
 # The probe: after the scene's setup (tables, camera grid, and a first untimed 1-spp pass that

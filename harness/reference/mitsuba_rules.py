@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harness.core import settings
 from harness.reference import refracted_nee
 
 
@@ -24,8 +25,6 @@ class MitsubaSettings:
 
 
 def gpu_present() -> bool:
-    from harness import settings
-
     return os.path.exists("/dev/nvidia0") or settings.force_cuda()
 
 
@@ -33,8 +32,6 @@ def choose_variant(needs_jit: bool = False) -> str:
     """cuda_ad_rgb on a GPU; otherwise scalar_rgb (llvm_ad_rgb measured no faster on 2 cores
     and needs LLVM 19), or llvm_ad_rgb when the integrator is a Python one (refracted NEE needs
     a JIT variant). Override with TSMH_MITSUBA_VARIANT."""
-    from harness import settings
-
     env = settings.mitsuba_variant_override()
     if env and not (needs_jit and env.startswith("scalar")):
         return env

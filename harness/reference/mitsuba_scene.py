@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import cache
-from harness.meshes import Geometry, scene_geometry
+from harness.core import cache, images
 from harness.reference import refracted_nee
 from harness.reference.mitsuba_rules import MitsubaSettings, choose_settings
+from harness.scene.meshes import Geometry, scene_geometry
 
 
 def origin_shift(geom: Geometry) -> np.ndarray:
@@ -147,7 +147,6 @@ def export_xml(scene, out: Path, spp: int = 1024) -> tuple[Path, list[str]]:
         state = mp.parse_dict(cfg, _with_transforms(d))
         out = Path(out).resolve()
         mp.transform_relocate(cfg, state, mi.filesystem.path(str(out.parent)))
-        from harness import images
 
         images.write_atomic(out, lambda tmp: mp.write_file(state, mi.filesystem.path(str(tmp))))
     return out, notes

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness import camera
-from harness import optics
+from harness.physics import optics
+from harness.scene import camera
 
 DEFENSIVE = 0.1          # share of the exponential mixture that keeps the density positive everywhere
 NEAR_WEIGHT = 0.3        # within it, the near-field component's share

@@ -11,8 +11,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from harness.reference.beams import PRUNE
 from harness.reference.beam_cache import camera_grid_for, tables_for
+from harness.reference.beams import PRUNE
 
 
 def _F(a):
@@ -49,6 +49,21 @@ def _hits_plane(scene, plane_of_face, o, d, plane, ok):
     return si, ok
 
 
+def _pinhole(cam: dict | None) -> dict | None:
+    """The camera of the config (origin, target, up, fov, resolution) as the kernel's pinhole
+    basis, or None."""
+    if not cam:
+        return None
+    o, tgt, upv = (np.asarray(cam[k], float) for k in ("origin", "target", "up"))
+    fw = (tgt - o) / np.linalg.norm(tgt - o)
+    rt = np.cross(fw, upv)
+    rt /= np.linalg.norm(rt)
+    return {"origin": o.tolist(), "forward": fw.tolist(), "right": rt.tolist(),
+            "up": np.cross(rt, fw).tolist(), "tan_half": float(np.tan(np.radians(cam["fov_deg"]) / 2)),
+            "res": [int(cam["resolution"][0]), int(cam["resolution"][1])]}
+
+
+# kernel loop: the integrator class, defined once the Mitsuba variant is set; its methods are checked one by one
 def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (the variant must be set)
     class RefractedNEE(mi.SamplingIntegrator):
         def __init__(self, props):
@@ -72,6 +87,15 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             f = np.asarray(params["faces"], np.int64).reshape(-1, 3)
             t = tables_for(v, f, self.cfg, self.grid_dims)
             self.tables = t
+            self._upload_tables(t)
+            self._constants(v, t)
+            self.cam = _pinhole(self.cfg.get("camera"))
+            self._upload_faces(v, f, t)
+            self._test_switches()
+            self._key = id(scene)
+
+        def _upload_tables(self, t):
+            """The beam tables (entries, grid, legs, tabled chain keys) as device arrays."""
             lg = t.legs
             self.dev = {
                 "prism": _F(t.prism), "n": _F(t.normal), "w": _F(t.w), "n1": _F(t.first_normal),
@@ -83,6 +107,9 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             if self.has_legs:
                 self.dev.update({"leg_dir": _F(lg["dir"]), "leg_off": _F(lg["off"]),
                                  "leg_plane": _U(lg["plane"]), "leg_inside": _F(lg["inside"])})
+
+        def _constants(self, v, t):
+            """The medium, the light, the pruning cut, the ray offset, the grid and the bounds."""
             cfg = self.cfg
             self.ss = [float(v) for v in cfg["sigma_s"]]
             self.st = [float(a) + float(b) for a, b in zip(cfg["sigma_s"], cfg["sigma_a"])]
@@ -102,29 +129,23 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             tab = self.cfg.get("tabled", "all")
             self.n_entries_max = int(len(t.v0)) if tab == "all" else int(t.n_direct) if tab == "direct" else 0
             self.walk = bool(self.cfg.get("light_walk", True))
-            cam = self.cfg.get("camera")
-            if cam:
-                o, tgt, upv = (np.asarray(cam[k], float) for k in ("origin", "target", "up"))
-                fw = (tgt - o) / np.linalg.norm(tgt - o)
-                rt = np.cross(fw, upv)
-                rt /= np.linalg.norm(rt)
-                self.cam = {"origin": o.tolist(), "forward": fw.tolist(), "right": rt.tolist(),
-                            "up": np.cross(rt, fw).tolist(), "tan_half": float(np.tan(np.radians(cam["fov_deg"]) / 2)),
-                            "res": [int(cam["resolution"][0]), int(cam["resolution"][1])]}
-            else:
-                self.cam = None
+
+        def _upload_faces(self, v, f, t):
+            """Face normals and points, the camera grid (tessellated meshes), the plane table."""
             tri = v[f]
             fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
             fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
             self.dev["face_n"], self.dev["face_p"] = _F(fn), _F(tri[:, 0])
             if self.cam is not None and not t.planar:
-                cg = camera_grid_for(v, f, self.cam["origin"], float(cfg["eta"]))
+                cg = camera_grid_for(v, f, self.cam["origin"], float(self.cfg["eta"]))
                 self.cg = {"origin": [float(c) for c in cg[0]], "cell": [float(c) for c in cg[1]],
                            "dims": [int(k) for k in cg[2]]}
                 self.dev["cg_start"], self.dev["cg_faces"] = _U(cg[3]), _U(cg[4])
             pn, pp = np.zeros((t.n_planes, 3)), np.zeros((t.n_planes, 3))
             pn[t.face_plane], pp[t.face_plane] = fn, tri[:, 0]
             self.dev["pl_n"], self.dev["pl_p"] = _F(pn), _F(pp)
+
+        def _test_switches(self):
             self.min_vertices = int(self.cfg.get("min_vertices", 1))
             # for tests: single scattering alone (camera NEE at the first vertex, light tracing at
             # the first collision), and camera paths whose only surface event is the entry
@@ -133,7 +154,6 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             # for tests: no surface events after the camera path's first scattering, and a light
             # walk that ends at its first collision (the straight-link paths alone)
             self.straight_only = bool(self.cfg.get("straight_links_only", False))
-            self._key = id(scene)
 
         def summary(self) -> dict:
             return self.tables.summary() if self.tables is not None else {}
@@ -216,6 +236,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return found & (dr.gather(mi.UInt64, self.dev["keys"], lo, found) == key)
 
         # ------------------------------------------------------------------ the light walk
+        # kernel loop: one symbolic loop over a light subpath's events (Fresnel splits, free flights, splats)
         @dr.syntax
         def light_walk(self, scene, sampler, active, image=None, n_paths=None):
             """One light subpath per camera sample, for the light that the tables do not hold.
@@ -361,6 +382,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return dr.select(ok, e, 0.0)
 
         # ------------------------------------------------------------------ light tracing
+        # kernel loop: a bisection loop on Snell's law in one symbolic scope
         @dr.syntax
         def _through_plane(self, scene, y, n, p0, plane, active, face=None):
             """The refracted connection from medium point y to the pinhole through the plane
@@ -478,6 +500,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return np.asarray(image, np.float64).reshape(H, W, 3)
 
         # ------------------------------------------------------------------ camera paths
+        # kernel loop: one symbolic loop over a camera path's vertices (free flights, NEE, surface events)
         @dr.syntax
         def sample(self, scene, sampler, ray, medium=None, active=True):
             self.prepare(scene)

@@ -3,7 +3,7 @@
 Where references live: the user cache (`$TSMH_CACHE`, default .cache/references; also the
 path tracer's mesh PLYs, in its `meshes/` folder), then the small references committed under
 scenes/references (read-only here; `tsmh references build` writes them). Entries are keyed by
-everything that determines an image (harness/cache.py checks checksum, key, finiteness and
+everything that determines an image (harness/core/cache.py checks checksum, key, finiteness and
 shapes before use). Both references are stored alike: the dipole's two halves are its
 accumulator passes.
 """
@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import cache, settings
-from harness import spec as spec_mod
+from harness.core import cache, settings
 from harness.reference import dipole, mitsuba
 from harness.reference.accumulate import Accumulator, Reference
 from harness.reference.mitsuba import Budget
+from harness.scene import spec as spec_mod
 
 
 def seconds_to_noise(ref: Reference, target: float) -> float:
@@ -150,7 +150,7 @@ def build(suite, into, seconds: float, target_noise: float, scenes=None, materia
     """Render (or refine) the Mitsuba references of a suite's scenes x materials into the store
     folder `into` (e.g. scenes/references, the committed ones), each until `target_noise` or
     `seconds` of rendering (cumulative with what is already there). `suite`: a loaded suite
-    (harness.report.load_suite: the store does not read suite files). `scenes`/`materials`
+    (harness.pipeline.suite.load_suite: the store does not read suite files). `scenes`/`materials`
     narrow it (scene file stems, material names). Returns one row per reference."""
     store = ReferenceStore(Path(into))
     rows = []

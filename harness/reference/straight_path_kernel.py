@@ -40,7 +40,7 @@ def _probe_pdf(v, ng, frame, dens):
 def _dipole(v, n, zr, zv, st, alb):
     out = []
     for c in range(3):
-        # the clamp of harness.optics.rd_oriented: d_r >= z_r, d_v >= z_v
+        # the clamp of harness.physics.optics.rd_oriented: d_r >= z_r, d_v >= z_v
         d_r = dr.maximum(dr.norm(v + zr[c] * n), zr[c])
         d_v = dr.maximum(dr.norm(v - zv[c] * n), zv[c])
         out.append(alb[c] / (4.0 * np.pi) * (zr[c] * (st[c] * d_r + 1.0) * dr.exp(-st[c] * d_r) / (d_r * d_r * d_r)

@@ -1,0 +1,8 @@
+"""Layer 8, cli: `tsmh`, a thin layer over the library. The group and its error handling
+(base); the commands over inputs (inputs: scene, mesh, external, materials) and over runs (run:
+render, references, compare, report, sweep, bench, profiles...). Imports point into every layer
+below and this one."""
+from harness.cli import inputs, run  # noqa: F401  (each registers its commands on `main`)
+from harness.cli.base import main
+
+__all__ = ["main"]

@@ -1,0 +1,124 @@
+"""The comparison record: one (scene, material, method) as compare, report.json, --json and the
+history keep it. The model is the one definition of its fields (types and meanings); the JSON
+Schema of report.json's records is generated from it (`record_schema`, committed as part of
+harness/schemas/report.schema.json and checked by a test), and `validate_records` checks records
+against it. Fields beyond these (per-metric extras a metric registry adds) are allowed.
+"""
+from __future__ import annotations
+
+from typing import Any, Optional
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Record(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    frame_ms: Optional[float] = Field(..., title='ms')
+    ssim: Optional[float] = Field(...)
+    flip: Optional[float] = Field(...)
+    rmse: Optional[float] = Field(...)
+    rel_rmse: Optional[float] = Field(None)
+    relmse: Optional[float] = Field(None)
+    noise_floor_ssim: Optional[float] = Field(...)
+    noise_floor_flip: Optional[float] = Field(..., title='FLIP floor')
+    noise_floor_rmse: Optional[float] = Field(None)
+    noise_floor_dipole_flip: Optional[float] = Field(None)
+    approx_error_flip: Optional[float] = Field(..., title='approx FLIP', description=(
+          'FLIP of the method against the exact integral of its own profile (the dipole for TSM '
+          'variants without a profile switch and for external renderers)'))
+    approx_error_rmse: Optional[float] = Field(None)
+    model_error_flip: Optional[float] = Field(..., title='model FLIP')
+    model_error_rmse: Optional[float] = Field(None)
+    flagged_fraction: Optional[float] = Field(...)
+    flip_flagged: Optional[float] = Field(..., title='FLIP flagged')
+    flip_unflagged: Optional[float] = Field(..., title='FLIP unflagged')
+    flag_precision: Optional[float] = Field(None)
+    flag_recall: Optional[float] = Field(None)
+    equal_error_pt_seconds: Optional[float] = Field(None)
+    equal_error_ratio: Optional[float] = Field(None)
+    reference_noise: Optional[float] = Field(...)
+    reference_seconds: Optional[float] = Field(None)
+    dipole_noise: Optional[float] = Field(None)
+    scene: str = Field(...)
+    material: str = Field(...)
+    variant: str = Field(...)
+    reference: str = Field(...)
+    reference_spp: Optional[int] = Field(...)
+    signed_rel_error: list[float] = Field(..., title='signed err RGB')
+    significant: Optional[bool] = Field(None)
+    silhouette_policy: Optional[Any] = Field(None)
+    pass_ms: Optional[dict] = Field(None)
+    regime: str = Field(..., title='boundary', description=(
+          "the boundary of the comparison: index_matched (eta = 1) or the material's own eta"))
+    eta: Optional[float] = Field(None, description='eta both renderers used')
+    reference_integrator: Optional[str] = Field(None)
+    reference_omitted_source: Optional[float] = Field(None, description=(
+          'largest per-channel fraction of the first-collision source the reference leaves out '
+          '(refracted NEE), null when not applicable'))
+    pareto_optimal: Optional[bool] = Field(None, title='Pareto', description=(
+          'no other variant of this scene and material is both faster and more accurate (FLIP within '
+          'the noise floor counts as a tie)'))
+    metric_parameters: Optional[dict] = Field(None, description=(
+          'the parameters each metric used (SSIM window and HDR scale, FLIP mode and exposures, '
+          'pointwise epsilon), as metrics.compare returned them'))
+    method_kind: Optional[str] = Field(None, description=(
+          'built-in TSM variant, variant file, external renderer command, in-process plugin'))
+    method_hash: Optional[str] = Field(None, description=(
+          "sha256 of the method's settings (variant switches, or the command line)"))
+    frame_ms_source: Optional[str] = Field(None)
+    frame_ms_spread: Optional[list[float]] = Field(None, description=(
+          'min and max frame ms over the frames timed (timings are noisy)'))
+    dominant: Optional[str] = Field(None, title='dominant part', description=(
+          'the largest part of the signed split by mean magnitude over R, G, B: approximation (method'
+          " vs the integral with its profile), profile (that integral vs the exact profile's) or "
+          "geometry (the exact profile's integral vs the path tracer); '–' without a path tracer"))
+    maps: Optional[dict] = Field(None, description="paths of this record's EXRs, FLIP maps and strips")
+    versions: Optional[dict] = Field(None, description="the method's and the reference's versions")
+    signed: Optional[float] = Field(None, description='largest absolute signed relative error over R, G, B')
+    noise_floor_signed: Optional[float] = Field(None, description=(
+          "the same between the reference's two halves"))
+    noise_floor_rel_rmse: Optional[float] = Field(None)
+    split_signed: Optional[dict] = Field(None, description=(
+          'the signed relative error per channel as approximation + profile + geometry parts, which '
+          'add up to it; model = profile + geometry'))
+    validity: Optional[dict] = Field(None, description=(
+          "the object's thickness in transport mean free paths and whether diffusion holds "
+          '(harness/scene/validity.py)'))
+    coverage_check: Optional[dict] = Field(None, description=(
+          "external renderers: their coverage against the scene's"))
+    metrics_undefined: Optional[str] = Field(None, description='why the metrics are None, when they are')
+    rank_disagreement: Optional[dict] = Field(None, description=(
+          "metrics under which the method's rank differs from its FLIP rank"))
+    sweep: Optional[dict] = Field(None, description="for a sweep's records: {key, value, index[, name]}")
+    profile: Optional[str] = Field(None, description=(
+          "the diffusion profile the method's approximation part is measured against "
+          '(harness/physics/profiles)'))
+    profile_error_flip: Optional[float] = Field(None, title='profile FLIP', description=(
+          "FLIP of the integral with the method's profile against the integral with `exact`"))
+    geometry_error_flip: Optional[float] = Field(None, title='geometry FLIP', description=(
+          'FLIP of the integral with `exact` against the path tracer'))
+    noise_floor_profile_flip: Optional[float] = Field(None, description=(
+          "the larger of the two integrals' own FLIP noise floors"))
+    noise_floor_geometry_flip: Optional[float] = Field(None, description=(
+          "the larger of the exact integral's and the path tracer's FLIP noise floors"))
+    flag_precision_geometry: Optional[float] = Field(None, description=(
+          "concavity flags' precision on pixels whose geometry-part FLIP exceeds "
+          'flag_high_error_threshold_flip'))
+    flag_recall_geometry: Optional[float] = Field(None, description="concavity flags' recall on those pixels")
+    profile_ladder: Optional[list] = Field(None, description=(
+          'every integrated profile against the path tracer, per scene x material'))
+    noise_floor_approx_flip: Optional[float] = Field(None, description=(
+          "FLIP noise floor of the integral the approximation part is measured against (the method's "
+          'own profile)'))
+
+
+def record_schema() -> dict:
+    """The JSON Schema of one record, generated from `Record`."""
+    return Record.model_json_schema()
+
+
+def column_titles() -> dict:
+    """{field: short column title} for the fields that declare one (the CLI's tables)."""
+    return {name: f.title for name, f in Record.model_fields.items() if f.title}
+

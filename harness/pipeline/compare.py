@@ -1,0 +1,633 @@
+"""`tsmh compare`: TSM variants against the references, per scene and material.
+
+For each (scene, material, variant): the TSM render; the dipole reference (exact integral of the
+same model); the Mitsuba reference (cached; rendered to `budget` when missing). Metrics:
+total = tsm vs mitsuba, approximation error = tsm vs dipole, model error = dipole vs mitsuba,
+noise floor = the Mitsuba reference's two halves. Concavity flags split the FLIP map into
+flagged and unflagged pixels. Writes EXR/PNG error maps, image strips and Pareto plots.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from harness.core import images, names
+from harness.core.errors import HarnessError, MethodError, SpecError
+from harness.evaluate import concavity, metric_registry, metrics, records
+from harness.methods import external, registry as methods_mod
+from harness.physics import materials as materials_mod, profiles
+from harness.present import plots, viewer
+from harness.reference.mitsuba import Budget
+from harness.reference.store import DEFAULT as DEFAULT_STORE, ReferenceStore, seconds_to_noise
+from harness.scene import spec as spec_mod, validity
+from harness.scene.case import Case
+from harness.scene.meshes import scene_geometry
+
+HIGH_ERROR_FLIP = 0.2   # a pixel with FLIP above this counts as high error for flag precision/recall
+
+
+@dataclass
+class CompareResult:
+    records: list = field(default_factory=list)
+    artifacts: dict = field(default_factory=dict)   # (scene, material) -> {name: path}
+    failures: list = field(default_factory=list)    # {scene, material, variant, error}: a method that failed
+
+
+def _materials(scene, materials):
+    if not materials:
+        return [None]
+    if materials == ["all"]:
+        return list(materials_mod.jensen2001())
+    return materials
+
+
+def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_dir=None) -> tuple[list, list]:
+    """Validate everything a comparison needs before any rendering (minutes to hours later would
+    be too late): every scene loads with its mesh, every material and method (TSM variant,
+    variant file, external renderer, plugin) exists, the output folder is writable. Returns the
+    Cases (harness/scene/case.py: one per scene x material, the mesh read and hashed once) and the
+    methods. Raises HarnessError subclasses."""
+    meths = methods_mod.resolve_all(variants, renderers, base_dir)
+    if out_dir:
+        images.check_writable_dir(Path(out_dir))
+    pairs = []
+    for sp in scene_paths:
+        base = spec_mod.load(sp)
+        scene_geometry(base)     # the mesh loads and bounds a medium, the camera is outside
+        for m in _materials(base, list(materials) if materials else None):
+            pairs.append(Case.of(base.with_material(m) if m else base))
+    return pairs, meths
+
+
+def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget=None, renderers=None,
+            base_dir=None, store: "ReferenceStore | None" = None, log=print) -> list[dict]:
+    """The plan and its cost, without rendering a reference or a method: every scene x material
+    with its methods, whether its Mitsuba reference is cached (spp, noise) or to render, and the
+    estimated seconds (from its cached entry's own rate, else a probe of a few small passes on the
+    scene, which is all that is rendered). Checks everything `plan` checks. Returns the rows."""
+    store = store or DEFAULT_STORE
+    budget = budget or Budget()
+    cases, meths = plan(scene_paths, variants, materials, None, renderers, base_dir)
+    wanted = [c.scene for c in cases]
+    log(f"plan: {len(wanted)} scene x material, {len(meths)} method(s): {', '.join(m.name for m in meths)}; "
+        f"reference: {reference}")
+    est = {(r["scene"], r["material"]): r for r in store.estimate(wanted, budget)} if reference == "mitsuba" else {}
+    rows = []
+    for sc in wanted:
+        e = est.get((sc.name, sc.medium.name))
+        if reference != "mitsuba":
+            status, secs = "dipole reference (its exact integral; seconds)", 0.0
+        elif e is None:
+            hit = store.mitsuba(sc, None, render_missing=False, progress=False)
+            status = (f"cached: {hit.sidecar.get('spp'):,} spp, relative noise {100 * hit.sidecar['relative_noise']:.2f}%"
+                      if hit is not None else "cached")
+            secs = 0.0
+        else:
+            status = (f"to render: {e['have_spp']:,} -> {e['want_spp']:,} spp, about {_duration(e['seconds'])} "
+                      f"(from {e['how']})")
+            secs = e["seconds"]
+        log(f"  {sc.name}/{sc.medium.name}: {status}")
+        rows.append({"scene": sc.name, "material": sc.medium.name, "status": status, "seconds": secs})
+    total = sum(r["seconds"] for r in rows)
+    log(f"estimated reference rendering: about {_duration(total)} on this machine (methods: seconds); nothing "
+        "else was rendered")
+    return rows
+
+
+def _plain(obj):
+    """A JSON-safe copy (numpy scalars as Python numbers, anything else odd as text)."""
+    import json
+
+    return json.loads(json.dumps(obj, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+
+
+def _fin(x):
+    """x with every non-finite float (at any depth) as None: records go to JSON, which has no NaN."""
+    return images.finite_json(x)
+
+
+@dataclass
+class Against:
+    """What every method of one (scene, material) is measured against."""
+
+    scene: object
+    geom: object
+    dip: object              # the dipole reference (Reference)
+    mit: object | None       # the path-traced reference, when there is one
+    coverage: np.ndarray     # the object's pixel coverage: every EXR's alpha, every metric's mask
+    floor: dict              # the reference's noise floor, per metric
+    dip_floor: dict
+    model: object | None     # dipole vs path tracer (the model error)
+    flags: object            # concavity flags
+    validity: dict           # where the diffusion models hold (harness.scene.validity)
+    ladder: dict = field(default_factory=dict)    # profile -> the straight-path integral with it (Reference)
+    case: Case | None = None                        # what this was built from (scene, geometry, hash, coverage)
+    ladder_rows: list = field(default_factory=list)   # per profile: FLIP and signed error against the path tracer
+
+    @property
+    def ref(self):
+        return self.mit if self.mit is not None else self.dip
+
+    @property
+    def ref_name(self) -> str:
+        return "mitsuba" if self.mit is not None else "dipole"
+
+    @property
+    def tag(self) -> str:
+        return f"{self.scene.name}-{self.scene.medium.name}"
+
+
+def ensure_references(store: ReferenceStore, scenes, reference, budget, render_missing, executor, progress, log) -> None:
+    """Render the missing Mitsuba references, all in one fan-out, before any comparison."""
+    if reference != "mitsuba" or not render_missing:
+        return
+    rows = store.estimate(scenes, budget)
+    if rows:
+        secs = sum(r["seconds"] for r in rows)
+        log(f"{len(rows)} of {len(scenes)} Mitsuba references to render, about {_duration(secs)} on this machine:")
+        for r in rows:
+            log(f"  {r['scene']}/{r['material']}: {r['have_spp']:,} -> {r['want_spp']:,} spp, about "
+                f"{_duration(r['seconds'])} (from {r['how']})")
+    n = store.render_missing(scenes, budget, executor, progress)
+    if n:
+        log(f"rendered {n} missing Mitsuba reference(s)")
+
+
+def _duration(secs: float) -> str:
+    return f"{secs / 3600:.1f} h" if secs > 3600 else f"{secs / 60:.1f} min" if secs > 120 else f"{secs:.0f} s"
+
+
+def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log,
+            ladder=None, case: Case | None = None) -> Against:
+    case = case or Case.of(scene)
+    scene, geom, cov = case.scene, case.geometry, case.coverage
+    if not (cov >= 0.5).any():
+        W, H = scene.camera.resolution
+        raise SpecError(scene.source_file, [(
+            "camera", f"the object covers no pixel of the {W} x {H} image (largest coverage {float(cov.max()):.0%}): "
+                      "nothing to compare; raise camera.resolution, narrow fov_deg or aim target_mm at the object")])
+    valid = validity.diffusion_validity(scene, geom)
+    for n in valid["notes"]:
+        log(f"{scene.name}/{scene.medium.name}: {n}")
+    dip = store.dipole(scene, dipole_samples, progress=progress)
+    mit = store.mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
+    if mit is None and reference == "mitsuba":
+        log(f"{scene.name}/{scene.medium.name}: no cached Mitsuba reference and rendering disabled; using dipole")
+    ref = mit if mit is not None else dip
+    floor = metrics.noise_floor(*ref.halves, coverage=cov, samples=ref.sidecar.get("spp"), what=f"{ref_label(mit)} reference")
+    dip_floor = (metrics.noise_floor(*dip.halves, coverage=cov, samples=dip.sidecar.get("spp"), what="the dipole reference")
+                 if ref is not dip else floor)
+    model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
+    a = Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom), valid,
+                case=case)
+    if mit is not None:
+        a.ladder = {"dipole": dip}
+        for p in ladder_profiles(ladder):
+            if p not in a.ladder:
+                a.ladder[p] = store.dipole(scene, dipole_samples, progress=progress, profile=p)
+        a.ladder_rows = ladder_table(a)
+    return a
+
+
+def method_profile(meth) -> str:
+    """The profile a method's approximation part is measured against: a TSM variant's own
+    (`profile` in its LUT); `dipole` for renderers whose profile the harness cannot know."""
+    return getattr(meth.impl, "profile", "dipole") if meth.kind.startswith("tsm") else "dipole"
+
+
+def ladder_profiles(requested=None) -> list[str]:
+    """The profiles a comparison integrates: those asked for, always with `dipole` (the TSM's)
+    and `exact` (the three-way split needs it), in the ladder's order."""
+    want = set(requested or profiles.NAMES) | {"dipole", "exact"}
+    return [p for p in profiles.NAMES if p in want]
+
+
+def _signed_parts(image_a, image_b, var_a, var_b, ref_sum, mask):
+    """(sum a - sum b) / ref_sum per channel over mask, and its standard error from the images'
+    variances (independent renders)."""
+    a = np.asarray(image_a, float)[..., :3][mask].sum(0)
+    b = np.asarray(image_b, float)[..., :3][mask].sum(0)
+    va = np.asarray(var_a, float)[..., :3][mask].sum(0) if var_a is not None else 0.0
+    vb = np.asarray(var_b, float)[..., :3][mask].sum(0) if var_b is not None else 0.0
+    ok = ref_sum > 0
+    rs = np.where(ok, ref_sum, 1.0)
+    return np.where(ok, (a - b) / rs, 0.0), np.where(ok, np.sqrt(va + vb) / rs, 0.0)
+
+
+def ladder_table(a: "Against") -> list[dict]:
+    """Every integrated profile against the path tracer: FLIP (with the path tracer's floor
+    beside it in the record) and the signed relative error per channel with its noise."""
+    rows = []
+    for p, ref in a.ladder.items():
+        c = metrics.compare(ref.mean, a.mit.mean, names=(f"integral:{p}", "mitsuba"), coverage=a.coverage)
+        ref_sum = np.asarray(a.mit.mean, float)[..., :3][c.mask].sum(0)
+        signed, noise = _signed_parts(ref.mean, a.mit.mean, ref.variance, a.mit.variance, ref_sum, c.mask)
+        rows.append({"profile": p, "flip": c.flip, "signed": signed.tolist(), "signed_noise": noise.tolist(),
+                     "integrator_noise": ref.sidecar.get("relative_noise"),
+                     "outside_validity": ref.sidecar.get("profile_outside_validity") or []})
+    return rows
+
+
+def ref_label(mit) -> str:
+    return "the path-traced (mitsuba)" if mit is not None else "the dipole"
+
+
+def compare_one(a: Against, meth, res) -> tuple[dict, object]:
+    """One method's render against everything: (the record, the Comparison with its maps)."""
+    scene, ref = a.scene, a.ref
+    total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{meth.name}", a.ref_name), coverage=a.coverage)
+    # the approximation error: against the exact integral of the method's own profile
+    own = method_profile(meth)
+    approx = metrics.compare(res.image, a.ladder.get(own, a.dip).mean,
+                             names=(f"{meth.kind}:{meth.name}", f"integral:{own}"), coverage=a.coverage)
+    fmap, m, flag = total.maps["flip"], total.mask, a.flags.flag
+    fl_in, fl_out = flag & m, ~flag & m
+    pp = concavity.predictive_power(flag, fmap, m, HIGH_ERROR_FLIP)
+    pt_seconds = seconds_to_noise(ref, total.rel_rmse) if a.mit is not None else float("nan")
+    model = a.model
+    rec = {
+        "scene": scene.name, "material": scene.medium.name, "variant": meth.name, "reference": a.ref_name,
+        "regime": scene.boundary.kind, "eta": scene.eta_effective,
+        "reference_integrator": (ref.sidecar.get("settings") or {}).get("integrator"),
+        "reference_omitted_source": _omitted(ref.sidecar),
+        "method_kind": meth.kind, "method_hash": meth.content_hash,
+        "frame_ms": res.frame_ms, "pass_ms": res.pass_ms,
+        "frame_ms_spread": _spread(res.sidecar.get("frame_ms_all")),
+        # every registered metric and its noise floor (harness/evaluate/metric_registry.py)
+        **{k: total.summary()[k] for k in metric_registry.METRICS},
+        **{f"noise_floor_{k}": a.floor[k] for k in metric_registry.METRICS if k in a.floor},
+        "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
+        "significant": bool(total.flip > a.floor["flip"]),
+        "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
+        "noise_floor_dipole_flip": a.dip_floor["flip"],
+        "noise_floor_approx_flip": (a.dip_floor["flip"] if own == "dipole" or own not in a.ladder else
+                                    metrics.noise_floor(*a.ladder[own].halves, coverage=a.coverage,
+                                                        what=f"the {own} integral")["flip"]),
+        "model_error_flip": model.flip if model else None,
+        "model_error_rmse": model.rmse if model else None,
+        **split_fields(res.image, a, meth, total.mask),
+        "profile_ladder": a.ladder_rows or None,
+        "flagged_fraction": a.flags.flagged_fraction,
+        "validity": a.validity,
+        "flip_flagged": float(fmap[fl_in].mean()) if fl_in.any() else None,
+        "flip_unflagged": float(fmap[fl_out].mean()) if fl_out.any() else None,
+        "flag_precision": pp["precision"], "flag_recall": pp["recall"],
+        "flag_high_error_threshold_flip": HIGH_ERROR_FLIP,
+        "equal_error_pt_seconds": pt_seconds,
+        "equal_error_ratio": pt_seconds / (res.frame_ms / 1e3) if math.isfinite(pt_seconds) else None,
+        "reference_spp": ref.sidecar.get("spp"), "reference_noise": ref.sidecar.get("relative_noise"),
+        "reference_seconds": ref.sidecar.get("seconds"),
+        "dipole_noise": a.dip.sidecar.get("relative_noise"),
+        "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
+        "scene_hash": a.case.scene_hash if a.case else spec_mod.content_hash(scene), "gl_renderer": res.device,
+        "frame_ms_source": res.sidecar.get("frame_ms_source", "median of 3 frames after 1 warm-up"),
+        "metric_parameters": _plain(total.params),
+        "versions": _plain({**(res.sidecar.get("versions") or {}), "reference": (ref.sidecar.get("versions") or {})}),
+    }
+    rec["metrics_undefined"] = undefined_metrics_reason(total, scene)
+    return {k: _fin(v) for k, v in rec.items()}, total
+
+
+def split_fields(image, a: "Against", meth, mask) -> dict:
+    """The error split as parts of one additive quantity. Per channel, the signed relative
+    error (sum over object pixels of method - path tracer, over the path tracer's sum) is
+    exactly the sum of three parts over the same sum:
+      approximation = method - integral(P)      (P: the method's profile; `dipole` for the TSM)
+      profile       = integral(P) - integral(exact)
+      geometry      = integral(exact) - path tracer   (shape, incidence, internal reflection)
+    each with its standard error from the images' variances. `model` = profile + geometry (the
+    dipole against the path tracer, as before). `dominant` names the part with the larger mean
+    magnitude over R, G, B; the FLIP of each part stays beside it as the perceptual view
+    (approx/profile/geometry_error_flip), but FLIPs do not add, so they do not decide it."""
+    if a.mit is None or not mask.any() or "exact" not in a.ladder:
+        return {"split_signed": None, "dominant": "–", "profile": "dipole"}
+    prof = method_profile(meth)
+    integral_p, exact = a.ladder[prof], a.ladder["exact"]
+    r = np.asarray(a.mit.mean, float)[..., :3][mask].sum(axis=0)
+    approx, approx_n = _signed_parts(image, integral_p.mean, None, integral_p.variance, r, mask)
+    profile_part, profile_n = _signed_parts(integral_p.mean, exact.mean, integral_p.variance, exact.variance, r, mask)
+    geometry, geometry_n = _signed_parts(exact.mean, a.mit.mean, exact.variance, a.mit.variance, r, mask)
+    parts = {"approximation": approx, "profile": profile_part, "geometry": geometry}
+    dom = max(parts, key=lambda k: float(np.abs(parts[k]).mean()))
+    pf = metrics.compare(integral_p.mean, exact.mean, names=(f"integral:{prof}", "integral:exact"), coverage=a.coverage)
+    gf = metrics.compare(exact.mean, a.mit.mean, names=("integral:exact", "mitsuba"), coverage=a.coverage)
+    hi_geo = concavity.predictive_power(a.flags.flag, gf.maps["flip"], gf.mask, HIGH_ERROR_FLIP)
+    int_floor = lambda ref: metrics.noise_floor(*ref.halves, coverage=a.coverage, what="the integral")["flip"]  # noqa: E731
+    return {"profile": prof,
+            "split_signed": {"total": (approx + profile_part + geometry).tolist(), "approximation": approx.tolist(),
+                             "profile": profile_part.tolist(), "geometry": geometry.tolist(),
+                             "model": (profile_part + geometry).tolist(),
+                             "noise": {"approximation": approx_n.tolist(), "profile": profile_n.tolist(),
+                                       "geometry": geometry_n.tolist()},
+                             "definition": "per channel, (sum method - sum path tracer) / sum path tracer over object "
+                                           "pixels = approximation (method - integral with its profile) + profile "
+                                           "(that integral - integral with exact) + geometry (integral with exact - "
+                                           "path tracer); noise: each part's standard error"},
+            "dominant": dom,
+            "profile_error_flip": pf.flip, "geometry_error_flip": gf.flip,
+            "noise_floor_profile_flip": max(int_floor(integral_p), int_floor(exact)),
+            "noise_floor_geometry_flip": max(int_floor(exact), a.floor["flip"]),
+            "flag_precision_geometry": hi_geo["precision"], "flag_recall_geometry": hi_geo["recall"]}
+
+
+BEST_METRICS = ("flip", "rel_rmse", "signed", "ssim")
+
+
+def best_methods(records: list[dict]) -> list[dict]:
+    """Per scene x material and metric: the most accurate method(s). Methods within the
+    reference's noise floor of the best are tied with it (a difference the reference cannot
+    see is not a ranking). The FLIP row notes where FLIP's best and the signed error's or
+    relative RMSE's best do not overlap (brightness can game FLIP)."""
+    out = []
+    groups: dict = {}
+    for r in records:
+        groups.setdefault((r["scene"], r["material"]), []).append(r)
+    for (scene, mat), rs in groups.items():
+        rows = {}
+        for m in BEST_METRICS:
+            vals = [(x["variant"], x.get(m)) for x in rs if isinstance(x.get(m), (int, float))]
+            if not vals:
+                continue
+            hi = metric_registry.higher_is_worse(m)
+            best = min(v for _, v in vals) if hi else max(v for _, v in vals)
+            floor = next((x.get(f"noise_floor_{m}") for x in rs if isinstance(x.get(f"noise_floor_{m}"), (int, float))),
+                         0.0)
+            margin = metric_registry.noise_margin(m, floor)
+            tied = [n for n, v in vals if abs(v - best) <= margin]
+            rows[m] = {"scene": scene, "material": mat, "metric": m, "best": tied, "value": best, "floor": floor,
+                       "methods": len(vals)}
+        if "flip" in rows:
+            for other in ("signed", "rel_rmse"):
+                if other in rows and not set(rows["flip"]["best"]) & set(rows[other]["best"]):
+                    rows["flip"]["disagree"] = (f"FLIP ranks {', '.join(rows['flip']['best'])} best, "
+                                                f"{other} ranks {', '.join(rows[other]['best'])} best: the metrics "
+                                                "disagree (FLIP can reward a brighter image)")
+                    break
+        out += list(rows.values())
+    return out
+
+
+def mark_rank_disagreement(recs: list[dict]) -> None:
+    """Set `rank_disagreement` on each record of one scene x material: the metrics under which
+    its rank differs from its FLIP rank (ranks count the methods better beyond the noise floor),
+    or None when they agree."""
+    def ranks(m):
+        hi = metric_registry.higher_is_worse(m)
+        out = {}
+        for r in recs:
+            v = r.get(m)
+            margin = metric_registry.noise_margin(m, r.get(f"noise_floor_{m}"))
+            if not isinstance(v, (int, float)):
+                continue
+            out[r["variant"]] = sum(1 for o in recs if isinstance(o.get(m), (int, float)) and
+                                    ((o[m] < v - margin) if hi else (o[m] > v + margin)))
+        return out
+
+    rk = {m: ranks(m) for m in ("flip", "signed", "rel_rmse")}
+    for r in recs:
+        f = rk["flip"].get(r["variant"])
+        dis = [m for m in ("signed", "rel_rmse") if f is not None and rk[m].get(r["variant"]) not in (None, f)]
+        r["rank_disagreement"] = ({m: {"flip_rank": f + 1, "rank": rk[m][r["variant"]] + 1} for m in dis}
+                                  if dis and len(recs) > 1 else None)
+
+
+def undefined_metrics_reason(total, scene) -> str | None:
+    """Why the metrics are undefined (None in the record) when they are: no object pixel outside
+    the silhouette band, or an image too small for SSIM's window."""
+    W, H = scene.camera.resolution
+    if not total.mask.any():
+        return (f"no object pixel outside the silhouette band at {W} x {H} (every covered pixel is an edge pixel): "
+                "raise camera.resolution")
+    und = (total.params.get("ssim") or {}).get("undefined")
+    return f"SSIM: {und}" if und else None
+
+
+def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
+    """The method's EXR (RGBA), its FLIP map (EXR + PNG with colour bar) and its image strip."""
+    _inside(out_dir, meth.name, f"{a.tag}-{meth.name}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem, vname, ref, fmap = f"{a.tag}-{meth.name}", meth.name, a.ref, total.maps["flip"]
+    arts = {}
+    # the method's own alpha when it gives one (external renderers), else the scene's coverage
+    images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar,
+                       coverage=res.coverage if res.coverage is not None else a.coverage)
+    images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32), channels=("flip",),
+                     attributes={"metric": "FLIP", "test": vname, "reference": a.ref_name,
+                                 **{f"flip_{k}": v for k, v in total.params["flip"].items()}})
+    arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
+    arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
+    m = total.mask
+    exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
+    label = vname if meth.kind in ("external", "plugin") else f"tsm {vname}"
+    arts[f"strip:{vname}"] = plots.strip_png(
+        out_dir / f"{stem}.strip.png",
+        [(label, res.image), ("dipole", a.dip.mean), (a.ref_name, ref.mean), ("FLIP vs " + a.ref_name, fmap, 1.0),
+         ("flags", _overlay(ref.mean, a.flags.flag, exp))], exp)
+    arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap, f"FLIP {stem}", 1.0,
+                                                flip_label(total.params["flip"]))
+    return arts
+
+
+def _inside(out_dir: Path, *parts: str) -> None:
+    """Every name that becomes part of an output file follows the one rule (harness.core.names) and
+    the file stays inside out_dir."""
+    for p in parts:
+        names.check(p, "output name")
+        names.inside(out_dir, Path(out_dir) / f"{p}.exr")
+
+
+def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) -> dict:
+    """Per (scene, material): the Pareto and equal-error plots, the references' EXRs, the flag
+    maps and the viewer's data (`shown`: (method, image, FLIP map, FLIP parameters))."""
+    tag, ref, dip, ref_name = a.tag, a.ref, a.dip, a.ref_name
+    _inside(out_dir, tag, f"{tag}-{ref_name}")
+    arts = {}
+    arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
+                                      [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
+                                      a.floor["flip"], f"{tag}: speed vs accuracy",
+                                      [r["pareto_optimal"] for r in recs], [r["frame_ms_spread"] for r in recs])
+    ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
+    if ratios:
+        arts["equal_error"] = plots.bars_png(
+            out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
+            f"{tag}: path-tracer seconds to the method's error / its frame time", "ratio (log)", log=True)
+    if a.ladder:
+        m = profiles.Medium.of(a.scene.medium, a.scene.eta_effective)
+        arts["profiles"] = plots.profiles_png(out_dir / f"{tag}.profiles.png",
+                                              profiles.document(m, list(a.ladder))["profiles"], f"{tag} profiles")
+        for p, ref_p in a.ladder.items():
+            if p == "dipole":
+                continue
+            images.save_render(out_dir / f"{tag}-integral-{p}.exr", ref_p.mean, ref_p.sidecar, variance=ref_p.variance,
+                               coverage=a.coverage)
+            arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
+            arts[f"exr:integral, {p} variance"] = images.variance_path(out_dir / f"{tag}-integral-{p}.exr")
+    images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, a.flags.flag, 0.9 / max(float(ref.mean.max()), 1e-12)))
+    arts["flags"] = out_dir / f"{tag}.flags.png"
+    # the references themselves, beside the methods' images, so the page links every input
+    images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance,
+                       coverage=a.coverage)
+    arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
+    arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
+    if ref is not dip:
+        images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance,
+                           coverage=a.coverage)
+        arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
+        arts["exr:dipole variance"] = images.variance_path(out_dir / f"{tag}-dipole.exr")
+    # the flag map and its two scores, as named channels: flag (0/1), segment_score,
+    # crossings (of the surface before x_out along the light ray)
+    f = a.flags
+    images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
+        [f.flag.astype(np.float32), f.segment_score.astype(np.float32), f.crossings.astype(np.float32)], -1),
+        channels=("flag", "segment_score", "crossings"),
+        attributes={"scene": a.scene.name, "scene_hash": spec_mod.content_hash(a.scene)})
+    arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
+    layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
+    layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
+    layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean, "reference": True}]
+    layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
+                "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
+    interior, _ = metrics.object_masks(ref.mean, coverage=a.coverage)
+    arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, a.coverage, interior)
+    return arts
+
+
+def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
+        out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int | None = None,
+        render_missing: bool = True, progress: bool = True, log=print, executor=None,
+        renderers: dict | None = None, base_dir: Path | None = None, store: ReferenceStore = DEFAULT_STORE,
+        profiles=None) -> CompareResult:
+    """plan -> ensure_references -> per (scene, material): against, then per method: render,
+    compare_one, write_method_artifacts; write_scene_artifacts.
+
+    `variants` are method names (harness.methods.registry: TSM variants, variant files, renderers
+    declared in `renderers` {name: ExternalRenderer}, plugins). `executor` (harness.core.executor)
+    runs the missing Mitsuba references' passes; the local default renders them in this
+    process. A method that fails is recorded in `failures` and the rest of the run goes on."""
+    cases, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
+    out = CompareResult()
+    out_dir = Path(out_dir) if out_dir else None
+    ensure_references(store, [c.scene for c in cases], reference, budget, render_missing, executor, progress, log)
+    for n_done, case in enumerate(cases):
+        scene = case.scene
+        t_scene = time.perf_counter()
+        a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log,
+                    ladder_profiles(list(profiles or []) + [method_profile(m) for m in meths]) if profiles else None,
+                    case=case)
+        arts, shown, recs = {}, [], []
+        for meth in meths:
+            try:
+                res, cov_check = _render_method(meth, scene, a)
+            except MethodError as e:
+                log(f"{a.tag}: {e}")
+                out.failures.append({"scene": scene.name, "material": scene.medium.name, "variant": meth.name,
+                                     "error": e.what, "stderr_tail": e.stderr_tail})
+                continue
+            rec, total = compare_one(a, meth, res)
+            if rec["metrics_undefined"] and meth is meths[0]:
+                log(f"{a.tag}: metrics undefined: {rec['metrics_undefined']}")
+            rec["coverage_check"] = cov_check   # external renderers: their coverage against the scene's
+            if cov_check is not None and cov_check.get("note"):
+                log(f"{a.tag}: renderer {meth.name}: {cov_check['note']}")
+            recs.append(rec)
+            shown.append((meth.name, res.image, total.maps["flip"], total.params["flip"]))
+            if out_dir:
+                m_arts = write_method_artifacts(a, meth, res, total, out_dir)
+                rec["maps"] = {k: str(v) for k, v in m_arts.items() if k.startswith(("exr:", "flip:", "strip:"))}
+                arts.update(m_arts)
+        mark_pareto(recs)
+        mark_rank_disagreement(recs)
+        out.records += recs
+        if out_dir and recs:
+            arts.update(write_scene_artifacts(a, recs, shown, out_dir))
+        out.artifacts[(scene.name, scene.medium.name)] = arts
+        if progress:
+            log(f"[{n_done + 1}/{len(cases)}] {a.tag}: {len(recs)} of {len(meths)} method(s) compared against "
+                f"{a.ref_name} in {time.perf_counter() - t_scene:.1f} s")
+    return out
+
+
+def _render_method(meth, scene, a):
+    """One method's image of the scene, and (external renderers and plugins) its coverage checked
+    against the scene's. Any failure of the method (its own error, GL, a plugin's bug) is a
+    MethodError naming it, so that the run's other records are kept."""
+    try:
+        res = meth.render(scene, a.geom)
+        cov_check = (external.check_coverage(meth.name, res.image, res.coverage, a.coverage)
+                     if meth.kind in ("external", "plugin") else None)
+        return res, cov_check
+    except MethodError:
+        raise
+    except HarnessError as e:
+        raise MethodError(meth.name, str(e)) from e
+    except Exception as e:
+        raise MethodError(meth.name, f"{type(e).__name__}: {e}") from e
+
+
+def mark_pareto(recs: list[dict], cost: str = "frame_ms", error: str = "flip") -> None:
+    """Set `pareto_optimal` on each record: no other record of the list is at least as fast and
+    at least as accurate and strictly better in one (frame ms vs FLIP against the reference).
+    Differences within the reference's FLIP noise floor count as ties."""
+    for r in recs:
+        c, e = r.get(cost), r.get(error)
+        if c is None or e is None:
+            r["pareto_optimal"] = None
+            continue
+        floor = r.get("noise_floor_flip") or 0.0
+        dominated = False
+        for o in recs:
+            oc, oe = o.get(cost), o.get(error)
+            if o is r or oc is None or oe is None:
+                continue
+            if oc <= c and oe <= e + floor and (oc < c or oe < e - floor):
+                dominated = True
+                break
+        r["pareto_optimal"] = not dominated
+
+
+def _spread(frames):
+    """(min, max) of the frame times measured, or None when only one was."""
+    if not frames or len(frames) < 2:
+        return None
+    return [float(min(frames)), float(max(frames))]
+
+
+def flip_label(params: dict) -> str:
+    """FLIP's parameters in words: mode, pixels per degree, the HDR exposure range."""
+    p = params
+    txt = f"{p.get('mode', 'HDR')} FLIP, {p.get('ppd', float('nan')):.1f} pixels per degree"
+    if "startExposure" in p:
+        txt += (f", exposures {p['startExposure']:+.2f} to {p['stopExposure']:+.2f} stops "
+                f"({p.get('numExposures')}, {p.get('tonemapper', '')} tonemapper)")
+    return txt
+
+
+def _omitted(sidecar: dict):
+    """The largest per-channel fraction of the first-collision source a refracted-NEE reference
+    does not table (its sidecar's beams.omitted: carried by the light walk and light tracing
+    except for paths with no straight medium link whose camera side reflects inside first, so an
+    upper bound on what it leaves out), plus what its pruning may drop; None otherwise."""
+    b = sidecar.get("beams")
+    if not b:
+        return None
+    return float(max(b["omitted"]["fraction"])) + float(b.get("pruned_source_fraction_max", 0.0))
+
+
+def _overlay(img, flag, exposure):
+    rgb = images.tonemap(img, exposure).copy()
+    rgb[flag] = (0.5 * rgb[flag] + 0.5 * np.array([255, 0, 255])).astype(np.uint8)
+    return rgb
+
+
+# the CLI's column titles: the metrics' own, then those the Record model declares (harness/evaluate/records.py)
+COLUMN_TITLES = {**metric_registry.titles(), **records.column_titles()}
+
+
+def table_rows(records):
+    cols = ["material", "regime", "variant", "pareto_optimal", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
+            "approx_error_flip", "geometry_error_flip", "dominant", "flip_flagged", "flip_unflagged"]
+    return cols, [[r.get(c) for c in cols] for r in records]

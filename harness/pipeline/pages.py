@@ -1,0 +1,124 @@
+"""The HTML pages: a report's or a compare's index.html (jinja2, harness/present/templates), its
+sections per scene x material, the regime summary, and what a run was (date, commit, machine,
+versions). `report` and `sweep` both write their pages here."""
+from __future__ import annotations
+
+import datetime as dt
+import platform
+import subprocess
+from pathlib import Path
+
+import jinja2
+
+from harness.core import images
+from harness.pipeline import compare
+from harness.present import viewer
+from harness.scene.meshes import PROJECT_ROOT
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
+                              text=True, timeout=5).stdout.strip() or None
+    except Exception:
+        return None
+
+
+def _fmt(v, digits=4):
+    return f"{v:.{digits}f}" if isinstance(v, (int, float)) else "–"
+
+
+def _pct(v):
+    return f"{100 * v:.2f}%" if isinstance(v, (int, float)) else "–"
+
+
+def summarise_regimes(recs: list[dict]) -> list[dict]:
+    """Per boundary regime: how many comparisons, mean FLIP against the reference, mean FLIP of
+    each part of the error (approximation: TSM vs the integral with its profile; profile: that
+    integral vs the exact profile's; geometry: the exact profile's integral vs the path tracer;
+    model = profile + geometry), and how often each part dominates."""
+    out = []
+    for regime in sorted({r["regime"] for r in recs}):
+        rs = [r for r in recs if r["regime"] == regime]
+
+        def mean(key):
+            v = [r[key] for r in rs if isinstance(r.get(key), (int, float))]
+            return float(sum(v) / len(v)) if v else None
+
+        out.append({"regime": regime, "comparisons": len(rs), "flip": mean("flip"),
+                    "approx_error_flip": mean("approx_error_flip"), "model_error_flip": mean("model_error_flip"),
+                    "profile_error_flip": mean("profile_error_flip"), "geometry_error_flip": mean("geometry_error_flip"),
+                    "approximation_dominates": sum(1 for r in rs if r.get("dominant") == "approximation"),
+                    "profile_dominates": sum(1 for r in rs if r.get("dominant") == "profile"),
+                    "geometry_dominates": sum(1 for r in rs if r.get("dominant") == "geometry"),
+                    "model_dominates": sum(1 for r in rs if r.get("dominant") in ("profile", "geometry"))})
+    return out
+
+
+def missing_artefacts(out_dir: Path, sections: list, summary_plots: list) -> list[str]:
+    """Every file the page refers to that is not there (shown as a labelled placeholder on
+    the page and counted in report.json `report_errors`)."""
+    refs = list(summary_plots)
+    for sec in sections:
+        refs += sec["images"] + [f for _, f in sec["files"]] + ([sec["viewer_js"]] if sec["viewer_js"] else [])
+    return [f"missing artefact: {r}" for r in refs if not (out_dir / r).is_file()]
+
+
+def sections_of(res, out_dir: Path) -> list[dict]:
+    """One page section per (scene, material) with records: its images, files, viewer data and
+    the reference it was measured against."""
+    sections = []
+    for (scene, mat), arts in res.artifacts.items():
+        srec = [r for r in res.records if r["scene"] == scene and r["material"] == mat]
+        if not srec:   # every method failed here (report.json `failures` says why)
+            continue
+        rel = lambda p: str(Path(p).relative_to(out_dir))  # noqa: E731
+        s0 = srec[0]
+        sections.append({
+            "scene": scene, "material": mat, "records": srec, "key": f"{scene}-{mat}",
+            "images": [rel(p) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error", "profiles")],
+            "ladder": s0.get("profile_ladder") or [],
+            "files": [(k.removeprefix("exr:"), rel(p)) for k, p in arts.items() if k.startswith("exr:")],
+            "viewer_js": rel(arts["viewer"]) if "viewer" in arts else None,
+            "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
+            "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
+            "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
+            "omitted": s0.get("reference_omitted_source"), "validity": s0.get("validity") or {}})
+    return sections
+
+
+def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
+    """`tsmh compare --out DIR`: DIR/index.html, the same page as a report's sections (viewer,
+    strips, best table, validity), with no gate or history, and DIR/records.json beside it."""
+    import drjit
+    import mitsuba
+
+    out_dir = Path(out_dir)
+    recs = res.records
+    meta = {"date": dt.datetime.now().isoformat(timespec="seconds"), "git_commit": _git_commit(),
+            "machine": platform.node(),
+            "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
+    images.write_json(out_dir / "records.json", {"records": recs, "failures": res.failures,
+                                                 "best": compare.best_methods(recs), **meta, **(extra or {})},
+                      sort_keys=False)
+    write_page(out_dir, dict(
+        suite=(extra or {}).get("page_title", "ad-hoc compare"), records=recs, regressions=[], worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
+        sections=sections_of(res, out_dir), summary_plots=[], has_baseline=False, tolerance=0.0,
+        regime_summary=summarise_regimes(recs), slab_rows=[], failures=res.failures, report_errors=[],
+        gate={"gated": False, "adhoc": True, "require_baseline": False}, best=compare.best_methods(recs),
+        data_file="records.json",
+        gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""),
+        **meta, **(extra or {})))
+    return out_dir / "index.html"
+
+
+def write_page(out_dir: Path, context: dict) -> None:
+    """index.html (jinja2, templates/report.html) and the viewer's script beside it."""
+    import shutil
+
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(viewer.TEMPLATES_DIR), autoescape=True)
+    html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, exists=lambda rel: (out_dir / rel).is_file(),
+                                                  **context)
+    shutil.copyfile(viewer.VIEWER_JS, out_dir / "viewer.js")
+    (out_dir / "viewer.js").chmod(0o644)
+    images.write_atomic(out_dir / "index.html", html)
