@@ -242,3 +242,18 @@ def test_the_length_check_finds_a_long_function(tmp_path):
     body = "\n".join(f"    x{i} = {i}" for i in range(70))
     (tmp_path / "m.py").write_text(f"def long():\n{body}\n\n\n# kernel loop: a test\ndef loop():\n{body}\n")
     assert _long_functions(tmp_path / "m.py") == ["m.py:1: long is 71 lines"]
+
+
+def test_the_page_takes_record_column_titles_from_the_model():
+    """The report page's record tables name their columns through `th(field)` (the Record
+    model's title, its description as the tooltip), not by hand: no header cell of the
+    template spells a Record field's title."""
+    from harness.evaluate import records
+    from harness.pipeline import pages
+
+    cell = pages.column_header("noise_floor_flip")
+    assert "FLIP floor" in cell and records.Record.model_fields["noise_floor_flip"].description[:20] in cell
+    template = (ROOT / "harness" / "present" / "templates" / "report.html").read_text()
+    spelled = [t for t in records.column_titles().values() if f"<th>{t}</th>" in template]
+    assert not spelled, f"header cells written by hand for Record fields: {spelled}"
+    assert template.count("th(") >= 4

@@ -14,38 +14,42 @@ from pydantic import BaseModel, ConfigDict, Field
 class Record(BaseModel):
     model_config = ConfigDict(extra="allow")
 
-    frame_ms: Optional[float] = Field(..., title='ms')
+    frame_ms: Optional[float] = Field(..., title='ms', description='frame time in milliseconds (median of the frames timed)')
     ssim: Optional[float] = Field(...)
     flip: Optional[float] = Field(...)
     rmse: Optional[float] = Field(...)
     rel_rmse: Optional[float] = Field(None)
     relmse: Optional[float] = Field(None)
     noise_floor_ssim: Optional[float] = Field(...)
-    noise_floor_flip: Optional[float] = Field(..., title='FLIP floor')
+    noise_floor_flip: Optional[float] = Field(..., title='FLIP floor', description=(
+          "FLIP between the reference's two independent halves: no smaller FLIP can be resolved"))
     noise_floor_rmse: Optional[float] = Field(None)
     noise_floor_dipole_flip: Optional[float] = Field(None)
     approx_error_flip: Optional[float] = Field(..., title='approx FLIP', description=(
           'FLIP of the method against the exact integral of its own profile (the dipole for TSM '
           'variants without a profile switch and for external renderers)'))
     approx_error_rmse: Optional[float] = Field(None)
-    model_error_flip: Optional[float] = Field(..., title='model FLIP')
+    model_error_flip: Optional[float] = Field(..., title='model FLIP', description=(
+          'FLIP of the dipole integral against the path tracer: what the profile and the geometry cost together'))
     model_error_rmse: Optional[float] = Field(None)
     flagged_fraction: Optional[float] = Field(...)
-    flip_flagged: Optional[float] = Field(..., title='FLIP flagged')
-    flip_unflagged: Optional[float] = Field(..., title='FLIP unflagged')
+    flip_flagged: Optional[float] = Field(..., title='FLIP flagged', description='FLIP over the pixels flagged concave')
+    flip_unflagged: Optional[float] = Field(..., title='FLIP unflagged', description='FLIP over the other pixels')
     flag_precision: Optional[float] = Field(None)
     flag_recall: Optional[float] = Field(None)
     equal_error_pt_seconds: Optional[float] = Field(None)
-    equal_error_ratio: Optional[float] = Field(None)
+    equal_error_ratio: Optional[float] = Field(None, title='PT s / frame at equal error', description=(
+          "seconds the path tracer needs to reach this method's error, per frame of the method"))
     reference_noise: Optional[float] = Field(...)
     reference_seconds: Optional[float] = Field(None)
     dipole_noise: Optional[float] = Field(None)
-    scene: str = Field(...)
-    material: str = Field(...)
-    variant: str = Field(...)
+    scene: str = Field(..., title='scene')
+    material: str = Field(..., title='material')
+    variant: str = Field(..., title='variant', description='the method: a TSM variant, a variant file, a renderer or a plugin')
     reference: str = Field(...)
     reference_spp: Optional[int] = Field(...)
-    signed_rel_error: list[float] = Field(..., title='signed err RGB')
+    signed_rel_error: list[float] = Field(..., title='signed err RGB', description=(
+          'mean signed relative error per channel over the object (method - reference) / reference'))
     significant: Optional[bool] = Field(None)
     silhouette_policy: Optional[Any] = Field(None)
     pass_ms: Optional[dict] = Field(None)
@@ -108,7 +112,7 @@ class Record(BaseModel):
     flag_recall_geometry: Optional[float] = Field(None, description="concavity flags' recall on those pixels")
     profile_ladder: Optional[list] = Field(None, description=(
           'every integrated profile against the path tracer, per scene x material'))
-    noise_floor_approx_flip: Optional[float] = Field(None, description=(
+    noise_floor_approx_flip: Optional[float] = Field(None, title='its floor', description=(
           "FLIP noise floor of the integral the approximation part is measured against (the method's "
           'own profile)'))
 
@@ -119,6 +123,11 @@ def record_schema() -> dict:
 
 
 def column_titles() -> dict:
-    """{field: short column title} for the fields that declare one (the CLI's tables)."""
+    """{field: short column title} for the fields that declare one (the CLI's and the page's tables)."""
     return {name: f.title for name, f in Record.model_fields.items() if f.title}
+
+
+def column_descriptions() -> dict:
+    """{field: what it means} for the fields that say (the page's column tooltips)."""
+    return {name: f.description for name, f in Record.model_fields.items() if f.description}
 

@@ -9,8 +9,10 @@ import subprocess
 from pathlib import Path
 
 import jinja2
+import markupsafe
 
 from harness.core import images
+from harness.evaluate import records
 from harness.pipeline import compare
 from harness.present import viewer
 from harness.scene.meshes import PROJECT_ROOT
@@ -112,13 +114,21 @@ def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
     return out_dir / "index.html"
 
 
+def column_header(field: str, suffix: str = "") -> markupsafe.Markup:
+    """A record table's header cell, from the Record model: the field's title (the CLI's column
+    title too), its description as the tooltip."""
+    title = compare.COLUMN_TITLES.get(field, field) + suffix
+    doc = records.column_descriptions().get(field, "")
+    return markupsafe.Markup(f'<th title="{markupsafe.escape(doc)}">{markupsafe.escape(title)}</th>')
+
+
 def write_page(out_dir: Path, context: dict) -> None:
     """index.html (jinja2, templates/report.html) and the viewer's script beside it."""
     import shutil
 
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(viewer.TEMPLATES_DIR), autoescape=True)
     html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, exists=lambda rel: (out_dir / rel).is_file(),
-                                                  **context)
+                                                  th=column_header, **context)
     shutil.copyfile(viewer.VIEWER_JS, out_dir / "viewer.js")
     (out_dir / "viewer.js").chmod(0o644)
     images.write_atomic(out_dir / "index.html", html)
