@@ -257,3 +257,27 @@ def test_the_page_takes_record_column_titles_from_the_model():
     spelled = [t for t in records.column_titles().values() if f"<th>{t}</th>" in template]
     assert not spelled, f"header cells written by hand for Record fields: {spelled}"
     assert template.count("th(") >= 4
+
+
+def test_a_reference_sidecar_missing_a_field_is_refused_naming_it():
+    """#24: references carry a typed sidecar (harness/reference/sidecar.py); every committed one
+    validates, and one without its sample count is refused, naming the field and the fix."""
+    import json
+
+    import numpy as np
+    import pytest
+
+    from harness.core.errors import HarnessError
+    from harness.reference import sidecar
+    from harness.reference.accumulate import Reference
+
+    committed = sorted((ROOT / "scenes" / "references").glob("*.json"))
+    assert committed
+    for p in committed:
+        sidecar.checked(json.loads(p.read_text()))
+    good = json.loads(committed[0].read_text())
+    img = np.zeros((2, 2, 3), np.float32)
+    Reference(img, img, (img, img), dict(good))
+    bad = {k: v for k, v in good.items() if k != "spp"}
+    with pytest.raises(HarnessError, match=r"spp.*render it again"):
+        Reference(img, img, (img, img), bad)

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harness.reference.sidecar import checked
+
 
 @dataclass
 class Accumulator:
@@ -83,3 +85,6 @@ class Reference:
     variance: np.ndarray      # (H, W, 3) variance of the mean
     halves: tuple             # two independent (H, W, 3) estimates
     sidecar: dict
+
+    def __post_init__(self):
+        self.sidecar = checked(self.sidecar)
