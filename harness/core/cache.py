@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.core import images
+from harness.core.errors import ImageError, os_error_message
 
 META = "__meta__"
 
@@ -114,8 +115,6 @@ def store(key: str, arrays: dict, meta: dict, root: Path | None = None) -> Path:
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        from harness.core.errors import ImageError, os_error_message
-
         raise ImageError(os_error_message(root, e)) from None
     meta = dict(meta, key=key, format="tsmh-cache/2 (metadata inside the npz)")
     text = images.json_text(meta)

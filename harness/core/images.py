@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
+from harness.core import faults
 from harness.core.errors import ImageError, os_error_message
 
 
@@ -45,8 +46,6 @@ def write_atomic(path: str | Path, content, fault: str | None = None) -> None:
         else:
             tmp.write_text(content)
         if fault:
-            from harness.core import faults
-
             faults.point(fault)
         os.replace(tmp, path)
     except OSError as e:

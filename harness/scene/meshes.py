@@ -394,7 +394,7 @@ def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
     with its ray-query structures, so that a run reads and builds each mesh once (every material
     of a scene shares it: the key is the object, the camera and the mesh file). Callers must not
     modify it."""
-    from harness.scene import spec as spec_mod
+    from harness.scene import spec as spec_mod  # local import: spec depends on meshes
 
     key = (spec_mod.content_hash(scene, ("object", "camera")), require_closed)
     hit = _GEOMETRIES.pop(key, None)
