@@ -14,7 +14,7 @@ import pytest
 from harness.physics import optics, oracle
 from harness.reference import beams, mitsuba
 from harness.scene import slabs, spec
-from tests.conftest import tiny_sphere
+from tests.conftest import ROOT, tiny_sphere
 
 # ------------------------------------------------------------------ the oracle itself
 
@@ -172,17 +172,23 @@ def test_eta_1_equals_the_index_matched_reference(make):
     assert np.all(np.abs(da / db - 1) < 0.03)
 
 
-def test_grid_search_equals_brute_force_loop(tmp_path):
-    """Same seeds, same image: the candidate grid changes the work, never the answer."""
+@pytest.mark.parametrize("shape", ["icosphere", "u_block"])
+def test_grid_search_equals_brute_force_loop(tmp_path, shape):
+    """Same seeds, same image: the candidate grid changes the work, never the answer (a
+    tessellated mesh's grid, and the fixed fine grid of a small planar one)."""
     import mitsuba as mi
     import trimesh
 
-    path = tmp_path / "ico2.ply"
-    trimesh.creation.icosphere(subdivisions=2, radius=5.0).export(str(path))
-    sc = spec.parse({"object": {"mesh": str(path), "size_mm": 10.0},
-                     "material": {"preset": "Skin1"}, "boundary": {"kind": "smooth_dielectric"},
-                     "light": {"direction": [0.3, -0.9, 0.3]},
-                     "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [16, 16]}})
+    if shape == "icosphere":
+        path = tmp_path / "ico2.ply"
+        trimesh.creation.icosphere(subdivisions=2, radius=5.0).export(str(path))
+        sc = spec.parse({"object": {"mesh": str(path), "size_mm": 10.0},
+                         "material": {"preset": "Skin1"}, "boundary": {"kind": "smooth_dielectric"},
+                         "light": {"direction": [0.3, -0.9, 0.3]},
+                         "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [16, 16]}})
+    else:
+        sc = spec.load(ROOT / "scenes" / "u_block.toml").with_material("Ketchup")
+        sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (16, 16)})})
     st = mitsuba.choose_settings(sc)
     mitsuba.set_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)

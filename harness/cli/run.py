@@ -577,14 +577,25 @@ def history_cmd(metric, scene, suite, material, variant, history_path):
 @click.option("--materials", "bench_materials", default="", help="with --on: comma-separated Jensen presets")
 @click.option("--sweep", is_flag=True, help="also sweep camera and TSM resolution 256..2048 on one model")
 @click.option("--references", "ref_scene", type=click.Path(), help="instead: measure the reference rules on this scene")
-@click.option("--material", default="Marble", show_default=True, help="with --references")
+@click.option("--material", default="Marble", show_default=True, help="with --references or --integrator")
+@click.option("--integrator", "integ_scene", type=click.Path(),
+              help="instead: where the smooth-dielectric integrator's time goes on this scene (--measure)")
+@click.option("--measure", type=click.Choice(["grids", "parts", "samplers"]), default="grids", show_default=True,
+              help="with --integrator: candidate grids (time, candidates, same image), the cost of the light walk "
+                   "and of the tabled beams, or samplers (mean z-test, noise per second)")
 @click.option("--fidelity", type=click.Choice(["oracle", "slab", "scenes", "frames"]),
               help="instead: a fidelity measurement of BENCHMARKS.md (path tracer vs adding-doubling, TSM vs the "
                    "slab closed form, TSM vs dipole on the default scenes, frame times)")
-def bench_cmd(json_out, frames, variant, pair_variants, on_scenes, bench_materials, sweep, ref_scene, material, fidelity):
+def bench_cmd(json_out, frames, variant, pair_variants, on_scenes, bench_materials, sweep, ref_scene, material,
+              integ_scene, measure, fidelity):
     """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times;
-    with --references, the cost and bias of each Mitsuba boundary/integrator choice."""
-    if fidelity:
+    with --references, the cost and bias of each Mitsuba boundary/integrator choice; with
+    --integrator, where the smooth-dielectric integrator's time goes."""
+    if integ_scene:
+        from harness.pipeline.bench import integrator as bench_integrator
+
+        rows = bench_integrator.WHAT[measure](integ_scene, material, log=click.echo)
+    elif fidelity:
         from harness.pipeline.bench import fidelity as bench_fidelity
 
         rows = bench_fidelity.WHAT[fidelity](log=click.echo)

@@ -33,7 +33,8 @@ from harness.reference import chains as chains_mod
 PRUNE = 1e-5               # beam terms below this fraction of the incident irradiance are dropped
 PLANAR_MAX_PLANES = 24       # up to this many planes: one-reflection beams are exact (ray-cast)
 GRID_TARGET_CANDIDATES = 24  # aim for about this many candidate faces per grid cell
-BRUTE_FORCE_MAX_FACES = 48   # up to this many lit faces, one cell lists them all
+MIN_GRID = 32                # cells per axis at least (measured on the u_block: 22-60 entries, one cell listing them
+                             # all -> 2.7-13 candidates per cell, renders 1.5-1.9x faster, the same images)
 
 
 fresnel_internal = optics.fresnel_internal   # light inside meeting the boundary (1 beyond the critical angle)
@@ -196,11 +197,8 @@ def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None, AB=None):
     F = len(S)
     ext = np.maximum(hi - lo, 1e-9)
     if grid_dims is None:
-        if F <= BRUTE_FORCE_MAX_FACES:
-            grid_dims = np.array([1, 1, 1])
-        else:
-            k = int(np.clip(np.ceil(2.0 * F ** (1.0 / 3.0) / 4.0), 1, 24))  # coarse cells per axis
-            grid_dims = np.full(3, 4 * k)
+        k = int(np.clip(np.ceil(2.0 * F ** (1.0 / 3.0) / 4.0), 1, 24))  # coarse cells per axis
+        grid_dims = np.full(3, max(4 * k, MIN_GRID))
     grid_dims = np.asarray(grid_dims, int)
     cell = ext / grid_dims
     if grid_dims.prod() == 1:
@@ -305,7 +303,8 @@ def _refract_dirs(d, n, eta):
     return w, cos_i, cos_t
 
 
-BUILD_VERSION = 2           # bump when build() changes what it returns: part of the on-disk key
+BUILD_VERSION = 3           # bump when build() changes what it returns: part of the on-disk key
+# 3: at least 32^3 cells (small and planar meshes had one cell listing every entry; same images)
 CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power
 PLANAR_MAX_EVENTS = 4       # chains of up to this many surface events are tabled on planar objects
 MESH_MAX_EVENTS = 2         # ... and on tessellated meshes

@@ -1,0 +1,124 @@
+"""Where the smooth-dielectric integrator's time goes, and what a change to its lookups or its
+sampler does (`tsmh bench --integrator SCENE`), measured on the scene at a small resolution:
+
+- `grids`: the candidate grid the tables choose against one cell listing every entry (the
+  brute-force loop) and against a finer grid: mean candidates per cell, seconds per render,
+  and whether the images are identical (they must be: the grid changes the work only);
+- `parts`: seconds per render with the light walk off and with the tabled beams off (neither
+  is the full estimator; the differences say what each part costs);
+- `samplers`: the mean per channel under Mitsuba's independent and stratified samplers, from
+  independent passes, with the z-score of their difference (a sampler is only a speed-up if
+  |z| < 3 and its noise per second is lower).
+
+Every row is measured in one process, alternating the configurations, after a warm-up render
+that builds the tables and compiles the kernel."""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from harness.reference import mitsuba
+from harness.scene import spec as spec_mod
+
+
+BRUTE_FORCE_MAX_ENTRIES = 1000   # beyond this the one-cell loop takes minutes per render (the sphere's 10,238: 144 s)
+
+
+def _setup(scene_path, material: str, resolution: int):
+    sc = spec_mod.load(scene_path).with_material(material)
+    sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (resolution, resolution)})})
+    st = mitsuba.choose_settings(sc)
+    mi = mitsuba.set_variant(st.variant, st.integrator)
+    return sc, mi, mitsuba.scene_dict(sc, st)
+
+
+def _timed(mi, scene, spp: int, seed: int):
+    t0 = time.perf_counter()
+    img = np.asarray(mi.render(scene, spp=spp, seed=seed), np.float64)
+    return img, time.perf_counter() - t0
+
+
+def grids(scene_path, material: str, spp: int = 64, resolution: int = 32, finer: int = 132, rounds: int = 5,
+          log=print) -> list[dict]:
+    sc, mi, d = _setup(scene_path, material, resolution)
+    configs = {"default": "", "one cell (brute force)": "1,1,1", f"{finer}^3": f"{finer},{finer},{finer}"}
+    scenes, imgs, rows = {}, {}, []
+    for label, grid in configs.items():
+        scenes[label] = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=grid)) if grid else d)
+        mi.render(scenes[label], spp=1, seed=1)
+    if len(scenes["default"].integrator().tables.v0) > BRUTE_FORCE_MAX_ENTRIES:   # minutes per render
+        log(f"{sc.name}/{material}: one cell (brute force) left out: more than {BRUTE_FORCE_MAX_ENTRIES} entries")
+        del configs["one cell (brute force)"], scenes["one cell (brute force)"]
+    times = {k: [] for k in configs}
+    for r in range(rounds):
+        for label in configs:
+            imgs[label], t = _timed(mi, scenes[label], spp, 5)
+            times[label].append(t)
+    for label in configs:
+        tab = scenes[label].integrator().tables
+        per_cell = np.diff(tab.cell_start.astype(np.int64))
+        rows.append({"scene": sc.name, "material": material, "grid": label, "dims": tab.grid_dims.tolist(),
+                     "entries": int(len(tab.v0)), "candidates_per_cell": float(per_cell[per_cell > 0].mean()),
+                     "seconds": float(np.median(times[label])), "spp": spp, "resolution": resolution,
+                     "same_image_as_default": bool(np.array_equal(imgs[label], imgs["default"]))})
+        log(f"{sc.name}/{material} grid {label:24s} dims {rows[-1]['dims']}: {rows[-1]['candidates_per_cell']:.1f} "
+            f"candidates per cell, {rows[-1]['seconds']:.2f} s, same image: {rows[-1]['same_image_as_default']}")
+    return rows
+
+
+def parts(scene_path, material: str, spp: int = 32, resolution: int = 32, rounds: int = 5, log=print) -> list[dict]:
+    sc, mi, d = _setup(scene_path, material, resolution)
+    base = json.loads(d["integrator"]["config"])
+    configs = {"full": {}, "no light walk": {"light_walk": False}, "no tabled beams": {"tabled": "none"},
+               "neither": {"light_walk": False, "tabled": "none"}}
+    scenes = {k: mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(base, **p)))))
+              for k, p in configs.items()}
+    times = {k: [] for k in configs}
+    for s in scenes.values():
+        mi.render(s, spp=1, seed=1)
+    for r in range(rounds):
+        for k, s in scenes.items():
+            times[k].append(_timed(mi, s, spp, 5 + r)[1])
+    rows = [{"scene": sc.name, "material": material, "configuration": k, "seconds": float(np.median(t)),
+             "fraction_of_full": float(np.median(t) / np.median(times["full"]))} for k, t in times.items()]
+    for row in rows:
+        log(f"{sc.name}/{material} {row['configuration']:16s} {row['seconds']:.2f} s ({row['fraction_of_full']:.2f} of full)")
+    return rows
+
+
+def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, passes: int = 40,
+             names=("independent", "stratified"), log=print) -> list[dict]:
+    sc, mi, d = _setup(scene_path, material, resolution)
+    out = {}
+    for name in names:
+        dd = dict(d, sensor=dict(d["sensor"], sampler={"type": name, "sample_count": spp}))
+        scene = mitsuba._instantiate(dd)
+        mi.render(scene, spp=spp, seed=99)
+        means, ts, imgs = [], [], []
+        for s in range(passes):
+            img, t = _timed(mi, scene, spp, 5000 + s)
+            means.append(img.reshape(-1, 3).mean(0))
+            imgs.append(img)
+            ts.append(t)
+        stack = np.stack(imgs)
+        m = stack.mean(0)
+        mask = m.max(-1) > 0
+        noise = float(np.sqrt(stack.var(0, ddof=1)[mask].mean()) / m[mask].mean())
+        out[name] = {"scene": sc.name, "material": material, "sampler": name, "mean_rgb": np.mean(means, 0).tolist(),
+                     "stderr_rgb": (np.std(means, 0, ddof=1) / np.sqrt(passes)).tolist(),
+                     "noise_per_pass": noise, "seconds_per_pass": float(np.median(ts)),
+                     "noise2_seconds": noise ** 2 * float(np.median(ts))}
+    ref = out[names[0]]
+    for name in names:
+        r = out[name]
+        r["z_vs_" + names[0]] = ((np.array(r["mean_rgb"]) - ref["mean_rgb"])
+                                 / np.sqrt(np.square(r["stderr_rgb"]) + np.square(ref["stderr_rgb"]) + 1e-300)).tolist()
+        log(f"{sc.name}/{material} sampler {name:12s} mean {np.round(r['mean_rgb'], 5).tolist()} noise/pass "
+            f"{r['noise_per_pass']:.3f} ({r['seconds_per_pass']:.2f} s) z vs {names[0]} "
+            f"{np.round(r['z_vs_' + names[0]], 1).tolist()}")
+    return list(out.values())
+
+
+WHAT = {"grids": grids, "parts": parts, "samplers": samplers}
