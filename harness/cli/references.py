@@ -1,0 +1,36 @@
+"""`tsmh references build`: the committed references of a suite, rendered or refined to a noise target."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from harness.cli.base import main
+from harness.cli.options import PositiveFinite
+
+
+@main.group("references")
+def references_group():
+    """Build the path-traced references (e.g. the committed ones under scenes/references)."""
+
+
+@references_group.command("build")
+@click.option("--suite", default="default", show_default=True, help="default, index_matched, nightly, or a suite file")
+@click.option("--into", type=click.Path(), default="scenes/references", show_default=True,
+              help="cache folder to render into (refines what is there)")
+@click.option("--seconds", type=PositiveFinite(), default=780.0, show_default=True,
+              help="rendering seconds per reference, cumulative with what is cached")
+@click.option("--target-noise", type=PositiveFinite(), default=0.02, show_default=True,
+              help="stop a reference at this relative noise")
+@click.option("--scenes", help="comma-separated scene file stems of the suite (default: all)")
+@click.option("--materials", help="comma-separated materials of the suite (default: all)")
+def references_build(suite, into, seconds, target_noise, scenes, materials):
+    """Render every missing or too-noisy reference of SUITE into INTO, one line per reference."""
+    from harness.core import images
+    from harness.pipeline import suite as suite_mod
+    from harness.reference import store
+
+    images.check_writable_dir(Path(into))
+    store.build(suite_mod.load_suite(suite), Path(into), seconds, target_noise,
+                     scenes=scenes.split(",") if scenes else None,
+                     materials=materials.split(",") if materials else None, log=click.echo)

@@ -1,0 +1,111 @@
+"""`tsmh report`, `accept` and `history`: the accuracy report, its baseline and its trend."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from harness.cli.base import main
+from harness.cli.options import PositiveFinite, _executor
+from harness.core.errors import HarnessError
+
+
+@main.command("report")
+@click.option("--suite", default="default", show_default=True, help="default, nightly, or a suite TOML file")
+@click.option("--out", "out_dir", type=click.Path(), help="default: reports/<date>-<suite>/")
+@click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
+@click.option("--accept", is_flag=True, help="mark this run as the new baseline")
+@click.option("--baseline", type=int, help="compare with this run id instead of the last accepted")
+@click.option("--tolerance", type=PositiveFinite(allow_zero=True), default=0.01, show_default=True,
+              help="allowed worsening beyond the noise floor")
+@click.option("--cluster", envvar="TSMH_CLUSTER", help="Dask scheduler address (tcp://HOST:PORT) for reference passes")
+@click.option("--require-baseline", is_flag=True,
+              help="exit 1 when no accepted baseline exists (nothing could be gated): for nightly jobs")
+@click.option("--dry-run", is_flag=True, help="print the suite's plan and its estimated cost and render nothing "
+              "(but a probe of a few small passes per missing reference)")
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run):
+    """The accuracy report: renders what is missing, compares, writes index.html and report.json
+    (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
+    appends to the history database; exits 1 when a metric regressed (or, with
+    --require-baseline, when there was no baseline to gate against)."""
+    from harness.pipeline import report
+
+    if dry_run:
+        from harness.pipeline import compare, suite as suite_mod
+        from harness.reference.mitsuba import Budget
+
+        s = suite_mod.load_suite(suite)
+        compare.dry_run(s.scenes, s.variants, s.materials or None, "mitsuba",
+                        Budget(spp=s.reference_spp, seconds=s.reference_seconds), s.renderers, s.base_dir,
+                        log=click.echo)
+        return
+
+    ex = _executor(cluster)
+    r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
+                   accept, baseline, tolerance, executor=ex, require_baseline=require_baseline)
+    for reg in r["regressions"]:
+        click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "
+                   f"{reg['baseline']:.4f} -> {reg['now']:.4f} (floor {reg['noise_floor']:.4f})")
+    gate_bad = [v for v in r.get("verdicts", []) if v["verdict"] in ("FAIL", "UNDECIDED")]
+    for v in gate_bad:
+        click.echo(v["line"])
+    g = r["gate"]
+    click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''}); "
+               + (f"gated against run {g['baseline_run']}: {g['status']}" if g["gated"] else g["status"]))
+    for f in r["failures"]:
+        click.echo(f"FAILED {f['variant']} on {f['scene']}/{f['material']}: {f['error']}", err=True)
+    if r["failures"]:
+        sys.exit(2)
+    sys.exit(1 if r["regressions"] or gate_bad or (require_baseline and not g["gated"]) else 0)
+
+
+@main.command("accept")
+@click.argument("run_id", type=int)
+@click.option("--history", "history_path", type=click.Path(), help="default: reports/history.sqlite")
+def accept_cmd(run_id, history_path):
+    """Accept past run RUN_ID as the baseline of its suite, without re-running it."""
+    from harness.core import settings
+    from harness.pipeline import history
+
+    info = history.accept(Path(history_path or settings.DEFAULT_HISTORY), run_id)
+    click.echo(f"accepted run {info['run_id']} ({info['suite']}, {info['date']}) as the baseline")
+
+
+@main.command("history")
+@click.option("--metric", default="flip", show_default=True,
+              type=click.Choice(list(__import__("harness.evaluate.metric_registry", fromlist=["tracked"]).tracked()) + ["all"]),
+              help="the metric whose trend to print, or `all` for every registered one")
+@click.option("--scene", help="only this scene")
+@click.option("--suite", help="only this suite")
+@click.option("--material", help="only this material")
+@click.option("--variant", help="only this method")
+@click.option("--db", "history_path", type=click.Path(), help="default: reports/history.sqlite")
+def history_cmd(metric, scene, suite, material, variant, history_path):
+    """Print the trend of a metric over report runs (filtered by suite, scene, material, variant),
+    in aligned columns; `*` marks accepted (baseline) runs. Exit 2 when the filters match nothing."""
+    from harness.core import settings
+    from harness.evaluate import metric_registry
+    from harness.pipeline import history
+
+    path = Path(history_path or settings.DEFAULT_HISTORY)
+    metrics_ = list(metric_registry.tracked()) if metric == "all" else [metric]
+    rows = []
+    for m in metrics_:
+        for row in history.trend(path, m, scene, create=False, suite=suite, material=material, variant=variant,
+                                 with_accepted=True):
+            rows.append((m, *row))
+    if not rows:
+        given = ", ".join(f"{k} {v!r}" for k, v in (("suite", suite), ("scene", scene), ("material", material),
+                                                     ("variant", variant)) if v) or "no filter"
+        raise HarnessError(f"{path}: no {metric} records match ({given}); `tsmh history --db {path} --metric all` "
+                           "lists what is there")
+    head = ("run", "date", "suite", "scene", "material", "variant", "metric", "value", "noise floor")
+    table = [(f"{r[1]}{'*' if r[9] else ''}", r[2], r[3], r[4], r[5], r[6], r[0], f"{r[7]:.4f}",
+              f"{r[8]:.4f}" if r[8] is not None else "–") for r in rows]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *table)]
+    right = {0, 7, 8}
+    for line in (head, *table):
+        click.echo("  ".join(str(x).rjust(w) if i in right else str(x).ljust(w)
+                             for i, (x, w) in enumerate(zip(line, widths))).rstrip())
+    click.echo("* accepted run (the baseline its suite is gated against)")
