@@ -89,7 +89,8 @@ class LightMapPass(GLPass):
         # rings and lines of constant light-space x or y, measured on the sphere)
         self.sampler = ctx.sampler(filter=(mgl.LINEAR_MIPMAP_NEAREST, mgl.LINEAR), border_color=(0.0, 0.0, 0.0, 0.0))
         targets = [self.t_irr, self.t_geo] + ([extra_target] if extra_target is not None else [])
-        self.fbo_tsm = ctx.framebuffer(targets, ctx.depth_renderbuffer((N, N)))
+        self.depth = ctx.depth_renderbuffer((N, N))   # kept, so that release() frees it too
+        self.fbo_tsm = ctx.framebuffer(targets, self.depth)
 
     def programs(self) -> list:
         return [self.p_tsm]
