@@ -11,6 +11,13 @@ def _mesh_vao(r, prog):
     return r.ctx.vertex_array(prog, [(r.vbo, "3f 3f", "in_position", "in_normal")], r.ibo)
 
 
+def _rasterise(r, fbo, vao) -> None:
+    """The mesh from the camera into `fbo`, cleared first (colour 0, depth 1)."""
+    fbo.use()
+    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+    vao.render(r.mgl.TRIANGLES)
+
+
 def _cull_if_closed(r) -> None:
     if r.variant.cull_back_faces:
         r.ctx.enable(r.mgl.CULL_FACE)   # closed outward mesh: back faces are never visible
@@ -44,9 +51,7 @@ class GBufferPass(GLPass):
         _cull_if_closed(self.r)
 
     def run(self) -> None:
-        self.fbo_g.use()
-        self.fbo_g.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        self.vao_g.render(self.r.mgl.TRIANGLES)
+        _rasterise(self.r, self.fbo_g, self.vao_g)
         # the full-screen passes after it read the G-buffer and test no depth
         self.r.ctx.disable(self.r.mgl.DEPTH_TEST)
         self.t_gpos.use(UNITS["u_gpos"])
@@ -131,6 +136,4 @@ class ForwardPass(_OutputPass):
         _cull_if_closed(self.r)
 
     def run(self) -> None:
-        self.fbo_out.use()
-        self.fbo_out.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        self.vao_cam.render(self.r.mgl.TRIANGLES)
+        _rasterise(self.r, self.fbo_out, self.vao_cam)
