@@ -235,3 +235,58 @@ def test_slab_closed_forms_put_the_dipole_beside_the_exact_value():
     for a in (0.5, 0.9, 0.99, 0.999):
         for eta in (1.0, 1.3, 1.5):
             assert 0 < oracle.reflectance_total(a, eta)["diffuse"] < a
+
+
+# ------------------------------------------------------------------ the free-flight channel probabilities
+
+
+def test_channel_pdf_follows_the_channel_std_dev_with_a_floor():
+    from harness.reference import refracted_nee as rn
+
+    q = rn.channel_pdf_from([4.0, 1.0, 1.0])               # std. dev. 2 : 1 : 1
+    assert np.allclose(q, [0.5, 0.25, 0.25], atol=1e-4) and abs(sum(q) - 1) < 1e-9
+    q = rn.channel_pdf_from([1.0, 1e-8, 0.0])              # one channel carries the variance
+    assert np.allclose(q, [0.8, 0.1, 0.1], atol=1e-4) and min(q) >= rn.CHANNEL_PDF_FLOOR - 1e-9
+    for bad in ([0.0, 0.0, 0.0], [np.nan, np.inf, 1.0]):  # no signal: nothing to prefer
+        q = rn.channel_pdf_from(bad)
+        assert min(q) >= rn.CHANNEL_PDF_FLOOR - 1e-9 and abs(sum(q) - 1) < 1e-9
+    with pytest.raises(ValueError, match="three positive"):
+        rn.render_image(None, 1, 1, (1.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("make", [pytest.param(_tiny_sphere, marks=pytest.mark.slow), _tiny_u_block],
+                         ids=["sphere", "u_block"])   # the sphere: 57 s (its tables)
+def test_channel_pdf_leaves_the_mean_unchanged(make):
+    """Unbiased for every q: the image with channel probabilities far from uniform (each channel
+    in turn at 0.8) equals the uniform one within noise, per channel and per image half (left /
+    right: the u_block's prongs), at eta 1.3 (every strategy of the estimator in play)."""
+    from harness.reference import refracted_nee as rn
+
+    sc = make("smooth_dielectric")
+    sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_variant(st.variant, st.integrator)
+    scene = mitsuba._instantiate(mitsuba.scene_dict(sc, st))
+    qs = [rn.UNIFORM_CHANNELS, (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.1, 0.8)]
+    passes = 12
+    stacks = [np.stack([rn.render_image(scene, 16, 100 * k + i, q) for i in range(passes)]).astype(np.float64)
+              for k, q in enumerate(qs)]
+    obj = stacks[0].mean(0).max(-1) > 0
+    w = obj.shape[1]
+    for region in (obj, obj & (np.arange(w) < w // 2)[None, :], obj & (np.arange(w) >= w // 2)[None, :]):
+        means = [s[:, region].mean(1) for s in stacks]                  # (passes, 3) per q
+        base = means[0]
+        for m in means[1:]:
+            z = (m.mean(0) - base.mean(0)) / np.sqrt(m.var(0, ddof=1) / passes + base.var(0, ddof=1) / passes)
+            assert np.all(np.abs(z) < 3.5), (z, m.mean(0), base.mean(0))
+
+
+def test_a_job_chooses_its_channels_after_the_pilot_and_says_so():
+    chromatic = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12), mitsuba.Budget(spp=96, spp_per_pass=8),
+                               use_cache=False, progress=False)
+    q = chromatic.sidecar["channel_pdf"]
+    assert len(q) == 3 and abs(sum(q) - 1) < 1e-6 and not np.allclose(q, 1 / 3)
+    grey = mitsuba.render(_tiny_sphere("smooth_dielectric", res=12, material={
+        "sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3}),
+        mitsuba.Budget(spp=48, spp_per_pass=8), use_cache=False, progress=False)
+    assert np.allclose(grey.sidecar["channel_pdf"], 1 / 3)

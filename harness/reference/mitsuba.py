@@ -95,6 +95,9 @@ def object_mask_from(acc: Accumulator) -> np.ndarray:
     return acc.mean().max(axis=-1) > 0
 
 
+PILOT_PASSES = 4   # passes at uniform channel probabilities before a job chooses its own
+
+
 @dataclass(frozen=True)
 class PassTask:
     """Everything a worker needs to render one pass of one reference, without the coordinator's
@@ -108,6 +111,7 @@ class PassTask:
     scene_dict: dict
     ply_bytes: bytes
     ply_name: str
+    channel_pdf: tuple = refracted_nee.UNIFORM_CHANNELS
 
 
 def worker_versions() -> dict:
@@ -150,7 +154,7 @@ def render_pass(task: PassTask) -> PassResult:
         _WORKER_SCENES[ck] = scene
     t0 = time.perf_counter()
     if task.scene_dict["integrator"]["type"] == refracted_nee.NAME:
-        img = refracted_nee.render_image(scene, task.spp, task.seed)
+        img = refracted_nee.render_image(scene, task.spp, task.seed, task.channel_pdf)
     else:
         img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
     dt = time.perf_counter() - t0
@@ -170,6 +174,7 @@ class _Job:
         self.key = cache_key(scene, settings, geom)
         h, w = scene.camera.resolution[1], scene.camera.resolution[0]
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
+        hit = None
         if use_cache and not fresh:
             hit = cache.load(self.key, cache_root, shapes=accumulator_shapes(scene))
             if hit is not None:
@@ -187,6 +192,27 @@ class _Job:
         self.workers: set[str] = set()     # the hosts that rendered this run's passes
         self.planned = self.acc.passes
         self.planned_spp = self.acc.spp
+        self.channel_pdf = None if self.adapts_channels() else refracted_nee.UNIFORM_CHANNELS
+        if hit is not None and hit[1].get("channel_pdf"):
+            self.channel_pdf = tuple(hit[1]["channel_pdf"])
+        self._choose_channels()
+        self.extra["channel_pdf"] = self.channel_pdf
+
+    def adapts_channels(self) -> bool:
+        """Whether this reference chooses its free-flight channel probabilities from its pilot
+        passes (refracted NEE on a chromatic medium, settings.channel_pdf "auto")."""
+        m = self.scene.medium
+        chromatic = len(set(m.sigma_s_prime_per_mm)) > 1 or len(set(m.sigma_a_per_mm)) > 1
+        return self.settings.integrator == refracted_nee.NAME and chromatic and self.settings.channel_pdf == "auto"
+
+    def _choose_channels(self) -> None:
+        """Once PILOT_PASSES passes are merged: q from their per-channel variance over the object
+        (the same choice whatever executor ran them: passes merge in order and later passes wait)."""
+        if self.channel_pdf is None and self.acc.passes >= PILOT_PASSES:
+            mask = object_mask_from(self.acc)
+            var = self.acc.variance_of_mean()[mask].mean(0) if mask.any() else np.zeros(3)
+            self.channel_pdf = refracted_nee.channel_pdf_from(var)
+            self.extra["channel_pdf"] = self.channel_pdf
 
     def noise(self) -> float:
         return self.acc.relative_noise(object_mask_from(self.acc))
@@ -206,11 +232,14 @@ class _Job:
         out = []
         b = self.budget
         while len(out) < k and self.planned_spp < b.spp:
+            if self.channel_pdf is None and self.planned >= PILOT_PASSES:
+                break   # the channel probabilities wait for the pilot passes
             # at least two passes, so that both halves and the variance exist
             n = min(b.spp_per_pass, max(b.spp // 2, 1), b.spp - self.planned_spp)
             i = self.planned
             out.append(PassTask(self.key, i, b.seed * 1_000_003 + i, int(n), self.settings.variant,
-                                self.scene_dict, self.ply_bytes, self.ply_name))
+                                self.scene_dict, self.ply_bytes, self.ply_name,
+                                self.channel_pdf or refracted_nee.UNIFORM_CHANNELS))
             self.planned += 1
             self.planned_spp += n
         return out
@@ -224,6 +253,7 @@ class _Job:
             self.acc.add(p.image, p.spp, p.seed)
             self.seconds += p.seconds
             self.workers.add(p.worker)
+            self._choose_channels()
             if self.use_cache:
                 cache.store(self.key, self.acc.to_arrays(),
                             _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)

@@ -22,6 +22,10 @@ class MitsubaSettings:
     boundary: str
     rfilter: str = "box"
     why: str = ""
+    # refracted NEE on a chromatic medium: the free-flight channel probabilities, "auto" (chosen
+    # from the first PILOT_PASSES passes, refracted_nee.channel_pdf_from) or "uniform". Either is
+    # unbiased, so it is not part of the cache key.
+    channel_pdf: str = "auto"
 
 
 def gpu_present() -> bool:

@@ -77,13 +77,41 @@ def register(variant: str) -> None:
     _REGISTERED[variant] = cls
 
 
-def render_image(scene_obj, spp: int, seed: int) -> np.ndarray:
+UNIFORM_CHANNELS = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
+CHANNEL_PDF_FLOOR = 0.1   # no channel drawn less often than this (its own free flights keep its variance bounded)
+
+
+def channel_pdf_from(channel_variance) -> tuple:
+    """The free-flight channel probabilities for a medium whose image has per-channel variance
+    `channel_variance` (mean over object pixels, from pilot passes at uniform q): q_c proportional
+    to the channel's standard deviation (the allocation that minimises sum_c v_c / q_c, the RMS
+    noise over channels when each channel's variance falls as 1/q_c), floored at CHANNEL_PDF_FLOOR."""
+    v = np.maximum(np.nan_to_num(np.asarray(channel_variance, float), nan=0.0, posinf=0.0), 0.0)
+    if not np.isfinite(v).all() or v.sum() <= 0:
+        return UNIFORM_CHANNELS
+    q = np.sqrt(v) / np.sqrt(v).sum()
+    for _ in range(3):   # floor, then renormalise the others (the floored ones stay at the floor)
+        low = q < CHANNEL_PDF_FLOOR
+        if not low.any():
+            break
+        free = 1.0 - CHANNEL_PDF_FLOOR * low.sum()
+        q = np.where(low, CHANNEL_PDF_FLOOR, q / q[~low].sum() * free)
+    q = np.round(q / q.sum(), 4)
+    return (float(q[0]), float(q[1]), float(round(1.0 - q[0] - q[1], 4)))
+
+
+def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS) -> np.ndarray:
     """One pass of the estimator: the camera walk (Mitsuba's render loop over this integrator)
-    plus the light-traced part (one light path per camera sample). (H, W, 3) float32."""
+    plus the light-traced part (one light path per camera sample). (H, W, 3) float32.
+    channel_pdf: the free-flight channel probabilities (any with every q_c > 0 is unbiased)."""
     import mitsuba as mi
 
-    img = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
+    q = tuple(float(c) for c in channel_pdf)
+    if len(q) != 3 or min(q) <= 0 or abs(sum(q) - 1.0) > 1e-6:
+        raise ValueError(f"channel_pdf must be three positive probabilities summing to 1, got {channel_pdf}")
     integ = scene_obj.integrator()
+    integ.channel_pdf = q
+    img = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
     if getattr(integ, "cam", None) is not None and integ.cfg.get("light_trace", True):
         h, w = img.shape[:2]
         img = img + integ.light_trace(scene_obj, int(spp) * w * h, int(seed))

@@ -158,6 +158,22 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
         def summary(self) -> dict:
             return self.tables.summary() if self.tables is not None else {}
 
+        # ------------------------------------------------------------------ the free-flight channel
+        # Chromatic media: each path draws the channel whose sigma_t samples its free flights with
+        # probability q_c and is weighted by the mixture density sum_c q_c p_c (the balance
+        # heuristic, one sample): unbiased for every q with all q_c > 0. Uniform q is volpathmis';
+        # a q that favours the channels carrying the image's variance lowers the noise per sample
+        # (`channel_pdf_from`, chosen by the job after its pilot passes).
+        channel_pdf = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
+
+        def _channel_pdf(self):
+            """q as opaque kernel parameters (one compiled kernel whatever q a pass uses)."""
+            return [dr.opaque(mi.Float, float(c)) for c in self.channel_pdf]
+
+        @staticmethod
+        def _channel(u, q):
+            return dr.select(u < q[0], mi.UInt32(0), dr.select(u < q[0] + q[1], mi.UInt32(1), mi.UInt32(2)))
+
         # ------------------------------------------------------------------ the beams at x
         @dr.syntax
         def beams_at(self, scene, x, active):
@@ -278,6 +294,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             key = mi.UInt64(0)
             base = self.key_base
             kmax = self.key_events
+            qch = self._channel_pdf()
             only_direct = self.cfg.get("tabled", "all") == "direct"
             no_tables = self.cfg.get("tabled", "all") == "none"
             while alive:
@@ -298,15 +315,15 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 s_d = dr.select(take, ray.d, s_d)
                 s_len = dr.select(take, si.t, s_len)
                 s_phi = dr.select(take, flux, s_phi)
-                # free flight along the segment (density: the mean over channels)
-                ch = dr.minimum(mi.UInt32(sampler.next_1d(seg) * 3.0), 2)
+                # free flight along the segment (density: the mixture over channels, weights q)
+                ch = self._channel(sampler.next_1d(seg), qch)
                 sc = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
                 tf = -dr.log(1.0 - sampler.next_1d(seg)) / sc
                 collide = seg & (tf < si.t)
                 tr_c = dr.exp(-sig_t * tf)
-                pdf_c = (sig_t.x * tr_c.x + sig_t.y * tr_c.y + sig_t.z * tr_c.z) * (1.0 / 3.0)
+                pdf_c = qch[0] * sig_t.x * tr_c.x + qch[1] * sig_t.y * tr_c.y + qch[2] * sig_t.z * tr_c.z
                 tr_p = dr.exp(-sig_t * si.t)
-                p_pass = (tr_p.x + tr_p.y + tr_p.z) * (1.0 / 3.0)
+                p_pass = qch[0] * tr_p.x + qch[1] * tr_p.y + qch[2] * tr_p.z
                 # a collision continues the walk only after a specular link of a non-table chain
                 go_on = collide & dr.select(stage == 0, ~table, surf_since)
                 if self.straight_only:
@@ -521,7 +538,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             inside = mi.Bool(False)
             depth = mi.UInt32(0)
             n_scat = mi.UInt32(0)
-            ch = dr.minimum(mi.UInt32(sampler.next_1d(active) * 3.0), 2)
+            qch = self._channel_pdf()
+            ch = self._channel(sampler.next_1d(active), qch)
             sig_c = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
             walk = self.walk
             s_o, s_d, s_len, phi = mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0)
@@ -546,7 +564,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 scale = dr.select(good, 1.0 / m, 0.0)
                 f *= scale
                 p *= scale
-                pmean = (p.x + p.y + p.z) * (1.0 / 3.0)
+                pmean = qch[0] * p.x + qch[1] * p.y + qch[2] * p.z
 
                 # --- medium vertex: the refracted beams, then a new isotropic direction
                 x = ray.o + tt * ray.d

@@ -121,4 +121,53 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     return list(out.values())
 
 
-WHAT = {"grids": grids, "parts": parts, "samplers": samplers}
+def _pass_stats(imgs, ts) -> dict:
+    """Mean per channel with its standard error over independent passes, the relative noise of
+    one pass (RMS per-pixel std. dev. / mean, object pixels: the references' definition) and the
+    median seconds per pass."""
+    stack = np.stack(imgs)
+    m = stack.mean(0)
+    mask = m.max(-1) > 0
+    means = stack[:, mask].mean(1)
+    noise = float(np.sqrt(stack.var(0, ddof=1)[mask].mean()) / m[mask].mean())
+    return {"mean_rgb": means.mean(0).tolist(), "stderr_rgb": (means.std(0, ddof=1) / np.sqrt(len(imgs))).tolist(),
+            "noise_per_pass": noise, "seconds_per_pass": float(np.median(ts)),
+            "noise2_seconds": noise ** 2 * float(np.median(ts))}
+
+
+def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, passes: int = 30, pilot: int = 4,
+             log=print) -> list[dict]:
+    """Uniform free-flight channel probabilities against the ones a job chooses from its pilot
+    passes (`refracted_nee.channel_pdf_from`), alternating pass by pass: means (z of the
+    difference), noise per pass, and noise^2 x seconds (lower is faster to a given noise)."""
+    from harness.reference import refracted_nee
+
+    sc, mi, d = _setup(scene_path, material, resolution)
+    scene = mitsuba._instantiate(d)
+    refracted_nee.render_image(scene, 1, 1)
+    pil = np.stack([refracted_nee.render_image(scene, spp, 900 + i) for i in range(pilot)]).astype(np.float64)
+    m = pil.mean(0)
+    mask = m.max(-1) > 0
+    q = refracted_nee.channel_pdf_from(pil.var(0, ddof=1)[mask].mean(0))
+    configs = {"uniform": refracted_nee.UNIFORM_CHANNELS, "chosen": q}
+    imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
+    for s in range(passes):
+        for k, qk in configs.items():
+            t0 = time.perf_counter()
+            imgs[k].append(refracted_nee.render_image(scene, spp, 7000 + 2 * s + (k == "chosen"), qk).astype(np.float64))
+            ts[k].append(time.perf_counter() - t0)
+    out = {k: dict(scene=sc.name, material=material, channel_pdf=list(configs[k]), spp=spp, resolution=resolution,
+                   passes=passes, **_pass_stats(imgs[k], ts[k])) for k in configs}
+    u, c = out["uniform"], out["chosen"]
+    c["z_vs_uniform"] = ((np.array(c["mean_rgb"]) - u["mean_rgb"])
+                         / np.sqrt(np.square(c["stderr_rgb"]) + np.square(u["stderr_rgb"]) + 1e-300)).tolist()
+    c["speedup_to_equal_noise"] = u["noise2_seconds"] / c["noise2_seconds"]
+    for k, r in out.items():
+        log(f"{sc.name}/{material} channels {k:8s} q {np.round(r['channel_pdf'], 3).tolist()} noise/pass "
+            f"{r['noise_per_pass']:.4f} ({r['seconds_per_pass']:.2f} s)"
+            + (f" z vs uniform {np.round(r['z_vs_uniform'], 2).tolist()}, {r['speedup_to_equal_noise']:.2f}x to equal "
+               "noise" if k == "chosen" else ""))
+    return list(out.values())
+
+
+WHAT = {"grids": grids, "parts": parts, "samplers": samplers, "channels": channels}
