@@ -290,3 +290,52 @@ def test_a_job_chooses_its_channels_after_the_pilot_and_says_so():
         "sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3}),
         mitsuba.Budget(spp=48, spp_per_pass=8), use_cache=False, progress=False)
     assert np.allclose(grey.sidecar["channel_pdf"], 1 / 3)
+
+
+def test_speed_bench_compares_old_and_new_on_the_same_passes():
+    """`tsmh bench --integrator --measure speed` (a tiny run): the old grid rule as it was, both
+    rows with a time to each target, and the new row's z and speed-up."""
+    from harness.pipeline.bench import integrator as bench
+
+    assert bench.old_grid_dims(48) == [1, 1, 1] and bench.old_grid_dims(10238) == [44, 44, 44]
+    rows = bench.speed(ROOT / "scenes" / "u_block.toml", "Ketchup", spp=4, resolution=12, passes=3, pilot=2,
+                       log=lambda m: None)
+    old, new = rows
+    assert old["integrator"] == "old" and np.allclose(old["channel_pdf"], 1 / 3)
+    assert new["grid"][0] >= 32 and not np.allclose(new["channel_pdf"], 1 / 3)
+    for r in rows:
+        assert r["seconds_to_0.01"] == pytest.approx(4 * r["seconds_to_0.02"]) and r["seconds_to_0.02"] > 0
+    assert len(new["z_vs_old"]) == 3 and new["speedup"] > 0
+
+
+def test_path_regeneration_is_the_same_estimator_and_reproducible():
+    """`regenerate: true` (several paths per lane, pixels far apart, summed on the host): the same
+    seed gives the same image bit for bit, and its mean equals Mitsuba's loop within noise, per
+    channel and per image half."""
+    import json
+
+    import mitsuba as mi
+
+    from harness.reference import refracted_nee as rn
+
+    sc = _tiny_u_block("smooth_dielectric")
+    sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_variant(st.variant, st.integrator)
+    d = mitsuba.scene_dict(sc, st)
+    cfg = json.loads(d["integrator"]["config"])
+    loops = {v: mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(cfg, regenerate=v)))))
+             for v in (False, True)}
+    regen = loops[True]
+    assert regen.integrator().pixel_stride(400) % 2 == 1 and np.gcd(regen.integrator().pixel_stride(400), 400) == 1
+    a, b = (np.asarray(mi.render(regen, spp=12, seed=4)) for _ in range(2))
+    np.testing.assert_array_equal(a, b)
+    passes = 12
+    stacks = {v: np.stack([rn.render_image(s, 16, 300 + 2 * i + v) for i in range(passes)]).astype(np.float64)
+              for v, s in loops.items()}
+    obj = stacks[False].mean(0).max(-1) > 0
+    w = obj.shape[1]
+    for region in (obj, obj & (np.arange(w) < w // 2)[None, :], obj & (np.arange(w) >= w // 2)[None, :]):
+        m0, m1 = (stacks[v][:, region].mean(1) for v in (False, True))
+        z = (m1.mean(0) - m0.mean(0)) / np.sqrt(m0.var(0, ddof=1) / passes + m1.var(0, ddof=1) / passes)
+        assert np.all(np.abs(z) < 3.5), z

@@ -517,96 +517,227 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return np.asarray(image, np.float64).reshape(H, W, 3)
 
         # ------------------------------------------------------------------ camera paths
-        # kernel loop: one symbolic loop over a camera path's vertices (free flights, NEE, surface events)
-        @dr.syntax
-        def sample(self, scene, sampler, ray, medium=None, active=True):
-            self.prepare(scene)
-            cfg = self.cfg
+        def _medium(self):
             ss, st = self.ss, self.st
+            return mi.Color3f(ss[0], ss[1], ss[2]), mi.Color3f(st[0], st[1], st[2])
+
+        def _path_start(self, sampler, active, qch):
+            """A camera path's initial state: (L, f, p, inside, depth, n_scat, sig_c), with its
+            free-flight channel drawn with probabilities qch."""
+            st = self.st
+            ch = self._channel(sampler.next_1d(active), qch)
+            sig_c = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
+            return (mi.Color3f(0.0), mi.Color3f(1.0), mi.Color3f(1.0), mi.Bool(False), mi.UInt32(0),
+                    mi.UInt32(0), mi.Float(sig_c))
+
+        # kernel loop: the body of both camera loops (one vertex), kept whole so that they share it
+        def _path_step(self, scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, seg, qch):
+            """One vertex of a camera path (a free flight or a surface event), as straight-line
+            code on masks (so that both loops below share it): the refracted beams and the light
+            walk's segment at a medium vertex, Fresnel reflection or refraction at the surface,
+            Russian roulette from rr_depth. f is the contribution per channel and p the density
+            under each channel's free-flight strategy, normalised together."""
+            cfg = self.cfg
             eta = float(cfg["eta"])
             rr_depth = int(cfg["rr_depth"])
             max_depth = int(cfg["max_depth"]) if int(cfg["max_depth"]) > 0 else 2 ** 31 - 1
-            sig_s = mi.Color3f(ss[0], ss[1], ss[2])
-            sig_t = mi.Color3f(st[0], st[1], st[2])
+            sig_s, sig_t = self._medium()
             inv4pi = 1.0 / (4.0 * np.pi)
+            si = scene.ray_intersect(ray, active)
+            hit = si.is_valid()
+            u = sampler.next_1d(active)
+            t_free = dr.select(inside, -dr.log(1.0 - u) / sig_c, dr.inf)
+            scatter = active & inside & (t_free < si.t)
+            surface = active & ~scatter & hit
+            active = active & (scatter | surface)
+            tt = dr.select(scatter, t_free, si.t)
+            tr = dr.exp(-sig_t * dr.select(inside & active, tt, 0.0))
+            f = f * dr.select(scatter, sig_s * tr, tr)
+            p = p * dr.select(scatter, sig_t * tr, tr)
+            m = dr.maximum(dr.maximum(p.x, p.y), p.z)
+            good = m > 0
+            active &= good
+            scale = dr.select(good, 1.0 / m, 0.0)
+            f = f * scale
+            p = p * scale
+            pmean = qch[0] * p.x + qch[1] * p.y + qch[2] * p.z
 
+            # --- medium vertex: the refracted beams, then a new isotropic direction
+            x = ray.o + tt * ray.d
+            n_scat = n_scat + dr.select(scatter & active, 1, 0)
+            first_only = self.single_only
+            nee = self.beams_at(scene, x, scatter & active & (n_scat >= self.min_vertices) &
+                                ((n_scat == 1) | (not first_only)))
+            if self.walk and not first_only:
+                nee += self.connect(scene, sampler, x, *seg, scatter & active)
+            L = L + dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
+            wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
+
+            # --- surface vertex: Fresnel reflection or refraction (TIR included)
+            wi = -ray.d
+            cos_i = dr.dot(wi, si.n)
+            consistent = inside == (cos_i < 0)
+            active &= scatter | consistent
+            if self.straight_only:
+                active &= scatter | (n_scat == 0)
+            if self.single_only:
+                active &= n_scat == 0
+            r, cos_t, eta_it, eta_ti = mi.fresnel(cos_i, eta)
+            refl = sampler.next_1d(active) < r
+            if self.cam_single:
+                active &= ~(surface & (n_scat == 0) & (refl | inside))
+            d_refl = ray.d - 2.0 * dr.dot(ray.d, si.n) * si.n
+            d_refr = -eta_ti * wi + (eta_ti * cos_i + cos_t) * si.n
+            d_surf = dr.normalize(dr.select(refl, d_refl, d_refr))
+            f = f * dr.select(surface & ~refl, eta_ti * eta_ti, 1.0)
+            inside = dr.select(surface & ~refl, ~inside, inside)
+            ray = dr.select(scatter, mi.Ray3f(x, wo_phase), si.spawn_ray(d_surf))
+
+            depth = depth + 1
+            active &= depth < max_depth
+            rr = active & (depth > rr_depth)
+            q = dr.minimum(dr.maximum(dr.maximum(f.x, f.y), f.z) / dr.maximum(pmean, 1e-30), 0.95)
+            survive = sampler.next_1d(rr) < q
+            active &= ~rr | survive
+            f = dr.select(rr, f * dr.select(survive, 1.0 / q, 0.0), f)
+            return ray, active, L, f, p, inside, depth, n_scat
+
+        def _no_segment(self):
+            return mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0)
+
+        @dr.syntax
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            """One camera path per lane (Mitsuba's render loop; `regenerate: false`, the old way)."""
+            self.prepare(scene)
+            qch = self._channel_pdf()
             ray = mi.Ray3f(ray)
             active = mi.Bool(active)
-            L = mi.Color3f(0.0)
-            f = mi.Color3f(1.0)      # path contribution per channel (normalised with p)
-            p = mi.Color3f(1.0)      # path density under each channel's free-flight strategy
-            inside = mi.Bool(False)
-            depth = mi.UInt32(0)
-            n_scat = mi.UInt32(0)
-            qch = self._channel_pdf()
-            ch = self._channel(sampler.next_1d(active), qch)
-            sig_c = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
-            walk = self.walk
-            s_o, s_d, s_len, phi = mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0)
-            if walk:
+            L, f, p, inside, depth, n_scat, sig_c = self._path_start(sampler, active, qch)
+            s_o, s_d, s_len, phi = self._no_segment()
+            if self.walk:
                 s_o, s_d, s_len, phi = self.light_walk(scene, sampler, active)
-
             while active:
-                si = scene.ray_intersect(ray, active)
-                hit = si.is_valid()
-                u = sampler.next_1d(active)
-                t_free = dr.select(inside, -dr.log(1.0 - u) / sig_c, dr.inf)
-                scatter = active & inside & (t_free < si.t)
-                surface = active & ~scatter & hit
-                active &= scatter | surface
-                tt = dr.select(scatter, t_free, si.t)
-                tr = dr.exp(-sig_t * dr.select(inside & active, tt, 0.0))
-                f *= dr.select(scatter, sig_s * tr, tr)
-                p *= dr.select(scatter, sig_t * tr, tr)
-                m = dr.maximum(dr.maximum(p.x, p.y), p.z)
-                good = m > 0
-                active &= good
-                scale = dr.select(good, 1.0 / m, 0.0)
-                f *= scale
-                p *= scale
-                pmean = qch[0] * p.x + qch[1] * p.y + qch[2] * p.z
-
-                # --- medium vertex: the refracted beams, then a new isotropic direction
-                x = ray.o + tt * ray.d
-                n_scat += dr.select(scatter & active, 1, 0)
-                first_only = self.single_only
-                nee = self.beams_at(scene, x, scatter & active & (n_scat >= self.min_vertices) &
-                                    ((n_scat == 1) | (not first_only)))
-                if walk and not first_only:
-                    nee += self.connect(scene, sampler, x, s_o, s_d, s_len, phi, scatter & active)
-                L += dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
-                wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
-
-                # --- surface vertex: Fresnel reflection or refraction (TIR included)
-                wi = -ray.d
-                cos_i = dr.dot(wi, si.n)
-                consistent = inside == (cos_i < 0)
-                active &= scatter | consistent
-                if self.straight_only:
-                    active &= scatter | (n_scat == 0)
-                if self.single_only:
-                    active &= n_scat == 0
-                r, cos_t, eta_it, eta_ti = mi.fresnel(cos_i, eta)
-                refl = sampler.next_1d(active) < r
-                if self.cam_single:
-                    active &= ~(surface & (n_scat == 0) & (refl | inside))
-                d_refl = ray.d - 2.0 * dr.dot(ray.d, si.n) * si.n
-                d_refr = -eta_ti * wi + (eta_ti * cos_i + cos_t) * si.n
-                d_surf = dr.normalize(dr.select(refl, d_refl, d_refr))
-                f *= dr.select(surface & ~refl, eta_ti * eta_ti, 1.0)
-                inside = dr.select(surface & ~refl, ~inside, inside)
-
-                ray_surf = si.spawn_ray(d_surf)
-                ray = dr.select(scatter, mi.Ray3f(x, wo_phase), ray_surf)
-
-                depth += 1
-                active &= depth < max_depth
-                if depth > rr_depth:
-                    q = dr.minimum(dr.maximum(dr.maximum(f.x, f.y), f.z) / dr.maximum(pmean, 1e-30), 0.95)
-                    survive = sampler.next_1d(active) < q
-                    active &= survive
-                    f *= dr.select(survive, 1.0 / q, 0.0)
+                ray, active, L, f, p, inside, depth, n_scat = self._path_step(
+                    scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, (s_o, s_d, s_len, phi), qch)
             return mi.Spectrum(L), mi.Bool(True), []
+
+        # ------------------------------------------------------------------ path regeneration
+        # Mitsuba's loop runs one path per lane until the longest path of a SIMD packet ends (lane
+        # use 13-19% measured on the u_block: background rays end at once, deep paths run hundreds
+        # of vertices). Here each lane renders PATHS_PER_LANE paths in turn, of pixels far apart
+        # (path g is pixel g x stride mod P, stride coprime to P), so a packet waits only for the
+        # longest SUM of mixed path lengths. The light walk's segments are traced first, one per
+        # path, in their own loop. Each path's radiance is written to its own slot and the pixels
+        # are summed on the host: the same task gives the same image, bit for bit. Same
+        # estimator, same expectation; other random numbers than Mitsuba's loop.
+        # Off by default: on the LLVM backend (2 cores) lane use rose from 0.13 to 0.56-0.66 but a
+        # pass got only 1.03x faster (BENCHMARKS.md); `regenerate: true` in the config turns it
+        # on, for measuring it on a GPU (`tsmh bench --integrator ... --measure lanes`).
+        PATHS_PER_LANE = 32
+
+        def render(self, scene, sensor=None, seed=0, spp=0, develop=True, evaluate=True):
+            if not self.cfg.get("regenerate", False):
+                return mi.SamplingIntegrator.render(self, scene, sensor if sensor is not None else 0,
+                                                    seed, spp, develop, evaluate)
+            self.prepare(scene)
+            img, _ = self.render_regenerating(scene, sensor, int(seed), int(spp))
+            return img
+
+        @staticmethod
+        def pixel_stride(P: int) -> int:
+            """An odd stride near P / golden ratio, coprime to P: consecutive paths, far-apart pixels."""
+            s = max(1, int(P * 0.6180339887)) | 1
+            while np.gcd(s, P) != 1:
+                s += 2
+            return s % P if P > 1 else 0
+
+        def render_regenerating(self, scene, sensor, seed: int, spp: int):
+            """(the image as an (H, W, 3) tensor, numpy array of loop iterations per lane)."""
+            if sensor is None or isinstance(sensor, int):
+                sensor = scene.sensors()[int(sensor or 0)]
+            spp = spp or sensor.sampler().sample_count()
+            W, H = (int(c) for c in sensor.film().crop_size())
+            P = W * H
+            T = P * spp                                           # paths of the pass
+            k = max(1, min(int(self.PATHS_PER_LANE), spp))
+            n = -(-T // k)                                        # lanes
+            lane = dr.arange(mi.UInt32, n)
+            g0 = lane * k
+            n_paths = dr.minimum(T - g0, k)
+            s_o, s_d, s_len, phi = self._no_segment()
+            if self.walk:
+                ls = mi.load_dict({"type": "independent"})
+                ls.seed(dr.opaque(mi.UInt32, (seed + 0x1A7E) & 0xFFFFFFFF), T)
+                s_o, s_d, s_len, phi = self.light_walk(scene, ls, dr.full(mi.Bool, True, T))
+                dr.eval(s_o, s_d, s_len, phi)
+            sampler = sensor.sampler().clone()
+            sampler.seed(dr.opaque(mi.UInt32, seed & 0xFFFFFFFF), n)
+            out = dr.zeros(mi.Float, T * 3)
+            steps = self._regenerating_loop(scene, sensor, sampler, g0, n_paths, (P, W, H, self.pixel_stride(P)),
+                                            (s_o, s_d, s_len, phi), out)
+            per_path = np.asarray(out, np.float64).reshape(T, 3)
+            pix = (np.arange(T, dtype=np.int64) * self.pixel_stride(P)) % P
+            image = np.stack([np.bincount(pix, per_path[:, c], minlength=P) for c in range(3)], -1) / spp
+            return mi.TensorXf(image.astype(np.float32).reshape(H, W, 3)), np.asarray(steps)
+
+        def _camera_ray(self, sensor, sampler, g, dims, active):
+            """Path g's camera ray: pixel g x stride mod P, uniform within the pixel (box filter)."""
+            P, W, H, stride = dims
+            pix = (g * stride) % P
+            px = mi.Float(pix % W)
+            py = mi.Float(pix // W)
+            pos = (mi.Point2f(px, py) + sampler.next_2d(active)) / mi.ScalarPoint2f(W, H)
+            ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5), active)
+            return mi.Ray3f(ray)
+
+        # kernel loop: one symbolic loop over every path of a lane (regeneration at each path's end)
+        @dr.syntax
+        def _regenerating_loop(self, scene, sensor, sampler, g0, n_paths, dims, segs, out):
+            qch = self._channel_pdf()
+            live = n_paths > 0
+            done = mi.UInt32(0)
+            steps = mi.UInt32(0)
+            ray = self._camera_ray(sensor, sampler, g0, dims, live)
+            active = mi.Bool(live)
+            L, f, p, inside, depth, n_scat, sig_c = self._path_start(sampler, active, qch)
+            s_o, s_d, s_len, phi = self._segment(segs, g0, active)
+            while live:
+                ray, active, L, f, p, inside, depth, n_scat = self._path_step(
+                    scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, (s_o, s_d, s_len, phi), qch)
+                steps += 1
+                ended = live & ~active
+                g = g0 + done
+                dr.scatter(out, L.x, g * 3, ended)
+                dr.scatter(out, L.y, g * 3 + 1, ended)
+                dr.scatter(out, L.z, g * 3 + 2, ended)
+                done += dr.select(ended, 1, 0)
+                live &= done < n_paths
+                again = ended & live
+                g = g0 + done
+                ray = dr.select(again, self._camera_ray(sensor, sampler, g, dims, again), ray)
+                L0, f0, p0, in0, d0, ns0, sc0 = self._path_start(sampler, again, qch)
+                L = dr.select(again, L0, L)
+                f = dr.select(again, f0, f)
+                p = dr.select(again, p0, p)
+                inside = dr.select(again, in0, inside)
+                depth = dr.select(again, d0, depth)
+                n_scat = dr.select(again, ns0, n_scat)
+                sig_c = dr.select(again, sc0, sig_c)
+                g_o, g_d, g_len, g_phi = self._segment(segs, g, again)
+                s_o = dr.select(again, g_o, s_o)
+                s_d = dr.select(again, g_d, s_d)
+                s_len = dr.select(again, g_len, s_len)
+                phi = dr.select(again, g_phi, phi)
+                active = again | active
+            return steps
+
+        def _segment(self, segs, k, active):
+            """The light walk's segment of path number k (none where the walk is off)."""
+            if not self.walk:
+                return self._no_segment()
+            s_o, s_d, s_len, phi = segs
+            return (dr.gather(mi.Point3f, s_o, k, active), dr.gather(mi.Vector3f, s_d, k, active),
+                    dr.gather(mi.Float, s_len, k, active), dr.gather(mi.Color3f, phi, k, active))
 
         def aov_names(self):
             return []

@@ -8,7 +8,11 @@ sampler does (`tsmh bench --integrator SCENE`), measured on the scene at a small
   is the full estimator; the differences say what each part costs);
 - `samplers`: the mean per channel under Mitsuba's independent and stratified samplers, from
   independent passes, with the z-score of their difference (a sampler is only a speed-up if
-  |z| < 3 and its noise per second is lower).
+  |z| < 3 and its noise per second is lower);
+- `channels`: uniform free-flight channel probabilities against those chosen from pilot passes;
+- `speed`: time to 2% and 1% noise, the old integrator (grid and channels before the speed work)
+  against today's, at the scene's own resolution;
+- `lanes`: lane use and seconds per pass, Mitsuba's loop against path regeneration.
 
 Every row is measured in one process, alternating the configurations, after a warm-up render
 that builds the tables and compiles the kernel."""
@@ -22,13 +26,13 @@ import numpy as np
 from harness.reference import mitsuba
 from harness.scene import spec as spec_mod
 
-
 BRUTE_FORCE_MAX_ENTRIES = 1000   # beyond this the one-cell loop takes minutes per render (the sphere's 10,238: 144 s)
 
 
-def _setup(scene_path, material: str, resolution: int):
+def _setup(scene_path, material: str, resolution: int | None):
     sc = spec_mod.load(scene_path).with_material(material)
-    sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (resolution, resolution)})})
+    if resolution:
+        sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (resolution, resolution)})})
     st = mitsuba.choose_settings(sc)
     mi = mitsuba.set_variant(st.variant, st.integrator)
     return sc, mi, mitsuba.scene_dict(sc, st)
@@ -170,4 +174,101 @@ def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     return list(out.values())
 
 
-WHAT = {"grids": grids, "parts": parts, "samplers": samplers, "channels": channels}
+def old_grid_dims(entries: int) -> list[int]:
+    """The candidate grid before this integrator's speed work (BUILD_VERSION 2): one cell listing
+    every entry up to 48 entries, else 4k cells per axis, k = ceil(2 entries^(1/3) / 4) in [1, 24]."""
+    if entries <= 48:
+        return [1, 1, 1]
+    k = int(np.clip(np.ceil(2.0 * entries ** (1.0 / 3.0) / 4.0), 1, 24))
+    return [4 * k] * 3
+
+
+def speed(scene_path, material: str, spp: int = 64, resolution: int | None = None, passes: int = 10,
+          pilot: int = 4, targets=(0.02, 0.01), log=print) -> list[dict]:
+    """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
+    the same resolution: old = the grid of BUILD_VERSION 2 and uniform channel probabilities; new =
+    today's grid and the channel probabilities a job chooses from its pilot passes. The time to a
+    target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
+    target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
+    left the answer alone."""
+    from harness.reference import refracted_nee
+
+    sc, mi, d = _setup(scene_path, material, resolution)
+    new = mitsuba._instantiate(d)
+    refracted_nee.render_image(new, 1, 1)
+    tab_new = new.integrator().tables
+    dims_old = old_grid_dims(len(tab_new.v0))
+    old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)))))
+    refracted_nee.render_image(old, 1, 1)
+    q = refracted_nee.UNIFORM_CHANNELS
+    if len(set(sc.medium.sigma_s_prime_per_mm)) > 1 or len(set(sc.medium.sigma_a_per_mm)) > 1:
+        pil = np.stack([refracted_nee.render_image(new, spp, 900 + i) for i in range(pilot)]).astype(np.float64)
+        mask = pil.mean(0).max(-1) > 0
+        q = refracted_nee.channel_pdf_from(pil.var(0, ddof=1)[mask].mean(0))
+    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS), "new": (new, q)}
+    imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
+    for i in range(passes):
+        for k, (scene, qk) in configs.items():
+            t0 = time.perf_counter()
+            imgs[k].append(refracted_nee.render_image(scene, spp, 7000 + 2 * i + (k == "new"), qk).astype(np.float64))
+            ts[k].append(time.perf_counter() - t0)
+    out = {}
+    for k, (scene, qk) in configs.items():
+        tab = scene.integrator().tables
+        per_cell = np.diff(tab.cell_start.astype(np.int64))
+        r = dict(scene=sc.name, material=material, integrator=k, grid=tab.grid_dims.tolist(),
+                 candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk), spp_per_pass=spp,
+                 resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k]))
+        for tgt in targets:
+            r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
+        out[k] = r
+    o, n = out["old"], out["new"]
+    n["z_vs_old"] = ((np.array(n["mean_rgb"]) - o["mean_rgb"])
+                     / np.sqrt(np.square(n["stderr_rgb"]) + np.square(o["stderr_rgb"]) + 1e-300)).tolist()
+    n["speedup"] = o["noise2_seconds"] / n["noise2_seconds"]
+    for k, r in out.items():
+        log(f"{sc.name}/{material} {k}: grid {r['grid']} ({r['candidates_per_cell']:.1f} candidates per cell), q "
+            f"{np.round(r['channel_pdf'], 3).tolist()}: {r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
+            f"per pass; to 2%: {r['seconds_to_0.02']:.0f} s, to 1%: {r['seconds_to_0.01']:.0f} s"
+            + (f"; {r['speedup']:.2f}x, z {np.round(r['z_vs_old'], 2).tolist()}" if k == "new" else ""))
+    return list(out.values())
+
+
+def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = None, rounds: int = 6,
+          paths_per_lane=(1, 8, 32, 64), packet: int = 16, log=print) -> list[dict]:
+    """Lane use and seconds per pass: Mitsuba's loop (one path per lane) against path
+    regeneration (`regenerate: true`, k paths per lane), alternating round by round. Lane use is
+    estimated from each lane's loop iterations: mean / mean over packets of `packet` consecutive
+    lanes of their maximum (a packet runs until its longest lane ends; 16 is AVX-512's width)."""
+    sc, mi, d = _setup(scene_path, material, resolution)
+    scene = mitsuba._instantiate(d)
+    integ = scene.integrator()
+    mi.render(scene, spp=1, seed=1)
+    configs = ["mitsuba loop"] + [f"k={k}" for k in paths_per_lane]
+    times, use = {c: [] for c in configs}, {}
+    for r in range(rounds):
+        for c in configs:
+            integ.cfg["regenerate"] = c != "mitsuba loop"
+            t0 = time.perf_counter()
+            if c == "mitsuba loop":
+                np.asarray(mi.render(scene, spp=spp, seed=11 + r))
+            else:
+                integ.PATHS_PER_LANE = int(c[2:])
+                _, steps = integ.render_regenerating(scene, None, 11 + r, spp)
+                pk = steps[: len(steps) // packet * packet].reshape(-1, packet)
+                use[c] = float(pk.mean() / pk.max(1).mean())
+            times[c].append(time.perf_counter() - t0)
+    integ.cfg["regenerate"] = False
+    base = float(np.median(times["mitsuba loop"][1:]))
+    rows = []
+    for c in configs:
+        t = float(np.median(times[c][1:]))
+        rows.append({"scene": sc.name, "material": material, "loop": c, "spp": spp,
+                     "resolution": list(sc.camera.resolution), "seconds_per_pass": t, "speedup": base / t,
+                     "lane_use": use.get(c)})
+        log(f"{sc.name}/{material} {c:12s} {t:.2f} s per pass ({base / t:.2f}x)"
+            + (f", lane use {use[c]:.2f}" if c in use else ""))
+    return rows
+
+
+WHAT = {"grids": grids, "parts": parts, "samplers": samplers, "channels": channels, "speed": speed, "lanes": lanes}
