@@ -117,12 +117,17 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     ref = out[names[0]]
     for name in names:
         r = out[name]
-        r["z_vs_" + names[0]] = ((np.array(r["mean_rgb"]) - ref["mean_rgb"])
-                                 / np.sqrt(np.square(r["stderr_rgb"]) + np.square(ref["stderr_rgb"]) + 1e-300)).tolist()
+        r["z_vs_" + names[0]] = _z(r, ref)
         log(f"{sc.name}/{material} sampler {name:12s} mean {np.round(r['mean_rgb'], 5).tolist()} noise/pass "
             f"{r['noise_per_pass']:.3f} ({r['seconds_per_pass']:.2f} s) z vs {names[0]} "
             f"{np.round(r['z_vs_' + names[0]], 1).tolist()}")
     return list(out.values())
+
+
+def _z(row, base) -> list:
+    """z of the difference of two rows' mean per channel (their standard errors combined)."""
+    return ((np.array(row["mean_rgb"]) - base["mean_rgb"])
+            / np.sqrt(np.square(row["stderr_rgb"]) + np.square(base["stderr_rgb"]) + 1e-300)).tolist()
 
 
 def _pass_stats(imgs, ts) -> dict:
@@ -163,8 +168,7 @@ def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     out = {k: dict(scene=sc.name, material=material, channel_pdf=list(configs[k]), spp=spp, resolution=resolution,
                    passes=passes, **_pass_stats(imgs[k], ts[k])) for k in configs}
     u, c = out["uniform"], out["chosen"]
-    c["z_vs_uniform"] = ((np.array(c["mean_rgb"]) - u["mean_rgb"])
-                         / np.sqrt(np.square(c["stderr_rgb"]) + np.square(u["stderr_rgb"]) + 1e-300)).tolist()
+    c["z_vs_uniform"] = _z(c, u)
     c["speedup_to_equal_noise"] = u["noise2_seconds"] / c["noise2_seconds"]
     for k, r in out.items():
         log(f"{sc.name}/{material} channels {k:8s} q {np.round(r['channel_pdf'], 3).tolist()} noise/pass "
@@ -223,8 +227,7 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
             r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
         out[k] = r
     o, n = out["old"], out["new"]
-    n["z_vs_old"] = ((np.array(n["mean_rgb"]) - o["mean_rgb"])
-                     / np.sqrt(np.square(n["stderr_rgb"]) + np.square(o["stderr_rgb"]) + 1e-300)).tolist()
+    n["z_vs_old"] = _z(n, o)
     n["speedup"] = o["noise2_seconds"] / n["noise2_seconds"]
     for k, r in out.items():
         log(f"{sc.name}/{material} {k}: grid {r['grid']} ({r['candidates_per_cell']:.1f} candidates per cell), q "
