@@ -30,8 +30,11 @@ source), and beam terms below PRUNE x the incident irradiance (beams.PRUNE).
 
 What it models: one closed flat-faced mesh (face normals), one homogeneous medium with the reduced
 isotropic coefficients, one parallel light, a pinhole camera with a box pixel filter, nothing
-else. Chromatic media: the free-flight channel is chosen once per path and the path is weighted
-by the balance heuristic over the three channels (one-sample spectral MIS, as volpathmis).
+else. Chromatic media: the free-flight channel is chosen once per path, with probabilities q, and
+the path is weighted by the balance heuristic over the three channels (one-sample spectral MIS;
+uniform q is volpathmis'). A reference's job chooses q from its pilot passes (`channel_pdf_from`:
+Ketchup's red carries nearly all the variance and is drawn 80% of the time, 2.6-5.6x faster to
+equal noise); every q with all q_c > 0 has the same expectation, so q is not in the cache key.
 Russian roulette from `rr_depth` on (the harness' per-scene rule); the light subpaths' roulette
 is on their flux (exact in expectation).
 """

@@ -93,8 +93,10 @@ def parts(scene_path, material: str, spp: int = 32, resolution: int = 32, rounds
 
 
 def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, passes: int = 40,
-             names=("independent", "stratified"), log=print) -> list[dict]:
+             names=("independent", "stratified", "multijitter", "ldsampler"), log=print) -> list[dict]:
     sc, mi, d = _setup(scene_path, material, resolution)
+    from harness.reference import refracted_nee_kernel  # needs the variant set
+
     out = {}
     for name in names:
         dd = dict(d, sensor=dict(d["sensor"], sampler={"type": name, "sample_count": spp}))
@@ -113,14 +115,16 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
         out[name] = {"scene": sc.name, "material": material, "sampler": name, "mean_rgb": np.mean(means, 0).tolist(),
                      "stderr_rgb": (np.std(means, 0, ddof=1) / np.sqrt(passes)).tolist(),
                      "noise_per_pass": noise, "seconds_per_pass": float(np.median(ts)),
-                     "noise2_seconds": noise ** 2 * float(np.median(ts))}
+                     "noise2_seconds": noise ** 2 * float(np.median(ts)),
+                     "loop_draw_correlation": refracted_nee_kernel.loop_draw_correlation(name, spp)}
     ref = out[names[0]]
     for name in names:
         r = out[name]
         r["z_vs_" + names[0]] = _z(r, ref)
         log(f"{sc.name}/{material} sampler {name:12s} mean {np.round(r['mean_rgb'], 5).tolist()} noise/pass "
             f"{r['noise_per_pass']:.3f} ({r['seconds_per_pass']:.2f} s) z vs {names[0]} "
-            f"{np.round(r['z_vs_' + names[0]], 1).tolist()}")
+            f"{np.round(r['z_vs_' + names[0]], 1).tolist()}; draws in consecutive loop iterations correlate "
+            f"{r['loop_draw_correlation']['corr']:+.3f} +- {r['loop_draw_correlation']['stderr']:.3f}")
     return list(out.values())
 
 
