@@ -311,7 +311,7 @@ def test_speed_bench_compares_old_and_new_on_the_same_passes():
 def test_path_regeneration_is_the_same_estimator_and_reproducible():
     """`regenerate: true` (several paths per lane, pixels far apart, summed on the host): the same
     seed gives the same image bit for bit, and its mean equals Mitsuba's loop within noise, per
-    channel and per image half."""
+    channel and per image half (left, right, top, bottom)."""
     import json
 
     import mitsuba as mi
@@ -334,8 +334,9 @@ def test_path_regeneration_is_the_same_estimator_and_reproducible():
     stacks = {v: np.stack([rn.render_image(s, 16, 300 + 2 * i + v) for i in range(passes)]).astype(np.float64)
               for v, s in loops.items()}
     obj = stacks[False].mean(0).max(-1) > 0
-    w = obj.shape[1]
-    for region in (obj, obj & (np.arange(w) < w // 2)[None, :], obj & (np.arange(w) >= w // 2)[None, :]):
+    h, w = obj.shape
+    left, top = (np.arange(w) < w // 2)[None, :], (np.arange(h) < h // 2)[:, None]
+    for region in (obj, obj & left, obj & ~left, obj & top, obj & ~top):   # a flipped axis would show
         m0, m1 = (stacks[v][:, region].mean(1) for v in (False, True))
         z = (m1.mean(0) - m0.mean(0)) / np.sqrt(m0.var(0, ddof=1) / passes + m1.var(0, ddof=1) / passes)
         assert np.all(np.abs(z) < 3.5), z

@@ -193,7 +193,7 @@ class _Job:
         self.planned = self.acc.passes
         self.planned_spp = self.acc.spp
         self.channel_pdf = None if self.adapts_channels() else refracted_nee.UNIFORM_CHANNELS
-        if hit is not None and hit[1].get("channel_pdf"):
+        if hit is not None and self.adapts_channels() and hit[1].get("channel_pdf"):   # chosen when it was rendered
             self.channel_pdf = tuple(hit[1]["channel_pdf"])
         self._choose_channels()
         self.extra["channel_pdf"] = self.channel_pdf
