@@ -20,12 +20,12 @@ from harness.cli.base import main
 @click.option("--material", default="Marble", show_default=True, help="with --references or --integrator")
 @click.option("--integrator", "integ_scene", type=click.Path(),
               help="instead: where the smooth-dielectric integrator's time goes on this scene (--measure)")
-@click.option("--measure", type=click.Choice(["grids", "parts", "samplers", "channels", "speed", "lanes"]), default="grids", show_default=True,
-              help="with --integrator: candidate grids (time, candidates, same image), the cost of the light walk "
-                   "and of the tabled beams, samplers (mean z-test, noise per second), or channels (uniform free-flight "
-                   "channel probabilities against the ones chosen from pilot passes), or speed (time to 2% and 1% noise, "
-                   "old integrator against new, at the scene's resolution), or lanes (lane use and time, Mitsuba's loop "
-                   "against path regeneration)")
+@click.option("--measure", type=click.Choice(["grids", "parts", "variance", "samplers", "channels", "speed", "lanes"]), default="grids", show_default=True,
+              help="with --integrator: grids (candidates, time, same image), parts (the cost of the light walk and "
+                   "of the tabled beams), variance (which strategy carries the noise), samplers (mean z-test, noise "
+                   "per second), channels (uniform free-flight channel probabilities against those chosen from "
+                   "pilot passes), speed (time to 2% and 1% noise, old integrator against new, at the scene's "
+                   "resolution) or lanes (lane use and time, Mitsuba's loop against path regeneration)")
 @click.option("--fidelity", type=click.Choice(["oracle", "slab", "scenes", "frames"]),
               help="instead: a fidelity measurement of BENCHMARKS.md (path tracer vs adding-doubling, TSM vs the "
                    "slab closed form, TSM vs dipole on the default scenes, frame times)")

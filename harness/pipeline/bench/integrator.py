@@ -9,6 +9,7 @@ sampler does (`tsmh bench --integrator SCENE`), measured on the scene at a small
 - `samplers`: the mean per channel under Mitsuba's independent and stratified samplers, from
   independent passes, with the z-score of their difference (a sampler is only a speed-up if
   |z| < 3 and its noise per second is lower);
+- `variance`: which strategy carries the noise (mean, noise, firefly share with parts switched off);
 - `channels`: uniform free-flight channel probabilities against those chosen from pilot passes;
 - `speed`: time to 2% and 1% noise, the old integrator (grid and channels before the speed work)
   against today's, at the scene's own resolution;
@@ -89,6 +90,41 @@ def parts(scene_path, material: str, spp: int = 32, resolution: int = 32, rounds
              "fraction_of_full": float(np.median(t) / np.median(times["full"]))} for k, t in times.items()]
     for row in rows:
         log(f"{sc.name}/{material} {row['configuration']:16s} {row['seconds']:.2f} s ({row['fraction_of_full']:.2f} of full)")
+    return rows
+
+
+def variance(scene_path, material: str, spp: int = 16, resolution: int = 32, passes: int = 8,
+             log=print) -> list[dict]:
+    """Which strategy carries the noise: the full estimator (camera walk, light walk, light
+    tracing: `refracted_nee.render_image`) against it with parts switched off (each such row is
+    missing paths), from independent passes: seconds, mean, noise per pass, the share of the
+    variance in the top 1% of pixels and the brightest sample over the mean (fireflies)."""
+    from harness.reference import refracted_nee
+
+    sc, mi, d = _setup(scene_path, material, resolution)
+    base = json.loads(d["integrator"]["config"])
+    configs = {"full": {}, "no light tracing": {"light_trace": False}, "no light walk": {"light_walk": False},
+               "direct beams only": {"tabled": "direct", "light_walk": False, "light_trace": False}}
+    rows = []
+    for k, p in configs.items():
+        scene = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(base, **p)))))
+        refracted_nee.render_image(scene, 1, 1)
+        imgs, ts = [], []
+        for i in range(passes):
+            t0 = time.perf_counter()
+            imgs.append(refracted_nee.render_image(scene, spp, 50 + i).astype(np.float64))
+            ts.append(time.perf_counter() - t0)
+        stack = np.stack(imgs)
+        m = stack.mean(0)
+        mask = m.max(-1) > 0
+        var_px = np.sort(stack.var(0, ddof=1)[mask].sum(-1))[::-1]
+        row = dict(scene=sc.name, material=material, configuration=k, **_pass_stats(imgs, ts),
+                   top_1pct_variance_share=float(var_px[:max(1, len(var_px) // 100)].sum() / max(var_px.sum(), 1e-300)),
+                   brightest_over_mean=float(stack[:, mask].max() / m[mask].mean()))
+        rows.append(row)
+        log(f"{sc.name}/{material} {k:18s} {row['seconds_per_pass']:.2f} s, mean {np.round(row['mean_rgb'], 5).tolist()}, "
+            f"noise/pass {row['noise_per_pass']:.3f}, top 1% of pixels hold {row['top_1pct_variance_share']:.0%} of the "
+            f"variance, brightest/mean {row['brightest_over_mean']:.0f}")
     return rows
 
 
@@ -278,4 +314,5 @@ def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     return rows
 
 
-WHAT = {"grids": grids, "parts": parts, "samplers": samplers, "channels": channels, "speed": speed, "lanes": lanes}
+WHAT = {"grids": grids, "parts": parts, "variance": variance, "samplers": samplers, "channels": channels, "speed": speed,
+        "lanes": lanes}
