@@ -24,7 +24,8 @@ import time
 
 import numpy as np
 
-from harness.reference import mitsuba
+from harness.core.errors import HarnessError
+from harness.reference import mitsuba, refracted_nee
 from harness.scene import spec as spec_mod
 
 BRUTE_FORCE_MAX_ENTRIES = 1000   # beyond this the one-cell loop takes minutes per render (the sphere's 10,238: 144 s)
@@ -35,6 +36,10 @@ def _setup(scene_path, material: str, resolution: int | None):
     if resolution:
         sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (resolution, resolution)})})
     st = mitsuba.choose_settings(sc)
+    if st.integrator != refracted_nee.NAME:
+        raise HarnessError(f"{scene_path}: boundary kind {sc.boundary.kind!r} is rendered by stock Mitsuba "
+                           f"({st.integrator}); `tsmh bench --integrator` measures the smooth-dielectric integrator "
+                           "(set [boundary] kind = \"smooth_dielectric\")")
     mi = mitsuba.set_variant(st.variant, st.integrator)
     return sc, mi, mitsuba.scene_dict(sc, st)
 
@@ -99,8 +104,6 @@ def variance(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     tracing: `refracted_nee.render_image`) against it with parts switched off (each such row is
     missing paths), from independent passes: seconds, mean, noise per pass, the share of the
     variance in the top 1% of pixels and the brightest sample over the mean (fireflies)."""
-    from harness.reference import refracted_nee
-
     sc, mi, d = _setup(scene_path, material, resolution)
     base = json.loads(d["integrator"]["config"])
     configs = {"full": {}, "no light tracing": {"light_trace": False}, "no light walk": {"light_walk": False},
@@ -189,8 +192,6 @@ def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     """Uniform free-flight channel probabilities against the ones a job chooses from its pilot
     passes (`refracted_nee.channel_pdf_from`), alternating pass by pass: means (z of the
     difference), noise per pass, and noise^2 x seconds (lower is faster to a given noise)."""
-    from harness.reference import refracted_nee
-
     sc, mi, d = _setup(scene_path, material, resolution)
     scene = mitsuba._instantiate(d)
     refracted_nee.render_image(scene, 1, 1)
@@ -235,8 +236,6 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
     left the answer alone."""
-    from harness.reference import refracted_nee
-
     sc, mi, d = _setup(scene_path, material, resolution)
     new = mitsuba._instantiate(d)
     refracted_nee.render_image(new, 1, 1)
