@@ -254,8 +254,18 @@ def test_channel_pdf_follows_the_channel_std_dev_with_a_floor():
         rn.render_image(None, 1, 1, (1.0, 0.0, 0.0))
 
 
-@pytest.mark.parametrize("make", [pytest.param(_tiny_sphere, marks=pytest.mark.slow), _tiny_u_block],
-                         ids=["sphere", "u_block"])   # the sphere: 57 s (its tables)
+def _tiny_torus(boundary, res=20):
+    """A tessellated concave mesh (the torus primitive), chromatic."""
+    return spec.parse({"object": {"primitive": "torus", "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},
+                       "material": {"sigma_s_prime_per_mm": [0.3, 1.0, 1.0], "sigma_a_per_mm": [0.05, 0.1, 0.4],
+                                    "eta": 1.0},
+                       "boundary": {"kind": boundary}, "light": {"direction": [0.5, -0.866, 0.0]},
+                       "camera": {"origin_mm": [0, 14, 40], "fov_deg": 20.0, "resolution": [res, res]}})
+
+
+@pytest.mark.parametrize("make", [pytest.param(_tiny_sphere, marks=pytest.mark.slow), _tiny_u_block,
+                                  pytest.param(_tiny_torus, marks=pytest.mark.slow)],
+                         ids=["sphere", "u_block", "torus"])   # the sphere: 57 s (its tables)
 def test_channel_pdf_leaves_the_mean_unchanged(make):
     """Unbiased for every q: the image with channel probabilities far from uniform (each channel
     in turn at 0.8) equals the uniform one within noise, per channel and per image half (left /
