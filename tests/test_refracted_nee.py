@@ -350,3 +350,28 @@ def test_path_regeneration_is_the_same_estimator_and_reproducible():
         m0, m1 = (stacks[v][:, region].mean(1) for v in (False, True))
         z = (m1.mean(0) - m0.mean(0)) / np.sqrt(m0.var(0, ddof=1) / passes + m1.var(0, ddof=1) / passes)
         assert np.all(np.abs(z) < 3.5), z
+
+
+def test_light_ratio_minimises_variance_times_time():
+    from harness.reference import refracted_nee as rn
+
+    # variance 1 + v2 / r, time 1 + r c2: the optimum is sqrt(v2 / c2)
+    assert rn.light_ratio_from(1.0, 1.0, 1.0, 1.0) == 1.0
+    assert rn.light_ratio_from(1.0, 4.0, 1.0, 1.0) == 2.0
+    assert rn.light_ratio_from(1.0, 1e-9, 1.0, 1.0) == rn.LIGHT_RATIO_RANGE[0]     # no variance: fewest paths
+    assert rn.light_ratio_from(1.0, 1e9, 1.0, 1.0) == rn.LIGHT_RATIO_RANGE[1]
+    for bad in ((0.0, 1.0, 1.0, 1.0), (np.nan, 1.0, 1.0, 1.0), (1.0, 1.0, 1.0, 0.0)):
+        assert rn.light_ratio_from(*bad) == 1.0
+    with pytest.raises(ValueError, match="light_ratio"):
+        rn.render_image(None, 1, 1, light_ratio=0.0)
+
+
+def test_a_job_chooses_its_light_ratio_after_the_pilot():
+    """The sidecar records the light-traced paths per camera sample, chosen from the pilot's two
+    parts (on the u_block the light-traced part is tiny: the fewest paths)."""
+    from harness.reference import refracted_nee as rn
+
+    r = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12), mitsuba.Budget(spp=96, spp_per_pass=8),
+                       use_cache=False, progress=False)
+    ratio = r.sidecar["light_paths_per_sample"]
+    assert rn.LIGHT_RATIO_RANGE[0] <= ratio <= rn.LIGHT_RATIO_RANGE[1] and float(np.log2(ratio)).is_integer()

@@ -228,11 +228,31 @@ def old_grid_dims(entries: int) -> list[int]:
     return [4 * k] * 3
 
 
+def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
+    """(channel probabilities, light paths per camera sample) as a reference's job chooses them
+    from its pilot passes (`mitsuba._Job`): q on a chromatic medium, r from the two parts."""
+    parts = []
+    for i in range(pilot):
+        parts.append({})
+        refracted_nee.render_image(scene, spp, 900 + i, parts=parts[-1])
+    cam = np.stack([p["camera"] for p in parts]).astype(np.float64)
+    light = np.stack([p["light"] for p in parts]).astype(np.float64)
+    mask = (cam + light).mean(0).max(-1) > 0
+    q = refracted_nee.UNIFORM_CHANNELS
+    if len(set(sc.medium.sigma_s_prime_per_mm)) > 1 or len(set(sc.medium.sigma_a_per_mm)) > 1:
+        q = refracted_nee.channel_pdf_from((cam + light).var(0, ddof=1)[mask].mean(0))
+    ratio = refracted_nee.light_ratio_from(float(cam.var(0, ddof=1)[mask].mean()), float(light.var(0, ddof=1)[mask].mean()),
+                                           float(np.mean([p["camera_s"] for p in parts])),
+                                           float(np.mean([p["light_s"] for p in parts])))
+    return q, ratio
+
+
 def speed(scene_path, material: str, spp: int = 64, resolution: int | None = None, passes: int = 10,
           pilot: int = 4, targets=(0.02, 0.01), log=print) -> list[dict]:
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
-    the same resolution: old = the grid of BUILD_VERSION 2 and uniform channel probabilities; new =
-    today's grid and the channel probabilities a job chooses from its pilot passes. The time to a
+    the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities and one
+    light-traced path per camera sample; new = today's grid and the channel probabilities and
+    light ratio a job chooses from its pilot passes. The time to a
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
     left the answer alone."""
@@ -243,24 +263,21 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     dims_old = old_grid_dims(len(tab_new.v0))
     old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)))))
     refracted_nee.render_image(old, 1, 1)
-    q = refracted_nee.UNIFORM_CHANNELS
-    if len(set(sc.medium.sigma_s_prime_per_mm)) > 1 or len(set(sc.medium.sigma_a_per_mm)) > 1:
-        pil = np.stack([refracted_nee.render_image(new, spp, 900 + i) for i in range(pilot)]).astype(np.float64)
-        mask = pil.mean(0).max(-1) > 0
-        q = refracted_nee.channel_pdf_from(pil.var(0, ddof=1)[mask].mean(0))
-    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS), "new": (new, q)}
+    q, ratio = _pilot_choice(sc, new, spp, pilot)
+    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS, 1.0), "new": (new, q, ratio)}
     imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
     for i in range(passes):
-        for k, (scene, qk) in configs.items():
+        for k, (scene, qk, rk) in configs.items():
             t0 = time.perf_counter()
-            imgs[k].append(refracted_nee.render_image(scene, spp, 7000 + 2 * i + (k == "new"), qk).astype(np.float64))
+            imgs[k].append(refracted_nee.render_image(scene, spp, 7000 + 2 * i + (k == "new"), qk, rk).astype(np.float64))
             ts[k].append(time.perf_counter() - t0)
     out = {}
-    for k, (scene, qk) in configs.items():
+    for k, (scene, qk, rk) in configs.items():
         tab = scene.integrator().tables
         per_cell = np.diff(tab.cell_start.astype(np.int64))
         r = dict(scene=sc.name, material=material, integrator=k, grid=tab.grid_dims.tolist(),
-                 candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk), spp_per_pass=spp,
+                 candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk),
+                 light_paths_per_sample=rk, spp_per_pass=spp,
                  resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k]))
         for tgt in targets:
             r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
@@ -270,7 +287,8 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     n["speedup"] = o["noise2_seconds"] / n["noise2_seconds"]
     for k, r in out.items():
         log(f"{sc.name}/{material} {k}: grid {r['grid']} ({r['candidates_per_cell']:.1f} candidates per cell), q "
-            f"{np.round(r['channel_pdf'], 3).tolist()}: {r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
+            f"{np.round(r['channel_pdf'], 3).tolist()}, {r['light_paths_per_sample']:g} light paths per sample: "
+            f"{r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
             f"per pass; to 2%: {r['seconds_to_0.02']:.0f} s, to 1%: {r['seconds_to_0.01']:.0f} s"
             + (f"; {r['speedup']:.2f}x, z {np.round(r['z_vs_old'], 2).tolist()}" if k == "new" else ""))
     return list(out.values())
