@@ -375,3 +375,23 @@ def test_a_job_chooses_its_light_ratio_after_the_pilot():
                        use_cache=False, progress=False)
     ratio = r.sidecar["light_paths_per_sample"]
     assert rn.LIGHT_RATIO_RANGE[0] <= ratio <= rn.LIGHT_RATIO_RANGE[1] and float(np.log2(ratio)).is_integer()
+
+
+def test_a_cached_reference_without_a_light_ratio_chooses_one_from_new_passes(tmp_path):
+    """A reference cached before light ratios existed (past its pilot, none recorded): refining it
+    renders passes with their parts at r = 1 first, then chooses r, instead of staying at 1."""
+    from harness.core import cache
+
+    sc = _tiny_u_block("smooth_dielectric", res=12)
+    first = mitsuba.render(sc, mitsuba.Budget(spp=48, spp_per_pass=8), use_cache=True, progress=False,
+                           cache_root=tmp_path)
+    assert first.sidecar["passes"] == 6
+    key = mitsuba.cache_key(sc, mitsuba.choose_settings(sc))
+    arrays, meta = cache.load(key, tmp_path)
+    meta.pop("light_paths_per_sample")
+    cache.store(key, arrays, meta, tmp_path)
+    again = mitsuba.render(sc, mitsuba.Budget(spp=96, spp_per_pass=8), use_cache=True, progress=False,
+                           cache_root=tmp_path)
+    # the u_block's light-traced part is tiny: both choose fewer light paths than camera samples
+    assert first.sidecar["light_paths_per_sample"] < 1.0
+    assert again.sidecar["passes"] == 12 and again.sidecar["light_paths_per_sample"] < 1.0

@@ -205,7 +205,6 @@ class _Job:
             self.light_ratio = float(hit[1]["light_paths_per_sample"])
         self.pilot_parts: dict[int, dict] = {}
         self._choose_channels()
-        self._choose_light_ratio()     # a cached reference past its pilot without a recorded ratio: r = 1
         self.extra["channel_pdf"] = self.channel_pdf
         self.extra["light_paths_per_sample"] = self.light_ratio
 
@@ -222,10 +221,11 @@ class _Job:
         return self.settings.integrator == refracted_nee.NAME and self.settings.light_ratio == "auto"
 
     def _choose_light_ratio(self) -> None:
-        """Once PILOT_PASSES passes are merged: r from the pilot passes' two parts (their
-        per-pixel variances over the object and their seconds; refracted_nee.light_ratio_from).
-        A resumed render whose pilot parts were not kept uses r = 1."""
-        if self.light_ratio is not None or self.acc.passes < PILOT_PASSES:
+        """Once PILOT_PASSES passes are merged and at least two of this run's passes returned
+        their parts: r from the parts (their per-pixel variances over the object and their
+        seconds; refracted_nee.light_ratio_from). A cached reference past its pilot with no
+        recorded r renders two passes at r = 1 with their parts first."""
+        if self.light_ratio is not None or self.acc.passes < PILOT_PASSES or len(self.pilot_parts) < 2:
             return
         parts = [self.pilot_parts[i] for i in sorted(self.pilot_parts)]
         self.light_ratio = 1.0
@@ -248,6 +248,15 @@ class _Job:
             self.channel_pdf = refracted_nee.channel_pdf_from(var)
             self.extra["channel_pdf"] = self.channel_pdf
 
+    def _waits_for_pilot(self) -> bool:
+        """Whether the next pass must wait: past the pilot with q not yet chosen, or with r not
+        yet chosen and enough passes with parts already planned."""
+        if self.channel_pdf is None and self.planned >= PILOT_PASSES:
+            return True
+        if self.light_ratio is None and self.planned >= PILOT_PASSES:
+            return len(self.pilot_parts) + (self.planned - self.acc.passes) >= 2
+        return False
+
     def noise(self) -> float:
         return self.acc.relative_noise(object_mask_from(self.acc))
 
@@ -266,7 +275,7 @@ class _Job:
         out = []
         b = self.budget
         while len(out) < k and self.planned_spp < b.spp:
-            if (self.channel_pdf is None or self.light_ratio is None) and self.planned >= PILOT_PASSES:
+            if self._waits_for_pilot():
                 break   # the channel probabilities and the light ratio wait for the pilot passes
             # at least two passes, so that both halves and the variance exist
             n = min(b.spp_per_pass, max(b.spp // 2, 1), b.spp - self.planned_spp)
@@ -274,7 +283,7 @@ class _Job:
             out.append(PassTask(self.key, i, b.seed * 1_000_003 + i, int(n), self.settings.variant,
                                 self.scene_dict, self.ply_bytes, self.ply_name,
                                 self.channel_pdf or refracted_nee.UNIFORM_CHANNELS,
-                                self.light_ratio or 1.0, self.light_ratio is None and i < PILOT_PASSES))
+                                self.light_ratio or 1.0, self.light_ratio is None))
             self.planned += 1
             self.planned_spp += n
         return out
