@@ -309,8 +309,9 @@ def test_speed_bench_compares_old_and_new_on_the_same_passes():
 
     assert bench.old_grid_dims(48) == [1, 1, 1] and bench.old_grid_dims(10238) == [44, 44, 44]
     rows = bench.speed(ROOT / "scenes" / "u_block.toml", "Ketchup", spp=4, resolution=12, passes=3, pilot=2,
-                       log=lambda m: None)
-    old, new = rows
+                       new_spp=8, log=lambda m: None)
+    old, one_light, new = rows
+    assert new["spp_per_pass"] == 8 and old["spp_per_pass"] == 4 and one_light["light_paths_per_sample"] == 1.0
     assert old["integrator"] == "old" and np.allclose(old["channel_pdf"], 1 / 3)
     assert new["grid"][0] >= 32 and not np.allclose(new["channel_pdf"], 1 / 3)
     for r in rows:

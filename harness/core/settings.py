@@ -11,6 +11,7 @@ Environment variables (README "Environment variables"):
 A leaf module: it imports nothing from the harness."""
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -25,7 +26,20 @@ REFERENCE_SPP = 1024          # a Mitsuba reference that is not cached or commit
 DIPOLE_SAMPLES = 20000        # straight-path integrator: area-uniform surface samples per half
 DIPOLE_PROBES = 16            # straight-path integrator: probe rays per pixel per half
 DIPOLE_TARGET_NOISE = 0.04    # compare and report: integrals refined to this relative noise (4 rounds at most)
-SPP_PER_PASS = 64             # samples per independent pass (two halves, variance)
+SPP_PER_PASS = 64             # samples per independent pass where no resolution decides (two halves, variance)
+# a reference's pass: about PASS_SAMPLES samples over the whole image, SPP_PER_PASS_RANGE per pixel.
+# A pass has a fixed cost (kernel tracing, launches: measured 0.81 s on the 64 x 64 sphere, 42% of a
+# 64-spp pass), so larger passes are cheaper per sample; 2^20 lanes stay well within memory.
+PASS_SAMPLES = 1 << 20
+SPP_PER_PASS_RANGE = (16, 256)
+
+
+def spp_per_pass_for(pixels: int) -> int:
+    """Samples per pixel of one pass for an image of `pixels` pixels: PASS_SAMPLES / pixels as a
+    power of 2 within SPP_PER_PASS_RANGE (64 x 64 -> 256, 128 x 128 -> 64, 256 x 256 -> 16)."""
+    lo, hi = SPP_PER_PASS_RANGE
+    k = 2 ** round(math.log2(max(PASS_SAMPLES / max(int(pixels), 1), 1.0)))
+    return int(min(max(k, lo), hi))
 
 
 def env(name: str, default: str | None = None) -> str | None:
@@ -67,4 +81,5 @@ def snapshot() -> dict:
     return {"TSMH_CACHE": str(cache_root()), "TSMH_MESH_PATH": [str(p) for p in mesh_path()],
             "TSMH_CLUSTER": cluster_address(), "TSMH_MITSUBA_VARIANT": mitsuba_variant_override(),
             "TSMH_FORCE_CUDA": force_cuda(), "DRJIT_LIBLLVM_PATH": env("DRJIT_LIBLLVM_PATH"),
-            "REFERENCE_SPP": REFERENCE_SPP, "DIPOLE_SAMPLES": DIPOLE_SAMPLES, "SPP_PER_PASS": SPP_PER_PASS}
+            "REFERENCE_SPP": REFERENCE_SPP, "DIPOLE_SAMPLES": DIPOLE_SAMPLES, "SPP_PER_PASS": SPP_PER_PASS,
+            "PASS_SAMPLES": PASS_SAMPLES, "SPP_PER_PASS_RANGE": list(SPP_PER_PASS_RANGE)}

@@ -44,6 +44,9 @@ from harness.scene.meshes import Geometry, scene_geometry
 RENDERER_VERSION = "mitsuba-ref-1"
 
 
+MIN_PASSES = 8   # a budget's passes at least, where its pass size is chosen by the image's size
+
+
 @dataclass(frozen=True)
 class Budget:
     """When to stop: whichever of spp, seconds or target relative noise comes first."""
@@ -51,8 +54,15 @@ class Budget:
     spp: int = settings.REFERENCE_SPP
     seconds: float | None = None
     target_noise: float | None = None
-    spp_per_pass: int = settings.SPP_PER_PASS
+    spp_per_pass: int | None = None     # None: by the image's size (settings.spp_per_pass_for)
     seed: int = 0
+
+    def pass_spp(self, pixels: int) -> int:
+        """Samples per pixel of a pass: spp_per_pass, or by the image's size with at least
+        MIN_PASSES passes in the spp budget (the per-pixel variance needs passes)."""
+        if self.spp_per_pass:
+            return int(self.spp_per_pass)
+        return max(1, min(settings.spp_per_pass_for(pixels), self.spp // MIN_PASSES))
 
 
 def set_variant(name: str, integrator: str | None = None):
@@ -278,7 +288,8 @@ class _Job:
             if self._waits_for_pilot():
                 break   # the channel probabilities and the light ratio wait for the pilot passes
             # at least two passes, so that both halves and the variance exist
-            n = min(b.spp_per_pass, max(b.spp // 2, 1), b.spp - self.planned_spp)
+            w, h = self.scene.camera.resolution
+            n = min(b.pass_spp(w * h), max(b.spp // 2, 1), b.spp - self.planned_spp)
             i = self.planned
             out.append(PassTask(self.key, i, b.seed * 1_000_003 + i, int(n), self.settings.variant,
                                 self.scene_dict, self.ply_bytes, self.ply_name,
@@ -401,12 +412,14 @@ def _say_unmet(jobs, refs, say) -> None:
 PROBE_SECONDS = 15.0
 
 
-def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int = settings.SPP_PER_PASS) -> dict:
+def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int | None = None) -> dict:
     """Measure what a reference of `scene` costs on this machine: {setup_s (geometry, tables,
     compilation: paid once per process), pass_s (the fixed cost of a pass), spp_s (seconds per
     sample of the whole image)}. Passes on the scene itself, so a mesh's cost is in it (a median
     over other scenes' references said "about 0 s" for a bunny that took 11 minutes)."""
     t0 = time.perf_counter()
+    w, h = scene.camera.resolution
+    pass_spp = int(pass_spp or Budget().pass_spp(w * h))
     job = _Job(scene, Budget(spp=pass_spp, spp_per_pass=pass_spp), settings or choose_settings(scene),
                use_cache=False, cache_root=None)
     set_variant(job.settings.variant, job.settings.integrator)
@@ -430,7 +443,8 @@ def estimate_seconds(rate: dict, budget: Budget, have_spp: int = 0) -> float:
     """Seconds to take a reference from `have_spp` to the budget's spp (capped by its seconds),
     from a probe's rates."""
     need = max(budget.spp - have_spp, 0)
-    passes = -(-need // max(budget.spp_per_pass, 1))
+    w, h = rate.get("resolution", (64, 64))
+    passes = -(-need // max(budget.pass_spp(int(w) * int(h)), 1))
     t = passes * rate["pass_s"] + need * rate["spp_s"]
     return min(t, budget.seconds) if budget.seconds else t
 

@@ -146,7 +146,7 @@ class ReferenceStore:
 
 
 def build(suite, into, seconds: float, target_noise: float, scenes=None, materials=None,
-          spp_per_pass: int = 64, log=print) -> list[dict]:
+          spp_per_pass: int | None = None, log=print) -> list[dict]:
     """Render (or refine) the Mitsuba references of a suite's scenes x materials into the store
     folder `into` (e.g. scenes/references, the committed ones), each until `target_noise` or
     `seconds` of rendering (cumulative with what is already there). `suite`: a loaded suite

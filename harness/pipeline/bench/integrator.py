@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from harness.core import settings
 from harness.core.errors import HarnessError
 from harness.reference import mitsuba, refracted_nee
 from harness.scene import spec as spec_mod
@@ -248,11 +249,13 @@ def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
 
 
 def speed(scene_path, material: str, spp: int = 64, resolution: int | None = None, passes: int = 10,
-          pilot: int = 4, targets=(0.02, 0.01), log=print) -> list[dict]:
+          pilot: int = 4, targets=(0.02, 0.01), new_spp: int | None = None, log=print) -> list[dict]:
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
-    the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities and one
-    light-traced path per camera sample; new = today's grid and the channel probabilities and
-    light ratio a job chooses from its pilot passes. The time to a
+    the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, one
+    light-traced path per camera sample and passes of `spp`; new = today's grid, the channel
+    probabilities and light ratio a job chooses from its pilot passes, and passes of the size a
+    job chooses for the image (settings.spp_per_pass_for); "new, one light path" isolates the
+    light ratio. The time to a
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
     left the answer alone."""
@@ -263,34 +266,38 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     dims_old = old_grid_dims(len(tab_new.v0))
     old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)))))
     refracted_nee.render_image(old, 1, 1)
-    q, ratio = _pilot_choice(sc, new, spp, pilot)
-    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS, 1.0), "new": (new, q, ratio)}
+    w, h = sc.camera.resolution
+    spp_new = new_spp or settings.spp_per_pass_for(w * h)
+    q, ratio = _pilot_choice(sc, new, spp_new, pilot)
+    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS, 1.0, spp), "new, one light path": (new, q, 1.0, spp_new),
+               "new": (new, q, ratio, spp_new)}
     imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
     for i in range(passes):
-        for k, (scene, qk, rk) in configs.items():
+        for c, (k, (scene, qk, rk, n)) in enumerate(configs.items()):
             t0 = time.perf_counter()
-            imgs[k].append(refracted_nee.render_image(scene, spp, 7000 + 2 * i + (k == "new"), qk, rk).astype(np.float64))
+            imgs[k].append(refracted_nee.render_image(scene, n, 7000 + 3 * i + c, qk, rk).astype(np.float64))
             ts[k].append(time.perf_counter() - t0)
     out = {}
-    for k, (scene, qk, rk) in configs.items():
+    for k, (scene, qk, rk, n) in configs.items():
         tab = scene.integrator().tables
         per_cell = np.diff(tab.cell_start.astype(np.int64))
         r = dict(scene=sc.name, material=material, integrator=k, grid=tab.grid_dims.tolist(),
                  candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk),
-                 light_paths_per_sample=rk, spp_per_pass=spp,
+                 light_paths_per_sample=rk, spp_per_pass=n,
                  resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k]))
         for tgt in targets:
             r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
         out[k] = r
-    o, n = out["old"], out["new"]
-    n["z_vs_old"] = _z(n, o)
-    n["speedup"] = o["noise2_seconds"] / n["noise2_seconds"]
+    o = out["old"]
+    for k in list(configs)[1:]:
+        out[k]["z_vs_old"] = _z(out[k], o)
+        out[k]["speedup"] = o["noise2_seconds"] / out[k]["noise2_seconds"]
     for k, r in out.items():
         log(f"{sc.name}/{material} {k}: grid {r['grid']} ({r['candidates_per_cell']:.1f} candidates per cell), q "
             f"{np.round(r['channel_pdf'], 3).tolist()}, {r['light_paths_per_sample']:g} light paths per sample: "
             f"{r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
-            f"per pass; to 2%: {r['seconds_to_0.02']:.0f} s, to 1%: {r['seconds_to_0.01']:.0f} s"
-            + (f"; {r['speedup']:.2f}x, z {np.round(r['z_vs_old'], 2).tolist()}" if k == "new" else ""))
+            f"per pass of {r['spp_per_pass']} spp; to 2%: {r['seconds_to_0.02']:.0f} s, to 1%: {r['seconds_to_0.01']:.0f} s"
+            + (f"; {r['speedup']:.2f}x, z {np.round(r['z_vs_old'], 2).tolist()}" if k != "old" else ""))
     return list(out.values())
 
 
