@@ -174,7 +174,7 @@ def _u_block(material, res, eta=None):
                        "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [res, res]}})
 
 
-def _passes(scene, cfg_update, spp, passes, seed0, full=False, light_ratio=1.0):
+def _passes(scene, cfg_update, spp, passes, seed0, full=False):
     """Mean and variance of the mean over `passes` independent passes of the integrator with
     its config updated; the camera walk alone (mi.render) or the whole estimator (`full`: light
     tracing added)."""
@@ -191,7 +191,7 @@ def _passes(scene, cfg_update, spp, passes, seed0, full=False, light_ratio=1.0):
 
     def one(seed):
         if full:
-            return refracted_nee.render_image(sc, spp, seed, light_ratio=light_ratio).astype(np.float64)
+            return refracted_nee.render_image(sc, spp, seed).astype(np.float64)
         return np.asarray(mi.render(sc, spp=spp, seed=seed), np.float64)[..., :3]
     imgs = np.stack([one(seed0 + k) for k in range(passes)])
     return imgs.mean(0), imgs.var(0, ddof=1) / passes
@@ -223,18 +223,16 @@ def _torus(res):
                        "camera": {"origin_mm": [0, 14, 40], "fov_deg": 20.0, "resolution": [res, res]}})
 
 
-@pytest.mark.parametrize("light_ratio", [1.0, 0.125], ids=["one", "one_eighth"])
 @pytest.mark.parametrize("make", [lambda: _u_block("Ketchup", 16), lambda: _torus(16)], ids=["u_block", "torus"])
-def test_light_tracing_equals_the_tables_on_single_scattering(make, light_ratio):
+def test_light_tracing_equals_the_tables_on_single_scattering(make):
     """Single scattering through a single entry refraction, two ways: next-event estimation of
     the tabled chains at the camera path's first vertex, and light tracing with no tables at all
     (every chain's first collision splatted to the pinhole through one refraction: every plane of
-    the u_block, every candidate face of the torus's camera grid). Region by region. With an
-    eighth of a light path per camera sample too (a job's light ratio): the same answer, noisier."""
+    the u_block, every candidate face of the torus's camera grid). Region by region."""
     sc = make()
     restrict = {"max_vertices": 1, "camera_single_refraction": True}
     a, va = _passes(sc, dict(restrict, tabled="all"), 128, 12, 20, full=True)
-    b, vb = _passes(sc, dict(restrict, tabled="none"), 128, 12, 900, full=True, light_ratio=light_ratio)
+    b, vb = _passes(sc, dict(restrict, tabled="none"), 128, 12, 900, full=True)
     lab, names = cone_check.region_labels(sc)
     for i, name in enumerate(["all"] + names):
         m = (lab >= 0) if i == 0 else (lab == i - 1)

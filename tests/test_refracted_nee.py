@@ -310,8 +310,8 @@ def test_speed_bench_compares_old_and_new_on_the_same_passes():
     assert bench.old_grid_dims(48) == [1, 1, 1] and bench.old_grid_dims(10238) == [44, 44, 44]
     rows = bench.speed(ROOT / "scenes" / "u_block.toml", "Ketchup", spp=4, resolution=12, passes=3, pilot=2,
                        new_spp=8, log=lambda m: None)
-    old, one_light, new = rows
-    assert new["spp_per_pass"] == 8 and old["spp_per_pass"] == 4 and one_light["light_paths_per_sample"] == 1.0
+    old, new = rows
+    assert new["spp_per_pass"] == 8 and old["spp_per_pass"] == 4
     assert old["integrator"] == "old" and np.allclose(old["channel_pdf"], 1 / 3)
     assert new["grid"][0] >= 32 and not np.allclose(new["channel_pdf"], 1 / 3)
     for r in rows:
@@ -353,46 +353,15 @@ def test_path_regeneration_is_the_same_estimator_and_reproducible():
         assert np.all(np.abs(z) < 3.5), z
 
 
-def test_light_ratio_minimises_variance_times_time():
-    from harness.reference import refracted_nee as rn
+def test_pass_size_follows_the_image_and_keeps_enough_passes():
+    """About 2^20 samples per pass within 16-256 spp, a power of 2; a budget keeps at least
+    MIN_PASSES passes; an explicit spp_per_pass wins."""
+    from harness.core import settings
 
-    # variance 1 + v2 / r, time 1 + r c2: the optimum is sqrt(v2 / c2)
-    assert rn.light_ratio_from(1.0, 1.0, 1.0, 1.0) == 1.0
-    assert rn.light_ratio_from(1.0, 4.0, 1.0, 1.0) == 2.0
-    assert rn.light_ratio_from(1.0, 1e-9, 1.0, 1.0) == rn.LIGHT_RATIO_RANGE[0]     # no variance: fewest paths
-    assert rn.light_ratio_from(1.0, 1e9, 1.0, 1.0) == rn.LIGHT_RATIO_RANGE[1]
-    for bad in ((0.0, 1.0, 1.0, 1.0), (np.nan, 1.0, 1.0, 1.0), (1.0, 1.0, 1.0, 0.0)):
-        assert rn.light_ratio_from(*bad) == 1.0
-    with pytest.raises(ValueError, match="light_ratio"):
-        rn.render_image(None, 1, 1, light_ratio=0.0)
-
-
-def test_a_job_chooses_its_light_ratio_after_the_pilot():
-    """The sidecar records the light-traced paths per camera sample, chosen from the pilot's two
-    parts (on the u_block the light-traced part is tiny: the fewest paths)."""
-    from harness.reference import refracted_nee as rn
-
-    r = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12), mitsuba.Budget(spp=96, spp_per_pass=8),
-                       use_cache=False, progress=False)
-    ratio = r.sidecar["light_paths_per_sample"]
-    assert rn.LIGHT_RATIO_RANGE[0] <= ratio <= rn.LIGHT_RATIO_RANGE[1] and float(np.log2(ratio)).is_integer()
-
-
-def test_a_cached_reference_without_a_light_ratio_chooses_one_from_new_passes(tmp_path):
-    """A reference cached before light ratios existed (past its pilot, none recorded): refining it
-    renders passes with their parts at r = 1 first, then chooses r, instead of staying at 1."""
-    from harness.core import cache
-
-    sc = _tiny_u_block("smooth_dielectric", res=12)
-    first = mitsuba.render(sc, mitsuba.Budget(spp=48, spp_per_pass=8), use_cache=True, progress=False,
-                           cache_root=tmp_path)
-    assert first.sidecar["passes"] == 6
-    key = mitsuba.cache_key(sc, mitsuba.choose_settings(sc))
-    arrays, meta = cache.load(key, tmp_path)
-    meta.pop("light_paths_per_sample")
-    cache.store(key, arrays, meta, tmp_path)
-    again = mitsuba.render(sc, mitsuba.Budget(spp=96, spp_per_pass=8), use_cache=True, progress=False,
-                           cache_root=tmp_path)
-    # the u_block's light-traced part is tiny: both choose fewer light paths than camera samples
-    assert first.sidecar["light_paths_per_sample"] < 1.0
-    assert again.sidecar["passes"] == 12 and again.sidecar["light_paths_per_sample"] < 1.0
+    assert [settings.spp_per_pass_for(n * n) for n in (16, 64, 128, 256, 1024)] == [256, 256, 64, 16, 16]
+    assert mitsuba.Budget(spp=1 << 24).pass_spp(64 * 64) == 256
+    assert mitsuba.Budget(spp=1024).pass_spp(64 * 64) == 1024 // mitsuba.MIN_PASSES
+    assert mitsuba.Budget(spp=1024, spp_per_pass=32).pass_spp(64 * 64) == 32
+    r = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12), mitsuba.Budget(spp=64), use_cache=False,
+                       progress=False)
+    assert r.sidecar["passes"] == mitsuba.MIN_PASSES and r.sidecar["spp"] == 64

@@ -122,8 +122,6 @@ class PassTask:
     ply_bytes: bytes
     ply_name: str
     channel_pdf: tuple = refracted_nee.UNIFORM_CHANNELS
-    light_ratio: float = 1.0          # light-traced paths per camera sample
-    want_parts: bool = False          # return the camera and light-traced parts (pilot passes)
 
 
 def worker_versions() -> dict:
@@ -145,7 +143,6 @@ class PassResult:
     image: np.ndarray      # (H, W, 3) float32 mean of `spp` samples
     seconds: float
     worker: str
-    parts: dict | None = None   # pilot passes: the camera and light-traced images and seconds
 
 
 _WORKER_SCENES: dict = {}
@@ -167,15 +164,13 @@ def render_pass(task: PassTask) -> PassResult:
         _WORKER_SCENES[ck] = scene
     t0 = time.perf_counter()
     if task.scene_dict["integrator"]["type"] == refracted_nee.NAME:
-        parts = {} if task.want_parts else None
-        img = refracted_nee.render_image(scene, task.spp, task.seed, task.channel_pdf, task.light_ratio, parts)
+        img = refracted_nee.render_image(scene, task.spp, task.seed, task.channel_pdf)
     else:
         img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
     dt = time.perf_counter() - t0
     if not np.isfinite(img).all():
         raise HarnessError(f"Mitsuba produced non-finite pixels (reference {task.key}, pass {task.index})")
-    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node(),
-                      parts if task.scene_dict["integrator"]["type"] == refracted_nee.NAME and task.want_parts else None)
+    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node())
 
 
 class _Job:
@@ -210,13 +205,8 @@ class _Job:
         self.channel_pdf = None if self.adapts_channels() else refracted_nee.UNIFORM_CHANNELS
         if hit is not None and self.adapts_channels() and hit[1].get("channel_pdf"):   # chosen when it was rendered
             self.channel_pdf = tuple(hit[1]["channel_pdf"])
-        self.light_ratio = None if self.adapts_light() else 1.0
-        if hit is not None and self.adapts_light() and hit[1].get("light_paths_per_sample"):
-            self.light_ratio = float(hit[1]["light_paths_per_sample"])
-        self.pilot_parts: dict[int, dict] = {}
         self._choose_channels()
         self.extra["channel_pdf"] = self.channel_pdf
-        self.extra["light_paths_per_sample"] = self.light_ratio
 
     def adapts_channels(self) -> bool:
         """Whether this reference chooses its free-flight channel probabilities from its pilot
@@ -224,30 +214,6 @@ class _Job:
         m = self.scene.medium
         chromatic = len(set(m.sigma_s_prime_per_mm)) > 1 or len(set(m.sigma_a_per_mm)) > 1
         return self.settings.integrator == refracted_nee.NAME and chromatic and self.settings.channel_pdf == "auto"
-
-    def adapts_light(self) -> bool:
-        """Whether this reference chooses its light-traced paths per camera sample from its pilot
-        passes (refracted NEE, settings.light_ratio "auto")."""
-        return self.settings.integrator == refracted_nee.NAME and self.settings.light_ratio == "auto"
-
-    def _choose_light_ratio(self) -> None:
-        """Once PILOT_PASSES passes are merged and at least two of this run's passes returned
-        their parts: r from the parts (their per-pixel variances over the object and their
-        seconds; refracted_nee.light_ratio_from). A cached reference past its pilot with no
-        recorded r renders two passes at r = 1 with their parts first."""
-        if self.light_ratio is not None or self.acc.passes < PILOT_PASSES or len(self.pilot_parts) < 2:
-            return
-        parts = [self.pilot_parts[i] for i in sorted(self.pilot_parts)]
-        self.light_ratio = 1.0
-        if len(parts) >= 2:
-            cam = np.stack([p["camera"] for p in parts]).astype(np.float64)
-            light = np.stack([p["light"] for p in parts]).astype(np.float64)
-            mask = (cam + light).mean(0).max(-1) > 0
-            if mask.any():
-                self.light_ratio = refracted_nee.light_ratio_from(
-                    float(cam.var(0, ddof=1)[mask].mean()), float(light.var(0, ddof=1)[mask].mean()),
-                    float(np.mean([p["camera_s"] for p in parts])), float(np.mean([p["light_s"] for p in parts])))
-        self.extra["light_paths_per_sample"] = self.light_ratio
 
     def _choose_channels(self) -> None:
         """Once PILOT_PASSES passes are merged: q from their per-channel variance over the object
@@ -257,15 +223,6 @@ class _Job:
             var = self.acc.variance_of_mean()[mask].mean(0) if mask.any() else np.zeros(3)
             self.channel_pdf = refracted_nee.channel_pdf_from(var)
             self.extra["channel_pdf"] = self.channel_pdf
-
-    def _waits_for_pilot(self) -> bool:
-        """Whether the next pass must wait: past the pilot with q not yet chosen, or with r not
-        yet chosen and enough passes with parts already planned."""
-        if self.channel_pdf is None and self.planned >= PILOT_PASSES:
-            return True
-        if self.light_ratio is None and self.planned >= PILOT_PASSES:
-            return len(self.pilot_parts) + (self.planned - self.acc.passes) >= 2
-        return False
 
     def noise(self) -> float:
         return self.acc.relative_noise(object_mask_from(self.acc))
@@ -285,16 +242,15 @@ class _Job:
         out = []
         b = self.budget
         while len(out) < k and self.planned_spp < b.spp:
-            if self._waits_for_pilot():
-                break   # the channel probabilities and the light ratio wait for the pilot passes
+            if self.channel_pdf is None and self.planned >= PILOT_PASSES:
+                break   # the channel probabilities wait for the pilot passes
             # at least two passes, so that both halves and the variance exist
             w, h = self.scene.camera.resolution
             n = min(b.pass_spp(w * h), max(b.spp // 2, 1), b.spp - self.planned_spp)
             i = self.planned
             out.append(PassTask(self.key, i, b.seed * 1_000_003 + i, int(n), self.settings.variant,
                                 self.scene_dict, self.ply_bytes, self.ply_name,
-                                self.channel_pdf or refracted_nee.UNIFORM_CHANNELS,
-                                self.light_ratio or 1.0, self.light_ratio is None))
+                                self.channel_pdf or refracted_nee.UNIFORM_CHANNELS))
             self.planned += 1
             self.planned_spp += n
         return out
@@ -308,10 +264,7 @@ class _Job:
             self.acc.add(p.image, p.spp, p.seed)
             self.seconds += p.seconds
             self.workers.add(p.worker)
-            if p.parts is not None:
-                self.pilot_parts[p.index] = p.parts
             self._choose_channels()
-            self._choose_light_ratio()
             if self.use_cache:
                 cache.store(self.key, self.acc.to_arrays(),
                             _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)

@@ -26,9 +26,6 @@ class MitsubaSettings:
     # from the first PILOT_PASSES passes, refracted_nee.channel_pdf_from) or "uniform". Either is
     # unbiased, so it is not part of the cache key.
     channel_pdf: str = "auto"
-    # refracted NEE: light-traced paths per camera sample, "auto" (chosen from the pilot passes'
-    # two parts, refracted_nee.light_ratio_from) or "one". Unbiased either way: not in the key.
-    light_ratio: str = "auto"
 
 
 def gpu_present() -> bool:

@@ -103,51 +103,19 @@ def channel_pdf_from(channel_variance) -> tuple:
     return (float(q[0]), float(q[1]), float(round(1.0 - q[0] - q[1], 4)))
 
 
-LIGHT_RATIO_RANGE = (1.0 / 8.0, 4.0)   # light-traced paths per camera sample, at least and at most (1/8: a
-                                       # light-traced part with rare bright paths that 4 pilot passes missed
-                                       # costs at most 8x its variance)
-
-
-def light_ratio_from(camera_variance: float, light_variance: float, camera_s: float, light_s: float) -> float:
-    """Light-traced paths per camera sample, r, for a pass that costs camera_s + r light_s and
-    has variance camera_variance + light_variance / r (the light-traced part at r = 1): the r
-    that minimises their product (variance x time, the time to a given noise) is
-    sqrt(light_variance camera_s / (camera_variance light_s)), kept within LIGHT_RATIO_RANGE and
-    rounded to a power of 2. Any r > 0 is unbiased (the light-traced image is a mean over its paths)."""
-    lo, hi = LIGHT_RATIO_RANGE
-    vals = np.array([camera_variance, light_variance, camera_s, light_s], float)
-    if not np.isfinite(vals).all() or camera_variance <= 0 or light_s <= 0 or camera_s <= 0:
-        return 1.0
-    r = float(np.sqrt(max(light_variance, 0.0) * camera_s / (camera_variance * light_s)))
-    r = float(np.clip(r, lo, hi))
-    return float(2.0 ** np.round(np.log2(r)))
-
-
-def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, light_ratio: float = 1.0,
-                 parts: dict | None = None) -> np.ndarray:
+def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS) -> np.ndarray:
     """One pass of the estimator: the camera walk (Mitsuba's render loop over this integrator)
-    plus the light-traced part (light_ratio light paths per camera sample, at least one).
-    (H, W, 3) float32. channel_pdf: the free-flight channel probabilities (any with every
-    q_c > 0 is unbiased). parts: a dict that receives the two parts' images and seconds."""
-    import time
-
+    plus the light-traced part (one light path per camera sample). (H, W, 3) float32.
+    channel_pdf: the free-flight channel probabilities (any with every q_c > 0 is unbiased)."""
     import mitsuba as mi
 
     q = tuple(float(c) for c in channel_pdf)
     if len(q) != 3 or min(q) <= 0 or abs(sum(q) - 1.0) > 1e-6:
         raise ValueError(f"channel_pdf must be three positive probabilities summing to 1, got {channel_pdf}")
-    if not light_ratio > 0:
-        raise ValueError(f"light_ratio must be positive, got {light_ratio}")
     integ = scene_obj.integrator()
     integ.channel_pdf = q
-    t0 = time.perf_counter()
     img = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
-    t1 = time.perf_counter()
-    light = np.zeros_like(img)
     if getattr(integ, "cam", None) is not None and integ.cfg.get("light_trace", True):
         h, w = img.shape[:2]
-        light = integ.light_trace(scene_obj, max(1, int(round(float(light_ratio) * int(spp) * w * h))), int(seed))
-    if parts is not None:
-        parts.update(camera=img.astype(np.float32), light=light.astype(np.float32), camera_s=t1 - t0,
-                     light_s=time.perf_counter() - t1)
-    return (img + light).astype(np.float32)
+        img = img + integ.light_trace(scene_obj, int(spp) * w * h, int(seed))
+    return img.astype(np.float32)

@@ -230,32 +230,20 @@ def old_grid_dims(entries: int) -> list[int]:
 
 
 def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
-    """(channel probabilities, light paths per camera sample) as a reference's job chooses them
-    from its pilot passes (`mitsuba._Job`): q on a chromatic medium, r from the two parts."""
-    parts = []
-    for i in range(pilot):
-        parts.append({})
-        refracted_nee.render_image(scene, spp, 900 + i, parts=parts[-1])
-    cam = np.stack([p["camera"] for p in parts]).astype(np.float64)
-    light = np.stack([p["light"] for p in parts]).astype(np.float64)
-    mask = (cam + light).mean(0).max(-1) > 0
-    q = refracted_nee.UNIFORM_CHANNELS
-    if len(set(sc.medium.sigma_s_prime_per_mm)) > 1 or len(set(sc.medium.sigma_a_per_mm)) > 1:
-        q = refracted_nee.channel_pdf_from((cam + light).var(0, ddof=1)[mask].mean(0))
-    ratio = refracted_nee.light_ratio_from(float(cam.var(0, ddof=1)[mask].mean()), float(light.var(0, ddof=1)[mask].mean()),
-                                           float(np.mean([p["camera_s"] for p in parts])),
-                                           float(np.mean([p["light_s"] for p in parts])))
-    return q, ratio
+    """The channel probabilities a reference's job chooses from its pilot passes (`mitsuba._Job`)."""
+    if len(set(sc.medium.sigma_s_prime_per_mm)) == 1 and len(set(sc.medium.sigma_a_per_mm)) == 1:
+        return refracted_nee.UNIFORM_CHANNELS
+    pil = np.stack([refracted_nee.render_image(scene, spp, 900 + i) for i in range(pilot)]).astype(np.float64)
+    mask = pil.mean(0).max(-1) > 0
+    return refracted_nee.channel_pdf_from(pil.var(0, ddof=1)[mask].mean(0))
 
 
 def speed(scene_path, material: str, spp: int = 64, resolution: int | None = None, passes: int = 10,
           pilot: int = 4, targets=(0.02, 0.01), new_spp: int | None = None, log=print) -> list[dict]:
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
-    the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, one
-    light-traced path per camera sample and passes of `spp`; new = today's grid, the channel
-    probabilities and light ratio a job chooses from its pilot passes, and passes of the size a
-    job chooses for the image (settings.spp_per_pass_for); "new, one light path" isolates the
-    light ratio. The time to a
+    the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities and
+    passes of `spp`; new = today's grid, the channel probabilities a job chooses from its pilot
+    passes, and passes of the size a job chooses for the image (settings.spp_per_pass_for). The time to a
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
     left the answer alone."""
@@ -268,22 +256,20 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     refracted_nee.render_image(old, 1, 1)
     w, h = sc.camera.resolution
     spp_new = new_spp or settings.spp_per_pass_for(w * h)
-    q, ratio = _pilot_choice(sc, new, spp_new, pilot)
-    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS, 1.0, spp), "new, one light path": (new, q, 1.0, spp_new),
-               "new": (new, q, ratio, spp_new)}
+    q = _pilot_choice(sc, new, spp_new, pilot)
+    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS, spp), "new": (new, q, spp_new)}
     imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
     for i in range(passes):
-        for c, (k, (scene, qk, rk, n)) in enumerate(configs.items()):
+        for c, (k, (scene, qk, n)) in enumerate(configs.items()):
             t0 = time.perf_counter()
-            imgs[k].append(refracted_nee.render_image(scene, n, 7000 + 3 * i + c, qk, rk).astype(np.float64))
+            imgs[k].append(refracted_nee.render_image(scene, n, 7000 + 2 * i + c, qk).astype(np.float64))
             ts[k].append(time.perf_counter() - t0)
     out = {}
-    for k, (scene, qk, rk, n) in configs.items():
+    for k, (scene, qk, n) in configs.items():
         tab = scene.integrator().tables
         per_cell = np.diff(tab.cell_start.astype(np.int64))
         r = dict(scene=sc.name, material=material, integrator=k, grid=tab.grid_dims.tolist(),
-                 candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk),
-                 light_paths_per_sample=rk, spp_per_pass=n,
+                 candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk), spp_per_pass=n,
                  resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k]))
         for tgt in targets:
             r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
@@ -294,8 +280,7 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
         out[k]["speedup"] = o["noise2_seconds"] / out[k]["noise2_seconds"]
     for k, r in out.items():
         log(f"{sc.name}/{material} {k}: grid {r['grid']} ({r['candidates_per_cell']:.1f} candidates per cell), q "
-            f"{np.round(r['channel_pdf'], 3).tolist()}, {r['light_paths_per_sample']:g} light paths per sample: "
-            f"{r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
+            f"{np.round(r['channel_pdf'], 3).tolist()}: {r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
             f"per pass of {r['spp_per_pass']} spp; to 2%: {r['seconds_to_0.02']:.0f} s, to 1%: {r['seconds_to_0.01']:.0f} s"
             + (f"; {r['speedup']:.2f}x, z {np.round(r['z_vs_old'], 2).tolist()}" if k != "old" else ""))
     return list(out.values())
