@@ -151,8 +151,9 @@ def test_report_exits_1_and_lists_an_injected_regression(tmp_path, tiny_suite):
     r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--out", str(out), "--history", str(db), "--accept"])
     assert r.exit_code == 0, r.output
     con = sqlite3.connect(db)
-    with con:  # pretend the accepted run was much better than what the code now gives
-        con.execute("UPDATE records SET value = value - 0.2 WHERE metric = 'flip'")
+    with con:  # pretend the accepted run was much better than what the code now gives (5x lower FLIP: far
+        # beyond the 64-spp reference's own FLIP floor, 0.15-0.22 depending on how its passes fall)
+        con.execute("UPDATE records SET value = value * 0.2 WHERE metric = 'flip'")
     con.close()
     r = CliRunner().invoke(main, ["report", "--suite", str(tiny_suite), "--out", str(out), "--history", str(db)])
     assert r.exit_code == 1
