@@ -362,6 +362,11 @@ def test_pass_size_follows_the_image_and_keeps_enough_passes():
     assert mitsuba.Budget(spp=1 << 24).pass_spp(64 * 64) == 256
     assert mitsuba.Budget(spp=1024).pass_spp(64 * 64) == 1024 // mitsuba.MIN_PASSES
     assert mitsuba.Budget(spp=1024, spp_per_pass=32).pass_spp(64 * 64) == 32
+    grey = _tiny_sphere("smooth_dielectric", res=12, material={
+        "sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3})
+    r = mitsuba.render(grey, mitsuba.Budget(spp=64), use_cache=False, progress=False)
+    assert r.sidecar["passes"] == mitsuba.MIN_PASSES and r.sidecar["spp"] == 64
+    # a chromatic medium's 4 pilot passes (uniform channel probabilities) are a quarter of a pass
     r = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12), mitsuba.Budget(spp=64), use_cache=False,
                        progress=False)
-    assert r.sidecar["passes"] == mitsuba.MIN_PASSES and r.sidecar["spp"] == 64
+    assert r.sidecar["spp"] == 64 and r.sidecar["passes"] == mitsuba.PILOT_PASSES + (64 - mitsuba.PILOT_PASSES * 2) // 8

@@ -246,8 +246,10 @@ class _Job:
                 break   # the channel probabilities wait for the pilot passes
             # at least two passes, so that both halves and the variance exist
             w, h = self.scene.camera.resolution
-            n = min(b.pass_spp(w * h), max(b.spp // 2, 1), b.spp - self.planned_spp)
             i = self.planned
+            full = b.pass_spp(w * h)
+            pilot = self.channel_pdf is None   # the pilot passes (uniform q) are a quarter of a pass
+            n = min(max(full // 4, 1) if pilot else full, max(b.spp // 2, 1), b.spp - self.planned_spp)
             out.append(PassTask(self.key, i, b.seed * 1_000_003 + i, int(n), self.settings.variant,
                                 self.scene_dict, self.ply_bytes, self.ply_name,
                                 self.channel_pdf or refracted_nee.UNIFORM_CHANNELS))
