@@ -24,8 +24,11 @@ def references_group():
               help="stop a reference at this relative noise")
 @click.option("--scenes", help="comma-separated scene file stems of the suite (default: all)")
 @click.option("--materials", help="comma-separated materials of the suite (default: all)")
-def references_build(suite, into, seconds, target_noise, scenes, materials):
-    """Render every missing or too-noisy reference of SUITE into INTO, one line per reference."""
+@click.option("--quiet", is_flag=True, help="no progress: only the line per reference (else a bar on a terminal, "
+                                            "or a line per pass on stderr)")
+def references_build(suite, into, seconds, target_noise, scenes, materials, quiet):
+    """Render every missing or too-noisy reference of SUITE into INTO, one line per reference,
+    with its progress (spp, seconds, noise, time left) while it renders."""
     from harness.core import images
     from harness.pipeline import suite as suite_mod
     from harness.reference import store
@@ -33,4 +36,4 @@ def references_build(suite, into, seconds, target_noise, scenes, materials):
     images.check_writable_dir(Path(into))
     store.build(suite_mod.load_suite(suite), Path(into), seconds, target_noise,
                      scenes=scenes.split(",") if scenes else None,
-                     materials=materials.split(",") if materials else None, log=click.echo)
+                     materials=materials.split(",") if materials else None, log=click.echo, progress=not quiet)

@@ -417,7 +417,9 @@ def _eta_text(jobs, started) -> str:
             continue
         want = j.budget.spp
         n = j.noise()
-        if j.budget.target_noise and np.isfinite(n) and n > 0:
+        if j.budget.target_noise and not (np.isfinite(n) and n > 0):
+            return ""    # its noise is not known yet (one pass): no honest estimate
+        if j.budget.target_noise:
             want = min(want, int(j.acc.spp * (n / j.budget.target_noise) ** 2) + 1)
         left += max(want - j.acc.spp, 0)
     secs = (time.perf_counter() - t0) / done * left
