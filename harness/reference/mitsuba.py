@@ -27,6 +27,7 @@ from harness.reference.mitsuba_rules import (  # noqa: F401
     choose_settings,
     choose_variant,
     gpu_present,
+    is_grey,
     rr_depth,
 )
 from harness.reference.mitsuba_scene import (  # noqa: F401
@@ -211,9 +212,8 @@ class _Job:
     def adapts_channels(self) -> bool:
         """Whether this reference chooses its free-flight channel probabilities from its pilot
         passes (refracted NEE on a chromatic medium, settings.channel_pdf "auto")."""
-        m = self.scene.medium
-        chromatic = len(set(m.sigma_s_prime_per_mm)) > 1 or len(set(m.sigma_a_per_mm)) > 1
-        return self.settings.integrator == refracted_nee.NAME and chromatic and self.settings.channel_pdf == "auto"
+        return (self.settings.integrator == refracted_nee.NAME and not is_grey(self.scene.medium)
+                and self.settings.channel_pdf == "auto")
 
     def _choose_channels(self) -> None:
         """Once PILOT_PASSES passes are merged: q from their per-channel variance over the object

@@ -44,7 +44,8 @@ def choose_variant(needs_jit: bool = False) -> str:
     return "llvm_ad_rgb" if needs_jit else "scalar_rgb"
 
 
-def _is_grey(m) -> bool:
+def is_grey(m) -> bool:
+    """One medium for all three channels (no spectral MIS, no channel probabilities to choose)."""
     return len(set(m.sigma_s_prime_per_mm)) == 1 and len(set(m.sigma_a_per_mm)) == 1
 
 
@@ -76,7 +77,7 @@ def choose_settings(scene) -> MitsubaSettings:
       rendered 2.7% dark at 4k spp, heavy-tailed weights; without it, +0.4% within noise).
     """
     m = scene.medium
-    grey = _is_grey(m)
+    grey = is_grey(m)
     rr = rr_depth(scene)
     if scene.boundary.kind == "smooth_dielectric":
         why = (f"smooth dielectric (eta {scene.eta_effective:g}) under a parallel light -> refracted "

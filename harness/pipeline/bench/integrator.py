@@ -45,6 +45,12 @@ def _setup(scene_path, material: str, resolution: int | None):
     return sc, mi, mitsuba.scene_dict(sc, st)
 
 
+def _with_config(d: dict, **updates):
+    """The Mitsuba scene of dict `d` with its integrator's config updated (a part switched off)."""
+    base = json.loads(d["integrator"]["config"])
+    return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(base, **updates)))))
+
+
 def _timed(mi, scene, spp: int, seed: int):
     t0 = time.perf_counter()
     img = np.asarray(mi.render(scene, spp=spp, seed=seed), np.float64)
@@ -81,11 +87,9 @@ def grids(scene_path, material: str, spp: int = 64, resolution: int = 32, finer:
 
 def parts(scene_path, material: str, spp: int = 32, resolution: int = 32, rounds: int = 5, log=print) -> list[dict]:
     sc, mi, d = _setup(scene_path, material, resolution)
-    base = json.loads(d["integrator"]["config"])
     configs = {"full": {}, "no light walk": {"light_walk": False}, "no tabled beams": {"tabled": "none"},
                "neither": {"light_walk": False, "tabled": "none"}}
-    scenes = {k: mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(base, **p)))))
-              for k, p in configs.items()}
+    scenes = {k: _with_config(d, **p) for k, p in configs.items()}
     times = {k: [] for k in configs}
     for s in scenes.values():
         mi.render(s, spp=1, seed=1)
@@ -106,12 +110,11 @@ def variance(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     missing paths), from independent passes: seconds, mean, noise per pass, the share of the
     variance in the top 1% of pixels and the brightest sample over the mean (fireflies)."""
     sc, mi, d = _setup(scene_path, material, resolution)
-    base = json.loads(d["integrator"]["config"])
     configs = {"full": {}, "no light tracing": {"light_trace": False}, "no light walk": {"light_walk": False},
                "direct beams only": {"tabled": "direct", "light_walk": False, "light_trace": False}}
     rows = []
     for k, p in configs.items():
-        scene = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(base, **p)))))
+        scene = _with_config(d, **p)
         refracted_nee.render_image(scene, 1, 1)
         imgs, ts = [], []
         for i in range(passes):
@@ -142,20 +145,12 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
         dd = dict(d, sensor=dict(d["sensor"], sampler={"type": name, "sample_count": spp}))
         scene = mitsuba._instantiate(dd)
         mi.render(scene, spp=spp, seed=99)
-        means, ts, imgs = [], [], []
+        imgs, ts = [], []
         for s in range(passes):
             img, t = _timed(mi, scene, spp, 5000 + s)
-            means.append(img.reshape(-1, 3).mean(0))
-            imgs.append(img)
+            imgs.append(img[..., :3])
             ts.append(t)
-        stack = np.stack(imgs)
-        m = stack.mean(0)
-        mask = m.max(-1) > 0
-        noise = float(np.sqrt(stack.var(0, ddof=1)[mask].mean()) / m[mask].mean())
-        out[name] = {"scene": sc.name, "material": material, "sampler": name, "mean_rgb": np.mean(means, 0).tolist(),
-                     "stderr_rgb": (np.std(means, 0, ddof=1) / np.sqrt(passes)).tolist(),
-                     "noise_per_pass": noise, "seconds_per_pass": float(np.median(ts)),
-                     "noise2_seconds": noise ** 2 * float(np.median(ts)),
+        out[name] = {"scene": sc.name, "material": material, "sampler": name, **_pass_stats(imgs, ts),
                      "loop_draw_correlation": refracted_nee_kernel.loop_draw_correlation(name, spp)}
     ref = out[names[0]]
     for name in names:
@@ -196,11 +191,7 @@ def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     sc, mi, d = _setup(scene_path, material, resolution)
     scene = mitsuba._instantiate(d)
     refracted_nee.render_image(scene, 1, 1)
-    pil = np.stack([refracted_nee.render_image(scene, spp, 900 + i) for i in range(pilot)]).astype(np.float64)
-    m = pil.mean(0)
-    mask = m.max(-1) > 0
-    q = refracted_nee.channel_pdf_from(pil.var(0, ddof=1)[mask].mean(0))
-    configs = {"uniform": refracted_nee.UNIFORM_CHANNELS, "chosen": q}
+    configs = {"uniform": refracted_nee.UNIFORM_CHANNELS, "chosen": _pilot_choice(sc, scene, spp, pilot)}
     imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
     for s in range(passes):
         for k, qk in configs.items():
@@ -231,7 +222,7 @@ def old_grid_dims(entries: int) -> list[int]:
 
 def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
     """The channel probabilities a reference's job chooses from its pilot passes (`mitsuba._Job`)."""
-    if len(set(sc.medium.sigma_s_prime_per_mm)) == 1 and len(set(sc.medium.sigma_a_per_mm)) == 1:
+    if mitsuba.is_grey(sc.medium):
         return refracted_nee.UNIFORM_CHANNELS
     pil = np.stack([refracted_nee.render_image(scene, spp, 900 + i) for i in range(pilot)]).astype(np.float64)
     mask = pil.mean(0).max(-1) > 0
