@@ -175,7 +175,10 @@ def test_eta_1_equals_the_index_matched_reference(make):
 @pytest.mark.parametrize("shape", ["icosphere", "u_block"])
 def test_grid_search_equals_brute_force_loop(tmp_path, shape):
     """Same seeds, same image: the candidate grid changes the work, never the answer (a
-    tessellated mesh's grid, and the fixed fine grid of a small planar one)."""
+    tessellated mesh's grid, and the fixed fine grid of a small planar one). The lookups'
+    roulette is off: its probabilities come from the cells, so they differ by grid."""
+    import json
+
     import mitsuba as mi
     import trimesh
 
@@ -192,6 +195,7 @@ def test_grid_search_equals_brute_force_loop(tmp_path, shape):
     st = mitsuba.choose_settings(sc)
     mitsuba.set_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
+    d["integrator"]["config"] = json.dumps(dict(json.loads(d["integrator"]["config"]), nee_tau=0.0))
     imgs = []
     for grid in ("", "1,1,1"):
         dd = dict(d, integrator=dict(d["integrator"], grid=grid)) if grid else d
@@ -289,6 +293,65 @@ def test_channel_pdf_leaves_the_mean_unchanged(make):
         for m in means[1:]:
             z = (m.mean(0) - base.mean(0)) / np.sqrt(m.var(0, ddof=1) / passes + base.var(0, ddof=1) / passes)
             assert np.all(np.abs(z) < 3.5), (z, m.mean(0), base.mean(0))
+
+
+@pytest.mark.parametrize("make", [_tiny_u_block, pytest.param(_tiny_torus, marks=pytest.mark.slow)],
+                         ids=["u_block", "torus"])
+def test_beam_lookup_roulette_leaves_the_mean_unchanged(make):
+    """The rouletted beam lookups (a lookup with probability min(1, B / tau), weighted 1 / p) are
+    the same estimator: with tau far above the default, so that most lookups are skipped, the
+    image equals every lookup's within noise, per channel and per image half, at eta 1.3."""
+    import json
+
+    from harness.reference import refracted_nee as rn
+    from harness.reference import refracted_nee_kernel as kernel
+
+    sc = make("smooth_dielectric")
+    sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_variant(st.variant, st.integrator)
+    d = mitsuba.scene_dict(sc, st)
+    scenes = []
+    for tau in (0.0, 0.5):
+        cfg = dict(json.loads(d["integrator"]["config"]), nee_tau=tau)
+        scenes.append(mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg)))))
+    passes = 12
+    stacks = [np.stack([rn.render_image(s, 16, 300 + i) for i in range(passes)]).astype(np.float64) for s in scenes]
+    integ = scenes[1].integrator()
+    bound = kernel.cell_bounds(integ.tables, integ.cfg["sigma_s"], integ.cfg["sigma_a"])
+    assert 0.3 < np.mean(bound[bound > 0] < 0.5 * integ.tables.irradiance.max()), "the test must roulette most lookups"
+    assert not np.array_equal(stacks[0], stacks[1])
+    obj = stacks[0].mean(0).max(-1) > 0
+    w = obj.shape[1]
+    for region in (obj, obj & (np.arange(w) < w // 2)[None, :], obj & (np.arange(w) >= w // 2)[None, :]):
+        full, rouletted = (s[:, region].mean(1) for s in stacks)
+        z = (rouletted.mean(0) - full.mean(0)) / np.sqrt(rouletted.var(0, ddof=1) / passes
+                                                        + full.var(0, ddof=1) / passes)
+        assert np.all(np.abs(z) < 3.5), (z, rouletted.mean(0), full.mean(0))
+
+
+def test_cell_bounds_hold_every_beam_term():
+    """B(cell) >= every beam term that beams_at adds anywhere in the cell: sampled points of the
+    sphere's tables, their beam terms computed on the host from the prism coefficients."""
+    from harness.reference import refracted_nee_kernel as kernel
+
+    _, t = _sphere_tables()                               # radius 5, sigma_t 0.3
+    st = np.array([0.3, 0.3, 0.3])
+    bound = kernel.cell_bounds(t, [0.25] * 3, [0.05] * 3)
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-5, 5, (6000, 3))
+    x = x[np.linalg.norm(x, axis=1) < 4.75]
+    rel = (x - t.grid_origin) / t.grid_cell
+    idx = np.clip(np.floor(rel).astype(int), 0, t.grid_dims - 1)
+    cid = (idx[:, 0] * t.grid_dims[1] + idx[:, 1]) * t.grid_dims[2] + idx[:, 2]
+    P = np.asarray(t.prism, float)
+    s = x @ P[:, 0, :3].T - P[:, 0, 3]
+    al = x @ P[:, 1, :3].T - P[:, 1, 3]
+    be = x @ P[:, 2, :3].T - P[:, 2, 3]
+    inside = (s > 0) & (al >= 0) & (be >= 0) & (al + be <= 1)
+    term = (inside * t.irradiance.max(1)[None, :] * np.exp(-st.min() * np.maximum(s, 0))).max(1)
+    assert (term > 0).mean() > 0.5
+    assert np.all(term <= bound[cid] * (1 + 1e-9) + 1e-12)
 
 
 def test_a_job_chooses_its_channels_after_the_pilot_and_says_so():

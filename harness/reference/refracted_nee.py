@@ -12,7 +12,10 @@ one medium scattering by three strategies that partition the paths (nothing coun
    for every tabled *chain* c whose beam reaches x (`beams.py`, `chains.py`): the direct beam of
    every lit face, and on every mesh the chains of reflections and refractions (up to 4 events on
    planar objects, 2 on tessellated meshes) that carry enough of the first-collision source.
-   All paths whose light ends in a tabled chain.
+   All paths whose light ends in a tabled chain. Where every beam term of x's grid cell is faint
+   (its bound below NEE_TAU x the brightest entry's irradiance, deep inside), the lookup is made
+   with probability B / tau and weighted by its inverse: exact in expectation, and the long walks
+   of a high-albedo medium skip most of their lookups.
 2. **Light walk, straight links.** One light subpath per camera sample follows the uncollided
    light through the boundary (Fresnel-sampled) and keeps one segment of a chain the tables do
    not hold (or one after a specular link since its last collision); every camera vertex

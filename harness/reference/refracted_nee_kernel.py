@@ -49,6 +49,34 @@ def _hits_plane(scene, plane_of_face, o, d, plane, ok):
     return si, ok
 
 
+# A beam lookup is rouletted where its cell's bound is below NEE_TAU x the brightest entry's
+# irradiance. Measured (BENCHMARKS.md): 1.0-1.6x to equal noise on the default scenes.
+NEE_TAU = 0.1
+
+
+def cell_bounds(t, sigma_s, sigma_a) -> np.ndarray:
+    """Per grid cell, an upper bound on any one beam term of its candidates (what one entry can
+    add to beams_at anywhere in the cell): max over candidates of max irradiance x
+    exp(-sigma_t,min s_lo), s_lo the least distance back along the beam over the cell's box
+    (every later leg only attenuates). Zero for a cell with no candidates."""
+    dims = np.asarray(t.grid_dims, np.int64)
+    n_cells = int(dims.prod())
+    counts = np.diff(t.cell_start.astype(np.int64))
+    cell_of_pair = np.repeat(np.arange(n_cells), counts)
+    iz = cell_of_pair % dims[2]
+    iy = (cell_of_pair // dims[2]) % dims[1]
+    ix = cell_of_pair // (dims[1] * dims[2])
+    cell = np.asarray(t.grid_cell, float)
+    centre = np.asarray(t.grid_origin, float) + (np.stack([ix, iy, iz], -1) + 0.5) * cell
+    S = np.asarray(t.prism, float)[t.cell_faces.astype(np.int64), 0]
+    s_lo = np.einsum("ij,ij->i", centre, S[:, :3]) - S[:, 3] - np.abs(S[:, :3]) @ (0.5 * cell)
+    st_min = float(np.min(np.asarray(sigma_s, float) + np.asarray(sigma_a, float)))
+    irr = np.asarray(t.irradiance, float)[t.cell_faces.astype(np.int64)].max(axis=1)
+    out = np.zeros(n_cells)
+    np.maximum.at(out, cell_of_pair, irr * np.exp(-st_min * np.maximum(s_lo, 0.0)))
+    return out
+
+
 def _pinhole(cam: dict | None) -> dict | None:
     """The camera of the config (origin, target, up, fov, resolution) as the kernel's pinhole
     basis, or None."""
@@ -104,6 +132,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 "keys": mi.UInt64(np.ascontiguousarray(t.tabled_keys, np.uint64)),
             }
             self.has_legs = len(lg["dir"]) > 0
+            self.dev["cell_bound"] = _F(cell_bounds(t, self.cfg["sigma_s"], self.cfg["sigma_a"]))
             if self.has_legs:
                 self.dev.update({"leg_dir": _F(lg["dir"]), "leg_off": _F(lg["off"]),
                                  "leg_plane": _U(lg["plane"]), "leg_inside": _F(lg["inside"])})
@@ -129,6 +158,11 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             tab = self.cfg.get("tabled", "all")
             self.n_entries_max = int(len(t.v0)) if tab == "all" else int(t.n_direct) if tab == "direct" else 0
             self.walk = bool(self.cfg.get("light_walk", True))
+            # the old integrator's way, for `tsmh bench --integrator --measure speed`: shadow rays
+            # on every link of the light walk's connections, even inside a convex object
+            self.link_tests = (not self.convex) or bool(self.cfg.get("convex_link_tests", False))
+            irr_max = float(np.max(t.irradiance)) if len(t.irradiance) else 0.0
+            self.nee_tau = float(self.cfg.get("nee_tau", NEE_TAU)) * irr_max
 
         def _upload_faces(self, v, f, t):
             """Face normals and points, the camera grid (tessellated meshes), the plane table."""
@@ -231,6 +265,19 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 acc += dr.select(ok, c, 0.0)
                 j += 1
             return acc
+
+        def beams_at_rouletted(self, scene, sampler, x, active):
+            """beams_at(x), looked up with probability p = min(1, B / tau) and weighted 1 / p, where
+            B bounds every beam term of x's cell (`cell_bounds`) and tau is nee_tau x the brightest
+            entry's irradiance: exact in expectation for any p > 0, and the many vertices deep
+            inside, whose beams are all faint, skip most lookups (nee_tau = 0: every lookup)."""
+            if self.nee_tau <= 0:
+                return self.beams_at(scene, x, active)
+            cid = _cell_of(x, self.g_origin, self.g_cell, self.dims)
+            bound = dr.gather(mi.Float, self.dev["cell_bound"], cid, active)
+            p = dr.minimum(bound * (1.0 / self.nee_tau), 1.0)
+            active &= sampler.next_1d(active) < p
+            return self.beams_at(scene, x, active) * dr.select(p > 0, dr.rcp(p), 0.0)
 
         @dr.syntax
         def tabled(self, key, valid):
@@ -392,9 +439,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             to_y = y - x
             dist = dr.norm(to_y)
             ok &= dist > 0
-            vis = mi.Ray3f(x, to_y / dr.maximum(dist, 1e-30))
-            vis.maxt = dist * (1.0 - 1e-4)
-            ok &= ~scene.ray_test(vis, ok)
+            if self.link_tests:   # inside a convex object every straight link stays in the medium
+                vis = mi.Ray3f(x, to_y / dr.maximum(dist, 1e-30))
+                vis.maxt = dist * (1.0 - 1e-4)
+                ok &= ~scene.ray_test(vis, ok)
             e = phi * sig_s * dr.exp(-sig_t * (s + dist)) * ((tb - ta) / h * (1.0 / (4.0 * np.pi)))
             return dr.select(ok, e, 0.0)
 
@@ -566,8 +614,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             x = ray.o + tt * ray.d
             n_scat = n_scat + dr.select(scatter & active, 1, 0)
             first_only = self.single_only
-            nee = self.beams_at(scene, x, scatter & active & (n_scat >= self.min_vertices) &
-                                ((n_scat == 1) | (not first_only)))
+            nee = self.beams_at_rouletted(scene, sampler, x, scatter & active & (n_scat >= self.min_vertices) &
+                                          ((n_scat == 1) | (not first_only)))
             if self.walk and not first_only:
                 nee += self.connect(scene, sampler, x, *seg, scatter & active)
             L = L + dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)

@@ -169,13 +169,21 @@ def _z(row, base) -> list:
             / np.sqrt(np.square(row["stderr_rgb"]) + np.square(base["stderr_rgb"]) + 1e-300)).tolist()
 
 
-def _pass_stats(imgs, ts) -> dict:
+def _common_mask(*image_lists) -> np.ndarray:
+    """The object pixels of configurations compared with each other: every pixel that any of them
+    lit. Each configuration's own mask would drop a different few dim edge pixels (a pixel whose
+    rare paths all missed), and the means over different pixels differ by more than their noise."""
+    return np.logical_or.reduce([np.stack(imgs).mean(0).max(-1) > 0 for imgs in image_lists])
+
+
+def _pass_stats(imgs, ts, mask=None) -> dict:
     """Mean per channel with its standard error over independent passes, the relative noise of
     one pass (RMS per-pixel std. dev. / mean, object pixels: the references' definition) and the
-    median seconds per pass."""
+    median seconds per pass. mask: the object pixels (default: those these passes lit; give the
+    same mask to configurations that are compared, `_common_mask`)."""
     stack = np.stack(imgs)
     m = stack.mean(0)
-    mask = m.max(-1) > 0
+    mask = m.max(-1) > 0 if mask is None else mask
     means = stack[:, mask].mean(1)
     noise = float(np.sqrt(stack.var(0, ddof=1)[mask].mean()) / m[mask].mean())
     return {"mean_rgb": means.mean(0).tolist(), "stderr_rgb": (means.std(0, ddof=1) / np.sqrt(len(imgs))).tolist(),
@@ -198,8 +206,9 @@ def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
             t0 = time.perf_counter()
             imgs[k].append(refracted_nee.render_image(scene, spp, 7000 + 2 * s + (k == "chosen"), qk).astype(np.float64))
             ts[k].append(time.perf_counter() - t0)
+    mask = _common_mask(*imgs.values())
     out = {k: dict(scene=sc.name, material=material, channel_pdf=list(configs[k]), spp=spp, resolution=resolution,
-                   passes=passes, **_pass_stats(imgs[k], ts[k])) for k in configs}
+                   passes=passes, **_pass_stats(imgs[k], ts[k], mask)) for k in configs}
     u, c = out["uniform"], out["chosen"]
     c["z_vs_uniform"] = _z(c, u)
     c["speedup_to_equal_noise"] = u["noise2_seconds"] / c["noise2_seconds"]
@@ -232,8 +241,9 @@ def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
 def speed(scene_path, material: str, spp: int = 64, resolution: int | None = None, passes: int = 10,
           pilot: int = 4, targets=(0.02, 0.01), new_spp: int | None = None, log=print) -> list[dict]:
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
-    the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities and
-    passes of `spp`; new = today's grid, the channel probabilities a job chooses from its pilot
+    the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, every
+    beam lookup and every link's shadow ray, and passes of `spp`; new = today's grid, rouletted
+    beam lookups, no shadow rays for links inside a convex object, the channel probabilities a job chooses from its pilot
     passes, and passes of the size a job chooses for the image (settings.spp_per_pass_for). The time to a
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
@@ -243,7 +253,9 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     refracted_nee.render_image(new, 1, 1)
     tab_new = new.integrator().tables
     dims_old = old_grid_dims(len(tab_new.v0))
-    old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)))))
+    old_cfg = json.dumps(dict(json.loads(d["integrator"]["config"]), nee_tau=0.0, convex_link_tests=True))
+    old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)),
+                                                       config=old_cfg)))
     refracted_nee.render_image(old, 1, 1)
     w, h = sc.camera.resolution
     spp_new = new_spp or settings.spp_per_pass_for(w * h)
@@ -256,12 +268,13 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
             imgs[k].append(refracted_nee.render_image(scene, n, 7000 + 2 * i + c, qk).astype(np.float64))
             ts[k].append(time.perf_counter() - t0)
     out = {}
+    mask = _common_mask(*imgs.values())
     for k, (scene, qk, n) in configs.items():
         tab = scene.integrator().tables
         per_cell = np.diff(tab.cell_start.astype(np.int64))
         r = dict(scene=sc.name, material=material, integrator=k, grid=tab.grid_dims.tolist(),
                  candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk), spp_per_pass=n,
-                 resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k]))
+                 resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k], mask))
         for tgt in targets:
             r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
         out[k] = r
