@@ -150,8 +150,11 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
             img, t = _timed(mi, scene, spp, 5000 + s)
             imgs.append(img[..., :3])
             ts.append(t)
-        out[name] = {"scene": sc.name, "material": material, "sampler": name, **_pass_stats(imgs, ts),
+        out[name] = {"scene": sc.name, "material": material, "sampler": name, "_imgs": imgs, "_ts": ts,
                      "loop_draw_correlation": refracted_nee_kernel.loop_draw_correlation(name, spp)}
+    mask = _common_mask(*(r["_imgs"] for r in out.values()))  # one pixel set for every sampler compared
+    for r in out.values():
+        r.update(_pass_stats(r.pop("_imgs"), r.pop("_ts"), mask))
     ref = out[names[0]]
     for name in names:
         r = out[name]
