@@ -396,3 +396,28 @@ def test_a_full_disk_is_named_and_leaves_no_partial_files(tmp_path, monkeypatch,
     assert not [q for q in files if q.name.startswith(".")], files
     assert not [q for q in files if q.suffix == ".exr" and not q.with_suffix(".json").exists()
                 and not q.name.endswith((".var.exr", ".flip.exr"))], files
+
+
+@pytest.mark.parametrize("suite_name", ["default", "index_matched"])
+def test_every_case_of_the_shipped_suites_has_a_committed_reference_at_two_percent(suite_name):
+    """The README promises that the shipped suites wait for no path tracer: every scene x material
+    of `default` and `index_matched` has a committed reference (looked up only in
+    scenes/references, at the scene file's own resolution) with relative noise <= 2%. A scene
+    file whose resolution or medium changes without `tsmh references build` fails here."""
+    from harness.pipeline.suite import load_suite
+    from harness.reference.store import ReferenceStore
+
+    suite = load_suite(suite_name)
+    committed = ReferenceStore(cache.COMMITTED_ROOT)
+    missing = []
+    for sp in suite.scenes:
+        base = spec.load(sp)
+        for m in suite.materials or [None]:
+            sc = base.with_material(m) if m else base
+            ref = committed.mitsuba(sc, None, render_missing=False)
+            if ref is None or ref.sidecar["relative_noise"] > 0.02 or list(ref.mean.shape[:2]) != list(
+                    sc.camera.resolution)[::-1]:
+                missing.append(f"{sc.name}/{sc.medium.name}" + ("" if ref is None else
+                               f" ({ref.sidecar['relative_noise']:.2%} noise, {ref.mean.shape[1]}x{ref.mean.shape[0]})"))
+    assert not missing, (f"no committed reference at <= 2% for {missing}; run `tsmh references build --suite "
+                         f"{suite_name} --into scenes/references --target-noise 0.02`")

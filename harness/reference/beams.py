@@ -32,9 +32,14 @@ from harness.reference import chains as chains_mod
 
 PRUNE = 1e-5               # beam terms below this fraction of the incident irradiance are dropped
 PLANAR_MAX_PLANES = 24       # up to this many planes: one-reflection beams are exact (ray-cast)
-GRID_TARGET_CANDIDATES = 24  # aim for about this many candidate faces per grid cell
+# The candidate grids have 4 ceil(c F^(1/3) / 4) cells per axis, F the entries (faces), within
+# [MIN_GRID, MAX_GRID]. The beam tables' c: 4 (the sphere's 20,480 faces: 88^3, 13-20 candidates per
+# cell) renders 1.2x faster than 2 (44^3, 33-50) and builds in 15-28 s once (cached); BENCHMARKS.md.
+BEAM_GRID_CELLS_PER_ROOT = 4.0
+CAMERA_GRID_CELLS_PER_ROOT = 2.0   # a finer camera grid did not speed the light tracer (BENCHMARKS.md)
 MIN_GRID = 32                # cells per axis at least (measured on the u_block: 22-60 entries, one cell listing them
                              # all -> 2.7-13 candidates per cell, renders 1.5-1.9x faster, the same images)
+MAX_GRID = 96
 
 
 fresnel_internal = optics.fresnel_internal   # light inside meeting the boundary (1 beyond the critical angle)
@@ -190,14 +195,15 @@ def _overlaps(centres, half, S, Al, Be, s_max, AB=None):
     return (s_hi > 0) & (s_lo < s_max[None, :]) & (a_hi >= 0) & (b_hi >= 0) & (ab_lo <= 1)
 
 
-def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None, AB=None):
+def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None, AB=None, cells_per_root=CAMERA_GRID_CELLS_PER_ROOT):
     """Conservative candidate lists (CSR) over a uniform grid: cell c lists face f unless the
     cell lies wholly outside f's refracted prism (or wholly beyond s_max along its beam). Built in
-    two levels (coarse cells, then 4^3 sub-cells of each) to keep the pair tests few."""
+    two levels (coarse cells, then 4^3 sub-cells of each) to keep the pair tests few. Without
+    grid_dims: 4 ceil(cells_per_root F^(1/3) / 4) cells per axis, within [MIN_GRID, MAX_GRID]."""
     F = len(S)
     ext = np.maximum(hi - lo, 1e-9)
     if grid_dims is None:
-        k = int(np.clip(np.ceil(2.0 * F ** (1.0 / 3.0) / 4.0), 1, 24))  # coarse cells per axis
+        k = int(np.clip(np.ceil(cells_per_root * F ** (1.0 / 3.0) / 4.0), 1, MAX_GRID // 4))  # coarse cells per axis
         grid_dims = np.full(3, max(4 * k, MIN_GRID))
     grid_dims = np.asarray(grid_dims, int)
     cell = ext / grid_dims
@@ -303,8 +309,9 @@ def _refract_dirs(d, n, eta):
     return w, cos_i, cos_t
 
 
-BUILD_VERSION = 3           # bump when build() changes what it returns: part of the on-disk key
+BUILD_VERSION = 4           # bump when build() changes what it returns: part of the on-disk key
 # 3: at least 32^3 cells (small and planar meshes had one cell listing every entry; same images)
+# 4: a finer grid for tessellated meshes (BEAM_GRID_CELLS_PER_ROOT 4, was 2; same expectation)
 CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power
 PLANAR_MAX_EVENTS = 4       # chains of up to this many surface events are tabled on planar objects
 MESH_MAX_EVENTS = 2         # ... and on tessellated meshes
@@ -354,7 +361,8 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     lo, hi = v.min(axis=0), v.max(axis=0)
     pad = 1e-4 * scale
     S, Al, Be = prism_coefficients(tri[faces_all, 0], a, b, n_all, w_all)
-    go, gc, gd, start, cf = _grid(S, Al, Be, _reach_mm(irr_all, E, sigma_t), lo - pad, hi + pad, grid_dims)
+    go, gc, gd, start, cf = _grid(S, Al, Be, _reach_mm(irr_all, E, sigma_t), lo - pad, hi + pad, grid_dims,
+                                  cells_per_root=BEAM_GRID_CELLS_PER_ROOT)
     tables = BeamTables(tri[faces_all, 0], a, b, n_all, w_all, irr_all, go, gc, gd, start, cf, pid, n_planes, planar,
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))
     tables.n_direct = n_direct
