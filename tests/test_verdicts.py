@@ -6,6 +6,7 @@ import pytest
 from click.testing import CliRunner
 
 from harness.cli import main
+from harness.core import cache
 from harness.core.errors import HarnessError
 from harness.evaluate import metrics, thresholds
 from harness.physics import profiles
@@ -130,7 +131,10 @@ def test_dry_run_prints_the_plan_and_its_cost_and_renders_nothing(tmp_path, monk
                                   "--variants", "paper,fastest", "--spp", "64", "--dry-run", "--out", str(tmp_path / "o")])
     assert r.exit_code == 0, r.output
     assert "plan: 2 scene x material, 2 method(s): paper, fastest" in r.output
-    assert "sphere/Marble: cached: 11,776 spp" in r.output
+    committed = ReferenceStore(cache.COMMITTED_ROOT).mitsuba(spec.load(ROOT / "scenes" / "sphere.toml"), None,
+                                                             render_missing=False)
+    assert committed is not None, "the committed sphere/Marble reference is missing"
+    assert f"sphere/Marble: cached: {committed.sidecar['spp']:,} spp" in r.output
     assert "tiny/Skin1: to render: 0 -> 64 spp, about" in r.output and "a probe on the scene" in r.output
     assert not (tmp_path / "o").exists()
     assert not list((tmp_path / "cache").glob("*.npz"))     # the probe's passes are not a reference
