@@ -281,6 +281,7 @@ def test_cone_light_check_u_block_dense(material):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)   # 18 directions, each with its own beam tables (30-55 s each for the torus)
 @pytest.mark.parametrize("primitive", ["sphere", "torus"])
 def test_cone_light_check_tessellated(primitive):
     sc = spec.parse({"object": {"primitive": primitive, "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.core import cache
+from harness.core import cache, settings
 from harness.physics import optics
 from harness.reference import dipole, mitsuba
 from harness.scene import spec
@@ -421,3 +421,29 @@ def test_every_case_of_the_shipped_suites_has_a_committed_reference_at_two_perce
                                f" ({ref.sidecar['relative_noise']:.2%} noise, {ref.mean.shape[1]}x{ref.mean.shape[0]})"))
     assert not missing, (f"no committed reference at <= 2% for {missing}; run `tsmh references build --suite "
                          f"{suite_name} --into scenes/references --target-noise 0.02`")
+
+
+def test_every_profile_integral_of_the_default_suite_is_committed_and_current():
+    """The README promises that the default report renders no diffusion-profile integral: every
+    scene x material x profile of the ladder has a committed entry under scenes/references, found
+    by the very key the report asks the store for (`ReferenceStore.dipole_key`, which holds the
+    integrator's RENDERER_VERSION and the scene's content hash). A change to the profile or
+    dipole code that changes the key fails here, naming the cases to re-render and copy."""
+    from harness.pipeline.compare import ladder_profiles
+    from harness.pipeline.suite import load_suite
+    from harness.reference.store import ReferenceStore
+
+    suite = load_suite("default")
+    missing = []
+    for sp in suite.scenes:
+        base = spec.load(sp)
+        for m in suite.materials or [None]:
+            sc = base.with_material(m) if m else base
+            w, h = sc.camera.resolution
+            for p in ladder_profiles(suite.profiles):
+                key = ReferenceStore.dipole_key(sc, suite.dipole_samples, 0, p, None,
+                                                None if suite.dipole_samples is not None else settings.DIPOLE_TARGET_NOISE)
+                if cache.load(key, cache.COMMITTED_ROOT, shapes={k: (h, w, 3) for k in ("mean", "var", "h0", "h1")}) is None:
+                    missing.append(f"{sc.name}/{sc.medium.name}/{p}")
+    assert not missing, (f"no committed profile integral for {missing}: run `make report` with an empty "
+                         "TSMH_CACHE, copy the new dipole entries from it into scenes/references and delete the stale ones")

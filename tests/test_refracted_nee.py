@@ -282,7 +282,7 @@ def test_channel_pdf_leaves_the_mean_unchanged(make):
     mitsuba.set_variant(st.variant, st.integrator)
     scene = mitsuba._instantiate(mitsuba.scene_dict(sc, st))
     qs = [rn.UNIFORM_CHANNELS, (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.1, 0.8)]
-    passes = 12
+    passes = 24   # 27 z scores: with 12 passes (11 degrees of freedom) one in a few runs passed 3.5 by chance
     stacks = [np.stack([rn.render_image(scene, 16, 100 * k + i, q) for i in range(passes)]).astype(np.float64)
               for k, q in enumerate(qs)]
     obj = stacks[0].mean(0).max(-1) > 0
@@ -298,9 +298,11 @@ def test_channel_pdf_leaves_the_mean_unchanged(make):
 @pytest.mark.parametrize("make", [_tiny_u_block, pytest.param(_tiny_torus, marks=pytest.mark.slow)],
                          ids=["u_block", "torus"])
 def test_beam_lookup_roulette_leaves_the_mean_unchanged(make):
-    """The rouletted beam lookups (a lookup with probability min(1, B / tau), weighted 1 / p) are
-    the same estimator: with tau far above the default, so that most lookups are skipped, the
-    image equals every lookup's within noise, per channel and per image half, at eta 1.3."""
+    """The rouletted beam lookups (a lookup with probability min(1, B / tau), weighted 1 / p) and,
+    on these non-convex objects, the rouletted ray casts of faint terms (each tested with
+    probability min(1, c / tau)) are the same estimator: with tau far above the default, so that
+    most lookups and tests are skipped, the image equals every lookup's and every test's within
+    noise, per channel and per image half, at eta 1.3."""
     import json
 
     from harness.reference import refracted_nee as rn
@@ -318,6 +320,7 @@ def test_beam_lookup_roulette_leaves_the_mean_unchanged(make):
     passes = 12
     stacks = [np.stack([rn.render_image(s, 16, 300 + i) for i in range(passes)]).astype(np.float64) for s in scenes]
     integ = scenes[1].integrator()
+    assert integ.term_roulette and not integ.convex
     bound = kernel.cell_bounds(integ.tables, integ.cfg["sigma_s"], integ.cfg["sigma_a"])
     assert 0.3 < np.mean(bound[bound > 0] < 0.5 * integ.tables.irradiance.max()), "the test must roulette most lookups"
     assert not np.array_equal(stacks[0], stacks[1])
@@ -328,6 +331,58 @@ def test_beam_lookup_roulette_leaves_the_mean_unchanged(make):
         z = (rouletted.mean(0) - full.mean(0)) / np.sqrt(rouletted.var(0, ddof=1) / passes
                                                         + full.var(0, ddof=1) / passes)
         assert np.all(np.abs(z) < 3.5), (z, rouletted.mean(0), full.mean(0))
+
+
+def test_light_fraction_minimises_variance_times_cost():
+    """r* = sqrt(V_l c_c / (V_c c_l)) for (V_c + V_l / r)(c_c + r c_l), to the nearest power of two
+    in [1/256, 1]; 1 where a part cannot be measured."""
+    from harness.reference import refracted_nee as rn
+
+    assert rn.light_fraction_from(1.0, 1.0 / 16, 1.0, 1.0) == 0.25
+    assert rn.light_fraction_from(1.0, 1.0, 4.0, 1.0) == 1.0          # r* = 2: at most one per sample
+    assert rn.light_fraction_from(1.0, 1e-6, 4.0, 1.0) == 2.0 ** -8    # r* = 0.002: the floor
+    assert rn.light_fraction_from(1.0, 0.0, 4.0, 1.0) == 2.0 ** -8     # the light paths carry nothing
+    assert rn.light_fraction_from(1.0, 1.0 / 64, 1.0, 4.0) == 2.0 ** -4   # r* = 1/16
+    assert rn.light_fraction_from(float("nan"), 1.0, 1.0, 1.0) == 1.0
+    assert rn.light_fraction_from(1.0, 1.0, 1.0, 0.0) == 1.0
+    for vl, cl in ((0.02, 0.3), (3e-4, 1.5), (0.5, 0.05)):             # the rounded r is within 2x of the best
+        f = lambda r: (1.0 + vl / r) * (1.0 + r * cl)
+        r = rn.light_fraction_from(1.0, vl, 1.0, cl)
+        grid = np.geomspace(2.0 ** -8, 1.0, 400)
+        assert f(r) <= 1.13 * f(grid).min()
+    assert rn.light_paths_for(16, 100, 1 / 256) == 6 and rn.light_paths_for(1, 4, 2.0 ** -8) == 1
+    with pytest.raises(ValueError, match="light_fraction"):
+        rn.render_parts(None, 1, 1, rn.UNIFORM_CHANNELS, 0.0)
+
+
+def test_fewer_light_paths_leave_the_mean_unchanged():
+    """The light-traced part is the mean over its light paths, so one light path per 8 camera
+    samples has the expectation of one per sample: equal within noise per channel and image
+    half, on the u_block with no tables (the light tracer then carries every chain's first
+    collision seen through one refraction), and with 8x its variance."""
+    import json
+
+    sc = _tiny_u_block("smooth_dielectric", res=16)
+    sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_variant(st.variant, st.integrator)
+    d = mitsuba.scene_dict(sc, st)
+    d["integrator"]["config"] = json.dumps(dict(json.loads(d["integrator"]["config"]), tabled="none"))
+    scene = mitsuba._instantiate(d)
+    integ = scene.integrator()
+    integ.prepare(scene)
+    n, passes = 16 * 16 * 64, 32
+    full = np.stack([integ.light_trace(scene, n, 40 + i) for i in range(passes)])
+    few = np.stack([integ.light_trace(scene, n // 8, 4000 + i) for i in range(passes)])
+    obj = full.mean(0).max(-1) > 0
+    assert obj.sum() > 20
+    w = obj.shape[1]
+    for region in (obj, obj & (np.arange(w) < w // 2)[None, :], obj & (np.arange(w) >= w // 2)[None, :]):
+        a, b = full[:, region].sum(1), few[:, region].sum(1)
+        z = (b.mean(0) - a.mean(0)) / np.sqrt(a.var(0, ddof=1) / passes + b.var(0, ddof=1) / passes)
+        assert np.all(np.abs(z) < 3.5), (z, b.mean(0), a.mean(0))
+    ratio = few[:, obj].var(0, ddof=1).mean() / full[:, obj].var(0, ddof=1).mean()
+    assert 4.0 < ratio < 16.0, ratio
 
 
 def test_cell_bounds_hold_every_beam_term():
@@ -359,6 +414,8 @@ def test_a_job_chooses_its_channels_after_the_pilot_and_says_so():
                                use_cache=False, progress=False)
     q = chromatic.sidecar["channel_pdf"]
     assert len(q) == 3 and abs(sum(q) - 1) < 1e-6 and not np.allclose(q, 1 / 3)
+    from harness.reference import refracted_nee as rn
+    assert chromatic.sidecar["light_fraction"] in rn.LIGHT_FRACTIONS
     grey = mitsuba.render(_tiny_sphere("smooth_dielectric", res=12, material={
         "sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3}),
         mitsuba.Budget(spp=48, spp_per_pass=8), use_cache=False, progress=False)

@@ -123,6 +123,8 @@ class PassTask:
     ply_bytes: bytes
     ply_name: str
     channel_pdf: tuple = refracted_nee.UNIFORM_CHANNELS
+    light_fraction: float = 1.0     # light paths per camera sample (refracted NEE's light-traced part)
+    split: bool = False             # a pilot pass: return the light-traced part apart as well
 
 
 def worker_versions() -> dict:
@@ -144,6 +146,8 @@ class PassResult:
     image: np.ndarray      # (H, W, 3) float32 mean of `spp` samples
     seconds: float
     worker: str
+    light: np.ndarray | None = None   # a pilot pass's light-traced part (in `image` too)
+    seconds_light: float = 0.0
 
 
 _WORKER_SCENES: dict = {}
@@ -164,14 +168,18 @@ def render_pass(task: PassTask) -> PassResult:
         _WORKER_SCENES.clear()  # one scene at a time per worker process keeps memory flat
         _WORKER_SCENES[ck] = scene
     t0 = time.perf_counter()
+    light, t_light = None, 0.0
     if task.scene_dict["integrator"]["type"] == refracted_nee.NAME:
-        img = refracted_nee.render_image(scene, task.spp, task.seed, task.channel_pdf)
+        parts = refracted_nee.render_parts(scene, task.spp, task.seed, task.channel_pdf, task.light_fraction)
+        img = (parts["camera"] + parts["light"]).astype(np.float32)
+        if task.split:
+            light, t_light = parts["light"].astype(np.float32), parts["seconds_light"]
     else:
         img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
     dt = time.perf_counter() - t0
     if not np.isfinite(img).all():
         raise HarnessError(f"Mitsuba produced non-finite pixels (reference {task.key}, pass {task.index})")
-    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node())
+    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node(), light, t_light)
 
 
 class _Job:
@@ -208,6 +216,39 @@ class _Job:
             self.channel_pdf = tuple(hit[1]["channel_pdf"])
         self._choose_channels()
         self.extra["channel_pdf"] = self.channel_pdf
+        # light paths per camera sample: chosen after the pilot passes, kept when a cached one is refined
+        self.pilot_parts: dict[int, tuple] = {}
+        self.light_fraction = 1.0 if not self.adapts_light() else None
+        if hit is not None and self.adapts_light():
+            self.light_fraction = float(hit[1].get("light_fraction", 1.0)) if (
+                "light_fraction" in hit[1] or self.acc.passes >= PILOT_PASSES) else None
+        self._choose_light()
+        self.extra["light_fraction"] = self.light_fraction
+
+    def adapts_light(self) -> bool:
+        """Whether this reference chooses its light paths per camera sample from its pilot passes
+        (refracted NEE with its light-traced part)."""
+        return self.settings.integrator == refracted_nee.NAME
+
+    def _choose_light(self) -> None:
+        """Once PILOT_PASSES passes are merged: r from the pilot passes' two parts (their variance
+        over the object and their seconds, refracted_nee.light_fraction_from); 1 if fewer than two
+        pilot passes of this run split them (a cached pilot)."""
+        if self.light_fraction is not None or self.acc.passes < PILOT_PASSES:
+            return
+        recs = [self.pilot_parts[i] for i in sorted(self.pilot_parts)]
+        r = 1.0
+        if len(recs) >= 2 and len({rec[4] for rec in recs}) == 1:
+            light = np.stack([rec[1] for rec in recs]).astype(np.float64)
+            cam = np.stack([rec[0] for rec in recs]).astype(np.float64) - light
+            mask = (cam + light).mean(0).max(-1) > 0
+            if mask.any():
+                r = refracted_nee.light_fraction_from(cam.var(0, ddof=1)[mask].mean(), light.var(0, ddof=1)[mask].mean(),
+                                                      np.median([rec[2] - rec[3] for rec in recs]),
+                                                      np.median([rec[3] for rec in recs]))
+        self.light_fraction = r
+        self.extra["light_fraction"] = r
+        self.pilot_parts.clear()
 
     def adapts_channels(self) -> bool:
         """Whether this reference chooses its free-flight channel probabilities from its pilot
@@ -242,17 +283,19 @@ class _Job:
         out = []
         b = self.budget
         while len(out) < k and self.planned_spp < b.spp:
-            if self.channel_pdf is None and self.planned >= PILOT_PASSES:
-                break   # the channel probabilities wait for the pilot passes
+            if (self.channel_pdf is None or self.light_fraction is None) and self.planned >= PILOT_PASSES:
+                break   # the channel probabilities and the light paths wait for the pilot passes
             # at least two passes, so that both halves and the variance exist
             w, h = self.scene.camera.resolution
             i = self.planned
             full = b.pass_spp(w * h)
-            pilot = self.channel_pdf is None   # the pilot passes (uniform q) are a quarter of a pass
+            # the pilot passes (uniform q, a light path per camera sample) are a quarter of a pass
+            pilot = self.channel_pdf is None or self.light_fraction is None
             n = min(max(full // 4, 1) if pilot else full, max(b.spp // 2, 1), b.spp - self.planned_spp)
             out.append(PassTask(self.key, i, b.seed * 1_000_003 + i, int(n), self.settings.variant,
                                 self.scene_dict, self.ply_bytes, self.ply_name,
-                                self.channel_pdf or refracted_nee.UNIFORM_CHANNELS))
+                                self.channel_pdf or refracted_nee.UNIFORM_CHANNELS,
+                                self.light_fraction or 1.0, split=self.light_fraction is None))
             self.planned += 1
             self.planned_spp += n
         return out
@@ -266,7 +309,10 @@ class _Job:
             self.acc.add(p.image, p.spp, p.seed)
             self.seconds += p.seconds
             self.workers.add(p.worker)
+            if p.light is not None and self.light_fraction is None:
+                self.pilot_parts[p.index] = (p.image, p.light, p.seconds, p.seconds_light, p.spp)
             self._choose_channels()
+            self._choose_light()
             if self.use_cache:
                 cache.store(self.key, self.acc.to_arrays(),
                             _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)

@@ -106,19 +106,70 @@ def channel_pdf_from(channel_variance) -> tuple:
     return (float(q[0]), float(q[1]), float(round(1.0 - q[0] - q[1], 4)))
 
 
-def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS) -> np.ndarray:
-    """One pass of the estimator: the camera walk (Mitsuba's render loop over this integrator)
-    plus the light-traced part (one light path per camera sample). (H, W, 3) float32.
-    channel_pdf: the free-flight channel probabilities (any with every q_c > 0 is unbiased)."""
+# The light-traced part (strategy 3) is a separate estimator of its own paths, so any number of
+# light paths per camera sample r > 0 leaves the image's expectation alone. Its paths carry a small
+# share of most images (1e-5 of the sphere's Skin1, 0.4% of its Ketchup) and 4-23% of a pass's
+# time (BENCHMARKS.md, #28), so a reference chooses r after its pilot passes.
+LIGHT_FRACTIONS = tuple(2.0 ** -k for k in range(9))   # 1, 1/2, ..., 1/256
+
+
+def light_fraction_from(var_camera: float, var_light: float, seconds_camera: float, seconds_light: float) -> float:
+    """Light paths per camera sample, r, for an image whose camera and light-traced parts have
+    variances var_camera and var_light and cost seconds_camera and seconds_light at r = 1 (the
+    pilot passes): the r that minimises (V_c + V_l / r) (c_c + r c_l), r* = sqrt(V_l c_c / (V_c
+    c_l)), rounded to the nearest power of two in LIGHT_FRACTIONS (so that timing noise rarely
+    moves it). 1 where either part cannot be measured."""
+    vc, vl, tc, tl = (float(x) for x in (var_camera, var_light, seconds_camera, seconds_light))
+    if not all(np.isfinite([vc, vl, tc, tl])) or vc <= 0 or tc <= 0 or tl <= 0:
+        return 1.0
+    r = np.sqrt(max(vl, 0.0) * tc / (vc * tl))
+    if r <= 0:
+        return LIGHT_FRACTIONS[-1]
+    k = int(np.clip(np.round(-np.log2(r)), 0, len(LIGHT_FRACTIONS) - 1))
+    return LIGHT_FRACTIONS[k]
+
+
+def light_paths_for(spp: int, pixels: int, light_fraction: float) -> int:
+    """The light paths of a pass: r x the camera samples, at least one."""
+    return max(1, int(round(int(spp) * int(pixels) * float(light_fraction))))
+
+
+def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, light_fraction: float = 1.0,
+                 nee_tau: float | None = None) -> dict:
+    """One pass of the estimator, its two parts apart: the camera walk (Mitsuba's render loop over
+    this integrator) and the light-traced part (light_paths_for(spp, pixels, light_fraction)
+    light paths, their mean), each (H, W, 3) float64 with its seconds. Their sum is the pass.
+    channel_pdf: the free-flight channel probabilities (any with every q_c > 0 is unbiased).
+    nee_tau: the beam roulette's threshold relative to the brightest entry (None: the config's;
+    any value > 0 is unbiased)."""
+    import time
+
     import mitsuba as mi
 
     q = tuple(float(c) for c in channel_pdf)
     if len(q) != 3 or min(q) <= 0 or abs(sum(q) - 1.0) > 1e-6:
         raise ValueError(f"channel_pdf must be three positive probabilities summing to 1, got {channel_pdf}")
+    if not (0.0 < float(light_fraction) <= 1.0):
+        raise ValueError(f"light_fraction must be in (0, 1], got {light_fraction}")
     integ = scene_obj.integrator()
     integ.channel_pdf = q
-    img = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
+    if nee_tau is not None:
+        if not float(nee_tau) > 0:
+            raise ValueError(f"nee_tau must be > 0, got {nee_tau}")
+        integ.prepare(scene_obj)
+        integ.set_nee_tau(float(nee_tau))
+    t0 = time.perf_counter()
+    cam = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
+    t1 = time.perf_counter()
+    light = np.zeros_like(cam)
     if getattr(integ, "cam", None) is not None and integ.cfg.get("light_trace", True):
-        h, w = img.shape[:2]
-        img = img + integ.light_trace(scene_obj, int(spp) * w * h, int(seed))
-    return img.astype(np.float32)
+        h, w = cam.shape[:2]
+        light = integ.light_trace(scene_obj, light_paths_for(spp, w * h, light_fraction), int(seed))
+    return {"camera": cam, "light": light, "seconds_camera": t1 - t0, "seconds_light": time.perf_counter() - t1}
+
+
+def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, light_fraction: float = 1.0,
+                 nee_tau: float | None = None) -> np.ndarray:
+    """One pass of the estimator (render_parts, summed): (H, W, 3) float32."""
+    p = render_parts(scene_obj, spp, seed, channel_pdf, light_fraction, nee_tau)
+    return (p["camera"] + p["light"]).astype(np.float32)

@@ -162,7 +162,12 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             # on every link of the light walk's connections, even inside a convex object
             self.link_tests = (not self.convex) or bool(self.cfg.get("convex_link_tests", False))
             irr_max = float(np.max(t.irradiance)) if len(t.irradiance) else 0.0
-            self.nee_tau = float(self.cfg.get("nee_tau", NEE_TAU)) * irr_max
+            self.irr_max = irr_max
+            self.set_nee_tau(float(self.cfg.get("nee_tau", NEE_TAU)))
+            # the ray casts of faint terms rouletted too (beams_at), on objects whose direct beams
+            # need them (not convex). Measured (BENCHMARKS.md): 1.3-1.8x to equal noise on the
+            # u_block; 0.87-0.98x on the convex sphere, where only the rare legged chains test rays
+            self.term_roulette = bool(self.cfg.get("term_roulette", not self.convex))
 
         def _upload_faces(self, v, f, t):
             """Face normals and points, the camera grid (tessellated meshes), the plane table."""
@@ -189,6 +194,16 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             # walk that ends at its first collision (the straight-link paths alone)
             self.straight_only = bool(self.cfg.get("straight_links_only", False))
 
+        def set_nee_tau(self, relative: float) -> None:
+            """The roulette threshold tau = relative x the brightest entry's irradiance (0: no
+            roulette). Any tau > 0 has the same expectation; a pass reads it as an opaque value,
+            so passes at different tau share one compiled kernel."""
+            self.nee_tau_relative = float(relative)
+            self.nee_tau = self.nee_tau_relative * self.irr_max
+
+        def _inv_tau(self):
+            return dr.opaque(mi.Float, 1.0 / self.nee_tau) if self.nee_tau > 0 else None
+
         def summary(self) -> dict:
             return self.tables.summary() if self.tables is not None else {}
 
@@ -210,10 +225,19 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
 
         # ------------------------------------------------------------------ the beams at x
         @dr.syntax
-        def beams_at(self, scene, x, active):
+        def beams_at(self, scene, x, active, sampler=None, weight=None):
             """Sum over the grid cell's entries whose prism holds x: irradiance x exp(-sigma_t
-            inside length), where the back-traced chain meets its planes and sees the light."""
+            inside length), where the back-traced chain meets its planes and sees the light.
+
+            With a sampler and the lookup's weight w (1 / the lookup's probability), every term
+            whose chain needs ray casts (a visibility test, its legs, a shadow ray) and whose
+            weighted value w c is below tau is tested with probability w c / tau and weighted by
+            its inverse: exact in expectation (the tests only multiply c by 0 or 1), and each term
+            is tested with probability min(1, c / tau) overall, whatever its cell's roulette."""
             d = self.dev
+            term_roulette = sampler is not None and self.term_roulette
+            inv_tau = self.inv_tau
+            w_lookup = mi.Float(1.0) if weight is None else mi.Float(weight)
             sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
             light = mi.Vector3f(self.light[0], self.light[1], self.light[2])
             cut = self.cut
@@ -236,10 +260,17 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 ok = (s > 0) & (al >= 0) & (be >= 0) & (al + be <= 1) & (fi < n_max)
                 c = dr.gather(mi.Color3f, d["irr"], fi, ok) * dr.exp(-sig_t * s)
                 ok &= dr.max(c) > cut
+                wt = mi.Float(1.0)   # 1 / the probability that this term's ray casts are made
                 if (not convex) or has_legs:
                     l0 = dr.gather(mi.UInt32, d["leg_start"], fi, ok)
                     l1 = dr.gather(mi.UInt32, d["leg_start"], fi + 1, ok)
                     check = ok & ((l1 > l0) | (not convex))
+                    if term_roulette:
+                        pt = dr.minimum(dr.max(c) * w_lookup * inv_tau, 1.0)
+                        keep = sampler.next_1d(check) < pt
+                        ok &= ~check | keep
+                        check &= keep
+                        wt = dr.select(check, dr.rcp(pt), wt)
                     w = dr.gather(mi.Vector3f, d["w"], fi, check)
                     vis = mi.Ray3f(x, -w)
                     vis.maxt = s * (1.0 - 1e-5) - eps
@@ -262,9 +293,9 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                     sh = mi.Ray3f(p + n1 * eps, -light)
                     check &= ~scene.ray_test(sh, check)
                     ok = dr.select((l1 > l0) | (not convex), check, ok)
-                acc += dr.select(ok, c, 0.0)
+                acc += dr.select(ok, c * wt, 0.0)
                 j += 1
-            return acc
+            return acc * w_lookup
 
         def beams_at_rouletted(self, scene, sampler, x, active):
             """beams_at(x), looked up with probability p = min(1, B / tau) and weighted 1 / p, where
@@ -275,9 +306,11 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 return self.beams_at(scene, x, active)
             cid = _cell_of(x, self.g_origin, self.g_cell, self.dims)
             bound = dr.gather(mi.Float, self.dev["cell_bound"], cid, active)
-            p = dr.minimum(bound * (1.0 / self.nee_tau), 1.0)
+            p = dr.minimum(bound * self.inv_tau, 1.0)
             active &= sampler.next_1d(active) < p
-            return self.beams_at(scene, x, active) * dr.select(p > 0, dr.rcp(p), 0.0)
+            # no sampler where the terms are not rouletted: it would be the candidate loop's state for nothing
+            return self.beams_at(scene, x, active, sampler if self.term_roulette else None,
+                                 dr.select(p > 0, dr.rcp(p), 0.0))
 
         @dr.syntax
         def tabled(self, key, valid):
@@ -658,6 +691,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             """One camera path per lane (Mitsuba's render loop; `regenerate: false`, the old way)."""
             self.prepare(scene)
             qch = self._channel_pdf()
+            self.inv_tau = self._inv_tau()
             ray = mi.Ray3f(ray)
             active = mi.Bool(active)
             L, f, p, inside, depth, n_scat, sig_c = self._path_start(sampler, active, qch)
@@ -742,6 +776,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
         @dr.syntax
         def _regenerating_loop(self, scene, sensor, sampler, g0, n_paths, dims, segs, out):
             qch = self._channel_pdf()
+            self.inv_tau = self._inv_tau()
             live = n_paths > 0
             done = mi.UInt32(0)
             steps = mi.UInt32(0)

@@ -202,7 +202,7 @@ def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     sc, mi, d = _setup(scene_path, material, resolution)
     scene = mitsuba._instantiate(d)
     refracted_nee.render_image(scene, 1, 1)
-    configs = {"uniform": refracted_nee.UNIFORM_CHANNELS, "chosen": _pilot_choice(sc, scene, spp, pilot)}
+    configs = {"uniform": refracted_nee.UNIFORM_CHANNELS, "chosen": _pilot_choice(sc, scene, spp, pilot)[0]}
     imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
     for s in range(passes):
         for k, qk in configs.items():
@@ -233,21 +233,27 @@ def old_grid_dims(entries: int) -> list[int]:
 
 
 def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
-    """The channel probabilities a reference's job chooses from its pilot passes (`mitsuba._Job`)."""
-    if mitsuba.is_grey(sc.medium):
-        return refracted_nee.UNIFORM_CHANNELS
-    pil = np.stack([refracted_nee.render_image(scene, spp, 900 + i) for i in range(pilot)]).astype(np.float64)
-    mask = pil.mean(0).max(-1) > 0
-    return refracted_nee.channel_pdf_from(pil.var(0, ddof=1)[mask].mean(0))
+    """(channel probabilities, light paths per camera sample): what a reference's job chooses from
+    its pilot passes (`mitsuba._Job`: uniform q, one light path per camera sample)."""
+    parts = [refracted_nee.render_parts(scene, spp, 900 + i) for i in range(pilot)]
+    cam, light = (np.stack([p[k] for p in parts]) for k in ("camera", "light"))
+    mask = (cam + light).mean(0).max(-1) > 0
+    q = (refracted_nee.UNIFORM_CHANNELS if mitsuba.is_grey(sc.medium)
+         else refracted_nee.channel_pdf_from((cam + light).var(0, ddof=1)[mask].mean(0)))
+    r = refracted_nee.light_fraction_from(cam.var(0, ddof=1)[mask].mean(), light.var(0, ddof=1)[mask].mean(),
+                                          np.median([p["seconds_camera"] for p in parts]),
+                                          np.median([p["seconds_light"] for p in parts]))
+    return q, r
 
 
 def speed(scene_path, material: str, spp: int = 64, resolution: int | None = None, passes: int = 10,
           pilot: int = 4, targets=(0.02, 0.01), new_spp: int | None = None, log=print) -> list[dict]:
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
     the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, every
-    beam lookup and every link's shadow ray, and passes of `spp`; new = today's grid, rouletted
-    beam lookups, no shadow rays for links inside a convex object, the channel probabilities a job chooses from its pilot
-    passes, and passes of the size a job chooses for the image (settings.spp_per_pass_for). The time to a
+    beam lookup and every link's shadow ray, one light path per camera sample, and passes of `spp`;
+    new = today's grid, rouletted beam lookups and ray casts of faint terms, no shadow rays for links
+    inside a convex object, the channel probabilities and light paths per sample a job chooses from
+    its pilot passes, and passes of the size a job chooses for the image (settings.spp_per_pass_for). The time to a
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
     left the answer alone."""
@@ -262,21 +268,22 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     refracted_nee.render_image(old, 1, 1)
     w, h = sc.camera.resolution
     spp_new = new_spp or settings.spp_per_pass_for(w * h)
-    q = _pilot_choice(sc, new, spp_new, pilot)
-    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS, spp), "new": (new, q, spp_new)}
+    q, r_light = _pilot_choice(sc, new, spp_new, pilot)
+    configs = {"old": (old, refracted_nee.UNIFORM_CHANNELS, spp, 1.0), "new": (new, q, spp_new, r_light)}
     imgs, ts = {k: [] for k in configs}, {k: [] for k in configs}
     for i in range(passes):
-        for c, (k, (scene, qk, n)) in enumerate(configs.items()):
+        for c, (k, (scene, qk, n, rk)) in enumerate(configs.items()):
             t0 = time.perf_counter()
-            imgs[k].append(refracted_nee.render_image(scene, n, 7000 + 2 * i + c, qk).astype(np.float64))
+            imgs[k].append(refracted_nee.render_image(scene, n, 7000 + 2 * i + c, qk, rk).astype(np.float64))
             ts[k].append(time.perf_counter() - t0)
     out = {}
     mask = _common_mask(*imgs.values())
-    for k, (scene, qk, n) in configs.items():
+    for k, (scene, qk, n, rk) in configs.items():
         tab = scene.integrator().tables
         per_cell = np.diff(tab.cell_start.astype(np.int64))
         r = dict(scene=sc.name, material=material, integrator=k, grid=tab.grid_dims.tolist(),
                  candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk), spp_per_pass=n,
+                 light_fraction=rk,
                  resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k], mask))
         for tgt in targets:
             r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
@@ -287,7 +294,7 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
         out[k]["speedup"] = o["noise2_seconds"] / out[k]["noise2_seconds"]
     for k, r in out.items():
         log(f"{sc.name}/{material} {k}: grid {r['grid']} ({r['candidates_per_cell']:.1f} candidates per cell), q "
-            f"{np.round(r['channel_pdf'], 3).tolist()}: {r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
+            f"{np.round(r['channel_pdf'], 3).tolist()}, light paths per sample {r['light_fraction']:g}: {r['seconds_per_pass']:.2f} s and noise {r['noise_per_pass']:.3f} "
             f"per pass of {r['spp_per_pass']} spp; to 2%: {r['seconds_to_0.02']:.0f} s, to 1%: {r['seconds_to_0.01']:.0f} s"
             + (f"; {r['speedup']:.2f}x, z {np.round(r['z_vs_old'], 2).tolist()}" if k != "old" else ""))
     return list(out.values())
