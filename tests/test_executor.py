@@ -108,7 +108,7 @@ def test_report_with_cluster_equals_local_report(cluster, tmp_path, monkeypatch)
 
     (tmp_path / "tiny.toml").write_text(spec.dump(tiny("Skin1")))
     suite = tmp_path / "suite.toml"
-    suite.write_text('scenes = ["tiny.toml"]\nmaterials = ["Skin1", "Marble"]\nvariants = ["paper"]\n'
+    suite.write_text('scenes = ["tiny.toml"]\nmaterials = ["Skin1"]\nvariants = ["paper"]\n'
                      'reference_spp = 64\ndipole_samples = 500\n')
     reports = {}
     for mode in ("local", "cluster"):

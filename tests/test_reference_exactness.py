@@ -223,7 +223,9 @@ def _torus(res):
                        "camera": {"origin_mm": [0, 14, 40], "fov_deg": 20.0, "resolution": [res, res]}})
 
 
-@pytest.mark.parametrize("make", [lambda: _u_block("Ketchup", 16), lambda: _torus(16)], ids=["u_block", "torus"])
+# the torus (a camera grid over 9,216 faces, 80-150 s) in `make test-slow`; the u_block (every plane) here
+@pytest.mark.parametrize("make", [lambda: _u_block("Ketchup", 16), pytest.param(lambda: _torus(16), marks=pytest.mark.slow)],
+                         ids=["u_block", "torus"])
 def test_light_tracing_equals_the_tables_on_single_scattering(make):
     """Single scattering through a single entry refraction, two ways: next-event estimation of
     the tabled chains at the camera path's first vertex, and light tracing with no tables at all

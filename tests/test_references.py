@@ -92,9 +92,11 @@ def test_medium_conversion_normalises_sigma_t():
 
 def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
     """STYLE.md item 6: per-pixel z-test with Sidak-corrected significance and a minimum pass rate,
-    of the committed sphere/Skin1 reference against a fresh 256 spp render. On failure the fresh
-    image, the reference and the p-values are written as EXRs (as Mitsuba's own
-    RenderingRegressionTest does) and named in the message."""
+    of the committed sphere/Skin1 reference against a fresh 256 spp render at half its resolution
+    (with a box pixel filter a pixel of the half-resolution image has the expectation of the 2 x 2
+    reference pixels it covers, so the reference is averaged 2 x 2: a quarter of the cost of a
+    full-resolution render). On failure the fresh image, the reference and the p-values are written
+    as EXRs (as Mitsuba's own RenderingRegressionTest does) and named in the message."""
     from scipy import stats
 
     from harness.core import images
@@ -104,17 +106,22 @@ def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
     ref = store.mitsuba(sc, None, render_missing=False)
     if ref is None:
         pytest.skip("committed reference for sphere/Skin1 not present")
-    fresh = mitsuba.render(sc, mitsuba.Budget(spp=256, spp_per_pass=16, seed=7), use_cache=False, progress=False)
-    m = (ref.mean.max(-1) > 0) & (fresh.mean.max(-1) > 0)
-    var = ref.variance[m] + fresh.variance[m]
-    z = (fresh.mean[m] - ref.mean[m]) / np.sqrt(np.maximum(var, 1e-20))
+    W, H = sc.camera.resolution
+    half = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (W // 2, H // 2)})})
+    fresh = mitsuba.render(half, mitsuba.Budget(spp=256, spp_per_pass=64, seed=7), use_cache=False, progress=False)
+    assert fresh.sidecar["settings"]["rfilter"] == "box"
+    ref_mean = ref.mean.reshape(H // 2, 2, W // 2, 2, 3).mean((1, 3))
+    ref_var = ref.variance.reshape(H // 2, 2, W // 2, 2, 3).sum((1, 3)) / 16.0
+    m = (ref_mean.max(-1) > 0) & (fresh.mean.max(-1) > 0)
+    var = ref_var[m] + fresh.variance[m]
+    z = (fresh.mean[m] - ref_mean[m]) / np.sqrt(np.maximum(var, 1e-20))
     p = 2 * stats.norm.sf(np.abs(z))
     alpha = 1 - (1 - 0.01) ** (1 / p.size)  # Sidak
     ok = (p > alpha).mean() > 0.99 and abs(float(np.mean(z))) < 0.2   # and no systematic offset
     if not ok:
-        pmap = np.ones(ref.mean.shape, np.float32)
+        pmap = np.ones(ref_mean.shape, np.float32)
         pmap[m] = p
-        for name, img in (("fresh", fresh.mean), ("reference", ref.mean), ("p_value", pmap)):
+        for name, img in (("fresh", fresh.mean), ("reference", ref_mean), ("p_value", pmap)):
             images.write_exr(tmp_path / f"ztest-{name}.exr", img)
     assert ok, (f"z-test failed: pass rate {(p > alpha).mean():.4f} (need > 0.99), mean z {np.mean(z):+.3f}; "
                 f"see {tmp_path}/ztest-{{fresh,reference,p_value}}.exr")

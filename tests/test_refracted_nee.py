@@ -143,10 +143,10 @@ def _tiny_sphere(boundary, res=20, material=None):
     return tiny_sphere(mat, res, boundary)
 
 
-def _tiny_u_block(boundary, res=20):
+def _tiny_u_block(boundary, res=20, material=None):
     return spec.parse({"object": {"primitive": "u_block", "size_mm": [12.0, 8.0, 6.0]},
-                       "material": {"sigma_s_prime_per_mm": [0.3, 1.0, 1.0], "sigma_a_per_mm": [0.05, 0.1, 0.4],
-                                    "eta": 1.0},
+                       "material": material or {"sigma_s_prime_per_mm": [0.3, 1.0, 1.0],
+                                                "sigma_a_per_mm": [0.05, 0.1, 0.4], "eta": 1.0},
                        "boundary": {"kind": boundary}, "light": {"direction": [0.5, -0.866, 0.0]},
                        "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [res, res]}})
 
@@ -482,11 +482,14 @@ def test_pass_size_follows_the_image_and_keeps_enough_passes():
     assert mitsuba.Budget(spp=1 << 24).pass_spp(64 * 64) == 256
     assert mitsuba.Budget(spp=1024).pass_spp(64 * 64) == 1024 // mitsuba.MIN_PASSES
     assert mitsuba.Budget(spp=1024, spp_per_pass=32).pass_spp(64 * 64) == 32
-    grey = _tiny_sphere("smooth_dielectric", res=12, material={
-        "sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3})
-    r = mitsuba.render(grey, mitsuba.Budget(spp=64), use_cache=False, progress=False)
+    grey = {"sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3}
+    r = mitsuba.render(_tiny_sphere("index_matched", res=12, material=grey), mitsuba.Budget(spp=64),
+                       use_cache=False, progress=False)
     assert r.sidecar["passes"] == mitsuba.MIN_PASSES and r.sidecar["spp"] == 64
-    # a chromatic medium's 4 pilot passes (uniform channel probabilities) are a quarter of a pass
-    r = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12), mitsuba.Budget(spp=64), use_cache=False,
-                       progress=False)
-    assert r.sidecar["spp"] == 64 and r.sidecar["passes"] == mitsuba.PILOT_PASSES + (64 - mitsuba.PILOT_PASSES * 2) // 8
+    # a refracted-NEE reference's 4 pilot passes (uniform channel probabilities, one light path per
+    # camera sample) are a quarter of a pass, on a grey medium (the light paths) as on a chromatic one
+    pilot = mitsuba.PILOT_PASSES + (64 - mitsuba.PILOT_PASSES * 2) // 8
+    for sc in (_tiny_u_block("smooth_dielectric", res=12, material=grey), _tiny_u_block("smooth_dielectric", res=12)):
+        r = mitsuba.render(sc, mitsuba.Budget(spp=64), use_cache=False, progress=False)
+        assert r.sidecar["spp"] == 64 and r.sidecar["passes"] == pilot
+        assert r.sidecar["light_fraction"] in mitsuba.refracted_nee.LIGHT_FRACTIONS

@@ -15,13 +15,16 @@ one medium scattering by three strategies that partition the paths (nothing coun
    All paths whose light ends in a tabled chain. Where every beam term of x's grid cell is faint
    (its bound below NEE_TAU x the brightest entry's irradiance, deep inside), the lookup is made
    with probability B / tau and weighted by its inverse: exact in expectation, and the long walks
-   of a high-albedo medium skip most of their lookups.
+   of a high-albedo medium skip most of their lookups. On a non-convex object every term also
+   needs ray casts (its visibility, its legs, its shadow ray); a term of value c below tau has
+   them made with probability c / tau and is weighted by its inverse (exact in expectation).
 2. **Light walk, straight links.** One light subpath per camera sample follows the uncollided
    light through the boundary (Fresnel-sampled) and keeps one segment of a chain the tables do
    not hold (or one after a specular link since its last collision); every camera vertex
    connects to a point of it (equiangular sampling, a shadow ray inside the medium). All paths
    with an untabled chain and at least one straight medium link.
-3. **Light tracing.** Separate light paths (one per camera sample) whose vertices the camera
+3. **Light tracing.** Separate light paths (r per camera sample, r chosen by the reference's
+   job from its pilot passes: `light_fraction_from`; any r > 0 is unbiased) whose vertices the camera
    cannot reach (an untabled chain, then specular links only) are splatted to the pinhole
    through one refraction (Snell's law solved on every plane, or on every candidate face of a
    conservative camera grid; the refracted pencil's exact Jacobian). All remaining paths whose

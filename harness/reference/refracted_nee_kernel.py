@@ -50,8 +50,12 @@ def _hits_plane(scene, plane_of_face, o, d, plane, ok):
 
 
 # A beam lookup is rouletted where its cell's bound is below NEE_TAU x the brightest entry's
-# irradiance. Measured (BENCHMARKS.md): 1.0-1.6x to equal noise on the default scenes.
+# irradiance. Measured (BENCHMARKS.md): 1.0-1.6x to equal noise on the default scenes. The best
+# threshold grows with what a lookup costs (efficiency-optimal roulette: tau ~ sqrt(cost of the
+# rouletted work)): on a non-convex object each term needs ray casts, and tau 0.3 beat 0.1 by
+# 1.12-1.24x on the u_block for Marble, Skin1 and Ketchup, while the convex sphere lost 0-6% at 0.3.
 NEE_TAU = 0.1
+NEE_TAU_NONCONVEX = 0.3
 
 
 def cell_bounds(t, sigma_s, sigma_a) -> np.ndarray:
@@ -163,7 +167,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             self.link_tests = (not self.convex) or bool(self.cfg.get("convex_link_tests", False))
             irr_max = float(np.max(t.irradiance)) if len(t.irradiance) else 0.0
             self.irr_max = irr_max
-            self.set_nee_tau(float(self.cfg.get("nee_tau", NEE_TAU)))
+            self.set_nee_tau(float(self.cfg.get("nee_tau", NEE_TAU if self.convex else NEE_TAU_NONCONVEX)))
             # the ray casts of faint terms rouletted too (beams_at), on objects whose direct beams
             # need them (not convex). Measured (BENCHMARKS.md): 1.3-1.8x to equal noise on the
             # u_block; 0.87-0.98x on the convex sphere, where only the rare legged chains test rays
@@ -224,6 +228,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return dr.select(u < q[0], mi.UInt32(0), dr.select(u < q[0] + q[1], mi.UInt32(1), mi.UInt32(2)))
 
         # ------------------------------------------------------------------ the beams at x
+        # kernel loop: one symbolic loop over a grid cell's candidates (prism test, roulette, a chain's ray casts)
         @dr.syntax
         def beams_at(self, scene, x, active, sampler=None, weight=None):
             """Sum over the grid cell's entries whose prism holds x: irradiance x exp(-sigma_t
