@@ -238,14 +238,10 @@ class _Job:
             return
         recs = [self.pilot_parts[i] for i in sorted(self.pilot_parts)]
         r = 1.0
-        if len(recs) >= 2 and len({rec[4] for rec in recs}) == 1:
+        if len(recs) >= 2 and len({rec[4] for rec in recs}) == 1:   # passes of one size
             light = np.stack([rec[1] for rec in recs]).astype(np.float64)
-            cam = np.stack([rec[0] for rec in recs]).astype(np.float64) - light
-            mask = (cam + light).mean(0).max(-1) > 0
-            if mask.any():
-                r = refracted_nee.light_fraction_from(cam.var(0, ddof=1)[mask].mean(), light.var(0, ddof=1)[mask].mean(),
-                                                      np.median([rec[2] - rec[3] for rec in recs]),
-                                                      np.median([rec[3] for rec in recs]))
+            r = refracted_nee.light_fraction_of(np.stack([rec[0] for rec in recs]) - light, light,
+                                                [rec[2] - rec[3] for rec in recs], [rec[3] for rec in recs])
         self.light_fraction = r
         self.extra["light_fraction"] = r
         self.pilot_parts.clear()

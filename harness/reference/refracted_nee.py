@@ -132,6 +132,18 @@ def light_fraction_from(var_camera: float, var_light: float, seconds_camera: flo
     return LIGHT_FRACTIONS[k]
 
 
+def light_fraction_of(camera, light, seconds_camera, seconds_light) -> float:
+    """light_fraction_from for pilot passes at r = 1: camera and light are stacks (passes, H, W, 3)
+    of the two parts, seconds_* their per-pass seconds; variances over the object's pixels, the
+    median seconds. 1 with fewer than two passes or no object pixel."""
+    cam, lig = np.asarray(camera, np.float64), np.asarray(light, np.float64)
+    mask = (cam + lig).mean(0).max(-1) > 0
+    if len(cam) < 2 or not mask.any():
+        return 1.0
+    return light_fraction_from(cam.var(0, ddof=1)[mask].mean(), lig.var(0, ddof=1)[mask].mean(),
+                               np.median(seconds_camera), np.median(seconds_light))
+
+
 def light_paths_for(spp: int, pixels: int, light_fraction: float) -> int:
     """The light paths of a pass: r x the camera samples, at least one."""
     return max(1, int(round(int(spp) * int(pixels) * float(light_fraction))))

@@ -240,9 +240,8 @@ def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
     mask = (cam + light).mean(0).max(-1) > 0
     q = (refracted_nee.UNIFORM_CHANNELS if mitsuba.is_grey(sc.medium)
          else refracted_nee.channel_pdf_from((cam + light).var(0, ddof=1)[mask].mean(0)))
-    r = refracted_nee.light_fraction_from(cam.var(0, ddof=1)[mask].mean(), light.var(0, ddof=1)[mask].mean(),
-                                          np.median([p["seconds_camera"] for p in parts]),
-                                          np.median([p["seconds_light"] for p in parts]))
+    r = refracted_nee.light_fraction_of(cam, light, [p["seconds_camera"] for p in parts],
+                                        [p["seconds_light"] for p in parts])
     return q, r
 
 
