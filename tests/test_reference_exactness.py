@@ -216,6 +216,34 @@ def test_light_walk_equals_the_tables_on_straight_link_paths():
     assert np.all(np.abs(B / A - 1) < 0.05), B / A
 
 
+def test_the_walks_closing_vertex_and_the_segment_connection_split_their_paths():
+    """Two strategies for the paths (..., x, z, y, segment) whose camera link x -> z is a straight
+    flight from a medium vertex: the segment connection at the camera vertex z and the light
+    walk's closing vertex z connected to x, weighted by MIS. The two weighted halves, rendered
+    apart, must add up to the segment connection alone (the weights sum to one on every path,
+    and each half reaches what its weight gives it), region by region; and the closing vertex
+    must carry a real share (not a vacuous split). No tables, so the walk carries every chain;
+    paths of three medium vertices or more (x, z and the scatterer y), where the pair exists. The segment connection alone is
+    heavy-tailed (its 1 / h singularity): at 48 passes its red mean still reads 1-4% low (240
+    passes: 1.7%, z 1.9), hence the 5% tolerance beside the 4 sigma one."""
+    sc = _u_block("Ketchup", 16)
+    base = {"min_vertices": 3, "tabled": "none"}
+    seg, vs = _passes(sc, dict(base, walk_mis=False), 512, 48, 10)
+    a, va = _passes(sc, dict(base, walk_mis_half="segment"), 512, 48, 300)
+    b, vb = _passes(sc, dict(base, walk_mis_half="vertex"), 512, 48, 600)
+    lab, names = cone_check.region_labels(sc)
+    for i, name in enumerate(["all"] + names):
+        m = (lab >= 0) if i == 0 else (lab == i - 1)
+        if m.sum() < 6:
+            continue
+        S, A, B = seg[m].sum(0), a[m].sum(0), b[m].sum(0)
+        sig = np.sqrt(vs[m].sum(0) + va[m].sum(0) + vb[m].sum(0))
+        assert np.all(S > 0), name
+        assert np.all((np.abs(A + B - S) < 4 * sig) | (np.abs((A + B) / S - 1) < 0.05)), (name, (A + B) / S, (A + B - S) / sig)
+        if i == 0:
+            assert np.all(B > 10 * np.sqrt(vb[m].sum(0))) and np.all(B / (A + B) > 0.1), B / (A + B)
+
+
 def _torus(res):
     return spec.parse({"object": {"primitive": "torus", "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},
                        "material": {"preset": "Ketchup"}, "boundary": {"kind": "smooth_dielectric"},

@@ -29,6 +29,29 @@ def _back_to_plane(x, w, p_plane, n_plane):
     return dr.dot(x - p_plane, n_plane) / dr.dot(w, n_plane)
 
 
+def _segment_view(x, s_o, s_d, s_len):
+    """How the segment (origin, unit direction, length) looks from x: (h / (theta_b - theta_a),
+    h, (delta, theta_a, theta_b)), h the distance from x to the segment's line, delta the foot
+    point's position along it and theta the angles of the segment's ends seen from the foot
+    point (the equiangular parametrisation: dtheta = h ds / r^2)."""
+    delta = dr.dot(x - s_o, s_d)
+    h = dr.norm(x - (s_o + delta * s_d))
+    ta = dr.atan2(-delta, h)
+    tb = dr.atan2(s_len - delta, h)
+    return h / dr.maximum(tb - ta, 1e-30), h, (delta, ta, tb)
+
+
+def _flight_pdf(sig_t, q, d):
+    """The free-flight collision density at distance d under the channel mixture q (a list)."""
+    tr = dr.exp(-sig_t * d)
+    return q[0] * sig_t.x * tr.x + q[1] * sig_t.y * tr.y + q[2] * sig_t.z * tr.z
+
+
+def _select_all(mask, new, old):
+    """dr.select over two tuples of arrays, item by item."""
+    return tuple(dr.select(mask, a, b) for a, b in zip(new, old))
+
+
 def _cell_of(x, origin, cell, dims):
     """Linear index of the uniform-grid cell (origin, cell size, dims: Python lists) holding x,
     clamped to the grid."""
@@ -162,6 +185,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             tab = self.cfg.get("tabled", "all")
             self.n_entries_max = int(len(t.v0)) if tab == "all" else int(t.n_direct) if tab == "direct" else 0
             self.walk = bool(self.cfg.get("light_walk", True))
+            # the light walk's closing vertex as a second strategy for the paths whose camera
+            # vertex before the segment's scatterer is a medium vertex (see `connect_vertex`);
+            # `walk_mis: false` is the segment connection alone (for `tsmh bench`)
+            self.mis = self.walk and bool(self.cfg.get("walk_mis", True))
             # the old integrator's way, for `tsmh bench --integrator --measure speed`: shadow rays
             # on every link of the light walk's connections, even inside a convex object
             self.link_tests = (not self.convex) or bool(self.cfg.get("convex_link_tests", False))
@@ -197,6 +224,12 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             # for tests: no surface events after the camera path's first scattering, and a light
             # walk that ends at its first collision (the straight-link paths alone)
             self.straight_only = bool(self.cfg.get("straight_links_only", False))
+            # the test modes cut the walk's continuation, so its closing vertex has no partner there
+            self.mis = self.mis and not (self.straight_only or self.single_only)
+            # a depth cap would cut the two strategies' paths at different lengths
+            self.mis = self.mis and int(self.cfg["max_depth"]) <= 0
+            # for tests: one MIS-weighted strategy of the pair alone ("segment" or "vertex"; "both")
+            self.mis_half = str(self.cfg.get("walk_mis_half", "both")) if self.mis else "both"
 
         def set_nee_tau(self, relative: float) -> None:
             """The roulette threshold tau = relative x the brightest entry's irradiance (0: no
@@ -349,7 +382,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             or any segment after a surface event since the walk's last medium vertex. A free
             flight that collides ends the walk where the link from the previous vertex was
             straight or the chain was a table's (those paths are the camera walk's). Returns the
-            segment (origin, direction, length, flux per RGB channel; zero flux: none)."""
+            segment (origin, direction, length, flux per RGB channel; zero flux: none), then the
+            walk's closing vertex z (a straight collision after a collision y on an eligible
+            segment: point, flux, and the MIS terms G_z = h / (theta_b - theta_a) of z against
+            y's segment and b_z = p(y) p(z | y) r^2, zero flux: none; `connect_vertex`)."""
             eta = float(self.cfg["eta"])
             st, ss = self.st, self.ss
             sig_t = mi.Color3f(st[0], st[1], st[2])
@@ -377,6 +413,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             s_len = mi.Float(0.0)
             s_phi = mi.Color3f(0.0)
             key = mi.UInt64(0)
+            # the walk's closing pair: the last collision y on an eligible segment (that segment,
+            # y's free-flight density) and the straight collision z after it (its flux, the MIS terms)
+            y_o, y_d, y_len, y_pdf = mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Float(0.0)
+            z_p, z_phi, z_g, z_b = mi.Point3f(0.0), mi.Color3f(0.0), mi.Float(0.0), mi.Float(0.0)
             base = self.key_base
             kmax = self.key_events
             qch = self._channel_pdf()
@@ -419,6 +459,17 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 flux *= dr.select(collide, sig_s * tr_c / dr.maximum(pdf_c, 1e-30),
                                   dr.select(seg, tr_p / dr.maximum(p_pass, 1e-30), 1.0))
                 y = ray.o + tf * ray.d
+                if self.mis:
+                    closing = collide & ~go_on & (stage > 0) & ~surf_since
+                    g_z, _, _ = _segment_view(y, y_o, y_d, y_len)
+                    z_p = dr.select(closing, y, z_p)
+                    z_phi = dr.select(closing, flux, z_phi)
+                    z_g = dr.select(closing, g_z, z_g)
+                    z_b = dr.select(closing, y_pdf * pdf_c * (1.0 / (4.0 * np.pi)), z_b)
+                    y_o = dr.select(go_on, ray.o, y_o)
+                    y_d = dr.select(go_on, ray.d, y_d)
+                    y_len = dr.select(go_on, si.t, y_len)
+                    y_pdf = dr.select(go_on, pdf_c, y_pdf)
                 if image is not None:
                     # light tracing: every vertex the camera walk cannot reach (a chain the tables do
                     # not hold, specular links only) connects to the pinhole through one refraction
@@ -452,24 +503,39 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 flux = dr.select(rr & survive, flux / q, flux)
                 alive &= nev < 100000
             phi = dr.select(W > 0, s_phi * (W / dr.maximum(dr.max(s_phi), 1e-30)), 0.0)
-            return s_o, s_d, s_len, phi
+            return s_o, s_d, s_len, phi, z_p, z_phi, z_g, z_b
+
+        # The paths (..., x, z, y, segment) whose camera link x -> z is a straight flight from a
+        # medium vertex x have two strategies: the segment connection at the camera vertex z
+        # (z drawn by the camera walk, y by equiangular sampling on the segment; density
+        # p_cam(z | x) h / ((theta_b - theta_a) r^2)) and the walk's closing vertex z connected
+        # to x (y drawn by the walk's free flight on the segment, z by its next flight; density
+        # p(y) p(z | y) / r^2). The first has a 1 / h singularity where z nears the segment (the
+        # point-to-line singularity of photon beams: the bunny's fireflies), the second a 1 / d^2
+        # one where z nears x; each is weighted by the balance heuristic over the two densities
+        # (nominal densities under the channel mixture q, the same function of the path on both
+        # sides, so the weights sum to 1 on every path). Paths whose link into z is not such a
+        # flight keep the segment connection alone.
+        def _mis_cam(self, q, d):
+            """p_cam(z | x) d^2 ... as the camera's flight density over volume: p(d) / (4 pi d^2)."""
+            sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
+            return _flight_pdf(sig_t, q, d) / (4.0 * np.pi * dr.maximum(d * d, 1e-30))
 
         @dr.syntax
-        def connect(self, scene, sampler, x, s_o, s_d, s_len, phi, active):
+        def connect(self, scene, sampler, x, seg, active, x_prev=None, from_medium=None, q=None):
             """Irradiance at camera vertex x from the first-collision source on the light-walk
             segment (o, d, length, flux): equiangular sampling of one point y on the segment
             (pdf proportional to 1 / |x - y|^2), isotropic scattering at y, a straight link
             inside the medium (a shadow ray). E = phi sigma_s/(4 pi) e^(-sigma_t (s + r))
-            (theta_b - theta_a) / h."""
+            (theta_b - theta_a) / h, times the MIS weight against `connect_vertex` where x was
+            reached by a straight flight from the medium vertex x_prev."""
+            s_o, s_d, s_len, phi = seg[0], seg[1], seg[2], seg[3]
             st, ss = self.st, self.ss
             sig_t = mi.Color3f(st[0], st[1], st[2])
             sig_s = mi.Color3f(ss[0], ss[1], ss[2])
             ok = active & (dr.max(phi) > 0)
-            delta = dr.dot(x - s_o, s_d)
-            foot = s_o + delta * s_d
-            h = dr.maximum(dr.norm(x - foot), self.eps * 1e-3)
-            ta = dr.atan2(-delta, h)
-            tb = dr.atan2(s_len - delta, h)
+            g_x, h, (delta, ta, tb) = _segment_view(x, s_o, s_d, s_len)
+            h = dr.maximum(h, self.eps * 1e-3)
             th = dr.lerp(ta, tb, sampler.next_1d(ok))
             t = h * dr.tan(th)
             s = dr.clip(delta + t, 0.0, s_len)
@@ -482,6 +548,29 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 vis.maxt = dist * (1.0 - 1e-4)
                 ok &= ~scene.ray_test(vis, ok)
             e = phi * sig_s * dr.exp(-sig_t * (s + dist)) * ((tb - ta) / h * (1.0 / (4.0 * np.pi)))
+            if self.mis:
+                a = self._mis_cam(q, dr.norm(x - x_prev)) * g_x
+                b = _flight_pdf(sig_t, q, s) * _flight_pdf(sig_t, q, dist) * (1.0 / (4.0 * np.pi))
+                e *= dr.select(from_medium, a / dr.maximum(a + b, 1e-30), 1.0)
+            return dr.select(ok, e, 0.0)
+
+        def connect_vertex(self, scene, x, seg, active, q):
+            """Irradiance at camera medium vertex x from the light walk's closing vertex z (flux
+            phi_z, isotropic): phi_z e^(-sigma_t d) / (4 pi d^2) through a straight link inside the
+            medium, times its MIS weight against the segment connection at z (see above)."""
+            z, phi_z, g_z, b_z = seg[4], seg[5], seg[6], seg[7]
+            sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
+            ok = active & (dr.max(phi_z) > 0)
+            to_z = z - x
+            d = dr.norm(to_z)
+            ok &= d > 0
+            if self.link_tests:
+                vis = mi.Ray3f(x, to_z / dr.maximum(d, 1e-30))
+                vis.maxt = d * (1.0 - 1e-4)
+                ok &= ~scene.ray_test(vis, ok)
+            a = self._mis_cam(q, d) * g_z
+            w = b_z / dr.maximum(a + b_z, 1e-30)
+            e = phi_z * dr.exp(-sig_t * d) * (w / (4.0 * np.pi * dr.maximum(d * d, 1e-30)))
             return dr.select(ok, e, 0.0)
 
         # ------------------------------------------------------------------ light tracing
@@ -608,16 +697,17 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return mi.Color3f(ss[0], ss[1], ss[2]), mi.Color3f(st[0], st[1], st[2])
 
         def _path_start(self, sampler, active, qch):
-            """A camera path's initial state: (L, f, p, inside, depth, n_scat, sig_c), with its
-            free-flight channel drawn with probabilities qch."""
+            """A camera path's initial state: (L, f, p, inside, depth, n_scat, sig_c, from_medium),
+            with its free-flight channel drawn with probabilities qch (from_medium: whether the
+            current ray leaves a medium vertex)."""
             st = self.st
             ch = self._channel(sampler.next_1d(active), qch)
             sig_c = dr.select(ch == 0, st[0], dr.select(ch == 1, st[1], st[2]))
             return (mi.Color3f(0.0), mi.Color3f(1.0), mi.Color3f(1.0), mi.Bool(False), mi.UInt32(0),
-                    mi.UInt32(0), mi.Float(sig_c))
+                    mi.UInt32(0), mi.Float(sig_c), mi.Bool(False))
 
         # kernel loop: the body of both camera loops (one vertex), kept whole so that they share it
-        def _path_step(self, scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, seg, qch):
+        def _path_step(self, scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, from_medium, seg, qch):
             """One vertex of a camera path (a free flight or a surface event), as straight-line
             code on masks (so that both loops below share it): the refracted beams and the light
             walk's segment at a medium vertex, Fresnel reflection or refraction at the surface,
@@ -655,7 +745,13 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             nee = self.beams_at_rouletted(scene, sampler, x, scatter & active & (n_scat >= self.min_vertices) &
                                           ((n_scat == 1) | (not first_only)))
             if self.walk and not first_only:
-                nee += self.connect(scene, sampler, x, *seg, scatter & active)
+                # min_vertices (tests) counts the path's medium vertices: x and the segment's
+                # scatterer for the segment connection, x, z and z's scatterer for the closing vertex
+                if self.mis_half != "vertex":
+                    nee += self.connect(scene, sampler, x, seg, scatter & active & (n_scat + 1 >= self.min_vertices),
+                                        ray.o, from_medium, qch)
+                if self.mis and self.mis_half != "segment":
+                    nee += self.connect_vertex(scene, x, seg, scatter & active & (n_scat + 2 >= self.min_vertices), qch)
             L = L + dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
             wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
 
@@ -678,6 +774,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             f = f * dr.select(surface & ~refl, eta_ti * eta_ti, 1.0)
             inside = dr.select(surface & ~refl, ~inside, inside)
             ray = dr.select(scatter, mi.Ray3f(x, wo_phase), si.spawn_ray(d_surf))
+            from_medium = mi.Bool(scatter)
 
             depth = depth + 1
             active &= depth < max_depth
@@ -686,10 +783,12 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             survive = sampler.next_1d(rr) < q
             active &= ~rr | survive
             f = dr.select(rr, f * dr.select(survive, 1.0 / q, 0.0), f)
-            return ray, active, L, f, p, inside, depth, n_scat
+            return ray, active, L, f, p, inside, depth, n_scat, from_medium
 
         def _no_segment(self):
-            return mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0)
+            """What the light walk returns (`light_walk`), for no walk."""
+            return (mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0),
+                    mi.Point3f(0.0), mi.Color3f(0.0), mi.Float(0.0), mi.Float(0.0))
 
         @dr.syntax
         def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -699,13 +798,13 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             self.inv_tau = self._inv_tau()
             ray = mi.Ray3f(ray)
             active = mi.Bool(active)
-            L, f, p, inside, depth, n_scat, sig_c = self._path_start(sampler, active, qch)
-            s_o, s_d, s_len, phi = self._no_segment()
+            L, f, p, inside, depth, n_scat, sig_c, from_medium = self._path_start(sampler, active, qch)
+            seg = self._no_segment()
             if self.walk:
-                s_o, s_d, s_len, phi = self.light_walk(scene, sampler, active)
+                seg = self.light_walk(scene, sampler, active)
             while active:
-                ray, active, L, f, p, inside, depth, n_scat = self._path_step(
-                    scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, (s_o, s_d, s_len, phi), qch)
+                ray, active, L, f, p, inside, depth, n_scat, from_medium = self._path_step(
+                    scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, from_medium, seg, qch)
             return mi.Spectrum(L), mi.Bool(True), []
 
         # ------------------------------------------------------------------ path regeneration
@@ -751,17 +850,17 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             lane = dr.arange(mi.UInt32, n)
             g0 = lane * k
             n_paths = dr.minimum(T - g0, k)
-            s_o, s_d, s_len, phi = self._no_segment()
+            segs = self._no_segment()
             if self.walk:
                 ls = mi.load_dict({"type": "independent"})
                 ls.seed(dr.opaque(mi.UInt32, (seed + 0x1A7E) & 0xFFFFFFFF), T)
-                s_o, s_d, s_len, phi = self.light_walk(scene, ls, dr.full(mi.Bool, True, T))
-                dr.eval(s_o, s_d, s_len, phi)
+                segs = self.light_walk(scene, ls, dr.full(mi.Bool, True, T))
+                dr.eval(segs)
             sampler = sensor.sampler().clone()
             sampler.seed(dr.opaque(mi.UInt32, seed & 0xFFFFFFFF), n)
             out = dr.zeros(mi.Float, T * 3)
             steps = self._regenerating_loop(scene, sensor, sampler, g0, n_paths, (P, W, H, self.pixel_stride(P)),
-                                            (s_o, s_d, s_len, phi), out)
+                                            segs, out)
             per_path = np.asarray(out, np.float64).reshape(T, 3)
             pix = (np.arange(T, dtype=np.int64) * self.pixel_stride(P)) % P
             image = np.stack([np.bincount(pix, per_path[:, c], minlength=P) for c in range(3)], -1) / spp
@@ -787,11 +886,11 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             steps = mi.UInt32(0)
             ray = self._camera_ray(sensor, sampler, g0, dims, live)
             active = mi.Bool(live)
-            L, f, p, inside, depth, n_scat, sig_c = self._path_start(sampler, active, qch)
-            s_o, s_d, s_len, phi = self._segment(segs, g0, active)
+            L, f, p, inside, depth, n_scat, sig_c, from_medium = self._path_start(sampler, active, qch)
+            seg = self._segment(segs, g0, active)
             while live:
-                ray, active, L, f, p, inside, depth, n_scat = self._path_step(
-                    scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, (s_o, s_d, s_len, phi), qch)
+                ray, active, L, f, p, inside, depth, n_scat, from_medium = self._path_step(
+                    scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, from_medium, seg, qch)
                 steps += 1
                 ended = live & ~active
                 g = g0 + done
@@ -803,7 +902,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 again = ended & live
                 g = g0 + done
                 ray = dr.select(again, self._camera_ray(sensor, sampler, g, dims, again), ray)
-                L0, f0, p0, in0, d0, ns0, sc0 = self._path_start(sampler, again, qch)
+                L0, f0, p0, in0, d0, ns0, sc0, fm0 = self._path_start(sampler, again, qch)
                 L = dr.select(again, L0, L)
                 f = dr.select(again, f0, f)
                 p = dr.select(again, p0, p)
@@ -811,21 +910,16 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 depth = dr.select(again, d0, depth)
                 n_scat = dr.select(again, ns0, n_scat)
                 sig_c = dr.select(again, sc0, sig_c)
-                g_o, g_d, g_len, g_phi = self._segment(segs, g, again)
-                s_o = dr.select(again, g_o, s_o)
-                s_d = dr.select(again, g_d, s_d)
-                s_len = dr.select(again, g_len, s_len)
-                phi = dr.select(again, g_phi, phi)
+                from_medium = dr.select(again, fm0, from_medium)
+                seg = _select_all(again, self._segment(segs, g, again), seg)
                 active = again | active
             return steps
 
         def _segment(self, segs, k, active):
-            """The light walk's segment of path number k (none where the walk is off)."""
+            """The light walk's segment and closing vertex of path number k (none where the walk is off)."""
             if not self.walk:
                 return self._no_segment()
-            s_o, s_d, s_len, phi = segs
-            return (dr.gather(mi.Point3f, s_o, k, active), dr.gather(mi.Vector3f, s_d, k, active),
-                    dr.gather(mi.Float, s_len, k, active), dr.gather(mi.Color3f, phi, k, active))
+            return tuple(dr.gather(type(a), a, k, active) for a in segs)
 
         def aov_names(self):
             return []
