@@ -244,6 +244,45 @@ def test_the_walks_closing_vertex_and_the_segment_connection_split_their_paths()
             assert np.all(B > 10 * np.sqrt(vb[m].sum(0))) and np.all(B / (A + B) > 0.1), B / (A + B)
 
 
+def test_the_light_traced_closing_vertex_and_the_first_vertex_connection_split_their_paths():
+    """The paths (camera, z, y, segment) whose first camera vertex z lies behind the entry
+    refraction have a second strategy where a pass light-traces: the walk's closing vertex z
+    splatted to the pinhole through one refraction, weighted against the first vertex's segment
+    connection by the balance heuristic with the pass's light paths per camera sample. Passes
+    with and without it, at the same seeds (the weights draw no random numbers): what the camera
+    part gives away must equal what the light-traced part gains, region by region, and the
+    amount must be real (not a vacuous split). No tables, so the walk carries every chain."""
+    import mitsuba as mi
+
+    from harness.reference import refracted_nee
+
+    sc = _u_block("Ketchup", 16)
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_variant(st.variant, st.integrator)
+    d = mitsuba.scene_dict(sc, st)
+    out = {}
+    n = 24
+    for key, extra in (("mis", {}), ("alone", {"light_mis": False})):
+        cfg = dict(json.loads(d["integrator"]["config"]), tabled="none", **extra)
+        scene = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg))))
+        parts = [refracted_nee.render_parts(scene, 256, 50 + k) for k in range(n)]
+        out[key] = (np.stack([p["camera"] for p in parts]), np.stack([p["light"] for p in parts]))
+        assert scene.integrator().lt_ratio == 0.0        # reset after the pass: a camera pass alone stays whole
+        assert np.isfinite(np.asarray(mi.render(scene, spp=4, seed=3), np.float64)).all()
+    given = out["alone"][0] - out["mis"][0]              # the camera part's share given to light tracing
+    gained = out["mis"][1] - out["alone"][1]             # the light-traced closing vertices
+    lab, names = cone_check.region_labels(sc)
+    for i, name in enumerate(["all"] + names):
+        m = (lab >= 0) if i == 0 else (lab == i - 1)
+        if m.sum() < 6:
+            continue
+        g, t = given[:, m].sum(1), gained[:, m].sum(1)
+        z = (t - g).mean(0) / np.sqrt((t - g).var(0, ddof=1) / n)
+        assert np.all(np.abs(z) < 4), (name, t.mean(0) / g.mean(0), z)
+        if i == 0:
+            assert np.all(g.mean(0) > 8 * np.sqrt(g.var(0, ddof=1) / n)), (g.mean(0), g.std(0))
+
+
 def _torus(res):
     return spec.parse({"object": {"primitive": "torus", "size_mm": 10.0, "rotation_deg": [60.0, 0.0, 0.0]},
                        "material": {"preset": "Ketchup"}, "boundary": {"kind": "smooth_dielectric"},

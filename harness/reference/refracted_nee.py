@@ -168,18 +168,26 @@ def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, l
         raise ValueError(f"light_fraction must be in (0, 1], got {light_fraction}")
     integ = scene_obj.integrator()
     integ.channel_pdf = q
+    integ.prepare(scene_obj)
     if nee_tau is not None:
         if not float(nee_tau) > 0:
             raise ValueError(f"nee_tau must be > 0, got {nee_tau}")
-        integ.prepare(scene_obj)
         integ.set_nee_tau(float(nee_tau))
-    t0 = time.perf_counter()
-    cam = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
-    t1 = time.perf_counter()
-    light = np.zeros_like(cam)
-    if getattr(integ, "cam", None) is not None and integ.cfg.get("light_trace", True):
-        h, w = cam.shape[:2]
-        light = integ.light_trace(scene_obj, light_paths_for(spp, w * h, light_fraction), int(seed))
+    traced = getattr(integ, "cam", None) is not None and integ.cfg.get("light_trace", True)
+    n_light = 0
+    if traced:
+        w, h = integ.cam["res"]
+        n_light = light_paths_for(spp, w * h, light_fraction)
+    integ.set_light_ratio(n_light, int(spp))   # both halves of the pass weigh their shared paths alike
+    try:
+        t0 = time.perf_counter()
+        cam = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
+        t1 = time.perf_counter()
+        light = np.zeros_like(cam)
+        if traced:
+            light = integ.light_trace(scene_obj, n_light, int(seed))
+    finally:
+        integ.set_light_ratio(0, 1)   # a camera pass rendered alone keeps those paths whole
     return {"camera": cam, "light": light, "seconds_camera": t1 - t0, "seconds_light": time.perf_counter() - t1}
 
 

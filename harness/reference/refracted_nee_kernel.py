@@ -52,6 +52,18 @@ def _select_all(mask, new, old):
     return tuple(dr.select(mask, a, b) for a, b in zip(new, old))
 
 
+def _camera_density(cam: dict, cz, r1, r2, cos1, cos2, eta: float):
+    """The camera's density, per pixel sample and over the volume, of reaching the point at
+    distance r1 past its refraction at distance r2 (cosines cos1 inside, cos2 outside; cz the
+    direction's cosine to the view axis), free flight not included: (1 - F) p_pixel(w_o) /
+    (dA_perp / dw_o), with the refracted bundle's cross-section per solid angle dA_perp / dw_o =
+    (r2 + r1 / eta) (r2 cos1 / cos2 + r1 cos2 / (eta cos1)) (sagittal x tangential)."""
+    a_px = (2.0 * cam["tan_half"] / cam["res"][1]) ** 2
+    fr, _, _, _ = mi.fresnel(cos2, eta)
+    jac = (r2 + r1 / eta) * (r2 * cos1 / cos2 + r1 * cos2 / (eta * cos1))
+    return (1.0 - fr) / (a_px * cz * cz * cz * jac)
+
+
 def _cell_of(x, origin, cell, dims):
     """Linear index of the uniform-grid cell (origin, cell size, dims: Python lists) holding x,
     clamped to the grid."""
@@ -228,8 +240,39 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             self.mis = self.mis and not (self.straight_only or self.single_only)
             # a depth cap would cut the two strategies' paths at different lengths
             self.mis = self.mis and int(self.cfg["max_depth"]) <= 0
+            # light tracing of the closing vertex against the first camera vertex's segment
+            # connection: on where a pass light-traces (render_parts sets lt_ratio, the light paths
+            # per camera sample of one pixel); `light_mis: false` leaves it off
+            self.lt_mis_allowed = (self.mis and bool(self.cfg.get("light_mis", True)) and self.cam is not None
+                                   and bool(self.cfg.get("light_trace", True)) and self.min_vertices <= 2)
             # for tests: one MIS-weighted strategy of the pair alone ("segment" or "vertex"; "both")
             self.mis_half = str(self.cfg.get("walk_mis_half", "both")) if self.mis else "both"
+
+        lt_ratio = 0.0
+
+        @property
+        def lt_mis(self) -> bool:
+            return self.lt_mis_allowed and self.lt_ratio > 0
+
+        def set_light_ratio(self, light_paths: int, spp: int) -> None:
+            """The light paths of a pass per camera sample of one pixel (n_light / spp), for the MIS
+            weights between the light-traced closing vertex and the first camera vertex's segment
+            connection; 0: no light tracing in this pass (the camera walk keeps those paths whole).
+            The camera pass and the light-traced pass must be rendered with the same value."""
+            self.lt_ratio = float(light_paths) / float(spp) if light_paths > 0 else 0.0
+
+        def _lt_weight(self, mis, dens, r1):
+            """The light-traced closing vertex's MIS weight (1 where mis is None or for the lanes
+            that are not closing vertices): n_l p_l / (n_c p_c
+            + n_l p_l) with p_c = the camera's density of z (`_camera_density` x its flight to z) x
+            the equiangular density of y, p_l = the walk's (b_z), both times r^2."""
+            if mis is None:
+                return 1.0
+            g_z, b_z, closing = mis
+            sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
+            a = dens * _flight_pdf(sig_t, self._channel_pdf(), r1) * g_z
+            lb = dr.opaque(mi.Float, self.lt_ratio) * b_z
+            return dr.select(closing, lb / dr.maximum(a + lb, 1e-30), 1.0)
 
         def set_nee_tau(self, relative: float) -> None:
             """The roulette threshold tau = relative x the brightest entry's irradiance (0: no
@@ -459,8 +502,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 flux *= dr.select(collide, sig_s * tr_c / dr.maximum(pdf_c, 1e-30),
                                   dr.select(seg, tr_p / dr.maximum(p_pass, 1e-30), 1.0))
                 y = ray.o + tf * ray.d
+                closing = collide & ~go_on & (stage > 0) & ~surf_since
                 if self.mis:
-                    closing = collide & ~go_on & (stage > 0) & ~surf_since
                     g_z, _, _ = _segment_view(y, y_o, y_d, y_len)
                     z_p = dr.select(closing, y, z_p)
                     z_phi = dr.select(closing, flux, z_phi)
@@ -473,7 +516,11 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 if image is not None:
                     # light tracing: every vertex the camera walk cannot reach (a chain the tables do
                     # not hold, specular links only) connects to the pinhole through one refraction
-                    self.connect_camera(scene, y, flux * (1.0 / (4.0 * np.pi * n_paths)), image, go_on & alive)
+                    # and, with MIS, the closing vertex against the first camera vertex's segment
+                    # connection (`_lt_weight`; one call: a second loop could not read the splatted image)
+                    lt_mis = (z_g, z_b, closing) if self.lt_mis else None
+                    self.connect_camera(scene, y, flux * (1.0 / (4.0 * np.pi * n_paths)), image,
+                                        (go_on & alive) | (closing if self.lt_mis else False), mis=lt_mis)
                 new_d = mi.warp.square_to_uniform_sphere(sampler.next_2d(go_on))
                 # surface event where no collision happened
                 surf = alive & ~collide
@@ -522,13 +569,15 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return _flight_pdf(sig_t, q, d) / (4.0 * np.pi * dr.maximum(d * d, 1e-30))
 
         @dr.syntax
-        def connect(self, scene, sampler, x, seg, active, x_prev=None, from_medium=None, q=None):
+        def connect(self, scene, sampler, x, seg, active, x_prev=None, from_medium=None, q=None, first_entry=None):
             """Irradiance at camera vertex x from the first-collision source on the light-walk
             segment (o, d, length, flux): equiangular sampling of one point y on the segment
             (pdf proportional to 1 / |x - y|^2), isotropic scattering at y, a straight link
             inside the medium (a shadow ray). E = phi sigma_s/(4 pi) e^(-sigma_t (s + r))
             (theta_b - theta_a) / h, times the MIS weight against `connect_vertex` where x was
-            reached by a straight flight from the medium vertex x_prev."""
+            reached by a straight flight from the medium vertex x_prev, or against the light-traced
+            closing vertex where x is the first camera vertex behind the entry refraction at x_prev
+            (`first_entry`, with light tracing in the pass)."""
             s_o, s_d, s_len, phi = seg[0], seg[1], seg[2], seg[3]
             st, ss = self.st, self.ss
             sig_t = mi.Color3f(st[0], st[1], st[2])
@@ -552,7 +601,33 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 a = self._mis_cam(q, dr.norm(x - x_prev)) * g_x
                 b = _flight_pdf(sig_t, q, s) * _flight_pdf(sig_t, q, dist) * (1.0 / (4.0 * np.pi))
                 e *= dr.select(from_medium, a / dr.maximum(a + b, 1e-30), 1.0)
+                if self.lt_mis:
+                    a_c = self._first_vertex_density(x, x_prev, q) * g_x
+                    lb = dr.opaque(mi.Float, self.lt_ratio) * b
+                    e *= dr.select(first_entry, a_c / dr.maximum(a_c + lb, 1e-30), 1.0)
             return dr.select(ok, e, 0.0)
+
+        def _first_vertex_density(self, x, c, q):
+            """The camera's density of its first vertex x behind the entry refraction at c (the
+            same function as the light tracer's `_camera_density`, times the flight c -> x)."""
+            cam = self.cam
+            eta = float(self.cfg["eta"])
+            o = mi.Point3f(cam["origin"][0], cam["origin"][1], cam["origin"][2])
+            fw = mi.Vector3f(cam["forward"][0], cam["forward"][1], cam["forward"][2])
+            to_c = c - o
+            r2 = dr.norm(to_c)
+            wo = to_c / dr.maximum(r2, 1e-30)
+            to_x = x - c
+            r1 = dr.norm(to_x)
+            wt = to_x / dr.maximum(r1, 1e-30)
+            nv = wo - eta * wt                       # Snell: parallel to the normal
+            nl = dr.norm(nv)
+            nn = nv / dr.maximum(nl, 1e-30)
+            flat = nl < 1e-6                         # eta = 1: no bending, the cosines cancel
+            cos2 = dr.select(flat, 1.0, dr.abs(dr.dot(wo, nn)))
+            cos1 = dr.select(flat, 1.0, dr.abs(dr.dot(wt, nn)))
+            sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
+            return _camera_density(cam, dr.dot(wo, fw), r1, r2, cos1, cos2, eta) * _flight_pdf(sig_t, q, r1)
 
         def connect_vertex(self, scene, x, seg, active, q):
             """Irradiance at camera medium vertex x from the light walk's closing vertex z (flux
@@ -581,7 +656,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             (n outward, point p0) with id `plane`: Snell's law in the plane of incidence, solved by
             bisection (f(u) = eta sin t1 - sin t2 is monotone on [0, D]); valid where the camera
             ray meets that plane first at the solution and y sees it from inside. Returns (c, ok,
-            geometry factor G = T exp(-sigma_t r1) / (eta^2 dA_y/dw_o), pixel index)."""
+            geometry factor G = T exp(-sigma_t r1) / (eta^2 dA_y/dw_o), pixel index, the camera's
+            density of y (`_camera_density`), r1)."""
             cam = self.cam
             o = mi.Point3f(cam["origin"][0], cam["origin"][1], cam["origin"][2])
             eta = float(self.cfg["eta"])
@@ -634,13 +710,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             py = (1.0 - dr.dot(wo, up) / cz / tanh) * 0.5 * H
             ok &= (px >= 0) & (px < W) & (py >= 0) & (py < H)
             pix = mi.UInt32(dr.clip(mi.Int32(dr.floor(py)), 0, H - 1) * W + dr.clip(mi.Int32(dr.floor(px)), 0, W - 1))
-            a_px = (2.0 * tanh / H) ** 2
-            importance = 1.0 / (a_px * cz * cz * cz)
-            fr, _, _, _ = mi.fresnel(cos2, eta)
-            jac = (r2 + r1 / eta) * (r2 * cos1 / cos2 + r1 * cos2 / (eta * cos1))
+            dens = _camera_density(cam, cz, r1, r2, cos1, cos2, eta)
             sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
-            g = (1.0 - fr) * dr.exp(-sig_t * r1) * importance / (eta * eta * jac)
-            return c, ok, dr.select(ok, g, 0.0), pix
+            g = dr.exp(-sig_t * r1) * dens / (eta * eta)
+            return c, ok, dr.select(ok, g, 0.0), pix, dens, r1
 
         def _splat(self, image, value, pix, ok):
             ok = ok & (dr.max(value) > 0)
@@ -649,7 +722,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             dr.scatter_reduce(dr.ReduceOp.Add, image, value.z, pix * 3 + 2, ok)
 
         @dr.syntax
-        def connect_camera(self, scene, y, weight, image, active):
+        def connect_camera(self, scene, y, weight, image, active, mis=None):
             """Splat weight x geometry factor into the image at every pixel that sees y through
             one refraction: through every plane of a planar object, else through every candidate
             face of y's cell in the camera grid (`beams.camera_grid`, conservative); each is
@@ -662,8 +735,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 while active & (k < self.tables.n_planes):
                     n = dr.gather(mi.Vector3f, d["pl_n"], k)
                     p0 = dr.gather(mi.Point3f, d["pl_p"], k)
-                    c, ok, gk, pk = self._through_plane(scene, y, n, p0, k, active)
-                    self._splat(image, weight * gk, pk, ok)
+                    c, ok, gk, pk, dens, r1 = self._through_plane(scene, y, n, p0, k, active)
+                    self._splat(image, weight * gk * self._lt_weight(mis, dens, r1), pk, ok)
                     k += 1
             else:
                 cg = self.cg
@@ -674,8 +747,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                     face = dr.gather(mi.UInt32, d["cg_faces"], j)
                     n = dr.gather(mi.Vector3f, d["face_n"], face)
                     p0 = dr.gather(mi.Point3f, d["face_p"], face)
-                    c, ok, gk, pk = self._through_plane(scene, y, n, p0, face, active, face=face)
-                    self._splat(image, weight * gk, pk, ok)
+                    c, ok, gk, pk, dens, r1 = self._through_plane(scene, y, n, p0, face, active, face=face)
+                    self._splat(image, weight * gk * self._lt_weight(mis, dens, r1), pk, ok)
                     j += 1
 
         def light_trace(self, scene, n_paths: int, seed: int) -> np.ndarray:
@@ -749,7 +822,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 # scatterer for the segment connection, x, z and z's scatterer for the closing vertex
                 if self.mis_half != "vertex":
                     nee += self.connect(scene, sampler, x, seg, scatter & active & (n_scat + 1 >= self.min_vertices),
-                                        ray.o, from_medium, qch)
+                                        ray.o, from_medium, qch, (n_scat == 1) & (depth == 1) & inside)
                 if self.mis and self.mis_half != "segment":
                     nee += self.connect_vertex(scene, x, seg, scatter & active & (n_scat + 2 >= self.min_vertices), qch)
             L = L + dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
