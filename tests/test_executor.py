@@ -95,7 +95,7 @@ def test_version_mismatch_is_refused(cluster, monkeypatch):
 
 def test_unreachable_scheduler_is_a_clear_error():
     with pytest.raises(HarnessError, match="cannot connect"):
-        executor.DaskExecutor("tcp://127.0.0.1:9")
+        executor.DaskExecutor("tcp://127.0.0.1:9", connect_timeout_s=2.0)
 
 
 @pytest.mark.gl

@@ -416,7 +416,7 @@ def test_a_job_chooses_its_channels_after_the_pilot_and_says_so():
     assert len(q) == 3 and abs(sum(q) - 1) < 1e-6 and not np.allclose(q, 1 / 3)
     from harness.reference import refracted_nee as rn
     assert chromatic.sidecar["light_fraction"] in rn.LIGHT_FRACTIONS
-    grey = mitsuba.render(_tiny_sphere("smooth_dielectric", res=12, material={
+    grey = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12, material={
         "sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3}),
         mitsuba.Budget(spp=48, spp_per_pass=8), use_cache=False, progress=False)
     assert np.allclose(grey.sidecar["channel_pdf"], 1 / 3)

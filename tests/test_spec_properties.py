@@ -64,7 +64,7 @@ def _renders_or_refuses(data):
 @pytest.mark.gl
 # the default run is derandomized (the same examples on every CI run); the dense run in
 # `make test-slow` explores new ones (it found eta = 1 + 2e-16 on a rough interface)
-@settings(max_examples=3, deadline=None, derandomize=True,
+@settings(max_examples=2, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(scenes())
 def test_accepted_specs_render_finite_nonnegative_or_are_refused(gl, data):

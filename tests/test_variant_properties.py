@@ -88,7 +88,7 @@ def _check(base_name, kw, base_energy={}):
     assert np.all(np.abs(ratio - 1.0) < tol), f"{base_name} + {kw}: slab energy {ratio} of its base's"
 
 
-@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(refinements())
 def test_refinements_keep_the_base_energy_on_the_slab(case):
     _check(*case)

@@ -71,16 +71,18 @@ class LocalExecutor:
 class DaskExecutor:
     """Passes as tasks on a dask.distributed cluster; the coordinator merges and caches."""
 
-    def __init__(self, address: str, versions=None, coordinator_versions: dict | None = None):
+    def __init__(self, address: str, versions=None, coordinator_versions: dict | None = None,
+                 connect_timeout_s: float = 20.0):
         """`versions`: a picklable callable returning what must match between this machine and
         every worker (harness.reference.mitsuba.worker_versions for references); None skips the
-        check. `coordinator_versions`: this machine's view (default: `versions()` here)."""
+        check. `coordinator_versions`: this machine's view (default: `versions()` here).
+        `connect_timeout_s`: how long to wait for the scheduler before saying it is unreachable."""
         try:
             from dask.distributed import Client
         except ImportError:  # pragma: no cover - dask is a pinned dependency
             raise HarnessError("dask.distributed is not installed: pip install -e . in this project") from None
         try:
-            self.client = Client(address, timeout="20s")
+            self.client = Client(address, timeout=f"{float(connect_timeout_s)}s")
         except Exception as e:
             raise HarnessError(f"cannot connect to the Dask scheduler at {address}: {e}") from None
         if versions is not None:

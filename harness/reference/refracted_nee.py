@@ -22,7 +22,14 @@ one medium scattering by three strategies that partition the paths (nothing coun
    light through the boundary (Fresnel-sampled) and keeps one segment of a chain the tables do
    not hold (or one after a specular link since its last collision); every camera vertex
    connects to a point of it (equiangular sampling, a shadow ray inside the medium). All paths
-   with an untabled chain and at least one straight medium link.
+   with an untabled chain and at least one straight medium link. That connection grows as 1 / h
+   near the segment (the point-to-line singularity of photon beams), so the walk also goes on
+   to its next straight collision z (its *closing vertex*), a second strategy for the same
+   paths: z connects to the camera's earlier medium vertex x where the camera reached its
+   vertex straight from x, and z is light-traced to the pinhole (strategy 3's tracer) where it is
+   the camera's first vertex behind the entry refraction. Each pair is weighted by the balance
+   heuristic over the two densities (with the pass's light paths per camera sample for the
+   second), so the weights sum to 1 on every path (`walk_mis`, `light_mis` in the config).
 3. **Light tracing.** Separate light paths (r per camera sample, r chosen by the reference's
    job from its pilot passes: `light_fraction_from`; any r > 0 is unbiased) whose vertices the camera
    cannot reach (an untabled chain, then specular links only) are splatted to the pinhole
