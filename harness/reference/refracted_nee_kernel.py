@@ -262,10 +262,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             self.lt_ratio = float(light_paths) / float(spp) if light_paths > 0 else 0.0
 
         def _lt_weight(self, mis, dens, r1):
-            """The light-traced closing vertex's MIS weight (1 where mis is None or for the lanes
-            that are not closing vertices): n_l p_l / (n_c p_c
-            + n_l p_l) with p_c = the camera's density of z (`_camera_density` x its flight to z) x
-            the equiangular density of y, p_l = the walk's (b_z), both times r^2."""
+            """The light-traced closing vertex's MIS weight, n_l p_l / (n_c p_c + n_l p_l), with p_c
+            the camera's density of z (`_camera_density` x its flight to z) x the equiangular
+            density of y and p_l the walk's (b_z), both times r^2; 1 where mis is None and on the
+            lanes that are not closing vertices."""
             if mis is None:
                 return 1.0
             g_z, b_z, closing = mis
@@ -564,7 +564,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
         # sides, so the weights sum to 1 on every path). Paths whose link into z is not such a
         # flight keep the segment connection alone.
         def _mis_cam(self, q, d):
-            """p_cam(z | x) d^2 ... as the camera's flight density over volume: p(d) / (4 pi d^2)."""
+            """p_cam(z | x) over the volume: an isotropic direction and the flight density at the
+            distance d, p(d) / (4 pi d^2)."""
             sig_t = mi.Color3f(self.st[0], self.st[1], self.st[2])
             return _flight_pdf(sig_t, q, d) / (4.0 * np.pi * dr.maximum(d * d, 1e-30))
 

@@ -249,7 +249,8 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
           pilot: int = 4, targets=(0.02, 0.01), new_spp: int | None = None, log=print) -> list[dict]:
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
     the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, every
-    beam lookup and every link's shadow ray, one light path per camera sample, and passes of `spp`;
+    beam lookup and every link's shadow ray, one light path per camera sample, the light walk's
+    segment connection alone (no closing vertex), and passes of `spp`;
     new = today's grid, rouletted beam lookups and ray casts of faint terms, no shadow rays for links
     inside a convex object, the channel probabilities and light paths per sample a job chooses from
     its pilot passes, and passes of the size a job chooses for the image (settings.spp_per_pass_for). The time to a
@@ -261,7 +262,8 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     refracted_nee.render_image(new, 1, 1)
     tab_new = new.integrator().tables
     dims_old = old_grid_dims(len(tab_new.v0))
-    old_cfg = json.dumps(dict(json.loads(d["integrator"]["config"]), nee_tau=0.0, convex_link_tests=True))
+    old_cfg = json.dumps(dict(json.loads(d["integrator"]["config"]), nee_tau=0.0, convex_link_tests=True,
+                              walk_mis=False, light_mis=False))
     old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)),
                                                        config=old_cfg)))
     refracted_nee.render_image(old, 1, 1)
