@@ -47,6 +47,13 @@ def _flight_pdf(sig_t, q, d):
     return q[0] * sig_t.x * tr.x + q[1] * sig_t.y * tr.y + q[2] * sig_t.z * tr.z
 
 
+def _walk_pair_density(pdf_y, pdf_z):
+    """The light walk's density of its closing pair (y on the segment, then z) times r^2 = |z - y|^2:
+    the flight density to y, an isotropic direction, the flight density to z. The MIS weights of
+    both pairs read it, from the walk (`light_walk`) and from the camera (`connect`) alike."""
+    return pdf_y * pdf_z * (1.0 / (4.0 * np.pi))
+
+
 def _select_all(mask, new, old):
     """dr.select over two tuples of arrays, item by item."""
     return tuple(dr.select(mask, a, b) for a, b in zip(new, old))
@@ -489,7 +496,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                 tf = -dr.log(1.0 - sampler.next_1d(seg)) / sc
                 collide = seg & (tf < si.t)
                 tr_c = dr.exp(-sig_t * tf)
-                pdf_c = qch[0] * sig_t.x * tr_c.x + qch[1] * sig_t.y * tr_c.y + qch[2] * sig_t.z * tr_c.z
+                pdf_c = _flight_pdf(sig_t, qch, tf)
                 tr_p = dr.exp(-sig_t * si.t)
                 p_pass = qch[0] * tr_p.x + qch[1] * tr_p.y + qch[2] * tr_p.z
                 # a collision continues the walk only after a specular link of a non-table chain
@@ -508,7 +515,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                     z_p = dr.select(closing, y, z_p)
                     z_phi = dr.select(closing, flux, z_phi)
                     z_g = dr.select(closing, g_z, z_g)
-                    z_b = dr.select(closing, y_pdf * pdf_c * (1.0 / (4.0 * np.pi)), z_b)
+                    z_b = dr.select(closing, _walk_pair_density(y_pdf, pdf_c), z_b)
                     y_o = dr.select(go_on, ray.o, y_o)
                     y_d = dr.select(go_on, ray.d, y_d)
                     y_len = dr.select(go_on, si.t, y_len)
@@ -600,7 +607,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             e = phi * sig_s * dr.exp(-sig_t * (s + dist)) * ((tb - ta) / h * (1.0 / (4.0 * np.pi)))
             if self.mis:
                 a = self._mis_cam(q, dr.norm(x - x_prev)) * g_x
-                b = _flight_pdf(sig_t, q, s) * _flight_pdf(sig_t, q, dist) * (1.0 / (4.0 * np.pi))
+                b = _walk_pair_density(_flight_pdf(sig_t, q, s), _flight_pdf(sig_t, q, dist))
                 e *= dr.select(from_medium, a / dr.maximum(a + b, 1e-30), 1.0)
                 if self.lt_mis:
                     a_c = self._first_vertex_density(x, x_prev, q) * g_x
