@@ -127,7 +127,8 @@ def check_against_oracle(albedo, eta, theta, spp):
 
 @pytest.mark.parametrize("albedo,eta,theta", [(0.9, 1.3, 0.0), (0.99, 1.5, 50.0), (0.9, 1.5, 70.0)])
 def test_slab_matches_adding_doubling(albedo, eta, theta):
-    check_against_oracle(albedo, eta, theta, spp=512)
+    # 4096 spp: the relative sigma is ~0.1%, so the 0.5% bound is a 4-sigma one (at 512 spp it was 1.6 sigma)
+    check_against_oracle(albedo, eta, theta, spp=4096)
 
 
 @pytest.mark.slow

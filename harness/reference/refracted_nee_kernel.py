@@ -97,6 +97,20 @@ def _hits_plane(scene, plane_of_face, o, d, plane, ok):
 # rouletted work)): on a non-convex object each term needs ray casts, and tau 0.3 beat 0.1 by
 # 1.12-1.24x on the u_block for Marble, Skin1 and Ketchup, while the convex sphere lost 0-6% at 0.3.
 NEE_TAU = 0.1
+# Camera samples per light walk. One walk per camera sample is not needed: each camera sample
+# still has one walk of the same distribution, so any sharing has the same expectation, and the
+# samples of one pixel never share a walk, so each pixel's variance is the same too. What sharing
+# adds is correlation between the pixels that share a walk (scattered over the image,
+# `walk_index`), so sums over regions (the cone checks, the image mean) get noisier. The walks
+# are then traced in a kernel of their own. Measured on the bunny 64 x 64 (BENCHMARKS.md): 3.84
+# against 4.43 s per 128-spp camera pass at 8 samples per walk. Off by default (1): the gain is
+# small beside the noisier region sums; `walk_share` in the config turns it on.
+WALK_SHARE = 1
+# the camera part's terms by strategy, for diagnosis (the config's `tally`): the tabled beams, and
+# the light walk's segment connection at a vertex reached straight from a medium vertex (MIS pair
+# 1), at the first vertex behind the entry refraction (pair 2), at any other vertex (after a
+# surface event: the segment connection alone), and the closing vertex's connection
+TALLIES = ("beams", "segment_medium", "segment_first", "segment_other", "vertex")
 NEE_TAU_NONCONVEX = 0.3
 
 
@@ -137,6 +151,13 @@ def _pinhole(cam: dict | None) -> dict | None:
             "res": [int(cam["resolution"][0]), int(cam["resolution"][1])]}
 
 
+class _HostOnly:
+    """A plain holder of host-side data that Dr.Jit's traversal does not enter (no dataclass, no
+    container, no Dr.Jit type)."""
+
+    tables = None
+
+
 # kernel loop: the integrator class, defined once the Mitsuba variant is set; its methods are checked one by one
 def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (the variant must be set)
     class RefractedNEE(mi.SamplingIntegrator):
@@ -146,7 +167,15 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             grid = props.get("grid", "")
             self.grid_dims = [int(x) for x in grid.split(",")] if grid else None
             self._key = None
-            self.tables = None
+            self._host = _HostOnly()
+
+        # The host-side tables (numpy arrays, chain lists) are kept out of the integrator's
+        # attributes: Dr.Jit traverses the integrator (as part of the scene) at every symbolic
+        # loop and conditional, element by element through such containers, which cost 0.12 s per
+        # traversal on the bunny, about half of a 64 x 64 pass's 9 s of fixed cost (BENCHMARKS.md).
+        @property
+        def tables(self):
+            return self._host.tables
 
         # ------------------------------------------------------------------ beam tables
         def prepare(self, scene):
@@ -160,7 +189,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             v = np.asarray(params["vertex_positions"], float).reshape(-1, 3)
             f = np.asarray(params["faces"], np.int64).reshape(-1, 3)
             t = tables_for(v, f, self.cfg, self.grid_dims)
-            self.tables = t
+            self._host.tables = t
             self._upload_tables(t)
             self._constants(v, t)
             self.cam = _pinhole(self.cfg.get("camera"))
@@ -204,6 +233,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             tab = self.cfg.get("tabled", "all")
             self.n_entries_max = int(len(t.v0)) if tab == "all" else int(t.n_direct) if tab == "direct" else 0
             self.walk = bool(self.cfg.get("light_walk", True))
+            # camera samples per light walk (of different pixels; see `shared_walks`)
+            self.walk_share = int(self.cfg.get("walk_share", WALK_SHARE))
+            if self.walk_share < 1:
+                raise ValueError(f"walk_share must be a whole number >= 1, got {self.cfg.get('walk_share')}")
             # the light walk's closing vertex as a second strategy for the paths whose camera
             # vertex before the segment's scatterer is a medium vertex (see `connect_vertex`);
             # `walk_mis: false` is the segment connection alone (for `tsmh bench`)
@@ -254,6 +287,13 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
                                    and bool(self.cfg.get("light_trace", True)) and self.min_vertices <= 2)
             # for tests: one MIS-weighted strategy of the pair alone ("segment" or "vertex"; "both")
             self.mis_half = str(self.cfg.get("walk_mis_half", "both")) if self.mis else "both"
+            # for diagnosis (`tsmh bench --integrator --measure strategies`): the camera part's
+            # terms to keep, by strategy (TALLIES); None: all. The paths and their random numbers
+            # do not depend on it, so at one seed the tallies of a pass add up to the pass
+            tally = self.cfg.get("tally")
+            self.tally = None if tally is None else frozenset(tally)
+            if self.tally is not None and not self.tally <= set(TALLIES):
+                raise ValueError(f"tally must name strategies among {TALLIES}, got {sorted(self.tally)}")
 
         lt_ratio = 0.0
 
@@ -577,10 +617,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return _flight_pdf(sig_t, q, d) / (4.0 * np.pi * dr.maximum(d * d, 1e-30))
 
         @dr.syntax
-        def connect(self, scene, sampler, x, seg, active, x_prev=None, from_medium=None, q=None, first_entry=None):
+        def connect(self, scene, u, x, seg, active, x_prev=None, from_medium=None, q=None, first_entry=None):
             """Irradiance at camera vertex x from the first-collision source on the light-walk
             segment (o, d, length, flux): equiangular sampling of one point y on the segment
-            (pdf proportional to 1 / |x - y|^2), isotropic scattering at y, a straight link
+            (pdf proportional to 1 / |x - y|^2, from the uniform number u), isotropic scattering at y, a straight link
             inside the medium (a shadow ray). E = phi sigma_s/(4 pi) e^(-sigma_t (s + r))
             (theta_b - theta_a) / h, times the MIS weight against `connect_vertex` where x was
             reached by a straight flight from the medium vertex x_prev, or against the light-traced
@@ -593,7 +633,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             ok = active & (dr.max(phi) > 0)
             g_x, h, (delta, ta, tb) = _segment_view(x, s_o, s_d, s_len)
             h = dr.maximum(h, self.eps * 1e-3)
-            th = dr.lerp(ta, tb, sampler.next_1d(ok))
+            th = dr.lerp(ta, tb, u)
             t = h * dr.tan(th)
             s = dr.clip(delta + t, 0.0, s_len)
             y = s_o + s * s_d
@@ -823,16 +863,15 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             x = ray.o + tt * ray.d
             n_scat = n_scat + dr.select(scatter & active, 1, 0)
             first_only = self.single_only
+            keep = self._tally_keep
             nee = self.beams_at_rouletted(scene, sampler, x, scatter & active & (n_scat >= self.min_vertices) &
                                           ((n_scat == 1) | (not first_only)))
+            if self.tally is not None:
+                nee *= keep("beams")
             if self.walk and not first_only:
-                # min_vertices (tests) counts the path's medium vertices: x and the segment's
-                # scatterer for the segment connection, x, z and z's scatterer for the closing vertex
-                if self.mis_half != "vertex":
-                    nee += self.connect(scene, sampler, x, seg, scatter & active & (n_scat + 1 >= self.min_vertices),
-                                        ray.o, from_medium, qch, (n_scat == 1) & (depth == 1) & inside)
-                if self.mis and self.mis_half != "segment":
-                    nee += self.connect_vertex(scene, x, seg, scatter & active & (n_scat + 2 >= self.min_vertices), qch)
+                u_seg = sampler.next_1d(scatter & active)
+                nee += self._walk_terms(scene, u_seg, x, seg, scatter & active, ray.o, from_medium, qch,
+                                        (n_scat == 1) & (depth == 1) & inside, n_scat)
             L = L + dr.select(scatter & active, f * nee * (inv4pi / dr.maximum(pmean, 1e-30)), 0.0)
             wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
 
@@ -866,6 +905,34 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             f = dr.select(rr, f * dr.select(survive, 1.0 / q, 0.0), f)
             return ray, active, L, f, p, inside, depth, n_scat, from_medium
 
+        # kernel loop: one symbolic conditional, so that a SIMD packet with no walk segment skips it
+        @dr.syntax
+        def _walk_terms(self, scene, u, x, seg, active, x_prev, from_medium, q, first_entry, n_scat):
+            """The light walk's terms at camera medium vertex x: the segment connection and the
+            closing vertex's. 99% of the bunny's walks have neither (BENCHMARKS.md), so they are
+            computed under one conditional: a packet of lanes none of which has one skips the
+            arithmetic and the shadow rays. min_vertices (tests) counts the path's medium
+            vertices: x and the segment's scatterer for the segment connection, x, z and z's
+            scatterer for the closing vertex."""
+            e = mi.Color3f(0.0)
+            has = active & ((dr.max(seg[3]) > 0) | (dr.max(seg[5]) > 0))
+            if has:
+                if self.mis_half != "vertex":
+                    es = self.connect(scene, u, x, seg, has & (n_scat + 1 >= self.min_vertices),
+                                      x_prev, from_medium, q, first_entry)
+                    if self.tally is not None:
+                        es *= dr.select(from_medium, self._tally_keep("segment_medium"),
+                                        dr.select(first_entry, self._tally_keep("segment_first"),
+                                                  self._tally_keep("segment_other")))
+                    e += es
+                if self.mis and self.mis_half != "segment":
+                    ev = self.connect_vertex(scene, x, seg, has & (n_scat + 2 >= self.min_vertices), q)
+                    e += ev if self.tally is None else ev * self._tally_keep("vertex")
+            return e
+
+        def _tally_keep(self, name: str) -> float:
+            return 1.0 if self.tally is None or name in self.tally else 0.0
+
         def _no_segment(self):
             """What the light walk returns (`light_walk`), for no walk."""
             return (mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0),
@@ -882,7 +949,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             L, f, p, inside, depth, n_scat, sig_c, from_medium = self._path_start(sampler, active, qch)
             seg = self._no_segment()
             if self.walk:
-                seg = self.light_walk(scene, sampler, active)
+                seg = self._walks_for_lanes(scene, sampler, active, dr.width(ray.o))
             while active:
                 ray, active, L, f, p, inside, depth, n_scat, from_medium = self._path_step(
                     scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, from_medium, seg, qch)
@@ -902,10 +969,39 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
         # on, for measuring it on a GPU (`tsmh bench --integrator ... --measure lanes`).
         PATHS_PER_LANE = 32
 
+        _pass = None   # (seed, samples per pixel) of the pass being rendered, for the shared walks
+        _regen_share = 1
+
+        def _walks_for_lanes(self, scene, sampler, active, n: int):
+            """The light walk of every lane of Mitsuba's render loop (lane i: pixel i // spp):
+            walk_share lanes of different pixels per walk, traced first in a kernel of their own
+            (`walk_index`); n: the lanes (the camera rays' width; `active` may be a scalar). One
+            walk per lane where the pass is unknown (sample() called alone)."""
+            if self.walk_share <= 1 or self._pass is None or n <= 1:
+                return self.light_walk(scene, sampler, active)
+            seed, spp = self._pass
+            m = walks_needed(n, spp, self.walk_share)
+            ls = mi.load_dict({"type": "independent"})
+            # the pass seed (a Python int or Mitsuba's UInt32), as an opaque value: one kernel per pass size
+            s = dr.opaque(mi.UInt32, (seed + 0x5A4E) & 0xFFFFFFFF) if isinstance(seed, int) else mi.UInt32(seed) + 0x5A4E
+            ls.seed(s, m)
+            segs = self.light_walk(scene, ls, dr.full(mi.Bool, True, m))
+            dr.eval(segs)
+            k = walk_index(dr.arange(mi.UInt32, n), m)
+            return tuple(dr.gather(type(a), a, k, active) for a in segs)
+
         def render(self, scene, sensor=None, seed=0, spp=0, develop=True, evaluate=True):
+            if sensor is None or isinstance(sensor, int):
+                sensor = scene.sensors()[int(sensor or 0)]
+            self._pass = (seed, int(spp or sensor.sampler().sample_count()))
+            try:
+                return self._render(scene, sensor, seed, spp, develop, evaluate)
+            finally:
+                self._pass = None
+
+        def _render(self, scene, sensor, seed, spp, develop, evaluate):
             if not self.cfg.get("regenerate", False):
-                return mi.SamplingIntegrator.render(self, scene, sensor if sensor is not None else 0,
-                                                    seed, spp, develop, evaluate)
+                return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
             self.prepare(scene)
             img, _ = self.render_regenerating(scene, sensor, int(seed), int(spp))
             return img
@@ -932,10 +1028,14 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             g0 = lane * k
             n_paths = dr.minimum(T - g0, k)
             segs = self._no_segment()
+            # path g's walk is g // share: consecutive paths (pixels a stride apart) share one, a
+            # pixel's own paths (P apart) never do
+            self._regen_share = max(1, min(self.walk_share, P))
             if self.walk:
                 ls = mi.load_dict({"type": "independent"})
-                ls.seed(dr.opaque(mi.UInt32, (seed + 0x1A7E) & 0xFFFFFFFF), T)
-                segs = self.light_walk(scene, ls, dr.full(mi.Bool, True, T))
+                m = -(-T // self._regen_share)
+                ls.seed(dr.opaque(mi.UInt32, (seed + 0x1A7E) & 0xFFFFFFFF), m)
+                segs = self.light_walk(scene, ls, dr.full(mi.Bool, True, m))
                 dr.eval(segs)
             sampler = sensor.sampler().clone()
             sampler.seed(dr.opaque(mi.UInt32, seed & 0xFFFFFFFF), n)
@@ -1000,6 +1100,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             """The light walk's segment and closing vertex of path number k (none where the walk is off)."""
             if not self.walk:
                 return self._no_segment()
+            if self._regen_share > 1:
+                k = k // self._regen_share
             return tuple(dr.gather(type(a), a, k, active) for a in segs)
 
         def aov_names(self):
@@ -1009,6 +1111,32 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return f"RefractedNEE[{self.cfg}]"
 
     return RefractedNEE
+
+
+def walks_needed(lanes: int, spp: int, share: int) -> int:
+    """The light walks of a pass of `lanes` camera samples, `spp` per pixel, `share` samples per
+    walk: at least spp, so that one pixel's samples can have a walk each."""
+    return int(min(lanes, max(-(-int(lanes) // max(int(share), 1)), int(spp))))
+
+
+def walk_stride(m: int) -> int:
+    """An odd multiplier near m / golden ratio, coprime to m (1 for m <= 2)."""
+    if m <= 2:
+        return 1
+    s = max(1, int(m * 0.6180339887)) | 1
+    while np.gcd(s, m) != 1:
+        s += 2
+    return s
+
+
+def walk_index(lane, m: int):
+    """The walk of camera-sample lane i: (i x a) mod m, a coprime to m. The spp lanes of a pixel
+    (consecutive in Mitsuba's loop) get spp distinct walks as long as m >= spp, and the lanes that
+    share a walk are scattered over the image. Works on UInt32 arrays and on numpy integers."""
+    a = walk_stride(int(m))
+    if isinstance(lane, np.ndarray):
+        return ((lane.astype(np.uint64) * np.uint64(a)) % np.uint64(m)).astype(np.uint32)
+    return mi.UInt32((mi.UInt64(lane) * a) % m)
 
 
 def loop_draw_correlation(sampler: str, spp: int = 16, lanes: int = 16_000) -> dict:
