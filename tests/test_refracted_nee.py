@@ -494,3 +494,38 @@ def test_pass_size_follows_the_image_and_keeps_enough_passes():
         r = mitsuba.render(sc, mitsuba.Budget(spp=64), use_cache=False, progress=False)
         assert r.sidecar["spp"] == 64 and r.sidecar["passes"] == pilot
         assert r.sidecar["light_fraction"] in mitsuba.refracted_nee.LIGHT_FRACTIONS
+
+
+def test_the_strategy_tallies_partition_the_camera_part():
+    """The diagnostic tallies (`tally` in the config, `tsmh bench --integrator --measure
+    strategies`): at one seed the camera part rendered once per strategy adds up to the camera
+    part itself (nothing counted twice, nothing left out), and every strategy carries light on the
+    u_block with only its direct beams tabled (the light walk carries every other chain, Fresnel
+    at eta 1.3). An unknown strategy name is refused."""
+    import json
+
+    from harness.reference import refracted_nee as rn
+
+    sc = _tiny_u_block("smooth_dielectric", res=12)
+    sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_variant(st.variant, st.integrator)
+    from harness.reference.refracted_nee_kernel import TALLIES
+
+    d = mitsuba.scene_dict(sc, st)
+    cfg = dict(json.loads(d["integrator"]["config"]), tabled="direct")
+
+    def scene(**extra):
+        return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(cfg, **extra)))))
+
+    whole = sum(rn.render_parts(scene(), 64, 7 + k)["camera"] for k in range(3))
+    tallies = {t: sum(rn.render_parts(scene(tally=[t]), 64, 7 + k)["camera"] for k in range(3)) for t in TALLIES}
+    np.testing.assert_allclose(sum(tallies.values()), whole, rtol=1e-4, atol=1e-7)
+    for t, img in tallies.items():
+        assert img[..., 0].sum() > 1e-3 * whole[..., 0].sum(), t
+    with pytest.raises(ValueError, match="tally"):
+        rn.render_parts(scene(tally=["beams", "no such strategy"]), 4, 1)
+    rows = __import__("harness.pipeline.bench.integrator", fromlist=["strategies"]).strategies(
+        ROOT / "scenes" / "u_block.toml", "Ketchup", spp=8, resolution=12, passes=3, log=lambda m: None)
+    assert [r["strategy"] for r in rows] == [*TALLIES, "light tracing"]
+    assert sum(r["variance_share"] for r in rows) == pytest.approx(1.0)

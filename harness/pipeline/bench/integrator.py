@@ -10,6 +10,9 @@ sampler does (`tsmh bench --integrator SCENE`), measured on the scene at a small
   independent passes, with the z-score of their difference (a sampler is only a speed-up if
   |z| < 3 and its noise per second is lower);
 - `variance`: which strategy carries the noise (mean, noise, firefly share with parts switched off);
+- `strategies`: the camera part split by strategy (tabled beams, the light walk's segment
+  connections by the kind of camera vertex, its closing vertex) and the light-traced part, from
+  the same passes: each one's share of the mean and of the variance;
 - `channels`: uniform free-flight channel probabilities against those chosen from pilot passes;
 - `speed`: time to 2% and 1% noise, the old integrator (grid and channels before the speed work)
   against today's, at the scene's own resolution;
@@ -132,6 +135,56 @@ def variance(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
         log(f"{sc.name}/{material} {k:18s} {row['seconds_per_pass']:.2f} s, mean {np.round(row['mean_rgb'], 5).tolist()}, "
             f"noise/pass {row['noise_per_pass']:.3f}, top 1% of pixels hold {row['top_1pct_variance_share']:.0%} of the "
             f"variance, brightest/mean {row['brightest_over_mean']:.0f}")
+    return rows
+
+
+def strategies(scene_path, material: str, spp: int = 32, resolution: int = 32, passes: int = 12,
+               log=print) -> list[dict]:
+    """Which strategy of the estimator carries the mean and the noise, from one set of passes: the
+    camera part rendered once per strategy with the others' terms left out (the config's `tally`;
+    the paths and their random numbers do not change, so at one seed the strategies add up to the
+    camera part exactly) and the light-traced part, at the pilot's channel probabilities and light
+    fraction. Per strategy: its share of the mean, its share of the variance including its
+    covariance with the rest (the shares add up to 1), and the share of its own variance in its
+    10 noisiest pixels (near 1: fireflies)."""
+    from harness.reference.refracted_nee_kernel import TALLIES  # needs the variant set
+
+    sc, mi, d = _setup(scene_path, material, resolution)
+    scenes = {k: _with_config(d, tally=[k]) for k in TALLIES}
+    q, lf = _pilot_choice(sc, _with_config(d), spp, 4)
+    for scene in scenes.values():
+        refracted_nee.render_parts(scene, 1, 1, q, lf)
+    parts = {k: [] for k in (*TALLIES, "light tracing")}
+    seconds = []
+    for i in range(passes):
+        t0 = time.perf_counter()
+        for k, scene in scenes.items():
+            p = refracted_nee.render_parts(scene, spp, 900 + i, q, lf)
+            parts[k].append(p["camera"])
+            if k == TALLIES[0]:
+                parts["light tracing"].append(p["light"])
+        seconds.append(time.perf_counter() - t0)
+    stacks = {k: np.stack(v) for k, v in parts.items()}
+    total = sum(stacks.values())
+    mask = total.mean(0).max(-1) > 0
+    tot = total[:, mask]
+    dev_tot = tot - tot.mean(0)
+    var_tot = float(dev_tot.var(0, ddof=1).sum()) if passes > 1 else float("nan")
+    rows = []
+    for k, st in stacks.items():
+        a = st[:, mask]
+        dev = a - a.mean(0)
+        own = dev.var(0, ddof=1).sum(-1) if passes > 1 else np.zeros(len(a[0]))
+        cov = float((dev * dev_tot).sum() / max(passes - 1, 1))
+        row = dict(scene=sc.name, material=material, strategy=k, passes=passes, spp_per_pass=spp,
+                   channel_pdf=list(q), light_fraction=lf,
+                   mean_share_rgb=(a.mean(0).sum(0) / np.maximum(tot.mean(0).sum(0), 1e-300)).tolist(),
+                   variance_share=cov / var_tot if var_tot > 0 else float("nan"),
+                   top10_pixels_own_variance_share=float(np.sort(own)[::-1][:10].sum() / max(own.sum(), 1e-300)))
+        rows.append(row)
+        log(f"{sc.name}/{material} {k:15s} mean share {np.round(row['mean_share_rgb'], 4).tolist()}, variance share "
+            f"{row['variance_share']:.3f}, its 10 noisiest pixels hold {row['top10_pixels_own_variance_share']:.0%} of its own")
+    log(f"{sc.name}/{material} {passes} passes of {spp} spp, {np.median(seconds):.1f} s per pass for all strategies")
     return rows
 
 
@@ -338,5 +391,5 @@ def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     return rows
 
 
-WHAT = {"grids": grids, "parts": parts, "variance": variance, "samplers": samplers, "channels": channels, "speed": speed,
-        "lanes": lanes}
+WHAT = {"grids": grids, "parts": parts, "variance": variance, "strategies": strategies, "samplers": samplers,
+        "channels": channels, "speed": speed, "lanes": lanes}
