@@ -97,21 +97,12 @@ def _hits_plane(scene, plane_of_face, o, d, plane, ok):
 # rouletted work)): on a non-convex object each term needs ray casts, and tau 0.3 beat 0.1 by
 # 1.12-1.24x on the u_block for Marble, Skin1 and Ketchup, while the convex sphere lost 0-6% at 0.3.
 NEE_TAU = 0.1
-# Camera samples per light walk. One walk per camera sample is not needed: each camera sample
-# still has one walk of the same distribution, so any sharing has the same expectation, and the
-# samples of one pixel never share a walk, so each pixel's variance is the same too. What sharing
-# adds is correlation between the pixels that share a walk (scattered over the image,
-# `walk_index`), so sums over regions (the cone checks, the image mean) get noisier. The walks
-# are then traced in a kernel of their own. Measured on the bunny 64 x 64 (BENCHMARKS.md): 3.84
-# against 4.43 s per 128-spp camera pass at 8 samples per walk. Off by default (1): the gain is
-# small beside the noisier region sums; `walk_share` in the config turns it on.
-WALK_SHARE = 1
+NEE_TAU_NONCONVEX = 0.3
 # the camera part's terms by strategy, for diagnosis (the config's `tally`): the tabled beams, and
 # the light walk's segment connection at a vertex reached straight from a medium vertex (MIS pair
 # 1), at the first vertex behind the entry refraction (pair 2), at any other vertex (after a
 # surface event: the segment connection alone), and the closing vertex's connection
 TALLIES = ("beams", "segment_medium", "segment_first", "segment_other", "vertex")
-NEE_TAU_NONCONVEX = 0.3
 
 
 def cell_bounds(t, sigma_s, sigma_a) -> np.ndarray:
@@ -172,7 +163,8 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
         # The host-side tables (numpy arrays, chain lists) are kept out of the integrator's
         # attributes: Dr.Jit traverses the integrator (as part of the scene) at every symbolic
         # loop and conditional, element by element through such containers, which cost 0.12 s per
-        # traversal on the bunny, about half of a 64 x 64 pass's 9 s of fixed cost (BENCHMARKS.md).
+        # traversal on the bunny: 8.6 s of fixed cost in every 64 x 64 pass, 54% of a 256-spp one
+        # (BENCHMARKS.md, 2026-12-20 fourth session).
         @property
         def tables(self):
             return self._host.tables
@@ -233,10 +225,6 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             tab = self.cfg.get("tabled", "all")
             self.n_entries_max = int(len(t.v0)) if tab == "all" else int(t.n_direct) if tab == "direct" else 0
             self.walk = bool(self.cfg.get("light_walk", True))
-            # camera samples per light walk (of different pixels; see `shared_walks`)
-            self.walk_share = int(self.cfg.get("walk_share", WALK_SHARE))
-            if self.walk_share < 1:
-                raise ValueError(f"walk_share must be a whole number >= 1, got {self.cfg.get('walk_share')}")
             # the light walk's closing vertex as a second strategy for the paths whose camera
             # vertex before the segment's scatterer is a medium vertex (see `connect_vertex`);
             # `walk_mis: false` is the segment connection alone (for `tsmh bench`)
@@ -949,7 +937,7 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             L, f, p, inside, depth, n_scat, sig_c, from_medium = self._path_start(sampler, active, qch)
             seg = self._no_segment()
             if self.walk:
-                seg = self._walks_for_lanes(scene, sampler, active, dr.width(ray.o))
+                seg = self.light_walk(scene, sampler, active)
             while active:
                 ray, active, L, f, p, inside, depth, n_scat, from_medium = self._path_step(
                     scene, sampler, ray, active, L, f, p, inside, depth, n_scat, sig_c, from_medium, seg, qch)
@@ -969,39 +957,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
         # on, for measuring it on a GPU (`tsmh bench --integrator ... --measure lanes`).
         PATHS_PER_LANE = 32
 
-        _pass = None   # (seed, samples per pixel) of the pass being rendered, for the shared walks
-        _regen_share = 1
-
-        def _walks_for_lanes(self, scene, sampler, active, n: int):
-            """The light walk of every lane of Mitsuba's render loop (lane i: pixel i // spp):
-            walk_share lanes of different pixels per walk, traced first in a kernel of their own
-            (`walk_index`); n: the lanes (the camera rays' width; `active` may be a scalar). One
-            walk per lane where the pass is unknown (sample() called alone)."""
-            if self.walk_share <= 1 or self._pass is None or n <= 1:
-                return self.light_walk(scene, sampler, active)
-            seed, spp = self._pass
-            m = walks_needed(n, spp, self.walk_share)
-            ls = mi.load_dict({"type": "independent"})
-            # the pass seed (a Python int or Mitsuba's UInt32), as an opaque value: one kernel per pass size
-            s = dr.opaque(mi.UInt32, (seed + 0x5A4E) & 0xFFFFFFFF) if isinstance(seed, int) else mi.UInt32(seed) + 0x5A4E
-            ls.seed(s, m)
-            segs = self.light_walk(scene, ls, dr.full(mi.Bool, True, m))
-            dr.eval(segs)
-            k = walk_index(dr.arange(mi.UInt32, n), m)
-            return tuple(dr.gather(type(a), a, k, active) for a in segs)
-
         def render(self, scene, sensor=None, seed=0, spp=0, develop=True, evaluate=True):
-            if sensor is None or isinstance(sensor, int):
-                sensor = scene.sensors()[int(sensor or 0)]
-            self._pass = (seed, int(spp or sensor.sampler().sample_count()))
-            try:
-                return self._render(scene, sensor, seed, spp, develop, evaluate)
-            finally:
-                self._pass = None
-
-        def _render(self, scene, sensor, seed, spp, develop, evaluate):
             if not self.cfg.get("regenerate", False):
-                return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+                return mi.SamplingIntegrator.render(self, scene, sensor if sensor is not None else 0,
+                                                    seed, spp, develop, evaluate)
             self.prepare(scene)
             img, _ = self.render_regenerating(scene, sensor, int(seed), int(spp))
             return img
@@ -1028,14 +987,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             g0 = lane * k
             n_paths = dr.minimum(T - g0, k)
             segs = self._no_segment()
-            # path g's walk is g // share: consecutive paths (pixels a stride apart) share one, a
-            # pixel's own paths (P apart) never do
-            self._regen_share = max(1, min(self.walk_share, P))
             if self.walk:
                 ls = mi.load_dict({"type": "independent"})
-                m = -(-T // self._regen_share)
-                ls.seed(dr.opaque(mi.UInt32, (seed + 0x1A7E) & 0xFFFFFFFF), m)
-                segs = self.light_walk(scene, ls, dr.full(mi.Bool, True, m))
+                ls.seed(dr.opaque(mi.UInt32, (seed + 0x1A7E) & 0xFFFFFFFF), T)
+                segs = self.light_walk(scene, ls, dr.full(mi.Bool, True, T))
                 dr.eval(segs)
             sampler = sensor.sampler().clone()
             sampler.seed(dr.opaque(mi.UInt32, seed & 0xFFFFFFFF), n)
@@ -1100,8 +1055,6 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             """The light walk's segment and closing vertex of path number k (none where the walk is off)."""
             if not self.walk:
                 return self._no_segment()
-            if self._regen_share > 1:
-                k = k // self._regen_share
             return tuple(dr.gather(type(a), a, k, active) for a in segs)
 
         def aov_names(self):
@@ -1111,32 +1064,6 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             return f"RefractedNEE[{self.cfg}]"
 
     return RefractedNEE
-
-
-def walks_needed(lanes: int, spp: int, share: int) -> int:
-    """The light walks of a pass of `lanes` camera samples, `spp` per pixel, `share` samples per
-    walk: at least spp, so that one pixel's samples can have a walk each."""
-    return int(min(lanes, max(-(-int(lanes) // max(int(share), 1)), int(spp))))
-
-
-def walk_stride(m: int) -> int:
-    """An odd multiplier near m / golden ratio, coprime to m (1 for m <= 2)."""
-    if m <= 2:
-        return 1
-    s = max(1, int(m * 0.6180339887)) | 1
-    while np.gcd(s, m) != 1:
-        s += 2
-    return s
-
-
-def walk_index(lane, m: int):
-    """The walk of camera-sample lane i: (i x a) mod m, a coprime to m. The spp lanes of a pixel
-    (consecutive in Mitsuba's loop) get spp distinct walks as long as m >= spp, and the lanes that
-    share a walk are scattered over the image. Works on UInt32 arrays and on numpy integers."""
-    a = walk_stride(int(m))
-    if isinstance(lane, np.ndarray):
-        return ((lane.astype(np.uint64) * np.uint64(a)) % np.uint64(m)).astype(np.uint32)
-    return mi.UInt32((mi.UInt64(lane) * a) % m)
 
 
 def loop_draw_correlation(sampler: str, spp: int = 16, lanes: int = 16_000) -> dict:
