@@ -525,7 +525,9 @@ def test_the_strategy_tallies_partition_the_camera_part():
         assert img[..., 0].sum() > 1e-3 * whole[..., 0].sum(), t
     with pytest.raises(ValueError, match="tally"):
         rn.render_parts(scene(tally=["beams", "no such strategy"]), 4, 1)
-    rows = __import__("harness.pipeline.bench.integrator", fromlist=["strategies"]).strategies(
-        ROOT / "scenes" / "u_block.toml", "Ketchup", spp=8, resolution=12, passes=3, log=lambda m: None)
+    from harness.pipeline.bench import integrator as bench
+
+    rows = bench.strategies(ROOT / "scenes" / "u_block.toml", "Ketchup", spp=8, resolution=12, passes=3,
+                            log=lambda m: None)
     assert [r["strategy"] for r in rows] == [*TALLIES, "light tracing"]
     assert sum(r["variance_share"] for r in rows) == pytest.approx(1.0)

@@ -851,11 +851,10 @@ def make_class(NAME: str):  # noqa: C901 - one integrator, kept in one place (th
             x = ray.o + tt * ray.d
             n_scat = n_scat + dr.select(scatter & active, 1, 0)
             first_only = self.single_only
-            keep = self._tally_keep
             nee = self.beams_at_rouletted(scene, sampler, x, scatter & active & (n_scat >= self.min_vertices) &
                                           ((n_scat == 1) | (not first_only)))
             if self.tally is not None:
-                nee *= keep("beams")
+                nee *= self._tally_keep("beams")
             if self.walk and not first_only:
                 u_seg = sampler.next_1d(scatter & active)
                 nee += self._walk_terms(scene, u_seg, x, seg, scatter & active, ray.o, from_medium, qch,
