@@ -6,7 +6,6 @@ tabled chains and the light walk) against each other, on the straight-link paths
 Then the independent check: stock Mitsuba under a cone light against the mean of the directional
 references over the cone (harness/reference/cone_check.py), at eta = 1 first.
 """
-import json
 
 import numpy as np
 import pytest
@@ -71,24 +70,24 @@ def test_beam_tables_are_cached_on_disk_and_reload_identically(tmp_path, monkeyp
     import trimesh
 
     from harness.core import cache
-    from harness.reference import refracted_nee
+    from harness.reference import beam_cache
 
     monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "c"))
     m = trimesh.creation.box(extents=(10.0, 6.0, 4.0))
     cfg = {"sigma_s": [0.5, 0.5, 0.5], "sigma_a": [0.1, 0.2, 0.3], "eta": 1.3, "light_dir": [0.6, -0.8, 0.0],
            "irradiance": [1.0, 1.0, 1.0]}
-    a = refracted_nee.tables_for(m.vertices, m.faces, cfg)
-    refracted_nee._TABLES.clear()
+    a = beam_cache.tables_for(m.vertices, m.faces, cfg)
+    beam_cache._TABLES.clear()
     files = sorted((cache.cache_root() / "beams").glob("*.npz"))
     assert len(files) == 1
-    b = refracted_nee.tables_for(m.vertices, m.faces, cfg)
+    b = beam_cache.tables_for(m.vertices, m.faces, cfg)
     for name in ("prism", "irradiance", "w", "cell_start", "cell_faces", "tabled_keys", "first_normal"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     np.testing.assert_array_equal(a.legs["dir"], b.legs["dir"])
     assert a.entry_chains == b.entry_chains and a.summary() == b.summary()
     files[0].write_bytes(files[0].read_bytes()[:-40])   # truncated: rebuilt, not trusted
-    refracted_nee._TABLES.clear()
-    c = refracted_nee.tables_for(m.vertices, m.faces, cfg)
+    beam_cache._TABLES.clear()
+    c = beam_cache.tables_for(m.vertices, m.faces, cfg)
     np.testing.assert_array_equal(a.prism, c.prism)
 
 
@@ -98,22 +97,22 @@ def test_camera_grid_is_cached_on_disk_and_reloads_identically(tmp_path, monkeyp
     import trimesh
 
     from harness.core import cache
-    from harness.reference import beams, refracted_nee
+    from harness.reference import beam_cache, beams
 
     monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "c"))
     m = trimesh.creation.icosphere(subdivisions=2, radius=5.0)
-    a = refracted_nee.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
-    refracted_nee._CAMERA_GRIDS.clear()
+    a = beam_cache.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
+    beam_cache._CAMERA_GRIDS.clear()
     files = sorted((cache.cache_root() / "camera_grids").glob("*.npz"))
     assert len(files) == 1
-    b = refracted_nee.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
+    b = beam_cache.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
     fresh = beams.camera_grid(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
     for x, y, z in zip(a, b, fresh):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         np.testing.assert_array_equal(np.asarray(x), np.asarray(z))
     files[0].write_bytes(files[0].read_bytes()[:-40])
-    refracted_nee._CAMERA_GRIDS.clear()
-    c = refracted_nee.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
+    beam_cache._CAMERA_GRIDS.clear()
+    c = beam_cache.camera_grid_for(m.vertices, m.faces, (0.0, 0.0, 40.0), 1.4)
     np.testing.assert_array_equal(np.asarray(a[4]), np.asarray(c[4]))
 
 
@@ -185,9 +184,8 @@ def _passes(scene, cfg_update, spp, passes, seed0, full=False):
     st = mitsuba.choose_settings(scene)
     mitsuba.set_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(scene, st)
-    cfg = json.loads(d["integrator"]["config"])
-    cfg.update(cfg_update)
-    sc = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg))))
+    cfg = refracted_nee.config_with(d["integrator"]["config"], **cfg_update)
+    sc = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=cfg)))
 
     def one(seed):
         if full:
@@ -263,11 +261,11 @@ def test_the_light_traced_closing_vertex_and_the_first_vertex_connection_split_t
     out = {}
     n = 24
     for key, extra in (("mis", {}), ("alone", {"light_mis": False})):
-        cfg = dict(json.loads(d["integrator"]["config"]), tabled="none", **extra)
-        scene = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg))))
+        cfg = refracted_nee.config_with(d["integrator"]["config"], tabled="none", **extra)
+        scene = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=cfg)))
         parts = [refracted_nee.render_parts(scene, 256, 50 + k) for k in range(n)]
         out[key] = (np.stack([p["camera"] for p in parts]), np.stack([p["light"] for p in parts]))
-        assert scene.integrator().lt_ratio == 0.0        # reset after the pass: a camera pass alone stays whole
+        assert scene.integrator().current_pass.light_paths_per_sample == 0.0   # reset after the pass: a camera pass alone stays whole
         assert np.isfinite(np.asarray(mi.render(scene, spp=4, seed=3), np.float64)).all()
     given = out["alone"][0] - out["mis"][0]              # the camera part's share given to light tracing
     gained = out["mis"][1] - out["alone"][1]             # the light-traced closing vertices
@@ -299,7 +297,7 @@ def test_light_tracing_equals_the_tables_on_single_scattering(make):
     (every chain's first collision splatted to the pinhole through one refraction: every plane of
     the u_block, every candidate face of the torus's camera grid). Region by region."""
     sc = make()
-    restrict = {"max_vertices": 1, "camera_single_refraction": True}
+    restrict = {"single_scattering_only": True, "camera_single_refraction": True}
     a, va = _passes(sc, dict(restrict, tabled="all"), 128, 12, 20, full=True)
     b, vb = _passes(sc, dict(restrict, tabled="none"), 128, 12, 900, full=True)
     lab, names = cone_check.region_labels(sc)

@@ -13,6 +13,7 @@ import pytest
 
 from harness.physics import optics, oracle
 from harness.reference import beams, mitsuba
+from harness.reference import refracted_nee as rn
 from harness.scene import slabs, spec
 from tests.conftest import ROOT, tiny_sphere
 
@@ -178,7 +179,6 @@ def test_grid_search_equals_brute_force_loop(tmp_path, shape):
     """Same seeds, same image: the candidate grid changes the work, never the answer (a
     tessellated mesh's grid, and the fixed fine grid of a small planar one). The lookups'
     roulette is off: its probabilities come from the cells, so they differ by grid."""
-    import json
 
     import mitsuba as mi
     import trimesh
@@ -196,7 +196,7 @@ def test_grid_search_equals_brute_force_loop(tmp_path, shape):
     st = mitsuba.choose_settings(sc)
     mitsuba.set_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
-    d["integrator"]["config"] = json.dumps(dict(json.loads(d["integrator"]["config"]), nee_tau=0.0))
+    d["integrator"]["config"] = rn.config_with(d["integrator"]["config"], nee_tau=0.0)
     imgs = []
     for grid in ("", "1,1,1"):
         dd = dict(d, integrator=dict(d["integrator"], grid=grid)) if grid else d
@@ -304,10 +304,9 @@ def test_beam_lookup_roulette_leaves_the_mean_unchanged(make):
     probability min(1, c / tau)) are the same estimator: with tau far above the default, so that
     most lookups and tests are skipped, the image equals every lookup's and every test's within
     noise, per channel and per image half, at eta 1.3."""
-    import json
 
     from harness.reference import refracted_nee as rn
-    from harness.reference import refracted_nee_kernel as kernel
+    from harness.reference.refracted_nee import scene_data
 
     sc = make("smooth_dielectric")
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
@@ -316,13 +315,13 @@ def test_beam_lookup_roulette_leaves_the_mean_unchanged(make):
     d = mitsuba.scene_dict(sc, st)
     scenes = []
     for tau in (0.0, 0.5):
-        cfg = dict(json.loads(d["integrator"]["config"]), nee_tau=tau)
-        scenes.append(mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(cfg)))))
+        cfg = rn.config_with(d["integrator"]["config"], nee_tau=tau)
+        scenes.append(mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=cfg))))
     passes = 12
     stacks = [np.stack([rn.render_image(s, 16, 300 + i) for i in range(passes)]).astype(np.float64) for s in scenes]
     integ = scenes[1].integrator()
-    assert integ.term_roulette and not integ.convex
-    bound = kernel.cell_bounds(integ.tables, integ.cfg["sigma_s"], integ.cfg["sigma_a"])
+    assert integ.strategies.term_roulette and not integ.data.convex
+    bound = scene_data.cell_bounds(integ.tables, integ.config.sigma_s, integ.config.sigma_a)
     assert 0.3 < np.mean(bound[bound > 0] < 0.5 * integ.tables.irradiance.max()), "the test must roulette most lookups"
     assert not np.array_equal(stacks[0], stacks[1])
     obj = stacks[0].mean(0).max(-1) > 0
@@ -361,14 +360,13 @@ def test_fewer_light_paths_leave_the_mean_unchanged():
     samples has the expectation of one per sample: equal within noise per channel and image
     half, on the u_block with no tables (the light tracer then carries every chain's first
     collision seen through one refraction), and with 8x its variance."""
-    import json
 
     sc = _tiny_u_block("smooth_dielectric", res=16)
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
     st = mitsuba.choose_settings(sc)
     mitsuba.set_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
-    d["integrator"]["config"] = json.dumps(dict(json.loads(d["integrator"]["config"]), tabled="none"))
+    d["integrator"]["config"] = rn.config_with(d["integrator"]["config"], tabled="none")
     scene = mitsuba._instantiate(d)
     integ = scene.integrator()
     integ.prepare(scene)
@@ -389,11 +387,11 @@ def test_fewer_light_paths_leave_the_mean_unchanged():
 def test_cell_bounds_hold_every_beam_term():
     """B(cell) >= every beam term that beams_at adds anywhere in the cell: sampled points of the
     sphere's tables, their beam terms computed on the host from the prism coefficients."""
-    from harness.reference import refracted_nee_kernel as kernel
+    from harness.reference.refracted_nee import scene_data
 
     _, t = _sphere_tables()                               # radius 5, sigma_t 0.3
     st = np.array([0.3, 0.3, 0.3])
-    bound = kernel.cell_bounds(t, [0.25] * 3, [0.05] * 3)
+    bound = scene_data.cell_bounds(t, [0.25] * 3, [0.05] * 3)
     rng = np.random.default_rng(3)
     x = rng.uniform(-5, 5, (6000, 3))
     x = x[np.linalg.norm(x, axis=1) < 4.75]
@@ -444,7 +442,6 @@ def test_path_regeneration_is_the_same_estimator_and_reproducible():
     """`regenerate: true` (several paths per lane, pixels far apart, summed on the host): the same
     seed gives the same image bit for bit, and its mean equals Mitsuba's loop within noise, per
     channel and per image half (left, right, top, bottom)."""
-    import json
 
     import mitsuba as mi
 
@@ -455,8 +452,8 @@ def test_path_regeneration_is_the_same_estimator_and_reproducible():
     st = mitsuba.choose_settings(sc)
     mitsuba.set_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
-    cfg = json.loads(d["integrator"]["config"])
-    loops = {v: mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(cfg, regenerate=v)))))
+    loops = {v: mitsuba._instantiate(dict(d, integrator=dict(d["integrator"],
+                                                             config=rn.config_with(d["integrator"]["config"], regenerate=v))))
              for v in (False, True)}
     regen = loops[True]
     assert regen.integrator().pixel_stride(400) % 2 == 1 and np.gcd(regen.integrator().pixel_stride(400), 400) == 1
@@ -502,7 +499,6 @@ def test_the_strategy_tallies_partition_the_camera_part():
     part itself (nothing counted twice, nothing left out), and every strategy carries light on the
     u_block with only its direct beams tabled (the light walk carries every other chain, Fresnel
     at eta 1.3). An unknown strategy name is refused."""
-    import json
 
     from harness.reference import refracted_nee as rn
 
@@ -510,13 +506,13 @@ def test_the_strategy_tallies_partition_the_camera_part():
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
     st = mitsuba.choose_settings(sc)
     mitsuba.set_variant(st.variant, st.integrator)
-    from harness.reference.refracted_nee_kernel import TALLIES
+    from harness.reference.refracted_nee import TALLIES
 
     d = mitsuba.scene_dict(sc, st)
-    cfg = dict(json.loads(d["integrator"]["config"]), tabled="direct")
 
     def scene(**extra):
-        return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(cfg, **extra)))))
+        return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=rn.config_with(
+            d["integrator"]["config"], tabled="direct", **extra))))
 
     whole = sum(rn.render_parts(scene(), 64, 7 + k)["camera"] for k in range(3))
     tallies = {t: sum(rn.render_parts(scene(tally=[t]), 64, 7 + k)["camera"] for k in range(3)) for t in TALLIES}

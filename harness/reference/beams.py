@@ -6,7 +6,7 @@ object (DESIGN.md, "An exact reference for a smooth dielectric boundary"):
     irradiance E_P = E (1 - F(cos_i)) cos_i / cos_t           (normal to the beam, RGB)
 A point x is lit by P's beam when the ray from x along -w_P first meets the surface on P (P's
 refracted prism contains x, nothing in between) and P's entry point sees the light. The
-refracted-NEE integrator (`refracted_nee.py`) adds every such beam at every medium vertex.
+refracted-NEE integrator (`refracted_nee/`) adds every such beam at every medium vertex.
 
 What these tables hold, all in the (re-centred) coordinates of the Mitsuba scene, float64:
 - *entries*: one direct beam per lit triangle (origin, dual barycentric basis, normal, w, E_P),

@@ -31,7 +31,22 @@ import numpy as np
 from harness.physics import optics
 
 EVENTS = "TROX"          # event index 0..3 in keys (T=0, R=1, O=2, X=3)
+EVENT_T, EVENT_R, EVENT_O, EVENT_X = range(4)
 INSIDE_AFTER = {"T": True, "R": True, "O": False, "X": False}
+KEY_OFFSET = 1           # added to a finished key, so that no key is 0
+
+
+# The chain key is defined here once and used by the discovery (numpy), `key_of` (Python ints) and
+# the integrator's light walk (Dr.Jit integers) alike: `key_digit` and `key_push` are plain
+# arithmetic on whatever integer type they are given.
+def key_digit(plane, event):
+    """One event's digit: plane id x 4 + the event's index in EVENTS."""
+    return plane * 4 + event
+
+
+def key_push(key, digit, base):
+    """The key so far with one more event's digit appended (the first event most significant)."""
+    return key * base + digit
 
 
 def key_base(n_planes: int) -> int:
@@ -40,12 +55,12 @@ def key_base(n_planes: int) -> int:
 
 def key_of(planes, events, n_planes: int) -> int:
     """A chain's key: digits (plane * 4 + event) in base 4 n_planes, first event most significant,
-    plus 1 so that no key is 0. Fits 64 bits for up to `max_key_events(n_planes)` events."""
+    plus KEY_OFFSET so that no key is 0. Fits 64 bits for up to `max_key_events(n_planes)` events."""
     base = key_base(n_planes)
     k = 0
     for p, e in zip(planes, events):
-        k = k * base + (int(p) * 4 + EVENTS.index(e))
-    return k + 1
+        k = key_push(k, key_digit(int(p), EVENTS.index(e)), base)
+    return k + KEY_OFFSET
 
 
 def max_key_events(n_planes: int) -> int:
@@ -216,7 +231,7 @@ def _split(p, dirs, inside, atten, planes, events, w, n, c, plane_k, k: int, eta
     b_pl = np.concatenate([planes, planes])
     b_evs = np.concatenate([events, events])
     b_pl[:, k] = np.concatenate([plane_k, plane_k])
-    b_evs[:, k] = np.concatenate([np.where(inside, 1, 3), np.where(inside, 2, 0)])
+    b_evs[:, k] = np.concatenate([np.where(inside, EVENT_R, EVENT_X), np.where(inside, EVENT_O, EVENT_T)])
     keep = b_w > 0
     return tuple(a[keep] for a in (b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs, np.concatenate([n, n])))
 
@@ -243,11 +258,11 @@ def _start_points(tri, nrm, area, d, per_face, cast, eps):
 def _add_sources(chains: dict, idx, b_pl, b_evs, src, k: int, n_planes: int) -> None:
     """Add the inside segments `idx`'s sources to their chains (keyed by their first k + 1
     planes and events), creating the chains met for the first time."""
-    digits = b_pl[idx, :k + 1] * 4 + b_evs[idx, :k + 1]
+    digits = key_digit(b_pl[idx, :k + 1], b_evs[idx, :k + 1])
     keys = np.zeros(len(idx), np.int64)
     for j in range(k + 1):
-        keys = keys * key_base(n_planes) + digits[:, j]
-    keys += 1
+        keys = key_push(keys, digits[:, j], key_base(n_planes))
+    keys += KEY_OFFSET
     uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
     sums = np.zeros((len(uk), 3))
     np.add.at(sums, inv.ravel(), src[idx])

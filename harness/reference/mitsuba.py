@@ -3,7 +3,7 @@ loop that merges them into the cache, and the sidecar.
 
 Elsewhere: the per-scene rules (variant, integrator, boundary, roulette) in `mitsuba_rules.py`;
 the scene conversion and XML export in `mitsuba_scene.py`; the smooth-dielectric integrator in
-`refracted_nee.py`; accumulation (mean, variance, halves) and `Reference` in `accumulate.py`.
+`refracted_nee/`; accumulation (mean, variance, halves) and `Reference` in `accumulate.py`.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from harness import __version__
 from harness.core import cache, settings
 from harness.core.errors import HarnessError
 from harness.core.executor import InlineExecutor
-from harness.reference import refracted_nee
+from harness.reference import beam_cache, refracted_nee
 from harness.reference.accumulate import Accumulator, Reference  # noqa: F401  (re-exported)
 
 # the rules and the scene conversion live in their own modules; re-exported for callers
@@ -489,7 +489,7 @@ def beam_summary(scene, geom: Geometry) -> dict:
     # the vertices as the integrator sees them (Mitsuba stores positions in float32): the same
     # bytes, so the summary and the render share one build (it was built twice: 31 s more, bunny)
     v = (np.asarray(geom.mesh.vertices) - shift).astype(np.float32).astype(np.float64)
-    t = refracted_nee.tables_for(v, np.asarray(geom.mesh.faces), cfg)
+    t = beam_cache.tables_for(v, np.asarray(geom.mesh.faces), cfg)
     return t.summary()
 
 

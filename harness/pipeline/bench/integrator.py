@@ -22,7 +22,6 @@ Every row is measured in one process, alternating the configurations, after a wa
 that builds the tables and compiles the kernel."""
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -49,9 +48,10 @@ def _setup(scene_path, material: str, resolution: int | None):
 
 
 def _with_config(d: dict, **updates):
-    """The Mitsuba scene of dict `d` with its integrator's config updated (a part switched off)."""
-    base = json.loads(d["integrator"]["config"])
-    return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=json.dumps(dict(base, **updates)))))
+    """The Mitsuba scene of dict `d` with its integrator's config updated (production fields or
+    diagnostics, `refracted_nee.config_with`: a part switched off)."""
+    return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=refracted_nee.config_with(
+        d["integrator"]["config"], **updates))))
 
 
 def _timed(mi, scene, spp: int, seed: int):
@@ -147,7 +147,7 @@ def strategies(scene_path, material: str, spp: int = 32, resolution: int = 32, p
     fraction. Per strategy: its share of the mean, its share of the variance including its
     covariance with the rest (the shares add up to 1), and the share of its own variance in its
     10 noisiest pixels (near 1: fireflies)."""
-    from harness.reference.refracted_nee_kernel import TALLIES  # needs the variant set
+    from harness.reference.refracted_nee import TALLIES
 
     sc, mi, d = _setup(scene_path, material, resolution)
     scenes = {k: _with_config(d, tally=[k]) for k in TALLIES}
@@ -191,7 +191,7 @@ def strategies(scene_path, material: str, spp: int = 32, resolution: int = 32, p
 def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, passes: int = 40,
              names=("independent", "stratified", "multijitter", "ldsampler"), log=print) -> list[dict]:
     sc, mi, d = _setup(scene_path, material, resolution)
-    from harness.reference import refracted_nee_kernel  # needs the variant set
+    from harness.reference.refracted_nee import sampler_check  # needs the variant set
 
     out = {}
     for name in names:
@@ -204,7 +204,7 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
             imgs.append(img[..., :3])
             ts.append(t)
         out[name] = {"scene": sc.name, "material": material, "sampler": name, "_imgs": imgs, "_ts": ts,
-                     "loop_draw_correlation": refracted_nee_kernel.loop_draw_correlation(name, spp)}
+                     "loop_draw_correlation": sampler_check.loop_draw_correlation(name, spp)}
     mask = _common_mask(*(r["_imgs"] for r in out.values()))  # one pixel set for every sampler compared
     for r in out.values():
         r.update(_pass_stats(r.pop("_imgs"), r.pop("_ts"), mask))
@@ -315,8 +315,8 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     refracted_nee.render_image(new, 1, 1)
     tab_new = new.integrator().tables
     dims_old = old_grid_dims(len(tab_new.v0))
-    old_cfg = json.dumps(dict(json.loads(d["integrator"]["config"]), nee_tau=0.0, convex_link_tests=True,
-                              walk_mis=False, light_mis=False))
+    old_cfg = refracted_nee.config_with(d["integrator"]["config"], nee_tau=0.0, convex_link_tests=True,
+                                        walk_mis=False, light_mis=False)
     old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)),
                                                        config=old_cfg)))
     refracted_nee.render_image(old, 1, 1)
@@ -361,24 +361,22 @@ def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     estimated from each lane's loop iterations: mean / mean over packets of `packet` consecutive
     lanes of their maximum (a packet runs until its longest lane ends; 16 is AVX-512's width)."""
     sc, mi, d = _setup(scene_path, material, resolution)
-    scene = mitsuba._instantiate(d)
-    integ = scene.integrator()
-    mi.render(scene, spp=1, seed=1)
     configs = ["mitsuba loop"] + [f"k={k}" for k in paths_per_lane]
+    scenes = {c: _with_config(d, regenerate=c != "mitsuba loop",
+                              paths_per_lane=int(c[2:]) if c != "mitsuba loop" else 32) for c in configs}
+    for scene in scenes.values():
+        mi.render(scene, spp=1, seed=1)
     times, use = {c: [] for c in configs}, {}
     for r in range(rounds):
         for c in configs:
-            integ.cfg["regenerate"] = c != "mitsuba loop"
             t0 = time.perf_counter()
             if c == "mitsuba loop":
-                np.asarray(mi.render(scene, spp=spp, seed=11 + r))
+                np.asarray(mi.render(scenes[c], spp=spp, seed=11 + r))
             else:
-                integ.PATHS_PER_LANE = int(c[2:])
-                _, steps = integ.render_regenerating(scene, None, 11 + r, spp)
+                _, steps = scenes[c].integrator().render_regenerating(scenes[c], None, 11 + r, spp)
                 pk = steps[: len(steps) // packet * packet].reshape(-1, packet)
                 use[c] = float(pk.mean() / pk.max(1).mean())
             times[c].append(time.perf_counter() - t0)
-    integ.cfg["regenerate"] = False
     base = float(np.median(times["mitsuba loop"][1:]))
     rows = []
     for c in configs:

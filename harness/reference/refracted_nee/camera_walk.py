@@ -1,0 +1,162 @@
+"""Strategy 1's walk: camera paths through the smooth boundary and the medium (a mixin of the
+integrator).
+
+Camera paths are traced as usual: the smooth dielectric reflects or refracts (Fresnel and total
+internal reflection included; radiance x eta^2 on crossing), free flights and isotropic
+scattering inside. At each medium vertex the path adds the tabled beams (`beam_terms.py`) and the
+light walk's terms (`connections.py`). Chromatic media: the free-flight channel is drawn once per
+path with probabilities q, and the path is weighted by the mixture density sum_c q_c p_c (the
+balance heuristic, one sample: unbiased for every q with all q_c > 0). Russian roulette from
+rr_depth on.
+
+One vertex is `_path_step`, straight-line code on masks, so that Mitsuba's loop (`sample`) and the
+regenerating loop (`regeneration.py`) share it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from harness.reference.refracted_nee.connections import CameraVertex
+from harness.reference.refracted_nee.light_walk import Segment
+from harness.reference.refracted_nee.primitives import channel_of, channel_value, color3, fresnel_direction
+
+NO_DEPTH_CAP = 2 ** 31 - 1
+
+
+@dataclass
+class CameraPath:
+    """A camera path's state between vertices: radiance L, contribution f per channel and density
+    p under each channel's free-flight strategy (normalised together), whether the ray is inside,
+    its depth, its medium vertices, its free-flight coefficient sig_c (the drawn channel's
+    sigma_t), and whether the current ray leaves a medium vertex."""
+
+    L: mi.Color3f
+    f: mi.Color3f
+    p: mi.Color3f
+    inside: mi.Bool
+    depth: mi.UInt32
+    n_scat: mi.UInt32
+    sig_c: mi.Float
+    from_medium: mi.Bool
+
+
+class CameraWalk:
+    def _path_start(self, sampler, active, qch) -> CameraPath:
+        """A camera path's initial state, its free-flight channel drawn with probabilities qch."""
+        ch = channel_of(sampler.next_1d(active), qch)
+        sig_c = channel_value(ch, self.data.st)
+        return CameraPath(mi.Color3f(0.0), mi.Color3f(1.0), mi.Color3f(1.0), mi.Bool(False), mi.UInt32(0),
+                          mi.UInt32(0), mi.Float(sig_c), mi.Bool(False))
+
+    def _path_step(self, scene, sampler, ray, active, path: CameraPath, seg: Segment, qch):
+        """One vertex of a camera path (a free flight or a surface event), as straight-line code on
+        masks: the beams and the light walk's terms at a medium vertex, Fresnel reflection or
+        refraction at the surface, Russian roulette. Updates `path`; returns (ray, active)."""
+        si = scene.ray_intersect(ray, active)
+        scatter, surface, active, tt, pmean = self._flight(si, sampler, ray, active, path, qch)
+        x = ray.o + tt * ray.d
+        path.n_scat = path.n_scat + dr.select(scatter & active, 1, 0)
+        v = CameraVertex(x, ray.o, path.from_medium, (path.n_scat == 1) & (path.depth == 1) & path.inside, path.n_scat)
+        nee = self._vertex_terms(scene, sampler, v, scatter & active, seg, qch)
+        path.L = path.L + dr.select(scatter & active, path.f * nee * ((1.0 / (4.0 * np.pi)) / dr.maximum(pmean, 1e-30)),
+                                    0.0)
+        wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
+        d_surf, active = self._surface_event(sampler, si, ray, active, (scatter, surface), path)
+        ray = dr.select(scatter, mi.Ray3f(x, wo_phase), si.spawn_ray(d_surf))
+        path.from_medium = mi.Bool(scatter)
+        active = self._roulette(sampler, active, path, pmean)
+        return ray, active
+
+    def _flight(self, si, sampler, ray, active, path: CameraPath, qch):
+        """The free flight inside (channel sig_c) against the surface hit: which happens, the
+        contribution and densities per channel attenuated and renormalised. Returns (scatter,
+        surface, active, distance, the mixture density of the path so far)."""
+        sig_s, sig_t = color3(self.data.ss), color3(self.data.st)
+        hit = si.is_valid()
+        u = sampler.next_1d(active)
+        t_free = dr.select(path.inside, -dr.log(1.0 - u) / path.sig_c, dr.inf)
+        scatter = active & path.inside & (t_free < si.t)
+        surface = active & ~scatter & hit
+        active = active & (scatter | surface)
+        tt = dr.select(scatter, t_free, si.t)
+        tr = dr.exp(-sig_t * dr.select(path.inside & active, tt, 0.0))
+        f = path.f * dr.select(scatter, sig_s * tr, tr)
+        p = path.p * dr.select(scatter, sig_t * tr, tr)
+        m = dr.maximum(dr.maximum(p.x, p.y), p.z)
+        good = m > 0
+        active &= good
+        scale = dr.select(good, 1.0 / m, 0.0)
+        path.f = f * scale
+        path.p = p * scale
+        pmean = qch[0] * path.p.x + qch[1] * path.p.y + qch[2] * path.p.z
+        return scatter, surface, active, tt, pmean
+
+    def _vertex_terms(self, scene, sampler, v: CameraVertex, lit, seg: Segment, qch):
+        """What medium vertex v receives (on the lanes `lit`): the tabled beams (rouletted), and
+        the light walk's segment and closing-vertex terms."""
+        S = self.strategies
+        first_only = S.diagnostics.single_scattering_only
+        nee = self.beams_at_rouletted(scene, sampler, v.x, lit & (v.n_scat >= S.diagnostics.min_vertices) &
+                                      ((v.n_scat == 1) | (not first_only)))
+        if S.diagnostics.tally is not None:
+            nee *= S.keep("beams")
+        if S.light_walk and not first_only:
+            u_seg = sampler.next_1d(lit)
+            nee += self.walk_terms(scene, u_seg, v, seg, lit, qch)
+        return nee
+
+    def _surface_event(self, sampler, si, ray, active, kinds, path: CameraPath):
+        """Fresnel reflection or refraction (TIR included) where the ray met the surface (kinds =
+        (scatter, surface) masks); the diagnostics' path restrictions. Returns (the new direction,
+        active); updates the path's contribution (eta^2 on crossing) and side."""
+        dg = self.strategies.diagnostics
+        scatter, surface = kinds
+        wi = -ray.d
+        cos_i = dr.dot(wi, si.n)
+        consistent = path.inside == (cos_i < 0)
+        active &= scatter | consistent
+        if dg.straight_links_only:
+            active &= scatter | (path.n_scat == 0)
+        if dg.single_scattering_only:
+            active &= path.n_scat == 0
+        r, cos_t, _, eta_ti = mi.fresnel(cos_i, self.data.eta)
+        refl = sampler.next_1d(active) < r
+        if dg.camera_single_refraction:
+            active &= ~(surface & (path.n_scat == 0) & (refl | path.inside))
+        d_surf = fresnel_direction(ray.d, si.n, cos_i, cos_t, eta_ti, refl)
+        path.f = path.f * dr.select(surface & ~refl, eta_ti * eta_ti, 1.0)
+        path.inside = dr.select(surface & ~refl, ~path.inside, path.inside)
+        return d_surf, active
+
+    def _roulette(self, sampler, active, path: CameraPath, pmean):
+        """The depth cap, then Russian roulette from rr_depth on (survival at most 0.95)."""
+        cfg = self.config
+        path.depth = path.depth + 1
+        active &= path.depth < (cfg.max_depth if cfg.max_depth > 0 else NO_DEPTH_CAP)
+        rr = active & (path.depth > cfg.rr_depth)
+        f = path.f
+        q = dr.minimum(dr.maximum(dr.maximum(f.x, f.y), f.z) / dr.maximum(pmean, 1e-30), 0.95)
+        survive = sampler.next_1d(rr) < q
+        active &= ~rr | survive
+        path.f = dr.select(rr, f * dr.select(survive, 1.0 / q, 0.0), f)
+        return active
+
+    # kernel loop: Mitsuba's render loop, one camera path per lane; the vertex is `_path_step`
+    @dr.syntax
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        """One camera path per lane (Mitsuba's render loop)."""
+        self.prepare(scene)
+        qch = self._channel_pdf()
+        ray = mi.Ray3f(ray)
+        active = mi.Bool(active)
+        path = self._path_start(sampler, active, qch)
+        seg = Segment.none()
+        if self.strategies.light_walk:
+            seg = self.light_walk(scene, sampler, active)
+        while active:
+            ray, active = self._path_step(scene, sampler, ray, active, path, seg, qch)
+        return mi.Spectrum(path.L), mi.Bool(True), []

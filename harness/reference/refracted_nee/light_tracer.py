@@ -1,0 +1,152 @@
+"""Strategy 3: light tracing through one refraction to the pinhole (a mixin of the integrator).
+
+Separate light paths (r per camera sample) whose vertices the camera cannot reach (an untabled
+chain, then specular links only) are splatted to the pinhole through one refraction: Snell's law
+solved by bisection on every plane of a planar object, or on every candidate face of a
+conservative camera grid (`beams.camera_grid`) of a tessellated one, each solution checked
+exactly (on the face, seen by the camera, seeing the vertex), with the refracted pencil's exact
+Jacobian (`primitives.camera_density`).
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from harness.reference.refracted_nee import mis
+from harness.reference.refracted_nee.primitives import camera_density, cell_of, color3, flight_pdf, point3, vec3
+
+
+class LightTracer:
+    # kernel loop: a bisection loop on Snell's law in one symbolic scope
+    @dr.syntax
+    def _snell_point(self, y, n, p0, active):
+        """The refraction point c on the plane (n outward, point p0) of the path from medium point
+        y to the pinhole: Snell's law in the plane of incidence, solved by bisection (f(u) = eta
+        sin t1 - sin t2 is monotone on [0, D]). Returns (c, ok: both on the right sides, r1 =
+        |c - y|, r2 = |o - c|, cos1, cos2)."""
+        D = self.data
+        o = point3(D.cam["origin"])
+        eta = D.eta
+        h1 = dr.dot(p0 - y, n)
+        h2 = dr.dot(o - p0, n)
+        ok = active & (h1 > 0) & (h2 > 0)
+        yp = y + h1 * n
+        op = o - h2 * n
+        dvec = op - yp
+        dist = dr.norm(dvec)
+        udir = dvec / dr.maximum(dist, 1e-30)
+        lo = mi.Float(0.0)
+        hi = mi.Float(dist)
+        i = 0
+        while i < 40:
+            mid = 0.5 * (lo + hi)
+            fm = eta * mid / dr.sqrt(mid * mid + h1 * h1) - (dist - mid) / dr.sqrt((dist - mid) * (dist - mid) + h2 * h2)
+            lo = dr.select(fm < 0, mid, lo)
+            hi = dr.select(fm < 0, hi, mid)
+            i += 1
+        u = 0.5 * (lo + hi)
+        c = yp + u * udir
+        r1 = dr.sqrt(u * u + h1 * h1)
+        r2 = dr.sqrt((dist - u) * (dist - u) + h2 * h2)
+        return c, ok, r1, r2, h1 / r1, h2 / r2
+
+    def _through_plane(self, scene, y, plane, active, face=None):
+        """The refracted connection from medium point y to the pinhole through the plane
+        `plane` = (normal n outward, point p0, plane id): valid where the camera ray meets that
+        plane (or `face`) first at the solution and y sees it from inside. Returns (ok, geometry
+        factor G = T exp(-sigma_t r1) / (eta^2 dA_y/dw_o), pixel index, the camera's density of y
+        (`camera_density`), r1)."""
+        D = self.data
+        cam = D.cam
+        n, p0, plane_id = plane
+        c, ok, r1, r2, cos1, cos2 = self._snell_point(y, n, p0, active)
+        o = point3(cam["origin"])
+        # the camera ray towards c must meet this plane first, at c
+        wo = dr.normalize(c - o)
+        si = scene.ray_intersect(mi.Ray3f(o, wo), ok)
+        ok &= si.is_valid()
+        if face is None:
+            ok &= dr.gather(mi.UInt32, D.dev["plane"], si.prim_index, ok) == plane_id
+        else:
+            ok &= si.prim_index == face
+        ok &= dr.norm(si.p - c) < 1e-3 * (r1 + r2) + 10.0 * D.eps
+        # y must see c from inside the medium
+        vis = mi.Ray3f(y, (c - y) / r1)
+        vis.maxt = r1 * (1.0 - 1e-4) - D.eps
+        ok &= ~scene.ray_test(vis, ok)
+        cz, pix, ok = self._pixel_of(wo, ok)
+        dens = camera_density(cam, cz, r1, r2, cos1, cos2, D.eta)
+        g = dr.exp(-color3(D.st) * r1) * dens / (D.eta * D.eta)
+        return ok, dr.select(ok, g, 0.0), pix, dens, r1
+
+    def _pixel_of(self, wo, ok):
+        """The pinhole's view of direction wo: (its cosine to the view axis, pixel index, ok
+        narrowed to directions in front of the camera and inside the image)."""
+        cam = self.data.cam
+        cz = dr.dot(wo, vec3(cam["forward"]))
+        ok &= cz > 0
+        tanh = cam["tan_half"]
+        W, H = cam["res"][0], cam["res"][1]
+        px = (dr.dot(wo, vec3(cam["right"])) / cz / (tanh * W / H) + 1.0) * 0.5 * W
+        py = (1.0 - dr.dot(wo, vec3(cam["up"])) / cz / tanh) * 0.5 * H
+        ok &= (px >= 0) & (px < W) & (py >= 0) & (py < H)
+        pix = mi.UInt32(dr.clip(mi.Int32(dr.floor(py)), 0, H - 1) * W + dr.clip(mi.Int32(dr.floor(px)), 0, W - 1))
+        return cz, pix, ok
+
+    @staticmethod
+    def _splat(image, value, pix, ok):
+        ok = ok & (dr.max(value) > 0)
+        dr.scatter_reduce(dr.ReduceOp.Add, image, value.x, pix * 3, ok)
+        dr.scatter_reduce(dr.ReduceOp.Add, image, value.y, pix * 3 + 1, ok)
+        dr.scatter_reduce(dr.ReduceOp.Add, image, value.z, pix * 3 + 2, ok)
+
+    def _lt_weight(self, mis_terms, dens, r1):
+        """The light-traced closing vertex's MIS weight (`mis.light_traced_weight`); 1 where
+        mis_terms = (g_z, b_z, closing) is None and on the lanes that are not closing vertices."""
+        if mis_terms is None:
+            return 1.0
+        g_z, b_z, closing = mis_terms
+        w = mis.light_traced_weight(dens * flight_pdf(color3(self.data.st), self._channel_pdf(), r1), g_z, b_z,
+                                    self._light_ratio())
+        return dr.select(closing, w, 1.0)
+
+    # kernel loop: one symbolic loop over the planes (planar object) or the camera grid cell's candidate faces
+    @dr.syntax
+    def connect_camera(self, scene, y, weight, image, active, mis_terms=None):
+        """Splat weight x geometry factor into the image at every pixel that sees y through
+        one refraction: through every plane of a planar object, else through every candidate
+        face of y's cell in the camera grid (conservative); each is checked exactly."""
+        D = self.data
+        d = D.dev
+        if D.tables.planar:
+            k = mi.UInt32(0)
+            while active & (k < D.tables.n_planes):
+                plane = (dr.gather(mi.Vector3f, d["pl_n"], k), dr.gather(mi.Point3f, d["pl_p"], k), k)
+                ok, gk, pk, dens, r1 = self._through_plane(scene, y, plane, active)
+                self._splat(image, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
+                k += 1
+        else:
+            cg = D.cg
+            cid = cell_of(y, cg["origin"], cg["cell"], cg["dims"])
+            j = dr.gather(mi.UInt32, d["cg_start"], cid, active)
+            end = dr.gather(mi.UInt32, d["cg_start"], cid + 1, active)
+            while active & (j < end):
+                face = dr.gather(mi.UInt32, d["cg_faces"], j)
+                plane = (dr.gather(mi.Vector3f, d["face_n"], face), dr.gather(mi.Point3f, d["face_p"], face), face)
+                ok, gk, pk, dens, r1 = self._through_plane(scene, y, plane, active, face=face)
+                self._splat(image, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
+                j += 1
+
+    def light_trace(self, scene, n_paths: int, seed: int) -> np.ndarray:
+        """The light-traced part of the image: (H, W, 3) float64, the mean over n_paths light
+        paths (each starts on the disk normal to the light over the object)."""
+        self.prepare(scene)
+        W, H = self.data.cam["res"]
+        image = dr.zeros(mi.Float, W * H * 3)
+        sampler = mi.load_dict({"type": "independent"})
+        # seed and path count as opaque values: one kernel for every pass
+        sampler.seed(dr.opaque(mi.UInt32, (int(seed) + 0x5EED) & 0xFFFFFFFF), int(n_paths))
+        self.light_walk(scene, sampler, dr.full(mi.Bool, True, int(n_paths)), image=image,
+                        n_paths=dr.opaque(mi.Float, float(n_paths)))
+        return np.asarray(image, np.float64).reshape(H, W, 3)

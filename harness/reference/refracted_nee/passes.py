@@ -1,0 +1,51 @@
+"""One pass of the refracted-NEE estimator: the camera part (Mitsuba's render loop over the
+integrator) and the light-traced part, rendered under one `PassSettings`. Needs the variant set
+(the scene object is an instantiated Mitsuba scene).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from harness.reference.refracted_nee.choices import light_paths_for
+from harness.reference.refracted_nee.config import UNIFORM_CHANNELS, PassSettings
+
+
+def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, light_fraction: float = 1.0,
+                 nee_tau: float | None = None) -> dict:
+    """One pass of the estimator, its two parts apart: the camera walk (Mitsuba's render loop over
+    this integrator) and the light-traced part (light_paths_for(spp, pixels, light_fraction)
+    light paths, their mean), each (H, W, 3) float64 with its seconds. Their sum is the pass.
+    channel_pdf: the free-flight channel probabilities (any with every q_c > 0 is unbiased).
+    nee_tau: the beam roulette's threshold relative to the brightest entry (None: the config's;
+    any value > 0 is unbiased)."""
+    import mitsuba as mi
+
+    PassSettings(channel_pdf, nee_tau)   # checks both before any work
+    if not (0.0 < float(light_fraction) <= 1.0):
+        raise ValueError(f"light_fraction must be in (0, 1], got {light_fraction}")
+    integ = scene_obj.integrator()
+    integ.prepare(scene_obj)
+    n_light = 0
+    if integ.light_traced:
+        w, h = integ.data.cam["res"]
+        n_light = light_paths_for(spp, w * h, light_fraction)
+    # both halves of the pass weigh their shared paths alike; a camera pass rendered alone (outside
+    # this block) keeps those paths whole
+    settings = PassSettings(channel_pdf, nee_tau, float(n_light) / float(spp) if n_light > 0 else 0.0)
+    with integ.pass_settings(settings):
+        t0 = time.perf_counter()
+        cam = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
+        t1 = time.perf_counter()
+        light = np.zeros_like(cam)
+        if n_light:
+            light = integ.light_trace(scene_obj, n_light, int(seed))
+    return {"camera": cam, "light": light, "seconds_camera": t1 - t0, "seconds_light": time.perf_counter() - t1}
+
+
+def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, light_fraction: float = 1.0,
+                 nee_tau: float | None = None) -> np.ndarray:
+    """One pass of the estimator (render_parts, summed): (H, W, 3) float32."""
+    p = render_parts(scene_obj, spp, seed, channel_pdf, light_fraction, nee_tau)
+    return (p["camera"] + p["light"]).astype(np.float32)
