@@ -59,9 +59,14 @@ def variants_cmd(all_settings, files):
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True, help="the linear EXR to write (RGBA, A = coverage); a JSON sidecar goes beside it")
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
 @click.option("--fresh", is_flag=True, help="mitsuba: ignore a cached reference and render anew (the cache is replaced)")
+@click.option("--paths", is_flag=True,
+              help="mitsuba: also the image split into light-path classes that add up to it (single, multiple, "
+                   "internal_reflection, reentry): OUT.paths.exr and OUT.paths.var.exr, channels <class>.R/.G/.B. "
+                   "An index-matched scene is then rendered by the refracted-NEE integrator at eta = 1")
 def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, probes, profile,
-               straight_path, output, png, fresh):
-    """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr)."""
+               straight_path, output, png, fresh, paths):
+    """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr;
+    mitsuba with --paths also OUT.paths.exr and OUT.paths.var.exr)."""
     from harness.core import images
     from harness.core.errors import HarnessError
     from harness.scene import spec
@@ -73,6 +78,9 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     if renderer != "dipole" and ctx.get_parameter_source("profile") == click.core.ParameterSource.COMMANDLINE:
         raise HarnessError(f"--profile {profile}: profiles are the straight-path integrator's; use --renderer dipole "
                            "(the path tracer has none: it is the physics)")
+    if paths and renderer != "mitsuba":
+        raise HarnessError(f"--paths: light-path classes are the path tracer's; use --renderer mitsuba "
+                           f"(the {renderer} renderer has no paths to split)")
     if not str(output).lower().endswith(".exr"):
         raise HarnessError(f"-o {output}: renders are linear radiance and are written as OpenEXR; name the "
                            "output *.exr (add --png for a tonemapped preview beside it)")
@@ -102,10 +110,24 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
         if target_noise is not None and ctx.get_parameter_source("spp") != click.core.ParameterSource.COMMANDLINE:
             spp = 1 << 30
         ref = mitsuba.render(scene, mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise),
-                             fresh=fresh, progress=True)
+                             fresh=fresh, progress=True, path_classes=paths)
+    if paths:
+        written = images.save_path_classes(output, ref.paths, ref.sidecar)
+        click.echo(f"wrote {', '.join(map(str, written))}: " + _class_shares(ref))
     images.save_render(output, ref.mean, ref.sidecar, variance=ref.variance, png=png, coverage=_coverage(scene))
     click.echo(f"wrote {output}: {ref.sidecar['spp']} samples, {ref.sidecar['seconds']:.1f} s, "
                f"relative noise {ref.sidecar['relative_noise']:.2%}")
+
+
+def _class_shares(ref) -> str:
+    """Each light-path class's share of the object's radiance per channel, for the user."""
+    obj = ref.mean.max(-1) > 0
+    total = np.maximum(ref.mean[obj].sum(0), 1e-300)
+    parts = []
+    for name, img in zip(ref.paths["names"], ref.paths["mean"]):
+        share = img[obj].sum(0) / total
+        parts.append(f"{name} " + "/".join(f"{100 * x:.1f}" for x in share) + "%")
+    return "shares of the object's radiance (R/G/B): " + ", ".join(parts)
 
 
 @main.command("export-mitsuba")

@@ -187,6 +187,29 @@ def header_attributes(sidecar: dict) -> dict:
     return out
 
 
+def paths_path(path: str | Path, variance: bool = False) -> Path:
+    """OUT.exr -> OUT.paths.exr (the image by light-path class), or OUT.paths.var.exr."""
+    path = Path(path)
+    return path.with_name(path.stem + (".paths.var" if variance else ".paths") + path.suffix)
+
+
+def save_path_classes(path: str | Path, paths: dict, sidecar: dict) -> list[Path]:
+    """Write a reference's light-path classes beside OUT.exr: OUT.paths.exr (mean) and
+    OUT.paths.var.exr (variance of the mean), channels `<class>.R`, `<class>.G`, `<class>.B`
+    for each class in paths["names"] (paths["mean"], ["variance"]: (classes, H, W, 3)). The
+    classes add up to OUT.exr's RGB. Returns the paths written."""
+    names = tuple(f"{c}.{ch}" for c in paths["names"] for ch in "RGB")
+    attrs = dict(header_attributes(sidecar), path_classes=",".join(paths["names"]))
+    out = []
+    for var, key in ((False, "mean"), (True, "variance")):
+        a = np.asarray(paths[key], np.float32)
+        k, h, w, _ = a.shape
+        p = paths_path(path, var)
+        write_exr(p, a.transpose(1, 2, 0, 3).reshape(h, w, 3 * k), channels=names, attributes=attrs)
+        out.append(p)
+    return out
+
+
 def save_render(path: str | Path, img: np.ndarray, sidecar: dict, variance: np.ndarray | None = None,
                 png: bool = False, coverage: np.ndarray | None = None) -> Path:
     """Write OUT.exr (RGBA with A = the object's pixel coverage when given; the sidecar's

@@ -70,6 +70,24 @@ def radiance_normal_view(albedo: float, eta: float, light_theta_deg: float,
     return float(c * pi_brdf(albedo, eta, np.array([c]), optical_thickness)[0] / math.pi)
 
 
+def single_scattering(albedo, eta: float, light_theta_deg: float, view_theta_deg: float,
+                      optical_thickness: float = math.inf):
+    """Single scattering from a homogeneous slab behind a smooth boundary under a parallel light
+    (Hanrahan and Krueger 1993; the single-scattering term of Jensen et al. 2001), isotropic
+    phase function: L1 / E = albedo / (4 pi) cos(theta_i) T(theta_i) T(theta_o) (1 - exp(-tau
+    (1/c_i + 1/c_o))) / (eta^2 (c_i + c_o)), with c_i, c_o the cosines of the refracted light and
+    view directions, T the unpolarised Fresnel transmittances, E the irradiance normal to the
+    beam, tau the optical thickness (inf: a half-space). albedo: a number or an array (per
+    channel). Derivation: the refracted beam's irradiance normal to itself is E cos T_i / c_i;
+    along the refracted view ray, depth z at path length z / c_o, it scatters sigma_s / (4 pi) of
+    it, attenuated by exp(-sigma_t z (1/c_i + 1/c_o)); radiance leaves x T_o / eta^2."""
+    ci_out, co_out = (math.cos(math.radians(t)) for t in (light_theta_deg, view_theta_deg))
+    c_i, c_o = (math.sqrt(max(0.0, 1.0 - (1.0 - c * c) / (eta * eta))) for c in (ci_out, co_out))
+    t_i, t_o = (1.0 - float(optics.fresnel_dielectric(eta, c)) for c in (ci_out, co_out))
+    depth = 1.0 if math.isinf(optical_thickness) else -math.expm1(-optical_thickness * (1.0 / c_i + 1.0 / c_o))
+    return np.asarray(albedo, float) / (4.0 * math.pi) * ci_out * t_i * t_o * depth / (eta * eta * (c_i + c_o))
+
+
 def slab_closed_forms(material_names, regimes=("index_matched", "smooth_dielectric")) -> list[dict]:
     """The slab's exact centre value beside the dipole's, per material and boundary regime: a
     half-space lit and viewed along its normal, L/E per RGB channel. Exact: adding-doubling.

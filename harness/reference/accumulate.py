@@ -85,6 +85,9 @@ class Reference:
     variance: np.ndarray      # (H, W, 3) variance of the mean
     halves: tuple             # two independent (H, W, 3) estimates
     sidecar: dict
+    # with light-path classes: {"names": the classes, "mean": (4, H, W, 3), "variance": (4, H, W, 3)
+    # of the mean}; the classes add up to `mean` (to float rounding)
+    paths: dict | None = None
 
     def __post_init__(self):
         self.sidecar = checked(self.sidecar)

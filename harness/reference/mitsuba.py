@@ -29,6 +29,7 @@ from harness.reference.mitsuba_rules import (  # noqa: F401
     gpu_present,
     is_grey,
     rr_depth,
+    with_path_classes,
 )
 from harness.reference.mitsuba_scene import (  # noqa: F401
     _instantiate,
@@ -107,6 +108,11 @@ def object_mask_from(acc: Accumulator) -> np.ndarray:
 
 
 PILOT_PASSES = 4   # passes at uniform channel probabilities before a job chooses its own
+PATHS_PREFIX = "paths."   # the light-path classes' accumulator arrays in a cache entry
+
+
+def _unprefixed(arrays: dict, prefix: str) -> dict:
+    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 @dataclass(frozen=True)
@@ -148,6 +154,7 @@ class PassResult:
     worker: str
     light: np.ndarray | None = None   # a pilot pass's light-traced part (in `image` too)
     seconds_light: float = 0.0
+    classes: np.ndarray | None = None   # with path classes: (4, H, W, 3) float32, adding up to `image`
 
 
 _WORKER_SCENES: dict = {}
@@ -157,7 +164,7 @@ def render_pass(task: PassTask) -> PassResult:
     """Render one pass; runs in the coordinator, a local process or a Dask worker alike. The same
     task (scene, seed, spp, variant) gives the same image wherever it runs."""
     mi = set_variant(task.variant, task.scene_dict["integrator"]["type"])
-    ck = (task.key, task.variant)
+    ck = (task.key, task.variant, task.scene_dict["integrator"].get("config"))   # one key, with or without classes
     scene = _WORKER_SCENES.get(ck)
     if scene is None:
         # the worker's own cache folder; the bytes are verified, never reused by name alone
@@ -168,18 +175,22 @@ def render_pass(task: PassTask) -> PassResult:
         _WORKER_SCENES.clear()  # one scene at a time per worker process keeps memory flat
         _WORKER_SCENES[ck] = scene
     t0 = time.perf_counter()
-    light, t_light = None, 0.0
+    light, t_light, classes = None, 0.0, None
     if task.scene_dict["integrator"]["type"] == refracted_nee.NAME:
         parts = refracted_nee.render_parts(scene, task.spp, task.seed, task.channel_pdf, task.light_fraction)
         img = (parts["camera"] + parts["light"]).astype(np.float32)
         if task.split:
             light, t_light = parts["light"].astype(np.float32), parts["seconds_light"]
+        if "camera_classes" in parts:
+            classes = (parts["camera_classes"] + parts["light_classes"]).astype(np.float32)
     else:
         img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
     dt = time.perf_counter() - t0
     if not np.isfinite(img).all():
         raise HarnessError(f"Mitsuba produced non-finite pixels (reference {task.key}, pass {task.index})")
-    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node(), light, t_light)
+    if classes is not None and not np.isfinite(classes).all():
+        raise HarnessError(f"Mitsuba produced non-finite path-class pixels (reference {task.key}, pass {task.index})")
+    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node(), light, t_light, classes)
 
 
 class _Job:
@@ -194,11 +205,17 @@ class _Job:
         h, w = scene.camera.resolution[1], scene.camera.resolution[0]
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
         hit = None
+        self.notes: list[str] = []
         if use_cache and not fresh:
             hit = cache.load(self.key, cache_root, shapes=accumulator_shapes(scene))
+            hit = self._classes_of_hit(hit)
             if hit is not None:
                 self.acc, self.seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
                 self.cached_spp = self.acc.spp
+        self.paths = Accumulator((4, h, w, 3)) if self.settings.path_classes else None
+        if hit is not None and self.paths is not None:
+            self.paths = Accumulator.from_arrays(_unprefixed(hit[0], PATHS_PREFIX))
+        settings = self.settings
         d = scene_dict(scene, settings, geom)
         self.extra = {}
         if settings.integrator == refracted_nee.NAME:
@@ -224,6 +241,23 @@ class _Job:
                 "light_fraction" in hit[1] or self.acc.passes >= PILOT_PASSES) else None
         self._choose_light()
         self.extra["light_fraction"] = self.light_fraction
+
+    def _classes_of_hit(self, hit):
+        """The cached entry as this job may refine it: one with path classes makes the job tally
+        them too (so that they stay the classes of every pass); one without is not used when the
+        classes are asked for (they must be rendered: from scratch, replacing it)."""
+        from dataclasses import replace
+
+        if hit is None or self.settings.integrator != refracted_nee.NAME:
+            return hit
+        has = PATHS_PREFIX + "s1" in hit[0] and int(hit[0].get(PATHS_PREFIX + "passes", -1)) == int(hit[0]["passes"])
+        if has and not self.settings.path_classes:
+            self.settings = replace(self.settings, path_classes=True)
+        elif self.settings.path_classes and not has:
+            self.notes.append(f"cached reference {self.key} has no light-path classes: they must be rendered, so it is "
+                              "rendered anew with them (the cached one is replaced when the first pass is merged)")
+            return None
+        return hit
 
     def adapts_light(self) -> bool:
         """Whether this reference chooses its light paths per camera sample from its pilot passes
@@ -303,6 +337,10 @@ class _Job:
         while self.acc.passes in self.pending:
             p = self.pending.pop(self.acc.passes)
             self.acc.add(p.image, p.spp, p.seed)
+            if self.paths is not None:
+                if p.classes is None:
+                    raise HarnessError(f"pass {p.index} of reference {self.key} came back without its light-path classes")
+                self.paths.add(p.classes, p.spp, p.seed)
             self.seconds += p.seconds
             self.workers.add(p.worker)
             if p.light is not None and self.light_fraction is None:
@@ -310,8 +348,15 @@ class _Job:
             self._choose_channels()
             self._choose_light()
             if self.use_cache:
-                cache.store(self.key, self.acc.to_arrays(),
+                cache.store(self.key, self._arrays(),
                             _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)
+
+    def _arrays(self) -> dict:
+        """The cache entry's arrays: the accumulator's, and the path classes' under PATHS_PREFIX."""
+        out = self.acc.to_arrays()
+        if self.paths is not None:
+            out.update({PATHS_PREFIX + k: v for k, v in self.paths.to_arrays().items()})
+        return out
 
     def status(self) -> dict:
         """Whether the budget's target noise was reached, and what stopped the render."""
@@ -323,8 +368,15 @@ class _Job:
                 "from_cache_spp": self.cached_spp, "rendered_on": sorted(self.workers)}
 
     def result(self) -> Reference:
-        meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), dict(self.extra, **self.status()))
-        return Reference(self.acc.mean(), self.acc.variance_of_mean(), (self.acc.half(0), self.acc.half(1)), meta)
+        extra = dict(self.extra, **self.status())
+        paths = None
+        if self.paths is not None:
+            extra["path_classes"] = list(refracted_nee.PATH_CLASSES)
+            paths = {"names": list(refracted_nee.PATH_CLASSES), "mean": self.paths.mean(),
+                     "variance": self.paths.variance_of_mean()}
+        meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), extra)
+        return Reference(self.acc.mean(), self.acc.variance_of_mean(), (self.acc.half(0), self.acc.half(1)), meta,
+                         paths)
 
 
 def _noise_text(n: float) -> str:
@@ -333,19 +385,25 @@ def _noise_text(n: float) -> str:
 
 def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: bool = True,
                 progress: bool = True, cache_root: Path | None = None,
-                settings: MitsubaSettings | None = None, fresh: bool = False, log=None) -> list[Reference]:
+                settings: MitsubaSettings | None = None, fresh: bool = False, log=None,
+                path_classes: bool = False) -> list[Reference]:
     """Render (or refine cached) references for several scenes until each meets the budget.
 
     Passes are tasks for `executor` (harness.core.executor; in-process when None), issued in rounds
     that keep every slot busy; the coordinating process alone merges them and writes the cache
     (atomically, after every merged pass), so an interrupted run keeps every pass that finished
-    and two workers never write one entry."""
+    and two workers never write one entry. path_classes: also tally each image by light-path
+    class (Reference.paths; the reference's key and mean are those it has without them)."""
     import sys
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     executor = executor or InlineExecutor()
-    jobs = [_Job(sc, budget, settings or choose_settings(sc), use_cache, cache_root, fresh) for sc in scenes]
+    def settings_of(sc):
+        st = settings or choose_settings(sc)
+        return with_path_classes(sc, st) if path_classes else st
+
+    jobs = [_Job(sc, budget, settings_of(sc), use_cache, cache_root, fresh) for sc in scenes]
     tty = progress and sys.stderr.isatty()
     say = log or (lambda m: print(m, file=sys.stderr, flush=True))
     if progress:
@@ -388,6 +446,8 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
 
 def _say_cached(jobs, say) -> None:
     for j in jobs:
+        for note in j.notes:
+            say(f"{j.scene.name}/{j.scene.medium.name}: {note}")
         if j.cached_spp:
             say(f"{j.scene.name}/{j.scene.medium.name}: cached: {j.cached_spp:,} spp, {_noise_text(j.noise())} noise, "
                 f"{j.seconds:.0f} s when rendered" + (" (meets the budget)" if j.done() else "; refining"))
@@ -470,13 +530,14 @@ def _eta_text(jobs, started) -> str:
 
 def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress: bool = True,
            cache_root: Path | None = None, settings: MitsubaSettings | None = None, executor=None,
-           fresh: bool = False) -> Reference:
+           fresh: bool = False, path_classes: bool = False) -> Reference:
     """Render (or refine a cached) reference until the budget is met; returns mean, variance of
     the mean, two independent halves and the sidecar. Every pass is checkpointed to the cache,
     so an interrupted render keeps every pass that finished. `settings` overrides the per-scene
-    choice (for measuring the rules; the choice made is always in the sidecar)."""
+    choice (for measuring the rules; the choice made is always in the sidecar). path_classes: also
+    the image by light-path class (`render_many`)."""
     return render_many([scene], budget, executor=executor, use_cache=use_cache, progress=progress,
-                       cache_root=cache_root, settings=settings, fresh=fresh)[0]
+                       cache_root=cache_root, settings=settings, fresh=fresh, path_classes=path_classes)[0]
 
 
 def beam_summary(scene, geom: Geometry) -> dict:

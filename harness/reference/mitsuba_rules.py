@@ -26,6 +26,29 @@ class MitsubaSettings:
     # from the first PILOT_PASSES passes, refracted_nee.channel_pdf_from) or "uniform". Either is
     # unbiased, so it is not part of the cache key.
     channel_pdf: str = "auto"
+    # refracted NEE: also tally the image by light-path class (refracted_nee.PATH_CLASSES). The
+    # same paths and random numbers, so it is not part of the cache key either.
+    path_classes: bool = False
+
+
+def with_path_classes(scene, settings: MitsubaSettings) -> MitsubaSettings:
+    """The settings of a reference that also tallies its light-path classes: the refracted-NEE
+    integrator, which tallies them, wherever the boundary lets it render the scene (a smooth
+    dielectric, and the index-matched boundary at eta = 1, where it equals stock Mitsuba; that
+    reference has a key of its own). A rough dielectric has no such reference: HarnessError."""
+    from dataclasses import replace
+
+    from harness.core.errors import HarnessError
+
+    if scene.boundary.kind == "rough_dielectric":
+        raise HarnessError(f"{scene.name}: light-path classes need a smooth dielectric or an index-matched boundary "
+                           "(the rough dielectric is rendered by stock Mitsuba, which does not tally them)")
+    if settings.integrator == refracted_nee.NAME:
+        return replace(settings, path_classes=True)
+    why = (settings.why + "; light-path classes asked for -> refracted next-event estimation at eta = 1 "
+           f"({refracted_nee.NAME}, which tallies them; a reference of its own)")
+    return replace(settings, variant=choose_variant(needs_jit=True), integrator=refracted_nee.NAME,
+                   sample_emitters=False, why=why, path_classes=True)
 
 
 def gpu_present() -> bool:

@@ -79,7 +79,8 @@ def scene_dict(scene, settings: MitsubaSettings | None = None, geom: Geometry | 
         camera = {"origin": cam_origin, "target": cam_target, "up": list(cam.up), "fov_deg": cam.fov_deg,
                   "resolution": list(cam.resolution)}
         integ = {"type": settings.integrator,
-                 "config": refracted_nee.config(scene, settings.rr_depth, settings.max_depth, camera)}
+                 "config": refracted_nee.config(scene, settings.rr_depth, settings.max_depth, camera,
+                                                path_classes=settings.path_classes)}
     else:
         integ = {"type": settings.integrator, "max_depth": settings.max_depth, "rr_depth": settings.rr_depth}
     near, far = clip_planes(cam_origin, geom.mesh.bounds - shift)

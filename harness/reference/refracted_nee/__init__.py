@@ -64,7 +64,7 @@ import json
 from harness.reference.refracted_nee.choices import (CHANNEL_PDF_FLOOR, LIGHT_FRACTIONS,  # noqa: F401
                                                      channel_pdf_from, light_fraction_from, light_fraction_of,
                                                      light_paths_for)
-from harness.reference.refracted_nee.config import (TALLIES, UNIFORM_CHANNELS, Diagnostics,  # noqa: F401
+from harness.reference.refracted_nee.config import (PATH_CLASSES, TALLIES, UNIFORM_CHANNELS, Diagnostics,  # noqa: F401
                                                     IntegratorConfig, PassSettings, config_with)
 from harness.reference.refracted_nee.passes import render_image, render_parts  # noqa: F401
 
@@ -73,20 +73,23 @@ VERSION = 2  # bump when the estimator changes for every scene: part of the cach
 # 2: tabled chains, light walk and light tracing (every path; version 1 left out light reflected
 #    off the outside, higher internal reflections and re-entries: the u_block's slot floor 15% dark)
 _REGISTERED: dict = {}
-__all__ = ["CHANNEL_PDF_FLOOR", "LIGHT_FRACTIONS", "NAME", "TALLIES", "UNIFORM_CHANNELS", "VERSION", "Diagnostics",
+__all__ = ["CHANNEL_PDF_FLOOR", "LIGHT_FRACTIONS", "NAME", "PATH_CLASSES", "TALLIES", "UNIFORM_CHANNELS", "VERSION", "Diagnostics",
            "IntegratorConfig", "PassSettings", "channel_pdf_from", "config", "config_with", "light_fraction_from",
            "light_fraction_of", "light_paths_for", "register", "render_image", "render_parts"]
 
 
-def config(scene, rr_depth: int, max_depth: int = -1, camera: dict | None = None) -> str:
+def config(scene, rr_depth: int, max_depth: int = -1, camera: dict | None = None, path_classes: bool = False) -> str:
     """The integrator's parameters as a JSON string (Mitsuba plugin properties are scalars; parsed
     by config.IntegratorConfig.from_json). camera: origin, target, up (in the Mitsuba scene's
-    re-centred mm), fov_deg (vertical), resolution, for the light-traced part."""
+    re-centred mm), fov_deg (vertical), resolution, for the light-traced part. path_classes: also
+    tally the image by light-path class (PATH_CLASSES)."""
     m = scene.medium
-    return json.dumps({"camera": camera, "sigma_s": list(m.sigma_s_prime_per_mm), "sigma_a": list(m.sigma_a_per_mm),
-                       "eta": float(scene.eta_effective), "light_dir": list(scene.light.direction),
-                       "irradiance": list(scene.light.irradiance), "rr_depth": int(rr_depth),
-                       "max_depth": int(max_depth)})
+    d = {"camera": camera, "sigma_s": list(m.sigma_s_prime_per_mm), "sigma_a": list(m.sigma_a_per_mm),
+         "eta": float(scene.eta_effective), "light_dir": list(scene.light.direction),
+         "irradiance": list(scene.light.irradiance), "rr_depth": int(rr_depth), "max_depth": int(max_depth)}
+    if path_classes:
+        d["path_classes"] = True
+    return json.dumps(d)
 
 
 def register(variant: str) -> None:

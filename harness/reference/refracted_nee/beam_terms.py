@@ -16,13 +16,14 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from harness.reference.refracted_nee import path_classes
 from harness.reference.refracted_nee.primitives import cell_of, color3, hits_plane, vec3
 
 
 class BeamTerms:
     # kernel loop: one symbolic loop over a grid cell's candidates (the candidate test and the chain's ray casts are helpers)
     @dr.syntax
-    def beams_at(self, scene, x, active, sampler=None, weight=None):
+    def beams_at(self, scene, x, active, sampler=None, weight=None, by_class=False):
         """Sum over the grid cell's entries whose prism holds x: irradiance x exp(-sigma_t
         inside length), where the back-traced chain meets its planes and sees the light.
 
@@ -30,7 +31,10 @@ class BeamTerms:
         whose chain needs ray casts (a visibility test, its legs, a shadow ray) and whose
         weighted value w c is below tau is tested with probability w c / tau and weighted by
         its inverse: exact in expectation (the tests only multiply c by 0 or 1), and each term
-        is tested with probability min(1, c / tau) overall, whatever its cell's roulette."""
+        is tested with probability min(1, c / tau) overall, whatever its cell's roulette.
+
+        by_class: also the sums of the terms whose chains internally reflect (and do not
+        re-enter) and of those that re-enter (path_classes.chain_flags): (total, ir, reentry)."""
         D = self.data
         casts = (not D.convex) or D.has_legs
         rouletted = sampler is not None and self.strategies.term_roulette
@@ -39,14 +43,20 @@ class BeamTerms:
         j = dr.gather(mi.UInt32, D.dev["start"], cid, active)
         end = dr.gather(mi.UInt32, D.dev["start"], cid + 1, active)
         acc = mi.Color3f(0.0)
+        acc_ir, acc_re = mi.Color3f(0.0), mi.Color3f(0.0)
         while active & (j < end):
             fi, s, c, ok = self._candidate(x, j)
             wt = mi.Float(1.0)   # 1 / the probability that this term's ray casts are made
             if casts:
                 c, ok, wt = self._chain_casts(scene, sampler if rouletted else None, x, (fi, s, c, ok), w_lookup)
             acc += dr.select(ok, c * wt, 0.0)
+            if by_class:
+                lf = dr.gather(mi.UInt32, D.dev["entry_flags"], fi, ok)
+                re = (lf & path_classes.REENTRY) != 0
+                acc_re += dr.select(ok & re, c * wt, 0.0)
+                acc_ir += dr.select(ok & ~re & ((lf & path_classes.IR) != 0), c * wt, 0.0)
             j += 1
-        return acc * w_lookup
+        return (acc * w_lookup, acc_ir * w_lookup, acc_re * w_lookup) if by_class else acc * w_lookup
 
     def _candidate(self, x, j):
         """Candidate j of the cell: (entry, distance s back along its beam to its face, the term
@@ -65,7 +75,6 @@ class BeamTerms:
         ok &= dr.max(c) > D.cut
         return fi, s, c, ok
 
-    @dr.syntax
     def _chain_casts(self, scene, sampler, x, cand, w_lookup):
         """The ray casts of candidate `cand` = (entry, s, term, ok) where its chain needs them (on a
         non-convex object, or a chain with legs): visibility back to its face, each leg's face
@@ -119,21 +128,21 @@ class BeamTerms:
             k += 1
         return c, check, p
 
-    def beams_at_rouletted(self, scene, sampler, x, active):
+    def beams_at_rouletted(self, scene, sampler, x, active, by_class=False):
         """beams_at(x), looked up with probability p = min(1, B / tau) and weighted 1 / p, where
         B bounds every beam term of x's cell (`cell_bounds`) and tau is nee_tau x the brightest
         entry's irradiance: exact in expectation for any p > 0, and the many vertices deep
         inside, whose beams are all faint, skip most lookups (nee_tau = 0: every lookup)."""
         D = self.data
         if self._tau() <= 0:
-            return self.beams_at(scene, x, active)
+            return self.beams_at(scene, x, active, by_class=by_class)
         cid = cell_of(x, D.g_origin, D.g_cell, D.dims)
         bound = dr.gather(mi.Float, D.dev["cell_bound"], cid, active)
         p = dr.minimum(bound * self._inv_tau(), 1.0)
         active &= sampler.next_1d(active) < p
         # no sampler where the terms are not rouletted: it would be the candidate loop's state for nothing
         return self.beams_at(scene, x, active, sampler if self.strategies.term_roulette else None,
-                             dr.select(p > 0, dr.rcp(p), 0.0))
+                             dr.select(p > 0, dr.rcp(p), 0.0), by_class)
 
     def tabled(self, key, valid):
         """Whether a chain key (UInt64) is among the tables' (binary search, unrolled)."""

@@ -20,6 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from harness.reference.refracted_nee import path_classes
 from harness.reference.refracted_nee.connections import CameraVertex
 from harness.reference.refracted_nee.light_walk import Segment
 from harness.reference.refracted_nee.primitives import channel_of, channel_value, color3, fresnel_direction
@@ -32,7 +33,8 @@ class CameraPath:
     """A camera path's state between vertices: radiance L, contribution f per channel and density
     p under each channel's free-flight strategy (normalised together), whether the ray is inside,
     its depth, its medium vertices, its free-flight coefficient sig_c (the drawn channel's
-    sigma_t), and whether the current ray leaves a medium vertex."""
+    sigma_t), and whether the current ray leaves a medium vertex. With path classes: the camera
+    side's flags (path_classes) and L by class (a tuple of four; empty without)."""
 
     L: mi.Color3f
     f: mi.Color3f
@@ -42,6 +44,8 @@ class CameraPath:
     n_scat: mi.UInt32
     sig_c: mi.Float
     from_medium: mi.Bool
+    flags: mi.UInt32 | None = None
+    L_classes: tuple = ()
 
 
 class CameraWalk:
@@ -49,8 +53,10 @@ class CameraWalk:
         """A camera path's initial state, its free-flight channel drawn with probabilities qch."""
         ch = channel_of(sampler.next_1d(active), qch)
         sig_c = channel_value(ch, self.data.st)
+        classes = self.config.path_classes
         return CameraPath(mi.Color3f(0.0), mi.Color3f(1.0), mi.Color3f(1.0), mi.Bool(False), mi.UInt32(0),
-                          mi.UInt32(0), mi.Float(sig_c), mi.Bool(False))
+                          mi.UInt32(0), mi.Float(sig_c), mi.Bool(False), mi.UInt32(0) if classes else None,
+                          path_classes.no_parts() if classes else ())
 
     def _path_step(self, scene, sampler, ray, active, path: CameraPath, seg: Segment, qch):
         """One vertex of a camera path (a free flight or a surface event), as straight-line code on
@@ -60,10 +66,15 @@ class CameraWalk:
         scatter, surface, active, tt, pmean = self._flight(si, sampler, ray, active, path, qch)
         x = ray.o + tt * ray.d
         path.n_scat = path.n_scat + dr.select(scatter & active, 1, 0)
-        v = CameraVertex(x, ray.o, path.from_medium, (path.n_scat == 1) & (path.depth == 1) & path.inside, path.n_scat)
+        v = CameraVertex(x, ray.o, path.from_medium, (path.n_scat == 1) & (path.depth == 1) & path.inside, path.n_scat,
+                         path.flags)
         nee = self._vertex_terms(scene, sampler, v, scatter & active, seg, qch)
-        path.L = path.L + dr.select(scatter & active, path.f * nee * ((1.0 / (4.0 * np.pi)) / dr.maximum(pmean, 1e-30)),
-                                    0.0)
+        k = (1.0 / (4.0 * np.pi)) / dr.maximum(pmean, 1e-30)
+        if path.flags is not None:
+            nee, parts = nee
+            path.L_classes = tuple(Lc + dr.select(scatter & active, path.f * c * k, 0.0)
+                                   for Lc, c in zip(path.L_classes, parts))
+        path.L = path.L + dr.select(scatter & active, path.f * nee * k, 0.0)
         wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
         d_surf, active = self._surface_event(sampler, si, ray, active, (scatter, surface), path)
         ray = dr.select(scatter, mi.Ray3f(x, wo_phase), si.spawn_ray(d_surf))
@@ -97,17 +108,37 @@ class CameraWalk:
 
     def _vertex_terms(self, scene, sampler, v: CameraVertex, lit, seg: Segment, qch):
         """What medium vertex v receives (on the lanes `lit`): the tabled beams (rouletted), and
-        the light walk's segment and closing-vertex terms."""
+        the light walk's segment and closing-vertex terms. With path classes: (the sum, the sum by
+        class)."""
         S = self.strategies
         first_only = S.diagnostics.single_scattering_only
+        classes = v.flags is not None
         nee = self.beams_at_rouletted(scene, sampler, v.x, lit & (v.n_scat >= S.diagnostics.min_vertices) &
-                                      ((v.n_scat == 1) | (not first_only)))
+                                      ((v.n_scat == 1) | (not first_only)), by_class=classes)
+        if classes:
+            nee, parts = self._beam_classes(v, nee)
         if S.diagnostics.tally is not None:
             nee *= S.keep("beams")
+            parts = tuple(p * S.keep("beams") for p in parts) if classes else ()
         if S.light_walk and not first_only:
             u_seg = sampler.next_1d(lit)
-            nee += self.walk_terms(scene, u_seg, v, seg, lit, qch)
-        return nee
+            if classes:
+                e, walk_parts = self.walk_terms(scene, u_seg, v, seg, lit, qch)
+                nee += e
+                parts = tuple(a + b for a, b in zip(parts, walk_parts))
+            else:
+                nee += self.walk_terms(scene, u_seg, v, seg, lit, qch)
+        return (nee, parts) if classes else nee
+
+    @staticmethod
+    def _beam_classes(v: CameraVertex, sums):
+        """The beam terms (total, internally reflected, re-entering chains) by path class, seen from
+        camera vertex v: (total, parts)."""
+        total, ir, re = sums
+        parts = path_classes.routed(total - ir - re, path_classes.class_of(v.flags, v.n_scat), path_classes.no_parts())
+        parts = path_classes.routed(ir, path_classes.class_of(v.flags | path_classes.IR, v.n_scat), parts)
+        parts = path_classes.routed(re, mi.UInt32(path_classes.REENTRY_CLASS), parts)
+        return total, parts
 
     def _surface_event(self, sampler, si, ray, active, kinds, path: CameraPath):
         """Fresnel reflection or refraction (TIR included) where the ray met the surface (kinds =
@@ -129,6 +160,8 @@ class CameraWalk:
             active &= ~(surface & (path.n_scat == 0) & (refl | path.inside))
         d_surf = fresnel_direction(ray.d, si.n, cos_i, cos_t, eta_ti, refl)
         path.f = path.f * dr.select(surface & ~refl, eta_ti * eta_ti, 1.0)
+        if path.flags is not None:
+            path.flags = path_classes.after_event(path.flags, path.inside, refl, surface & active)
         path.inside = dr.select(surface & ~refl, ~path.inside, path.inside)
         return d_surf, active
 
@@ -154,9 +187,9 @@ class CameraWalk:
         ray = mi.Ray3f(ray)
         active = mi.Bool(active)
         path = self._path_start(sampler, active, qch)
-        seg = Segment.none()
+        seg = Segment.none(self.config.path_classes)
         if self.strategies.light_walk:
             seg = self.light_walk(scene, sampler, active)
         while active:
             ray, active = self._path_step(scene, sampler, ray, active, path, seg, qch)
-        return mi.Spectrum(path.L), mi.Bool(True), []
+        return mi.Spectrum(path.L), mi.Bool(True), [c for Lc in path.L_classes for c in (Lc.x, Lc.y, Lc.z)]

@@ -28,6 +28,7 @@ mesh's convexity (`Strategies.of`).
 | term_roulette | bool or None | roulette the ray casts of faint beam terms; None: on for non-convex objects |
 | regenerate | bool | path regeneration (PATHS_PER_LANE paths per SIMD lane); off: Mitsuba's loop |
 | paths_per_lane | int >= 1 | paths per lane under regeneration |
+| path_classes | bool | also tally the image by light-path class (PATH_CLASSES; AOVs of the camera part, class images of the light-traced part): the same paths and random numbers, so the image is unchanged |
 """
 from __future__ import annotations
 
@@ -44,6 +45,13 @@ NEE_TAU = 0.1
 NEE_TAU_NONCONVEX = 0.3
 PATHS_PER_LANE = 32
 UNIFORM_CHANNELS = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
+
+# Disjoint light-path classes that add up to the image (the path's surface events on both the light
+# and the camera side, and its medium vertices): `single` one scattering event, entered and left by
+# refraction, no other surface event; `multiple` two or more, no internal reflection, no re-entry;
+# `internal_reflection` at least one internal reflection at the boundary, no re-entry; `reentry` at
+# least one exit into the air and re-entry, or a reflection off the outside.
+PATH_CLASSES = ("single", "multiple", "internal_reflection", "reentry")
 
 # The camera part's terms by strategy (the diagnostic `tally`): the tabled beams; the light walk's
 # segment connection at a vertex reached straight from a medium vertex (MIS pair 1), at the first
@@ -147,6 +155,7 @@ class IntegratorConfig:
     term_roulette: bool | None = None
     regenerate: bool = False
     paths_per_lane: int = PATHS_PER_LANE
+    path_classes: bool = False
     diagnostics: Diagnostics = field(default_factory=Diagnostics)
 
     def __post_init__(self):
@@ -154,6 +163,8 @@ class IntegratorConfig:
             raise ValueError(f"refracted_nee config: nee_tau must be >= 0, got {self.nee_tau}")
         if int(self.paths_per_lane) < 1:
             raise ValueError(f"refracted_nee config: paths_per_lane must be >= 1, got {self.paths_per_lane}")
+        if self.path_classes and self.regenerate:
+            raise ValueError("refracted_nee config: path_classes needs Mitsuba's loop (regenerate: false)")
 
     @classmethod
     def from_json(cls, text: str) -> "IntegratorConfig":
@@ -264,4 +275,4 @@ class Strategies:
 
 
 __all__ = ["Camera", "Diagnostics", "IntegratorConfig", "PassSettings", "Strategies", "config_with",
-           "NEE_TAU", "NEE_TAU_NONCONVEX", "PATHS_PER_LANE", "TALLIES", "UNIFORM_CHANNELS"]
+           "NEE_TAU", "NEE_TAU_NONCONVEX", "PATH_CLASSES", "PATHS_PER_LANE", "TALLIES", "UNIFORM_CHANNELS"]

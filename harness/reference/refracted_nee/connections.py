@@ -10,7 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from harness.reference.refracted_nee import mis
+from harness.reference.refracted_nee import mis, path_classes
 from harness.reference.refracted_nee.config import TALLIES
 from harness.reference.refracted_nee.light_walk import Segment
 from harness.reference.refracted_nee.primitives import color3, segment_view
@@ -25,6 +25,7 @@ class CameraVertex:
     from_medium: mi.Bool    # x was reached by a straight flight from a medium vertex (MIS pair 1)
     first_entry: mi.Bool    # x is the first vertex behind the entry refraction at prev (pair 2)
     n_scat: mi.UInt32       # the path's medium vertices so far, x included
+    flags: mi.UInt32 | None = None   # path classes: the camera side's flags (path_classes)
 
 
 class Connections:
@@ -35,14 +36,17 @@ class Connections:
         closing vertex's. 99% of the bunny's walks have neither, so they are computed under one
         conditional: a packet of lanes none of which has one skips the arithmetic and the shadow
         rays. min_vertices (diagnostics) counts the path's medium vertices: x and the segment's
-        scatterer for the segment connection, x, z and z's scatterer for the closing vertex."""
+        scatterer for the segment connection, x, z and z's scatterer for the closing vertex.
+        With path classes (v.flags set): (the sum, the sum by class)."""
         # plain Python values only inside the conditional (its state is every variable it reads)
         S = self.strategies
         min_v = S.diagnostics.min_vertices
         segment_half, vertex_half = S.mis_half != "vertex", S.walk_mis and S.mis_half != "segment"
         tallied = S.diagnostics.tally is not None
         keep_med, keep_first, keep_other, keep_vertex = (S.keep(t) for t in TALLIES[1:])
+        classes = v.flags is not None
         e = mi.Color3f(0.0)
+        parts = path_classes.no_parts() if classes else ()
         has = active & ((dr.max(seg.flux) > 0) | (dr.max(seg.z_flux) > 0))
         if has:
             if segment_half:
@@ -50,10 +54,17 @@ class Connections:
                 if tallied:
                     es *= dr.select(v.from_medium, keep_med, dr.select(v.first_entry, keep_first, keep_other))
                 e += es
+                if classes:
+                    parts = path_classes.routed(es, path_classes.class_of(v.flags | seg.flags,
+                                                                          v.n_scat + seg.n_light + 1), parts)
             if vertex_half:
                 ev = self.connect_vertex(scene, v.x, seg, has & (v.n_scat + 2 >= min_v), q)
-                e += ev * keep_vertex if tallied else ev
-        return e
+                ev = ev * keep_vertex if tallied else ev
+                e += ev
+                if classes:
+                    parts = path_classes.routed(ev, path_classes.class_of(v.flags | seg.z_flags, v.n_scat + seg.z_n),
+                                                parts)
+        return (e, parts) if classes else e
 
     def connect_segment(self, scene, u, v: CameraVertex, seg: Segment, active, q):
         """Irradiance at camera vertex x from the first-collision source on the light-walk

@@ -26,7 +26,7 @@ import mitsuba as mi
 
 from harness.reference.refracted_nee.beam_terms import BeamTerms
 from harness.reference.refracted_nee.camera_walk import CameraWalk
-from harness.reference.refracted_nee.config import IntegratorConfig, PassSettings, Strategies
+from harness.reference.refracted_nee.config import PATH_CLASSES, IntegratorConfig, PassSettings, Strategies
 from harness.reference.refracted_nee.connections import Connections
 from harness.reference.refracted_nee.light_tracer import LightTracer
 from harness.reference.refracted_nee.light_walk import LightWalk
@@ -129,7 +129,10 @@ def make_class():
             self._key = id(scene)
 
         def aov_names(self):
-            return []
+            """With path classes, the camera part by class: `<class>.R`, `.G`, `.B` (PATH_CLASSES)."""
+            if not self.config.path_classes:
+                return []
+            return [f"{c}.{ch}" for c in PATH_CLASSES for ch in "RGB"]
 
         def to_string(self):
             return f"RefractedNEE[{self.config}]"

@@ -101,6 +101,15 @@ class LightTracer:
         dr.scatter_reduce(dr.ReduceOp.Add, image, value.y, pix * 3 + 1, ok)
         dr.scatter_reduce(dr.ReduceOp.Add, image, value.z, pix * 3 + 2, ok)
 
+    def _splat_all(self, image, by_class, value, pix, ok):
+        """Splat into the image and, with path classes, into the class's image (by_class =
+        (class image of 4 x the pixels, class index))."""
+        self._splat(image, value, pix, ok)
+        if by_class is not None:
+            class_image, cls = by_class
+            W, H = self.data.cam["res"]
+            self._splat(class_image, value, cls * (W * H) + pix, ok)
+
     def _lt_weight(self, mis_terms, dens, r1):
         """The light-traced closing vertex's MIS weight (`mis.light_traced_weight`); 1 where
         mis_terms = (g_z, b_z, closing) is None and on the lanes that are not closing vertices."""
@@ -113,10 +122,11 @@ class LightTracer:
 
     # kernel loop: one symbolic loop over the planes (planar object) or the camera grid cell's candidate faces
     @dr.syntax
-    def connect_camera(self, scene, y, weight, image, active, mis_terms=None):
+    def connect_camera(self, scene, y, weight, image, active, mis_terms=None, by_class=None):
         """Splat weight x geometry factor into the image at every pixel that sees y through
         one refraction: through every plane of a planar object, else through every candidate
-        face of y's cell in the camera grid (conservative); each is checked exactly."""
+        face of y's cell in the camera grid (conservative); each is checked exactly.
+        by_class: (class image, the path's class), to splat into that class's image too."""
         D = self.data
         d = D.dev
         if D.tables.planar:
@@ -124,7 +134,7 @@ class LightTracer:
             while active & (k < D.tables.n_planes):
                 plane = (dr.gather(mi.Vector3f, d["pl_n"], k), dr.gather(mi.Point3f, d["pl_p"], k), k)
                 ok, gk, pk, dens, r1 = self._through_plane(scene, y, plane, active)
-                self._splat(image, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
+                self._splat_all(image, by_class, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
                 k += 1
         else:
             cg = D.cg
@@ -135,18 +145,23 @@ class LightTracer:
                 face = dr.gather(mi.UInt32, d["cg_faces"], j)
                 plane = (dr.gather(mi.Vector3f, d["face_n"], face), dr.gather(mi.Point3f, d["face_p"], face), face)
                 ok, gk, pk, dens, r1 = self._through_plane(scene, y, plane, active, face=face)
-                self._splat(image, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
+                self._splat_all(image, by_class, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
                 j += 1
 
-    def light_trace(self, scene, n_paths: int, seed: int) -> np.ndarray:
+    def light_trace(self, scene, n_paths: int, seed: int, by_class: bool = False):
         """The light-traced part of the image: (H, W, 3) float64, the mean over n_paths light
-        paths (each starts on the disk normal to the light over the object)."""
+        paths (each starts on the disk normal to the light over the object). by_class (with the
+        config's path_classes): (that image, the part by class: (4, H, W, 3) float64)."""
         self.prepare(scene)
         W, H = self.data.cam["res"]
         image = dr.zeros(mi.Float, W * H * 3)
+        class_image = dr.zeros(mi.Float, 4 * W * H * 3) if by_class else None
         sampler = mi.load_dict({"type": "independent"})
         # seed and path count as opaque values: one kernel for every pass
         sampler.seed(dr.opaque(mi.UInt32, (int(seed) + 0x5EED) & 0xFFFFFFFF), int(n_paths))
         self.light_walk(scene, sampler, dr.full(mi.Bool, True, int(n_paths)), image=image,
-                        n_paths=dr.opaque(mi.Float, float(n_paths)))
-        return np.asarray(image, np.float64).reshape(H, W, 3)
+                        n_paths=dr.opaque(mi.Float, float(n_paths)), class_image=class_image)
+        out = np.asarray(image, np.float64).reshape(H, W, 3)
+        if by_class:
+            return out, np.asarray(class_image, np.float64).reshape(4, H, W, 3)
+        return out

@@ -21,7 +21,7 @@ import mitsuba as mi
 import numpy as np
 
 from harness.reference import chains
-from harness.reference.refracted_nee import mis
+from harness.reference.refracted_nee import mis, path_classes
 from harness.reference.refracted_nee.primitives import (channel_of, channel_value, color3, flight_pdf,
                                                         fresnel_direction, point3, segment_view, vec3)
 
@@ -31,7 +31,8 @@ class Segment:
     """What a camera path connects to: the light walk's chosen segment (origin, unit direction,
     length, flux per RGB channel; zero flux: none) and its closing vertex z (point, flux, the MIS
     terms g_z = h / (theta_b - theta_a) of z against y's segment and b_z = p(y) p(z | y) r^2;
-    zero flux: none)."""
+    zero flux: none). With path classes: the light-side flags and medium vertices of the segment's
+    path (before its scatterer) and of the closing vertex's (z included)."""
 
     origin: mi.Point3f
     direction: mi.Vector3f
@@ -41,11 +42,16 @@ class Segment:
     z_flux: mi.Color3f
     z_g: mi.Float
     z_b: mi.Float
+    flags: mi.UInt32 | None = None
+    n_light: mi.UInt32 | None = None
+    z_flags: mi.UInt32 | None = None
+    z_n: mi.UInt32 | None = None
 
     @classmethod
-    def none(cls) -> "Segment":
+    def none(cls, classes: bool = False) -> "Segment":
+        tally = (mi.UInt32(0), mi.UInt32(0), mi.UInt32(0), mi.UInt32(0)) if classes else (None,) * 4
         return cls(mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Color3f(0.0),
-                   mi.Point3f(0.0), mi.Color3f(0.0), mi.Float(0.0), mi.Float(0.0))
+                   mi.Point3f(0.0), mi.Color3f(0.0), mi.Float(0.0), mi.Float(0.0), *tally)
 
     def gathered(self, k, active) -> "Segment":
         """Entry k of a batch of segments (one per path)."""
@@ -53,6 +59,7 @@ class Segment:
 
     def parts(self) -> tuple:
         return (self.origin, self.direction, self.length, self.flux, self.z, self.z_flux, self.z_g, self.z_b)
+
 
 
 @dataclass
@@ -76,6 +83,7 @@ class Walk:
     y_d: mi.Vector3f
     y_len: mi.Float
     y_pdf: mi.Float
+    flags: mi.UInt32 | None = None   # path classes: the light side's flags so far
 
 
 @dataclass
@@ -105,18 +113,20 @@ class LightWalk:
         walk = Walk(ray=mi.Ray3f(o, light), alive=mi.Bool(active), inside=mi.Bool(False), stage=mi.UInt32(0),
                     nev=mi.UInt32(0), surf_since=mi.Bool(False),
                     flux=mi.Color3f(E[0] * area, E[1] * area, E[2] * area), key=mi.UInt64(0), W=mi.Float(0.0),
-                    seg=Segment.none(), y_o=mi.Point3f(0.0), y_d=mi.Vector3f(0.0), y_len=mi.Float(0.0),
-                    y_pdf=mi.Float(0.0))
+                    seg=Segment.none(self.config.path_classes), y_o=mi.Point3f(0.0), y_d=mi.Vector3f(0.0),
+                    y_len=mi.Float(0.0), y_pdf=mi.Float(0.0),
+                    flags=mi.UInt32(0) if self.config.path_classes else None)
         return walk, float(max(E)) * area
 
     # kernel loop: one symbolic loop over a light subpath's events; each step is a named helper
     @dr.syntax
-    def light_walk(self, scene, sampler, active, image=None, n_paths=None):
+    def light_walk(self, scene, sampler, active, image=None, n_paths=None, class_image=None):
         """One light subpath per lane (see the module docstring). Returns its Segment (the chosen
         segment's flux rescaled by the reservoir: W / its weight). With an image, also splats
         every vertex the camera walk cannot reach to the pinhole (light tracing, weight 1 /
         n_paths) and, with MIS, the closing vertex against the first camera vertex's segment
-        connection (one call: a second loop could not read the splatted image)."""
+        connection (one call: a second loop could not read the splatted image). class_image: with
+        path classes, the light-traced part by class as well ((4, H, W, 3) flat)."""
         walk, ref = self._walk_start(sampler, active)
         qch = self._channel_pdf()
         while walk.alive:
@@ -127,9 +137,11 @@ class LightWalk:
             fl = self._walk_flight(walk, si, seg, table, sampler, qch)
             if image is not None:
                 lt_mis = (walk.seg.z_g, walk.seg.z_b, fl.closing) if self._light_mis_on() else None
+                by_class = None if class_image is None else (
+                    class_image, path_classes.class_of(walk.flags, walk.stage + 1))
                 self.connect_camera(scene, fl.y, walk.flux * (1.0 / (4.0 * np.pi * n_paths)), image,
                                     (fl.go_on & walk.alive) | (fl.closing if self._light_mis_on() else False),
-                                    mis_terms=lt_mis)
+                                    mis_terms=lt_mis, by_class=by_class)
             new_d = mi.warp.square_to_uniform_sphere(sampler.next_2d(fl.go_on))
             self._walk_surface(walk, si, fl, new_d, sampler)
             self._walk_roulette(walk, ref, sampler)
@@ -157,6 +169,9 @@ class LightWalk:
         walk.seg.direction = dr.select(take, walk.ray.d, walk.seg.direction)
         walk.seg.length = dr.select(take, si.t, walk.seg.length)
         walk.seg.flux = dr.select(take, walk.flux, walk.seg.flux)
+        if walk.flags is not None:
+            walk.seg.flags = dr.select(take, walk.flags, walk.seg.flags)
+            walk.seg.n_light = dr.select(take, walk.stage, walk.seg.n_light)
         return table
 
     def _walk_flight(self, walk: Walk, si, seg, table, sampler, qch) -> Flight:
@@ -197,6 +212,9 @@ class LightWalk:
         s.z_flux = dr.select(fl.closing, walk.flux, s.z_flux)
         s.z_g = dr.select(fl.closing, g_z, s.z_g)
         s.z_b = dr.select(fl.closing, mis.walk_pair_density(walk.y_pdf, fl.pdf), s.z_b)
+        if walk.flags is not None:
+            s.z_flags = dr.select(fl.closing, walk.flags, s.z_flags)
+            s.z_n = dr.select(fl.closing, walk.stage + 1, s.z_n)
         walk.y_o = dr.select(fl.go_on, walk.ray.o, walk.y_o)
         walk.y_d = dr.select(fl.go_on, walk.ray.d, walk.y_d)
         walk.y_len = dr.select(fl.go_on, si.t, walk.y_len)
@@ -220,6 +238,8 @@ class LightWalk:
         walk.key = dr.select(first & (walk.nev < D.key_events),
                              chains.key_push(walk.key, mi.UInt64(chains.key_digit(pl, ev)), D.key_base), walk.key)
         walk.nev = dr.select(surf, walk.nev + 1, walk.nev)
+        if walk.flags is not None:
+            walk.flags = path_classes.after_event(walk.flags, walk.inside, refl, surf)
         walk.inside = dr.select(surf & ~refl, ~walk.inside, walk.inside)
         walk.surf_since = dr.select(fl.go_on, False, dr.select(surf, True, walk.surf_since))
         walk.stage = dr.select(fl.go_on, walk.stage + 1, walk.stage)

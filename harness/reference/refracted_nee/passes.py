@@ -19,7 +19,9 @@ def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, l
     light paths, their mean), each (H, W, 3) float64 with its seconds. Their sum is the pass.
     channel_pdf: the free-flight channel probabilities (any with every q_c > 0 is unbiased).
     nee_tau: the beam roulette's threshold relative to the brightest entry (None: the config's;
-    any value > 0 is unbiased)."""
+    any value > 0 is unbiased). With the config's path_classes, also "camera_classes" and
+    "light_classes": each part by light-path class, (4, H, W, 3) float64 in PATH_CLASSES order
+    (they add up to the part, to float rounding)."""
     import mitsuba as mi
 
     PassSettings(channel_pdf, nee_tau)   # checks both before any work
@@ -34,14 +36,23 @@ def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, l
     # both halves of the pass weigh their shared paths alike; a camera pass rendered alone (outside
     # this block) keeps those paths whole
     settings = PassSettings(channel_pdf, nee_tau, float(n_light) / float(spp) if n_light > 0 else 0.0)
+    classes = integ.config.path_classes
+    out = {}
     with integ.pass_settings(settings):
         t0 = time.perf_counter()
-        cam = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)[..., :3]
+        film = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)
+        cam = film[..., :3]
         t1 = time.perf_counter()
         light = np.zeros_like(cam)
-        if n_light:
+        if classes:
+            h, w = cam.shape[:2]
+            out["camera_classes"] = film[..., 3:15].reshape(h, w, 4, 3).transpose(2, 0, 1, 3)
+            out["light_classes"] = np.zeros((4, h, w, 3))
+        if n_light and classes:
+            light, out["light_classes"] = integ.light_trace(scene_obj, n_light, int(seed), by_class=True)
+        elif n_light:
             light = integ.light_trace(scene_obj, n_light, int(seed))
-    return {"camera": cam, "light": light, "seconds_camera": t1 - t0, "seconds_light": time.perf_counter() - t1}
+    return dict(out, camera=cam, light=light, seconds_camera=t1 - t0, seconds_light=time.perf_counter() - t1)
 
 
 def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, light_fraction: float = 1.0,

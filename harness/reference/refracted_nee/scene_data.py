@@ -89,6 +89,10 @@ class SceneData:
         }
         self.has_legs = len(lg["dir"]) > 0
         self.dev["cell_bound"] = floats(cell_bounds(t, cfg.sigma_s, cfg.sigma_a))
+        if cfg.path_classes:
+            from harness.reference.refracted_nee.path_classes import entry_flags
+
+            self.dev["entry_flags"] = uints(entry_flags(t.entry_chains))
         if self.has_legs:
             self.dev.update({"leg_dir": floats(lg["dir"]), "leg_off": floats(lg["off"]),
                              "leg_plane": uints(lg["plane"]), "leg_inside": floats(lg["inside"])})

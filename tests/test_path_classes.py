@@ -1,0 +1,160 @@
+"""The reference split into light-path classes (refracted_nee.PATH_CLASSES) against truth.
+
+Closed form first: `single` on a thick slab behind a smooth boundary equals the Hanrahan-Krueger
+single-scattering term at several light and view angles (harness.physics.oracle.single_scattering,
+written from the formula, not from the integrator). Then the classes' own facts: they add up to
+the image per pixel and channel; tallying them leaves the image and the cache key unchanged; at
+eta = 1 no path reflects internally; on a convex object no path re-enters; on the u_block some do.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from harness.physics import oracle
+from harness.reference import mitsuba, refracted_nee
+from harness.scene import spec
+
+
+def _slab(albedo, eta, light_deg, view_deg, res=6, sigma_t=1.0):
+    """A slab 20 mean free paths thick and 60 wide, lit at light_deg and seen at view_deg from its
+    normal (in perpendicular planes: the isotropic phase function has no azimuth), 0.5 degrees of
+    field at the top face's centre."""
+    H, W, D = 20.0 / sigma_t, 60.0, 40.0
+    th, tv = math.radians(light_deg), math.radians(view_deg)
+    return spec.parse({
+        "object": {"primitive": "box", "size_mm": [W, H, W]},
+        "material": {"sigma_s_prime_per_mm": [albedo * sigma_t] * 3, "sigma_a_per_mm": [(1 - albedo) * sigma_t] * 3,
+                     "eta": eta},
+        "boundary": {"kind": "smooth_dielectric"},
+        "light": {"direction": [math.sin(th), -math.cos(th), 0.0]},
+        "camera": {"origin_mm": [0.0, H / 2 + D * math.cos(tv), D * math.sin(tv)], "target_mm": [0.0, H / 2, 0.0],
+                   "up": [1.0, 0.0, 0.0], "fov_deg": 0.5, "resolution": [res, res]}})
+
+
+@pytest.mark.parametrize("albedo,eta,light_deg,view_deg", [(0.5, 1.4, 0.0, 0.0), (0.5, 1.4, 40.0, 25.0),
+                                                          (0.8, 1.3, 65.0, 50.0)])
+def test_single_scattering_class_equals_hanrahan_krueger_on_a_thick_slab(albedo, eta, light_deg, view_deg):
+    sc = _slab(albedo, eta, light_deg, view_deg, res=12)
+    ref = mitsuba.render(sc, mitsuba.Budget(spp=2048, spp_per_pass=256), use_cache=False, progress=False,
+                         path_classes=True)
+    single = ref.paths["mean"][refracted_nee.PATH_CLASSES.index("single")][..., 0]
+    var = ref.paths["variance"][refracted_nee.PATH_CLASSES.index("single")][..., 0]
+    got, sigma = float(single.mean()), float(np.sqrt(var.sum()) / single.size)
+    want = float(oracle.single_scattering(albedo, eta, light_deg, view_deg, optical_thickness=20.0))
+    assert sigma < 0.0015 * want, (sigma, want)         # 4 sigma < 0.6%: the test can see a 1% bias
+    assert abs(got - want) < 4 * sigma + 1e-3 * want, (got, want, sigma, got / want)
+    total = float(ref.mean[..., 0].mean())
+    assert 0.05 < got / total < 0.95                     # single scattering is a real share, not all of it
+
+
+def test_single_scattering_oracle_limits():
+    """The closed form itself: linear in albedo, zero at grazing light, the thin-slab limit
+    (tau -> 0: L1 -> albedo tau T_i T_o cos_i / (4 pi eta^2 c_i c_o)), and at eta = 1, normal
+    light and view, albedo / (8 pi)."""
+    assert oracle.single_scattering(0.9, 1.0, 0.0, 0.0) == pytest.approx(0.9 / (8 * math.pi))
+    assert oracle.single_scattering(0.6, 1.3, 30.0, 10.0) == pytest.approx(2 * oracle.single_scattering(0.3, 1.3, 30.0, 10.0))
+    assert oracle.single_scattering(0.9, 1.3, 90.0, 0.0) == pytest.approx(0.0, abs=1e-12)
+    tau, eta = 1e-6, 1.3
+    ci, co = (math.sqrt(1 - math.sin(math.radians(t)) ** 2 / eta ** 2) for t in (30.0, 10.0))
+    thin = oracle.single_scattering(0.9, eta, 30.0, 10.0, optical_thickness=tau)
+    ti, to = (1 - float(oracle.optics.fresnel_dielectric(eta, math.cos(math.radians(t)))) for t in (30.0, 10.0))
+    assert thin == pytest.approx(0.9 * tau * ti * to * math.cos(math.radians(30.0)) / (4 * math.pi * eta ** 2 * ci * co),
+                                 rel=1e-5)
+
+
+def _classes(sc, spp=64):
+    return mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=16), use_cache=False, progress=False,
+                          path_classes=True)
+
+
+def _u_block(material="Ketchup", boundary="smooth_dielectric", res=12):
+    return spec.parse({"object": {"primitive": "u_block", "size_mm": [12.0, 8.0, 6.0]}, "material": {"preset": material},
+                       "boundary": {"kind": boundary}, "light": {"direction": [0.5, -0.866, 0.0]},
+                       "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [res, res]}})
+
+
+def _share(ref, name):
+    """(share of the object's radiance per channel, its standard error)."""
+    k = refracted_nee.PATH_CLASSES.index(name)
+    obj = ref.mean.max(-1) > 0
+    total = ref.mean[obj].sum(0)
+    return ref.paths["mean"][k][obj].sum(0) / total, np.sqrt(ref.paths["variance"][k][obj].sum(0)) / total
+
+
+def test_the_classes_add_up_to_the_reference_and_leave_it_unchanged():
+    """Per pixel and channel the classes sum to the image (float rounding); with and without the
+    tallies, the same seeds give the same image and the same cache key."""
+    sc = _u_block()
+    plain = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=8), use_cache=False, progress=False)
+    ref = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=8), use_cache=False, progress=False,
+                         path_classes=True)
+    assert ref.paths["names"] == list(refracted_nee.PATH_CLASSES)
+    np.testing.assert_allclose(ref.paths["mean"].sum(0), ref.mean, rtol=1e-5, atol=1e-7 * ref.mean.max())
+    np.testing.assert_allclose(ref.mean, plain.mean, rtol=1e-5, atol=1e-9)   # the light part's atomic adds
+    assert (ref.paths["variance"] >= 0).all() and np.isfinite(ref.paths["variance"]).all()
+    st = mitsuba.choose_settings(sc)
+    assert mitsuba.cache_key(sc, st) == mitsuba.cache_key(sc, mitsuba.with_path_classes(sc, st))
+    assert ref.sidecar["path_classes"] == list(refracted_nee.PATH_CLASSES)
+
+
+def test_no_internal_reflection_at_eta_1_and_reentry_on_the_u_block():
+    """At eta = 1 (the index-matched u_block, rendered by refracted NEE for its classes) no path
+    reflects internally, and some light leaves one prong and re-enters the other."""
+    ref = _classes(_u_block(boundary="index_matched"))
+    assert ref.sidecar["settings"]["integrator"] == refracted_nee.NAME
+    ir, _ = _share(ref, "internal_reflection")
+    assert np.all(ir == 0.0)
+    re, re_err = _share(ref, "reentry")
+    assert np.all(re > 5 * re_err), (re, re_err)
+
+
+def test_no_reentry_on_a_convex_object():
+    """On the sphere no path leaves and re-enters, while internal reflection carries a share."""
+    sc = spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": {"preset": "Skin1"},
+                     "boundary": {"kind": "smooth_dielectric"}, "light": {"direction": [0.7071, -0.7071, 0.0]},
+                     "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [10, 10]}})
+    ref = _classes(sc)
+    re, _ = _share(ref, "reentry")
+    assert np.all(re == 0.0)
+    ir, ir_err = _share(ref, "internal_reflection")
+    assert np.all(ir > 5 * ir_err)
+
+
+def test_a_rough_dielectric_has_no_path_classes():
+    from harness.core.errors import HarnessError
+
+    sc = _u_block()
+    sc = sc.model_copy(update={"boundary": spec.parse({"object": {"primitive": "sphere"}, "boundary": {
+        "kind": "rough_dielectric", "roughness": 0.1}}).boundary})
+    with pytest.raises(HarnessError, match="light-path classes need"):
+        mitsuba.with_path_classes(sc, mitsuba.choose_settings(sc))
+
+
+def test_render_paths_writes_named_class_images_and_says_when_the_cache_lacks_them(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from harness.cli import main
+    from harness.core import images
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
+    scene = tmp_path / "ub.toml"
+    scene.write_text('[object]\nprimitive = "u_block"\nsize_mm = [12.0, 8.0, 6.0]\n[material]\npreset = "Skin1"\n'
+                     '[boundary]\nkind = "smooth_dielectric"\n[light]\ndirection = [0.5, -0.866, 0.0]\n'
+                     '[camera]\norigin_mm = [0.0, 14.0, 40.0]\nfov_deg = 24.0\nresolution = [10, 10]\n')
+    run = CliRunner().invoke
+    r = run(main, ["render", str(scene), "--renderer", "mitsuba", "--spp", "8", "-o", str(tmp_path / "a.exr")])
+    assert r.exit_code == 0, r.output
+    r = run(main, ["render", str(scene), "--renderer", "mitsuba", "--spp", "8", "--paths", "-o", str(tmp_path / "b.exr")])
+    assert r.exit_code == 0, r.output
+    assert "has no light-path classes" in r.output and "reentry" in r.output
+    names = tuple(f"{c}.{ch}" for c in refracted_nee.PATH_CLASSES for ch in "RGB")
+    parts = images.read_exr(tmp_path / "b.paths.exr", names)
+    var = images.read_exr(tmp_path / "b.paths.var.exr", names)
+    rgb = images.read_exr(tmp_path / "b.exr")[..., :3]
+    assert parts.shape == (10, 10, 12) and var.shape == (10, 10, 12) and (var >= 0).all()
+    np.testing.assert_allclose(parts.reshape(10, 10, 4, 3).sum(2), rgb, rtol=1e-5, atol=1e-7 * rgb.max())
+    r = run(main, ["render", str(scene), "--renderer", "mitsuba", "--spp", "8", "--paths", "-o", str(tmp_path / "c.exr")])
+    assert r.exit_code == 0 and "has no light-path classes" not in r.output   # now cached with them
+    r = run(main, ["render", str(scene), "--paths", "-o", str(tmp_path / "d.exr")])
+    assert r.exit_code == 2 and "--renderer mitsuba" in r.output
