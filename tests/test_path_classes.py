@@ -158,3 +158,43 @@ def test_render_paths_writes_named_class_images_and_says_when_the_cache_lacks_th
     assert r.exit_code == 0 and "has no light-path classes" not in r.output   # now cached with them
     r = run(main, ["render", str(scene), "--paths", "-o", str(tmp_path / "d.exr")])
     assert r.exit_code == 2 and "--renderer mitsuba" in r.output
+
+
+def test_a_verdict_is_made_only_beyond_the_noise():
+    from harness.evaluate import requirements
+
+    assert requirements.verdict([0.20, 0.01, 0.06], [0.01, 0.001, 0.01], 0.05) == [True, False, None]
+    assert requirements.verdict([0.05 + 3.01 * 0.002], [0.002], 0.05) == [True]
+    assert requirements.verdict([0.05 + 2.99 * 0.002], [0.002], 0.05) == [None]
+
+
+def test_requires_says_which_classes_the_u_block_needs(tmp_path, monkeypatch):
+    """`tsmh requires` on the index-matched u_block: JSON with every class's share, standard error
+    and verdict per channel, the shares adding up to 1; no internal reflection at eta = 1 (not
+    required); the geometry part beside them."""
+    import json
+
+    from click.testing import CliRunner
+
+    from harness.cli import main
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
+    scene = tmp_path / "ub.toml"
+    scene.write_text('[object]\nprimitive = "u_block"\nsize_mm = [12.0, 8.0, 6.0]\n[material]\npreset = "Ketchup"\n'
+                     '[boundary]\nkind = "index_matched"\n[light]\ndirection = [0.5, -0.866, 0.0]\n'
+                     '[camera]\norigin_mm = [0.0, 14.0, 40.0]\nfov_deg = 24.0\nresolution = [64, 64]\n')
+    out = tmp_path / "req.json"
+    r = CliRunner().invoke(main, ["requires", str(scene), "--resolution", "12", "--target-noise", "0.1",
+                                  "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(out.read_text())
+    assert doc["tolerance"] == 0.05 and set(doc["classes"]) == set(refracted_nee.PATH_CLASSES)
+    total = np.sum([c["share"] for c in doc["classes"].values()], axis=0)
+    np.testing.assert_allclose(total, 1.0, atol=1e-5)
+    assert doc["classes"]["internal_reflection"]["required"] == [False, False, False]
+    assert doc["classes"]["single"]["required"] == [True, True, True]      # Ketchup: mostly single scattering
+    assert all(len(c["stderr"]) == 3 for c in doc["classes"].values())
+    assert "geometry" in doc["models"] and "index_matched" not in doc["models"]   # already index-matched
+    assert "reentry" in r.output and "geometry" in r.output
+    r = CliRunner().invoke(main, ["requires", str(scene), "--tolerance", "1.5"])
+    assert r.exit_code == 2 and "--tolerance" in r.output

@@ -1,0 +1,115 @@
+"""What a scene requires a method to model (`tsmh requires`): the path-traced reference split into
+light-path classes (refracted_nee.PATH_CLASSES), each class's share of the object's radiance per
+channel with its standard error, and whether a method that leaves the class out would miss more
+than a tolerance; and what the cheaper models cost in error:
+
+- **the boundary**: the index-matched reference (eta = 1) against the smooth-dielectric one;
+- **the geometry**: the straight-path integral with the exact half-space profile against the path
+  tracer (what no half-space profile models: finite and concave shapes, internal reflection,
+  oblique light), beside the classes that explain it.
+
+Every figure carries its standard error, and a verdict is made only where the noise allows it:
+`required` is True when the share exceeds the tolerance by more than Z_DECIDE standard errors,
+False when it is below it by as much, and None (undecided) in between.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+Z_DECIDE = 3.0   # standard errors between a share and the tolerance before a verdict is made
+
+
+def verdict(share, stderr, tolerance: float, z: float = Z_DECIDE) -> list:
+    """Per channel: True (the share exceeds the tolerance beyond the noise), False (below it beyond
+    the noise) or None (the noise cannot decide)."""
+    out = []
+    for s, e in zip(np.asarray(share, float), np.asarray(stderr, float)):
+        out.append(True if s - z * e > tolerance else False if s + z * e < tolerance else None)
+    return out
+
+
+def class_shares(ref) -> dict:
+    """{class: {"share": [r, g, b], "stderr": [r, g, b]}} over the object's pixels (pixels the
+    reference lit), from a reference with path classes (`mitsuba.render(path_classes=True)`).
+    The shares' standard errors take the pixels as independent (a pixel's variance of the mean
+    summed over the object), the total's noise neglected beside the class's."""
+    obj = ref.mean.max(-1) > 0
+    total = np.maximum(ref.mean[obj].astype(np.float64).sum(0), 1e-300)
+    out = {}
+    for name, mean, var in zip(ref.paths["names"], ref.paths["mean"], ref.paths["variance"]):
+        out[name] = {"share": (mean[obj].sum(0) / total).tolist(),
+                     "stderr": (np.sqrt(np.asarray(var[obj], np.float64).sum(0)) / total).tolist()}
+    return out
+
+
+def signed_error(approx_mean, approx_var, ref) -> dict:
+    """The signed relative error of an approximation's sum over the object against the
+    reference's, per channel, with its standard error (the two renders are independent)."""
+    obj = ref.mean.max(-1) > 0
+    s_ref = np.maximum(ref.mean[obj].astype(np.float64).sum(0), 1e-300)
+    s_app = np.asarray(approx_mean, np.float64)[obj].sum(0)
+    v = np.asarray(approx_var, np.float64)[obj].sum(0) + np.asarray(ref.variance, np.float64)[obj].sum(0)
+    ratio = s_app / s_ref
+    return {"signed": (ratio - 1.0).tolist(), "stderr": (np.sqrt(v) / s_ref).tolist()}
+
+
+def assess(scene, budget, tolerance: float = 0.05, models: bool = True, progress: bool = True, log=print) -> dict:
+    """The `tsmh requires` document for one scene (see the module docstring): renders (or reads
+    from the cache) the reference with its path classes within `budget`, and with `models` the
+    index-matched reference (smooth-dielectric scenes) and the exact-profile straight-path
+    integral."""
+    from harness.reference import mitsuba
+
+    ref = mitsuba.render(scene, budget, progress=progress, path_classes=True)
+    shares = class_shares(ref)
+    doc = {"scene": scene.name, "material": scene.medium.name, "boundary": scene.boundary.kind,
+           "tolerance": float(tolerance), "z_decide": Z_DECIDE,
+           "reference": {"spp": ref.sidecar["spp"], "relative_noise": ref.sidecar["relative_noise"],
+                         "integrator": ref.sidecar["settings"]["integrator"]},
+           "classes": {name: dict(s, required=verdict(s["share"], s["stderr"], tolerance))
+                       for name, s in shares.items()}}
+    if models:
+        doc["models"] = _cheaper_models(scene, budget, ref, tolerance, progress, log)
+    return doc
+
+
+def _cheaper_models(scene, budget, ref, tolerance: float, progress: bool, log) -> dict:
+    """What the index-matched boundary and the exact half-space profile on the straight path cost
+    against the reference, each with its verdict at the tolerance."""
+    from harness.reference import dipole, mitsuba
+
+    out = {}
+    if scene.boundary.kind == "smooth_dielectric":
+        matched = scene.model_copy(update={"boundary": scene.boundary.model_copy(update={"kind": "index_matched"})})
+        m = mitsuba.render(matched, budget, progress=progress)
+        e = signed_error(m.mean, m.variance, ref)
+        out["index_matched"] = dict(e, what="the index-matched reference (eta = 1) against this one: is the boundary needed?",
+                                    exceeds=verdict(np.abs(e["signed"]), e["stderr"], tolerance))
+    geo = dipole.render(scene, profile="exact", progress=progress)
+    e = signed_error(geo.mean, geo.variance, ref)
+    out["geometry"] = dict(e, what="the straight-path integral with the exact half-space profile against the path "
+                                   "tracer (finite and concave shape, internal reflection, oblique light)",
+                           exceeds=verdict(np.abs(e["signed"]), e["stderr"], tolerance))
+    return out
+
+
+def text(doc: dict) -> list[str]:
+    """The document as lines for a terminal."""
+    def cell(v, e):
+        return f"{100 * v:6.1f} +- {100 * e:4.1f}%"
+
+    def mark(r):
+        return {True: "required", False: "not required", None: "undecided (noise)"}[r]
+
+    lines = [f"{doc['scene']}/{doc['material']} ({doc['boundary']}; reference {doc['reference']['spp']:,} spp, "
+             f"{doc['reference']['relative_noise']:.1%} noise): tolerance {doc['tolerance']:.1%}, verdicts at "
+             f"{doc['z_decide']:g} standard errors"]
+    lines.append(f"  {'class':<20} {'R':>15} {'G':>15} {'B':>15}   verdict (R/G/B)")
+    for name, c in doc["classes"].items():
+        lines.append(f"  {name:<20} " + " ".join(f"{cell(v, e):>15}" for v, e in zip(c["share"], c["stderr"]))
+                     + "   " + " / ".join(mark(r) for r in c["required"]))
+    for name, m in doc.get("models", {}).items():
+        lines.append(f"  {name:<20} " + " ".join(f"{cell(v, e):>15}" for v, e in zip(m["signed"], m["stderr"]))
+                     + "   " + " / ".join({True: "exceeds", False: "within", None: "undecided"}[r] for r in m["exceeds"])
+                     + f"  ({m['what']})")
+    return lines
