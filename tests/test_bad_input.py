@@ -339,7 +339,8 @@ def test_scene_new_checks_the_mesh_and_never_overwrites_silently(tmp_path):
 def test_an_optically_thin_object_is_said_to_be_outside_the_models_validity(tmp_path):
     """The audit's 10 x 0.001 x 10 mm box (path tracer 1600x below the TSM and the dipole, no
     warning): the record's `validity` says outside, with the thickness in transport mean free
-    paths, and the log says so; the default sphere is inside."""
+    paths, and the log says so; the default sphere is not called thin (its note is its size in
+    diffusion lengths)."""
     import json
 
     thin = tmp_path / "thin.toml"
@@ -352,7 +353,9 @@ def test_an_optically_thin_object_is_said_to_be_outside_the_models_validity(tmp_
     v = recs["thin"]["validity"]
     assert v["diffusion"] == "outside" and v["optical_thickness"] < 0.01 and "optically thin" in v["note"]
     assert "optically thin" in r.output
-    assert recs["good"]["validity"]["diffusion"] == "valid"
+    good = recs["good"]["validity"]   # the Marble sphere: 14.6 mean free paths thick, yet under one diffusion length
+    assert good["optical_thickness"] > 8 and "optically thin" not in " ".join(good["notes"])
+    assert good["diffusion_lengths"] < 1 and any("diffusion lengths across" in n for n in good["notes"])
 
 
 def test_an_all_zero_reference_half_says_to_render_more_samples():

@@ -13,29 +13,13 @@ import pytest
 
 from harness.physics import oracle
 from harness.reference import mitsuba, refracted_nee
-from harness.scene import spec
-
-
-def _slab(albedo, eta, light_deg, view_deg, res=6, sigma_t=1.0):
-    """A slab 20 mean free paths thick and 60 wide, lit at light_deg and seen at view_deg from its
-    normal (in perpendicular planes: the isotropic phase function has no azimuth), 0.5 degrees of
-    field at the top face's centre."""
-    H, W, D = 20.0 / sigma_t, 60.0, 40.0
-    th, tv = math.radians(light_deg), math.radians(view_deg)
-    return spec.parse({
-        "object": {"primitive": "box", "size_mm": [W, H, W]},
-        "material": {"sigma_s_prime_per_mm": [albedo * sigma_t] * 3, "sigma_a_per_mm": [(1 - albedo) * sigma_t] * 3,
-                     "eta": eta},
-        "boundary": {"kind": "smooth_dielectric"},
-        "light": {"direction": [math.sin(th), -math.cos(th), 0.0]},
-        "camera": {"origin_mm": [0.0, H / 2 + D * math.cos(tv), D * math.sin(tv)], "target_mm": [0.0, H / 2, 0.0],
-                   "up": [1.0, 0.0, 0.0], "fov_deg": 0.5, "resolution": [res, res]}})
+from harness.scene import slabs, spec
 
 
 @pytest.mark.parametrize("albedo,eta,light_deg,view_deg", [(0.5, 1.4, 0.0, 0.0), (0.5, 1.4, 40.0, 25.0),
                                                           (0.8, 1.3, 65.0, 50.0)])
 def test_single_scattering_class_equals_hanrahan_krueger_on_a_thick_slab(albedo, eta, light_deg, view_deg):
-    sc = _slab(albedo, eta, light_deg, view_deg, res=12)
+    sc = slabs.single_scattering_slab(albedo, eta, light_deg, view_deg, res=12)
     ref = mitsuba.render(sc, mitsuba.Budget(spp=2048, spp_per_pass=256), use_cache=False, progress=False,
                          path_classes=True)
     single = ref.paths["mean"][refracted_nee.PATH_CLASSES.index("single")][..., 0]

@@ -129,8 +129,18 @@ def test_validity_notes_name_the_assumption_and_the_quantity():
     graze = spec.parse({"object": {"primitive": "box", "size_mm": [60, 20, 60]}, "material": {"preset": "Skin1"},
                         "light": {"direction": [math.sin(t), -math.cos(t), 0.0]}, "camera": {"origin_mm": [0, 60, 20]}})
     assert any(n.startswith("grazing light: 75%") for n in validity.diffusion_validity(graze, scene_geometry(graze))["notes"])
-    ok = spec.load(ROOT / "scenes" / "sphere.toml")
-    assert validity.diffusion_validity(ok, scene_geometry(ok))["notes"] == []
+    marble = spec.load(ROOT / "scenes" / "sphere.toml")      # 14.6 mean free paths, 0.78 diffusion lengths
+    v = validity.diffusion_validity(marble, scene_geometry(marble))
+    assert v["diffusion"] == "outside" and "0.78 diffusion lengths across" in v["notes"][0] and "8.51" in v["notes"][0]
+    ok = spec.parse({"object": {"primitive": "box", "size_mm": [200, 60, 200]}, "material": {"preset": "Marble"},
+                     "camera": {"origin_mm": [0, 150, 20]}})
+    v = validity.diffusion_validity(ok, scene_geometry(ok))
+    assert v["diffusion"] == "valid" and v["notes"] == [] and v["diffusion_lengths"] > 4
+    ketchup = spec.parse({"object": {"primitive": "box", "size_mm": [200, 60, 200]}, "material": {"preset": "Ketchup"},
+                          "camera": {"origin_mm": [0, 150, 20]}})
+    v = validity.diffusion_validity(ketchup, scene_geometry(ketchup))
+    assert any(n.startswith("single scattering carries") for n in v["notes"])
+    assert 0.9 < v["single_scattering_share"][1] < 1.0   # Ketchup's green: almost all single scattering
 
 
 @pytest.mark.gl

@@ -26,6 +26,7 @@ from tsm_gl.variants import Variant
 
 # The shaders' constants, defined once here and passed to them as #defines and sampler units.
 TERM_LOCAL, TERM_GLOBAL = 1, 2         # bits of u_terms: which responses a frame evaluates
+SINGLE_NODES = 16   # quadrature nodes per channel of the single-scattering term (midpoint rule: -0.1% on a slab)
 PASS_ORDER = ("tsm", "peel", "mipmap", "camera", "shade", "global")   # the per-pass timings' keys, in order
 RENDERER_VERSION = "tsm-gl-3"  # 3: pattern lods capped at floor(log2 r); 2: zero-border sampler for the global response
 
@@ -187,6 +188,9 @@ class TSMRenderer:
         if v.filter == "exhaustive":
             defines["FILTER_EXHAUSTIVE"] = None
             defines["EXHAUSTIVE_LOD"] = v.exhaustive_lod
+        if v.single_scattering:
+            defines["SINGLE_SCATTERING"] = None
+            defines["SINGLE_NODES"] = SINGLE_NODES
         return defines
 
     # ------------------------------------------------------------------ resources
@@ -270,6 +274,9 @@ class TSMRenderer:
                 "u_lut_T": int(v.lut_shape[1]),
                 **{k: UNITS[k] for k in ("u_tsm_irr", "u_tsm_geo", "u_lut", "u_gpos", "u_gnormal", "u_global_lr")},
                 "u_cam_pos_lr": tuple(cam.origin_mm),
+                "u_sigma_s": tuple(float(x) for x in sc.medium.sigma_s_prime_per_mm),
+                "u_sigma_t": tuple(float(a) + float(b) for a, b in zip(sc.medium.sigma_s_prime_per_mm,
+                                                                       sc.medium.sigma_a_per_mm)),
                 "u_pattern": self.pattern, "u_local_w": self.local_w, "u_point_norm": self.point_norm}
 
     # ------------------------------------------------------------------ one frame

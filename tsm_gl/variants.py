@@ -59,6 +59,9 @@ class Variant:
     # the diffusion profile in Rd's role in the LUT and the local window (harness/physics/profiles);
     # `dipole` is the paper's. Others need rd = "lut" (the shader's analytic Rd is the dipole)
     profile: str = "dipole"
+    # beyond the paper, which keeps multiple scattering only: Jensen 2001's single-scattering term
+    # along the refracted view ray, the light's path inside read from the TSM (shaders/single.glsl)
+    single_scattering: bool = False
 
     def __post_init__(self):
         """Refuse impossible settings at construction, naming the variant and the field. Every
@@ -130,6 +133,9 @@ class Variant:
         if not 0 < self.proximity_mfp <= L["proximity_mfp_max"]:
             bad("proximity_mfp", f"must be > 0 and at most {L['proximity_mfp_max']} mean free paths (the paper's "
                 "window is a fraction of one; 0.25 is the default)")
+        if self.single_scattering and (self.camera_pass != "deferred" or self.global_per != "fragment"):
+            bad("single_scattering", "needs the deferred camera pass with the per-fragment global response (the "
+                "term is evaluated in the shading pass)")
         if self.global_scale not in (1, 2, 4):
             bad("global_scale", "must be 1, 2 or 4")
         if self.global_scale > 1 and (self.global_per != "fragment" or self.camera_pass != "deferred"
@@ -158,6 +164,8 @@ class Variant:
         d = asdict(self)
         if d["profile"] == "dipole":   # the default: left out, so every existing method keeps its hash
             d.pop("profile")
+        if not d["single_scattering"]:   # likewise
+            d.pop("single_scattering")
         return d
 
     def differences(self) -> dict:
@@ -208,6 +216,8 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in [
     replace(_PAPER, name="paper_pbd", profile="pbd"),
     replace(_PAPER, name="paper_cb15", profile="cb15"),
     replace(_PAPER, name="paper_exact", profile="exact"),
+    # the term the paper leaves out (harness: `tsmh requires` says where it is not small)
+    replace(_PAPER, name="paper_single", single_scattering=True),
 ]}
 
 # What each variant trades (shown by `tsmh variants`).
@@ -242,6 +252,8 @@ TRADES = {
     "paper_pbd": "photon beam diffusion in the LUT (pbrt's profile)",
     "paper_cb15": "Christensen-Burley 2015 in the LUT (RenderMan's and the game engines' profile)",
     "paper_exact": "the exact half-space profile (Monte Carlo) in the LUT: what a perfect profile buys the TSM",
+    "paper_single": "the paper's method plus single scattering along the refracted view ray (Jensen 2001's term, "
+                    "the light's path from the TSM depth): the term the paper leaves out",
 }
 
 

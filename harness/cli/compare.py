@@ -219,7 +219,12 @@ def _print_references(records) -> None:
         if isinstance(omitted, (int, float)):
             parts.append(f"untabled first-collision source {100 * omitted:.2g}% (carried by the light walk and tracing)")
         if isinstance(v.get("optical_thickness"), (int, float)):
-            parts.append(f"object {v['optical_thickness']:.3g} transport mfp thick (diffusion {v.get('diffusion')})")
+            size = (f", {v['diffusion_lengths']:.3g} diffusion lengths across"
+                    if isinstance(v.get("diffusion_lengths"), (int, float)) else "")
+            parts.append(f"object {v['optical_thickness']:.3g} transport mfp thick{size} (diffusion {v.get('diffusion')})")
+        if v.get("single_scattering_share"):
+            parts.append("single scattering " + "/".join(f"{100 * x:.0f}" for x in v["single_scattering_share"])
+                         + "% of a half-space (R/G/B)")
         click.echo(f"{r['scene']}/{r['material']}: " + ", ".join(parts))
 
 

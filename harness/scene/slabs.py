@@ -3,6 +3,9 @@
 - `oracle_slab`: a smooth-dielectric slab wide enough to be laterally infinite (8 diffusion
   lengths each way), 20 mean free paths thick, viewed along its normal at its centre; the exact
   answer is adding-doubling at its optical thickness (harness.physics.oracle).
+- `single_scattering_slab`: a smooth-dielectric slab 20 mean free paths thick lit at one angle and
+  seen at another; its single scattering is Hanrahan-Krueger's closed form
+  (harness.physics.oracle.single_scattering).
 - `half_space_slab`: an index-matched slab 6 diffusion lengths thick and 3x as wide for a Jensen
   material; at its centre B = cos(theta) I Rd_total(albedo') per channel (the dipole's closed
   form), which the TSM must reproduce.
@@ -31,6 +34,23 @@ def oracle_slab(albedo: float, eta: float, theta_deg: float, res: int = 12, sigm
         "light": {"direction": [math.sin(th), -math.cos(th), 0.0]},
         "camera": {"origin_mm": [0.0, H, 0.001], "target_mm": [0.0, H / 2, 0.0], "up": [0.0, 0.0, -1.0],
                    "fov_deg": 2.0, "resolution": [res, res]}}), H * sigma_t
+
+
+def single_scattering_slab(albedo: float, eta: float, light_deg: float, view_deg: float, res: int = 6,
+                           sigma_t: float = 1.0):
+    """A slab 20 mean free paths thick and 60 mm wide, lit at light_deg and seen at view_deg from
+    its normal (in perpendicular planes: the isotropic phase function has no azimuth), 0.5 degrees
+    of field at the top face's centre."""
+    H, W, D = 20.0 / sigma_t, 60.0, 40.0
+    th, tv = math.radians(light_deg), math.radians(view_deg)
+    return spec.parse({
+        "object": {"primitive": "box", "size_mm": [W, H, W]},
+        "material": {"sigma_s_prime_per_mm": [albedo * sigma_t] * 3, "sigma_a_per_mm": [(1 - albedo) * sigma_t] * 3,
+                     "eta": eta},
+        "boundary": {"kind": "smooth_dielectric"},
+        "light": {"direction": [math.sin(th), -math.cos(th), 0.0]},
+        "camera": {"origin_mm": [0.0, H / 2 + D * math.cos(tv), D * math.sin(tv)], "target_mm": [0.0, H / 2, 0.0],
+                   "up": [1.0, 0.0, 0.0], "fov_deg": 0.5, "resolution": [res, res]}})
 
 
 def half_space_slab(material: str, deg: float, res: int = 8, tsm_resolution: int = 512):

@@ -1,8 +1,10 @@
 #version 410
 // shade.frag: deferred camera pass. Per pixel: local + global response (or the exhaustive
-// filter) at the G-buffer's world position, then Equation 3. Background pixels are 0.
+// filter) at the G-buffer's world position, then Equation 3 (and, with SINGLE_SCATTERING,
+// single scattering along the refracted view ray: single.glsl). Background pixels are 0.
 #include "response.glsl"
 #include "compose.glsl"
+#include "single.glsl"
 uniform sampler2D u_gpos;
 uniform sampler2D u_gnormal;
 uniform int u_terms;           // bit 0: local, bit 1: global (a pass runs only if its term matters)
@@ -62,5 +64,9 @@ void main() {
 #endif
 #endif
     bool lit = directly_lit(lo);
-    out_color = vec4(compose(B, gp.xyz, n, lit), 1.0);
+    vec3 L = compose(B, gp.xyz, n, lit);
+#ifdef SINGLE_SCATTERING
+    L += single_scattering(gp.xyz, n);
+#endif
+    out_color = vec4(L, 1.0);
 }
