@@ -281,3 +281,18 @@ def test_a_reference_sidecar_missing_a_field_is_refused_naming_it():
     bad = {k: v for k, v in good.items() if k != "spp"}
     with pytest.raises(HarnessError, match=r"spp.*render it again"):
         Reference(img, img, (img, img), bad)
+
+
+def test_the_integrator_package_has_no_long_function_and_no_long_parameter_list():
+    """harness/reference/refracted_nee/ already holds the rule the rest of the code is moving to:
+    no function over MAX_FUNCTION_LINES lines, kernel loops included (a loop is a body over named
+    helpers), and none with more than 8 parameters (state travels as named dataclasses)."""
+    problems = []
+    for p in sorted((ROOT / "harness" / "reference" / "refracted_nee").glob("*.py")):
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = n.end_lineno - n.lineno + 1
+                params = len(n.args.posonlyargs) + len(n.args.args) + len(n.args.kwonlyargs)
+                if length > MAX_FUNCTION_LINES or params > 8:
+                    problems.append(f"{p.name}:{n.lineno}: {n.name}: {length} lines, {params} parameters")
+    assert not problems, "\n".join(problems)

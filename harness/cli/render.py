@@ -59,12 +59,16 @@ def variants_cmd(all_settings, files):
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True, help="the linear EXR to write (RGBA, A = coverage); a JSON sidecar goes beside it")
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
 @click.option("--fresh", is_flag=True, help="mitsuba: ignore a cached reference and render anew (the cache is replaced)")
+@click.option("--single-scattering", "single", is_flag=True,
+              help="dipole: add the single-scattering term under the TSM's model (Jensen 2001 along the refracted "
+                   "view ray, the light's path from the first lit surface; deterministic): the exact integral of "
+                   "what the paper_single variant adds")
 @click.option("--paths", is_flag=True,
               help="mitsuba: also the image split into light-path classes that add up to it (single, multiple, "
                    "internal_reflection, reentry): OUT.paths.exr and OUT.paths.var.exr, channels <class>.R/.G/.B. "
                    "An index-matched scene is then rendered by the refracted-NEE integrator at eta = 1")
 def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, probes, profile,
-               straight_path, output, png, fresh, paths):
+               straight_path, output, png, fresh, single, paths):
     """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr;
     mitsuba with --paths also OUT.paths.exr and OUT.paths.var.exr)."""
     from harness.core import images
@@ -78,6 +82,9 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     if renderer != "dipole" and ctx.get_parameter_source("profile") == click.core.ParameterSource.COMMANDLINE:
         raise HarnessError(f"--profile {profile}: profiles are the straight-path integrator's; use --renderer dipole "
                            "(the path tracer has none: it is the physics)")
+    if single and renderer != "dipole":
+        raise HarnessError(f"--single-scattering: the straight-path integrator's term; use --renderer dipole "
+                           "(the TSM has it as --variant paper_single; the path tracer has every path)")
     if paths and renderer != "mitsuba":
         raise HarnessError(f"--paths: light-path classes are the path tracer's; use --renderer mitsuba "
                            f"(the {renderer} renderer has no paths to split)")
@@ -103,6 +110,8 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
             raise HarnessError("--samples 0 --probes 0: the integrator needs one of them > 0")
         ref = dipole.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes,
                             target_noise=target_noise, max_rounds=16 if target_noise else None)
+        if single:
+            ref = dipole.with_single_scattering(scene, ref)
     else:
         from harness.reference import mitsuba
 

@@ -256,6 +256,17 @@ says how many batches ran.
     return Reference(mean, var, halves, meta)
 
 
+def with_single_scattering(scene, ref: Reference) -> Reference:
+    """The straight-path integral with the single-scattering term under the TSM's model added
+    (harness/reference/single_scattering.py; deterministic, so the variance is unchanged)."""
+    from harness.reference import single_scattering
+
+    s = single_scattering.render(scene)
+    meta = dict(ref.sidecar, single_scattering="Jensen 2001 along the refracted view ray, the light's path from the first "
+                "lit surface (single_scattering.render)")
+    return Reference(ref.mean + s, ref.variance, tuple(h + s for h in ref.halves), meta)
+
+
 def _relative_noise(mean, var_of_mean, mask) -> float:
     """RMS standard error over the object's pixels / their mean (inf where there is no signal)."""
     m = mean[mask]
