@@ -182,3 +182,25 @@ def test_requires_says_which_classes_the_u_block_needs(tmp_path, monkeypatch):
     assert "reentry" in r.output and "geometry" in r.output
     r = CliRunner().invoke(main, ["requires", str(scene), "--tolerance", "1.5"])
     assert r.exit_code == 2 and "--tolerance" in r.output
+
+
+def test_a_report_reads_a_cases_classes_from_its_small_class_reference(tmp_path, monkeypatch):
+    """`requirements.cached_shares`: None until the case's CLASS_RESOLUTION reference with its
+    classes is in the cache (nothing is rendered), then its shares with standard errors and
+    verdicts; the stacked-bar figure is written from them."""
+    from harness.evaluate import requirements
+    from harness.present import plots
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
+    sc = _u_block("Apple", res=64)     # no committed class reference for it
+    assert requirements.cached_shares(sc) is None
+    mitsuba.render(requirements.class_scene(sc), mitsuba.Budget(spp=16, spp_per_pass=4), progress=False)
+    assert requirements.cached_shares(sc) is None            # a reference without its classes
+    mitsuba.render(requirements.class_scene(sc), mitsuba.Budget(spp=16, spp_per_pass=4), progress=False,
+                   path_classes=True)
+    doc = requirements.cached_shares(sc)
+    assert doc["resolution"] == [requirements.CLASS_RESOLUTION] * 2 and doc["spp"] == 16
+    assert list(doc["classes"]) == list(refracted_nee.PATH_CLASSES)
+    np.testing.assert_allclose(np.sum([c["share"] for c in doc["classes"].values()], axis=0), 1.0, atol=1e-5)
+    png = plots.path_classes_png(tmp_path / "c.png", doc, "u_block")
+    assert png.stat().st_size > 1000

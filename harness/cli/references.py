@@ -24,9 +24,12 @@ def references_group():
               help="stop a reference at this relative noise")
 @click.option("--scenes", help="comma-separated scene file stems of the suite (default: all)")
 @click.option("--materials", help="comma-separated materials of the suite (default: all)")
+@click.option("--paths", "paths_resolution", type=click.IntRange(min=4, max=256), default=None,
+              help="instead: N x N references that carry each case's light-path classes (the report shows them; "
+                   "e.g. --paths 32 --target-noise 0.05)")
 @click.option("--quiet", is_flag=True, help="no progress: only the line per reference (else a bar on a terminal, "
                                             "or a line per pass on stderr)")
-def references_build(suite, into, seconds, target_noise, scenes, materials, quiet):
+def references_build(suite, into, seconds, target_noise, scenes, materials, paths_resolution, quiet):
     """Render every missing or too-noisy reference of SUITE into INTO, one line per reference,
     with its progress (spp, seconds, noise, time left) while it renders."""
     from harness.core import images
@@ -36,4 +39,5 @@ def references_build(suite, into, seconds, target_noise, scenes, materials, quie
     images.check_writable_dir(Path(into))
     store.build(suite_mod.load_suite(suite), Path(into), seconds, target_noise,
                      scenes=scenes.split(",") if scenes else None,
-                     materials=materials.split(",") if materials else None, log=click.echo, progress=not quiet)
+                     materials=materials.split(",") if materials else None, log=click.echo, progress=not quiet,
+                     paths_resolution=paths_resolution)

@@ -17,6 +17,42 @@ from __future__ import annotations
 import numpy as np
 
 Z_DECIDE = 3.0   # standard errors between a share and the tolerance before a verdict is made
+# A report reads a case's light-path classes from a small reference of its own at this resolution
+# (shares need few pixels; `tsmh references build --paths` renders them), never rendering one.
+CLASS_RESOLUTION = 32
+
+
+def class_scene(scene, resolution: int = CLASS_RESOLUTION):
+    """The scene at resolution x resolution pixels: the reference that carries its classes."""
+    return scene.model_copy(update={"camera": scene.camera.model_copy(update={"resolution": (resolution, resolution)})})
+
+
+def cached_shares(scene, tolerance: float = 0.05, root=None) -> dict | None:
+    """The light-path classes of `scene` from a cached or committed class reference (class_scene,
+    with its classes), as {"resolution", "spp", "relative_noise", "tolerance", "classes": {name:
+    {share, stderr, required}}}; None when there is none (nothing is rendered)."""
+    from harness.core import cache
+    from harness.reference import mitsuba
+    from harness.reference.accumulate import Accumulator, Reference
+
+    sc = class_scene(scene)
+    try:
+        st = mitsuba.with_path_classes(sc, mitsuba.choose_settings(sc))
+        hit = cache.load(mitsuba.cache_key(sc, st), root, shapes=mitsuba.accumulator_shapes(sc))
+    except Exception:   # a boundary without classes, an unreadable entry: no classes to show
+        return None
+    if hit is None or mitsuba.PATHS_PREFIX + "s1" not in hit[0]:
+        return None
+    acc = Accumulator.from_arrays(hit[0])
+    paths = Accumulator.from_arrays({k[len(mitsuba.PATHS_PREFIX):]: v for k, v in hit[0].items()
+                                     if k.startswith(mitsuba.PATHS_PREFIX)})
+    ref = Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), dict(hit[1]),
+                    {"names": list(hit[1].get("path_classes") or mitsuba.refracted_nee.PATH_CLASSES), "mean": paths.mean(),
+                     "variance": paths.variance_of_mean()})
+    shares = class_shares(ref)
+    return {"resolution": list(sc.camera.resolution), "spp": int(acc.spp), "relative_noise": hit[1].get("relative_noise"),
+            "tolerance": float(tolerance),
+            "classes": {n: dict(v, required=verdict(v["share"], v["stderr"], tolerance)) for n, v in shares.items()}}
 
 
 def verdict(share, stderr, tolerance: float, z: float = Z_DECIDE) -> list:

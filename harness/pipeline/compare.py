@@ -17,7 +17,7 @@ import numpy as np
 
 from harness.core import images, names
 from harness.core.errors import HarnessError, MethodError, SpecError
-from harness.evaluate import concavity, metric_registry, metrics, records
+from harness.evaluate import concavity, metric_registry, metrics, records, requirements
 from harness.methods import external, registry as methods_mod
 from harness.physics import materials as materials_mod, profiles
 from harness.present import plots, viewer
@@ -170,7 +170,7 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
         raise SpecError(scene.source_file, [(
             "camera", f"the object covers no pixel of the {W} x {H} image (largest coverage {float(cov.max()):.0%}): "
                       "nothing to compare; raise camera.resolution, narrow fov_deg or aim target_mm at the object")])
-    valid = validity.diffusion_validity(scene, geom)
+    valid = dict(validity.diffusion_validity(scene, geom), path_classes=requirements.cached_shares(scene))
     for n in valid["notes"]:
         log(f"{scene.name}/{scene.medium.name}: {n}")
     dip = store.dipole(scene, dipole_samples, progress=progress)
@@ -466,6 +466,9 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
                                coverage=a.coverage)
             arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
             arts[f"exr:integral, {p} variance"] = images.variance_path(out_dir / f"{tag}-integral-{p}.exr")
+    if a.validity.get("path_classes"):
+        arts["path_classes"] = plots.path_classes_png(out_dir / f"{tag}.path_classes.png", a.validity["path_classes"],
+                                                      f"{tag}: light-path classes")
     images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, a.flags.flag, 0.9 / max(float(ref.mean.max()), 1e-12)))
     arts["flags"] = out_dir / f"{tag}.flags.png"
     # the references themselves, beside the methods' images, so the page links every input

@@ -78,15 +78,27 @@ def sections_of(res, out_dir: Path) -> list[dict]:
         s0 = srec[0]
         sections.append({
             "scene": scene, "material": mat, "records": srec, "key": f"{scene}-{mat}",
-            "images": [rel(p) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error", "profiles")],
+            "images": [rel(p) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error", "profiles",
+                                                                                         "path_classes")],
             "ladder": s0.get("profile_ladder") or [],
             "files": [(k.removeprefix("exr:"), rel(p)) for k, p in arts.items() if k.startswith("exr:")],
             "viewer_js": rel(arts["viewer"]) if "viewer" in arts else None,
             "reference": s0["reference"], "spp": s0["reference_spp"], "noise": s0["reference_noise"],
             "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
             "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
-            "omitted": s0.get("reference_omitted_source"), "validity": s0.get("validity") or {}})
+            "omitted": s0.get("reference_omitted_source"), "validity": s0.get("validity") or {},
+            "geometry": _geometry_part(srec)})
     return sections
+
+
+def _geometry_part(srec) -> list | None:
+    """The case's geometry part of the split (the exact profile's integral against the path
+    tracer: the same for every method), R, G, B, or None without one."""
+    for r in srec:
+        split = r.get("split_signed") or {}
+        if split.get("geometry") is not None:
+            return split["geometry"]
+    return None
 
 
 def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:

@@ -154,6 +154,31 @@ def bars_png(path: Path, labels, values, title: str, ylabel: str, log: bool = Fa
     return path
 
 
+def path_classes_png(path: Path, doc: dict, title: str) -> Path:
+    """Stacked bars of the light-path classes' shares of the object's radiance per channel, with
+    each class's standard error as an error bar at the top of its segment (`doc`: the
+    `requirements.cached_shares` document)."""
+    names = list(doc["classes"])
+    fig, ax = plt.subplots(figsize=(4.2, 3), dpi=100)
+    bottom = np.zeros(3)
+    colours = ["#4c72b0", "#55a868", "#c44e52", "#8172b2"]
+    for k, name in enumerate(names):
+        share = np.asarray(doc["classes"][name]["share"], float)
+        err = np.asarray(doc["classes"][name]["stderr"], float)
+        ax.bar(range(3), share, bottom=bottom, color=colours[k % len(colours)], label=name.replace("_", " "))
+        ax.errorbar(range(3), bottom + share, yerr=err, fmt="none", ecolor="black", capsize=2, lw=0.8)
+        bottom += share
+    ax.set_xticks(range(3), ["R", "G", "B"])
+    ax.set_ylabel("share of the object's radiance")
+    ax.set_ylim(0, max(1.05, float(bottom.max()) + 0.05))
+    ax.set_title(title, fontsize=8)
+    ax.legend(fontsize=6, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def history_png(path: Path, rows, metric: str, baseline_run: int | None, max_panels: int = 12) -> Path | None:
     """Small multiples of one suite's history: a panel per (scene, material), a line per method,
     integer run ids on the x-axis, the noise floor shaded, the baseline run marked.

@@ -220,6 +220,8 @@ class _Job:
         self.extra = {}
         if settings.integrator == refracted_nee.NAME:
             self.extra["beams"] = beam_summary(scene, geom)
+        if self.paths is not None:   # in every checkpoint's sidecar: the classes' names, in the arrays' order
+            self.extra["path_classes"] = list(refracted_nee.PATH_CLASSES)
         ply = Path(d["object"]["filename"])
         self.ply_bytes, self.ply_name = ply.read_bytes(), ply.name
         d["object"] = dict(d["object"], filename="")
@@ -371,7 +373,6 @@ class _Job:
         extra = dict(self.extra, **self.status())
         paths = None
         if self.paths is not None:
-            extra["path_classes"] = list(refracted_nee.PATH_CLASSES)
             paths = {"names": list(refracted_nee.PATH_CLASSES), "mean": self.paths.mean(),
                      "variance": self.paths.variance_of_mean()}
         meta = _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), extra)

@@ -146,13 +146,15 @@ class ReferenceStore:
 
 
 def build(suite, into, seconds: float, target_noise: float, scenes=None, materials=None,
-          spp_per_pass: int | None = None, log=print, progress: bool = False) -> list[dict]:
+          spp_per_pass: int | None = None, log=print, progress: bool = False, paths_resolution: int | None = None) -> list[dict]:
     """Render (or refine) the Mitsuba references of a suite's scenes x materials into the store
     folder `into` (e.g. scenes/references, the committed ones), each until `target_noise` or
     `seconds` of rendering (cumulative with what is already there). `suite`: a loaded suite
     (harness.pipeline.suite.load_suite: the store does not read suite files). `scenes`/`materials`
     narrow it (scene file stems, material names). `progress`: a bar on a terminal, else a line per
-    merged pass on stderr (a build at 128 x 128 runs for hours). Returns one row per reference."""
+    merged pass on stderr (a build at 128 x 128 runs for hours). `paths_resolution`: instead, the
+    small references that carry each case's light-path classes, at that resolution (the report
+    reads them). Returns one row per reference."""
     store = ReferenceStore(Path(into))
     rows = []
     for sp in suite.scenes:
@@ -163,8 +165,12 @@ def build(suite, into, seconds: float, target_noise: float, scenes=None, materia
             if materials and m not in materials:
                 continue
             sc = base.with_material(m) if m else base
+            if paths_resolution:
+                sc = sc.model_copy(update={"camera": sc.camera.model_copy(
+                    update={"resolution": (paths_resolution, paths_resolution)})})
             r = mitsuba.render(sc, Budget(spp=1 << 24, seconds=seconds, target_noise=target_noise,
-                                          spp_per_pass=spp_per_pass), progress=progress, cache_root=store.root)
+                                          spp_per_pass=spp_per_pass), progress=progress, cache_root=store.root,
+                               path_classes=bool(paths_resolution))
             sd = r.sidecar
             row = {"scene": sc.name, "material": sc.medium.name, "spp": sd["spp"], "seconds": sd["seconds"],
                    "relative_noise": sd["relative_noise"],
