@@ -93,9 +93,14 @@ def test_no_internal_reflection_at_eta_1_and_reentry_on_the_u_block():
     assert np.all(re > 5 * re_err), (re, re_err)
 
 
-def test_no_reentry_on_a_convex_object():
-    """On the sphere no path leaves and re-enters, while internal reflection carries a share."""
-    sc = spec.parse({"object": {"primitive": "sphere", "size_mm": 10.0}, "material": {"preset": "Skin1"},
+def test_no_reentry_on_a_convex_object(tmp_path):
+    """On a sphere (an icosphere of 320 faces: small beam tables) no path leaves and re-enters,
+    while internal reflection carries a share."""
+    import trimesh
+
+    mesh = tmp_path / "ico.ply"
+    trimesh.creation.icosphere(subdivisions=2, radius=5.0).export(str(mesh))
+    sc = spec.parse({"object": {"mesh": str(mesh), "size_mm": 10.0}, "material": {"preset": "Skin1"},
                      "boundary": {"kind": "smooth_dielectric"}, "light": {"direction": [0.7071, -0.7071, 0.0]},
                      "camera": {"origin_mm": [0, 0, 40], "fov_deg": 18.0, "resolution": [10, 10]}})
     ref = _classes(sc)
