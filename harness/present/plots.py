@@ -159,7 +159,7 @@ def path_classes_png(path: Path, doc: dict, title: str) -> Path:
     each class's standard error as an error bar at the top of its segment (`doc`: the
     `requirements.cached_shares` document)."""
     names = list(doc["classes"])
-    fig, ax = plt.subplots(figsize=(4.2, 3), dpi=100)
+    fig, ax = plt.subplots(figsize=(5.4, 3), dpi=100)
     bottom = np.zeros(3)
     colours = ["#4c72b0", "#55a868", "#c44e52", "#8172b2"]
     for k, name in enumerate(names):
@@ -172,7 +172,7 @@ def path_classes_png(path: Path, doc: dict, title: str) -> Path:
     ax.set_ylabel("share of the object's radiance")
     ax.set_ylim(0, max(1.05, float(bottom.max()) + 0.05))
     ax.set_title(title, fontsize=8)
-    ax.legend(fontsize=6, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
