@@ -30,6 +30,23 @@ def test_the_straight_path_single_scattering_is_hanrahan_krueger_on_a_slab(albed
 
 
 @pytest.mark.gl
+@pytest.mark.parametrize("albedo,eta,light_deg,view_deg", [(0.5, 1.4, 0.0, 0.0), (0.5, 1.4, 40.0, 25.0),
+                                                          (0.8, 1.3, 65.0, 50.0), (0.3, 1.5, 30.0, 60.0)])
+def test_paper_single_adds_hanrahan_krueger_on_a_thick_slab(gl, albedo, eta, light_deg, view_deg):
+    """paper_single - paper is the single-scattering term: on a slab 20 mean free paths thick it
+    equals the closed form within 0.5% (the 16-node midpoint rule: < 0.2%; float16 storage: 0.1%),
+    at normal and oblique light and view, so the light's path from the TSM depth, the refraction
+    of the view ray and the transmittances are right."""
+    import tsm_gl.renderer as tsm
+
+    sc = slabs.single_scattering_slab(albedo, eta, light_deg, view_deg, res=16)
+    a, b = (tsm.render(sc, v).image[..., :3] for v in ("paper", "paper_single"))
+    got = (b - a)[6:10, 6:10].reshape(-1, 3).mean(0)
+    np.testing.assert_allclose(got, schlick_single(albedo, eta, light_deg, view_deg), rtol=5e-3)
+    assert float(a[6:10, 6:10].mean()) > 0   # the multiple-scattering part is still there
+
+
+@pytest.mark.gl
 @pytest.mark.parametrize("scene_file,material", [("sphere.toml", "Ketchup"), ("u_block.toml", "Skin1")])
 def test_paper_single_is_its_exact_integral_within_one_percent(gl, scene_file, material):
     """The TSM's single-scattering term (paper_single - paper) against single_scattering.render

@@ -231,33 +231,6 @@ def test_global_response_has_no_jumps_on_a_smooth_sphere(gl):
     assert d2[inner].max() / img[m].mean() < 0.25
 
 
-def _schlick_single(albedo, eta, light_deg, view_deg):
-    """Hanrahan-Krueger single scattering (the oracle's formula) with Schlick transmittances, the
-    Fresnel the TSM uses everywhere: L1 / E = albedo / (4 pi) cos_i Ft_i Ft_o / (eta^2 (c_i + c_o))."""
-    ti, to = math.radians(light_deg), math.radians(view_deg)
-    f0 = ((eta - 1) / (eta + 1)) ** 2
-    ft = [1 - (f0 + (1 - f0) * (1 - math.cos(t)) ** 5) for t in (ti, to)]
-    ci, co = (math.sqrt(1 - math.sin(t) ** 2 / eta ** 2) for t in (ti, to))
-    return albedo / (4 * math.pi) * math.cos(ti) * ft[0] * ft[1] / (eta ** 2 * (ci + co))
-
-
-@pytest.mark.parametrize("albedo,eta,light_deg,view_deg", [(0.5, 1.4, 0.0, 0.0), (0.5, 1.4, 40.0, 25.0),
-                                                          (0.8, 1.3, 65.0, 50.0), (0.3, 1.5, 30.0, 60.0)])
-def test_paper_single_adds_hanrahan_krueger_on_a_thick_slab(gl, albedo, eta, light_deg, view_deg):
-    """paper_single - paper is the single-scattering term: on a slab 20 mean free paths thick it
-    equals the closed form within 0.5% (the 16-node midpoint rule: < 0.2%; float16 storage: 0.1%),
-    at normal and oblique light and view, so the light's path from the TSM depth, the refraction
-    of the view ray and the transmittances are right."""
-    import tsm_gl.renderer as tsm
-    from harness.scene import slabs
-
-    sc = slabs.single_scattering_slab(albedo, eta, light_deg, view_deg, res=16)
-    a, b = (tsm.render(sc, v).image[..., :3] for v in ("paper", "paper_single"))
-    got = (b - a)[6:10, 6:10].reshape(-1, 3).mean(0)
-    np.testing.assert_allclose(got, _schlick_single(albedo, eta, light_deg, view_deg), rtol=5e-3)
-    assert float(a[6:10, 6:10].mean()) > 0   # the multiple-scattering part is still there
-
-
 def test_single_scattering_needs_the_deferred_pass():
     from dataclasses import replace
 
