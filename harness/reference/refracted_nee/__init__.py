@@ -2,8 +2,9 @@
 
 A parallel light, a pinhole camera and a smooth (delta) interface leave some path classes with no
 edge between two non-specular vertices, so Mitsuba's stock integrators render such an object
-black (no path can connect a delta light through a delta interface). This estimator covers every path from the light to the camera with at least
-one medium scattering by three strategies that partition the paths (nothing counted twice):
+black (no path can connect a delta light through a delta interface). This estimator covers every
+path from the light to the camera with at least one medium scattering by three strategies that
+partition the paths (nothing counted twice):
 
 1. **Camera walk + tabled beams.** Camera paths are traced as usual (the smooth dielectric
    reflects or refracts, Fresnel and total internal reflection included; radiance x eta^2 on
@@ -29,7 +30,8 @@ one medium scattering by three strategies that partition the paths (nothing coun
    vertex straight from x, and z is light-traced to the pinhole (strategy 3's tracer) where it is
    the camera's first vertex behind the entry refraction. Each pair is weighted by the balance
    heuristic over the two densities (with the pass's light paths per camera sample for the
-   second), so the weights sum to 1 on every path (`mis.py`; the diagnostics' `walk_mis`, `light_mis` turn them off).
+   second), so the weights sum to 1 on every path (`mis.py`; the diagnostics' `walk_mis` and
+   `light_mis` turn them off).
 3. **Light tracing.** Separate light paths (r per camera sample, r chosen by the reference's
    job from its pilot passes: `light_fraction_from`; any r > 0 is unbiased) whose vertices the camera
    cannot reach (an untabled chain, then specular links only) are splatted to the pinhole
@@ -73,8 +75,8 @@ VERSION = 2  # bump when the estimator changes for every scene: part of the cach
 # 2: tabled chains, light walk and light tracing (every path; version 1 left out light reflected
 #    off the outside, higher internal reflections and re-entries: the u_block's slot floor 15% dark)
 _REGISTERED: dict = {}
-__all__ = ["CHANNEL_PDF_FLOOR", "LIGHT_FRACTIONS", "NAME", "PATH_CLASSES", "TALLIES", "UNIFORM_CHANNELS", "VERSION", "Diagnostics",
-           "IntegratorConfig", "PassSettings", "channel_pdf_from", "config", "config_with", "light_fraction_from",
+__all__ = ["CHANNEL_PDF_FLOOR", "LIGHT_FRACTIONS", "NAME", "PATH_CLASSES", "TALLIES", "UNIFORM_CHANNELS", "VERSION",
+           "Diagnostics", "IntegratorConfig", "PassSettings", "channel_pdf_from", "config", "config_with", "light_fraction_from",
            "light_fraction_of", "light_paths_for", "register", "render_image", "render_parts"]
 
 
