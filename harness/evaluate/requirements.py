@@ -27,10 +27,11 @@ def class_scene(scene, resolution: int = CLASS_RESOLUTION):
     return scene.model_copy(update={"camera": scene.camera.model_copy(update={"resolution": (resolution, resolution)})})
 
 
-def cached_shares(scene, tolerance: float = 0.05, root=None) -> dict | None:
+def cached_shares(scene, tolerance: float = 0.05, root=None, geom=None) -> dict | None:
     """The light-path classes of `scene` from a cached or committed class reference (class_scene,
     with its classes), as {"resolution", "spp", "relative_noise", "tolerance", "classes": {name:
-    {share, stderr, required}}}; None when there is none (nothing is rendered)."""
+    {share, stderr, required}}}; None when there is none (nothing is rendered). geom: the scene's
+    geometry when the caller has it (the class scene has the same object: no second mesh read)."""
     from harness.core import cache
     from harness.reference import mitsuba
     from harness.reference.accumulate import Accumulator, Reference
@@ -38,7 +39,7 @@ def cached_shares(scene, tolerance: float = 0.05, root=None) -> dict | None:
     sc = class_scene(scene)
     try:
         st = mitsuba.with_path_classes(sc, mitsuba.choose_settings(sc))
-        hit = cache.load(mitsuba.cache_key(sc, st), root, shapes=mitsuba.accumulator_shapes(sc))
+        hit = cache.load(mitsuba.cache_key(sc, st, geom), root, shapes=mitsuba.accumulator_shapes(sc))
     except Exception:   # a boundary without classes, an unreadable entry: no classes to show
         return None
     if hit is None or mitsuba.PATHS_PREFIX + "s1" not in hit[0]:

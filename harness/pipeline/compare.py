@@ -170,7 +170,7 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
         raise SpecError(scene.source_file, [(
             "camera", f"the object covers no pixel of the {W} x {H} image (largest coverage {float(cov.max()):.0%}): "
                       "nothing to compare; raise camera.resolution, narrow fov_deg or aim target_mm at the object")])
-    valid = dict(validity.diffusion_validity(scene, geom), path_classes=requirements.cached_shares(scene))
+    valid = dict(validity.diffusion_validity(scene, geom), path_classes=requirements.cached_shares(scene, geom=geom))
     for n in valid["notes"]:
         log(f"{scene.name}/{scene.medium.name}: {n}")
     dip = store.dipole(scene, dipole_samples, progress=progress)
