@@ -91,7 +91,7 @@ def test_medium_conversion_normalises_sigma_t():
 
 
 def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
-    """STYLE.md item 6: per-pixel z-test with Sidak-corrected significance and a minimum pass rate,
+    """Mitsuba's own render check (its test_renders.py): per-pixel z-test with Sidak-corrected significance and a minimum pass rate,
     of the committed sphere/Skin1 reference against a fresh 256 spp render at half its resolution
     (with a box pixel filter a pixel of the half-resolution image has the expectation of the 2 x 2
     reference pixels it covers, so the reference is averaged 2 x 2: a quarter of the cost of a

@@ -1,6 +1,6 @@
 """The smooth-dielectric reference (refracted next-event estimation) against truth.
 
-Closed forms first: the adding-doubling oracle against Chandrasekhar's and DESIGN.md's published
+Closed forms first: the adding-doubling oracle against Chandrasekhar's and published
 values; internal Fresnel against the external one by reciprocity; the beam grid never misses a
 face. Then the path tracer: a wide slab at eta 1.3 and 1.5 against adding-doubling (normal and,
 by reciprocity, oblique light), eta = 1 against the index-matched (null boundary) reference, and
@@ -27,7 +27,7 @@ def test_oracle_reproduces_chandrasekhar_at_eta_1():
 
 
 def test_oracle_matches_published_values_at_eta_1_3():
-    # DESIGN.md: UR1 and pi x BRDF at exit 0/30/60/75 degrees (an independent photon MC agrees)
+    # published UR1 and pi x BRDF at exit 0/30/60/75 degrees (an independent photon MC agrees)
     assert oracle.reflectance_total(0.99, 1.3)["total"] == pytest.approx(0.662431, abs=1e-5)
     assert oracle.reflectance_total(0.9, 1.3)["total"] == pytest.approx(0.302820, abs=1e-5)
     mu = np.cos(np.radians([0.0, 30.0, 60.0, 75.0]))

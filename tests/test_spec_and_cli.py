@@ -150,7 +150,7 @@ QUICK = ("scene new", "scene validate", "scene schema", "materials", "variants",
 
 
 def test_readme_quick_examples_run(tmp_path, monkeypatch):
-    """The README's cheap `tsmh` examples run as written (STYLE.md item 10); the rendering ones
+    """The README's cheap `tsmh` examples run as written; the rendering ones
     are exercised by their own tests."""
     import shlex
 

@@ -1,4 +1,4 @@
-"""The one place where GL contexts are created (STYLE.md item 3)."""
+"""The one place where GL contexts are created: one headless EGL context per process."""
 from __future__ import annotations
 
 import functools

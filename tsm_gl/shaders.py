@@ -1,4 +1,4 @@
-"""Shaders are named files under tsm_gl/shaders, loaded by name (STYLE.md item 1).
+"""Shaders are named files under tsm_gl/shaders, loaded by name.
 
 `#include "file"` is expanded once per file; `#define`s are injected after `#version`, followed
 by `#line` directives so that driver errors point at the right file line. A define whose value is

@@ -45,9 +45,9 @@ def requires_cmd(scene_file, material, tolerance, resolution, target_noise, time
     if material:
         scene = scene.with_material(material)
     if resolution:
-        scene = scene.model_copy(update={"camera": scene.camera.model_copy(update={"resolution": (resolution, resolution)})})
+        scene = scene.with_resolution(resolution)
     budget = mitsuba.Budget(spp=1 << 30, seconds=time_budget, target_noise=target_noise)
-    doc = requirements.assess(scene, budget, tolerance, models=not no_models, log=click.echo)
+    doc = requirements.assess(scene, budget, tolerance, models=not no_models)
     for line in requirements.text(doc):
         click.echo(line)
     if json_out:

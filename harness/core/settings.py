@@ -71,7 +71,7 @@ def fault_point() -> str | None:
 
 
 def point_drjit_at_llvm19() -> None:
-    """Mitsuba 3.9.1's LLVM variant crashes with Debian 12's LLVM 15 (DESIGN.md)."""
+    """Mitsuba 3.9.1's LLVM variant crashes with Debian 12's LLVM 15 ("Cannot select ... fminimum"); it runs with LLVM 19."""
     if "DRJIT_LIBLLVM_PATH" not in os.environ and os.path.exists(LLVM19):
         os.environ["DRJIT_LIBLLVM_PATH"] = LLVM19
 

@@ -1,6 +1,6 @@
 """Image metrics on object pixels: SSIM, FLIP, RMSE, relative MSE, signed relative error.
 
-Every metric returns its summary, its map and the parameters it used (STYLE.md item 9). Bad
+Every metric returns its summary, its map and the parameters it used (so that a number can be traced to how it was computed). Bad
 input raises ImageError naming the image and the problem; nothing is clamped.
 
 Silhouette policy: the one-pixel band at the object's silhouette, where the path tracer's box

@@ -24,7 +24,7 @@ CLASS_RESOLUTION = 32
 
 def class_scene(scene, resolution: int = CLASS_RESOLUTION):
     """The scene at resolution x resolution pixels: the reference that carries its classes."""
-    return scene.model_copy(update={"camera": scene.camera.model_copy(update={"resolution": (resolution, resolution)})})
+    return scene.with_resolution(resolution)
 
 
 def cached_shares(scene, tolerance: float = 0.05, root=None, geom=None) -> dict | None:
@@ -45,8 +45,7 @@ def cached_shares(scene, tolerance: float = 0.05, root=None, geom=None) -> dict 
     if hit is None or mitsuba.PATHS_PREFIX + "s1" not in hit[0]:
         return None
     acc = Accumulator.from_arrays(hit[0])
-    paths = Accumulator.from_arrays({k[len(mitsuba.PATHS_PREFIX):]: v for k, v in hit[0].items()
-                                     if k.startswith(mitsuba.PATHS_PREFIX)})
+    paths = Accumulator.from_arrays(mitsuba.unprefixed(hit[0]))
     ref = Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), dict(hit[1]),
                     {"names": list(hit[1].get("path_classes") or mitsuba.refracted_nee.PATH_CLASSES), "mean": paths.mean(),
                      "variance": paths.variance_of_mean()})
@@ -90,7 +89,7 @@ def signed_error(approx_mean, approx_var, ref) -> dict:
     return {"signed": (ratio - 1.0).tolist(), "stderr": (np.sqrt(v) / s_ref).tolist()}
 
 
-def assess(scene, budget, tolerance: float = 0.05, models: bool = True, progress: bool = True, log=print) -> dict:
+def assess(scene, budget, tolerance: float = 0.05, models: bool = True, progress: bool = True) -> dict:
     """The `tsmh requires` document for one scene (see the module docstring): renders (or reads
     from the cache) the reference with its path classes within `budget`, and with `models` the
     index-matched reference (smooth-dielectric scenes) and the exact-profile straight-path
@@ -106,11 +105,11 @@ def assess(scene, budget, tolerance: float = 0.05, models: bool = True, progress
            "classes": {name: dict(s, required=verdict(s["share"], s["stderr"], tolerance))
                        for name, s in shares.items()}}
     if models:
-        doc["models"] = _cheaper_models(scene, budget, ref, tolerance, progress, log)
+        doc["models"] = _cheaper_models(scene, budget, ref, tolerance, progress)
     return doc
 
 
-def _cheaper_models(scene, budget, ref, tolerance: float, progress: bool, log) -> dict:
+def _cheaper_models(scene, budget, ref, tolerance: float, progress: bool) -> dict:
     """What the index-matched boundary and the exact half-space profile on the straight path cost
     against the reference, each with its verdict at the tolerance."""
     from harness.reference import dipole, mitsuba

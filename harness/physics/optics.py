@@ -1,4 +1,5 @@
-"""Diffusion-theory optics in the forms the renderers use (DESIGN.md, "The physics").
+"""Diffusion-theory optics in the forms the renderers use (the formulas are written out below, each
+with its source: Jensen et al. 2001, the TSM paper, Schlick).
 
 All functions are vectorised over numpy arrays and broadcast; lengths in mm, coefficients in
 1/mm. They are finite at the extremes of the material range: sigma_a = 0 (Spectralon), eta = 1

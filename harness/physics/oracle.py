@@ -3,7 +3,7 @@
 The exact radiative-transfer answer for a plane-parallel, isotropically scattering slab with a
 smooth dielectric boundary (eta) on both faces: the closed form the refracted-NEE reference and
 the dipole are checked against. `iadpython` 0.5.3 computes only normal incidence reliably, so an
-oblique light with a normal view is obtained by reciprocity (DESIGN.md):
+oblique light with a normal view is obtained by reciprocity:
 
     L/E (light at theta, view along the normal) = cos(theta) BRDF(theta) = cos(theta) BRDF(0 -> theta)
 

@@ -1,7 +1,7 @@
 """The uncollided light inside a smooth-dielectric object lit by one parallel light, as tables.
 
 Each lit face P of a flat-faced mesh refracts the parallel light into a parallel beam inside the
-object (DESIGN.md, "An exact reference for a smooth dielectric boundary"):
+object:
     direction  w_P = refract(d, n_P)                          (unit, into the object)
     irradiance E_P = E (1 - F(cos_i)) cos_i / cos_t           (normal to the beam, RGB)
 A point x is lit by P's beam when the ray from x along -w_P first meets the surface on P (P's

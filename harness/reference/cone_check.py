@@ -1,7 +1,7 @@
 """An independent check of the smooth-dielectric reference: stock Mitsuba under a cone light.
 
-No stock integrator can render a smooth-dielectric object under a *parallel* light (DESIGN.md),
-but stock `volpathmis` can render it under a light of finite angular size, and that render is a
+No stock integrator can render a smooth-dielectric object under a *parallel* light (no path
+connects a delta light through a delta interface), but stock `volpathmis` can render it under a light of finite angular size, and that render is a
 superposition of parallel lights. So, for a cone of half-angle theta about the scene's light:
 
     stock(far sphere emitter, radiance E / Omega_c, Omega_c = 2 pi (1 - cos theta))
@@ -10,7 +10,7 @@ superposition of parallel lights. So, for a cone of half-angle theta about the s
 
 The directions are rings at the midpoints (in cos) of equal-solid-angle bands, equally spaced in
 azimuth, so the quadrature weights are equal within a band (a Fibonacci spiral's centroid offset
-biased a control by 5%: DESIGN.md). The stock side shares no code with the refracted-NEE
+biased a control by 5%). The stock side shares no code with the refracted-NEE
 integrator: Mitsuba's own dielectric BSDF, medium, integrator and emitter.
 
 What it checks: everything the reference claims for paths with at least one medium scattering,

@@ -111,7 +111,8 @@ PILOT_PASSES = 4   # passes at uniform channel probabilities before a job choose
 PATHS_PREFIX = "paths."   # the light-path classes' accumulator arrays in a cache entry
 
 
-def _unprefixed(arrays: dict, prefix: str) -> dict:
+def unprefixed(arrays: dict, prefix: str = PATHS_PREFIX) -> dict:
+    """The arrays of a cache entry stored under `prefix`, without it (the path classes' accumulator)."""
     return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
@@ -214,7 +215,7 @@ class _Job:
                 self.cached_spp = self.acc.spp
         self.paths = Accumulator((4, h, w, 3)) if self.settings.path_classes else None
         if hit is not None and self.paths is not None:
-            self.paths = Accumulator.from_arrays(_unprefixed(hit[0], PATHS_PREFIX))
+            self.paths = Accumulator.from_arrays(unprefixed(hit[0]))
         settings = self.settings
         d = scene_dict(scene, settings, geom)
         self.extra = {}

@@ -1,5 +1,5 @@
 """The per-scene rules of the path-traced reference: which Mitsuba variant, integrator, boundary
-and Russian-roulette depth a scene needs (DESIGN.md: model only what the scene requires). The
+and Russian-roulette depth a scene needs (model only what the scene requires). The
 choice and its reason (`why`) go into every sidecar."""
 from __future__ import annotations
 
@@ -88,7 +88,7 @@ def rr_depth(scene) -> int:
 
 
 def choose_settings(scene) -> MitsubaSettings:
-    """Rules (measurements behind them in BENCHMARKS.md and DESIGN.md):
+    """Rules (the measurements behind them are in BENCHMARKS.md):
     - chromatic medium -> volpathmis (spectral MIS; plain volpath did not converge on Ketchup's red
       channel); grey medium -> volpath (no spectral MIS needed);
     - index_matched -> `null` boundary with the medium's emitter sampling on (NEE through a null

@@ -166,8 +166,7 @@ def build(suite, into, seconds: float, target_noise: float, scenes=None, materia
                 continue
             sc = base.with_material(m) if m else base
             if paths_resolution:
-                sc = sc.model_copy(update={"camera": sc.camera.model_copy(
-                    update={"resolution": (paths_resolution, paths_resolution)})})
+                sc = sc.with_resolution(paths_resolution)
             r = mitsuba.render(sc, Budget(spp=1 << 24, seconds=seconds, target_noise=target_noise,
                                           spp_per_pass=spp_per_pass), progress=progress, cache_root=store.root,
                                path_classes=bool(paths_resolution))

@@ -1,4 +1,5 @@
-"""The shared camera and light-space conventions (DESIGN.md, Conventions).
+"""The shared camera and light-space conventions: every renderer uses these, so that their images
+line up pixel for pixel.
 
 Right-handed world, +y up; look-at camera with vertical fov in degrees; image row 0 at the top;
 pixel centres at half-integers. Every renderer derives its rays or matrices from here.

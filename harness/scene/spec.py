@@ -1,6 +1,6 @@
 """The scene spec: one TOML file describes one scene (object, material, boundary, light, camera).
 
-Strict by design (STYLE.md item 4): frozen pydantic models with extra="forbid", so that a typo is
+Strict by design: frozen pydantic models with extra="forbid", so that a typo is
 an error naming the file and the key path. Units are in field names. Renderer settings do not
 belong here: they live in TSM variants and reference budgets.
 
@@ -343,6 +343,11 @@ class Scene(_Strict):
         except ValidationError as e:
             raise SpecError(f"--material {name}", [("material.preset", e.errors()[0]["msg"].removeprefix("Value error, "))]) from None
         return self.model_copy(update={"material": mat})
+
+    def with_resolution(self, width: int, height: int | None = None) -> "Scene":
+        """The same scene rendered at width x height pixels (height: width when None)."""
+        res = (int(width), int(height if height is not None else width))
+        return self.model_copy(update={"camera": self.camera.model_copy(update={"resolution": res})})
 
     def resolved_dict(self) -> dict:
         """Everything that determines an image, with defaults and the material resolved."""

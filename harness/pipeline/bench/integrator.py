@@ -37,7 +37,7 @@ BRUTE_FORCE_MAX_ENTRIES = 1000   # beyond this the one-cell loop takes minutes p
 def _setup(scene_path, material: str, resolution: int | None):
     sc = spec_mod.load(scene_path).with_material(material)
     if resolution:
-        sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (resolution, resolution)})})
+        sc = sc.with_resolution(resolution)
     st = mitsuba.choose_settings(sc)
     if st.integrator != refracted_nee.NAME:
         raise HarnessError(f"{scene_path}: boundary kind {sc.boundary.kind!r} is rendered by stock Mitsuba "
