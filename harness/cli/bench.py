@@ -27,15 +27,26 @@ from harness.cli.base import main
                    "per second), channels (uniform free-flight channel probabilities against those chosen from "
                    "pilot passes), speed (time to 2% and 1% noise, old integrator against new, at the scene's "
                    "resolution) or lanes (lane use and time, Mitsuba's loop against path regeneration)")
+@click.option("--cost-model", "cost_model", is_flag=True,
+              help="instead: fit the counted-work cost model (what a reference's pilot weighs instead of seconds) "
+                   "on the --on scenes x --materials, and compare its choices with the clock's")
 @click.option("--fidelity", type=click.Choice(["oracle", "slab", "scenes", "frames"]),
               help="instead: a fidelity measurement of BENCHMARKS.md (path tracer vs adding-doubling, TSM vs the "
                    "slab closed form, TSM vs dipole on the default scenes, frame times)")
 def bench_cmd(json_out, frames, variant, pair_variants, on_scenes, bench_materials, sweep, ref_scene, material,
-              integ_scene, measure, fidelity):
+              integ_scene, measure, cost_model, fidelity):
     """The paper's Table 1 on this machine (512x512 TSM and camera), per-pass GL timer times;
     with --references, the cost and bias of each Mitsuba boundary/integrator choice; with
     --integrator, where the smooth-dielectric integrator's time goes."""
-    if integ_scene:
+    if cost_model:
+        from harness.pipeline.bench import cost_model as bench_cost_model
+
+        if not on_scenes:
+            raise click.UsageError("--cost-model needs the scenes to fit on: --on SCENE (repeatable), e.g. "
+                                   "--on scenes/sphere.toml --on scenes/u_block.toml")
+        rows = bench_cost_model.run(list(on_scenes), [m for m in bench_materials.split(",") if m] or
+                                    ["Skin1", "Marble", "Ketchup"], log=click.echo)
+    elif integ_scene:
         from harness.pipeline.bench import integrator as bench_integrator
 
         rows = bench_integrator.WHAT[measure](integ_scene, material, log=click.echo)

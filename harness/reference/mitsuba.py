@@ -108,6 +108,7 @@ def object_mask_from(acc: Accumulator) -> np.ndarray:
 
 
 PILOT_PASSES = 4   # passes at uniform channel probabilities before a job chooses its own
+CARRIED_META = ("work", "light_splats", "light_fraction_from", "channel_pdf_from")   # kept when a cached entry is refined
 PATHS_PREFIX = "paths."   # the light-path classes' accumulator arrays in a cache entry
 
 
@@ -156,6 +157,8 @@ class PassResult:
     light: np.ndarray | None = None   # a pilot pass's light-traced part (in `image` too)
     seconds_light: float = 0.0
     classes: np.ndarray | None = None   # with path classes: (4, H, W, 3) float32, adding up to `image`
+    work: dict | None = None   # refracted NEE: the pass's counted work (refracted_nee.work), machine-independent
+    splat: str = ""            # refracted NEE: how its light-traced part was summed ("fixed": deterministic)
 
 
 _WORKER_SCENES: dict = {}
@@ -176,9 +179,10 @@ def render_pass(task: PassTask) -> PassResult:
         _WORKER_SCENES.clear()  # one scene at a time per worker process keeps memory flat
         _WORKER_SCENES[ck] = scene
     t0 = time.perf_counter()
-    light, t_light, classes = None, 0.0, None
+    light, t_light, classes, work, splat = None, 0.0, None, None, ""
     if task.scene_dict["integrator"]["type"] == refracted_nee.NAME:
         parts = refracted_nee.render_parts(scene, task.spp, task.seed, task.channel_pdf, task.light_fraction)
+        work, splat = parts["work"], parts["splat"]
         img = (parts["camera"] + parts["light"]).astype(np.float32)
         if task.split:
             light, t_light = parts["light"].astype(np.float32), parts["seconds_light"]
@@ -191,7 +195,8 @@ def render_pass(task: PassTask) -> PassResult:
         raise HarnessError(f"Mitsuba produced non-finite pixels (reference {task.key}, pass {task.index})")
     if classes is not None and not np.isfinite(classes).all():
         raise HarnessError(f"Mitsuba produced non-finite path-class pixels (reference {task.key}, pass {task.index})")
-    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node(), light, t_light, classes)
+    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node(), light, t_light, classes,
+                      work, splat)
 
 
 class _Job:
@@ -219,6 +224,8 @@ class _Job:
         settings = self.settings
         d = scene_dict(scene, settings, geom)
         self.extra = {}
+        if hit is not None:   # what a cached reference recorded of its choices and work stays with it
+            self.extra.update({k: hit[1][k] for k in CARRIED_META if k in hit[1]})
         if settings.integrator == refracted_nee.NAME:
             self.extra["beams"] = beam_summary(scene, geom)
         if self.paths is not None:   # in every checkpoint's sidecar: the classes' names, in the arrays' order
@@ -269,19 +276,32 @@ class _Job:
 
     def _choose_light(self) -> None:
         """Once PILOT_PASSES passes are merged: r from the pilot passes' two parts (their variance
-        over the object and their seconds, refracted_nee.light_fraction_from); 1 if fewer than two
-        pilot passes of this run split them (a cached pilot)."""
+        over the object and their counted work, never their seconds: refracted_nee.light_fraction_of);
+        1 if fewer than two pilot passes of this run split them (a cached pilot). The sidecar
+        records r and what it was computed from (`light_fraction_from`)."""
         if self.light_fraction is not None or self.acc.passes < PILOT_PASSES:
             return
         recs = [self.pilot_parts[i] for i in sorted(self.pilot_parts)]
-        r = 1.0
-        if len(recs) >= 2 and len({rec[4] for rec in recs}) == 1:   # passes of one size
+        r, inputs = 1.0, {"rule": "1: fewer than two pilot passes of one size split their parts (a cached pilot)"}
+        if len(recs) >= 2 and len({rec[3] for rec in recs}) == 1:   # passes of one size
             light = np.stack([rec[1] for rec in recs]).astype(np.float64)
-            r = refracted_nee.light_fraction_of(np.stack([rec[0] for rec in recs]) - light, light,
-                                                [rec[2] - rec[3] for rec in recs], [rec[3] for rec in recs])
+            r, inputs = refracted_nee.light_fraction_of(np.stack([rec[0] for rec in recs]) - light, light,
+                                                        [rec[2] for rec in recs])
         self.light_fraction = r
         self.extra["light_fraction"] = r
+        self.extra["light_fraction_from"] = inputs
         self.pilot_parts.clear()
+
+    def _count_work(self, p: PassResult) -> None:
+        """The sidecar's counted work (summed over the passes, cached ones included) and how the
+        light-traced parts were summed."""
+        if p.work is None:
+            return
+        total = self.extra.setdefault("work", {})
+        for k, v in p.work.items():
+            total[k] = int(total.get(k, 0)) + int(v)
+        modes = set(self.extra.get("light_splats", [])) | {p.splat}
+        self.extra["light_splats"] = sorted(modes)
 
     def adapts_channels(self) -> bool:
         """Whether this reference chooses its free-flight channel probabilities from its pilot
@@ -297,6 +317,9 @@ class _Job:
             var = self.acc.variance_of_mean()[mask].mean(0) if mask.any() else np.zeros(3)
             self.channel_pdf = refracted_nee.channel_pdf_from(var)
             self.extra["channel_pdf"] = self.channel_pdf
+            self.extra["channel_pdf_from"] = {"channel_variance": [float(v) for v in var],
+                                              "pilot_passes": int(self.acc.passes),
+                                              "rule": "q_c proportional to sqrt(variance), floored at 0.1"}
 
     def noise(self) -> float:
         return self.acc.relative_noise(object_mask_from(self.acc))
@@ -347,7 +370,8 @@ class _Job:
             self.seconds += p.seconds
             self.workers.add(p.worker)
             if p.light is not None and self.light_fraction is None:
-                self.pilot_parts[p.index] = (p.image, p.light, p.seconds, p.seconds_light, p.spp)
+                self.pilot_parts[p.index] = (p.image, p.light, p.work or {}, p.spp)
+            self._count_work(p)
             self._choose_channels()
             self._choose_light()
             if self.use_cache:

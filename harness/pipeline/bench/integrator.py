@@ -293,8 +293,7 @@ def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
     mask = (cam + light).mean(0).max(-1) > 0
     q = (refracted_nee.UNIFORM_CHANNELS if mitsuba.is_grey(sc.medium)
          else refracted_nee.channel_pdf_from((cam + light).var(0, ddof=1)[mask].mean(0)))
-    r = refracted_nee.light_fraction_of(cam, light, [p["seconds_camera"] for p in parts],
-                                        [p["seconds_light"] for p in parts])
+    r, _ = refracted_nee.light_fraction_of(cam, light, [p["work"] for p in parts])
     return q, r
 
 

@@ -42,6 +42,7 @@ class BeamTerms:
         cid = cell_of(x, D.g_origin, D.g_cell, D.dims)
         j = dr.gather(mi.UInt32, D.dev["start"], cid, active)
         end = dr.gather(mi.UInt32, D.dev["start"], cid + 1, active)
+        tested = dr.select(active, end - j, 0)
         acc = mi.Color3f(0.0)
         acc_ir, acc_re = mi.Color3f(0.0), mi.Color3f(0.0)
         while active & (j < end):
@@ -56,6 +57,7 @@ class BeamTerms:
                 acc_re += dr.select(ok & re, c * wt, 0.0)
                 acc_ir += dr.select(ok & ~re & ((lf & path_classes.IR) != 0), c * wt, 0.0)
             j += 1
+        self._count("beam_candidates", tested, tested > 0)
         return (acc * w_lookup, acc_ir * w_lookup, acc_re * w_lookup) if by_class else acc * w_lookup
 
     def _candidate(self, x, j):

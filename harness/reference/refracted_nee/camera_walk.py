@@ -192,4 +192,5 @@ class CameraWalk:
             seg = self.light_walk(scene, sampler, active)
         while active:
             ray, active = self._path_step(scene, sampler, ray, active, path, seg, qch)
+        self._count("camera_vertices", path.depth, True)
         return mi.Spectrum(path.L), mi.Bool(True), [c for Lc in path.L_classes for c in (Lc.x, Lc.y, Lc.z)]

@@ -106,7 +106,9 @@ class Diagnostics:
     straight_links_only: no surface event after the camera path's first scattering, and a light
       walk that ends at its first collision (the straight-link paths alone);
     tally: the camera part's strategies to keep (names in TALLIES); None: all. The paths and their
-      random numbers do not depend on it, so at one seed the tallies of a pass add up to it."""
+      random numbers do not depend on it, so at one seed the tallies of a pass add up to it;
+    fixed_point_splats: the light tracer's splats summed in fixed point (deterministic); off:
+      float32 atomic adds, whose sum depends on the threads' order (about 1e-7 relative)."""
 
     tabled: Literal["all", "direct", "none"] = "all"
     light_walk: bool = True
@@ -120,6 +122,7 @@ class Diagnostics:
     camera_single_refraction: bool = False
     straight_links_only: bool = False
     tally: tuple | None = None
+    fixed_point_splats: bool = True
 
     def __post_init__(self):
         for name, allowed in (("tabled", ("all", "direct", "none")), ("walk_mis_half", ("both", "segment", "vertex"))):

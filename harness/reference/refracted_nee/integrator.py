@@ -16,6 +16,7 @@ when the pass ends.
 | LightTracer | light_tracer.py | 3: light-traced vertices splatted to the pinhole |
 | Regeneration | regeneration.py | path regeneration (off by default) |
 | PassState | integrator.py | a pass's choices, as opaque kernel values |
+| WorkCounter | work.py | the work a pass did, counted (not timed) |
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from harness.reference.refracted_nee.light_tracer import LightTracer
 from harness.reference.refracted_nee.light_walk import LightWalk
 from harness.reference.refracted_nee.regeneration import Regeneration
 from harness.reference.refracted_nee.scene_data import SceneData
+from harness.reference.refracted_nee.work import WorkCounter
 
 
 class PassState:
@@ -86,7 +88,7 @@ class PassState:
         return self.strategies.light_mis_allowed and self._pass.light_paths_per_sample > 0
 
 
-MIXINS = (CameraWalk, BeamTerms, LightWalk, Connections, LightTracer, Regeneration, PassState)
+MIXINS = (CameraWalk, BeamTerms, LightWalk, Connections, LightTracer, Regeneration, PassState, WorkCounter)
 
 
 def _members(mixins) -> dict:
@@ -119,6 +121,8 @@ def make_class():
             self.strategies: Strategies | None = None
             self._key = None
             self._pass = PassSettings()
+            self._work = None
+            self._splat_unit, self._splat_overflow, self.last_splat = None, None, None
 
         def prepare(self, scene):
             """Build the scene's kernel inputs from its (only) mesh; once per scene object."""

@@ -16,6 +16,14 @@ import numpy as np
 from harness.reference.refracted_nee import mis
 from harness.reference.refracted_nee.primitives import camera_density, cell_of, color3, flight_pdf, point3, vec3
 
+# Fixed-point splats: one unit is 2^-FIXED_BITS of the light's largest irradiance channel E (a
+# rounding error of at most half a unit, 1.4e-14 E, per splat), so a pixel holds up to 2^(64 -
+# FIXED_BITS) E = 65,536 E per pass before the 64-bit sum wraps. A splat of SPLAT_UNITS_MAX units
+# or more (256 E) could take it there within a few hundred splats, so it sends the pass back to
+# float32 atomics (which cannot wrap).
+FIXED_BITS = 48
+SPLAT_UNITS_MAX = 2.0 ** 56
+
 
 class LightTracer:
     # kernel loop: a bisection loop on Snell's law in one symbolic scope
@@ -94,12 +102,20 @@ class LightTracer:
         pix = mi.UInt32(dr.clip(mi.Int32(dr.floor(py)), 0, H - 1) * W + dr.clip(mi.Int32(dr.floor(px)), 0, W - 1))
         return cz, pix, ok
 
-    @staticmethod
-    def _splat(image, value, pix, ok):
+    def _splat(self, image, value, pix, ok):
+        """Add value at pixel pix: in fixed point (FIXED_BITS below the light's irradiance, exact
+        64-bit integer adds, so the sum does not depend on the lanes' order), or in float32 atomics
+        (the order-dependent fallback). A splat that could overflow the fixed point sets the
+        overflow flag."""
         ok = ok & (dr.max(value) > 0)
-        dr.scatter_reduce(dr.ReduceOp.Add, image, value.x, pix * 3, ok)
-        dr.scatter_reduce(dr.ReduceOp.Add, image, value.y, pix * 3 + 1, ok)
-        dr.scatter_reduce(dr.ReduceOp.Add, image, value.z, pix * 3 + 2, ok)
+        if self._splat_unit is None:
+            for c, v in enumerate((value.x, value.y, value.z)):
+                dr.scatter_reduce(dr.ReduceOp.Add, image, v, pix * 3 + c, ok)
+            return
+        units = value * (1.0 / self._splat_unit)
+        dr.scatter(self._splat_overflow, mi.UInt32(1), 0, ok & (dr.max(units) >= SPLAT_UNITS_MAX))
+        for c, v in enumerate((units.x, units.y, units.z)):
+            dr.scatter_reduce(dr.ReduceOp.Add, image, mi.UInt64(dr.round(v)), pix * 3 + c, ok)
 
     def _splat_all(self, image, by_class, value, pix, ok):
         """Splat into the image and, with path classes, into the class's image (by_class =
@@ -126,9 +142,11 @@ class LightTracer:
         """Splat weight x geometry factor into the image at every pixel that sees y through
         one refraction: through every plane of a planar object, else through every candidate
         face of y's cell in the camera grid (conservative); each is checked exactly.
-        by_class: (class image, the path's class), to splat into that class's image too."""
+        by_class: (class image, the path's class), to splat into that class's image too. Returns
+        the candidates tested per lane (counted work)."""
         D = self.data
         d = D.dev
+        tested = mi.UInt32(0)
         if D.tables.planar:
             k = mi.UInt32(0)
             while active & (k < D.tables.n_planes):
@@ -136,32 +154,64 @@ class LightTracer:
                 ok, gk, pk, dens, r1 = self._through_plane(scene, y, plane, active)
                 self._splat_all(image, by_class, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
                 k += 1
+            tested = k
         else:
             cg = D.cg
             cid = cell_of(y, cg["origin"], cg["cell"], cg["dims"])
             j = dr.gather(mi.UInt32, d["cg_start"], cid, active)
             end = dr.gather(mi.UInt32, d["cg_start"], cid + 1, active)
+            tested = dr.select(active, end - j, 0)
             while active & (j < end):
                 face = dr.gather(mi.UInt32, d["cg_faces"], j)
                 plane = (dr.gather(mi.Vector3f, d["face_n"], face), dr.gather(mi.Point3f, d["face_p"], face), face)
                 ok, gk, pk, dens, r1 = self._through_plane(scene, y, plane, active, face=face)
                 self._splat_all(image, by_class, weight * gk * self._lt_weight(mis_terms, dens, r1), pk, ok)
                 j += 1
+        return tested
 
     def light_trace(self, scene, n_paths: int, seed: int, by_class: bool = False):
         """The light-traced part of the image: (H, W, 3) float64, the mean over n_paths light
         paths (each starts on the disk normal to the light over the object). by_class (with the
-        config's path_classes): (that image, the part by class: (4, H, W, 3) float64)."""
+        config's path_classes): (that image, the part by class: (4, H, W, 3) float64).
+
+        Deterministic: splats are summed in fixed point (`_splat`), so the same seed gives the
+        same bytes whatever the threads' order. Should a splat reach the fixed point's range (one
+        splat above 2^-8 of its capacity, SPLAT_UNITS_MAX), the pass is traced again with float32
+        atomic adds and `last_splat` says so; that choice depends on the paths only."""
         self.prepare(scene)
+        self.last_splat = "fixed"
+        if not self.strategies.diagnostics.fixed_point_splats:
+            self.last_splat = "float"
+            return self._light_trace_once(scene, n_paths, seed, by_class, None)
+        unit = max(float(max(self.data.irradiance)), 1e-30) * 2.0 ** -FIXED_BITS
+        out = self._light_trace_once(scene, n_paths, seed, by_class, unit)
+        if out is None:
+            self.last_splat = "float (a splat beyond the fixed point's range)"
+            out = self._light_trace_once(scene, n_paths, seed, by_class, None)
+        return out
+
+    def _light_trace_once(self, scene, n_paths: int, seed: int, by_class: bool, unit):
+        """light_trace with splats in fixed point of `unit` (None: float32 atomics); None if the
+        fixed point could have overflowed."""
         W, H = self.data.cam["res"]
-        image = dr.zeros(mi.Float, W * H * 3)
-        class_image = dr.zeros(mi.Float, 4 * W * H * 3) if by_class else None
+        kind = mi.Float if unit is None else mi.UInt64
+        image = dr.zeros(kind, W * H * 3)
+        class_image = dr.zeros(kind, 4 * W * H * 3) if by_class else None
+        self._splat_unit = unit
+        self._splat_overflow = dr.zeros(mi.UInt32, 1)
         sampler = mi.load_dict({"type": "independent"})
         # seed and path count as opaque values: one kernel for every pass
         sampler.seed(dr.opaque(mi.UInt32, (int(seed) + 0x5EED) & 0xFFFFFFFF), int(n_paths))
-        self.light_walk(scene, sampler, dr.full(mi.Bool, True, int(n_paths)), image=image,
-                        n_paths=dr.opaque(mi.Float, float(n_paths)), class_image=class_image)
-        out = np.asarray(image, np.float64).reshape(H, W, 3)
+        try:
+            self.light_walk(scene, sampler, dr.full(mi.Bool, True, int(n_paths)), image=image,
+                            n_paths=dr.opaque(mi.Float, float(n_paths)), class_image=class_image)
+            dr.eval(image, class_image, self._splat_overflow)
+        finally:
+            self._splat_unit = None
+        if unit is not None and int(np.asarray(self._splat_overflow)[0]):
+            return None
+        scale = 1.0 if unit is None else unit
+        out = np.asarray(image).astype(np.float64).reshape(H, W, 3) * scale
         if by_class:
-            return out, np.asarray(class_image, np.float64).reshape(4, H, W, 3)
+            return out, np.asarray(class_image).astype(np.float64).reshape(4, H, W, 3) * scale
         return out

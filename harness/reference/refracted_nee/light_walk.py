@@ -84,6 +84,8 @@ class Walk:
     y_len: mi.Float
     y_pdf: mi.Float
     flags: mi.UInt32 | None = None   # path classes: the light side's flags so far
+    steps: mi.UInt32 | None = None   # counted work: the walk's events so far
+    tests: mi.UInt32 | None = None   # ... and the light tracer's candidate planes or faces tested
 
 
 @dataclass
@@ -115,7 +117,8 @@ class LightWalk:
                     flux=mi.Color3f(E[0] * area, E[1] * area, E[2] * area), key=mi.UInt64(0), W=mi.Float(0.0),
                     seg=Segment.none(self.config.path_classes), y_o=mi.Point3f(0.0), y_d=mi.Vector3f(0.0),
                     y_len=mi.Float(0.0), y_pdf=mi.Float(0.0),
-                    flags=mi.UInt32(0) if self.config.path_classes else None)
+                    flags=mi.UInt32(0) if self.config.path_classes else None, steps=mi.UInt32(0),
+                    tests=mi.UInt32(0))
         return walk, float(max(E)) * area
 
     # kernel loop: one symbolic loop over a light subpath's events; each step is a named helper
@@ -130,6 +133,7 @@ class LightWalk:
         walk, ref = self._walk_start(sampler, active)
         qch = self._channel_pdf()
         while walk.alive:
+            walk.steps += 1
             si = scene.ray_intersect(walk.ray, walk.alive)
             walk.alive &= si.is_valid()
             seg = walk.alive & walk.inside
@@ -139,12 +143,15 @@ class LightWalk:
                 lt_mis = (walk.seg.z_g, walk.seg.z_b, fl.closing) if self._light_mis_on() else None
                 by_class = None if class_image is None else (
                     class_image, path_classes.class_of(walk.flags, walk.stage + 1))
-                self.connect_camera(scene, fl.y, walk.flux * (1.0 / (4.0 * np.pi * n_paths)), image,
+                walk.tests += self.connect_camera(scene, fl.y, walk.flux * (1.0 / (4.0 * np.pi * n_paths)), image,
                                     (fl.go_on & walk.alive) | (fl.closing if self._light_mis_on() else False),
                                     mis_terms=lt_mis, by_class=by_class)
             new_d = mi.warp.square_to_uniform_sphere(sampler.next_2d(fl.go_on))
             self._walk_surface(walk, si, fl, new_d, sampler)
             self._walk_roulette(walk, ref, sampler)
+        self._count("camera_walk_steps" if image is None else "light_walk_steps", walk.steps, active)
+        if image is not None:
+            self._count("camera_tests", walk.tests, active)
         s = walk.seg
         s.flux = dr.select(walk.W > 0, s.flux * (walk.W / dr.maximum(dr.max(s.flux), 1e-30)), 0.0)
         return s

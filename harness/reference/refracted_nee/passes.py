@@ -21,7 +21,9 @@ def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, l
     nee_tau: the beam roulette's threshold relative to the brightest entry (None: the config's;
     any value > 0 is unbiased). With the config's path_classes, also "camera_classes" and
     "light_classes": each part by light-path class, (4, H, W, 3) float64 in PATH_CLASSES order
-    (they add up to the part, to float rounding)."""
+    (they add up to the part, to float rounding). Also "work": the pass's counted work
+    (`work.WORK_COUNTERS`, camera_samples and light_paths; the same on any machine for the same
+    seed) and "splat": how the light-traced part was summed ("fixed": deterministic)."""
     import mitsuba as mi
 
     PassSettings(channel_pdf, nee_tau)   # checks both before any work
@@ -38,6 +40,8 @@ def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, l
     settings = PassSettings(channel_pdf, nee_tau, float(n_light) / float(spp) if n_light > 0 else 0.0)
     classes = integ.config.path_classes
     out = {}
+    integ.reset_work()
+    integ.last_splat = None
     with integ.pass_settings(settings):
         t0 = time.perf_counter()
         film = np.asarray(mi.render(scene_obj, spp=int(spp), seed=int(seed)), np.float64)
@@ -52,7 +56,11 @@ def render_parts(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, l
             light, out["light_classes"] = integ.light_trace(scene_obj, n_light, int(seed), by_class=True)
         elif n_light:
             light = integ.light_trace(scene_obj, n_light, int(seed))
-    return dict(out, camera=cam, light=light, seconds_camera=t1 - t0, seconds_light=time.perf_counter() - t1)
+    t2 = time.perf_counter()
+    w, h = integ.data.cam["res"]
+    work = dict(integ.work_counts(), camera_samples=int(spp) * w * h, light_paths=int(n_light))
+    return dict(out, camera=cam, light=light, seconds_camera=t1 - t0, seconds_light=t2 - t1, work=work,
+                splat=integ.last_splat or "none")
 
 
 def render_image(scene_obj, spp: int, seed: int, channel_pdf=UNIFORM_CHANNELS, light_fraction: float = 1.0,

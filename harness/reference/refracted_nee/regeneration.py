@@ -61,6 +61,7 @@ class Regeneration:
         sampler.seed(dr.opaque(mi.UInt32, seed & 0xFFFFFFFF), n)
         out = dr.zeros(mi.Float, T * 3)
         steps = self._regenerating_loop(scene, (sensor, sampler), (g0, n_paths), (P, W, H, pixel_stride(P)), segs, out)
+        self._count("camera_vertices", steps, True)
         per_path = np.asarray(out, np.float64).reshape(T, 3)
         pix = (np.arange(T, dtype=np.int64) * pixel_stride(P)) % P
         image = np.stack([np.bincount(pix, per_path[:, c], minlength=P) for c in range(3)], -1) / spp
