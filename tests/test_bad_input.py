@@ -50,6 +50,17 @@ SPEC_CASES = [
     ("name escapes", 'name = "../../escaped"\n' + GOOD, "name", "../../escaped"),
     ("name with shell characters", 'name = "a b;c<d>"\n' + GOOD, "name", "a b;c<d>"),
     ("camera inside", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [0.0, 0.0, 1.0]"), "camera.origin_mm", None),
+    ("camera on the surface", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [0.0, 0.0, 5.0]"),
+     "camera.origin_mm", "surface"),
+    # values float32 cannot carry: refused with the reason instead of a NaN traceback or a black TSM
+    ("sigma below float32", GOOD.replace('preset = "Marble"', "sigma_s_prime_per_mm = [1e-300, 1, 1]\nsigma_a_per_mm = [0.1, 0.1, 0.1]"),
+     "material", "1e-300"),
+    ("density leaves float32", GOOD + "density = 1e-25\n", "material", "float32"),
+    ("irradiance below float32", GOOD + "[light]\nirradiance = [1e-30, 0, 0]\n", "light.irradiance", "1e-30"),
+    ("object beyond float32", GOOD.replace("size_mm = 10.0", "size_mm = 10.0\nposition_mm = [1e9, 0, 0]"),
+     "object.position_mm", "float32"),
+    ("camera beyond float32", GOOD.replace("origin_mm = [0.0, 0.0, 40.0]", "origin_mm = [0.0, 0.0, 4e6]"),
+     "camera.origin_mm", "float32"),
 ]
 
 
@@ -221,6 +232,21 @@ SUITE_CASES = [
     ("unknown variant", 'scenes = ["S"]\nvariants = ["nope"]', "variants"),
     ("unknown key", 'scenes = ["S"]\nreferense_spp = 3', "referense_spp"),
     ("missing scene", 'scenes = ["missing.toml"]', "scenes"),
+    # checked at load, before any work (a typo here used to throw away a finished nightly)
+    ("sweep variant typo", 'scenes = ["S"]\n[[sweeps]]\nname = "w"\nscene = "S"\nvary = "light.azimuth_deg=0,90"\n'
+     'variants = ["papr"]', "sweeps[0].variants"),
+    ("sweep variants empty", 'scenes = ["S"]\n[[sweeps]]\nname = "w"\nscene = "S"\nvary = "light.azimuth_deg=0,90"\n'
+     'variants = []', "sweeps[0].variants"),
+    ("sweep material typo", 'scenes = ["S"]\n[[sweeps]]\nname = "w"\nscene = "S"\nvary = "light.azimuth_deg=0,90"\n'
+     'materials = ["Marbel"]', "sweeps[0].materials[0]"),
+    ("two sweeps, one name", 'scenes = ["S"]\n' + '[[sweeps]]\nname = "w"\nscene = "S"\nvary = "light.azimuth_deg=0,90"\n' * 2,
+     "sweeps[1].name"),
+    ("sweep value repeated", 'scenes = ["S"]\n[[sweeps]]\nname = "w"\nscene = "S"\nvary = "light.azimuth_deg=0,90,0"\n',
+     "given more than once"),
+    ("scene twice", 'scenes = ["S", "S"]', "scenes[1]"),
+    ("variant twice", 'scenes = ["S"]\nvariants = ["paper", "paper"]', "variants[1]"),
+    ("material twice", 'scenes = ["S"]\nmaterials = ["Skin1", "Skin1"]', "materials[1]"),
+    ("no method", 'scenes = ["S"]\nvariants = []', "variants"),
 ]
 
 
@@ -232,9 +258,32 @@ def test_bad_suites_exit_2_naming_the_key(tmp_path, what, text, key):
         p.write_bytes(b"\xff\xfe\x00" * 100)
     else:
         p.write_text(text.replace('"S"', f'"{good.name}"'))
-    r = _run(["report", "--suite", str(p), "--out", str(tmp_path / "r"), "--history", str(tmp_path / "h.sqlite")])
+    for extra in ([], ["--dry-run"]):   # the dry run checks what the run checks
+        r = _run(["report", "--suite", str(p), "--out", str(tmp_path / "r"), "--history", str(tmp_path / "h.sqlite")] + extra)
+        assert r.exit_code == 2, r.output
+        assert "suite.toml" in r.output and key in r.output, r.output
+    assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())
+
+
+def test_two_scenes_with_one_name_are_refused_naming_both_files(tmp_path):
+    """a/x.toml and b/x.toml would share one set of images (the page would show the second twice)."""
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        (tmp_path / sub / "x.toml").write_text(GOOD)
+    p = tmp_path / "suite.toml"
+    p.write_text('scenes = ["a/x.toml", "b/x.toml"]\n')
+    r = _run(["report", "--suite", str(p), "--out", str(tmp_path / "r"), "--dry-run"])
     assert r.exit_code == 2, r.output
-    assert "suite.toml" in r.output and key in r.output, r.output
+    assert "a/x.toml" in r.output and "b/x.toml" in r.output and "name" in r.output, r.output
+
+
+def test_sweep_steps_equal_to_six_digits_are_named_apart():
+    from harness.pipeline import sweep
+
+    vals = sweep.parse_values("0.1,0.1000001,0.2")
+    d = sweep.step_digits(vals)
+    assert len({sweep.step_name("s", "light.azimuth_deg", v, d) for v in vals}) == 3
+    assert sweep.step_name("s", "light.azimuth_deg", 0.25, sweep.step_digits([0.25, 0.5])) == "s-azimuth_deg0.25"
 
 
 @pytest.mark.parametrize("kind", ["corrupt", "other schema", "directory", "missing"])
@@ -256,7 +305,7 @@ def test_bad_history_databases_exit_2(tmp_path, kind):
 
 
 def test_matrix_size():
-    n = len(SPEC_CASES) + len(CLI_CASES) + len(VARIANT_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4 + 3 + 1 + 4 + 2
+    n = len(SPEC_CASES) + len(CLI_CASES) + len(VARIANT_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4 + 3 + 1 + 4 + 2 + 2
     print(f"bad-input matrix: {n} cases")
     assert n >= 45
 

@@ -81,12 +81,17 @@ def flip(test, ref, mask, names=("test", "reference")) -> dict:
     t, r = _pair(test, ref, names)
     if not (r > 0).any():
         raise ImageError(f"{names[1]}: all pixels are zero; FLIP's HDR exposure range is undefined")
-    fmap, _, params = flip_evaluator.evaluate(r.astype(np.float32), t.astype(np.float32), "HDR",
+    # HDR-FLIP chooses its exposures from the reference, so it is invariant to scaling both images
+    # (to 1e-7, measured from 1e-5 to 1e3); FLIP's own code aborts the process when a near-black
+    # reference (1e-9) gives it an empty exposure range, so the pair is divided by the reference's
+    # maximum first
+    scale = float(r.max())
+    fmap, _, params = flip_evaluator.evaluate((r / scale).astype(np.float32), (t / scale).astype(np.float32), "HDR",
                                                 inputsRGB=False, applyMagma=False)
     fmap = np.asarray(fmap).reshape(r.shape[:2])
     fmap = np.asarray(fmap, np.float64)
     return {"value": float(fmap[mask].mean()) if mask.any() else float("nan"), "map": fmap,
-            "params": {"mode": "HDR", **{k: (float(v) if isinstance(v, (int, float, np.number)) else v) for k, v in dict(params).items()}}}
+            "params": {"mode": "HDR", "normalised_by": scale, **{k: (float(v) if isinstance(v, (int, float, np.number)) else v) for k, v in dict(params).items()}}}
 
 
 def pointwise(test, ref, mask, names=("test", "reference")) -> dict:

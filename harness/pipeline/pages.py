@@ -135,12 +135,11 @@ def column_header(field: str, suffix: str = "") -> markupsafe.Markup:
 
 
 def write_page(out_dir: Path, context: dict) -> None:
-    """index.html (jinja2, templates/report.html) and the viewer's script beside it."""
-    import shutil
-
+    """index.html (jinja2, templates/report.html) and the viewer's script beside it, both written
+    atomically (renamed over whatever is there: a link planted at either name is replaced, never
+    followed)."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(viewer.TEMPLATES_DIR), autoescape=True)
     html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, exists=lambda rel: (out_dir / rel).is_file(),
                                                   th=column_header, **context)
-    shutil.copyfile(viewer.VIEWER_JS, out_dir / "viewer.js")
-    (out_dir / "viewer.js").chmod(0o644)
+    images.write_atomic(out_dir / "viewer.js", Path(viewer.VIEWER_JS).read_bytes())
     images.write_atomic(out_dir / "index.html", html)

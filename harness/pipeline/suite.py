@@ -97,6 +97,70 @@ class SuiteSpec(spec_mod._Strict):
         return tuple(materials_mod.check_name(m) for m in v)
 
 
+def _refuse_repeats(p: Path, key: str, items: list) -> None:
+    """A suite that lists a scene, material or method twice would weigh it twice: refused."""
+    seen = set()
+    for i, x in enumerate(items):
+        if x in seen:
+            raise spec_mod.SpecError(p, [(f"{key}[{i}]", f"{x} is listed twice; list each once")])
+        seen.add(x)
+
+
+def check_scene_names_apart(scene_paths: list, error) -> None:
+    """Scenes whose names (the `name` key, else the file's stem) are equal would share one set of
+    output files, the second overwriting the first: `error(message)` is raised, naming both files
+    and the fix. The specs are read without their meshes (cheap)."""
+    by_name = {}
+    for s in scene_paths:
+        name = spec_mod.load(s, check_mesh=False).name
+        if name in by_name:
+            raise error(f"{by_name[name]} and {s} are both named {name!r}, so their images and page sections "
+                        "would be one; give one of them another `name = \"...\"` (or rename its file)")
+        by_name[name] = s
+
+
+def _resolve_methods(p: Path, key: str, variants: list, renderers: dict) -> None:
+    try:
+        methods.resolve_all(variants, renderers, p.parent.resolve())
+    except spec_mod.SpecError:
+        raise
+    except HarnessError as e:
+        raise spec_mod.SpecError(p, [(key, str(e))]) from None
+
+
+def _load_sweeps(p: Path, ss: SuiteSpec, renderers: dict) -> list:
+    """The [[sweeps]] entries checked as completely as the run will check them, before any work:
+    names (apart from each other), KEY=VALUES, the scene file, the methods and materials."""
+    sweeps, seen = [], {}
+    for i, sw in enumerate(ss.sweeps):
+        where = f"sweeps[{i}]"
+        try:
+            names.check(sw.name, "name")
+            sweep_mod.parse_vary(sw.vary)
+        except HarnessError as e:
+            raise spec_mod.SpecError(p, [(where, str(e))]) from None
+        if sw.name in seen:
+            raise spec_mod.SpecError(p, [(f"{where}.name", f"{sw.name!r} is also the name of sweeps[{seen[sw.name]}]: "
+                                                          "the two would share one folder; name them apart")])
+        seen[sw.name] = i
+        sp = (p.parent / sw.scene).resolve()
+        if not sp.is_file():
+            raise spec_mod.SpecError(p, [(f"{where}.scene", f"{sp}: no such scene file")])
+        if sw.variants is not None:
+            if not sw.variants:
+                raise spec_mod.SpecError(p, [(f"{where}.variants", "empty: name at least one method, or leave the key "
+                                                                   "out to use the suite's")])
+            _refuse_repeats(p, f"{where}.variants", list(sw.variants))
+            _resolve_methods(p, f"{where}.variants", list(sw.variants), renderers)
+        for j, m in enumerate(sw.materials or ()):
+            try:
+                materials_mod.check_name(m)
+            except (HarnessError, ValueError) as e:
+                raise spec_mod.SpecError(p, [(f"{where}.materials[{j}]", str(e))]) from None
+        sweeps.append(sw.model_copy(update={"scene": str(sp)}))
+    return sweeps
+
+
 def load_suite(name_or_path: str) -> Suite:
     p = Path(name_or_path)
     if not p.suffix:
@@ -111,6 +175,10 @@ def load_suite(name_or_path: str) -> Suite:
     for s in scenes:
         if not Path(s).is_file():
             raise spec_mod.SpecError(p, [("scenes", f"{s}: no such scene file")])
+    _refuse_repeats(p, "scenes", scenes)
+    _refuse_repeats(p, "materials", list(ss.materials))
+    _refuse_repeats(p, "variants", list(ss.variants))
+    check_scene_names_apart(scenes, lambda msg: spec_mod.SpecError(p, [("scenes", msg)]))
     renderers = {}
     for i, r in enumerate(ss.renderers):
         try:
@@ -121,24 +189,11 @@ def load_suite(name_or_path: str) -> Suite:
         except HarnessError as e:
             raise spec_mod.SpecError(p, [(f"renderers[{i}]", str(e).split(": ", 2)[-1])]) from None
     variants = list(ss.variants) + [n for n in renderers if n not in ss.variants]
-    try:
-        methods.resolve_all(variants, renderers, p.parent.resolve())
-    except spec_mod.SpecError:
-        raise
-    except HarnessError as e:
-        raise spec_mod.SpecError(p, [("variants", str(e))]) from None
-    sweeps = []
-    for i, sw in enumerate(ss.sweeps):
-        where = f"sweeps[{i}]"
-        try:
-            names.check(sw.name, "name")
-            sweep_mod.parse_vary(sw.vary)
-        except HarnessError as e:
-            raise spec_mod.SpecError(p, [(where, str(e))]) from None
-        sp = (p.parent / sw.scene).resolve()
-        if not sp.is_file():
-            raise spec_mod.SpecError(p, [(f"{where}.scene", f"{sp}: no such scene file")])
-        sweeps.append(sw.model_copy(update={"scene": str(sp)}))
+    if not variants:
+        raise spec_mod.SpecError(p, [("variants", "no method to compare: name at least one (e.g. variants = "
+                                                  "[\"paper\"]) or declare a [[renderers]] entry")])
+    _resolve_methods(p, "variants", variants, renderers)
+    sweeps = _load_sweeps(p, ss, renderers)
     try:
         ladder = prof.parse_models(",".join(ss.profiles)) if ss.profiles else None
     except ValueError as e:

@@ -61,6 +61,10 @@ def parse_values(text: str) -> list[float]:
         raise HarnessError(f"--vary values {text!r}: give {form}, with finite numbers")
     if len(vals) > MAX_STEPS:
         raise HarnessError(f"--vary values {text!r}: {len(vals)} steps; at most {MAX_STEPS}")
+    repeated = sorted({v for v in vals if vals.count(v) > 1})
+    if repeated:
+        raise HarnessError(f"--vary values {text!r}: {', '.join(f'{v:g}' for v in repeated)} given more than once; "
+                           "give each value once (a repeated step would be rendered and weighed twice)")
     return [float(v) for v in vals]
 
 
@@ -108,9 +112,20 @@ def step_dict(scene, key: str, value: float) -> dict:
     return d
 
 
-def step_name(base: str, key: str, value: float) -> str:
+def step_name(base: str, key: str, value: float, digits: int = 6) -> str:
+    """A step's scene name: the base scene's, the varied field and the value to `digits`
+    significant digits (plan_steps takes as many as keep every step's name apart)."""
     short = key.split(".", 1)[1].replace(".", "_")
-    return f"{base}-{short}{value:g}"
+    return f"{base}-{short}{value:.{digits}g}"
+
+
+def step_digits(values: list[float]) -> int:
+    """The fewest significant digits (6 at least) at which the values' names differ: 0.1 and
+    0.1000001 are named apart instead of sharing one step's files. parse_values refuses repeats."""
+    for d in range(6, 18):
+        if len({f"{v:.{d}g}" for v in values}) == len(values):
+            return d
+    return 17
 
 
 def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list[tuple[float, Path]]:
@@ -121,8 +136,9 @@ def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list
     steps_dir = Path(out_dir) / "steps"
     steps_dir.mkdir(parents=True, exist_ok=True)
     out = []
+    digits = step_digits(values)
     for v in values:
-        name = step_name(base.name, key, v)
+        name = step_name(base.name, key, v, digits)
         d = step_dict(base, key, v)
         d["name"] = name
         p = steps_dir / f"{name}.toml"

@@ -434,14 +434,26 @@ def _build_geometry(scene, require_closed: bool) -> Geometry:
     return Geometry(v, f, n, world, source, rep)
 
 
+CAMERA_SURFACE_TOL = 1e-4   # of the object's largest extent: closer counts as on the surface
+
+
 def _refuse_camera_inside(scene, world: trimesh.Trimesh, source: str) -> None:
     """A camera inside the medium sees no surface: the renderers model light leaving through the
-    boundary towards an outside camera, so such a scene is refused (SpecError, camera.origin_mm)."""
+    boundary towards an outside camera, so such a scene is refused (SpecError, camera.origin_mm).
+    A camera on the surface (within CAMERA_SURFACE_TOL of the object's size) is refused alike: its
+    rays start on the boundary, and which side they start on is float rounding."""
     o = np.asarray(scene.camera.origin_mm, float)
     lo, hi = world.bounds
-    if np.all(o > lo) and np.all(o < hi) and world.is_watertight:
-        if bool(world.contains(o[None])[0]):
-            raise SpecError(scene.source_file, [(
-                "camera.origin_mm", f"{list(scene.camera.origin_mm)} is inside the object ({source}); move the "
-                                    "camera outside it (the renderers model light leaving the object towards an "
-                                    "outside camera)")])
+    tol = CAMERA_SURFACE_TOL * float(world.extents.max())
+    where = None
+    if np.all(o > lo - tol) and np.all(o < hi + tol):
+        closest = trimesh.triangles.closest_point(world.triangles, np.broadcast_to(o, (len(world.faces), 3)))
+        if float(np.linalg.norm(closest - o, axis=1).min()) <= tol:
+            where = "on the object's surface"
+        elif world.is_watertight and bool(world.contains(o[None])[0]):
+            where = "inside the object"
+    if where:
+        raise SpecError(scene.source_file, [(
+            "camera.origin_mm", f"{list(scene.camera.origin_mm)} is {where} ({source}); move the "
+                                "camera outside it (the renderers model light leaving the object towards an "
+                                "outside camera)")])

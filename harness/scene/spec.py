@@ -43,6 +43,14 @@ Vec3 = tuple[float, float, float]
 # Every number in a spec must be finite and at most this large in magnitude (mm, 1/mm, W/m^2...):
 # beyond it float32 renderers overflow or lose every significant digit.
 MAX_MAGNITUDE = 1e9
+# The renderers compute in float32. A positive coefficient below COEFF_MIN_PER_MM (after density)
+# or an irradiance channel below IRRADIANCE_MIN would reach float32's denormals in the transport's
+# products (1e-300 is 0 in float32: an albedo of 0); radiance is linear in irradiance, so nothing
+# is lost by using larger values. FLOAT32_SPAN: the largest distance from the origin, in object
+# sizes, at which float32 still resolves a thousandth of the object (its ulp is 1.2e-7 of the value).
+COEFF_MIN_PER_MM = 1e-20
+IRRADIANCE_MIN = 1e-12
+FLOAT32_SPAN = 1e4
 # The diffuse-Fresnel fit F_dr (Egan & Hilgeman, used by Jensen's dipole) leaves [0, 1] above
 # eta ~ 3.9, where A and the dipole turn negative; the spec accepts what the model covers.
 ETA_MAX = 3.0
@@ -161,6 +169,13 @@ class MaterialSpec(_Strict):
         if max(mat.sigma_s_prime_per_mm) + max(mat.sigma_a_per_mm) > 1e6:
             raise ValueError("sigma_s' + sigma_a times density exceeds 1e6 per mm (a mean free path below "
                              "1 nm): lower `density` or the coefficients")
+        tiny = [f"{k}[{i}] = {x:g}" for k, v in (("sigma_s_prime_per_mm", mat.sigma_s_prime_per_mm),
+                                                 ("sigma_a_per_mm", mat.sigma_a_per_mm))
+                for i, x in enumerate(v) if 0 < x < COEFF_MIN_PER_MM]
+        if tiny:
+            raise ValueError(f"{', '.join(tiny)} (times density) is below {COEFF_MIN_PER_MM:g} per mm, which the "
+                             "renderers' float32 arithmetic cannot carry (1e-300 is 0 in float32, an albedo of 0): "
+                             f"use 0 for no absorption, or at least {COEFF_MIN_PER_MM:g}")
         return mat
 
     @model_validator(mode="after")
@@ -248,6 +263,11 @@ class LightSpec(_Strict):
     def _nonneg(cls, v):
         if any(not (x >= 0 and math.isfinite(x)) for x in v) or max(v) <= 0:
             raise ValueError("irradiance must be >= 0 per channel and not all zero")
+        tiny = [f"{x:g}" for x in v if 0 < x < IRRADIANCE_MIN]
+        if tiny:
+            raise ValueError(f"{', '.join(tiny)} is below {IRRADIANCE_MIN:g}: the renderers' float32 transport would "
+                             "underflow to black; radiance is linear in irradiance, so use 0 or a value near 1 and "
+                             "scale the images")
         return v
 
 
@@ -305,6 +325,20 @@ class Scene(_Strict):
         if names.problem(v):
             raise ValueError(names.problem(v) + " (the scene's name, default the file's stem, names its outputs)")
         return v
+
+    @model_validator(mode="after")
+    def _float32_resolves_the_object(self):
+        sizes = self.object.size_mm if isinstance(self.object.size_mm, tuple) else (self.object.size_mm,)
+        size = max(sizes)
+        for key, v in (("object.position_mm", self.object.position_mm), ("camera.origin_mm", self.camera.origin_mm),
+                       ("camera.target_mm", self.camera.target_mm)):
+            far = max(abs(x) for x in v)
+            if far > FLOAT32_SPAN * size:
+                raise ValueError(f"{key} = {list(v)} lies {far / size:.3g} object sizes from the origin; beyond "
+                                 f"{FLOAT32_SPAN:g} the renderers' float32 positions cannot resolve the {size:g} mm "
+                                 "object (their spacing there exceeds a thousandth of it): move the scene near the "
+                                 "origin (only relative positions matter)")
+        return self
 
     @model_validator(mode="after")
     def _rough_needs_an_interface(self):
