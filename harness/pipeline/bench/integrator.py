@@ -16,7 +16,9 @@ sampler does (`tsmh bench --integrator SCENE`), measured on the scene at a small
 - `channels`: uniform free-flight channel probabilities against those chosen from pilot passes;
 - `speed`: time to 2% and 1% noise, the old integrator (grid and channels before the speed work)
   against today's, at the scene's own resolution;
-- `lanes`: lane use and seconds per pass, Mitsuba's loop against path regeneration.
+- `lanes`: lane use and seconds per pass, Mitsuba's loop against path regeneration;
+- `guiding`: guided camera walks (the config's `guiding`) against classical ones: speed-up to
+  equal noise, the top-1% tail share, vertices per sample, z per quadrant and channel.
 
 Every row is measured in one process, alternating the configurations, after a warm-up render
 that builds the tables and compiles the kernel."""
@@ -388,5 +390,12 @@ def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     return rows
 
 
+def guiding(scene_path, material: str, **kw) -> list[dict]:
+    """Guided camera walks against classical ones (harness/pipeline/bench/guiding.py)."""
+    from harness.pipeline.bench import guiding as bench_guiding
+
+    return bench_guiding.guiding(scene_path, material, **kw)
+
+
 WHAT = {"grids": grids, "parts": parts, "variance": variance, "strategies": strategies, "samplers": samplers,
-        "channels": channels, "speed": speed, "lanes": lanes}
+        "channels": channels, "speed": speed, "lanes": lanes, "guiding": guiding}

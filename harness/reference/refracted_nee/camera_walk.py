@@ -20,10 +20,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from harness.reference.refracted_nee import path_classes
+from harness.reference.refracted_nee import guiding, path_classes
 from harness.reference.refracted_nee.connections import CameraVertex
 from harness.reference.refracted_nee.light_walk import Segment
-from harness.reference.refracted_nee.primitives import channel_of, channel_value, color3, fresnel_direction
+from harness.reference.refracted_nee.primitives import channel_of, channel_value, color3, fresnel_direction, vec3
 
 NO_DEPTH_CAP = 2 ** 31 - 1
 
@@ -46,6 +46,25 @@ class CameraPath:
     from_medium: mi.Bool
     flags: mi.UInt32 | None = None
     L_classes: tuple = ()
+    guide: "Guide | None" = None
+
+
+@dataclass
+class Guide:
+    """A guided camera path's state (`guiding.py`): the outward normal at its last entry point,
+    the current flight's cosines to the entry and light guides, the technique the path was drawn
+    with (for all its vertices), the drawn channel's Dwivedi constants nu and L, and the path's
+    density per channel under the two guided techniques (CameraPath.p is the classical one's;
+    all three are normalised together)."""
+
+    entry: mi.Vector3f
+    mu_entry: mi.Float
+    mu_light: mi.Float
+    technique: mi.UInt32
+    nu: mi.Float
+    L: mi.Float
+    p_entry: mi.Color3f
+    p_light: mi.Color3f
 
 
 class CameraWalk:
@@ -54,9 +73,17 @@ class CameraWalk:
         ch = channel_of(sampler.next_1d(active), qch)
         sig_c = channel_value(ch, self.data.st)
         classes = self.config.path_classes
+        guide = None
+        if self.config.guiding:
+            u = sampler.next_1d(active)
+            w0, w1, _ = guiding.GUIDE_MIX
+            tech = dr.select(u < w0, mi.UInt32(0), dr.select(u < w0 + w1, mi.UInt32(1), mi.UInt32(2)))
+            guide = Guide(mi.Vector3f(0.0, 0.0, 1.0), mi.Float(0.0), mi.Float(0.0), tech,
+                          mi.Float(channel_value(ch, self.data.guide["nu"])), mi.Float(channel_value(ch, self.data.guide["L"])),
+                          mi.Color3f(1.0), mi.Color3f(1.0))
         return CameraPath(mi.Color3f(0.0), mi.Color3f(1.0), mi.Color3f(1.0), mi.Bool(False), mi.UInt32(0),
                           mi.UInt32(0), mi.Float(sig_c), mi.Bool(False), mi.UInt32(0) if classes else None,
-                          path_classes.no_parts() if classes else ())
+                          path_classes.no_parts() if classes else (), guide)
 
     def _path_step(self, scene, sampler, ray, active, path: CameraPath, seg: Segment, qch):
         """One vertex of a camera path (a free flight or a surface event), as straight-line code on
@@ -75,12 +102,52 @@ class CameraWalk:
             path.L_classes = tuple(Lc + dr.select(scatter & active, path.f * c * k, 0.0)
                                    for Lc, c in zip(path.L_classes, parts))
         path.L = path.L + dr.select(scatter & active, path.f * nee * k, 0.0)
-        wo_phase = mi.warp.square_to_uniform_sphere(sampler.next_2d(active))
+        wo_phase = self._scatter_direction(sampler, path, scatter & active)
         d_surf, active = self._surface_event(sampler, si, ray, active, (scatter, surface), path)
         ray = dr.select(scatter, mi.Ray3f(x, wo_phase), si.spawn_ray(d_surf))
         path.from_medium = mi.Bool(scatter)
         active = self._roulette(sampler, active, path, pmean)
         return ray, active
+
+    def _scatter_direction(self, sampler, path: CameraPath, scatter):
+        """The direction out of a scattering vertex: isotropic, or (guiding) drawn by the path's
+        technique, whose cosines to both guides the next flight's densities need."""
+        if path.guide is None:
+            return mi.warp.square_to_uniform_sphere(sampler.next_2d(scatter))
+        g = path.guide
+        u_dir = sampler.next_2d(scatter)
+        to_light = -vec3(self.data.light)
+        axis = dr.select(g.technique == 1, g.entry, to_light)
+        guided = guiding.direction_about(axis, guiding.sample_cosine(u_dir.x, g.nu, g.L), u_dir.y)
+        wo = dr.select(g.technique == 0, mi.warp.square_to_uniform_sphere(u_dir), guided)
+        g.mu_entry = dr.select(scatter, dr.dot(wo, g.entry), g.mu_entry)
+        g.mu_light = dr.select(scatter, dr.dot(wo, to_light), g.mu_light)
+        return wo
+
+    def _flight_coefficient(self, path: CameraPath):
+        """The drawn channel's free-flight coefficient for the current flight: sigma_t, or (a
+        guided path's flight out of a scattering vertex) Dwivedi's sigma_t (1 - mu / nu)."""
+        g = path.guide
+        if g is None:
+            return path.sig_c
+        mu = dr.select(g.technique == 1, g.mu_entry, g.mu_light)
+        stretch = dr.select(path.from_medium & (g.technique != 0), 1.0 - mu / g.nu, 1.0)
+        return path.sig_c * stretch
+
+    def _guided_densities(self, path: CameraPath, scatter, tt_inside, plain):
+        """The flight's density per channel under the two guided techniques (per unit length at a
+        collision, a probability at the surface), relative to an isotropic direction; `plain`
+        (the classical density) where the flight does not leave a scattering vertex."""
+        g = path.guide
+        sig_t = color3(self.data.st)
+        nu, L = color3(self.data.guide["nu"]), color3(self.data.guide["L"])
+        out = []
+        for mu in (g.mu_entry, g.mu_light):
+            s = sig_t * (1.0 - mu / nu)
+            e = dr.exp(-s * tt_inside)
+            d = guiding.relative_pdf(mu, nu, L) * dr.select(scatter, s * e, e)
+            out.append(dr.select(path.from_medium, d, plain))
+        return out
 
     def _flight(self, si, sampler, ray, active, path: CameraPath, qch):
         """The free flight inside (channel sig_c) against the surface hit: which happens, the
@@ -89,21 +156,36 @@ class CameraWalk:
         sig_s, sig_t = color3(self.data.ss), color3(self.data.st)
         hit = si.is_valid()
         u = sampler.next_1d(active)
-        t_free = dr.select(path.inside, -dr.log(1.0 - u) / path.sig_c, dr.inf)
+        t_free = dr.select(path.inside, -dr.log(1.0 - u) / self._flight_coefficient(path), dr.inf)
         scatter = active & path.inside & (t_free < si.t)
         surface = active & ~scatter & hit
         active = active & (scatter | surface)
         tt = dr.select(scatter, t_free, si.t)
-        tr = dr.exp(-sig_t * dr.select(path.inside & active, tt, 0.0))
+        tt_inside = dr.select(path.inside & active, tt, 0.0)
+        tr = dr.exp(-sig_t * tt_inside)
         f = path.f * dr.select(scatter, sig_s * tr, tr)
-        p = path.p * dr.select(scatter, sig_t * tr, tr)
+        plain = dr.select(scatter, sig_t * tr, tr)
+        p = path.p * plain
+        g = path.guide
         m = dr.maximum(dr.maximum(p.x, p.y), p.z)
+        if g is not None:
+            d_entry, d_light = self._guided_densities(path, scatter, tt_inside, plain)
+            pe, pl = g.p_entry * d_entry, g.p_light * d_light
+            m = dr.maximum(m, dr.maximum(dr.max(pe), dr.max(pl)))
         good = m > 0
         active &= good
         scale = dr.select(good, 1.0 / m, 0.0)
         path.f = f * scale
         path.p = p * scale
-        pmean = qch[0] * path.p.x + qch[1] * path.p.y + qch[2] * path.p.z
+
+        def mixed(c):
+            return qch[0] * c.x + qch[1] * c.y + qch[2] * c.z
+
+        pmean = mixed(path.p)
+        if g is not None:   # one-sample MIS over the techniques, per path (weights GUIDE_MIX)
+            g.p_entry, g.p_light = pe * scale, pl * scale
+            w0, w1, w2 = guiding.GUIDE_MIX
+            pmean = w0 * pmean + w1 * mixed(g.p_entry) + w2 * mixed(g.p_light)
         return scatter, surface, active, tt, pmean
 
     def _vertex_terms(self, scene, sampler, v: CameraVertex, lit, seg: Segment, qch):
@@ -160,6 +242,8 @@ class CameraWalk:
             active &= ~(surface & (path.n_scat == 0) & (refl | path.inside))
         d_surf = fresnel_direction(ray.d, si.n, cos_i, cos_t, eta_ti, refl)
         path.f = path.f * dr.select(surface & ~refl, eta_ti * eta_ti, 1.0)
+        if path.guide is not None:   # the entry guide: the outward normal where the path last came in
+            path.guide.entry = dr.select(surface & active & ~refl & ~path.inside, si.n, path.guide.entry)
         if path.flags is not None:
             path.flags = path_classes.after_event(path.flags, path.inside, refl, surface & active)
         path.inside = dr.select(surface & ~refl, ~path.inside, path.inside)

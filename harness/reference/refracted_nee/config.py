@@ -28,6 +28,7 @@ mesh's convexity (`Strategies.of`).
 | term_roulette | bool or None | roulette the ray casts of faint beam terms; None: on for non-convex objects |
 | regenerate | bool | path regeneration (PATHS_PER_LANE paths per SIMD lane); off: Mitsuba's loop |
 | paths_per_lane | int >= 1 | paths per lane under regeneration |
+| guiding | bool | guided camera walks (`guiding.py`: Dwivedi sampling toward the entry point and the light, MIS with the classical sampling); same expectation, other variance |
 | path_classes | bool | also tally the image by light-path class (PATH_CLASSES; AOVs of the camera part, class images of the light-traced part): the same paths and random numbers, so the image is unchanged |
 """
 from __future__ import annotations
@@ -159,6 +160,7 @@ class IntegratorConfig:
     regenerate: bool = False
     paths_per_lane: int = PATHS_PER_LANE
     path_classes: bool = False
+    guiding: bool = False
     diagnostics: Diagnostics = field(default_factory=Diagnostics)
 
     def __post_init__(self):

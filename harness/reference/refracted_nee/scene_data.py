@@ -13,6 +13,7 @@ import numpy as np
 
 from harness.reference.beam_cache import camera_grid_for, tables_for
 from harness.reference.beams import PRUNE
+from harness.reference.refracted_nee import guiding
 from harness.reference.refracted_nee.config import Camera, IntegratorConfig
 from harness.reference.refracted_nee.primitives import floats, uints
 
@@ -102,6 +103,7 @@ class SceneData:
         t = self.tables
         self.ss = [float(c) for c in cfg.sigma_s]
         self.st = [float(c) for c in cfg.sigma_t]
+        self.guide = guiding.channel_constants(self.ss, self.st)   # Dwivedi's nu and L per channel
         self.light = [float(c) for c in cfg.light_dir]
         self.irradiance = [float(c) for c in cfg.irradiance]
         self.eta = float(cfg.eta)
