@@ -99,7 +99,38 @@ def test_the_error_split_adds_up_to_the_signed_error(tmp_path):
         assert [row["profile"] for row in rec["profile_ladder"]] == list(profiles.NAMES)
         for k in ("profile_error_flip", "geometry_error_flip", "noise_floor_profile_flip"):
             assert isinstance(rec[k], float)
+        # the parts as gateable metrics, each with its own floor
+        assert rec["profile_signed"] == pytest.approx(np.abs(sp["profile"]).max())
+        assert rec["geometry_signed"] == pytest.approx(np.abs(sp["geometry"]).max())
+        assert rec["noise_floor_geometry_signed"] == pytest.approx(2 * max(sp["noise"]["geometry"]))
+        assert rec["approx_flip"] == rec["approx_error_flip"]
+        assert rec["approx_signed"] > 0 and 0 <= rec["noise_floor_approx_signed"] < rec["approx_signed"]
     assert "best sphere/Marble by signed:" in r.output
+
+
+def test_the_approximation_part_gates_apart_from_the_model(tmp_path):
+    """`--fail approx_signed=...` judges the method against the integral of its own profile,
+    beside that integral's own floor: a threshold between the floor and paper's approximation
+    error fails it (exit 1, the line names the part), one above passes it, whatever the model's
+    error (not gated: signed=off)."""
+    import json
+
+    from tests.conftest import ROOT
+
+    args = ["compare", str(ROOT / "scenes" / "sphere.toml"), "--variants", "paper", "--no-render-missing",
+            "--out", str(tmp_path / "o")]
+    loose = CliRunner().invoke(main, args + ["--fail", "approx_signed=0.9,approx_flip=0.9,signed=off",
+                                             "--json", str(tmp_path / "r.json")])
+    assert loose.exit_code == 0, loose.output
+    assert "PASS sphere/Marble/paper" in loose.output, loose.output
+    rec = json.loads((tmp_path / "r.json").read_text())[0]
+    value, floor = rec["approx_signed"], rec["noise_floor_approx_signed"]
+    assert value > 2 * floor, (value, floor)   # paper's own error is resolved by these committed references
+    tight = CliRunner().invoke(main, args + ["--fail", f"approx_signed={value / 2:.6f},signed=off"])
+    assert tight.exit_code == 1, tight.output
+    assert "FAIL sphere/Marble/paper" in tight.output and "approx_signed=" in tight.output, tight.output
+    assert thresholds.parse_gate("geometry_signed=0.3,profile_signed=0.2", "flip") == {
+        "geometry_signed": 0.3, "profile_signed": 0.2}
 
 
 def test_signed_metric_and_its_floor_are_in_every_comparison():

@@ -31,13 +31,38 @@ METRICS: dict[str, Metric] = {m.name: m for m in [
 ]}
 
 
+# The parts of the error split (harness/pipeline/compare.py, split_fields), gateable like the
+# image metrics: a nightly can gate the part an implementer controls (the approximation: the method
+# against the exact integral of its own profile) apart from the model's parts. Each record holds
+# the value under the metric's name and its floor under noise_floor_<name>: for approx_* the same
+# metric between the halves of that integral; for profile_signed and geometry_signed two standard
+# errors of the part (the largest over R, G, B). Not image metrics: compare's tables and ranks
+# read METRICS only.
+PART_METRICS: dict[str, Metric] = {m.name: m for m in [
+    Metric("approx_flip", "approx FLIP", True, True, 4, "FLIP of the method against the exact integral of its own "
+                                                        "profile (the dipole for TSM variants without a profile "
+                                                        "switch): what its implementation, not its model, gets wrong"),
+    Metric("approx_signed", "approx |signed|", True, True, 4, "the largest absolute signed relative error over R, G, "
+                                                              "B of the method against the exact integral of its own "
+                                                              "profile"),
+    Metric("profile_signed", "profile |signed|", True, True, 4, "the largest absolute profile part of the signed split "
+                                                                "(the integral with the method's profile against the "
+                                                                "integral with `exact`), over R, G, B"),
+    Metric("geometry_signed", "geometry |signed|", True, True, 4, "the largest absolute geometry part of the signed "
+                                                                  "split (the integral with `exact` against the path "
+                                                                  "tracer), over R, G, B"),
+]}
+GATEABLE: dict[str, Metric] = {**METRICS, **PART_METRICS}
+
+
 def tracked() -> tuple[str, ...]:
-    """Names of the metrics stored in the history and gated, in registry order."""
-    return tuple(m.name for m in METRICS.values() if m.tracked)
+    """Names of the metrics stored in the history and gated (image metrics, then the split's
+    parts), in registry order."""
+    return tuple(m.name for m in GATEABLE.values() if m.tracked)
 
 
 def higher_is_worse(name: str) -> bool:
-    return METRICS[name].higher_is_worse
+    return GATEABLE[name].higher_is_worse
 
 
 def noise_margin(name: str, floor) -> float:
@@ -50,4 +75,4 @@ def noise_margin(name: str, floor) -> float:
 
 
 def titles() -> dict[str, str]:
-    return {m.name: m.title for m in METRICS.values()}
+    return {m.name: m.title for m in GATEABLE.values()}

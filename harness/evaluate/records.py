@@ -112,6 +112,17 @@ class Record(BaseModel):
     flag_recall_geometry: Optional[float] = Field(None, description="concavity flags' recall on those pixels")
     profile_ladder: Optional[list] = Field(None, description=(
           'every integrated profile against the path tracer, per scene x material'))
+    approx_flip: Optional[float] = Field(None, description=(
+          'approx_error_flip under its gateable name (metric_registry.PART_METRICS)'))
+    approx_signed: Optional[float] = Field(None, title='approx |signed|', description=(
+          "the largest absolute signed relative error over R, G, B against the exact integral of the "
+          "method's own profile: the part an implementer controls (gateable)"))
+    noise_floor_approx_signed: Optional[float] = Field(None, description=(
+          'the same between the halves of that integral'))
+    profile_signed: Optional[float] = Field(None, description='the largest absolute profile part of split_signed (gateable)')
+    noise_floor_profile_signed: Optional[float] = Field(None, description="two standard errors of that part")
+    geometry_signed: Optional[float] = Field(None, description='the largest absolute geometry part of split_signed (gateable)')
+    noise_floor_geometry_signed: Optional[float] = Field(None, description="two standard errors of that part")
     noise_floor_approx_flip: Optional[float] = Field(None, title='its floor', description=(
           "FLIP noise floor of the integral the approximation part is measured against (the method's "
           'own profile)'))

@@ -13,7 +13,12 @@ worse than its `fail` threshold, warns when worse than `warn`, and passes otherw
 - a metric that could not be computed is not a pass (FAIL).
 
 A bare number (`--fail 0.3`) gates `--metric` at that number and `signed` at DEFAULT_SIGNED, so
-the default gate always includes the signed error; write `signed=off` to leave it out."""
+the default gate always includes the signed error; write `signed=off` to leave it out.
+
+The parts of the error split gate like any metric (metric_registry.PART_METRICS: approx_flip,
+approx_signed, profile_signed, geometry_signed), each against its own floor: `--fail
+approx_signed=0.1,signed=off` fails an implementation that drifted from its own model while the
+model's error (which the implementer does not control) is reported, not gated."""
 from __future__ import annotations
 
 import math
@@ -41,9 +46,9 @@ def parse_gate(text: str | None, metric: str, option: str = "--fail") -> dict | 
             for part in text.split(","):
                 k, _, v = part.partition("=")
                 k, v = k.strip(), v.strip()
-                if k not in metric_registry.METRICS:
+                if k not in metric_registry.GATEABLE:
                     raise HarnessError(f"{option} {text!r}: unknown metric {k!r}; known: "
-                                       f"{', '.join(metric_registry.METRICS)}")
+                                       f"{', '.join(metric_registry.GATEABLE)}")
                 out[k] = None if v == "off" else float(v)
     except ValueError:
         raise HarnessError(f"{option} {text!r}: give a number, or metric=number pairs separated by commas "

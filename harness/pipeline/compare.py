@@ -264,9 +264,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "significant": bool(total.flip > a.floor["flip"]),
         "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
         "noise_floor_dipole_flip": a.dip_floor["flip"],
-        "noise_floor_approx_flip": (a.dip_floor["flip"] if own == "dipole" or own not in a.ladder else
-                                    metrics.noise_floor(*a.ladder[own].halves, coverage=a.coverage,
-                                                        what=f"the {own} integral")["flip"]),
+        **approx_fields(approx, a, own),
         "model_error_flip": model.flip if model else None,
         "model_error_rmse": model.rmse if model else None,
         **split_fields(res.image, a, meth, total.mask),
@@ -290,6 +288,26 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
     }
     rec["metrics_undefined"] = undefined_metrics_reason(total, scene)
     return {k: _fin(v) for k, v in rec.items()}, total
+
+
+def approx_fields(approx, a: "Against", own: str) -> dict:
+    """The approximation part as gateable metrics (metric_registry.PART_METRICS): the method's
+    FLIP and largest |signed| error against the exact integral of its own profile, with that
+    integral's own floors (the same metrics between its two halves)."""
+    floor = (a.dip_floor if own == "dipole" or own not in a.ladder else
+             metrics.noise_floor(*a.ladder[own].halves, coverage=a.coverage, what=f"the {own} integral"))
+    return {"approx_flip": approx.flip, "noise_floor_approx_flip": floor["flip"],
+            "approx_signed": approx.signed, "noise_floor_approx_signed": floor["signed"]}
+
+
+def _part_gates(parts: dict, noise: dict) -> dict:
+    """profile_signed and geometry_signed (the largest |part| over R, G, B) with floors of two
+    standard errors of the part (the largest over the channels)."""
+    out = {}
+    for name in ("profile", "geometry"):
+        out[f"{name}_signed"] = float(np.abs(parts[name]).max())
+        out[f"noise_floor_{name}_signed"] = float(2.0 * np.max(noise[name]))
+    return out
 
 
 def split_fields(image, a: "Against", meth, mask) -> dict:
@@ -328,6 +346,7 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
                                            "(that integral - integral with exact) + geometry (integral with exact - "
                                            "path tracer); noise: each part's standard error"},
             "dominant": dom,
+            **_part_gates(parts, {"profile": profile_n, "geometry": geometry_n}),
             "profile_error_flip": pf.flip, "geometry_error_flip": gf.flip,
             "noise_floor_profile_flip": max(int_floor(integral_p), int_floor(exact)),
             "noise_floor_geometry_flip": max(int_floor(exact), a.floor["flip"]),

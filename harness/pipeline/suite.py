@@ -85,8 +85,8 @@ class SuiteSpec(spec_mod._Strict):
         import math
 
         for k, t in v.items():
-            if k not in metric_registry.METRICS:
-                raise ValueError(f"unknown metric {k!r}; known: {', '.join(metric_registry.METRICS)}")
+            if k not in metric_registry.GATEABLE:
+                raise ValueError(f"unknown metric {k!r}; known: {', '.join(metric_registry.GATEABLE)}")
             if not (math.isfinite(t) and t >= 0):
                 raise ValueError(f"{k} = {t}: a threshold is a finite number >= 0")
         return v
