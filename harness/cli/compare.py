@@ -238,3 +238,5 @@ def _print_best(records) -> None:
         click.echo(f"best {b['scene']}/{b['material']} by {b['metric']}: {names}{tie}")
         if b.get("disagree"):
             click.echo(f"  note: {b['disagree']}")
+    for note in compare.yardstick_notes(records):
+        click.echo(f"yardstick: {note['text']}")

@@ -3,8 +3,9 @@ in-process plugins, behind one interface, so that records, Pareto, equal-error a
 treat them alike.
 
 A method name in `--variants` or a suite's `variants` is, in this order: a renderer declared with
-`--renderer-cmd`/`[[renderers]]`, a variant file (a path ending in .toml), an installed plugin
-(entry-point group `tsmh.renderers`), or a built-in TSM variant (`tsmh variants`).
+`--renderer-cmd`/`[[renderers]]`, a variant file (a path ending in .toml), a built-in yardstick
+(`lambert`: harness/methods/lambert.py, a diffuse surface a subsurface method should beat), an
+installed plugin (entry-point group `tsmh.renderers`), or a built-in TSM variant (`tsmh variants`).
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from harness.core.errors import HarnessError
 from harness.methods import external
+from harness.methods.lambert import YARDSTICKS
 from tsm_gl import variant_files
 from tsm_gl.variants import VARIANTS
 
@@ -34,9 +36,9 @@ class MethodResult:
 @dataclass(frozen=True)
 class Method:
     name: str
-    kind: str                      # "tsm" | "tsm_file" | "external" | "plugin"
+    kind: str                      # "tsm" | "tsm_file" | "external" | "plugin" | "yardstick"
     settings: dict
-    impl: object                   # a Variant, ExternalRenderer or PluginRenderer
+    impl: object                   # a Variant, ExternalRenderer, PluginRenderer or LambertRenderer
 
     @property
     def content_hash(self) -> str:
@@ -78,6 +80,8 @@ def resolve(name: str, renderers: dict | None = None, base_dir: Path | None = No
         return Method(r.name, "external", r.settings(), r)
     if variant_files.looks_like_file(name):
         return _tsm(variant_files.load(name, base_dir), "tsm_file")
+    if name in YARDSTICKS:
+        return Method(name, "yardstick", YARDSTICKS[name].settings(), YARDSTICKS[name])
     plug = external.plugins()
     if name in VARIANTS:
         if name in plug:
@@ -89,6 +93,7 @@ def resolve(name: str, renderers: dict | None = None, base_dir: Path | None = No
     extra = f"; declared renderers: {', '.join(renderers)}" if renderers else ""
     extra += f"; plugins: {', '.join(plug)}" if plug else ""
     raise HarnessError(f"unknown method {name!r}: not a TSM variant (known: {', '.join(VARIANTS)}; `tsmh variants`), "
+                       f"not a yardstick ({', '.join(YARDSTICKS)}), "
                        f"not a variant file (*.toml){extra}. Declare your own renderer with "
                        "--renderer-cmd NAME=\"cmd {scene_json} {out_exr}\"")
 

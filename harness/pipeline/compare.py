@@ -354,6 +354,37 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
 
 
 BEST_METRICS = ("flip", "rel_rmse", "signed", "ssim")
+YARDSTICK_METRICS = ("flip", "signed", "rel_rmse")
+
+
+def yardstick_notes(records: list[dict]) -> list[dict]:
+    """Per scene x material with a yardstick (`lambert`: a diffuse surface, no subsurface
+    transport): each method that is worse than it beyond the reference's noise floor, under each
+    of YARDSTICK_METRICS, as {scene, material, method, yardstick, worse_by: {metric: (method's,
+    yardstick's)}, text}. A method listed here is worse, on that case, than no subsurface model."""
+    out = []
+    for key in dict.fromkeys((r["scene"], r["material"]) for r in records):
+        case = [r for r in records if (r["scene"], r["material"]) == key]
+        for y in (r for r in case if r.get("method_kind") == "yardstick"):
+            for r in case:
+                if r.get("method_kind") == "yardstick":
+                    continue
+                worse = {}
+                for m in YARDSTICK_METRICS:
+                    v, w = r.get(m), y.get(m)
+                    if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in (v, w)):
+                        continue
+                    margin = metric_registry.noise_margin(m, r.get(f"noise_floor_{m}"))
+                    if (v - w if metric_registry.higher_is_worse(m) else w - v) > margin:
+                        worse[m] = (v, w)
+                if worse:
+                    what = ", ".join(f"{m} {v:.3f} against {w:.3f}" for m, (v, w) in worse.items())
+                    out.append({"scene": key[0], "material": key[1], "method": r["variant"], "yardstick": y["variant"],
+                                "worse_by": worse,
+                                "text": f"{key[0]}/{key[1]}: {r['variant']} is worse than the {y['variant']} yardstick "
+                                        f"(a diffuse surface, no subsurface transport) by {what}, beyond the "
+                                        "reference's noise floor"})
+    return out
 
 
 def best_methods(records: list[dict]) -> list[dict]:
@@ -441,7 +472,7 @@ def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
     arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
     m = total.mask
     exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
-    label = vname if meth.kind in ("external", "plugin") else f"tsm {vname}"
+    label = f"tsm {vname}" if meth.kind.startswith("tsm") else vname
     arts[f"strip:{vname}"] = plots.strip_png(
         out_dir / f"{stem}.strip.png",
         [(label, res.image), ("dipole", a.dip.mean), (a.ref_name, ref.mean), ("FLIP vs " + a.ref_name, fmap, 1.0),

@@ -119,7 +119,7 @@ def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
         suite=(extra or {}).get("page_title", "ad-hoc compare"), records=recs, regressions=[], worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections_of(res, out_dir), summary_plots=[], has_baseline=False, tolerance=0.0,
         regime_summary=summarise_regimes(recs), slab_rows=[], failures=res.failures, report_errors=[],
-        gate={"gated": False, "adhoc": True, "require_baseline": False}, best=compare.best_methods(recs),
+        gate={"gated": False, "adhoc": True, "require_baseline": False}, best=compare.best_methods(recs), yardsticks=compare.yardstick_notes(recs),
         data_file="records.json",
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""),
         **meta, **(extra or {})))

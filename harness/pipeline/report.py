@@ -163,7 +163,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
               "report_errors": report_errors, "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
               "regime_summary": found["regime_summary"], "slab_closed_forms": found["slab_closed_forms"],
               "failures": res.failures, "best": found["best"], "suite_gate": suite.gate or {},
-              "verdicts": found["verdicts"],
+              "verdicts": found["verdicts"], "yardsticks": found["yardsticks"],
               "sweeps": [{k: v for k, v in sw.items() if k != "records"} for sw in sweeps_done]}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -173,6 +173,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,
         regime_summary=report["regime_summary"], slab_rows=report["slab_closed_forms"], gate=gate,
         failures=res.failures, report_errors=report_errors, best=report["best"], verdicts=report["verdicts"],
+        yardsticks=report["yardsticks"],
         suite_gate=suite.gate or {}, suite_sweeps=sweeps_done,
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
     if own_folder:
@@ -190,7 +191,7 @@ def _findings(suite, recs: list[dict]) -> dict:
     regimes = sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"})
     return {"regime_summary": pages.summarise_regimes(recs),
             "slab_closed_forms": slab_table.slab_closed_forms(mats, regimes, compare.ladder_profiles(suite.profiles)),
-            "best": compare.best_methods(recs), "verdicts": verdicts}
+            "best": compare.best_methods(recs), "verdicts": verdicts, "yardsticks": compare.yardstick_notes(recs)}
 
 
 def _append_history(history_path: Path, suite_name: str, recs, meta, accept: bool, log) -> int | None:
