@@ -454,3 +454,40 @@ def test_a_failing_tsm_variant_is_a_reported_failure_and_the_run_goes_on(tmp_pat
     assert [r["variant"] for r in res.records] == ["paper", "fastest"]
     assert len(res.failures) == 1 and res.failures[0]["variant"] == "tsm_256"
     assert "GL_OUT_OF_MEMORY" in res.failures[0]["error"]
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_sigterm_kills_the_renderer_tree_and_removes_its_folder(tmp_path, sig):
+    """SIGTERM and SIGHUP unwind like SIGINT: the external renderer (in its own session) and its
+    children are killed, its temporary folder is removed, the exit status is 128 + the signal and
+    the message says what was kept."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    scene = tmp_path / "s.toml"
+    scene.write_text(spec.dump(tiny_sphere("Skin1")))
+    pidfile = tmp_path / "pid"
+    sleeper = tmp_path / "sleeper.py"
+    sleeper.write_text("import os, sys, time\nopen(sys.argv[1], 'w').write(str(os.getpid()))\ntime.sleep(300)\n")
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmpdir))
+    cmd = [sys.executable, "-m", "harness", "compare", str(scene), "--variants", "slow", "--reference", "dipole",
+           "--out", str(tmp_path / "out"), "--renderer-cmd", f"slow={{python}} {sleeper} {pidfile} {{out_exr}}"]
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not pidfile.exists() or not pidfile.read_text():
+        assert p.poll() is None, p.communicate()
+        assert time.monotonic() - t0 < 240, "the renderer never started"
+        time.sleep(0.2)
+    child = int(pidfile.read_text())
+    p.send_signal(getattr(signal, sig))
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + getattr(signal, sig), (p.returncode, err[-2000:])
+    assert f"terminated ({sig})" in err and "Traceback" not in err, err[-2000:]
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):
+        os.kill(child, 0)
+    assert not [d for d in tmpdir.iterdir() if d.name.startswith("tsmh-slow-")]

@@ -349,6 +349,10 @@ class ExternalRenderer:
                     proc.wait(timeout=self.timeout_s)
                 except subprocess.TimeoutExpired:
                     timed_out = True
+                except BaseException:   # an interrupt or SIGTERM: the command's whole tree goes with us
+                    reap(proc.pid, token)
+                    proc.wait()
+                    raise
                 wall_ms = (time.perf_counter() - t0) * 1e3
                 left = reap(proc.pid, token)
                 proc.wait()
