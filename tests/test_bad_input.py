@@ -102,6 +102,9 @@ CLI_CASES = [
     ("variant with mitsuba", ["--renderer", "mitsuba", "--variant", "fp32"], "--variant"),
     ("unknown material", ["--material", "Nope"], "Nope"),
     ("png output", ["-o", "x.png"], "x.png"),
+    # days of work with nothing to stop it: refused up front with the estimate (--force runs it)
+    ("spp 1e9", ["--renderer", "mitsuba", "--spp", "1000000000"], "days"),
+    ("target noise 1e-5", ["--renderer", "mitsuba", "--target-noise", "1e-5"], "--time-budget"),
 ]
 
 

@@ -1,4 +1,5 @@
 """Mesh checks and repair on the shared test meshes, and the procedural solids."""
+import numpy as np
 import pytest
 
 from harness.core.errors import MeshError
@@ -107,3 +108,18 @@ def test_meshes_over_the_face_limit_are_refused_before_loading(tmp_path, fmt):
         meshes.load_file(p)
     assert time.monotonic() - t0 < 5
     assert f"{n:,} faces" in str(e.value) and "Decimate" in str(e.value) and f"{meshes.MAX_FACES:,}" in str(e.value)
+
+
+def test_pixel_coverage_in_blocks_of_rows_is_the_same_image(monkeypatch):
+    """Coverage is traced in blocks of rows (flat memory at 8192 x 8192): any block size gives
+    the same image."""
+    from harness.scene import camera
+    from harness.scene.meshes import scene_geometry
+    from tests.conftest import tiny_sphere
+
+    sc = tiny_sphere("Skin1", res=24)
+    mesh = scene_geometry(sc).mesh
+    whole = camera.pixel_coverage(sc.camera, mesh)
+    monkeypatch.setattr(camera, "COVERAGE_RAYS_PER_BLOCK", 3 * 24 * 16)   # three rows a block
+    np.testing.assert_array_equal(camera.pixel_coverage(sc.camera, mesh), whole)
+    assert 0 < whole.sum() < whole.size

@@ -59,6 +59,8 @@ def variants_cmd(all_settings, files):
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True, help="the linear EXR to write (RGBA, A = coverage); a JSON sidecar goes beside it")
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
 @click.option("--fresh", is_flag=True, help="mitsuba: ignore a cached reference and render anew (the cache is replaced)")
+@click.option("--force", is_flag=True, help="mitsuba: run a request estimated to take more than a day (refused "
+                                             "otherwise, with the estimate)")
 @click.option("--single-scattering", "single", is_flag=True,
               help="dipole: add the single-scattering term under the TSM's model (Jensen 2001 along the refracted "
                    "view ray, the light's path from the first lit surface; deterministic): the exact integral of "
@@ -68,7 +70,7 @@ def variants_cmd(all_settings, files):
                    "internal_reflection, reentry): OUT.paths.exr and OUT.paths.var.exr, channels <class>.R/.G/.B. "
                    "An index-matched scene is then rendered by the refracted-NEE integrator at eta = 1")
 def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, probes, profile,
-               straight_path, output, png, fresh, single, paths):
+               straight_path, output, png, fresh, force, single, paths):
     """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr;
     mitsuba with --paths also OUT.paths.exr and OUT.paths.var.exr)."""
     from harness.core import images
@@ -118,8 +120,9 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
         # with --target-noise and no explicit --spp, the noise target (or --time-budget) decides
         if target_noise is not None and ctx.get_parameter_source("spp") != click.core.ParameterSource.COMMANDLINE:
             spp = 1 << 30
-        ref = mitsuba.render(scene, mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise),
-                             fresh=fresh, progress=True, path_classes=paths)
+        budget = mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise)
+        mitsuba.check_request(scene, budget, force)
+        ref = mitsuba.render(scene, budget, fresh=fresh, progress=True, path_classes=paths)
     if paths:
         written = images.save_path_classes(output, ref.paths, ref.sidecar)
         click.echo(f"wrote {', '.join(map(str, written))}: " + _class_shares(ref))

@@ -67,6 +67,38 @@ class Budget:
         return max(1, min(settings.spp_per_pass_for(pixels), self.spp // MIN_PASSES))
 
 
+# Requests no machine here finishes are refused before any work (`check_request`; --force runs
+# them). The rate is the committed references' on 2 cores (8e4-1.3e5 samples per second for the
+# smooth-dielectric integrator, the bunny's and the Marble sphere's sidecars); a GPU is faster,
+# which is what --force is for.
+SAMPLES_PER_SECOND_GUESS = 1e5
+MAX_GUESSED_SECONDS = 24 * 3600.0
+MIN_TARGET_NOISE = 2e-3     # 1e-3 needs 400x a 2% reference's samples: hours to days already
+
+
+def check_request(scene, budget: Budget, force: bool = False) -> None:
+    """Refuse (HarnessError, exit 2) a budget that would run for days with nothing to stop it: no
+    seconds budget and either more samples than MAX_GUESSED_SECONDS at SAMPLES_PER_SECOND_GUESS,
+    or a target noise below MIN_TARGET_NOISE. The message gives the estimate and the fix."""
+    if force or budget.seconds is not None:
+        return
+    w, h = scene.camera.resolution
+    if budget.target_noise is not None and budget.target_noise < MIN_TARGET_NOISE:
+        factor = (0.02 / budget.target_noise) ** 2
+        raise HarnessError(f"--target-noise {budget.target_noise:g}: noise falls as 1/sqrt(samples), so this needs "
+                           f"about {factor:,.0f}x the samples of a 2% reference (which take minutes to an hour on 2 "
+                           f"cores): give --time-budget SECONDS to stop it, a target >= {MIN_TARGET_NOISE:g}, or "
+                           "--force to run it anyway")
+    if budget.target_noise is None:
+        samples = float(budget.spp) * w * h
+        secs = samples / SAMPLES_PER_SECOND_GUESS
+        if secs > MAX_GUESSED_SECONDS:
+            raise HarnessError(f"--spp {budget.spp:,} at {w} x {h}: {samples:.3g} samples, about {secs / 86400:.1f} days "
+                               f"at {SAMPLES_PER_SECOND_GUESS:.0e} samples per second (the committed references' rate "
+                               "on 2 cores): lower --spp, give --time-budget SECONDS to stop it, or --force to run it "
+                               "anyway (e.g. on a GPU)")
+
+
 def set_variant(name: str, integrator: str | None = None):
     import mitsuba as mi
 

@@ -66,22 +66,32 @@ def light_basis(direction):
     return x, np.cross(z, x), z
 
 
+COVERAGE_RAYS_PER_BLOCK = 1 << 22   # rays per block of image rows: memory stays flat at any resolution
+
+
 def pixel_coverage(cam, mesh, sub: int = 4) -> np.ndarray:
     """Per pixel, the fraction of a sub x sub grid of camera rays that hit `mesh` (a trimesh in
     world mm): the object's coverage, the same for every renderer (the EXRs' alpha, the metrics'
-    masks). (H, W) float32 in [0, 1]."""
+    masks). (H, W) float32 in [0, 1]. Traced in blocks of image rows (COVERAGE_RAYS_PER_BLOCK
+    rays each), so an 8192 x 8192 image needs a few hundred MiB, not tens of GiB."""
     w, h = cam.resolution
     r, u, f = look_at_basis(cam.origin_mm, cam.target_mm, cam.up)
     t = math.tan(math.radians(cam.fov_deg) / 2.0)
     offs = (np.arange(sub) + 0.5) / sub
     xs = ((np.arange(w)[:, None] + offs[None]).ravel() / w * 2.0 - 1.0) * t * w / h
-    ys = (1.0 - (np.arange(h)[:, None] + offs[None]).ravel() / h * 2.0) * t
-    X, Y = np.meshgrid(xs, ys)
-    d = X[..., None] * r + Y[..., None] * u + f
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    o = np.broadcast_to(np.asarray(cam.origin_mm, float), (d.shape[0] * d.shape[1], 3))
-    hit = mesh.ray.intersects_any(o, d.reshape(-1, 3)).reshape(h, sub, w, sub)
-    return hit.mean(axis=(1, 3)).astype(np.float32)
+    ys_all = (1.0 - (np.arange(h)[:, None] + offs[None]).ravel() / h * 2.0) * t
+    rows = max(1, COVERAGE_RAYS_PER_BLOCK // (w * sub * sub))
+    out = np.empty((h, w), np.float32)
+    origin = np.asarray(cam.origin_mm, float)
+    for y0 in range(0, h, rows):
+        y1 = min(h, y0 + rows)
+        X, Y = np.meshgrid(xs, ys_all[y0 * sub:y1 * sub])
+        d = X[..., None] * r + Y[..., None] * u + f
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        o = np.broadcast_to(origin, (d.shape[0] * d.shape[1], 3))
+        hit = mesh.ray.intersects_any(o, d.reshape(-1, 3)).reshape(y1 - y0, sub, w, sub)
+        out[y0:y1] = hit.mean(axis=(1, 3))
+    return out
 
 
 def interp_normals(geom, points, tri):
