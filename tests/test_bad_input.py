@@ -289,7 +289,7 @@ def test_sweep_steps_equal_to_six_digits_are_named_apart():
     assert sweep.step_name("s", "light.azimuth_deg", 0.25, sweep.step_digits([0.25, 0.5])) == "s-azimuth_deg0.25"
 
 
-@pytest.mark.parametrize("kind", ["corrupt", "other schema", "directory", "missing"])
+@pytest.mark.parametrize("kind", ["corrupt", "other schema", "other runs table", "directory", "missing"])
 def test_bad_history_databases_exit_2(tmp_path, kind):
     db = tmp_path / "h.sqlite"
     if kind == "corrupt":
@@ -297,6 +297,11 @@ def test_bad_history_databases_exit_2(tmp_path, kind):
     elif kind == "other schema":
         con = sqlite3.connect(db)
         con.execute("CREATE TABLE records (x INTEGER)")
+        con.commit()
+        con.close()
+    elif kind == "other runs table":
+        con = sqlite3.connect(db)
+        con.execute("CREATE TABLE runs (name TEXT)")
         con.commit()
         con.close()
     elif kind == "directory":
@@ -307,8 +312,27 @@ def test_bad_history_databases_exit_2(tmp_path, kind):
         assert not db.exists()   # asking for a trend never creates an empty database
 
 
+def test_a_busy_history_database_is_waited_for_then_named_busy(tmp_path, monkeypatch):
+    """Another process holding the lock: waited for (BUSY_TIMEOUT_S), then `busy`, not `unusable`,
+    and the file is left as it was."""
+    from harness.pipeline import history
+
+    db = tmp_path / "h.sqlite"
+    history.connect(db).close()
+    holder = sqlite3.connect(db)
+    holder.execute("BEGIN EXCLUSIVE")
+    monkeypatch.setattr(history, "BUSY_TIMEOUT_S", 0.5)
+    try:
+        r = _run(["history", "--db", str(db)])
+    finally:
+        holder.rollback()
+        holder.close()
+    assert r.exit_code == 2 and "busy" in r.output and "new file" not in r.output, r.output
+    assert _run(["history", "--db", str(db)]).exit_code in (0, 2)   # usable again once released
+
+
 def test_matrix_size():
-    n = len(SPEC_CASES) + len(CLI_CASES) + len(VARIANT_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 4 + 3 + 1 + 4 + 2 + 2
+    n = len(SPEC_CASES) + len(CLI_CASES) + len(VARIANT_CASES) + 5 + 2 + 1 + len(SUITE_CASES) + 5 + 3 + 1 + 4 + 2 + 2 + 1
     print(f"bad-input matrix: {n} cases")
     assert n >= 45
 

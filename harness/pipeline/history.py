@@ -20,6 +20,9 @@ CREATE TABLE IF NOT EXISTS records (
 CREATE INDEX IF NOT EXISTS records_key ON records(scene, material, variant, metric);
 """
 METRICS = metric_registry.tracked()      # the gated metrics (harness/evaluate/metric_registry.py)
+RECORD_COLUMNS = {"run_id", "scene", "material", "variant", "metric", "value", "noise_floor"}
+RUN_COLUMNS = {"id", "date", "suite", "git_commit", "versions", "machine", "accepted"}
+BUSY_TIMEOUT_S = 30.0   # how long a locked database is waited for before the busy message
 
 
 class HistoryError(HarnessError):
@@ -36,14 +39,21 @@ def connect(path: Path, create: bool = True) -> sqlite3.Connection:
         raise HistoryError(f"{path}: no such history database (a report run creates it: `tsmh report`)")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        con = sqlite3.connect(path)
+        con = sqlite3.connect(path, timeout=BUSY_TIMEOUT_S)
         con.executescript(SCHEMA)
-        cols = {r[1] for r in con.execute("PRAGMA table_info(records)")}
-        if not {"run_id", "scene", "material", "variant", "metric", "value", "noise_floor"} <= cols:
-            con.close()
-            raise HistoryError(f"{path}: a SQLite database of another schema (its `records` table lacks the "
-                               "harness' columns); point --history/--db at a new file")
+        for table, need in (("records", RECORD_COLUMNS), ("runs", RUN_COLUMNS)):
+            cols = {r[1] for r in con.execute(f"PRAGMA table_info({table})")}
+            if not need <= cols:
+                con.close()
+                raise HistoryError(f"{path}: a SQLite database of another schema (its `{table}` table lacks the "
+                                   f"harness' columns {sorted(need - cols)}); it was left untouched: point "
+                                   "--history/--db at a new file")
         return con
+    except sqlite3.OperationalError as e:
+        if "locked" in str(e) or "busy" in str(e):
+            raise HistoryError(f"{path}: busy: another process has held its lock for {BUSY_TIMEOUT_S:g} s (a report "
+                               "writing its run?); try again when it has finished, nothing is wrong with the file") from None
+        raise HistoryError(f"{path}: not a usable history database ({e}); point --history/--db at a new file") from None
     except sqlite3.DatabaseError as e:
         raise HistoryError(f"{path}: not a usable history database ({e}); point --history/--db at a new file") from None
     except OSError as e:
