@@ -50,6 +50,8 @@ class Record(BaseModel):
     reference_spp: Optional[int] = Field(...)
     signed_rel_error: list[float] = Field(..., title='signed err RGB', description=(
           'mean signed relative error per channel over the object (method - reference) / reference'))
+    signed_rel_error_stderr: Optional[list[Optional[float]]] = Field(None, title='its s.e.', description=(
+          "one standard error of signed_rel_error per channel, from the reference's variance"))
     significant: Optional[bool] = Field(None)
     silhouette_policy: Optional[Any] = Field(None)
     pass_ms: Optional[dict] = Field(None)

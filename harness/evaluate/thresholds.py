@@ -119,9 +119,11 @@ def judge(records: list[dict], metric: str | dict, fail, warn=None) -> list[dict
             if k in per and per[k]["verdict"] != "PASS":
                 txt += f" [{per[k]['verdict']}]"
             parts.append(txt)
-        sre = r.get("signed_rel_error")
+        sre, se = r.get("signed_rel_error"), r.get("signed_rel_error_stderr")
         if isinstance(sre, list):
-            parts.append("signed RGB " + "/".join(f"{x:+.3f}" for x in sre))
+            se = se if isinstance(se, list) and len(se) == len(sre) else [None] * len(sre)
+            parts.append("signed RGB " + "/".join(f"{x:+.3f}" + (f"±{e:.4f}" if isinstance(e, float) and math.isfinite(e)
+                                                                 else "") for x, e in zip(sre, se)))
         line = f"{verd} {name} " + " ".join(parts)
         line += f" vs {r.get('reference')} ({r.get('regime')}, {r.get('reference_spp')} spp)"
         first = gated[0] if gated else metric if isinstance(metric, str) else "flip"

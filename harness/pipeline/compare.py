@@ -261,6 +261,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         **{k: total.summary()[k] for k in metric_registry.METRICS},
         **{f"noise_floor_{k}": a.floor[k] for k in metric_registry.METRICS if k in a.floor},
         "relmse": total.relmse, "signed_rel_error": total.signed_rel_error,
+        "signed_rel_error_stderr": signed_stderr(res.image, ref, total.mask),
         "significant": bool(total.flip > a.floor["flip"]),
         "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
         "noise_floor_dipole_flip": a.dip_floor["flip"],
@@ -288,6 +289,29 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
     }
     rec["metrics_undefined"] = undefined_metrics_reason(total, scene)
     return {k: _fin(v) for k, v in rec.items()}, total
+
+
+def signed_stderr(image, ref, mask) -> list | None:
+    """One standard error of the signed relative error per channel, (sum T - sum R) / sum R over
+    the object pixels, from the reference's variance (the method's image is deterministic):
+    sum T / (sum R)^2 x sqrt(sum var R)."""
+    if not mask.any() or ref.variance is None:
+        return None
+    t = np.asarray(image, float)[..., :3][mask].sum(axis=0)
+    r = np.asarray(ref.mean, float)[..., :3][mask].sum(axis=0)
+    v = np.asarray(ref.variance, float)[..., :3][mask].sum(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        se = np.where(r > 0, t / np.where(r > 0, r * r, 1.0) * np.sqrt(np.maximum(v, 0.0)), np.nan)
+    return [float(x) for x in se]
+
+
+def signed_with_stderr(values, errors) -> str:
+    """`-0.331±0.002/...`: the signed error per channel with its standard error."""
+    if not isinstance(values, list):
+        return "–"
+    errs = errors if isinstance(errors, list) and len(errors) == len(values) else [None] * len(values)
+    return "/".join(f"{v:+.3f}" + (f"±{e:.4f}" if isinstance(e, float) and math.isfinite(e) else "")
+                    for v, e in zip(values, errs))
 
 
 def approx_fields(approx, a: "Against", own: str) -> dict:
@@ -681,6 +705,12 @@ COLUMN_TITLES = {**metric_registry.titles(), **records.column_titles()}
 
 
 def table_rows(records):
+    """The CLI table's columns and rows; the signed error per channel carries its standard error."""
     cols = ["material", "regime", "variant", "pareto_optimal", "frame_ms", "ssim", "flip", "noise_floor_flip", "rmse", "signed_rel_error",
             "approx_error_flip", "geometry_error_flip", "dominant", "flip_flagged", "flip_unflagged"]
-    return cols, [[r.get(c) for c in cols] for r in records]
+
+    def cell(r, c):
+        if c == "signed_rel_error":
+            return signed_with_stderr(r.get(c), r.get("signed_rel_error_stderr"))
+        return r.get(c)
+    return cols, [[cell(r, c) for c in cols] for r in records]

@@ -139,7 +139,7 @@ def write_page(out_dir: Path, context: dict) -> None:
     atomically (renamed over whatever is there: a link planted at either name is replaced, never
     followed)."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(viewer.TEMPLATES_DIR), autoescape=True)
-    html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, exists=lambda rel: (out_dir / rel).is_file(),
+    html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, pm=compare.signed_with_stderr, exists=lambda rel: (out_dir / rel).is_file(),
                                                   th=column_header, **context)
     images.write_atomic(out_dir / "viewer.js", Path(viewer.VIEWER_JS).read_bytes())
     images.write_atomic(out_dir / "index.html", html)
