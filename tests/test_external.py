@@ -491,3 +491,16 @@ def test_sigterm_kills_the_renderer_tree_and_removes_its_folder(tmp_path, sig):
     with pytest.raises(ProcessLookupError):
         os.kill(child, 0)
     assert not [d for d in tmpdir.iterdir() if d.name.startswith("tsmh-slow-")]
+
+
+def test_a_renderers_control_characters_are_printed_escaped(tmp_path):
+    """A failing renderer's stderr reaches the terminal with its control characters escaped (an
+    escape sequence could retitle or rewrite the user's terminal)."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(spec.dump(tiny_sphere("Skin1")))
+    bad = tmp_path / "bad.py"
+    bad.write_text("import sys\nsys.stderr.write('boom \\x1b]0;owned\\x07 \\x1b[2J done\\n')\nsys.exit(3)\n")
+    r = CliRunner().invoke(main, ["compare", str(scene), "--variants", "bad", "--reference", "dipole",
+                                  "--out", str(tmp_path / "o"), "--renderer-cmd", f"bad={{python}} {bad} {{out_exr}}"])
+    assert "\x1b" not in r.output and "\x07" not in r.output, repr(r.output[-500:])
+    assert "boom \\x1b]0;owned\\x07" in r.output, r.output[-800:]

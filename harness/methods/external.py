@@ -57,11 +57,18 @@ DEFAULT_TIMEOUT_S = 600.0
 STDERR_TAIL_LINES = 15
 
 
+def printable(text: str) -> str:
+    """`text` with every control character escaped (ESC as \\x1b, CR as \\r, ...): a renderer's
+    output reaches the user's terminal and page, where an escape sequence could rewrite what
+    they see."""
+    return "".join(c if c.isprintable() or c == "\t" else repr(c)[1:-1] for c in text)
+
+
 class RendererError(MethodError):
     """An external renderer failed; the message names it and shows the tail of its stderr."""
 
     def __init__(self, renderer: str, what: str, stderr: str = ""):
-        tail = "\n".join(stderr.strip().splitlines()[-STDERR_TAIL_LINES:])
+        tail = "\n".join(printable(line) for line in stderr.strip().splitlines()[-STDERR_TAIL_LINES:])
         msg = f"renderer {renderer}: {what}"
         if tail:
             msg += "\n  --- last lines of its stderr ---\n  " + tail.replace("\n", "\n  ")
