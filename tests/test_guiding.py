@@ -62,7 +62,8 @@ def _guided(sc, on=True):
         d["integrator"]["config"], guiding=on))))
 
 
-@pytest.mark.parametrize("albedo,eta,theta", [(0.9, 1.3, 0.0), (0.99, 1.5, 50.0)])
+@pytest.mark.parametrize("albedo,eta,theta", [(0.9, 1.3, 0.0),
+                                               pytest.param(0.99, 1.5, 50.0, marks=pytest.mark.slow)])
 def test_guided_slab_matches_adding_doubling(albedo, eta, theta):
     """The closed form: the guided walk's radiance off the oracle slab (normal view) equals
     adding-doubling's within 3 sigma + 0.5%."""
@@ -75,7 +76,8 @@ def test_guided_slab_matches_adding_doubling(albedo, eta, theta):
     assert abs(mean - want) < 3 * sigma + 5e-3 * want, (mean, want, sigma)
 
 
-@pytest.mark.parametrize("scene_file,material", [("sphere.toml", "Ketchup"), ("u_block_backlit.toml", "Skin1")])
+@pytest.mark.parametrize("scene_file,material", [pytest.param("sphere.toml", "Ketchup", marks=pytest.mark.slow),
+                                                 ("u_block_backlit.toml", "Skin1")])
 def test_guiding_changes_the_variance_not_the_mean(scene_file, material):
     """Guided against classical walks, independent passes: |z| < 4 per channel and quadrant
     (24 comparisons over both cases; the bench's table holds the 3-sigma figures)."""

@@ -83,6 +83,7 @@ def test_process_pool_gives_the_same_bytes_and_choices(inline_entry, tmp_path):
     _same(inline_entry, _render(tmp_path / "pool", executor.LocalExecutor(workers=2)))
 
 
+@pytest.mark.slow   # 90 s on 2 cores (each worker compiles the kernels); `make test-slow` runs it
 def test_dask_cluster_gives_the_same_bytes_and_choices(inline_entry, tmp_path):
     from dask.distributed import LocalCluster
 

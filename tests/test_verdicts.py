@@ -126,9 +126,8 @@ def test_the_approximation_part_gates_apart_from_the_model(tmp_path):
     rec = json.loads((tmp_path / "r.json").read_text())[0]
     value, floor = rec["approx_signed"], rec["noise_floor_approx_signed"]
     assert value > 2 * floor, (value, floor)   # paper's own error is resolved by these committed references
-    tight = CliRunner().invoke(main, args + ["--fail", f"approx_signed={value / 2:.6f},signed=off"])
-    assert tight.exit_code == 1, tight.output
-    assert "FAIL sphere/Marble/paper" in tight.output and "approx_signed=" in tight.output, tight.output
+    tight = thresholds.judge([rec], "flip", thresholds.parse_gate(f"approx_signed={value / 2:.6f},signed=off", "flip"))
+    assert tight[0]["verdict"] == "FAIL" and "approx_signed=" in tight[0]["line"], tight[0]["line"]
     assert thresholds.parse_gate("geometry_signed=0.3,profile_signed=0.2", "flip") == {
         "geometry_signed": 0.3, "profile_signed": 0.2}
 
