@@ -454,3 +454,25 @@ def test_every_profile_integral_of_the_default_suite_is_committed_and_current():
                     missing.append(f"{sc.name}/{sc.medium.name}/{p}")
     assert not missing, (f"no committed profile integral for {missing}: run `make report` with an empty "
                          "TSMH_CACHE, copy the new dipole entries from it into scenes/references and delete the stale ones")
+
+
+def test_a_time_budget_alone_is_not_capped_by_the_default_spp(tmp_path, monkeypatch):
+    """`render --time-budget T` without --spp runs until T (the default --spp used to stop it
+    after a few seconds)."""
+    import json
+
+    from click.testing import CliRunner
+
+    from harness.cli import main
+    from harness.core import settings
+    from harness.scene import spec
+    from tests.conftest import tiny_sphere
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
+    scene = tmp_path / "s.toml"
+    scene.write_text(spec.dump(tiny_sphere("Skin1", res=8)))
+    out = tmp_path / "o.exr"
+    r = CliRunner().invoke(main, ["render", str(scene), "--renderer", "mitsuba", "--time-budget", "6", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["stopped_by"] == "seconds" and side["spp"] > settings.REFERENCE_SPP, (side["stopped_by"], side["spp"])

@@ -44,7 +44,8 @@ def variants_cmd(all_settings, files):
 @click.option("--material", help="override the scene's material with a Jensen preset")
 @click.option("--spp", type=click.IntRange(min=2), default=__import__("harness.core.settings", fromlist=["x"]).REFERENCE_SPP,
               show_default=True, help="mitsuba: sample budget (at least 2: the variance needs two independent passes)")
-@click.option("--time-budget", type=PositiveFinite(), help="mitsuba: seconds budget")
+@click.option("--time-budget", type=PositiveFinite(), help="mitsuba: seconds budget; without --spp it runs until "
+              "this or --target-noise, whichever comes first (the default --spp no longer caps it)")
 @click.option("--target-noise", type=PositiveFinite(), help="mitsuba: stop at this relative noise (e.g. 0.01); "
               "dipole: add rounds of batches until it (16 rounds at most)")
 @click.option("--samples", type=click.IntRange(min=0),
@@ -117,8 +118,9 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     else:
         from harness.reference import mitsuba
 
-        # with --target-noise and no explicit --spp, the noise target (or --time-budget) decides
-        if target_noise is not None and ctx.get_parameter_source("spp") != click.core.ParameterSource.COMMANDLINE:
+        # with --target-noise or --time-budget and no explicit --spp, they decide (whichever comes first)
+        if ((target_noise is not None or time_budget is not None)
+                and ctx.get_parameter_source("spp") != click.core.ParameterSource.COMMANDLINE):
             spp = 1 << 30
         budget = mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise)
         mitsuba.check_request(scene, budget, force)
