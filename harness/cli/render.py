@@ -37,6 +37,19 @@ def variants_cmd(all_settings, files):
         click.echo(f"{v.name:20s} {TRADES.get(v.name, '')}\n{'':20s}   {diff}")
 
 
+def _render_mitsuba(scene, spp, time_budget, target_noise, fresh, force, paths):
+    """The path-traced reference under the options' budget: with --target-noise or --time-budget
+    and no explicit --spp (spp None), they decide, whichever comes first."""
+    from harness.core import settings
+    from harness.reference import mitsuba
+
+    if spp is None:
+        spp = 1 << 30 if (target_noise is not None or time_budget is not None) else settings.REFERENCE_SPP
+    budget = mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise)
+    mitsuba.check_request(scene, budget, force)
+    return mitsuba.render(scene, budget, fresh=fresh, progress=True, path_classes=paths)
+
+
 @main.command("render")
 @click.argument("scene_file", type=click.Path())
 @click.option("--renderer", type=click.Choice(["tsm", "dipole", "mitsuba"]), default="tsm", show_default=True, help="tsm (milliseconds), dipole (its exact integral, seconds), mitsuba (the path-traced reference)")
@@ -116,15 +129,8 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
         if single:
             ref = dipole.with_single_scattering(scene, ref)
     else:
-        from harness.reference import mitsuba
-
-        # with --target-noise or --time-budget and no explicit --spp, they decide (whichever comes first)
-        if ((target_noise is not None or time_budget is not None)
-                and ctx.get_parameter_source("spp") != click.core.ParameterSource.COMMANDLINE):
-            spp = 1 << 30
-        budget = mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise)
-        mitsuba.check_request(scene, budget, force)
-        ref = mitsuba.render(scene, budget, fresh=fresh, progress=True, path_classes=paths)
+        explicit_spp = ctx.get_parameter_source("spp") == click.core.ParameterSource.COMMANDLINE
+        ref = _render_mitsuba(scene, spp if explicit_spp else None, time_budget, target_noise, fresh, force, paths)
     if paths:
         written = images.save_path_classes(output, ref.paths, ref.sidecar)
         click.echo(f"wrote {', '.join(map(str, written))}: " + _class_shares(ref))
