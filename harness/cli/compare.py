@@ -10,6 +10,10 @@ from harness.cli.base import main
 from harness.cli.options import PositiveFinite, _executor, _print_tables
 from harness.core.errors import HarnessError
 
+FORCE_HELP = ("write into an --out folder that holds files the harness did not write (refused otherwise, "
+              "naming them)")
+
+
 
 @main.command("sweep")
 @click.argument("scene_file", type=click.Path())
@@ -27,7 +31,8 @@ from harness.core.errors import HarnessError
               help="folder for the steps' scene files, images, plots, strips and index.html")
 @click.option("--json", "json_out", type=click.Path(), help="write the records, as compare --json does")
 @click.option("--dry-run", is_flag=True, help="print the steps, the plan and its estimated cost, and stop")
-def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, dry_run):
+@click.option("--force", is_flag=True, help=FORCE_HELP)
+def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, dry_run, force):
     """Compare methods over a series of one parameter (the paper's rotating light, increasing
     density, back-lighting): every step is a scene of its own, every record carries `sweep`, and
     the page plots error (FLIP with the noise-floor band, signed error, the signed split) and
@@ -37,10 +42,11 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     from harness.reference.mitsuba import Budget
 
     key, values = sweep.parse_vary(vary)
+    folder = _output_folder(out_dir, force, {"--json": json_out})
     if json_out:
         images.check_writable(Path(json_out))
     res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
-                    [m for m in materials.split(",") if m] or None, reference, Path(out_dir), Budget(spp=spp),
+                    [m for m in materials.split(",") if m] or None, reference, folder, Budget(spp=spp),
                     log=click.echo, dry_run=dry_run)
     if res is None:
         return
@@ -53,6 +59,18 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     click.echo(f"page: {Path(out_dir) / 'index.html'}")
     if res.failures:
         sys.exit(2)
+
+
+def _output_folder(out_dir, force: bool, files: dict) -> Path:
+    """--out checked: never empty, never a folder of the user's files without --force; the
+    single-file outputs apart from each other and from the page's. (compare.plan marks the folder
+    as the harness's once the scenes have loaded.)"""
+    from harness.core import outputs
+
+    folder = outputs.check_folder(out_dir, "--out", force)
+    outputs.check_distinct({"--out's index.html": folder / "index.html", "--out's records.json": folder / "records.json",
+                            **files})
+    return folder
 
 
 def _cli_renderers(renderer_cmds, timeout_s) -> dict:
@@ -146,8 +164,9 @@ def _write_compare_outputs(res, json_out, out_dir) -> None:
 @click.option("--junit", "junit_out", type=click.Path(), help="write the verdicts as JUnit XML (one testcase per record)")
 @click.option("--dry-run", is_flag=True, help="print the plan and its estimated cost (references cached or to "
               "render, from each scene's own rate or a probe of a few small passes) and render nothing else")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
 def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
-                ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run):
+                ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run, force):
     """Compare methods with the references: SSIM, FLIP, RMSE, signed error, noise floors, error
     split, and the best method per scene x material under each metric. Methods are TSM variants,
     variant files and your own renderers (--renderer-cmd).
@@ -169,6 +188,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     mats = [m for m in materials.split(",") if m] or None
     renderers = _cli_renderers(renderer_cmds, renderer_timeout)
     names = _method_names(variants, renderers)
+    out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out})
     if dry_run:
         compare.dry_run(scene_files, names, mats, reference, Budget(spp=spp), renderers, Path.cwd(), log=click.echo)
         return

@@ -73,8 +73,8 @@ def _render_mitsuba(scene, spp, time_budget, target_noise, fresh, force, paths):
 @click.option("-o", "--output", type=click.Path(), default="out.exr", show_default=True, help="the linear EXR to write (RGBA, A = coverage); a JSON sidecar goes beside it")
 @click.option("--png", is_flag=True, help="also write a tonemapped PNG preview")
 @click.option("--fresh", is_flag=True, help="mitsuba: ignore a cached reference and render anew (the cache is replaced)")
-@click.option("--force", is_flag=True, help="mitsuba: run a request estimated to take more than a day (refused "
-                                             "otherwise, with the estimate)")
+@click.option("--force", is_flag=True, help="do what is refused otherwise: replace files beside -o that the harness "
+              "did not write (a JSON that is not a sidecar); mitsuba: run a request estimated to take more than a day")
 @click.option("--single-scattering", "single", is_flag=True,
               help="dipole: add the single-scattering term under the TSM's model (Jensen 2001 along the refracted "
                    "view ray, the light's path from the first lit surface; deterministic): the exact integral of "
@@ -107,7 +107,7 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     if not str(output).lower().endswith(".exr"):
         raise HarnessError(f"-o {output}: renders are linear radiance and are written as OpenEXR; name the "
                            "output *.exr (add --png for a tonemapped preview beside it)")
-    images.check_writable(Path(output))
+    _check_outputs(Path(output), renderer, png, paths, force)
     scene = spec.load(scene_file)
     if material:
         scene = scene.with_material(material)
@@ -137,6 +137,18 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
     images.save_render(output, ref.mean, ref.sidecar, variance=ref.variance, png=png, coverage=_coverage(scene))
     click.echo(f"wrote {output}: {ref.sidecar['spp']} samples, {ref.sidecar['seconds']:.1f} s, "
                f"relative noise {ref.sidecar['relative_noise']:.2%}")
+
+
+def _check_outputs(output: Path, renderer: str, png: bool, paths: bool, force: bool) -> None:
+    """-o and the files derived from it (sidecar, variance, preview, path classes): writable, and
+    none of them a file the harness did not write (unless --force)."""
+    from harness.core import images, outputs
+
+    images.check_writable(output)
+    derived = [images.variance_path(output)] if renderer != "tsm" else []
+    derived += [output.with_suffix(".png")] if png else []
+    derived += [images.paths_path(output), images.paths_path(output, True)] if paths else []
+    outputs.check_render_outputs(output, derived, force)
 
 
 def _class_shares(ref) -> str:

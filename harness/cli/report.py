@@ -24,13 +24,18 @@ from harness.core.errors import HarnessError
               help="exit 1 when no accepted baseline exists (nothing could be gated): for nightly jobs")
 @click.option("--dry-run", is_flag=True, help="print the suite's plan and its estimated cost and render nothing "
               "(but a probe of a few small passes per missing reference)")
-def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run):
+@click.option("--force", is_flag=True, help="write into an --out folder that holds files the harness did not write "
+              "(refused otherwise, naming them)")
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run, force):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json
     (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
     appends to the history database; exits 1 when a metric regressed (or, with
     --require-baseline, when there was no baseline to gate against)."""
+    from harness.core import outputs
     from harness.pipeline import report
 
+    if out_dir is not None:
+        outputs.check_folder(out_dir, "--out", force)   # report.run marks it once the suite has loaded
     if dry_run:
         from harness.pipeline import compare, suite as suite_mod
         from harness.reference.mitsuba import Budget

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import images, names
+from harness.core import images, names, outputs
 from harness.core.errors import HarnessError, MethodError, SpecError
 from harness.evaluate import concavity, metric_registry, metrics, records, requirements
 from harness.methods import external, registry as methods_mod
@@ -60,6 +60,8 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
         scene_geometry(base)     # the mesh loads and bounds a medium, the camera is outside
         for m in _materials(base, list(materials) if materials else None):
             pairs.append(Case.of(base.with_material(m) if m else base))
+    if out_dir:
+        outputs.mark_folder(Path(out_dir))   # its files are the harness's from here on
     return pairs, meths
 
 

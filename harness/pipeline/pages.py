@@ -11,7 +11,7 @@ from pathlib import Path
 import jinja2
 import markupsafe
 
-from harness.core import images
+from harness.core import images, outputs
 from harness.evaluate import records
 from harness.pipeline import compare
 from harness.present import viewer
@@ -141,5 +141,6 @@ def write_page(out_dir: Path, context: dict) -> None:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(viewer.TEMPLATES_DIR), autoescape=True)
     html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, pm=compare.signed_with_stderr, exists=lambda rel: (out_dir / rel).is_file(),
                                                   th=column_header, **context)
+    outputs.mark_folder(out_dir)
     images.write_atomic(out_dir / "viewer.js", Path(viewer.VIEWER_JS).read_bytes())
     images.write_atomic(out_dir / "index.html", html)

@@ -6,7 +6,7 @@ import json
 import platform
 from pathlib import Path
 
-from harness.core import images, settings
+from harness.core import images, outputs, settings
 from harness.core.errors import HarnessError
 from harness.evaluate import records, thresholds
 from harness.evaluate.records import record_schema
@@ -143,6 +143,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     history.connect(history_path).close()
     base = history.baseline(history_path, suite.name, run_id=baseline_run)
     base_info = history.baseline_info(history_path, suite.name, baseline_run)
+    outputs.mark_folder(out_dir)   # its files are the harness's from here on (a rerun may replace them)
     budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
                       suite.dipole_samples, render_missing, progress, log, executor,

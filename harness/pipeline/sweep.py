@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import images
+from harness.core import images, outputs
 from harness.core.errors import HarnessError
 from harness.pipeline import compare, pages
 from harness.scene import meshes, spec as spec_mod
@@ -135,6 +135,7 @@ def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list
     base = spec_mod.load(scene_path)
     steps_dir = Path(out_dir) / "steps"
     steps_dir.mkdir(parents=True, exist_ok=True)
+    outputs.mark_folder(Path(out_dir))   # the folder's files are the harness's from here on
     out = []
     digits = step_digits(values)
     for v in values:
