@@ -179,7 +179,9 @@ def mesh_check(file):
     click.echo(f"{file}: {rep.triangles} triangles, watertight={rep.watertight}, "
                f"winding_consistent={rep.winding_consistent}, outward={rep.outward}, "
                f"open_edges={rep.open_edges}, nonmanifold_edges={rep.nonmanifold_edges}, "
-               f"degenerate_faces={rep.degenerate_faces}, bodies={rep.bodies}")
+               f"degenerate_faces={rep.degenerate_faces}, bodies={rep.bodies}, cavities={rep.cavities}")
+    if rep.cavities:
+        click.echo(f"  note: a hollow solid with {rep.cavities} cavit{'y' if rep.cavities == 1 else 'ies'}: {rep.CAVITY_NOTE}")
     for p in rep.problems():
         click.echo(f"  problem: {p}")
     click.echo("  closed volume: " + ("yes" if rep.closed_volume else "no"))
@@ -197,12 +199,14 @@ def mesh_repair(file, output, no_reconstruct):
     from harness.scene import meshes
 
     src = _mesh_arg(file)
+    meshes.check_export_path(Path(output))
     images.check_writable(Path(output))
-    fixed, log = meshes.repair(meshes.load_file(src), allow_reconstruction=not no_reconstruct)
+    loaded = meshes.load_file(src)
+    fixed, log = meshes.repair(loaded, allow_reconstruction=not no_reconstruct)
     for line in log or ["nothing to repair"]:
         click.echo(f"  {line}")
     rep = meshes.check(fixed, output)
-    fixed.export(output)
+    meshes.export(meshes.in_file_units(fixed, loaded), Path(output))
     click.echo(f"wrote {output}: closed volume: {'yes' if rep.closed_volume else 'no'}")
     for p in rep.problems():
         click.echo(f"  could not fix: {p}")

@@ -37,23 +37,40 @@ def search_path(spec_dir: Path | None = None) -> list[Path]:
 
 def find_mesh(name: str, spec_dir: Path | None = None) -> Path:
     """Resolve a mesh name; FileNotFoundError says where it looked and how to fix it."""
+    if not str(name).strip():
+        raise FileNotFoundError("the mesh name is empty; name a mesh file (OBJ/PLY/STL), or use object.primitive")
     p = Path(name).expanduser()
     if p.is_absolute():
         if p.is_file():
             return p
-        if p.is_dir():
-            raise FileNotFoundError(f"mesh {p} is a directory; name a mesh file (OBJ/PLY/STL) in it")
+        _refuse_non_file(p, str(p))
         raise FileNotFoundError(f"mesh file {p} does not exist")
     tried = search_path(spec_dir)
     for d in tried:
         if (d / p).is_file():
             return (d / p).resolve()
     for d in tried:
-        if (d / p).is_dir():
-            raise FileNotFoundError(f"mesh {name!r} is a directory ({d / p}); name a mesh file (OBJ/PLY/STL) in it")
+        _refuse_non_file(d / p, repr(name))
     raise FileNotFoundError(
         f"mesh {name!r} not found in {', '.join(str(d) for d in tried)}; put it beside the spec "
         "or add its folder to TSMH_MESH_PATH")
+
+
+def _refuse_non_file(p: Path, shown: str) -> None:
+    """FileNotFoundError naming what `p` is when it exists but is not a regular file: a folder,
+    a device (/dev/zero) or a pipe (reading either would never end or never start)."""
+    import stat
+
+    try:
+        mode = p.stat().st_mode
+    except OSError:
+        return
+    if stat.S_ISDIR(mode):
+        raise FileNotFoundError(f"mesh {shown} is a directory ({p}); name a mesh file (OBJ/PLY/STL) in it")
+    if not stat.S_ISREG(mode):
+        kind = "a pipe" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a socket"
+        where = "" if shown == str(p) else f" ({p})"
+        raise FileNotFoundError(f"mesh {shown}{where} is not a regular file ({kind}); name a mesh file (OBJ/PLY/STL)")
 
 
 # The largest mesh the harness takes: the checks, the TSM's rasterisation and the path tracer's
@@ -101,10 +118,66 @@ def _notice(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
+TEXT_FORMATS = (".obj", ".off")
+UTF8_BOM = b"\xef\xbb\xbf"
+# Coordinates are taken in [EXTENT_MIN, EXTENT_MAX] file units (float64 holds them exactly after a
+# power-of-two rescale), and a mesh whose distance from its origin exceeds OFFSET_RATIO_MAX times
+# its size is refused: float64 resolves its vertices to less than 2**-52 of that distance.
+EXTENT_MIN, EXTENT_MAX = 1e-290, 1e290
+OFFSET_RATIO_MAX = 1e9
+
+
+def _mesh_bytes(path: Path) -> bytes:
+    """The file's bytes as trimesh should read them: a UTF-8 byte-order mark dropped (it would
+    hide the first line), and a text format (OBJ, OFF, ASCII STL) that is not UTF-8 (a Latin-1
+    comment from an exporter) decoded as Latin-1, where every byte is a character."""
+    data = Path(path).read_bytes()
+    if data.startswith(UTF8_BOM):
+        data = data[len(UTF8_BOM):]
+    text = path.suffix.lower() in TEXT_FORMATS or (path.suffix.lower() == ".stl" and data[:5].lower() == b"solid")
+    if text:
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            data = data.decode("latin-1").encode("utf-8")
+    return data
+
+
+def _finite_and_in_range(path: Path, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, float]:
+    """(centre, scale) of the vertices the faces use, or MeshError naming what they are: NaN or
+    inf coordinates, all vertices at one point, or a size or an offset float64 cannot hold."""
+    used = v[np.unique(f)] if len(f) else v
+    bad = ~np.isfinite(used).all(axis=1)
+    if bad.any():
+        first = used[bad][0]
+        raise MeshError(f"{path}: {int(bad.sum())} of its {len(used)} vertices have non-finite coordinates "
+                        f"(NaN or inf; e.g. {tuple(float(x) for x in first)}); fix or remove them in the "
+                        "modelling tool and export again")
+    lo, hi = used.min(axis=0), used.max(axis=0)
+    extent = float((hi - lo).max())
+    if extent == 0.0:
+        raise MeshError(f"{path}: all its vertices lie at one point; it has no size")
+    if not EXTENT_MIN < extent < EXTENT_MAX:
+        raise MeshError(f"{path}: its coordinates span {extent:.3g} units, beyond what float64 holds "
+                        f"({EXTENT_MIN:g} to {EXTENT_MAX:g}); rescale it (object.size_mm sets its size in the scene)")
+    offset = float(np.abs(used).max())
+    if offset > OFFSET_RATIO_MAX * extent:
+        raise MeshError(f"{path}: it lies {offset:.3g} units from its origin but spans only {extent:.3g}; float64 "
+                        f"resolves its vertices to {offset * 2.0 ** -52:.3g} units there. Move it near the origin "
+                        "(object.position_mm places it in the scene)")
+    return (lo + hi) / 2.0, 2.0 ** round(math.log2(extent))
+
+
 def load_file(path: Path) -> trimesh.Trimesh:
     """Load a mesh file as one Trimesh (merging vertices, no repair). MeshError above MAX_FACES,
-    checked from the file's declared count before the (slow) load where the format says it."""
-    hint = face_count_hint(Path(path))
+    checked from the file's declared count before the (slow) load where the format says it.
+
+    The mesh comes back centred on its bounding box and scaled by a power of two to a size near 1
+    (exact in floating point), so that vertex merging and every check work alike at any file
+    scale (1e-30 or 1e30 units); the scene places it by its bounds anyway.
+    `metadata["file_units"]` = {"centre", "scale"} maps it back (`in_file_units`)."""
+    path = Path(path)
+    hint = face_count_hint(path)
     if hint is not None and hint > MAX_FACES:
         raise MeshError(f"{path}: {hint:,} faces; the harness takes at most {MAX_FACES:,} (checks, TSM and path "
                         "tracer grow with it). Decimate it first (Blender's Decimate modifier, or trimesh's "
@@ -112,17 +185,48 @@ def load_file(path: Path) -> trimesh.Trimesh:
     if hint is not None and hint > SLOW_FACES:
         _notice(f"loading {path} ({hint:,} faces) ...")
     try:
-        m = trimesh.load(str(path), force="mesh", process=False)
-        # geometry only: texture seams must not split the surface into open pieces
-        m = trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.faces), process=True)
+        raw = trimesh.load(trimesh.util.wrap_as_stream(_mesh_bytes(path)), file_type=path.suffix.lower().lstrip("."),
+                           force="mesh", process=False)
+        v, f = np.asarray(raw.vertices, float), np.asarray(raw.faces)
     except Exception as e:  # trimesh raises many types for unreadable files
         raise MeshError(f"{path}: cannot read mesh ({e})") from None
-    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+    if len(f) == 0:
         raise MeshError(f"{path}: no triangles found")
+    centre, scale = _finite_and_in_range(path, v, f)
+    # geometry only: texture seams must not split the surface into open pieces
+    m = trimesh.Trimesh((v - centre) / scale, f, process=True)
+    m.metadata["file_units"] = {"centre": centre.tolist(), "scale": scale}
     if len(m.faces) > MAX_FACES:
         raise MeshError(f"{path}: {len(m.faces):,} faces; the harness takes at most {MAX_FACES:,}. Decimate it "
                         "first (Blender's Decimate modifier, or trimesh's simplify_quadric_decimation)")
     return m
+
+
+def in_file_units(m: trimesh.Trimesh, like: trimesh.Trimesh) -> trimesh.Trimesh:
+    """`m` (derived from load_file's `like`) back in the file's own units and place."""
+    units = like.metadata.get("file_units")
+    out = m.copy()
+    if units:
+        out.apply_scale(units["scale"])
+        out.apply_translation(units["centre"])
+    return out
+
+
+EXPORT_FORMATS = (".ply", ".obj", ".stl")
+
+
+def check_export_path(path: Path) -> None:
+    """MeshError unless `path` names a format the harness writes meshes in (before any work)."""
+    if Path(path).suffix.lower() not in EXPORT_FORMATS:
+        raise MeshError(f"-o {path}: name the mesh file {', '.join(EXPORT_FORMATS)} (the extension picks the format)")
+
+
+def export(m: trimesh.Trimesh, path: Path) -> None:
+    """Write `m` to `path` (format from its extension) atomically."""
+    from harness.core import images
+
+    check_export_path(path)
+    images.write_atomic(path, lambda tmp: m.export(str(tmp), file_type=Path(path).suffix.lower().lstrip(".")))
 
 
 # ---------------------------------------------------------------- procedural solids (unit size)
@@ -186,11 +290,17 @@ class MeshReport:
     overlapping: bool = False
     nonmanifold_edges: int = 0      # edges shared by more than two faces
     degenerate_faces: int = 0       # faces of zero area (harmless in a closed mesh: no ray hits them; reported)
+    cavities: int = 0               # inward shells inside a body: voids of a hollow solid
+    stray_inward: int = 0           # inward shells inside no body: wound the wrong way
+
+    CAVITY_NOTE = ("the path tracer renders the voids (light leaves the medium at their walls and re-enters "
+                   "across them); the TSM and the straight-path integrator see the outer surface only, so the "
+                   "voids are part of the model error they are measured on")
 
     @property
     def closed_volume(self) -> bool:
         return (self.watertight and self.winding_consistent and self.outward and not self.overlapping
-                and self.nonmanifold_edges == 0)
+                and self.nonmanifold_edges == 0 and self.stray_inward == 0)
 
     def problems(self) -> list[str]:
         out = []
@@ -205,6 +315,9 @@ class MeshReport:
             out.append("winding is inconsistent between neighbouring triangles")
         if self.watertight and self.winding_consistent and not self.outward:
             out.append("faces point inward (negative volume); `tsmh mesh repair` flips them")
+        if self.stray_inward:
+            out.append(f"{self.stray_inward} inward-facing shell(s) lie inside no body (neither a solid nor a "
+                       "cavity); flip them so that they face outward (`tsmh mesh repair` fixes a single shell)")
         if self.overlapping:
             out.append(f"its {self.bodies} closed bodies overlap, so the medium would count twice where they do; "
                        "merge them into one solid (a boolean union)")
@@ -223,27 +336,64 @@ def check(mesh: trimesh.Trimesh, path: str = "<mesh>") -> MeshReport:
     degenerate = int(np.sum(mesh.area_faces <= 1e-12 * max(float(mesh.area), 1e-300)))
     vol = float(mesh.volume) if mesh.is_watertight else float("nan")
     parts = mesh.split(only_watertight=False) if len(mesh.faces) < 300000 else None
+    bodies = _bodies(parts) if parts is not None and mesh.is_watertight else Bodies()
     return MeshReport(path, int(len(mesh.faces)), bool(mesh.is_watertight),
                       bool(mesh.is_winding_consistent), vol,
                       bool(mesh.is_watertight and vol > 0), open_edges,
                       int(len(parts)) if parts is not None else -1,
-                      _bodies_overlap(parts) if parts is not None and mesh.is_watertight else False,
-                      nonmanifold, degenerate)
+                      bodies.overlapping, nonmanifold, degenerate, bodies.cavities, bodies.stray_inward)
 
 
-def _bodies_overlap(parts) -> bool:
-    """Do closed bodies of one mesh overlap? Their union's volume falls short of their sum."""
+@dataclass(frozen=True)
+class Bodies:
+    """How a closed mesh's shells relate: `overlapping` (outward bodies whose volumes intersect),
+    `cavities` (inward-facing shells, each inside an outward body: a hollow solid's voids),
+    `stray_inward` (inward-facing shells inside no body: wound the wrong way)."""
+
+    overlapping: bool = False
+    cavities: int = 0
+    stray_inward: int = 0
+
+
+def _bodies(parts) -> Bodies:
+    """Sort a closed mesh's shells (at most 64; more are not decided here) by their signed
+    volume: outward bodies must not overlap (their union's volume would fall short of their
+    sum); an inward shell is a cavity when its solid lies inside one outward body and apart from
+    the other cavities."""
     if len(parts) < 2 or len(parts) > 64:
-        return False
+        return Bodies()
     try:
-        total = sum(abs(float(p.volume)) for p in parts)
-        u = _manifold(parts[0])
-        for p in parts[1:]:
-            u = u + _manifold(p)
-        union = abs(float(u.volume()))
+        vols = [float(p.volume) for p in parts]
+        outward = [_manifold(p) for p, v in zip(parts, vols) if v > 0]
+        voids = [_manifold(_inverted(p)) for p, v in zip(parts, vols) if v < 0]
+        overlapping = _volumes_overlap(outward)
+        cavities = stray = 0
+        for void in voids:
+            if any(abs(float((void - body).volume())) <= 1e-6 * abs(float(void.volume())) for body in outward):
+                cavities += 1
+            else:
+                stray += 1
+        if cavities > 1 and _volumes_overlap(voids):
+            overlapping = True
     except Exception:   # a body manifold3d cannot read: not decidable here, not refused here
+        return Bodies()
+    return Bodies(overlapping, cavities, stray)
+
+
+def _inverted(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    out = m.copy()
+    out.invert()
+    return out
+
+
+def _volumes_overlap(solids) -> bool:
+    if len(solids) < 2:
         return False
-    return union < total * (1.0 - 1e-6)
+    total = sum(abs(float(s.volume())) for s in solids)
+    union = solids[0]
+    for s in solids[1:]:
+        union = union + s
+    return abs(float(union.volume())) < total * (1.0 - 1e-6)
 
 
 def _boundary_loops(m: trimesh.Trimesh) -> list[list[int]]:
@@ -412,14 +562,20 @@ def _build_geometry(scene, require_closed: bool) -> Geometry:
         base = primitive(obj.primitive, obj.tube_ratio)
         source = f"primitive:{obj.primitive}"
     else:
-        path = find_mesh(obj.mesh, scene.source_dir)
-        base = load_file(path)
+        try:
+            path = find_mesh(obj.mesh, scene.source_dir)
+        except FileNotFoundError as e:
+            raise MeshError(_named_by_key(scene, str(e))) from None
+        try:
+            base = load_file(path)
+        except MeshError as e:
+            raise MeshError(_named_by_key(scene, str(e))) from None
         source = str(path)
     rep = check(base, source)
     if require_closed and not rep.closed_volume:
-        raise MeshError(
+        raise MeshError(_named_by_key(scene,
             f"{source}: cannot bound a medium: {'; '.join(rep.problems())}. Run `tsmh mesh repair "
-            f"{source} -o fixed.ply` and point object.mesh at the result")
+            f"{source} -o fixed.ply` and point object.mesh at the result"))
     world = base.copy()
     world.apply_transform(object_transform(obj, base))
     if world.is_watertight and world.volume < 0:  # mirrored by a negative scale
@@ -432,6 +588,12 @@ def _build_geometry(scene, require_closed: bool) -> Geometry:
     _refuse_camera_inside(scene, world, source)
     v, f, n = _split_smooth(world)
     return Geometry(v, f, n, world, source, rep)
+
+
+def _named_by_key(scene, message: str) -> str:
+    """A mesh error prefixed with the spec file and the key that named the mesh."""
+    where = f"{scene.source_file}: " if getattr(scene, "source_file", None) else ""
+    return f"{where}object.mesh = {scene.object.mesh!r}: {message}"
 
 
 CAMERA_SURFACE_TOL = 1e-4   # of the object's largest extent: closer counts as on the surface
