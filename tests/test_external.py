@@ -249,6 +249,9 @@ ODD_RENDERER = textwrap.dedent('''
     if mode == "orphans":   # one child in its group, one escaped by setsid: both outlive the command
         subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
         subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"], start_new_session=True)
+    if mode == "ghost":   # a grandchild in a new session with an empty environment: neither group nor token
+        g = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"], start_new_session=True, env={})
+        open(out + ".ghost", "w").write(str(g.pid))
 ''')
 
 
@@ -312,6 +315,39 @@ def test_processes_a_renderer_leaves_behind_are_killed_and_do_not_hold_the_run(t
     left = [d for d in __import__("pathlib").Path("/proc").iterdir() if d.name.isdigit()
             and b"TSMH_RENDER_TOKEN=" in _environ(d)]
     assert not left, left
+
+
+def test_a_descendant_in_a_new_session_with_an_empty_environment_is_killed(tmp_path, gl):
+    """Neither the process group nor the environment token finds it: this process adopts it as
+    child subreaper when the command exits, kills it and collects it (no zombie)."""
+    import os
+    import time
+
+    if not __import__("sys").platform.startswith("linux"):
+        pytest.skip("child subreapers are Linux's")
+    script = tmp_path / "odd.py"
+    script.write_text(ODD_RENDERER)
+    seen = {}
+    real = external.reap
+
+    def spy(pgid, token):   # the ghost's pid, read before the workdir (and the file) are removed
+        ghost = next(__import__("pathlib").Path(__import__("tempfile").gettempdir()).glob("tsmh-odd-*/out.exr.ghost"), None)
+        if ghost and "pid" not in seen:
+            seen["pid"] = int(ghost.read_text())
+        return real(pgid, token)
+
+    external.reap = spy
+    try:
+        r = external.ExternalRenderer("odd", f"{{python}} {script} ghost {{scene_json}} {{out_exr}} {{out_json}}", 60)
+        sc = spec.load(_odd_scene(tmp_path))
+        rgb, cov, side = r.render(sc, scene_geometry(sc))
+    finally:
+        external.reap = real
+    assert "pid" in seen
+    assert side["processes_left_running"] >= 1
+    time.sleep(0.2)
+    with pytest.raises(ProcessLookupError):
+        os.kill(seen["pid"], 0)
 
 
 def _environ(d):
@@ -456,8 +492,9 @@ def test_a_failing_tsm_variant_is_a_reported_failure_and_the_run_goes_on(tmp_pat
     assert "GL_OUT_OF_MEMORY" in res.failures[0]["error"]
 
 
-# in `make test-slow`: on a loaded 2-core run the command once outlived the 60 s wait after SIGTERM
-# (a window in which the signal is not yet turned into an unwinding exception is suspected)
+# in `make test-slow`: on a loaded 2-core CI run the command once outlived the 60 s wait after
+# SIGTERM. The window then suspected (a signal while Popen returns, before the guarded wait) is now
+# guarded, and repeated runs beside three CPU hogs pass; the failure itself was not reproduced.
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
 def test_sigterm_kills_the_renderer_tree_and_removes_its_folder(tmp_path, sig):

@@ -29,6 +29,8 @@ the same document and the same checks.
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import math
 import os
@@ -345,24 +347,27 @@ class ExternalRenderer:
             err_path = wd / "stderr.txt"
             # output to files, not pipes: a child the command leaves behind (in its group, or
             # escaped by setsid) would hold a pipe open and keep the harness waiting on it
-            with open(wd / "stdout.txt", "wb") as fo, open(err_path, "wb") as fe:
-                try:
+            with open(wd / "stdout.txt", "wb") as fo, open(err_path, "wb") as fe, adopting_orphans():
+                proc, timed_out = None, False
+                try:   # guarded from before the start: a signal during Popen still reaps what it started
                     proc = subprocess.Popen(argv, cwd=self.cwd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
                                             start_new_session=True, env={**os.environ, TOKEN_VAR: token})
+                    _running.add(proc.pid)
+                    proc.wait(timeout=self.timeout_s)
                 except OSError as e:
                     raise RendererError(self.name, _start_failure(argv, self.cwd, e)) from None
-                timed_out = False
-                try:
-                    proc.wait(timeout=self.timeout_s)
                 except subprocess.TimeoutExpired:
                     timed_out = True
                 except BaseException:   # an interrupt or SIGTERM: the command's whole tree goes with us
-                    reap(proc.pid, token)
-                    proc.wait()
+                    reap(proc.pid if proc else None, token)
+                    if proc:
+                        proc.wait()
+                        _running.discard(proc.pid)
                     raise
                 wall_ms = (time.perf_counter() - t0) * 1e3
                 left = reap(proc.pid, token)
                 proc.wait()
+                _running.discard(proc.pid)
             err = err_path.read_text(errors="replace")
             if left:
                 err += f"\n(tsmh: killed {left} process(es) the command left running)"
@@ -391,37 +396,114 @@ class ExternalRenderer:
 TOKEN_VAR = "TSMH_RENDER_TOKEN"
 
 
-def reap(pgid: int, token: str) -> int:
-    """Kill what a finished (or timed-out) command left behind: any process whose environment
-    carries its token (Linux /proc; descendants that left the group with setsid included), and
-    its process group (descendants that cleared their environment). The number found alive."""
-    needle = f"{TOKEN_VAR}={token}".encode()
-    pids = []
-    proc_dir = Path("/proc")
-    if proc_dir.is_dir():
-        for d in proc_dir.iterdir():
-            if d.name.isdigit() and int(d.name) != os.getpid():
-                try:
-                    if needle in (d / "environ").read_bytes().split(b"\0"):
-                        pids.append(int(d.name))
-                except OSError:
-                    continue
+_PR_SET_CHILD_SUBREAPER = 36   # linux/prctl.h
+_running: set[int] = set()      # the commands this process started and has not yet waited for
+
+
+@contextlib.contextmanager
+def adopting_orphans():
+    """While a command runs, make this process a child subreaper (Linux prctl): a descendant
+    orphaned by the command's exit, even one in a new session with an empty environment, becomes
+    this process's child instead of init's, so `reap` finds it. A no-op where prctl is missing."""
+    libc = _libc()
+    on = bool(libc) and libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
     try:
-        os.killpg(pgid, 0)
-        group_alive = True
+        yield
+    finally:
+        if on:
+            libc.prctl(_PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
+
+
+@functools.lru_cache(maxsize=1)
+def _libc():
+    import ctypes
+    import ctypes.util
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
     except OSError:
-        group_alive = False
-    for pid in pids:
+        return None
+
+
+def _left_behind(pgid: int | None, token: str) -> set[int]:
+    """The processes a command left (Linux /proc): those whose environment carries its token
+    (descendants that left its group with setsid included), those in its process group (those
+    that cleared their environment), and the children of this process in another session than
+    its own (orphans it adopted as subreaper: those that did both; its own workers share its
+    session, and the commands it is running are in `_running`)."""
+    me, my_sid = os.getpid(), os.getsid(0)
+    needle = f"{TOKEN_VAR}={token}".encode()
+    out = set()
+    for d in Path("/proc").iterdir() if Path("/proc").is_dir() else []:
+        if not d.name.isdigit() or int(d.name) == me:
+            continue
+        pid = int(d.name)
         try:
-            os.kill(pid, signal.SIGKILL)
-        except OSError:
-            pass
-    if group_alive:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            ppid, pgrp, sid = int(fields[1]), int(fields[2]), int(fields[3])
+            if (pgid is not None and pgrp == pgid) or (ppid == me and sid != my_sid and pid not in _running):
+                out.add(pid)
+            elif needle in (d / "environ").read_bytes().split(b"\0"):
+                out.add(pid)
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def reap(pgid: int | None, token: str) -> int:
+    """Kill what a finished (or timed-out) command left behind (`_left_behind`), round after
+    round until none is left (killing one orphans its children, which this process adopts), and
+    collect the adopted ones (no zombie). Where /proc is missing, the process group is killed.
+    The number of processes found."""
+    found: set[int] = set()
+    if not Path("/proc").is_dir():
         try:
             os.killpg(pgid, signal.SIGKILL)
-        except OSError:
-            pass
-    return max(len(pids), int(group_alive))
+            return 1
+        except (OSError, TypeError):
+            return 0
+    for _ in range(16):
+        pids = _left_behind(pgid, token)
+        dead = _gone_or_zombie(pids)
+        for pid in dead:   # an adopted zombie is this process's to collect
+            _collect(pid, os.WNOHANG)
+        live = pids - dead
+        if not live:
+            break
+        for pid in live:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        for pid in live:   # adopted orphans are this process's children now: collect them
+            _collect(pid, 0)
+        found |= live
+        time.sleep(0.02)
+    return len(found)
+
+
+def _collect(pid: int, flags: int) -> None:
+    try:
+        os.waitpid(pid, flags)
+    except ChildProcessError:   # not this process's child: its own parent collects it
+        pass
+
+
+def _gone_or_zombie(pids: set[int]) -> set[int]:
+    """Those of `pids` that are gone or zombies (a zombie of another parent goes when that
+    parent does)."""
+    out = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            out.add(pid)
+            continue
+        if state in ("Z", "X"):
+            out.add(pid)
+    return out
 
 
 def _start_failure(argv: list[str], cwd: str, e: OSError) -> str:
