@@ -119,3 +119,56 @@ def test_a_derived_image_path_holding_another_file_is_refused(tmp_path, scene):
     r = _run(["render", str(scene), "--renderer", "dipole", "--samples", "64", "--probes", "0", "-o", str(out)])
     assert r.exit_code == 2 and "y.var.exr" in r.output, r.output
     assert (tmp_path / "y.var.exr").read_text() == "not an image"
+
+
+# ------------------------------------------------------------------ cost guards before any work
+
+BIG = SCENE.replace("resolution = [12, 12]", "resolution = [8192, 8192]")
+
+
+@pytest.mark.parametrize("command", [["compare", "{scene}", "--dry-run"], ["compare", "{scene}"],
+                                     ["sweep", "{scene}", "--vary", "material.density=1,2", "--dry-run"]])
+def test_a_reference_no_machine_here_would_finish_is_refused_before_any_work(tmp_path, command, monkeypatch):
+    """8192 x 8192 at the default spp: about a week on 2 cores. Refused with the estimate and
+    --force, before the pixel coverage (a billion rays) or a probe pass (half an hour) runs."""
+    from harness.reference import mitsuba
+    from harness.scene import camera
+
+    def never(*a, **k):
+        raise AssertionError("image-sized work before the refusal")
+
+    monkeypatch.setattr(camera, "pixel_coverage", never)
+    monkeypatch.setattr(mitsuba, "probe", never)
+    p = tmp_path / "big.toml"
+    p.write_text(BIG)
+    r = _run([a.format(scene=p) for a in command] + ["--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "days" in r.output and "--force" in r.output and "big" in r.output, r.output
+
+
+def test_a_big_image_is_probed_small_and_its_cost_scaled_by_pixels(tmp_path, monkeypatch):
+    """The dry run's probe of an image above PROBE_PIXELS_MAX runs at a smaller resolution of
+    the same view; the per-sample cost it reports is the full image's (scaled by pixel counts)."""
+    from harness.reference import mitsuba
+    from harness.scene import spec
+
+    monkeypatch.setattr(mitsuba, "PROBE_PIXELS_MAX", 8 * 8)
+    monkeypatch.setattr(mitsuba, "PROBE_SECONDS", 0.5)
+    s = spec.parse({**__import__("tomllib").loads(SCENE), "boundary": {"kind": "smooth_dielectric"}}, "s.toml")
+    s = s.with_resolution(32, 16)
+    seen = []
+    real = mitsuba.render_pass
+    monkeypatch.setattr(mitsuba, "render_pass", lambda task: seen.append(task) or real(task))
+    rate = mitsuba.probe(s)
+    assert rate["resolution"] == [32, 16] and rate["probe_resolution"] == [11, 6]
+    assert rate["spp_s"] > 0 and len(seen) == 3
+
+
+def test_a_slow_tsm_frame_is_timed_once_and_says_so(monkeypatch, capsys):
+    import tsm_gl.renderer as tsm
+
+    from tests.conftest import tiny_sphere
+
+    monkeypatch.setattr(tsm, "SLOW_FRAME_S", 0.0)
+    res = tsm.render(tiny_sphere("Skin1", 12), "paper")
+    assert len(res.sidecar["frame_ms_all"]) == 1
+    assert "timing one frame" in capsys.readouterr().err

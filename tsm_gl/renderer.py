@@ -330,18 +330,37 @@ class TSMRenderer:
                     pass
 
 
+# A frame slower than this (software GL at thousands of pixels a side: minutes) is timed once
+# after its warm-up instead of `frames` times, and says so on stderr.
+SLOW_FRAME_S = 5.0
+NOTICE_PIXELS = 2048 * 2048   # larger frames say what they are before the first (it can take minutes)
+
+
 def render(scene, variant: Variant | str = "paper", *, frames: int = 3, warmup: int = 1) -> TSMResult:
-    """Render a scene with a TSM variant; frame time is the median over `frames` after `warmup`."""
+    """Render a scene with a TSM variant; frame time is the median over `frames` after `warmup`
+    (one timed frame where the warm-up took more than SLOW_FRAME_S)."""
+    import sys
+
     r = TSMRenderer(scene, variant)
+    w, h = scene.camera.resolution
+    if w * h > NOTICE_PIXELS:
+        print(f"TSM {r.variant.name}: rendering {w} x {h} on {context.describe(r.ctx).get('renderer', 'this GL')} ...",
+              file=sys.stderr, flush=True)
     try:
         per_pass, walls = [], []
-        for i in range(warmup + frames):
+        i = 0
+        while i < warmup + frames:
             t0 = time.perf_counter()
             ms = r.frame()
             wall = (time.perf_counter() - t0) * 1e3
             if i >= warmup:
                 per_pass.append(ms)
                 walls.append(wall)
+            elif wall > SLOW_FRAME_S * 1e3 and frames > 1:
+                frames = 1
+                print(f"TSM {r.variant.name} at {w} x {h}: the warm-up frame took {wall / 1e3:.0f} s on {context.describe(r.ctx).get('renderer', 'this GL')}; "
+                      "timing one frame, not three", file=sys.stderr, flush=True)
+            i += 1
         r.check_gl()
         img = r.read()
         if not np.isfinite(img).all():

@@ -10,8 +10,8 @@ from harness.cli.base import main
 from harness.cli.options import PositiveFinite, _executor, _print_tables
 from harness.core.errors import HarnessError
 
-FORCE_HELP = ("write into an --out folder that holds files the harness did not write (refused otherwise, "
-              "naming them)")
+FORCE_HELP = ("do what is refused otherwise: write into an --out folder that holds files the harness did not "
+              "write; render a reference estimated to take more than a day here")
 
 
 
@@ -46,7 +46,7 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     if json_out:
         images.check_writable(Path(json_out))
     res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
-                    [m for m in materials.split(",") if m] or None, reference, folder, Budget(spp=spp),
+                    [m for m in materials.split(",") if m] or None, reference, folder, Budget(spp=spp, force=force),
                     log=click.echo, dry_run=dry_run)
     if res is None:
         return
@@ -190,7 +190,8 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     names = _method_names(variants, renderers)
     out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out})
     if dry_run:
-        compare.dry_run(scene_files, names, mats, reference, Budget(spp=spp), renderers, Path.cwd(), log=click.echo)
+        compare.dry_run(scene_files, names, mats, reference, Budget(spp=spp, force=force), renderers, Path.cwd(),
+                        log=click.echo)
         return
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here
@@ -204,7 +205,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     except ValueError as e:
         raise HarnessError(f"--profiles: {e}") from None
     res = compare.run(scene_files, names, mats, reference, Path(out_dir),
-                      Budget(spp=spp), render_missing=not no_render_missing,
+                      Budget(spp=spp, force=force), render_missing=not no_render_missing,
                       executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd(), profiles=ladder_names)
     _print_tables(res.records)
     _write_compare_outputs(res, json_out, out_dir)

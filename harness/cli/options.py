@@ -40,7 +40,7 @@ def _coverage(scene):
     from harness.scene import camera
     from harness.scene.meshes import scene_geometry
 
-    return camera.pixel_coverage(scene.camera, scene_geometry(scene).mesh)
+    return camera.pixel_coverage(scene.camera, scene_geometry(scene).mesh, notice=True)
 
 
 def _print_tables(records) -> None:

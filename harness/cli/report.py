@@ -24,8 +24,8 @@ from harness.core.errors import HarnessError
               help="exit 1 when no accepted baseline exists (nothing could be gated): for nightly jobs")
 @click.option("--dry-run", is_flag=True, help="print the suite's plan and its estimated cost and render nothing "
               "(but a probe of a few small passes per missing reference)")
-@click.option("--force", is_flag=True, help="write into an --out folder that holds files the harness did not write "
-              "(refused otherwise, naming them)")
+@click.option("--force", is_flag=True, help="do what is refused otherwise: write into an --out folder that holds "
+              "files the harness did not write; render a reference estimated to take more than a day here")
 def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run, force):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json
     (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
@@ -42,13 +42,13 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
 
         s = suite_mod.load_suite(suite)
         compare.dry_run(s.scenes, s.variants, s.materials or None, "mitsuba",
-                        Budget(spp=s.reference_spp, seconds=s.reference_seconds), s.renderers, s.base_dir,
+                        Budget(spp=s.reference_spp, seconds=s.reference_seconds, force=force), s.renderers, s.base_dir,
                         log=click.echo)
         return
 
     ex = _executor(cluster)
     r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
-                   accept, baseline, tolerance, executor=ex, require_baseline=require_baseline)
+                   accept, baseline, tolerance, executor=ex, require_baseline=require_baseline, force=force)
     for reg in r["regressions"]:
         click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "
                    f"{reg['baseline']:.4f} -> {reg['now']:.4f} (floor {reg['noise_floor']:.4f})")

@@ -77,6 +77,8 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
     wanted = [c.scene for c in cases]
     log(f"plan: {len(wanted)} scene x material, {len(meths)} method(s): {', '.join(m.name for m in meths)}; "
         f"reference: {reference}")
+    if reference == "mitsuba":
+        store.check_requests(wanted, budget, budget.force)   # what the run would refuse, refused here
     est = {(r["scene"], r["material"]): r for r in store.estimate(wanted, budget)} if reference == "mitsuba" else {}
     rows = []
     for sc in wanted:
@@ -147,6 +149,7 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
     """Render the missing Mitsuba references, all in one fan-out, before any comparison."""
     if reference != "mitsuba" or not render_missing:
         return
+    store.check_requests(scenes, budget, budget.force if budget else False)
     rows = store.estimate(scenes, budget)
     if rows:
         secs = sum(r["seconds"] for r in rows)

@@ -105,7 +105,7 @@ def run_sweeps(suite, out_dir: Path, budget, render_missing: bool, log) -> list[
     done = []
     for sw in suite.sweeps or []:
         key, values = sweep_mod.parse_vary(sw.vary)
-        b = Budget(spp=sw.reference_spp or budget.spp, seconds=budget.seconds)
+        b = Budget(spp=sw.reference_spp or budget.spp, seconds=budget.seconds, force=budget.force)
         folder = Path(out_dir) / "sweeps" / sw.name
         log(f"sweep {sw.name}: {key} over {len(values)} values")
         res = sweep_mod.run(sw.scene, key, values, list(sw.variants or suite.variants),
@@ -129,7 +129,7 @@ def gate_of(base_info, regs, require_baseline: bool) -> dict:
 def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
         accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
         render_missing: bool = True, progress: bool = True, log=print, executor=None,
-        require_baseline: bool = False) -> dict:
+        require_baseline: bool = False, force: bool = False) -> dict:
     """load the suite -> check every output -> compare.run -> history and gate -> report.json,
     index.html."""
     suite = suite_mod.load_suite(suite_name)
@@ -144,7 +144,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     base = history.baseline(history_path, suite.name, run_id=baseline_run)
     base_info = history.baseline_info(history_path, suite.name, baseline_run)
     outputs.mark_folder(out_dir)   # its files are the harness's from here on (a rerun may replace them)
-    budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds)
+    budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds, force=force)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
                       suite.dipole_samples, render_missing, progress, log, executor,
                       renderers=suite.renderers, base_dir=suite.base_dir, profiles=suite.profiles)

@@ -7,6 +7,7 @@ the scene conversion and XML export in `mitsuba_scene.py`; the smooth-dielectric
 """
 from __future__ import annotations
 
+import math
 import platform
 import time
 from dataclasses import asdict, dataclass
@@ -58,6 +59,7 @@ class Budget:
     target_noise: float | None = None
     spp_per_pass: int | None = None     # None: by the image's size (settings.spp_per_pass_for)
     seed: int = 0
+    force: bool = False                 # render even what check_request estimates beyond a day here
 
     def pass_spp(self, pixels: int) -> int:
         """Samples per pixel of a pass: spp_per_pass, or by the image's size with at least
@@ -93,10 +95,11 @@ def check_request(scene, budget: Budget, force: bool = False) -> None:
         samples = float(budget.spp) * w * h
         secs = samples / SAMPLES_PER_SECOND_GUESS
         if secs > MAX_GUESSED_SECONDS:
-            raise HarnessError(f"--spp {budget.spp:,} at {w} x {h}: {samples:.3g} samples, about {secs / 86400:.1f} days "
-                               f"at {SAMPLES_PER_SECOND_GUESS:.0e} samples per second (the committed references' rate "
-                               "on 2 cores): lower --spp, give --time-budget SECONDS to stop it, or --force to run it "
-                               "anyway (e.g. on a GPU)")
+            raise HarnessError(f"{scene.source_file}: a reference of {budget.spp:,} spp at {w} x {h} (camera.resolution): "
+                               f"{samples:.3g} samples, about {secs / 86400:.1f} days at {SAMPLES_PER_SECOND_GUESS:.0e} "
+                               "samples per second (the committed references' rate on 2 cores): lower --spp or the "
+                               "resolution, give a seconds budget (render --time-budget, a suite's reference_seconds) "
+                               "to stop it, or --force to run it anyway (e.g. on a GPU)")
 
 
 def set_variant(name: str, integrator: str | None = None):
@@ -525,6 +528,10 @@ def _say_unmet(jobs, refs, say) -> None:
 # rest a pass's fixed cost (0.35-0.85 s of Python tracing on these machines). Passes of 1 and 3
 # spp differ by less than the timing noise on a cheap scene; this keeps the difference large.
 PROBE_SECONDS = 15.0
+# A larger image is probed at a smaller resolution of the same view (a sample costs about the
+# same at any resolution; a 1-spp pass of 8192 x 8192 takes half an hour on 2 cores) and its
+# per-sample cost is scaled by the ratio of pixel counts.
+PROBE_PIXELS_MAX = 128 * 128
 
 
 def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int | None = None) -> dict:
@@ -534,8 +541,14 @@ def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int | None =
     over other scenes' references said "about 0 s" for a bunny that took 11 minutes)."""
     t0 = time.perf_counter()
     w, h = scene.camera.resolution
-    pass_spp = int(pass_spp or Budget().pass_spp(w * h))
-    job = _Job(scene, Budget(spp=pass_spp, spp_per_pass=pass_spp), settings or choose_settings(scene),
+    full = scene
+    if w * h > PROBE_PIXELS_MAX:
+        f = math.sqrt(PROBE_PIXELS_MAX / (w * h))
+        scene = scene.with_resolution(max(1, round(w * f)), max(1, round(h * f)))
+        pass_spp = None   # the small image's own pass size
+    pw, ph = scene.camera.resolution
+    pass_spp = int(pass_spp or Budget().pass_spp(pw * ph))
+    job = _Job(scene, Budget(spp=pass_spp, spp_per_pass=pass_spp), settings or choose_settings(full),
                use_cache=False, cache_root=None)
     set_variant(job.settings.variant, job.settings.integrator)
 
@@ -550,8 +563,8 @@ def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int | None =
     total = time.perf_counter() - t0
     spp_s = max((tk - t1) / (k - 1), 1e-6)
     pass_s = max(t1 - spp_s, 0.0)
-    return {"setup_s": max(total - t1 - tk, 0.0), "pass_s": pass_s, "spp_s": spp_s, "probe_s": total,
-            "probe_spp": [1, k], "resolution": list(scene.camera.resolution)}
+    return {"setup_s": max(total - t1 - tk, 0.0), "pass_s": pass_s, "spp_s": spp_s * (w * h) / (pw * ph),
+            "probe_s": total, "probe_spp": [1, k], "resolution": [w, h], "probe_resolution": [pw, ph]}
 
 
 def estimate_seconds(rate: dict, budget: Budget, have_spp: int = 0) -> float:

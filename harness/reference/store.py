@@ -86,6 +86,14 @@ class ReferenceStore:
             return True
         return budget is not None and Accumulator.from_arrays(hit[0]).spp < budget.spp
 
+    def check_requests(self, scenes, budget: Budget | None, force: bool = False) -> None:
+        """Refuse (mitsuba.check_request) before any work a reference to render that no machine
+        here would finish: every scene whose stored reference falls short of `budget`."""
+        budget = budget or Budget()
+        for s in scenes:
+            if self.needs_render(s, budget):
+                mitsuba.check_request(s, budget, force)
+
     def estimate(self, scenes, budget: Budget | None) -> list[dict]:
         """Per scene whose Mitsuba reference is missing or short of `budget`: {scene, have_spp,
         want_spp, seconds, how}. The rate is the scene's own: from its cached entry when one
@@ -105,7 +113,9 @@ class ReferenceStore:
                 setup = 0.0
             else:
                 rate = mitsuba.probe(s, pass_spp=budget.spp_per_pass)
-                how = (f"a probe on the scene (passes of {rate['probe_spp'][0]} and {rate['probe_spp'][1]} spp: "
+                pw, ph = rate.get("probe_resolution", rate["resolution"])
+                at = "" if [pw, ph] == list(rate["resolution"]) else f" at {pw} x {ph}, scaled by pixels"
+                how = (f"a probe on the scene{at} (passes of {rate['probe_spp'][0]} and {rate['probe_spp'][1]} spp: "
                        f"{rate['spp_s']:.3g} s per spp, {rate['pass_s']:.2g} s per pass; setup "
                        f"{rate['setup_s']:.0f} s)")
                 setup = rate["setup_s"]

@@ -69,12 +69,24 @@ def light_basis(direction):
 COVERAGE_RAYS_PER_BLOCK = 1 << 22   # rays per block of image rows: memory stays flat at any resolution
 
 
-def pixel_coverage(cam, mesh, sub: int = 4) -> np.ndarray:
+COVERAGE_NOTICE_RAYS = 1 << 26   # above this many rays (about 20 s on 2 cores) a bar shows the tracing
+
+
+def pixel_coverage(cam, mesh, sub: int = 4, notice: bool = False) -> np.ndarray:
     """Per pixel, the fraction of a sub x sub grid of camera rays that hit `mesh` (a trimesh in
     world mm): the object's coverage, the same for every renderer (the EXRs' alpha, the metrics'
     masks). (H, W) float32 in [0, 1]. Traced in blocks of image rows (COVERAGE_RAYS_PER_BLOCK
-    rays each), so an 8192 x 8192 image needs a few hundred MiB, not tens of GiB."""
+    rays each), so an 8192 x 8192 image needs a few hundred MiB, not tens of GiB. With `notice`,
+    more than COVERAGE_NOTICE_RAYS rays say so on stderr, with a bar on a terminal."""
+    import sys
+
+    from rich.progress import Progress
+
     w, h = cam.resolution
+    slow = notice and w * h * sub * sub > COVERAGE_NOTICE_RAYS
+    if slow:
+        print(f"tracing the object's pixel coverage: {w} x {h} pixels, {w * h * sub * sub:,} rays ...",
+              file=sys.stderr, flush=True)
     r, u, f = look_at_basis(cam.origin_mm, cam.target_mm, cam.up)
     t = math.tan(math.radians(cam.fov_deg) / 2.0)
     offs = (np.arange(sub) + 0.5) / sub
@@ -83,14 +95,17 @@ def pixel_coverage(cam, mesh, sub: int = 4) -> np.ndarray:
     rows = max(1, COVERAGE_RAYS_PER_BLOCK // (w * sub * sub))
     out = np.empty((h, w), np.float32)
     origin = np.asarray(cam.origin_mm, float)
-    for y0 in range(0, h, rows):
-        y1 = min(h, y0 + rows)
-        X, Y = np.meshgrid(xs, ys_all[y0 * sub:y1 * sub])
-        d = X[..., None] * r + Y[..., None] * u + f
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        o = np.broadcast_to(origin, (d.shape[0] * d.shape[1], 3))
-        hit = mesh.ray.intersects_any(o, d.reshape(-1, 3)).reshape(y1 - y0, sub, w, sub)
-        out[y0:y1] = hit.mean(axis=(1, 3))
+    with Progress(transient=True, disable=not (slow and sys.stderr.isatty())) as bar:
+        task = bar.add_task("pixel coverage", total=h)
+        for y0 in range(0, h, rows):
+            y1 = min(h, y0 + rows)
+            X, Y = np.meshgrid(xs, ys_all[y0 * sub:y1 * sub])
+            d = X[..., None] * r + Y[..., None] * u + f
+            d /= np.linalg.norm(d, axis=-1, keepdims=True)
+            o = np.broadcast_to(origin, (d.shape[0] * d.shape[1], 3))
+            hit = mesh.ray.intersects_any(o, d.reshape(-1, 3)).reshape(y1 - y0, sub, w, sub)
+            out[y0:y1] = hit.mean(axis=(1, 3))
+            bar.advance(task, y1 - y0)
     return out
 
 

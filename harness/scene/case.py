@@ -7,6 +7,7 @@ material; the references, the methods and the records take it instead of recompu
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,12 +21,17 @@ class Case:
     scene: object
     geometry: Geometry
     scene_hash: str
-    coverage: np.ndarray
 
     @classmethod
     def of(cls, scene) -> "Case":
         geom = scene_geometry(scene)     # the one mesh check: a closed volume, the camera outside
-        return cls(scene, geom, spec_mod.content_hash(scene), camera.pixel_coverage(scene.camera, geom.mesh))
+        return cls(scene, geom, spec_mod.content_hash(scene))
+
+    @functools.cached_property
+    def coverage(self) -> np.ndarray:
+        """Traced on first use (16 rays a pixel: minutes at 8192 x 8192), so that a dry run,
+        which never needs it, never pays for it."""
+        return camera.pixel_coverage(self.scene.camera, self.geometry.mesh, notice=True)
 
     @property
     def tag(self) -> str:
