@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from harness.cli.base import main
-from harness.cli.options import PositiveFinite, _executor, _print_tables
+from harness.cli.options import PositiveFinite, _executor, _print_tables, budget_options, reference_budget
 from harness.core.errors import HarnessError
 
 FORCE_HELP = ("do what is refused otherwise: write into an --out folder that holds files the harness did not "
@@ -32,21 +32,23 @@ FORCE_HELP = ("do what is refused otherwise: write into an --out folder that hol
 @click.option("--json", "json_out", type=click.Path(), help="write the records, as compare --json does")
 @click.option("--dry-run", is_flag=True, help="print the steps, the plan and its estimated cost, and stop")
 @click.option("--force", is_flag=True, help=FORCE_HELP)
-def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, dry_run, force):
+@budget_options
+def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, dry_run, force, time_budget,
+              seed):
     """Compare methods over a series of one parameter (the paper's rotating light, increasing
     density, back-lighting): every step is a scene of its own, every record carries `sweep`, and
     the page plots error (FLIP with the noise-floor band, signed error, the signed split) and
     frame time against the parameter, with an image strip per method."""
     from harness.core import images
     from harness.pipeline import sweep
-    from harness.reference.mitsuba import Budget
 
     key, values = sweep.parse_vary(vary)
     folder = _output_folder(out_dir, force, {"--json": json_out})
     if json_out:
         images.check_writable(Path(json_out))
     res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
-                    [m for m in materials.split(",") if m] or None, reference, folder, Budget(spp=spp, force=force),
+                    [m for m in materials.split(",") if m] or None, reference, folder,
+                    reference_budget(spp, time_budget, seed, force),
                     log=click.echo, dry_run=dry_run)
     if res is None:
         return
@@ -165,8 +167,10 @@ def _write_compare_outputs(res, json_out, out_dir) -> None:
 @click.option("--dry-run", is_flag=True, help="print the plan and its estimated cost (references cached or to "
               "render, from each scene's own rate or a probe of a few small passes) and render nothing else")
 @click.option("--force", is_flag=True, help=FORCE_HELP)
+@budget_options
 def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
-                ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run, force):
+                ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run, force,
+                time_budget, seed):
     """Compare methods with the references: SSIM, FLIP, RMSE, signed error, noise floors, error
     split, and the best method per scene x material under each metric. Methods are TSM variants,
     variant files and your own renderers (--renderer-cmd).
@@ -175,7 +179,6 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     tail of its stderr; the other records are kept and the command exits 2."""
     from harness.evaluate import thresholds
     from harness.pipeline import compare
-    from harness.reference.mitsuba import Budget
 
     fail_gate = thresholds.parse_gate(fail_at, metric, "--fail")
     warn_gate = thresholds.parse_gate(warn_at, metric, "--warn")
@@ -190,8 +193,8 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     names = _method_names(variants, renderers)
     out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out})
     if dry_run:
-        compare.dry_run(scene_files, names, mats, reference, Budget(spp=spp, force=force), renderers, Path.cwd(),
-                        log=click.echo)
+        compare.dry_run(scene_files, names, mats, reference, reference_budget(spp, time_budget, seed, force),
+                        renderers, Path.cwd(), log=click.echo)
         return
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here
@@ -205,7 +208,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     except ValueError as e:
         raise HarnessError(f"--profiles: {e}") from None
     res = compare.run(scene_files, names, mats, reference, Path(out_dir),
-                      Budget(spp=spp, force=force), render_missing=not no_render_missing,
+                      reference_budget(spp, time_budget, seed, force), render_missing=not no_render_missing,
                       executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd(), profiles=ladder_names)
     _print_tables(res.records)
     _write_compare_outputs(res, json_out, out_dir)

@@ -100,3 +100,26 @@ def _rgb(text: str, option: str) -> tuple:
     if len(v) != 3 or not all(math.isfinite(x) and x >= 0 for x in v):
         raise HarnessError(f"{option} {text}: give three finite numbers >= 0 in 1/mm, R,G,B (e.g. 2.19,2.62,3.00)")
     return v
+
+
+def reference_budget(spp: int, time_budget: float | None, seed: int, force: bool = False):
+    """The Mitsuba budget of a command's missing references: --spp, --time-budget (per
+    reference; given without an explicit --spp, the time alone decides, as for `render`), --seed
+    (0: the reference; another value: an independent replica under its own cache key)."""
+    from harness.reference.mitsuba import Budget
+
+    ctx = click.get_current_context()
+    explicit_spp = ctx.get_parameter_source("spp") == click.core.ParameterSource.COMMANDLINE
+    if time_budget is not None and not explicit_spp:
+        spp = 1 << 30
+    return Budget(spp=spp, seconds=time_budget, seed=seed, force=force)
+
+
+def budget_options(f):
+    """--time-budget and --seed, as every command that renders missing references takes them."""
+    f = click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+                     help="mitsuba: 0 renders (or reuses) the reference; another value an independent replica "
+                          "with passes of its own (its own cache entry; the sidecar's replica_seed)")(f)
+    return click.option("--time-budget", type=PositiveFinite(),
+                        help="mitsuba: seconds per missing reference; without --spp the time alone decides "
+                             "(the default --spp no longer caps it)")(f)

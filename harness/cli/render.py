@@ -37,7 +37,7 @@ def variants_cmd(all_settings, files):
         click.echo(f"{v.name:20s} {TRADES.get(v.name, '')}\n{'':20s}   {diff}")
 
 
-def _render_mitsuba(scene, spp, time_budget, target_noise, fresh, force, paths):
+def _render_mitsuba(scene, spp, time_budget, target_noise, fresh, force, paths, seed=0):
     """The path-traced reference under the options' budget: with --target-noise or --time-budget
     and no explicit --spp (spp None), they decide, whichever comes first."""
     from harness.core import settings
@@ -45,7 +45,7 @@ def _render_mitsuba(scene, spp, time_budget, target_noise, fresh, force, paths):
 
     if spp is None:
         spp = 1 << 30 if (target_noise is not None or time_budget is not None) else settings.REFERENCE_SPP
-    budget = mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise)
+    budget = mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise, seed=seed)
     mitsuba.check_request(scene, budget, force)
     return mitsuba.render(scene, budget, fresh=fresh, progress=True, path_classes=paths)
 
@@ -83,8 +83,11 @@ def _render_mitsuba(scene, spp, time_budget, target_noise, fresh, force, paths):
               help="mitsuba: also the image split into light-path classes that add up to it (single, multiple, "
                    "internal_reflection, reentry): OUT.paths.exr and OUT.paths.var.exr, channels <class>.R/.G/.B. "
                    "An index-matched scene is then rendered by the refracted-NEE integrator at eta = 1")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="mitsuba: 0 renders (or reuses) the reference; another value an independent replica with passes "
+                   "of its own (its own cache entry; the sidecar's replica_seed)")
 def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target_noise, samples, probes, profile,
-               straight_path, output, png, fresh, force, single, paths):
+               straight_path, output, png, fresh, force, single, paths, seed):
     """Render SCENE_FILE; writes OUT.exr and OUT.json (mitsuba and dipole also OUT.var.exr;
     mitsuba with --paths also OUT.paths.exr and OUT.paths.var.exr)."""
     from harness.core import images
@@ -130,7 +133,7 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
             ref = dipole.with_single_scattering(scene, ref)
     else:
         explicit_spp = ctx.get_parameter_source("spp") == click.core.ParameterSource.COMMANDLINE
-        ref = _render_mitsuba(scene, spp if explicit_spp else None, time_budget, target_noise, fresh, force, paths)
+        ref = _render_mitsuba(scene, spp if explicit_spp else None, time_budget, target_noise, fresh, force, paths, seed)
     if paths:
         written = images.save_path_classes(output, ref.paths, ref.sidecar)
         click.echo(f"wrote {', '.join(map(str, written))}: " + _class_shares(ref))

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from harness.cli.base import main
-from harness.cli.options import PositiveFinite, _executor
+from harness.cli.options import PositiveFinite, _executor, budget_options
 from harness.core.errors import HarnessError
 
 
@@ -26,7 +26,9 @@ from harness.core.errors import HarnessError
               "(but a probe of a few small passes per missing reference)")
 @click.option("--force", is_flag=True, help="do what is refused otherwise: write into an --out folder that holds "
               "files the harness did not write; render a reference estimated to take more than a day here")
-def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run, force):
+@budget_options
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run, force,
+               time_budget, seed):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json
     (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
     appends to the history database; exits 1 when a metric regressed (or, with
@@ -38,17 +40,16 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
         outputs.check_folder(out_dir, "--out", force)   # report.run marks it once the suite has loaded
     if dry_run:
         from harness.pipeline import compare, suite as suite_mod
-        from harness.reference.mitsuba import Budget
 
         s = suite_mod.load_suite(suite)
         compare.dry_run(s.scenes, s.variants, s.materials or None, "mitsuba",
-                        Budget(spp=s.reference_spp, seconds=s.reference_seconds, force=force), s.renderers, s.base_dir,
-                        log=click.echo)
+                        report.suite_budget(s, time_budget, seed, force), s.renderers, s.base_dir, log=click.echo)
         return
 
     ex = _executor(cluster)
     r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
-                   accept, baseline, tolerance, executor=ex, require_baseline=require_baseline, force=force)
+                   accept, baseline, tolerance, executor=ex, require_baseline=require_baseline,
+                   budget=report.suite_budget(suite, time_budget, seed, force))
     for reg in r["regressions"]:
         click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "
                    f"{reg['baseline']:.4f} -> {reg['now']:.4f} (floor {reg['noise_floor']:.4f})")

@@ -1,6 +1,7 @@
 """The nightly accuracy report: suite -> compare -> HTML + JSON + SQLite history + gate."""
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 import platform
@@ -105,7 +106,7 @@ def run_sweeps(suite, out_dir: Path, budget, render_missing: bool, log) -> list[
     done = []
     for sw in suite.sweeps or []:
         key, values = sweep_mod.parse_vary(sw.vary)
-        b = Budget(spp=sw.reference_spp or budget.spp, seconds=budget.seconds, force=budget.force)
+        b = dataclasses.replace(budget, spp=sw.reference_spp or budget.spp)
         folder = Path(out_dir) / "sweeps" / sw.name
         log(f"sweep {sw.name}: {key} over {len(values)} values")
         res = sweep_mod.run(sw.scene, key, values, list(sw.variants or suite.variants),
@@ -119,6 +120,18 @@ def run_sweeps(suite, out_dir: Path, budget, render_missing: bool, log) -> list[
     return done
 
 
+def suite_budget(suite, time_budget: float | None = None, seed: int = 0, force: bool = False) -> Budget:
+    """A suite's reference budget (a suite object or its name): its reference_spp and
+    reference_seconds; `time_budget` replaces the seconds and lifts the spp cap (the time alone
+    decides); `seed` other than 0 renders independent replicas; `force` what check_request
+    refuses."""
+    if isinstance(suite, str):
+        suite = suite_mod.load_suite(suite)
+    if time_budget is not None:
+        return Budget(spp=1 << 30, seconds=time_budget, seed=seed, force=force)
+    return Budget(spp=suite.reference_spp, seconds=suite.reference_seconds, seed=seed, force=force)
+
+
 def gate_of(base_info, regs, require_baseline: bool) -> dict:
     return {"gated": bool(base_info), "baseline_run": base_info and base_info["run_id"],
             "baseline_date": base_info and base_info["date"], "require_baseline": require_baseline,
@@ -129,7 +142,7 @@ def gate_of(base_info, regs, require_baseline: bool) -> dict:
 def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
         accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
         render_missing: bool = True, progress: bool = True, log=print, executor=None,
-        require_baseline: bool = False, force: bool = False) -> dict:
+        require_baseline: bool = False, budget: Budget | None = None) -> dict:
     """load the suite -> check every output -> compare.run -> history and gate -> report.json,
     index.html."""
     suite = suite_mod.load_suite(suite_name)
@@ -144,7 +157,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     base = history.baseline(history_path, suite.name, run_id=baseline_run)
     base_info = history.baseline_info(history_path, suite.name, baseline_run)
     outputs.mark_folder(out_dir)   # its files are the harness's from here on (a rerun may replace them)
-    budget = Budget(spp=suite.reference_spp, seconds=suite.reference_seconds, force=force)
+    budget = budget or suite_budget(suite)
     res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
                       suite.dipole_samples, render_missing, progress, log, executor,
                       renderers=suite.renderers, base_dir=suite.base_dir, profiles=suite.profiles)

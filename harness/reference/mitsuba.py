@@ -58,7 +58,7 @@ class Budget:
     seconds: float | None = None
     target_noise: float | None = None
     spp_per_pass: int | None = None     # None: by the image's size (settings.spp_per_pass_for)
-    seed: int = 0
+    seed: int = 0                       # a replica's seed: other than 0, independent passes under its own key
     force: bool = False                 # render even what check_request estimates beyond a day here
 
     def pass_spp(self, pixels: int) -> int:
@@ -116,7 +116,10 @@ def set_variant(name: str, integrator: str | None = None):
     return mi
 
 
-def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None) -> str:
+def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None, replica: int = 0) -> str:
+    """The reference's cache key: everything that decides its image. `replica` (a budget's seed)
+    other than 0 names an independent replica, with passes of its own (seed 0's keys stay as
+    they were, so committed references still match)."""
     import mitsuba as mi
 
     parts = {"renderer": "mitsuba", "version": RENDERER_VERSION, "scene": spec_mod.content_hash(scene),
@@ -129,6 +132,8 @@ def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None) ->
     shift = origin_shift(geom)
     if np.abs(shift).max() > 1e-9:  # a re-centred scene renders (slightly) differently
         parts["origin_shift_mm"] = [round(float(x), 9) for x in shift]
+    if replica:
+        parts["replica_seed"] = int(replica)
     return cache.key_for(parts)
 
 
@@ -242,7 +247,7 @@ class _Job:
         self.use_cache, self.cache_root = use_cache, cache_root
         self.cached_spp = 0
         geom = scene_geometry(scene, require_closed=True)
-        self.key = cache_key(scene, settings, geom)
+        self.key = cache_key(scene, settings, geom, budget.seed)
         h, w = scene.camera.resolution[1], scene.camera.resolution[0]
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
         hit = None
@@ -261,6 +266,7 @@ class _Job:
         self.extra = {}
         if hit is not None:   # what a cached reference recorded of its choices and work stays with it
             self.extra.update({k: hit[1][k] for k in CARRIED_META if k in hit[1]})
+        self.extra["replica_seed"] = int(budget.seed)   # 0: the reference; else an independent replica
         if settings.integrator == refracted_nee.NAME:
             self.extra["beams"] = beam_summary(scene, geom)
         if self.paths is not None:   # in every checkpoint's sidecar: the classes' names, in the arrays' order

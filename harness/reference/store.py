@@ -44,8 +44,8 @@ class ReferenceStore:
 
     # ------------------------------------------------------------------ keys
     @staticmethod
-    def mitsuba_key(scene) -> str:
-        return mitsuba.cache_key(scene, mitsuba.choose_settings(scene))
+    def mitsuba_key(scene, replica: int = 0) -> str:
+        return mitsuba.cache_key(scene, mitsuba.choose_settings(scene), replica=replica)
 
     @staticmethod
     def dipole_key(scene, samples: int | None, seed: int = 0, profile: str = "dipole", probes: int | None = None,
@@ -62,17 +62,18 @@ class ReferenceStore:
         return [self.root] if self.root is not None else [cache.cache_root(), cache.COMMITTED_ROOT]
 
     # ------------------------------------------------------------------ the path tracer
-    def _mitsuba_hit(self, scene):
-        return cache.load(self.mitsuba_key(scene), self.root, shapes=mitsuba.accumulator_shapes(scene))
+    def _mitsuba_hit(self, scene, budget: Budget | None = None):
+        return cache.load(self.mitsuba_key(scene, budget.seed if budget else 0), self.root,
+                          shapes=mitsuba.accumulator_shapes(scene))
 
     def mitsuba(self, scene, budget: Budget | None = None, render_missing: bool = True, progress: bool = True):
         """The Mitsuba reference: the stored entry when it meets `budget` (or no budget is
         given); else rendered or refined to the budget. None when nothing is stored and
         render_missing is False."""
-        hit = self._mitsuba_hit(scene)
+        hit = self._mitsuba_hit(scene, budget)
         if hit is not None:
             acc = Accumulator.from_arrays(hit[0])
-            if budget is None or acc.spp >= budget.spp or not render_missing:
+            if budget is None or not self.needs_render(scene, budget) or not render_missing:
                 return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), held(acc, hit[1]))
         if not render_missing:
             return None
@@ -81,10 +82,14 @@ class ReferenceStore:
 
     def needs_render(self, scene, budget: Budget | None) -> bool:
         """True when no stored Mitsuba reference meets `budget` (any stored one does if None)."""
-        hit = self._mitsuba_hit(scene)
+        hit = self._mitsuba_hit(scene, budget)
         if hit is None:
             return True
-        return budget is not None and Accumulator.from_arrays(hit[0]).spp < budget.spp
+        if budget is None:
+            return False
+        acc = Accumulator.from_arrays(hit[0])
+        spent = budget.seconds is not None and float(hit[1].get("seconds") or 0.0) >= budget.seconds and acc.passes >= 2
+        return acc.spp < budget.spp and not spent
 
     def check_requests(self, scenes, budget: Budget | None, force: bool = False) -> None:
         """Refuse (mitsuba.check_request) before any work a reference to render that no machine
@@ -104,7 +109,7 @@ class ReferenceStore:
         for s in scenes:
             if not self.needs_render(s, budget):
                 continue
-            hit = self._mitsuba_hit(s)
+            hit = self._mitsuba_hit(s, budget)
             have = Accumulator.from_arrays(hit[0]).spp if hit is not None else 0
             if hit is not None and hit[1].get("seconds") and have:
                 passes = max(int(hit[1].get("passes") or 1), 1)
