@@ -169,3 +169,27 @@ def test_a_hollow_spheres_reference_agrees_with_the_stock_integrator_at_eta_1(tm
     db, dc = b.mean[m].mean(0), c.mean[m].mean(0)
     sig = np.sqrt(b.variance[m].sum(0) + c.variance[m].sum(0)) / m.sum()
     assert np.max(np.abs(db - dc) / sig) > 6, (db, dc, sig)
+
+
+@pytest.mark.parametrize("extents", [(1.0, 1.0, 1.0), (6.0, 1.0, 1.0), (1.0, 5.0, 0.5)])
+def test_scene_new_frames_any_shape_filling_the_view_without_cutting_it(tmp_path, extents):
+    """The camera shows every pixel of the object (no coverage on the border) and its widest
+    side fills most of the image (at least 55% of it), whatever the mesh's proportions."""
+    from harness.scene import camera
+
+    trimesh.creation.box(extents=extents).export(tmp_path / "m.ply")
+    r = CliRunner().invoke(main, ["scene", "new", "--mesh", str(tmp_path / "m.ply"), "--resolution", "64",
+                                  "-o", str(tmp_path / "s.toml")])
+    assert r.exit_code == 0, r.output
+    sc = spec.load(tmp_path / "s.toml")
+    cov = camera.pixel_coverage(sc.camera, meshes.scene_geometry(sc).mesh)
+    assert cov[0].max() == 0 and cov[-1].max() == 0 and cov[:, 0].max() == 0 and cov[:, -1].max() == 0
+    ys, xs = np.nonzero(cov > 0)
+    assert max(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1) >= 0.55 * 64
+
+
+def test_mesh_check_of_an_open_mesh_names_the_repair(tmp_path):
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    trimesh.Trimesh(box.vertices, box.faces[:-1]).export(tmp_path / "open.ply")
+    r = CliRunner().invoke(main, ["mesh", "check", str(tmp_path / "open.ply")])
+    assert r.exit_code == 1 and "not closed" in r.output and "tsmh mesh repair" in r.output, r.output

@@ -30,11 +30,12 @@ FORCE_HELP = ("do what is refused otherwise: write into an --out folder that hol
 @click.option("--out", "out_dir", type=click.Path(), default="reports/sweep", show_default=True,
               help="folder for the steps' scene files, images, plots, strips and index.html")
 @click.option("--json", "json_out", type=click.Path(), help="write the records, as compare --json does")
+@click.option("--csv", "csv_out", type=click.Path(), help="write the records as CSV, as compare --csv does")
 @click.option("--dry-run", is_flag=True, help="print the steps, the plan and its estimated cost, and stop")
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 @budget_options
-def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, dry_run, force, time_budget,
-              seed):
+def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, csv_out, dry_run, force,
+              time_budget, seed):
     """Compare methods over a series of one parameter (the paper's rotating light, increasing
     density, back-lighting): every step is a scene of its own, every record carries `sweep`, and
     the page plots error (FLIP with the noise-floor band, signed error, the signed split) and
@@ -43,9 +44,10 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     from harness.pipeline import sweep
 
     key, values = sweep.parse_vary(vary)
-    folder = _output_folder(out_dir, force, {"--json": json_out})
-    if json_out:
-        images.check_writable(Path(json_out))
+    folder = _output_folder(out_dir, force, {"--json": json_out, "--csv": csv_out})
+    for f in (json_out, csv_out):
+        if f:
+            images.check_writable(Path(f))
     res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
                     [m for m in materials.split(",") if m] or None, reference, folder,
                     reference_budget(spp, time_budget, seed, force),
@@ -58,6 +60,11 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
         report_mod.validate_records(res.records)
         images.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
+    if csv_out:
+        from harness.evaluate import records
+
+        images.write_atomic(csv_out, records.csv_text(res.records))
+        click.echo(f"wrote {csv_out}")
     click.echo(f"page: {Path(out_dir) / 'index.html'}")
     if res.failures:
         sys.exit(2)
@@ -116,15 +123,19 @@ def _judge(records, metric, fail_gate, warn_gate, junit_out) -> list:
     return rows
 
 
-def _write_compare_outputs(res, json_out, out_dir) -> None:
-    """--json (checked against the record model, like report.json) and the page."""
+def _write_compare_outputs(res, json_out, out_dir, csv_out=None) -> None:
+    """--json (checked against the record model, like report.json), --csv and the page."""
     from harness.core import images
+    from harness.evaluate import records
     from harness.pipeline import pages, report as report_mod
 
     if json_out:
         report_mod.validate_records(res.records)
         images.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
+    if csv_out:
+        images.write_atomic(csv_out, records.csv_text(res.records))
+        click.echo(f"wrote {csv_out}")
     if res.records:
         page = pages.write_compare_page(res, Path(out_dir))
         click.echo(f"page: {page} (open it in a browser); images and plots in {out_dir}")
@@ -164,13 +175,15 @@ def _write_compare_outputs(res, json_out, out_dir) -> None:
               help="exit 0 when a verdict is UNDECIDED (the reference's noise floor reaches the threshold); "
                    "by default an undecided gate exits 1 like a failure")
 @click.option("--junit", "junit_out", type=click.Path(), help="write the verdicts as JUnit XML (one testcase per record)")
+@click.option("--csv", "csv_out", type=click.Path(), help="write the records as CSV (one row per record, nested fields "
+              "as table.key, channels as key.r/.g/.b; OUT/records.csv has the same)")
 @click.option("--dry-run", is_flag=True, help="print the plan and its estimated cost (references cached or to "
               "render, from each scene's own rate or a probe of a few small passes) and render nothing else")
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 @budget_options
 def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
-                ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, dry_run, force,
-                time_budget, seed):
+                ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, csv_out, dry_run,
+                force, time_budget, seed):
     """Compare methods with the references: SSIM, FLIP, RMSE, signed error, noise floors, error
     split, and the best method per scene x material under each metric. Methods are TSM variants,
     variant files and your own renderers (--renderer-cmd).
@@ -191,14 +204,14 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     mats = [m for m in materials.split(",") if m] or None
     renderers = _cli_renderers(renderer_cmds, renderer_timeout)
     names = _method_names(variants, renderers)
-    out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out})
+    out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out, "--csv": csv_out})
     if dry_run:
         compare.dry_run(scene_files, names, mats, reference, reference_budget(spp, time_budget, seed, force),
                         renderers, Path.cwd(), log=click.echo)
         return
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here
-    for f in (json_out, junit_out):
+    for f in (json_out, junit_out, csv_out):
         if f:
             images.check_writable(Path(f))
     from harness.physics import profiles as prof
@@ -211,7 +224,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
                       reference_budget(spp, time_budget, seed, force), render_missing=not no_render_missing,
                       executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd(), profiles=ladder_names)
     _print_tables(res.records)
-    _write_compare_outputs(res, json_out, out_dir)
+    _write_compare_outputs(res, json_out, out_dir, csv_out)
     _print_references(res.records)
     _print_best(res.records)
     rows = _judge(res.records, metric, fail_gate, warn_gate, junit_out)

@@ -185,6 +185,8 @@ def mesh_check(file):
     for p in rep.problems():
         click.echo(f"  problem: {p}")
     click.echo("  closed volume: " + ("yes" if rep.closed_volume else "no"))
+    if not rep.closed_volume:
+        click.echo(f"  fix: tsmh mesh repair {file} -o {Path(file).stem}-closed.ply (then point object.mesh at it)")
     sys.exit(0 if rep.closed_volume else 1)
 
 

@@ -26,9 +26,11 @@ from harness.core.errors import HarnessError
               "(but a probe of a few small passes per missing reference)")
 @click.option("--force", is_flag=True, help="do what is refused otherwise: write into an --out folder that holds "
               "files the harness did not write; render a reference estimated to take more than a day here")
+@click.option("--csv", "csv_out", type=click.Path(), help="also write the records as CSV here (OUT/records.csv has "
+              "them always)")
 @budget_options
 def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run, force,
-               time_budget, seed):
+               csv_out, time_budget, seed):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json
     (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
     appends to the history database; exits 1 when a metric regressed (or, with
@@ -38,6 +40,10 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
 
     if out_dir is not None:
         outputs.check_folder(out_dir, "--out", force)   # report.run marks it once the suite has loaded
+    if csv_out:
+        from harness.core import images
+
+        images.check_writable(Path(csv_out))
     if dry_run:
         from harness.pipeline import compare, suite as suite_mod
 
@@ -56,6 +62,11 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
     gate_bad = [v for v in r.get("verdicts", []) if v["verdict"] in ("FAIL", "UNDECIDED")]
     for v in gate_bad:
         click.echo(v["line"])
+    if csv_out:
+        from harness.core import images
+
+        images.write_atomic(csv_out, (r["out_dir"] / "records.csv").read_text())   # renamed over a link, never through it
+        click.echo(f"wrote {csv_out}")
     g = r["gate"]
     click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''}); "
                + (f"gated against run {g['baseline_run']}: {g['status']}" if g["gated"] else g["status"]))
@@ -87,13 +98,17 @@ def accept_cmd(run_id, history_path):
 @click.option("--material", help="only this material")
 @click.option("--variant", help="only this method")
 @click.option("--db", "history_path", type=click.Path(), help="default: reports/history.sqlite")
-def history_cmd(metric, scene, suite, material, variant, history_path):
+@click.option("--csv", "csv_out", type=click.Path(), help="also write the rows as CSV")
+def history_cmd(metric, scene, suite, material, variant, history_path, csv_out):
     """Print the trend of a metric over report runs (filtered by suite, scene, material, variant),
-    in aligned columns; `*` marks accepted (baseline) runs. Exit 2 when the filters match nothing."""
+    in aligned columns; `*` marks accepted (baseline) runs. Exit 2 when the filters match nothing.
+    --suite takes a suite's name or its file (runs are stored under the file's stem)."""
     from harness.core import settings
     from harness.evaluate import metric_registry
     from harness.pipeline import history
 
+    if suite and suite.endswith(".toml"):
+        suite = Path(suite).stem
     path = Path(history_path or settings.DEFAULT_HISTORY)
     metrics_ = list(metric_registry.tracked()) if metric == "all" else [metric]
     rows = []
@@ -114,4 +129,22 @@ def history_cmd(metric, scene, suite, material, variant, history_path):
     for line in (head, *table):
         click.echo("  ".join(str(x).rjust(w) if i in right else str(x).ljust(w)
                              for i, (x, w) in enumerate(zip(line, widths))).rstrip())
-    click.echo("* accepted run (the baseline its suite is gated against)")
+    if any(r[9] for r in rows):
+        click.echo("* accepted run (the baseline its suite is gated against)")
+    if csv_out:
+        _history_csv(Path(csv_out), rows)
+
+
+def _history_csv(path: Path, rows: list) -> None:
+    import csv
+    import io
+
+    from harness.core import images
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["run", "date", "suite", "scene", "material", "variant", "metric", "value", "noise_floor", "accepted"])
+    for r in rows:
+        w.writerow([r[1], r[2], r[3], r[4], r[5], r[6], r[0], r[7], "" if r[8] is None else r[8], int(bool(r[9]))])
+    images.write_atomic(path, buf.getvalue())
+    click.echo(f"wrote {path}")

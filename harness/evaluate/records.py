@@ -144,3 +144,46 @@ def column_descriptions() -> dict:
     """{field: what it means} for the fields that say (the page's column tooltips)."""
     return {name: f.description for name, f in Record.model_fields.items() if f.description}
 
+
+
+# ------------------------------------------------------------------ CSV
+CSV_SKIPPED = ("maps", "frame_ms_all", "validity.path_classes")   # file paths and long series: in the JSON
+
+
+def flatten(record: dict, prefix: str = "") -> dict:
+    """One record as flat scalar columns: a nested table as `table.key`, a per-channel list of 3
+    as `key.r`, `key.g`, `key.b`, any other list as its JSON text; CSV_SKIPPED left out."""
+    import json
+
+    out = {}
+    for k, v in record.items():
+        name = f"{prefix}{k}"
+        if name in CSV_SKIPPED:
+            continue
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{name}."))
+        elif isinstance(v, (list, tuple)) and len(v) == 3 and all(isinstance(x, (int, float)) or x is None for x in v):
+            out.update({f"{name}.{c}": x for c, x in zip("rgb", v)})
+        elif isinstance(v, (list, tuple)):
+            out[name] = json.dumps(v, default=str)
+        else:
+            out[name] = v
+    return out
+
+
+def csv_text(records: list[dict]) -> str:
+    """The records as CSV: a header of every flattened column (in order of first appearance),
+    one row per record; an absent or undefined value is an empty cell."""
+    import csv
+    import io
+    import math
+
+    rows = [flatten(r) for r in records]
+    cols = list(dict.fromkeys(c for r in rows for c in r))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow(["" if r.get(c) is None or (isinstance(r.get(c), float) and not math.isfinite(r[c])) else r[c]
+                    for c in cols])
+    return buf.getvalue()

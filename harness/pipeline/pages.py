@@ -115,6 +115,7 @@ def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
     images.write_json(out_dir / "records.json", {"records": recs, "failures": res.failures,
                                                  "best": compare.best_methods(recs), **meta, **(extra or {})},
                       sort_keys=False)
+    images.write_atomic(out_dir / "records.csv", records.csv_text(recs))
     write_page(out_dir, dict(
         suite=(extra or {}).get("page_title", "ad-hoc compare"), records=recs, regressions=[], worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections_of(res, out_dir), summary_plots=[], has_baseline=False, tolerance=0.0,

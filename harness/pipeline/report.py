@@ -182,6 +182,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     images.write_atomic(out_dir / "report.json", images.json_text(report, sort_keys=False), "report-json")
+    images.write_atomic(out_dir / "records.csv", records.csv_text(recs))
     pages.write_page(out_dir, dict(
         suite=suite.name, records=recs, regressions=regs, worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,
