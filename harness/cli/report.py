@@ -148,3 +148,43 @@ def _history_csv(path: Path, rows: list) -> None:
         w.writerow([r[1], r[2], r[3], r[4], r[5], r[6], r[0], r[7], "" if r[8] is None else r[8], int(bool(r[9]))])
     images.write_atomic(path, buf.getvalue())
     click.echo(f"wrote {path}")
+
+
+@main.command("diff")
+@click.argument("run_a")
+@click.argument("run_b")
+@click.option("--db", "history_path", type=click.Path(), help="for run ids: default reports/history.sqlite")
+@click.option("--all", "show_all", is_flag=True, help="also list the changes within the noise")
+@click.option("--json", "json_out", type=click.Path(), help="write every row (changes, floors, verdicts) as JSON")
+def diff_cmd(run_a, run_b, history_path, show_all, json_out):
+    """What changed from RUN_A to RUN_B, record by record: each metric's change beside the two
+    runs' combined noise floor, and which moved beyond it (worse or better). A run is a report
+    or compare folder (report.json, records.json) or a history run id. Exit 0."""
+    from harness.core import images, settings
+    from harness.evaluate import metric_registry
+    from harness.pipeline import diff
+
+    path = Path(history_path or settings.DEFAULT_HISTORY)
+    res = diff.compare_runs(diff.load_run(run_a, path), diff.load_run(run_b, path))
+    moved = [r for r in res["rows"] if r["verdict"] != "noise"]
+    click.echo(f"A: {res['a']}\nB: {res['b']}")
+    shown = res["rows"] if show_all else moved
+    head = ("scene", "material", "method", "metric", "A", "B", "B - A", "floor", "")
+    table = [(r["scene"], r["material"], r["variant"], metric_registry.titles().get(r["metric"], r["metric"]),
+              f"{r['a']:.4f}", f"{r['b']:.4f}", f"{r['change']:+.4f}", f"{r['floor']:.4f}",
+              r["verdict"].upper() if r["verdict"] != "noise" else "") for r in shown]
+    if table:
+        widths = [max(len(str(x)) for x in col) for col in zip(head, *table)]
+        for line in (head, *table):
+            click.echo("  ".join(str(x).rjust(w) if 4 <= i <= 7 else str(x).ljust(w)
+                                 for i, (x, w) in enumerate(zip(line, widths))).rstrip())
+    n_rec = len({(r["scene"], r["material"], r["variant"]) for r in res["rows"]})
+    click.echo(f"{len(moved)} of {len(res['rows'])} metric values moved beyond the combined noise floor "
+               f"({sum(r['verdict'] == 'worse' for r in moved)} worse, {sum(r['verdict'] == 'better' for r in moved)} "
+               f"better) over {n_rec} records in both runs")
+    for side, keys in (("A", res["only_a"]), ("B", res["only_b"])):
+        if keys:
+            click.echo(f"only in {side}: " + ", ".join("/".join(k) for k in keys))
+    if json_out:
+        images.write_json(json_out, res, sort_keys=False)
+        click.echo(f"wrote {json_out}")
