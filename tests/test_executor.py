@@ -34,7 +34,7 @@ BUDGET = mitsuba.Budget(spp=64, spp_per_pass=16, seed=3)
 def entries(root):
     out = {}
     for s in SCENES:
-        arrays, meta = cache.load(mitsuba.cache_key(s, mitsuba.choose_settings(s)), root)
+        arrays, meta = cache.load(mitsuba.cache_key(s, mitsuba.choose_settings(s), replica=BUDGET.seed), root)
         out[s.medium.name] = (arrays, meta)
     return out
 
@@ -160,5 +160,14 @@ def test_a_cluster_left_with_no_worker_fails_with_a_message_in_bounded_time(tmp_
         ex.close()
         c.close()
     assert time.monotonic() - t0 < 120
-    hit = cache.load(mitsuba.cache_key(SCENES[0], mitsuba.choose_settings(SCENES[0])), tmp_path / "c")
+    hit = cache.load(mitsuba.cache_key(SCENES[0], mitsuba.choose_settings(SCENES[0]), replica=7), tmp_path / "c")
     assert hit is not None and int(hit[0]["passes"]) >= 1
+
+
+def test_every_executor_says_what_renders_the_passes():
+    from harness.core import executor
+
+    assert executor.InlineExecutor().describe()["kind"] == "inline"
+    d = executor.LocalExecutor(workers=3).describe()
+    assert d["kind"] == "local processes" and d["slots"] == 3 and d["host"]
+    assert executor.LocalExecutor(workers=1).describe()["kind"] == "inline"

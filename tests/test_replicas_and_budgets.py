@@ -39,6 +39,7 @@ def test_a_replica_is_an_independent_estimate_of_the_same_image(tmp_path):
         assert r.exit_code == 0, r.output
         side = json.loads(out.with_suffix(".json").read_text())
         assert side["replica_seed"] == seed
+        assert sum(side["passes_by_worker"].values()) == side["passes"]   # which host rendered how many passes
         outs.append((images.read_exr(out)[..., :3], images.read_exr(images.variance_path(out)), side))
     (a, va, sa), (b, vb, sb) = outs
     assert not set(sa["seeds"]) & set(sb["seeds"])

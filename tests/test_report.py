@@ -37,6 +37,7 @@ def test_report_end_to_end(tmp_path, tiny_suite):
         assert rec["reference_spp"] == 64
         assert rec["versions"]["tsm_gl"] and rec["maps"]["exr:" + rec["variant"]].endswith(".exr")
     assert rep["settings"]["suite_reference_spp"] == 64 and rep["settings"]["TSMH_CACHE"]   # what the run used
+    assert rep["executor"]["kind"] == "inline" and (out / "records.csv").is_file()   # what rendered it; the CSV beside
     html = (out / "index.html").read_text()
     srcs = re.findall(r'src="([^"]+)"', html)
     assert srcs and all((out / s).exists() for s in srcs)

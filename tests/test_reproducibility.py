@@ -23,7 +23,7 @@ ARRAYS = ("s1", "s2", "n", "seeds")
 
 def _render(root, ex=None):
     mitsuba.render_many([SCENE], BUDGET, executor=ex, progress=False, cache_root=root)
-    return cache.load(mitsuba.cache_key(SCENE, mitsuba.choose_settings(SCENE)), root)
+    return cache.load(mitsuba.cache_key(SCENE, mitsuba.choose_settings(SCENE), replica=BUDGET.seed), root)
 
 
 def _same(a, b):

@@ -207,7 +207,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out, "--csv": csv_out})
     if dry_run:
         compare.dry_run(scene_files, names, mats, reference, reference_budget(spp, time_budget, seed, force),
-                        renderers, Path.cwd(), log=click.echo)
+                        renderers, Path.cwd(), log=click.echo, executor=_executor(cluster) if cluster else None)
         return
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here

@@ -49,7 +49,8 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
 
         s = suite_mod.load_suite(suite)
         compare.dry_run(s.scenes, s.variants, s.materials or None, "mitsuba",
-                        report.suite_budget(s, time_budget, seed, force), s.renderers, s.base_dir, log=click.echo)
+                        report.suite_budget(s, time_budget, seed, force), s.renderers, s.base_dir, log=click.echo,
+                        executor=_executor(cluster) if cluster else None)
         return
 
     ex = _executor(cluster)

@@ -12,6 +12,7 @@ the connection is refused when a worker's versions differ from the coordinator's
 from __future__ import annotations
 
 import os
+import platform
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from harness.core import settings
@@ -34,6 +35,10 @@ class InlineExecutor:
 
     slots = 1
 
+    def describe(self) -> dict:
+        """What renders the passes, for plans, report.json and sidecars."""
+        return {"kind": "inline", "slots": 1, "host": platform.node()}
+
     def run(self, fn, tasks, on_result, log=None):
         for i, t in enumerate(tasks):
             on_result(fn(t), _stats(i + 1, 0, 0))
@@ -46,6 +51,10 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None):
         self.slots = workers or max(1, (os.cpu_count() or 1) // 8)
+
+    def describe(self) -> dict:
+        kind = "local processes" if self.slots > 1 else "inline"   # one slot runs in this process
+        return {"kind": kind, "slots": self.slots, "host": platform.node()}
 
     def run(self, fn, tasks, on_result, log=None):
         if self.slots == 1:
@@ -102,6 +111,16 @@ class DaskExecutor:
             self.client.close()
             raise HarnessError(f"{len(bad)} Dask worker(s) run other versions, e.g. {w}: {diff}. Install the same "
                                "commit and pins on every worker (pip install -e . from this checkout)")
+
+    def describe(self) -> dict:
+        """The scheduler, its workers and their threads (asked now)."""
+        try:
+            info = self.client.scheduler_info()
+            workers = {w: v.get("nthreads", 1) for w, v in info.get("workers", {}).items()}
+            address = info.get("address")
+        except Exception:
+            workers, address = {}, None
+        return {"kind": "dask", "scheduler": address, "slots": self.slots, "workers": workers}
 
     def workers(self) -> set:
         """The workers the scheduler knows now (asked, not the client's cached view)."""

@@ -66,7 +66,7 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
 
 
 def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget=None, renderers=None,
-            base_dir=None, store: "ReferenceStore | None" = None, log=print) -> list[dict]:
+            base_dir=None, store: "ReferenceStore | None" = None, log=print, executor=None) -> list[dict]:
     """The plan and its cost, without rendering a reference or a method: every scene x material
     with its methods, whether its Mitsuba reference is cached (spp, noise) or to render, and the
     estimated seconds (from its cached entry's own rate, else a probe of a few small passes on the
@@ -77,6 +77,10 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
     wanted = [c.scene for c in cases]
     log(f"plan: {len(wanted)} scene x material, {len(meths)} method(s): {', '.join(m.name for m in meths)}; "
         f"reference: {reference}")
+    if executor is not None and reference == "mitsuba":
+        d = executor.describe()
+        log(f"  reference passes on: {d['kind']}" + (f" at {d['scheduler']}, {len(d.get('workers', {}))} worker(s), "
+                                                     f"{d['slots']} slot(s)" if d["kind"] == "dask" else ""))
     if reference == "mitsuba":
         store.check_requests(wanted, budget, budget.force)   # what the run would refuse, refused here
     est = {(r["scene"], r["material"]): r for r in store.estimate(wanted, budget)} if reference == "mitsuba" else {}

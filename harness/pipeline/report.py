@@ -88,8 +88,12 @@ def _link_latest(out_dir: Path, suite_name: str) -> None:
         pass
 
 
-def _meta(suite, now) -> dict:
-    """What the run was: date, commit, machine, versions, and the settings and budgets it used."""
+def _meta(suite, now, executor=None) -> dict:
+    """What the run was: date, commit, machine, versions, the settings and budgets it used, and
+    what rendered its references' passes (`executor`: inline, local processes, or a Dask
+    scheduler with its workers)."""
+    from harness.core.executor import InlineExecutor
+
     import drjit
     import mitsuba
 
@@ -97,7 +101,8 @@ def _meta(suite, now) -> dict:
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()},
             "settings": {**settings.snapshot(), "suite_reference_spp": suite.reference_spp,
                          "suite_reference_seconds": suite.reference_seconds,
-                         "suite_dipole_samples": suite.dipole_samples}}
+                         "suite_dipole_samples": suite.dipole_samples},
+            "executor": (executor or InlineExecutor()).describe()}
 
 
 def run_sweeps(suite, out_dir: Path, budget, render_missing: bool, log) -> list[dict]:
@@ -163,7 +168,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
                       renderers=suite.renderers, base_dir=suite.base_dir, profiles=suite.profiles)
     sweeps_done = run_sweeps(suite, out_dir, budget, render_missing, log)
     recs = res.records + [r for sw in sweeps_done for r in sw["records"]]
-    meta = _meta(suite, now)
+    meta = _meta(suite, now, executor)
     regs = history.regressions(recs, base, tolerance)
     sections = pages.sections_of(res, out_dir)
     run_id = _append_history(history_path, suite.name, recs, meta, accept, log)

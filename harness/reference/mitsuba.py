@@ -276,7 +276,7 @@ class _Job:
         d["object"] = dict(d["object"], filename="")
         self.scene_dict = d
         self.pending: dict[int, PassResult] = {}
-        self.workers: set[str] = set()     # the hosts that rendered this run's passes
+        self.workers: dict[str, int] = {}  # the hosts that rendered this run's passes: passes each
         self.planned = self.acc.passes
         self.planned_spp = self.acc.spp
         self.channel_pdf = None if self.adapts_channels() else refracted_nee.UNIFORM_CHANNELS
@@ -409,7 +409,7 @@ class _Job:
                     raise HarnessError(f"pass {p.index} of reference {self.key} came back without its light-path classes")
                 self.paths.add(p.classes, p.spp, p.seed)
             self.seconds += p.seconds
-            self.workers.add(p.worker)
+            self.workers[p.worker] = self.workers.get(p.worker, 0) + 1
             if p.light is not None and self.light_fraction is None:
                 self.pilot_parts[p.index] = (p.image, p.light, p.work or {}, p.spp)
             self._count_work(p)
@@ -433,7 +433,8 @@ class _Job:
         stop = ("target noise" if reached else "seconds" if b.seconds is not None and self.seconds >= b.seconds
                 else "spp" if self.acc.spp >= b.spp else "unknown")
         return {"target_noise": b.target_noise, "target_reached": reached, "stopped_by": stop,
-                "from_cache_spp": self.cached_spp, "rendered_on": sorted(self.workers)}
+                "from_cache_spp": self.cached_spp, "rendered_on": sorted(self.workers),
+                "passes_by_worker": dict(sorted(self.workers.items()))}
 
     def result(self) -> Reference:
         extra = dict(self.extra, **self.status())
