@@ -165,6 +165,12 @@ def test_dry_run_prints_the_plan_and_its_cost_and_renders_nothing(tmp_path, monk
                                                              render_missing=False)
     assert committed is not None, "the committed sphere/Marble reference is missing"
     assert f"sphere/Marble: cached: {committed.sidecar['spp']:,} spp" in r.output
+    assert "tiny/Skin1: to render: 0 -> 64 spp, about" in r.output and "stored reference(s)" in r.output
+    assert "nothing was rendered" in r.output
+    r = CliRunner().invoke(main, ["compare", str(ROOT / "scenes" / "sphere.toml"), str(tmp_path / "tiny.toml"),
+                                  "--variants", "paper,fastest", "--spp", "64", "--dry-run", "--probe",
+                                  "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
     assert "tiny/Skin1: to render: 0 -> 64 spp, about" in r.output and "a probe on the scene" in r.output
     assert not (tmp_path / "o").exists()
     assert not list((tmp_path / "cache").glob("*.npz"))     # the probe's passes are not a reference
@@ -241,3 +247,33 @@ def test_a_suite_gate_fails_the_report_and_says_undecided_where_the_reference_ca
     suite.write_text(base + "[gate]\nflop = 0.3\n")
     r = CliRunner().invoke(main, ["report", "--suite", str(suite), "--history", str(tmp_path / "h.sqlite")])
     assert r.exit_code == 2 and "gate" in r.output and "flop" in r.output, r.output
+
+
+def test_stored_rates_take_the_nearest_tier_and_say_so(tmp_path):
+    """The plan's default estimate: the same scene and material's stored cost per sample where
+    one is stored, else the same scene's, else the material's, else every entry's median; scaled
+    by the image's pixels; None without any entry of the integrator."""
+    import json as _json
+    import platform
+
+    from harness.reference import rates
+    from tests.conftest import tiny_sphere
+
+    def entry(name, scene, material, seconds, spp=100, res=(10, 10), integrator="refracted_nee"):
+        (tmp_path / f"{name}.json").write_text(_json.dumps({
+            "renderer": "mitsuba", "scene": scene, "material": material, "resolution": list(res), "spp": spp,
+            "seconds": seconds, "passes": 2, "machine": platform.node(), "settings": {"integrator": integrator}}))
+
+    entry("a", "tiny", "Skin1", 11.0)      # (11 - 1) / 1e4 = 1e-3 s per sample
+    entry("b", "other", "Skin1", 21.0)     # 2e-3
+    entry("c", "other", "Marble", 41.0)    # 4e-3
+    entry("d", "other", "Ketchup", 1e6, integrator="volpathmis")
+    costs = rates.stored_costs([tmp_path])
+    sc = tiny_sphere("Skin1", 20)          # 400 pixels
+    r = rates.rate_from_stored(sc.model_copy(update={"name": "tiny"}), "refracted_nee", costs)
+    assert abs(r["spp_s"] - 1e-3 * 400) < 1e-9 and "the same scene and material" in r["how"]
+    r = rates.rate_from_stored(sc.model_copy(update={"name": "new"}), "refracted_nee", costs)
+    assert abs(r["spp_s"] - 1.5e-3 * 400) < 1e-9 and "Skin1 on other scenes" in r["how"]   # median of 1, 2
+    r = rates.rate_from_stored(tiny_sphere("Apple", 20).model_copy(update={"name": "new"}), "refracted_nee", costs)
+    assert abs(r["spp_s"] - 2e-3 * 400) < 1e-9 and "every stored reference" in r["how"]   # median of 1, 2, 4
+    assert rates.rate_from_stored(sc, "path", costs) is None

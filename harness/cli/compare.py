@@ -10,6 +10,8 @@ from harness.cli.base import main
 from harness.cli.options import PositiveFinite, _executor, _print_tables, budget_options, reference_budget
 from harness.core.errors import HarnessError
 
+PROBE_HELP = ("with --dry-run: measure each missing reference with a probe of small passes on its scene (tens of "
+              "seconds each) instead of estimating it from the stored references' rates (milliseconds)")
 FORCE_HELP = ("do what is refused otherwise: write into an --out folder that holds files the harness did not "
               "write; render a reference estimated to take more than a day here")
 
@@ -32,9 +34,10 @@ FORCE_HELP = ("do what is refused otherwise: write into an --out folder that hol
 @click.option("--json", "json_out", type=click.Path(), help="write the records, as compare --json does")
 @click.option("--csv", "csv_out", type=click.Path(), help="write the records as CSV, as compare --csv does")
 @click.option("--dry-run", is_flag=True, help="print the steps, the plan and its estimated cost, and stop")
+@click.option("--probe", is_flag=True, help=PROBE_HELP)
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 @budget_options
-def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, csv_out, dry_run, force,
+def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, json_out, csv_out, dry_run, probe, force,
               time_budget, seed):
     """Compare methods over a series of one parameter (the paper's rotating light, increasing
     density, back-lighting): every step is a scene of its own, every record carries `sweep`, and
@@ -51,7 +54,7 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
                     [m for m in materials.split(",") if m] or None, reference, folder,
                     reference_budget(spp, time_budget, seed, force),
-                    log=click.echo, dry_run=dry_run)
+                    log=click.echo, dry_run=dry_run, probe=probe)
     if res is None:
         return
     if json_out:
@@ -179,11 +182,12 @@ def _write_compare_outputs(res, json_out, out_dir, csv_out=None) -> None:
               "as table.key, channels as key.r/.g/.b; OUT/records.csv has the same)")
 @click.option("--dry-run", is_flag=True, help="print the plan and its estimated cost (references cached or to "
               "render, from each scene's own rate or a probe of a few small passes) and render nothing else")
+@click.option("--probe", is_flag=True, help=PROBE_HELP)
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 @budget_options
 def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, materials, reference, spp, no_render_missing,
                 ladder, json_out, out_dir, cluster, metric, fail_at, warn_at, allow_undecided, junit_out, csv_out, dry_run,
-                force, time_budget, seed):
+                probe, force, time_budget, seed):
     """Compare methods with the references: SSIM, FLIP, RMSE, signed error, noise floors, error
     split, and the best method per scene x material under each metric. Methods are TSM variants,
     variant files and your own renderers (--renderer-cmd).
@@ -207,7 +211,8 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out, "--csv": csv_out})
     if dry_run:
         compare.dry_run(scene_files, names, mats, reference, reference_budget(spp, time_budget, seed, force),
-                        renderers, Path.cwd(), log=click.echo, executor=_executor(cluster) if cluster else None)
+                        renderers, Path.cwd(), log=click.echo, executor=_executor(cluster) if cluster else None,
+                        probe=probe)
         return
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here

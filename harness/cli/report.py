@@ -24,13 +24,15 @@ from harness.core.errors import HarnessError
               help="exit 1 when no accepted baseline exists (nothing could be gated): for nightly jobs")
 @click.option("--dry-run", is_flag=True, help="print the suite's plan and its estimated cost and render nothing "
               "(but a probe of a few small passes per missing reference)")
+@click.option("--probe", is_flag=True, help="with --dry-run: measure each missing reference with a probe of small "
+              "passes (tens of seconds each) instead of estimating it from the stored references' rates")
 @click.option("--force", is_flag=True, help="do what is refused otherwise: write into an --out folder that holds "
               "files the harness did not write; render a reference estimated to take more than a day here")
 @click.option("--csv", "csv_out", type=click.Path(), help="also write the records as CSV here (OUT/records.csv has "
               "them always)")
 @budget_options
-def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run, force,
-               csv_out, time_budget, seed):
+def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluster, require_baseline, dry_run, probe,
+               force, csv_out, time_budget, seed):
     """The accuracy report: renders what is missing, compares, writes index.html and report.json
     (default folder: reports/<date>-<time>-<suite>/, with reports/latest-<suite> pointing at it),
     appends to the history database; exits 1 when a metric regressed (or, with
@@ -50,7 +52,7 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
         s = suite_mod.load_suite(suite)
         compare.dry_run(s.scenes, s.variants, s.materials or None, "mitsuba",
                         report.suite_budget(s, time_budget, seed, force), s.renderers, s.base_dir, log=click.echo,
-                        executor=_executor(cluster) if cluster else None)
+                        executor=_executor(cluster) if cluster else None, probe=probe)
         return
 
     ex = _executor(cluster)

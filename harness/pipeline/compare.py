@@ -66,11 +66,13 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
 
 
 def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget=None, renderers=None,
-            base_dir=None, store: "ReferenceStore | None" = None, log=print, executor=None) -> list[dict]:
+            base_dir=None, store: "ReferenceStore | None" = None, log=print, executor=None,
+            probe: bool = False) -> list[dict]:
     """The plan and its cost, without rendering a reference or a method: every scene x material
     with its methods, whether its Mitsuba reference is cached (spp, noise) or to render, and the
-    estimated seconds (from its cached entry's own rate, else a probe of a few small passes on the
-    scene, which is all that is rendered). Checks everything `plan` checks. Returns the rows."""
+    estimated seconds (from its cached entry's own rate, else the stored references' rates, or
+    with `probe` a probe of a few small passes on the scene, which is then all that is
+    rendered). Checks everything `plan` checks. Returns the rows."""
     store = store or DEFAULT_STORE
     budget = budget or Budget()
     cases, meths = plan(scene_paths, variants, materials, None, renderers, base_dir)
@@ -83,7 +85,8 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
                                                      f"{d['slots']} slot(s)" if d["kind"] == "dask" else ""))
     if reference == "mitsuba":
         store.check_requests(wanted, budget, budget.force)   # what the run would refuse, refused here
-    est = {(r["scene"], r["material"]): r for r in store.estimate(wanted, budget)} if reference == "mitsuba" else {}
+    est = ({(r["scene"], r["material"]): r for r in store.estimate(wanted, budget, probe)}
+           if reference == "mitsuba" else {})
     rows = []
     for sc in wanted:
         e = est.get((sc.name, sc.medium.name))
@@ -95,14 +98,17 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
                       if hit is not None else "cached")
             secs = 0.0
         else:
-            status = (f"to render: {e['have_spp']:,} -> {e['want_spp']:,} spp, about {_duration(e['seconds'])} "
-                      f"(from {e['how']})")
+            status = (f"to render: {e['have_spp']:,} -> {e['want_spp']:,} spp, "
+                      + (f"about {_duration(e['seconds'])} (from {e['how']})" if e["seconds"] is not None else
+                         f"time unknown ({e['how']})"))
             secs = e["seconds"]
         log(f"  {sc.name}/{sc.medium.name}: {status}")
         rows.append({"scene": sc.name, "material": sc.medium.name, "status": status, "seconds": secs})
-    total = sum(r["seconds"] for r in rows)
-    log(f"estimated reference rendering: about {_duration(total)} on this machine (methods: seconds); nothing "
-        "else was rendered")
+    total = sum(r["seconds"] for r in rows if r["seconds"] is not None)
+    unknown = sum(r["seconds"] is None for r in rows)
+    log(f"estimated reference rendering: {'at least ' if unknown else 'about '}{_duration(total)} on this machine"
+        + (f" ({unknown} unknown)" if unknown else "") + " (methods: seconds); nothing "
+        + ("but the probes " if probe else "") + "was rendered")
     return rows
 
 
@@ -156,11 +162,12 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
     store.check_requests(scenes, budget, budget.force if budget else False)
     rows = store.estimate(scenes, budget)
     if rows:
-        secs = sum(r["seconds"] for r in rows)
-        log(f"{len(rows)} of {len(scenes)} Mitsuba references to render, about {_duration(secs)} on this machine:")
+        secs = sum(r["seconds"] for r in rows if r["seconds"] is not None)
+        log(f"{len(rows)} of {len(scenes)} Mitsuba references to render, about {_duration(secs)} on this machine"
+            + (" (and some unknown)" if any(r["seconds"] is None for r in rows) else "") + ":")
         for r in rows:
-            log(f"  {r['scene']}/{r['material']}: {r['have_spp']:,} -> {r['want_spp']:,} spp, about "
-                f"{_duration(r['seconds'])} (from {r['how']})")
+            log(f"  {r['scene']}/{r['material']}: {r['have_spp']:,} -> {r['want_spp']:,} spp, "
+                + (f"about {_duration(r['seconds'])} (from {r['how']})" if r["seconds"] is not None else r["how"]))
     n = store.render_missing(scenes, budget, executor, progress)
     if n:
         log(f"rendered {n} missing Mitsuba reference(s)")

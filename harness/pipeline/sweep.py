@@ -270,7 +270,7 @@ def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:
 
 def run(scene_path, key: str, values: list[float], variants, materials=None, reference: str = "mitsuba",
         out_dir: Path = Path("reports/sweep"), budget=None, dipole_samples=None, renderers=None, log=print,
-        dry_run: bool = False, base_dir: Path | None = None):
+        dry_run: bool = False, base_dir: Path | None = None, probe: bool = False):
     """Plan the steps, print the plan and its cost, compare every method at every step, tag the
     records, plot and strip them, and write the page (OUT/index.html). Returns compare's result."""
     out_dir = Path(out_dir)
@@ -279,7 +279,7 @@ def run(scene_path, key: str, values: list[float], variants, materials=None, ref
         f"({', '.join(f'{v:g}' for v, _ in steps)})")
     paths = [str(p) for _, p in steps]
     base_dir = base_dir or Path.cwd()
-    compare.dry_run(paths, variants, materials, reference, budget, renderers, base_dir, log=log)
+    compare.dry_run(paths, variants, materials, reference, budget, renderers, base_dir, log=log, probe=probe and dry_run)
     if dry_run:
         return None
     res = compare.run(paths, variants, materials, reference, out_dir / "images", budget,

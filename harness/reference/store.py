@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.core import cache, settings
-from harness.reference import dipole, mitsuba
+from harness.reference import dipole, mitsuba, rates
 from harness.reference.accumulate import Accumulator, Reference
 from harness.reference.mitsuba import Budget
 from harness.scene import spec as spec_mod
@@ -99,12 +99,14 @@ class ReferenceStore:
             if self.needs_render(s, budget):
                 mitsuba.check_request(s, budget, force)
 
-    def estimate(self, scenes, budget: Budget | None) -> list[dict]:
+    def estimate(self, scenes, budget: Budget | None, probe: bool = False) -> list[dict]:
         """Per scene whose Mitsuba reference is missing or short of `budget`: {scene, have_spp,
-        want_spp, seconds, how}. The rate is the scene's own: from its cached entry when one
-        exists (seconds per sample it took), else from a probe (`mitsuba.probe`: two small
-        passes on the scene, mesh cost included)."""
+        want_spp, seconds, how}. The rate is the scene's own from its cached entry when one
+        exists (seconds per sample it took); else, with `probe`, a probe (`mitsuba.probe`: small
+        passes on the scene, mesh cost included); else the stored references' rates
+        (harness/reference/rates.py: nothing rendered; seconds None where none is stored)."""
         budget = budget or Budget()
+        costs = None
         out = []
         for s in scenes:
             if not self.needs_render(s, budget):
@@ -116,6 +118,11 @@ class ReferenceStore:
                 rate = {"spp_s": float(hit[1]["seconds"]) / have, "pass_s": 0.0}
                 how = f"its cached entry ({have:,} spp in {float(hit[1]['seconds']):.0f} s over {passes} passes)"
                 setup = 0.0
+            elif not probe:
+                costs = rates.stored_costs(self.roots()) if costs is None else costs
+                rate = rates.rate_from_stored(s, mitsuba.choose_settings(s).integrator, costs)
+                how = rate["how"] if rate else "nothing stored to estimate from; --probe measures the scene"
+                setup = 0.0
             else:
                 rate = mitsuba.probe(s, pass_spp=budget.spp_per_pass)
                 pw, ph = rate.get("probe_resolution", rate["resolution"])
@@ -125,13 +132,15 @@ class ReferenceStore:
                        f"{rate['setup_s']:.0f} s)")
                 setup = rate["setup_s"]
             out.append({"scene": s.name, "material": s.medium.name, "have_spp": have, "want_spp": budget.spp,
-                        "seconds": setup + mitsuba.estimate_seconds(rate, budget, have), "how": how})
+                        "seconds": setup + mitsuba.estimate_seconds(rate, budget, have) if rate else None,
+                        "how": how})
         return out
 
     def estimate_seconds(self, scenes, budget: Budget | None) -> tuple[int, float | None]:
         """(references to render, expected seconds) for the scenes whose reference is missing."""
         rows = self.estimate(scenes, budget)
-        return len(rows), (sum(r["seconds"] for r in rows) if rows else None)
+        known = [r["seconds"] for r in rows if r["seconds"] is not None]
+        return len(rows), (sum(known) if known else None)
 
     def render_missing(self, scenes, budget: Budget | None, executor=None, progress: bool = True) -> int:
         """Render every missing or too-shallow reference in one fan-out over `executor`."""
