@@ -20,7 +20,10 @@ class Record(BaseModel):
     rmse: Optional[float] = Field(...)
     rel_rmse: Optional[float] = Field(None)
     relmse: Optional[float] = Field(None)
-    noise_floor_ssim: Optional[float] = Field(...)
+    noise_floor_ssim: Optional[float] = Field(..., title='SSIM ceiling', description=(
+          "SSIM between the reference's two independent halves. SSIM is higher-better, so this is a "
+          "ceiling, not a floor: a method's SSIM within 1 - ceiling of it (or above it) cannot be told "
+          "from the reference's own noise"))
     noise_floor_flip: Optional[float] = Field(..., title='FLIP floor', description=(
           "FLIP between the reference's two independent halves: no smaller FLIP can be resolved"))
     noise_floor_rmse: Optional[float] = Field(None)

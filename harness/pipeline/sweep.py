@@ -193,18 +193,21 @@ def plots(records: list[dict], key: str, out_dir: Path, title: str) -> list[Path
 
             axes[0].plot(x, col("flip"), "o-", label=m)
             sre = np.array([r.get("signed_rel_error") or [np.nan] * 3 for r in mr], float)
-            line, = axes[1].plot(x, sre[:, 0], "o-", label=f"{m} R")
-            axes[1].plot(x, sre[:, 1], "s--", color=line.get_color(), alpha=0.7)
-            axes[1].plot(x, sre[:, 2], "^:", color=line.get_color(), alpha=0.7)
+            err = np.array([r.get("signed_rel_error_stderr") or [np.nan] * 3 for r in mr], float)
+            line = axes[1].errorbar(x, sre[:, 0], yerr=err[:, 0], fmt="o-", capsize=2, label=f"{m} R").lines[0]
+            for c, fmt in ((1, "s--"), (2, "^:")):
+                axes[1].errorbar(x, sre[:, c], yerr=err[:, c], fmt=fmt, capsize=2, color=line.get_color(), alpha=0.7)
             sp = [r.get("split_signed") for r in mr]
             if all(sp):
-                axes[2].plot(x, [np.mean(s["approximation"]) for s in sp], "o-", color=line.get_color(), label=f"{m}: method")
-                axes[2].plot(x, [np.mean(s["model"]) for s in sp], "x:", color=line.get_color(), label=f"{m}: model")
+                axes[2].errorbar(x, [np.mean(s["approximation"]) for s in sp], yerr=[_part_stderr(s, ("approximation",))
+                                 for s in sp], fmt="o-", capsize=2, color=line.get_color(), label=f"{m}: method")
+                axes[2].errorbar(x, [np.mean(s["model"]) for s in sp], yerr=[_part_stderr(s, ("profile", "geometry"))
+                                 for s in sp], fmt="x:", capsize=2, color=line.get_color(), label=f"{m}: model")
             axes[3].plot(x, col("frame_ms"), "o-", label=m)
         axes[1].axhline(0, color="k", lw=0.5)
         axes[2].axhline(0, color="k", lw=0.5)
-        for ax, t in zip(axes, ("FLIP vs reference (band: noise floor)", "signed rel. error (R o, G s, B ^)",
-                                 "signed split, mean over RGB", "frame ms")):
+        for ax, t in zip(axes, ("FLIP vs reference (band: noise floor)", "signed rel. error (R o, G s, B ^; bars: 1 s.e.)",
+                                 "signed split, mean over RGB (bars: 1 s.e.)", "frame ms")):
             ax.set_title(t, fontsize=8)
             ax.set_xlabel(key, fontsize=8)
             ax.tick_params(labelsize=7)
@@ -218,14 +221,20 @@ def plots(records: list[dict], key: str, out_dir: Path, title: str) -> list[Path
     return paths
 
 
+def _part_stderr(split: dict, parts: tuple[str, ...]) -> float:
+    """The standard error of a split part's mean over R, G, B (the parts' noise, in quadrature;
+    the channels' errors averaged as independent)."""
+    noise = split.get("noise") or {}
+    per_channel = [np.hypot.reduce([float((noise.get(p) or [0.0] * 3)[c]) for p in parts]) for c in range(3)]
+    return float(np.sqrt(np.sum(np.square(per_channel))) / 3.0)
+
+
 def _save(fig, title: str, path: Path) -> Path:
-    import matplotlib.pyplot as plt
+    from harness.present import plots as plots_mod
 
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return plots_mod.save_figure(fig, path)   # PNG, and SVG beside it
 
 
 def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:

@@ -25,8 +25,7 @@ def error_map_png(path: Path, err: np.ndarray, title: str, vmax: float | None = 
     if label:
         fig.text(0.02, 0.01, label, fontsize=5.5, wrap=True)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -55,8 +54,7 @@ def error_by_material_png(path: Path, records: list, metric: str = "flip") -> Pa
         ax.set_title(f"{sc}: {metric.upper()} vs reference", fontsize=9)
         ax.legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -75,8 +73,7 @@ def strip_png(path: Path, tiles: list[tuple], exposure: float) -> Path:
         ax.set_title(name, fontsize=8)
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -102,8 +99,7 @@ def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, tit
     if not keep:   # e.g. FLIP undefined on a tiny image: say so rather than fail
         ax.text(0.5, 0.5, "no method has a finite frame time and FLIP here", ha="center", va="center", fontsize=8)
         ax.set_axis_off()
-        fig.savefig(path)
-        plt.close(fig)
+        save_figure(fig, path)
         return path
     labels = [labels[i] for i in keep]
     spreads = [spreads[i] for i in keep] if spreads else spreads
@@ -135,8 +131,7 @@ def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, tit
     ax.set_ylabel("FLIP vs reference", fontsize=8)
     ax.set_title(title, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -149,8 +144,7 @@ def bars_png(path: Path, labels, values, title: str, ylabel: str, log: bool = Fa
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -174,8 +168,7 @@ def path_classes_png(path: Path, doc: dict, title: str) -> Path:
     ax.set_title(title, fontsize=8)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -209,8 +202,7 @@ def history_png(path: Path, rows, metric: str, baseline_run: int | None, max_pan
         ax.axis("off")
     axes.ravel()[0].legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -237,6 +229,20 @@ def profiles_png(path: Path, docs: list[dict], title: str) -> Path:
     images.write_atomic(Path(path), _fig_bytes(fig))
     plt.close(fig)
     return Path(path)
+
+
+def save_figure(fig, path: Path) -> Path:
+    """The figure as PNG at `path` (for the page) and as SVG beside it (vector, for papers),
+    each written whole or not at all; the figure is closed."""
+    from harness.core import images
+
+    path = Path(path)
+    try:
+        images.write_atomic(path, lambda tmp: fig.savefig(tmp, format="png"))
+        images.write_atomic(path.with_suffix(".svg"), lambda tmp: fig.savefig(tmp, format="svg"))
+    finally:
+        plt.close(fig)
+    return path
 
 
 def _fig_bytes(fig) -> bytes:
