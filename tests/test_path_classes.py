@@ -209,3 +209,44 @@ def test_a_report_reads_a_cases_classes_from_its_small_class_reference(tmp_path,
     np.testing.assert_allclose(np.sum([c["share"] for c in doc["classes"].values()], axis=0), 1.0, atol=1e-5)
     png = plots.path_classes_png(tmp_path / "c.png", doc, "u_block")
     assert png.stat().st_size > 1000
+
+
+def test_a_signed_layer_is_blue_where_darker_and_red_where_brighter():
+    """The viewer's signed-difference layer: (method - reference) luminance over the reference's
+    object mean, on a symmetric range; a method 20% too dark everywhere reads -0.2."""
+    import numpy as np
+
+    from harness.pipeline import compare
+
+    ref = np.ones((8, 8, 3), np.float32)
+    cov = np.ones((8, 8))
+    dark, bright = ref * 0.8, ref.copy()
+    bright[:4] *= 1.5
+    layers = compare.signed_layers([("dark", dark, None, None), ("bright", bright, None, None)], ref, cov, "mitsuba")
+    assert [l["name"] for l in layers] == ["signed dark", "signed bright"] and layers[0]["kind"] == "signed"
+    np.testing.assert_allclose(layers[0]["image"], -0.2, rtol=1e-5)
+    assert layers[1]["image"][:4].min() > 0.49 and abs(layers[1]["image"][4:]).max() < 1e-6
+    assert layers[0]["range"] == [-0.5, 0.5]    # the 99th percentile of |difference| over both methods
+
+
+def test_the_class_reference_shows_as_viewer_layers_that_add_up_to_it():
+    """A case with a cached class reference gets one viewer layer per class at the case's
+    resolution (nearest pixel), labelled with the class reference's size and samples; the layers
+    add up to that reference's image shown the same way."""
+    import numpy as np
+
+    from harness.evaluate import requirements
+    from harness.scene import spec
+    from tests.conftest import ROOT
+
+    sc = spec.load(ROOT / "scenes" / "sphere.toml")
+    ref = requirements.cached_class_reference(sc)
+    assert ref is not None, "the committed sphere/Marble class reference is missing"
+    layers = requirements.class_layers(sc, (64, 96))
+    assert [l["name"] for l in layers] == [f"class {n}" for n in ref.paths["names"]]
+    assert all(l["image"].shape == (64, 96, 3) and "class reference" in l["label"] for l in layers)
+    total = np.sum([l["image"] for l in layers], axis=0)
+    ch, cw = ref.mean.shape[:2]
+    rows = np.minimum((np.arange(64) + 0.5) * ch / 64, ch - 1).astype(int)
+    cols = np.minimum((np.arange(96) + 0.5) * cw / 96, cw - 1).astype(int)
+    np.testing.assert_allclose(total, ref.mean[rows][:, cols], rtol=1e-4, atol=1e-6)

@@ -32,6 +32,33 @@ def cached_shares(scene, tolerance: float = 0.05, root=None, geom=None) -> dict 
     with its classes), as {"resolution", "spp", "relative_noise", "tolerance", "classes": {name:
     {share, stderr, required}}}; None when there is none (nothing is rendered). geom: the scene's
     geometry when the caller has it (the class scene has the same object: no second mesh read)."""
+    ref = cached_class_reference(scene, root, geom)
+    if ref is None:
+        return None
+    shares = class_shares(ref)
+    return {"resolution": list(class_scene(scene).camera.resolution), "spp": int(ref.sidecar["spp"]),
+            "relative_noise": ref.sidecar.get("relative_noise"), "tolerance": float(tolerance),
+            "classes": {n: dict(v, required=verdict(v["share"], v["stderr"], tolerance)) for n, v in shares.items()}}
+
+
+def class_layers(scene, shape: tuple[int, int], root=None, geom=None) -> list[dict]:
+    """The cached class reference's images as viewer layers at the case's (H, W) `shape` (nearest
+    pixel: the class reference is smaller), one per class, labelled with where they come from;
+    [] when none is cached."""
+    ref = cached_class_reference(scene, root, geom)
+    if ref is None:
+        return []
+    h, w = shape
+    ch, cw = ref.mean.shape[:2]
+    rows = np.minimum((np.arange(h) + 0.5) * ch / h, ch - 1).astype(int)
+    cols = np.minimum((np.arange(w) + 0.5) * cw / w, cw - 1).astype(int)
+    return [{"name": f"class {n}", "kind": "radiance", "image": np.asarray(img, np.float32)[rows][:, cols],
+             "label": f"light-path class {n} (the {cw} x {ch} class reference, {ref.sidecar['spp']:,} spp, shown at "
+                      f"{w} x {h})"} for n, img in zip(ref.paths["names"], ref.paths["mean"])]
+
+
+def cached_class_reference(scene, root=None, geom=None):
+    """The cached or committed class reference of `scene` (a Reference with `paths`), or None."""
     from harness.core import cache
     from harness.reference import mitsuba
     from harness.reference.accumulate import Accumulator, Reference
@@ -46,13 +73,9 @@ def cached_shares(scene, tolerance: float = 0.05, root=None, geom=None) -> dict 
         return None
     acc = Accumulator.from_arrays(hit[0])
     paths = Accumulator.from_arrays(mitsuba.unprefixed(hit[0]))
-    ref = Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), dict(hit[1]),
-                    {"names": list(hit[1].get("path_classes") or mitsuba.refracted_nee.PATH_CLASSES), "mean": paths.mean(),
-                     "variance": paths.variance_of_mean()})
-    shares = class_shares(ref)
-    return {"resolution": list(sc.camera.resolution), "spp": int(acc.spp), "relative_noise": hit[1].get("relative_noise"),
-            "tolerance": float(tolerance),
-            "classes": {n: dict(v, required=verdict(v["share"], v["stderr"], tolerance)) for n, v in shares.items()}}
+    return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), dict(hit[1], spp=int(acc.spp)),
+                     {"names": list(hit[1].get("path_classes") or mitsuba.refracted_nee.PATH_CLASSES),
+                      "mean": paths.mean(), "variance": paths.variance_of_mean()})
 
 
 def verdict(share, stderr, tolerance: float, z: float = Z_DECIDE) -> list:

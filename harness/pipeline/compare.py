@@ -582,11 +582,32 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
     layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
     layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
     layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean, "reference": True}]
+    if a.validity.get("path_classes"):
+        layers += requirements.class_layers(a.scene, ref.mean.shape[:2], geom=a.geom)
     layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
                 "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
+    layers += signed_layers(shown, ref.mean, a.coverage, ref_name)
     interior, _ = metrics.object_masks(ref.mean, coverage=a.coverage)
     arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, a.coverage, interior)
     return arts
+
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])   # Rec. 709
+
+
+def signed_layers(shown, reference: np.ndarray, coverage: np.ndarray, ref_name: str) -> list[dict]:
+    """Per method, where its image is too dark or too bright: (method - reference) luminance per
+    pixel in units of the reference's mean luminance over the object, on a symmetric range (the
+    99th percentile of |difference| over all methods, at least 0.05)."""
+    obj = coverage > 0
+    ref_y = reference[..., :3] @ LUMINANCE
+    mean = float(ref_y[obj].mean()) if obj.any() and ref_y[obj].mean() > 0 else 1.0
+    diffs = [(n, ((np.asarray(im)[..., :3] @ LUMINANCE) - ref_y) / mean) for n, im, _, _ in shown]
+    tops = [float(np.percentile(np.abs(d[obj]), 99)) for _, d in diffs if obj.any()]
+    r = float(f"{max(max(tops, default=0.0), 0.05):.2g}")
+    return [{"name": f"signed {n}", "kind": "signed", "image": d.astype(np.float32), "range": [-r, r],
+             "label": f"{n} - {ref_name}: luminance difference in units of the reference's mean over the object "
+                      "(blue: darker than the reference, red: brighter)"} for n, d in diffs]
 
 
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",

@@ -229,12 +229,12 @@ def _part_stderr(split: dict, parts: tuple[str, ...]) -> float:
     return float(np.sqrt(np.sum(np.square(per_channel))) / 3.0)
 
 
-def _save(fig, title: str, path: Path) -> Path:
+def _save(fig, title: str, path: Path, vector: bool = True) -> Path:
     from harness.present import plots as plots_mod
 
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    return plots_mod.save_figure(fig, path)   # PNG, and SVG beside it
+    return plots_mod.save_figure(fig, path, vector)   # PNG, and for a chart SVG beside it
 
 
 def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:
@@ -273,7 +273,7 @@ def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:
                     ax.set_title(f"{v:g}", fontsize=8)
                 if j == 0:
                     ax.set_ylabel(label, fontsize=8)
-        out.append(_save(fig, f"{key} · {mat}", Path(out_dir) / f"sweep-strip-{mat}.png"))
+        out.append(_save(fig, f"{key} · {mat}", Path(out_dir) / f"sweep-strip-{mat}.png", vector=False))
     return out
 
 

@@ -25,7 +25,7 @@ def error_map_png(path: Path, err: np.ndarray, title: str, vmax: float | None = 
     if label:
         fig.text(0.02, 0.01, label, fontsize=5.5, wrap=True)
     fig.tight_layout()
-    save_figure(fig, path)
+    save_figure(fig, path, vector=False)
     return path
 
 
@@ -73,7 +73,7 @@ def strip_png(path: Path, tiles: list[tuple], exposure: float) -> Path:
         ax.set_title(name, fontsize=8)
         ax.axis("off")
     fig.tight_layout()
-    save_figure(fig, path)
+    save_figure(fig, path, vector=False)
     return path
 
 
@@ -231,15 +231,17 @@ def profiles_png(path: Path, docs: list[dict], title: str) -> Path:
     return Path(path)
 
 
-def save_figure(fig, path: Path) -> Path:
-    """The figure as PNG at `path` (for the page) and as SVG beside it (vector, for papers),
-    each written whole or not at all; the figure is closed."""
+def save_figure(fig, path: Path, vector: bool = True) -> Path:
+    """The figure as PNG at `path` (for the page) and, for a chart (`vector`), as SVG beside it
+    (vector, for papers; image maps and strips are pixels, PNG only), each written whole or not
+    at all; the figure is closed."""
     from harness.core import images
 
     path = Path(path)
     try:
         images.write_atomic(path, lambda tmp: fig.savefig(tmp, format="png"))
-        images.write_atomic(path.with_suffix(".svg"), lambda tmp: fig.savefig(tmp, format="svg"))
+        if vector:
+            images.write_atomic(path.with_suffix(".svg"), lambda tmp: fig.savefig(tmp, format="svg"))
     finally:
         plt.close(fig)
     return path

@@ -27,7 +27,8 @@ def _b64(a: np.ndarray) -> str:
 
 def write_data(path: Path, key: str, layers: list[dict], reference: np.ndarray, coverage: np.ndarray,
                metric_mask: np.ndarray | None = None) -> Path:
-    """layers: {name, kind ('radiance' | 'error'), image (H, W, 3) or (H, W), [range, label,
+    """layers: {name, kind ('radiance'; 'error': magma over range; 'signed': a diverging map, blue
+    below 0, red above), image (H, W, 3) or (H, W), [range, label,
     reference (the one every read-out also shows)]}. `metric_mask`: the pixels the metrics count
     (the interior, silhouette band excluded); error maps are dimmed outside it.
     The default exposure puts the reference's 99th percentile over the object at 0.9."""

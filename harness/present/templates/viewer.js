@@ -13,6 +13,14 @@
     var i = Math.min(Math.floor(t), MAGMA.length - 2), f = t - i, a = MAGMA[i], b = MAGMA[i + 1];
     return [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f];
   }
+  // diverging (blue: below the reference, white: equal, red: above), for signed differences
+  var COOLWARM = [[59,76,192],[124,159,249],[192,212,245],[242,242,242],[242,203,183],[238,133,105],[180,4,38]];
+  function coolwarm(t) {
+    t = Math.min(Math.max(t, 0), 1) * (COOLWARM.length - 1);
+    var i = Math.min(Math.floor(t), COOLWARM.length - 2), f = t - i, a = COOLWARM[i], b = COOLWARM[i + 1];
+    return [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f];
+  }
+  function mapped(kind) { return kind === "error" || kind === "signed"; }
   function srgb8(x) {
     x = Math.max(0, Math.min(1, x));
     return 255 * (x <= 0.0031308 ? 12.92 * x : 1.055 * Math.pow(x, 1 / 2.4) - 0.055);
@@ -23,9 +31,10 @@
     return new Float32Array(u8.buffer);
   }
   function fmt(v) { return Math.abs(v) >= 1e-3 || v === 0 ? v.toFixed(4) : v.toExponential(3); }
-  function gradient() {
-    return "linear-gradient(to right," + MAGMA.map(function (c, i) {
-      return "rgb(" + c.join(",") + ") " + (100 * i / (MAGMA.length - 1)) + "%"; }).join(",") + ")";
+  function gradient(kind) {
+    var stops = kind === "signed" ? COOLWARM : MAGMA;
+    return "linear-gradient(to right," + stops.map(function (c, i) {
+      return "rgb(" + c.join(",") + ") " + (100 * i / (stops.length - 1)) + "%"; }).join(",") + ")";
   }
 
   function Viewer(el, data) {
@@ -113,9 +122,9 @@
     var l = this.d.layers[i];
     this.canvas.setAttribute("aria-label", l.name);
     this.canvas.dataset.layer = l.name;
-    if (l.kind === "error") {
+    if (mapped(l.kind)) {
       var lo = l.range ? l.range[0] : 0, hi = l.range ? l.range[1] : 1;
-      this.cbar.innerHTML = '<div class="vgrad" style="background:' + gradient() + '"></div>' +
+      this.cbar.innerHTML = '<div class="vgrad" style="background:' + gradient(l.kind) + '"></div>' +
         '<div class="vticks"><span>' + lo + '</span><span>' + ((lo + hi) / 2) + '</span><span>' + hi + '</span></div>' +
         '<div class="vlabel">' + (l.label || l.name) + '; dimmed: pixels the metrics do not count (silhouette band)</div>';
     } else {
@@ -131,9 +140,9 @@
     var s = Math.pow(2, this.d.exposure_ev + this.ev);
     for (var k = 0; k < n; k++) {
       var c;
-      if (l.kind === "error") {
-        var lo = l.range ? l.range[0] : 0, hi = l.range ? l.range[1] : 1;
-        c = this.coverage[k] > 0 ? magma((a[k] - lo) / (hi - lo)) : [0, 0, 0];
+      if (mapped(l.kind)) {
+        var lo = l.range ? l.range[0] : 0, hi = l.range ? l.range[1] : 1, t = (a[k] - lo) / (hi - lo);
+        c = this.coverage[k] > 0 ? (l.kind === "signed" ? coolwarm(t) : magma(t)) : [0, 0, 0];
         if (this.coverage[k] > 0 && !(this.mask[k] > 0)) c = [c[0] * 0.3, c[1] * 0.3, c[2] * 0.3];
       } else {
         c = [srgb8(a[3 * k] * s), srgb8(a[3 * k + 1] * s), srgb8(a[3 * k + 2] * s)];
@@ -146,7 +155,7 @@
     if (x < 0 || y < 0 || x >= this.d.w || y >= this.d.h) return;
     this.last = [x, y];
     var k = y * this.d.w + x, l = this.d.layers[this.layer], a = this.arrays[this.layer];
-    var v = l.kind === "error" ? l.name + " " + fmt(a[k]) :
+    var v = mapped(l.kind) ? l.name + " " + fmt(a[k]) :
       l.name + " RGB " + fmt(a[3 * k]) + ", " + fmt(a[3 * k + 1]) + ", " + fmt(a[3 * k + 2]);
     var ri = this.refIndex;
     if (ri >= 0 && ri !== this.layer) {
