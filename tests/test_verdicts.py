@@ -277,3 +277,23 @@ def test_stored_rates_take_the_nearest_tier_and_say_so(tmp_path):
     r = rates.rate_from_stored(tiny_sphere("Apple", 20).model_copy(update={"name": "new"}), "refracted_nee", costs)
     assert abs(r["spp_s"] - 2e-3 * 400) < 1e-9 and "every stored reference" in r["how"]   # median of 1, 2, 4
     assert rates.rate_from_stored(sc, "path", costs) is None
+
+
+def test_a_tie_says_what_would_separate_its_top_two():
+    """Two methods 0.01 apart under a 0.04 FLIP floor are tied; the floor falls as 1/sqrt(spp),
+    so 16x the reference's 1000 spp (and its 100 s) would separate them. Equal values: no budget."""
+    from harness.pipeline import compare
+
+    def rec(v, flip):
+        return {"scene": "s", "material": "m", "variant": v, "flip": flip, "noise_floor_flip": 0.04,
+                "reference_spp": 1000, "reference_seconds": 100.0}
+
+    row = next(b for b in compare.best_methods([rec("a", 0.30), rec("b", 0.31), rec("c", 0.50)]) if b["metric"] == "flip")
+    assert row["best"] == ["a", "b"]
+    sep = row["separate"]
+    assert sep["between"] == ["a", "b"] and sep["spp"] == 16000 and abs(sep["seconds"] - 1600.0) < 1e-6
+    assert "16,000 reference spp" in sep["text"]
+    row = next(b for b in compare.best_methods([rec("a", 0.30), rec("b", 0.30)]) if b["metric"] == "flip")
+    assert row["separate"]["spp"] is None and "equal" in row["separate"]["text"]
+    row = next(b for b in compare.best_methods([rec("a", 0.30), rec("c", 0.50)]) if b["metric"] == "flip")
+    assert "separate" not in row

@@ -278,6 +278,8 @@ def _print_best(records) -> None:
         names = ", ".join(b["best"])
         tie = " (tied within the noise floor)" if len(b["best"]) > 1 else ""
         click.echo(f"best {b['scene']}/{b['material']} by {b['metric']}: {names}{tie}")
+        if b.get("separate"):
+            click.echo(f"  {b['separate']['text']}")
         if b.get("disagree"):
             click.echo(f"  note: {b['disagree']}")
     for note in compare.yardstick_notes(records):

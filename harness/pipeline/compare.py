@@ -450,6 +450,8 @@ def best_methods(records: list[dict]) -> list[dict]:
             tied = [n for n, v in vals if abs(v - best) <= margin]
             rows[m] = {"scene": scene, "material": mat, "metric": m, "best": tied, "value": best, "floor": floor,
                        "methods": len(vals)}
+            if len(tied) > 1:
+                rows[m]["separate"] = samples_to_separate(vals, tied, best, margin, rs)
         if "flip" in rows:
             for other in ("signed", "rel_rmse"):
                 if other in rows and not set(rows["flip"]["best"]) & set(rows[other]["best"]):
@@ -459,6 +461,26 @@ def best_methods(records: list[dict]) -> list[dict]:
                     break
         out += list(rows.values())
     return out
+
+
+def samples_to_separate(vals: list, tied: list, best: float, margin: float, rs: list[dict]) -> dict:
+    """What would separate the top two of a tie: the reference's noise margin falls as
+    1 / sqrt(spp), so the best and the nearest tied value (difference d) separate at about
+    spp x (margin / d)^2 samples, and at the same rate in about seconds x (margin / d)^2.
+    {between, spp, seconds, text}; spp None when the two are equal (no budget separates them)."""
+    ref = next((x for x in rs if isinstance(x.get("reference_spp"), (int, float))), {})
+    spp, secs = ref.get("reference_spp"), ref.get("reference_seconds")
+    top = next(n for n, v in vals if v == best)
+    runner, d = min(((n, abs(v - best)) for n, v in vals if n in tied and n != top), key=lambda t: t[1])
+    if d <= 0 or not spp or margin <= 0:
+        return {"between": [top, runner], "spp": None, "seconds": None,
+                "text": f"{top} and {runner} are equal here: no reference budget separates them"}
+    f = (margin / d) ** 2
+    need = int(math.ceil(spp * f))
+    t = float(secs) * f if isinstance(secs, (int, float)) else None
+    return {"between": [top, runner], "spp": need, "seconds": t,
+            "text": f"separating {top} from {runner} (difference {d:.3g}, floor {margin:.3g}) needs about {need:,} "
+                    f"reference spp ({f:.1f}x the {int(spp):,} rendered" + (f", about {_duration(t)}" if t else "") + ")"}
 
 
 def mark_rank_disagreement(recs: list[dict]) -> None:
