@@ -100,3 +100,27 @@ def test_compare_page_in_headless_chromium(tmp_path):
     html = page.read_text()
     assert "Best method per scene and material" in html and 'href="records.json"' in html
     assert json.loads((out / "records.json").read_text())["records"]
+
+
+@pytest.mark.gl
+def test_case_sections_are_collapsed_but_the_first_and_a_link_opens_its_case(tmp_path):
+    """With several cases the page stays short: the first case's section is open, the others
+    closed (each summary names its methods and FLIP range), and a link to a case opens it."""
+    from click.testing import CliRunner
+
+    from harness.cli import main
+
+    exe = _chromium()
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
+    out = tmp_path / "cmp"
+    r = CliRunner().invoke(main, ["compare", str(tmp_path / "tiny.toml"), "--variants", "paper", "--materials",
+                                  "Skin1,Marble,Ketchup", "--reference", "dipole", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    page = out / "index.html"
+    dom = _run(exe, "--dump-dom", f"file://{page}").stdout
+    tags = re.findall(r'<details class="case" id="([^"]+)"( open="")?>', dom)
+    assert [t[0] for t in tags] == ["sec-tiny-Skin1", "sec-tiny-Marble", "sec-tiny-Ketchup"], tags
+    assert [bool(t[1]) for t in tags] == [True, False, False], tags
+    assert "1 method(s), FLIP" in dom
+    dom = _run(exe, "--dump-dom", f"file://{page}#sec-tiny-Ketchup").stdout
+    assert re.search(r'<details class="case" id="sec-tiny-Ketchup" open="">', dom), "the link did not open its case"
