@@ -172,3 +172,19 @@ def test_a_slow_tsm_frame_is_timed_once_and_says_so(monkeypatch, capsys):
     res = tsm.render(tiny_sphere("Skin1", 12), "paper")
     assert len(res.sidecar["frame_ms_all"]) == 1
     assert "timing one frame" in capsys.readouterr().err
+
+
+def test_a_users_png_beside_the_output_is_not_replaced_by_the_preview(tmp_path, scene):
+    """-o photo.exr --png with the user's own photo.png there and no sidecar: refused; after a
+    finished render (its sidecar written) the next one may replace its own preview."""
+    from PIL import Image
+
+    Image.new("RGB", (4, 4), (200, 10, 10)).save(tmp_path / "photo.png")
+    before = (tmp_path / "photo.png").read_bytes()
+    args = ["render", str(scene), "--renderer", "dipole", "--samples", "64", "--probes", "0", "--png",
+            "-o", str(tmp_path / "photo.exr")]
+    r = _run(args)
+    assert r.exit_code == 2 and "photo.png" in r.output and "no sidecar" in r.output, r.output
+    assert (tmp_path / "photo.png").read_bytes() == before
+    (tmp_path / "photo.png").unlink()
+    assert _run(args).exit_code == 0 and _run(args).exit_code == 0

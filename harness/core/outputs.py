@@ -4,15 +4,15 @@ derives from a name (a render's sidecar, variance and preview).
 The rule: a file the harness did not write is never replaced without `--force`.
 
 * An output folder (`--out`) is the harness's when it is new or empty, when it holds the marker
-  file `.tsmh-output` (written once a run's inputs have been checked, before its first output), or when its index.html
-  is a page the harness wrote (the pages carry `<meta name="generator" content="tsm-harness">`;
+  file `.tsmh-output` (written once a run's inputs have been checked, before its first output),
+  or when its index.html is a page the harness wrote (the pages carry `<meta name="generator" content="tsm-harness">`;
   older ones are known by their title).
   Any other non-empty folder holds the user's files and is refused, naming some of them.
 * An empty `--out` (which would mean the working folder) is refused.
 * Two options naming one file are refused (the second writer would replace the first's file).
 * A render's derived files (OUT.json, OUT.var.exr, OUT.paths*.exr, OUT.png) are checked before
-  any work: an existing OUT.json that is not a harness sidecar, or a derived image that is not
-  the format the harness would write there, is the user's and is refused.
+  any work: an existing OUT.json that is not a harness sidecar is the user's and is refused;
+  derived images are the harness's only beside its sidecar (written last), else refused.
 """
 from __future__ import annotations
 
@@ -26,7 +26,6 @@ MARKER = ".tsmh-output"
 GENERATOR_META = '<meta name="generator" content="tsm-harness">'
 LEGACY_PAGE_TITLE = "<title>TSM accuracy report:"   # pages written before the generator tag
 FORCE_HINT = "pass --force to replace them"
-_SIGNATURES = {".exr": b"\x76\x2f\x31\x01", ".png": b"\x89PNG\r\n\x1a\n"}
 
 
 def _listed(entries: list[str]) -> str:
@@ -103,22 +102,13 @@ def is_sidecar(path: Path) -> bool:
     return isinstance(data, dict) and "renderer" in data and "scene_hash" in data
 
 
-def _has_signature(path: Path) -> bool:
-    sig = _SIGNATURES.get(path.suffix.lower())
-    if sig is None:
-        return True
-    try:
-        with open(path, "rb") as f:
-            return f.read(len(sig)) == sig
-    except OSError:
-        return False
-
-
 def check_render_outputs(output: str | Path, derived: list[Path], force: bool = False) -> None:
     """Before a render writes OUT.exr and the files derived from its name: refuse (unless
     `force`) a derived file that exists and is not the harness's. The sidecar OUT.json must be a
-    harness sidecar; when it is, the set is the harness's. Without it, each derived image must
-    at least be the format the harness writes there."""
+    harness sidecar; when it is, the set is the harness's (it is written last, so a set with its
+    sidecar is a finished render). Without it, no derived file can be vouched for: an existing
+    one is refused (a user's photo.png beside -o photo.exr --png, or the images of a render killed
+    before its sidecar: --force replaces them)."""
     side = images.sidecar_path(output)
     if side.exists() and not force:
         if not is_sidecar(side):
@@ -127,7 +117,7 @@ def check_render_outputs(output: str | Path, derived: list[Path], force: bool = 
         return
     if force:
         return
-    bad = [str(p) for p in derived if p.exists() and (not p.is_file() or not _has_signature(p))]
+    bad = [str(p) for p in derived if p.exists() or p.is_symlink()]
     if bad:
-        raise HarnessError(f"-o {output}: {_listed(bad)} exist(s) and were not written by the harness (not the image "
-                           f"format it writes there); choose another -o, move them, or {FORCE_HINT}")
+        raise HarnessError(f"-o {output}: {_listed(bad)} exist(s) with no sidecar {side.name} beside them, so the "
+                           f"harness cannot tell they are its own; choose another -o, move them, or {FORCE_HINT}")
