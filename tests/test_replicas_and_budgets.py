@@ -53,7 +53,7 @@ def test_a_replica_is_an_independent_estimate_of_the_same_image(tmp_path):
 @pytest.mark.parametrize("command", [["compare", "{scene}", "--dry-run"],
                                      ["sweep", "{scene}", "--vary", "material.density=1,2", "--dry-run"]])
 def test_time_budget_is_per_reference_and_not_capped_by_the_default_spp(tmp_path, monkeypatch, command):
-    """A probe that says 1 s per spp: at the default --spp a reference would take 17 min; with
+    """A probe (asked for) that says 1 s per spp: at the default --spp a reference would take 17 min; with
     --time-budget 30 alone, about 30 s each; with an explicit --spp 8 as well, 8 s (the spp
     comes first)."""
     monkeypatch.setattr(mitsuba, "probe", lambda scene, settings=None, pass_spp=None: {
@@ -61,7 +61,7 @@ def test_time_budget_is_per_reference_and_not_capped_by_the_default_spp(tmp_path
         "resolution": list(scene.camera.resolution)})
     p = tmp_path / "s.toml"
     p.write_text(spec.dump(tiny_sphere("Marble", 12, boundary="smooth_dielectric")))
-    args = [a.format(scene=p) for a in command] + ["--out", str(tmp_path / "o")]
+    args = [a.format(scene=p) for a in command] + ["--out", str(tmp_path / "o"), "--probe"]
     r = _run(args)
     assert r.exit_code == 0 and "17.1 min" in r.output, r.output
     r = _run(args + ["--time-budget", "30"])
