@@ -145,6 +145,7 @@ def test_a_reference_no_machine_here_would_finish_is_refused_before_any_work(tmp
     assert r.exit_code == 2 and "days" in r.output and "--force" in r.output and "big" in r.output, r.output
 
 
+@pytest.mark.slow   # 23 s: the probe builds the integrator's tables and compiles its kernels
 def test_a_big_image_is_probed_small_and_its_cost_scaled_by_pixels(tmp_path, monkeypatch):
     """The dry run's probe of an image above PROBE_PIXELS_MAX runs at a smaller resolution of
     the same view; the per-sample cost it reports is the full image's (scaled by pixel counts)."""

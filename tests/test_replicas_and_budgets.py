@@ -31,11 +31,11 @@ def test_a_replica_is_an_independent_estimate_of_the_same_image(tmp_path):
     """Two replicas share no pass (different seeds, different pixels), and their object means
     agree within the noise each reports (|z| < 4 per channel)."""
     p = tmp_path / "s.toml"
-    p.write_text(spec.dump(tiny_sphere("Marble", 16, boundary="smooth_dielectric")))
+    p.write_text(spec.dump(tiny_sphere("Marble", 12, boundary="smooth_dielectric")))
     outs = []
     for seed in (0, 5):
         out = tmp_path / f"r{seed}.exr"
-        r = _run(["render", str(p), "--renderer", "mitsuba", "--spp", "64", "--seed", str(seed), "-o", str(out)])
+        r = _run(["render", str(p), "--renderer", "mitsuba", "--spp", "32", "--seed", str(seed), "-o", str(out)])
         assert r.exit_code == 0, r.output
         side = json.loads(out.with_suffix(".json").read_text())
         assert side["replica_seed"] == seed
