@@ -9,17 +9,9 @@ from click.testing import CliRunner
 
 from harness.cli import main
 from harness.core import outputs
+from tests.test_bad_input import GOOD
 
-SCENE = """
-[camera]
-origin_mm = [0.0, 0.0, 40.0]
-resolution = [12, 12]
-[object]
-primitive = "sphere"
-size_mm = 10.0
-[material]
-preset = "Marble"
-"""
+SCENE = GOOD   # the bad-input matrix's valid scene: a 16 x 16 Marble sphere
 
 
 def _run(args):
@@ -123,7 +115,7 @@ def test_a_derived_image_path_holding_another_file_is_refused(tmp_path, scene):
 
 # ------------------------------------------------------------------ cost guards before any work
 
-BIG = SCENE.replace("resolution = [12, 12]", "resolution = [8192, 8192]")
+BIG = SCENE.replace("resolution = [16, 16]", "resolution = [8192, 8192]")
 
 
 @pytest.mark.parametrize("command", [["compare", "{scene}", "--dry-run"], ["compare", "{scene}"],
