@@ -297,3 +297,77 @@ def test_a_tie_says_what_would_separate_its_top_two():
     assert row["separate"]["spp"] is None and "equal" in row["separate"]["text"]
     row = next(b for b in compare.best_methods([rec("a", 0.30), rec("c", 0.50)]) if b["metric"] == "flip")
     assert "separate" not in row
+
+
+def test_scoped_gates_judge_only_their_methods_and_the_worst_gate_decides():
+    """A [[gates]] entry judges the methods it names, [gate] every method; a record judged by
+    both takes the worse verdict, and its row names both gates."""
+    from harness.evaluate import thresholds
+
+    def rec(v, approx, flip=0.2):
+        return {"scene": "s", "material": "m", "variant": v, "flip": flip, "noise_floor_flip": 0.01,
+                "approx_signed": approx, "noise_floor_approx_signed": 0.01, "signed": 0.1, "noise_floor_signed": 0.01}
+
+    recs = [rec("paper", 0.2), rec("ssss", 0.9), rec("fp32", 0.05)]
+    gates = [{"methods": None, "fail": {"flip": 0.5}, "reason": ""},
+             {"methods": ["paper", "fp32"], "fail": {"approx_signed": 0.1}, "reason": "implementation"}]
+    rows = {r["name"].split("/")[-1]: r for r in thresholds.judge_gates(recs, gates)}
+    assert rows["paper"]["verdict"] == "FAIL" and len(rows["paper"]["gates"]) == 2
+    assert rows["ssss"]["verdict"] == "PASS" and rows["ssss"]["gates"] == ["flip <= 0.5"]
+    assert rows["fp32"]["verdict"] == "PASS"
+    # the same ssss record under a gate that names it fails
+    gates[1]["methods"].append("ssss")
+    assert {r["name"]: r["verdict"] for r in thresholds.judge_gates(recs, gates)}["s/m/ssss"] == "FAIL"
+
+
+def test_a_scoped_gate_naming_a_method_the_suite_lacks_is_refused(tmp_path):
+    from harness.pipeline import suite as suite_mod
+    from harness.scene import spec
+    from tests.conftest import tiny_sphere
+
+    (tmp_path / "tiny.toml").write_text(spec.dump(tiny_sphere("Skin1", 16)))
+    p = tmp_path / "s.toml"
+    p.write_text('scenes = ["tiny.toml"]\nvariants = ["paper"]\n[[gates]]\nmethods = ["paper", "fp23"]\n'
+                 'fail = { approx_signed = 0.3 }\n')
+    with pytest.raises(spec.SpecError) as e:
+        suite_mod.load_suite(str(p))
+    assert "gates[0].methods[1]" in str(e.value) and "fp23" in str(e.value)
+    p.write_text('scenes = ["tiny.toml"]\nvariants = ["paper"]\n[[gates]]\nmethods = ["paper"]\n'
+                 'fail = { approx_sigend = 0.3 }\n')
+    with pytest.raises(spec.SpecError) as e:
+        suite_mod.load_suite(str(p))
+    assert "approx_sigend" in str(e.value)
+    p.write_text('scenes = ["tiny.toml"]\nvariants = ["paper"]\n[[gates]]\nmethods = ["paper"]\n'
+                 'fail = { approx_signed = 0.3 }\nreason = "r"\n')
+    s = suite_mod.load_suite(str(p))
+    assert s.all_gates() == [{"methods": ["paper"], "fail": {"approx_signed": 0.3}, "reason": "r"}]
+
+
+def test_a_method_that_adds_single_scattering_is_measured_against_its_own_model(tmp_path):
+    """paper_single's model is the dipole plus single scattering: its approximation part is
+    measured against the dipole integral plus the exact single-scattering integral, so the term
+    it adds is not counted as its implementation's error. On Ketchup (single scattering is most
+    of green and blue) paper_single minus its model equals paper minus the dipole integral within
+    2% of that integral (the shader's term agrees with the exact one), whereas against the dipole
+    alone it would be off by the whole single-scattering share."""
+    import numpy as np
+
+    from harness.methods import registry
+    from harness.reference.store import ReferenceStore
+    from tests.conftest import tiny_sphere
+
+    sc = tiny_sphere("Ketchup", 20, boundary="smooth_dielectric")
+    a = compare.against(ReferenceStore(tmp_path), sc, "dipole", None, 4000, False, False, lambda *_: None)
+    mask = a.coverage >= 0.5
+    dip_sum = a.dip.mean[..., :3][mask].sum(0)
+    off = {}
+    for name in ("paper", "paper_single"):
+        meth = registry.resolve(name)
+        model, ref = compare.own_model(a, meth)
+        assert model == ("dipole+single" if name == "paper_single" else "dipole")
+        img = np.asarray(meth.render(sc, a.geom).image)[..., :3]
+        off[name] = (img[mask].sum(0) - ref.mean[..., :3][mask].sum(0)) / dip_sum
+        if name == "paper_single":
+            alone = (img[mask].sum(0) - dip_sum) / dip_sum
+    assert np.all(np.abs(off["paper_single"] - off["paper"]) < 0.02), off
+    assert np.all(alone[1:] > off["paper_single"][1:] + 0.5), (alone, off)

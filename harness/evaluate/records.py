@@ -29,8 +29,9 @@ class Record(BaseModel):
     noise_floor_rmse: Optional[float] = Field(None)
     noise_floor_dipole_flip: Optional[float] = Field(None)
     approx_error_flip: Optional[float] = Field(..., title='approx FLIP', description=(
-          'FLIP of the method against the exact integral of its own profile (the dipole for TSM '
-          'variants without a profile switch and for external renderers)'))
+          'FLIP of the method against the exact integral of its own model: its profile (the dipole for '
+          'TSM variants without a profile switch and for external renderers), plus the single-scattering '
+          'term where the method adds one (paper_single)'))
     approx_error_rmse: Optional[float] = Field(None)
     model_error_flip: Optional[float] = Field(..., title='model FLIP', description=(
           'FLIP of the dipole integral against the path tracer: what the profile and the geometry cost together'))
@@ -101,8 +102,8 @@ class Record(BaseModel):
           "metrics under which the method's rank differs from its FLIP rank"))
     sweep: Optional[dict] = Field(None, description="for a sweep's records: {key, value, index[, name]}")
     profile: Optional[str] = Field(None, description=(
-          "the diffusion profile the method's approximation part is measured against "
-          '(harness/physics/profiles)'))
+          "the model the method's approximation part is measured against: a diffusion profile "
+          "(harness/physics/profiles), with `+single` where the method adds the single-scattering term"))
     profile_error_flip: Optional[float] = Field(None, title='profile FLIP', description=(
           "FLIP of the integral with the method's profile against the integral with `exact`"))
     geometry_error_flip: Optional[float] = Field(None, title='geometry FLIP', description=(
@@ -121,7 +122,8 @@ class Record(BaseModel):
           'approx_error_flip under its gateable name (metric_registry.PART_METRICS)'))
     approx_signed: Optional[float] = Field(None, title='approx |signed|', description=(
           "the largest absolute signed relative error over R, G, B against the exact integral of the "
-          "method's own profile: the part an implementer controls (gateable)"))
+          "method's own model (its profile, plus single scattering where it adds it): the part an "
+          "implementer controls (gateable)"))
     noise_floor_approx_signed: Optional[float] = Field(None, description=(
           'the same between the halves of that integral'))
     profile_signed: Optional[float] = Field(None, description='the largest absolute profile part of split_signed (gateable)')
@@ -130,7 +132,7 @@ class Record(BaseModel):
     noise_floor_geometry_signed: Optional[float] = Field(None, description="two standard errors of that part")
     noise_floor_approx_flip: Optional[float] = Field(None, title='its floor', description=(
           "FLIP noise floor of the integral the approximation part is measured against (the method's "
-          'own profile)'))
+          'own model)'))
 
 
 def record_schema() -> dict:

@@ -149,3 +149,30 @@ def write_junit(path: Path, rows: list[dict], metric, fail, warn) -> None:
             ET.SubElement(case, "system-out").text = f"WARN: {r['line']} (beyond --warn {warn})"
     ET.indent(suite)
     images.write_atomic(Path(path), ET.tostring(suite, encoding="unicode"))
+
+
+def gate_label(gate: dict) -> str:
+    """`approx_signed <= 0.3 on paper, fp32`, or `flip <= 0.6` for a gate on every method."""
+    text = ", ".join(f"{k} <= {v}" for k, v in gate["fail"].items())
+    return text + (f" on {', '.join(gate['methods'])}" if gate.get("methods") else "")
+
+
+def judge_gates(records: list[dict], gates: list[dict]) -> list[dict]:
+    """One row per record that some gate judges: each gate ({"methods": [...] or None for every
+    method, "fail": {metric: threshold}, "reason"}) judges the records of its methods, and a
+    record's verdict is the worst of the gates that judged it; its line names them."""
+    rows: dict = {}
+    for g in gates:
+        scope = [r for r in records if g.get("methods") is None or r.get("variant") in g["methods"]]
+        for r, row in zip(scope, judge(scope, "flip", g["fail"])):
+            key = (row["name"], r.get("sweep", {}).get("index") if isinstance(r.get("sweep"), dict) else None)
+            row = {k: v for k, v in row.items() if k != "metrics"}
+            row["gates"] = [gate_label(g)]
+            if key not in rows:
+                rows[key] = row
+                continue
+            have = rows[key]
+            have["gates"] += row["gates"]
+            if ORDER[row["verdict"]] > ORDER[have["verdict"]]:
+                have.update({k: row[k] for k in ("verdict", "value", "floor", "line")})
+    return list(rows.values())

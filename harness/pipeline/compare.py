@@ -141,6 +141,7 @@ class Against:
     ladder: dict = field(default_factory=dict)    # profile -> the straight-path integral with it (Reference)
     case: Case | None = None                        # what this was built from (scene, geometry, hash, coverage)
     ladder_rows: list = field(default_factory=list)   # per profile: FLIP and signed error against the path tracer
+    own_models: dict = field(default_factory=dict)    # "<profile>+single" -> that integral plus single scattering
 
     @property
     def ref(self):
@@ -215,6 +216,30 @@ def method_profile(meth) -> str:
     return getattr(meth.impl, "profile", "dipole") if meth.kind.startswith("tsm") else "dipole"
 
 
+def method_model(meth) -> str:
+    """The name of the model a method implements: its profile, `+single` where it also adds the
+    single-scattering term (a TSM variant with `single_scattering`, such as `paper_single`).
+    Its approximation part is measured against that model's exact straight-path integral, so
+    the term it adds is not counted as its implementation's error."""
+    adds_single = meth.kind.startswith("tsm") and bool(getattr(meth.impl, "single_scattering", False))
+    return method_profile(meth) + ("+single" if adds_single else "")
+
+
+def own_model(a: "Against", meth):
+    """(model name, the straight-path integral of the method's model): the ladder's integral of
+    its profile, plus the single-scattering term integrated exactly where the method adds it
+    (dipole.with_single_scattering, deterministic; computed once per case)."""
+    name, prof = method_model(meth), method_profile(meth)
+    base = a.ladder.get(prof, a.dip)
+    if not name.endswith("+single"):
+        return name, base
+    if name not in a.own_models:
+        from harness.reference import dipole as dipole_ref
+
+        a.own_models[name] = dipole_ref.with_single_scattering(a.scene, base)
+    return name, a.own_models[name]
+
+
 def ladder_profiles(requested=None) -> list[str]:
     """The profiles a comparison integrates: those asked for, always with `dipole` (the TSM's)
     and `exact` (the three-way split needs it), in the ladder's order."""
@@ -257,8 +282,8 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
     scene, ref = a.scene, a.ref
     total = metrics.compare(res.image, ref.mean, names=(f"{meth.kind}:{meth.name}", a.ref_name), coverage=a.coverage)
     # the approximation error: against the exact integral of the method's own profile
-    own = method_profile(meth)
-    approx = metrics.compare(res.image, a.ladder.get(own, a.dip).mean,
+    own, own_ref = own_model(a, meth)
+    approx = metrics.compare(res.image, own_ref.mean,
                              names=(f"{meth.kind}:{meth.name}", f"integral:{own}"), coverage=a.coverage)
     fmap, m, flag = total.maps["flip"], total.mask, a.flags.flag
     fl_in, fl_out = flag & m, ~flag & m
@@ -281,7 +306,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "significant": bool(total.flip > a.floor["flip"]),
         "approx_error_flip": approx.flip, "approx_error_rmse": approx.rmse,
         "noise_floor_dipole_flip": a.dip_floor["flip"],
-        **approx_fields(approx, a, own),
+        **approx_fields(approx, a, own_ref),
         "model_error_flip": model.flip if model else None,
         "model_error_rmse": model.rmse if model else None,
         **split_fields(res.image, a, meth, total.mask),
@@ -330,12 +355,12 @@ def signed_with_stderr(values, errors) -> str:
                     for v, e in zip(values, errs))
 
 
-def approx_fields(approx, a: "Against", own: str) -> dict:
+def approx_fields(approx, a: "Against", own_ref) -> dict:
     """The approximation part as gateable metrics (metric_registry.PART_METRICS): the method's
-    FLIP and largest |signed| error against the exact integral of its own profile, with that
+    FLIP and largest |signed| error against the exact integral of its own model, with that
     integral's own floors (the same metrics between its two halves)."""
-    floor = (a.dip_floor if own == "dipole" or own not in a.ladder else
-             metrics.noise_floor(*a.ladder[own].halves, coverage=a.coverage, what=f"the {own} integral"))
+    floor = (a.dip_floor if own_ref is a.dip else
+             metrics.noise_floor(*own_ref.halves, coverage=a.coverage, what="the method's own integral"))
     return {"approx_flip": approx.flip, "noise_floor_approx_flip": floor["flip"],
             "approx_signed": approx.signed, "noise_floor_approx_signed": floor["signed"]}
 
@@ -354,8 +379,9 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
     """The error split as parts of one additive quantity. Per channel, the signed relative
     error (sum over object pixels of method - path tracer, over the path tracer's sum) is
     exactly the sum of three parts over the same sum:
-      approximation = method - integral(P)      (P: the method's profile; `dipole` for the TSM)
-      profile       = integral(P) - integral(exact)
+      approximation = method - integral(P)      (P: the method's model: its profile, `dipole` for
+                                                 the TSM, plus single scattering where it adds it)
+      profile       = integral(P) - integral(exact)   (the model's choice of profile and terms)
       geometry      = integral(exact) - path tracer   (shape, incidence, internal reflection)
     each with its standard error from the images' variances. `model` = profile + geometry (the
     dipole against the path tracer, as before). `dominant` names the part with the larger mean
@@ -363,8 +389,8 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
     (approx/profile/geometry_error_flip), but FLIPs do not add, so they do not decide it."""
     if a.mit is None or not mask.any() or "exact" not in a.ladder:
         return {"split_signed": None, "dominant": "–", "profile": "dipole"}
-    prof = method_profile(meth)
-    integral_p, exact = a.ladder[prof], a.ladder["exact"]
+    prof, integral_p = own_model(a, meth)
+    exact = a.ladder["exact"]
     r = np.asarray(a.mit.mean, float)[..., :3][mask].sum(axis=0)
     approx, approx_n = _signed_parts(image, integral_p.mean, None, integral_p.variance, r, mask)
     profile_part, profile_n = _signed_parts(integral_p.mean, exact.mean, integral_p.variance, exact.variance, r, mask)

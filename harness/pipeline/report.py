@@ -182,7 +182,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
               "report_errors": report_errors, "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
               "regime_summary": found["regime_summary"], "slab_closed_forms": found["slab_closed_forms"],
               "failures": res.failures, "best": found["best"], "suite_gate": suite.gate or {},
-              "verdicts": found["verdicts"], "yardsticks": found["yardsticks"],
+              "suite_gates": suite.gates or [], "verdicts": found["verdicts"], "yardsticks": found["yardsticks"],
               "sweeps": [{k: v for k, v in sw.items() if k != "records"} for sw in sweeps_done]}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -194,7 +194,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         regime_summary=report["regime_summary"], slab_rows=report["slab_closed_forms"], gate=gate,
         failures=res.failures, report_errors=report_errors, best=report["best"], verdicts=report["verdicts"],
         yardsticks=report["yardsticks"],
-        suite_gate=suite.gate or {}, suite_sweeps=sweeps_done,
+        suite_gate=suite.gate or {}, suite_gates=suite.gates or [], suite_sweeps=sweeps_done,
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
     if own_folder:
         _link_latest(out_dir, suite.name)
@@ -205,8 +205,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
 def _findings(suite, recs: list[dict]) -> dict:
     """What the records say together: the gate's verdicts, the regime summary, the best methods
     and the closed-form slab rows for the suite's materials and regimes."""
-    verdicts = ([{k: v for k, v in row.items() if k != "metrics"} for row in thresholds.judge(recs, "flip", suite.gate)]
-                if suite.gate else [])
+    verdicts = thresholds.judge_gates(recs, suite.all_gates())
     mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
     regimes = sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"})
     return {"regime_summary": pages.summarise_regimes(recs),

@@ -35,6 +35,12 @@ class Suite:
     gate: dict = None               # [gate]: metric -> absolute fail threshold (harness.evaluate.thresholds)
     sweeps: list = None             # [[sweeps]]: SweepSpec, scene resolved against the suite's folder
     profiles: list | None = None    # the profile ladder (None: every profile)
+    gates: list = None              # [[gates]]: scoped gates, {"methods", "fail", "reason"} each
+
+    def all_gates(self) -> list[dict]:
+        """[gate] (every method) and the [[gates]] (each its methods), as judge_gates takes them."""
+        out = [{"methods": None, "fail": dict(self.gate), "reason": ""}] if self.gate else []
+        return out + list(self.gates or [])
 
 
 class RendererSpec(spec_mod._Strict):
@@ -44,6 +50,32 @@ class RendererSpec(spec_mod._Strict):
     command: str = Field(..., description="command template: {scene_json} {out_exr} {out_json} {workdir} {python}; "
                                           "run in the suite file's folder")
     timeout_s: float = Field(600.0, gt=0, description="seconds per image before it is killed")
+
+
+class GateSpec(spec_mod._Strict):
+    """One `[[gates]]` entry: fail thresholds that judge only the methods it names. The nightly
+    gates each method's approximation part (approx_signed: the method against the exact
+    integral of its own model) where that part is what an implementer controls."""
+
+    methods: tuple[str, ...] = Field(..., min_length=1, description="the methods this gate judges (the suite's)")
+    fail: dict[str, float] = Field(..., min_length=1, description="metric = absolute fail threshold, as in [gate]")
+    reason: str = Field("", description="why these methods and thresholds (shown beside the verdicts)")
+
+    @field_validator("fail")
+    @classmethod
+    def _known_fail_metrics(cls, v):
+        return _check_thresholds(v)
+
+
+def _check_thresholds(v: dict) -> dict:
+    import math
+
+    for k, t in v.items():
+        if k not in metric_registry.GATEABLE:
+            raise ValueError(f"unknown metric {k!r}; known: {', '.join(metric_registry.GATEABLE)}")
+        if not (math.isfinite(t) and t >= 0):
+            raise ValueError(f"{k} = {t}: a threshold is a finite number >= 0")
+    return v
 
 
 class SweepSpec(spec_mod._Strict):
@@ -79,17 +111,13 @@ class SuiteSpec(spec_mod._Strict):
                                                    "signed = 0.25): a record worse than one fails the report; one the "
                                                    "reference's noise floor cannot decide is UNDECIDED, not a pass")
 
+    gates: tuple[GateSpec, ...] = Field((), description="[[gates]] methods = [...], fail = {metric = value}, "
+                                                         "reason = \"...\": a gate that judges only those methods")
+
     @field_validator("gate")
     @classmethod
     def _known_gate_metrics(cls, v):
-        import math
-
-        for k, t in v.items():
-            if k not in metric_registry.GATEABLE:
-                raise ValueError(f"unknown metric {k!r}; known: {', '.join(metric_registry.GATEABLE)}")
-            if not (math.isfinite(t) and t >= 0):
-                raise ValueError(f"{k} = {t}: a threshold is a finite number >= 0")
-        return v
+        return _check_thresholds(v)
 
     @field_validator("materials")
     @classmethod
@@ -198,5 +226,14 @@ def load_suite(name_or_path: str) -> Suite:
         ladder = prof.parse_models(",".join(ss.profiles)) if ss.profiles else None
     except ValueError as e:
         raise spec_mod.SpecError(p, [("profiles", str(e))]) from None
+    gates = []
+    for i, g in enumerate(ss.gates):
+        for j, m in enumerate(g.methods):
+            if m not in variants:
+                raise spec_mod.SpecError(p, [(f"gates[{i}].methods[{j}]", f"{m!r} is not one of the suite's methods "
+                                                                          f"({', '.join(variants)}); a gate judges "
+                                                                          "the suite's own records")])
+        gates.append({"methods": list(g.methods), "fail": dict(g.fail), "reason": g.reason})
     return Suite(p.stem, scenes, list(ss.materials), variants, ss.reference_spp,
-                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve(), dict(ss.gate), sweeps, ladder)
+                 ss.reference_seconds, ss.dipole_samples, renderers, p.parent.resolve(), dict(ss.gate), sweeps, ladder,
+                 gates=gates)
