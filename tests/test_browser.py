@@ -102,10 +102,44 @@ def test_compare_page_in_headless_chromium(tmp_path):
     assert json.loads((out / "records.json").read_text())["records"]
 
 
+_BOUNDS_JS = """
+var out = {charts: 0, checked: 0, clipped: []};
+document.querySelectorAll("div.chart").forEach(function (div) {
+  var svg = div.querySelector("svg"); if (!svg) return;
+  out.charts++;
+  var r = svg.getBoundingClientRect();
+  svg.querySelectorAll("g[id^='text_'], g[id^='legend_']").forEach(function (g) {
+    var b = g.getBoundingClientRect();
+    if (!(b.width > 0 && b.height > 0)) return;
+    out.checked++;
+    if (b.left < r.left - 1 || b.right > r.right + 1 || b.top < r.top - 1 || b.bottom > r.bottom + 1)
+      out.clipped.push(div.dataset.file + " " + g.id);
+  });
+});
+var pre = document.createElement("pre"); pre.id = "bounds"; pre.textContent = JSON.stringify(out);
+document.body.appendChild(pre);
+"""
+
+
+def _chart_bounds(exe, folder, tmp_path) -> dict:
+    """Every chart's SVG inline in one page: the bounds of each title, label and legend
+    (matplotlib's text_N and legend_N groups) against its figure's, in the browser."""
+    svgs = sorted(folder.rglob("*.svg"))
+    body = "".join(f'<div class="chart" data-file="{p.name}">{p.read_text().split("?>", 1)[-1]}</div>' for p in svgs)
+    page = tmp_path / "bounds.html"
+    page.write_text(f"<!doctype html><html><body>{body}<script>{_BOUNDS_JS}</script></body></html>")
+    dom = _run(exe, "--window-size=1400,1000", "--dump-dom", f"file://{page}").stdout
+    m = re.search(r'<pre id="bounds">([^<]*)</pre>', dom)
+    assert m, "the bounds script did not run"
+    return {**json.loads(m.group(1).replace("&quot;", '"')), "files": [p.name for p in svgs]}
+
+
 @pytest.mark.gl
-def test_case_sections_are_collapsed_but_the_first_and_a_link_opens_its_case(tmp_path):
-    """With several cases the page stays short: the first case's section is open, the others
-    closed (each summary names its methods and FLIP range), and a link to a case opens it."""
+def test_case_sections_are_collapsed_and_a_link_opens_its_case(tmp_path):
+    """With several cases the page stays short: every case's section is closed (each summary
+    names its methods and FLIP range), the page as first shown is under 1,600 px tall at 1400 px
+    wide, the summary's at-a-glance table is there, a link to a case opens it, and no chart's title,
+    label or legend falls outside its figure."""
     from click.testing import CliRunner
 
     from harness.cli import main
@@ -120,7 +154,15 @@ def test_case_sections_are_collapsed_but_the_first_and_a_link_opens_its_case(tmp
     dom = _run(exe, "--dump-dom", f"file://{page}").stdout
     tags = re.findall(r'<details class="case" id="([^"]+)"( open="")?>', dom)
     assert [t[0] for t in tags] == ["sec-tiny-Skin1", "sec-tiny-Marble", "sec-tiny-Ketchup"], tags
-    assert [bool(t[1]) for t in tags] == [True, False, False], tags
+    assert [bool(t[1]) for t in tags] == [False, False, False], tags
     assert "1 method(s), FLIP" in dom
     dom = _run(exe, "--dump-dom", f"file://{page}#sec-tiny-Ketchup").stdout
     assert re.search(r'<details class="case" id="sec-tiny-Ketchup" open="">', dom), "the link did not open its case"
+    dom = _run(exe, "--window-size=1400,1000", "--dump-dom", f"file://{page}#selftest").stdout
+    res = json.loads(re.search(r'<pre id="tsmh-selftest">([^<]*)</pre>', dom).group(1).replace("&quot;", '"'))
+    assert res["errors"] == [] and res["broken_images"] == [], res
+    assert 0 < res["collapsed_height_px"] < 1600, res
+    assert "At a glance" in dom
+    bounds = _chart_bounds(exe, out, tmp_path)
+    assert bounds["charts"] >= 4 and bounds["checked"] >= 20, bounds
+    assert bounds["clipped"] == [], bounds

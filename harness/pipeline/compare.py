@@ -478,6 +478,10 @@ def best_methods(records: list[dict]) -> list[dict]:
                        "methods": len(vals)}
             if len(tied) > 1:
                 rows[m]["separate"] = samples_to_separate(vals, tied, best, margin, rs)
+            if m == "signed":   # the largest |signed| ranks; the page shows the signs per channel
+                top = next(x for x in rs if x.get(m) == best)
+                rows[m]["signed_rgb"] = top.get("signed_rel_error")
+                rows[m]["signed_rgb_stderr"] = top.get("signed_rel_error_stderr")
         if "flip" in rows:
             for other in ("signed", "rel_rmse"):
                 if other in rows and not set(rows["flip"]["best"]) & set(rows[other]["best"]):

@@ -116,11 +116,14 @@ def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
                                                  "best": compare.best_methods(recs), **meta, **(extra or {})},
                       sort_keys=False)
     images.write_atomic(out_dir / "records.csv", records.csv_text(recs))
+    best, yards = compare.best_methods(recs), compare.yardstick_notes(recs)
+    glance = glance_rows(recs, best, yards)
     write_page(out_dir, dict(
         suite=(extra or {}).get("page_title", "ad-hoc compare"), records=recs, regressions=[], worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections_of(res, out_dir), summary_plots=[], has_baseline=False, tolerance=0.0,
         regime_summary=summarise_regimes(recs), slab_rows=[], failures=res.failures, report_errors=[],
-        gate={"gated": False, "adhoc": True, "require_baseline": False}, best=compare.best_methods(recs), yardsticks=compare.yardstick_notes(recs),
+        gate={"gated": False, "adhoc": True, "require_baseline": False}, best=best, yardsticks=yards,
+        glance=glance, split_plot=split_figure(out_dir, "", glance),
         data_file="records.json",
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""),
         **meta, **(extra or {})))
@@ -145,3 +148,53 @@ def write_page(out_dir: Path, context: dict) -> None:
     outputs.mark_folder(out_dir)
     images.write_atomic(out_dir / "viewer.js", Path(viewer.VIEWER_JS).read_bytes())
     images.write_atomic(out_dir / "index.html", html)
+
+
+def glance_rows(records: list[dict], best: list[dict], yardsticks: list[dict]) -> list[dict]:
+    """One row per case for the summary: the best method by FLIP and by signed error (signs and
+    floors kept), the first real-time method's error split with its noise, the validity band
+    and the methods worse than the Lambertian yardstick."""
+    cases: dict = {}
+    for r in records:
+        if r.get("sweep"):
+            continue
+        cases.setdefault((r["scene"], r["material"]), []).append(r)
+    out = []
+    for (scene, mat), rs in cases.items():
+        b = {x["metric"]: x for x in best if x["scene"] == scene and x["material"] == mat}
+        lead = next((x for x in rs if str(x.get("method_kind", "")).startswith("tsm") and x.get("split_signed")), None)
+        split = None
+        if lead:
+            s = lead["split_signed"]
+            split = {"method": lead["variant"], "parts": {k: s[k] for k in ("approximation", "profile", "geometry")},
+                     "total": s["total"], "total_stderr": lead.get("signed_rel_error_stderr") or [0.0, 0.0, 0.0],
+                     "noise": s.get("noise") or {}}
+            split["shown"] = {k: _mean_pm(v, split["noise"].get(k)) for k, v in split["parts"].items()}
+        out.append({"scene": scene, "material": mat, "key": f"{scene}-{mat}",
+                    "diffusion": (rs[0].get("validity") or {}).get("diffusion"),
+                    "best_flip": b.get("flip"), "best_signed": b.get("signed"), "split": split,
+                    "worse_than_lambert": [y["method"] for y in yardsticks if y["scene"] == scene and y["material"] == mat]})
+    return out
+
+
+def split_figure(out_dir: Path, sub: str, glance: list[dict]) -> str | None:
+    """OUT/SUB/split_by_case.png (and .svg) from the glance rows, as the page's relative path;
+    None when no case has a split."""
+    from harness.present import plots
+
+    if not any(g.get("split") for g in glance):
+        return None
+    rel = f"{sub}/split_by_case.png" if sub else "split_by_case.png"
+    plots.split_by_case_png(out_dir / rel, glance, "error split per case: approximation + profile + geometry = total")
+    return rel
+
+
+def _mean_pm(values, stderrs) -> str:
+    """`+0.042 ± 0.001`: the mean over the channels and its standard error (the channels'
+    errors taken as independent)."""
+    import math
+
+    m = sum(values) / len(values)
+    if not stderrs:
+        return f"{m:+.3f}"
+    return f"{m:+.3f} ± {math.sqrt(sum(e * e for e in stderrs)) / len(stderrs):.1g}"

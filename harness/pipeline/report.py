@@ -173,11 +173,13 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     sections = pages.sections_of(res, out_dir)
     run_id = _append_history(history_path, suite.name, recs, meta, accept, log)
     summary_plots = _summary_plots(img_dir, recs, history_path, suite.name, base_info)
+    found = _findings(suite, recs)
+    glance = pages.glance_rows(recs, found["best"], found["yardsticks"])
+    split_plot = pages.split_figure(out_dir, "images", glance)
     gate = gate_of(base_info, regs, require_baseline)
-    report_errors = pages.missing_artefacts(out_dir, sections, summary_plots)
+    report_errors = pages.missing_artefacts(out_dir, sections, summary_plots + ([split_plot] if split_plot else []))
     for e in report_errors:
         log(f"report error: {e}")
-    found = _findings(suite, recs)
     report = {"suite": suite.name, "run_id": run_id, **meta, "records": recs, "regressions": regs,
               "report_errors": report_errors, "baseline_present": bool(base), "tolerance": tolerance, "gate": gate,
               "regime_summary": found["regime_summary"], "slab_closed_forms": found["slab_closed_forms"],
@@ -193,7 +195,7 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
         sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,
         regime_summary=report["regime_summary"], slab_rows=report["slab_closed_forms"], gate=gate,
         failures=res.failures, report_errors=report_errors, best=report["best"], verdicts=report["verdicts"],
-        yardsticks=report["yardsticks"],
+        yardsticks=report["yardsticks"], glance=glance, split_plot=split_plot,
         suite_gate=suite.gate or {}, suite_gates=suite.gates or [], suite_sweeps=sweeps_done,
         gl_renderer=next((r["gl_renderer"] for r in recs if r.get("method_kind", "tsm").startswith("tsm")), ""), **meta))
     if own_folder:

@@ -234,14 +234,16 @@ def profiles_png(path: Path, docs: list[dict], title: str) -> Path:
 def save_figure(fig, path: Path, vector: bool = True) -> Path:
     """The figure as PNG at `path` (for the page) and, for a chart (`vector`), as SVG beside it
     (vector, for papers; image maps and strips are pixels, PNG only), each written whole or not
-    at all; the figure is closed."""
+    at all, cropped to the box that holds every artist; the figure is closed."""
     from harness.core import images
 
     path = Path(path)
     try:
-        images.write_atomic(path, lambda tmp: fig.savefig(tmp, format="png"))
+        # a tight box holds every artist: no title, tick label or outside legend is cut off
+        images.write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", bbox_inches="tight", pad_inches=0.05))
         if vector:
-            images.write_atomic(path.with_suffix(".svg"), lambda tmp: fig.savefig(tmp, format="svg"))
+            images.write_atomic(path.with_suffix(".svg"),
+                                lambda tmp: fig.savefig(tmp, format="svg", bbox_inches="tight", pad_inches=0.05))
     finally:
         plt.close(fig)
     return path
@@ -253,3 +255,33 @@ def _fig_bytes(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+SPLIT_COLOURS = {"approximation": "#4c72b0", "profile": "#dd8452", "geometry": "#55a868"}
+
+
+def split_by_case_png(path: Path, rows: list[dict], title: str) -> Path:
+    """The error split per case as stacked bars: for each case (x) the approximation, profile
+    and geometry parts of one method's signed relative error (mean over R, G, B), stacked from
+    zero (negative parts downward), the total as a black tick with its standard error. `rows`:
+    pages.glance_rows' entries, each with `split` = {"method", "parts", "total", "total_stderr"}."""
+    rows = [r for r in rows if r.get("split")]
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(rows) + 2.6), 2.8), dpi=100)
+    x = np.arange(len(rows))
+    pos, neg = np.zeros(len(rows)), np.zeros(len(rows))
+    for name, colour in SPLIT_COLOURS.items():
+        v = np.array([float(np.mean(r["split"]["parts"][name])) for r in rows])
+        base = np.where(v >= 0, pos, neg)
+        ax.bar(x, v, bottom=base, color=colour, width=0.6, label=name)
+        pos, neg = pos + np.maximum(v, 0), neg + np.minimum(v, 0)
+    tot = np.array([float(np.mean(r["split"]["total"])) for r in rows])
+    err = np.array([float(np.sqrt(np.mean(np.square(r["split"]["total_stderr"])))) for r in rows])
+    ax.errorbar(x, tot, yerr=err, fmt="_", color="black", markersize=18, capsize=3, lw=1, label="total ± s.e.")
+    ax.axhline(0, color="#444", lw=0.6)
+    ax.set_xticks(x, [f"{r['scene']}\n{r['material']}\n({r['split']['method']})" for r in rows], fontsize=7)
+    ax.set_ylabel("signed error / path tracer", fontsize=8)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.tight_layout()
+    save_figure(fig, path)
+    return path

@@ -168,17 +168,21 @@
 
   function init() {
     var data = window.TSMH_VIEWER_DATA || {}, viewers = [];
+    var collapsedHeight = document.documentElement.scrollHeight;   // as a reader first sees the page
+    if (location.hash === "#selftest")   // the self-test exercises every case: open them all
+      Array.prototype.forEach.call(document.querySelectorAll("details"), function (d) { d.open = true; });
     Array.prototype.forEach.call(document.querySelectorAll(".viewer[data-key]"), function (el) {
       var d = data[el.dataset.key];
       if (!d) { el.textContent = "viewer data missing: images/" + el.dataset.key + ".viewer.js"; el.className += " missing"; errors.push("viewer data missing for " + el.dataset.key); return; }
       viewers.push(new Viewer(el, d));
     });
-    if (location.hash === "#selftest") selftest(viewers);
+    if (location.hash === "#selftest") selftest(viewers, collapsedHeight);
   }
 
   // For the test suite: `chromium --headless --dump-dom index.html#selftest` reads the result.
-  function selftest(viewers) {
-    var res = {viewers: viewers.length, changed_on_click: 0, images: 0, broken_images: [], errors: errors};
+  function selftest(viewers, collapsedHeight) {
+    var res = {viewers: viewers.length, changed_on_click: 0, images: 0, broken_images: [], errors: errors,
+               collapsed_height_px: collapsedHeight};
     viewers.forEach(function (v) {
       if (v.d.layers.length < 2) return;
       var before = v.canvas.toDataURL();
