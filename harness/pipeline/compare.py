@@ -20,6 +20,7 @@ from harness.core.errors import HarnessError, MethodError, SpecError
 from harness.evaluate import concavity, metric_registry, metrics, records, requirements
 from harness.methods import external, registry as methods_mod
 from harness.physics import materials as materials_mod, profiles
+from harness.pipeline import method_costs
 from harness.present import plots, viewer
 from harness.reference.mitsuba import Budget
 from harness.reference.store import DEFAULT as DEFAULT_STORE, ReferenceStore, seconds_to_noise
@@ -106,10 +107,31 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
         rows.append({"scene": sc.name, "material": sc.medium.name, "status": status, "seconds": secs})
     total = sum(r["seconds"] for r in rows if r["seconds"] is not None)
     unknown = sum(r["seconds"] is None for r in rows)
+    side = methods_side(store, cases, meths)
     log(f"estimated reference rendering: {'at least ' if unknown else 'about '}{_duration(total)} on this machine"
-        + (f" ({unknown} unknown)" if unknown else "") + " (methods: seconds); nothing "
-        + ("but the probes " if probe else "") + "was rendered")
+        + (f" ({unknown} unknown)" if unknown else "") + "; nothing " + ("but the probes " if probe else "") + "was rendered")
+    log(f"estimated methods' side: about {_duration(side['seconds'])} (the cases' integrals {_duration(side['cases'])}, "
+        f"{len(meths)} method(s) x {len(cases)} case(s) with their metrics {_duration(side['methods'])}; "
+        f"{'; '.join(side['how'])})")
+    log(f"estimated total: about {_duration(total + side['seconds'])}" + (" and the unknown" if unknown else ""))
+    h = method_costs.held()
+    log(f"past plans on this machine: actual / planned wall time {h['median_ratio']:.2f} (median of {h['runs']} run(s), "
+        f"{h['min']:.2f}-{h['max']:.2f})" if h else "past plans on this machine: none recorded yet (a real run records "
+        "its plan and its outcome)")
+    if rows:
+        rows[0]["methods_side"] = side
     return rows
+
+
+def methods_side(store, cases, meths) -> dict:
+    """The methods' side of a plan (harness.pipeline.method_costs): the cases' integrals and
+    each method's render and metrics, from this machine's measured rates."""
+    return method_costs.estimate(cases, meths, lambda sc: integrals_cached(store, sc))
+
+
+def integrals_cached(store, scene, samples: int | None = None) -> bool:
+    """Whether a case's dipole integral and the exact profile's (always in the ladder) are cached."""
+    return store.has_dipole(scene, samples) and store.has_dipole(scene, samples, profile="exact")
 
 
 def _plain(obj):
@@ -677,15 +699,20 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     cases, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
+    costs = method_costs.Recorder(_planned_seconds(store, cases, meths, reference, budget, render_missing))
     ensure_references(store, [c.scene for c in cases], reference, budget, render_missing, executor, progress, log)
     for n_done, case in enumerate(cases):
         scene = case.scene
         t_scene = time.perf_counter()
+        built = not integrals_cached(store, scene, dipole_samples)
         a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log,
                     ladder_profiles(list(profiles or []) + [method_profile(m) for m in meths]) if profiles else None,
                     case=case)
+        pixels = scene.camera.resolution[0] * scene.camera.resolution[1]
+        costs.case(pixels, time.perf_counter() - t_scene, built)
         arts, shown, recs = {}, [], []
         for meth in meths:
+            t_meth = time.perf_counter()
             try:
                 res, cov_check = _render_method(meth, scene, a)
             except MethodError as e:
@@ -705,6 +732,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                 m_arts = write_method_artifacts(a, meth, res, total, out_dir)
                 rec["maps"] = {k: str(v) for k, v in m_arts.items() if k.startswith(("exr:", "flip:", "strip:"))}
                 arts.update(m_arts)
+            costs.method(meth.name, meth.kind, pixels, time.perf_counter() - t_meth)
         mark_pareto(recs)
         mark_rank_disagreement(recs)
         out.records += recs
@@ -714,7 +742,21 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
         if progress:
             log(f"[{n_done + 1}/{len(cases)}] {a.tag}: {len(recs)} of {len(meths)} method(s) compared against "
                 f"{a.ref_name} in {time.perf_counter() - t_scene:.1f} s")
+    costs.save()
     return out
+
+
+def _planned_seconds(store, cases, meths, reference, budget, render_missing) -> float | None:
+    """What a dry run would have planned for this run (the references to render and the
+    methods' side), recorded beside the outcome so later plans can say how estimates held.
+    None where a reference's time is unknown."""
+    secs = 0.0
+    if reference == "mitsuba" and render_missing:
+        rows = store.estimate([c.scene for c in cases], budget or Budget())
+        if any(r["seconds"] is None for r in rows):
+            return None
+        secs += sum(r["seconds"] for r in rows)
+    return secs + methods_side(store, cases, meths)["seconds"]
 
 
 def _render_method(meth, scene, a):

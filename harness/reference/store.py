@@ -150,6 +150,13 @@ class ReferenceStore:
         return len(todo)
 
     # ------------------------------------------------------------------ the dipole
+    def has_dipole(self, scene, samples: int | None = None, profile: str = "dipole") -> bool:
+        """Whether the integral `dipole(scene, samples, profile=profile)` would be read, not built
+        (its entry's files are there; a corrupt one would still be rebuilt)."""
+        target = None if samples is not None else settings.DIPOLE_TARGET_NOISE
+        key = self.dipole_key(scene, samples, 0, profile, None, target)
+        return any((r / f"{key}.npz").is_file() and (r / f"{key}.json").is_file() for r in self.roots())
+
     def dipole(self, scene, samples: int | None = None, seed: int = 0, progress: bool = True, profile: str = "dipole",
                probes: int | None = None, target_noise: float | None = settings.DIPOLE_TARGET_NOISE) -> Reference:
         """The straight-path integral with `profile` (cached by everything that decides it).
