@@ -250,3 +250,34 @@ def test_the_class_reference_shows_as_viewer_layers_that_add_up_to_it():
     rows = np.minimum((np.arange(64) + 0.5) * ch / 64, ch - 1).astype(int)
     cols = np.minimum((np.arange(96) + 0.5) * cw / 96, cw - 1).astype(int)
     np.testing.assert_allclose(total, ref.mean[rows][:, cols], rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("albedo, eta", [(0.9, 1.3), (0.5, 1.5), (0.99, 1.0)])
+def test_the_exact_profiles_local_part_is_single_scattering_at_normal_light_and_view(albedo, eta):
+    """The first-collision (local) term of the `exact` profile, imaged as the straight-path
+    integrator adds it (dipole.local_part), equals the Hanrahan-Krueger single scattering of a
+    half-space lit and seen along its normal (oracle.single_scattering, from the formula). This is
+    what lets the geometry part be split by class: that term is the model's single scattering."""
+    from harness.reference import dipole
+
+    sc = slabs.single_scattering_slab(albedo, eta, 0.0, 0.0, res=4)
+    img = dipole.local_part(sc, "exact")
+    E = 1.0    # the scene's irradiance, normal to the top face
+    want = float(oracle.single_scattering(albedo, eta, 0.0, 0.0))
+    got = img[..., :3].reshape(-1, 3)
+    assert got.min() > 0 and np.allclose(got / E, want, rtol=0.01), (got.mean(0), want)
+
+
+def test_the_geometry_parts_by_class_add_up_to_the_geometry_part():
+    from harness.evaluate import requirements
+
+    classes = {"single": {"share": [0.1, 0.3, 0.5], "stderr": [0.01] * 3},
+               "multiple": {"share": [0.5, 0.4, 0.3], "stderr": [0.01] * 3},
+               "internal_reflection": {"share": [0.3, 0.2, 0.1], "stderr": [0.01] * 3},
+               "reentry": {"share": [0.1, 0.1, 0.1], "stderr": [0.005] * 3}}
+    geometry, local = np.array([-0.2, -0.4, -0.1]), np.array([0.05, 0.2, 0.45])
+    parts = requirements.geometry_by_class(geometry, [0.002] * 3, local, classes)
+    total = sum(np.asarray(p["part"]) for p in parts.values())
+    assert np.allclose(total, geometry, atol=1e-12)
+    assert np.allclose(parts["reentry"]["part"], [-0.1] * 3) and np.allclose(parts["single"]["part"], local - [0.1, 0.3, 0.5])
+    assert all(np.all(np.asarray(p["stderr"]) > 0) for p in parts.values())

@@ -104,6 +104,10 @@ class Record(BaseModel):
     profile: Optional[str] = Field(None, description=(
           "the model the method's approximation part is measured against: a diffusion profile "
           "(harness/physics/profiles), with `+single` where the method adds the single-scattering term"))
+    geometry_by_class: Optional[dict] = Field(None, description=(
+          "the geometry part of split_signed as parts per light-path class that add up to it (single, "
+          "multiple_and_internal_reflection, reentry: {part, stderr, what}), from the case's cached class shares; "
+          "None without them (harness/evaluate/requirements.geometry_by_class)"))
     profile_error_flip: Optional[float] = Field(None, title='profile FLIP', description=(
           "FLIP of the integral with the method's profile against the integral with `exact`"))
     geometry_error_flip: Optional[float] = Field(None, title='geometry FLIP', description=(

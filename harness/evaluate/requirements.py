@@ -149,7 +149,55 @@ def _cheaper_models(scene, budget, ref, tolerance: float, progress: bool) -> dic
     out["geometry"] = dict(e, what="the straight-path integral with the exact half-space profile against the path "
                                    "tracer (finite and concave shape, internal reflection, oblique light)",
                            exceeds=verdict(np.abs(e["signed"]), e["stderr"], tolerance))
+    out["geometry"]["by_class"] = geometry_by_class(e["signed"], e["stderr"], local_fraction(scene, ref),
+                                                    class_shares(ref))
     return out
+
+
+def local_fraction(scene, ref, mask=None) -> np.ndarray:
+    """The exact profile's local (first-collision) image's sum over the object as a share of the
+    reference's, per channel (dipole.local_part; deterministic)."""
+    from harness.reference import dipole
+
+    obj = ref.mean.max(-1) > 0 if mask is None else mask
+    loc = dipole.local_part(scene, "exact")
+    return loc[..., :3][obj].sum(0) / np.maximum(np.asarray(ref.mean, float)[..., :3][obj].sum(0), 1e-300)
+
+
+GEOMETRY_PARTS = {
+    "single": "the exact profile's first-collision part (its local term) against the path tracer's single scattering",
+    "multiple_and_internal_reflection": "the exact profile's diffuse part (multiple scattering and the half-space's own "
+                                        "internal reflection) against the path tracer's multiple and internal_reflection",
+    "reentry": "light that leaves into the air and enters again, which a half-space profile has none of",
+}
+
+
+def geometry_by_class(geometry, geometry_stderr, local_fraction, classes: dict) -> dict:
+    """The geometry part of the split (per channel, (integral with `exact` - path tracer) / path
+    tracer) as parts that add up to it, one per light-path class the half-space model stands in
+    for (GEOMETRY_PARTS): with L the exact profile's local (first-collision) image's share of the
+    path tracer's sum and s_c the path tracer's class shares (which add up to 1),
+
+        single                            = L - s_single
+        multiple_and_internal_reflection  = (1 + geometry - L) - (s_multiple + s_internal_reflection)
+        reentry                           = -s_reentry
+
+    Each with its standard error (the class shares' and, for the diffuse part, the geometry
+    part's). The shares come from the case's class reference, so the parts are estimates at its
+    noise; their sum is the geometry part exactly."""
+    g = np.asarray(geometry, float)
+    ge = np.asarray(geometry_stderr, float)
+    L = np.asarray(local_fraction, float)
+    sh = {k: np.asarray(v["share"], float) for k, v in classes.items()}
+    se = {k: np.asarray(v["stderr"], float) for k, v in classes.items()}
+    zero = np.zeros(3)
+    diffuse = ("multiple", "internal_reflection")
+    parts = {"single": (L - sh.get("single", zero), se.get("single", zero)),
+             "multiple_and_internal_reflection": (
+                 1.0 + g - L - sum(sh.get(k, zero) for k in diffuse),
+                 np.sqrt(ge ** 2 + sum(se.get(k, zero) ** 2 for k in diffuse))),
+             "reentry": (-sh.get("reentry", zero), se.get("reentry", zero))}
+    return {k: {"part": v.tolist(), "stderr": e.tolist(), "what": GEOMETRY_PARTS[k]} for k, (v, e) in parts.items()}
 
 
 def text(doc: dict) -> list[str]:
@@ -171,4 +219,7 @@ def text(doc: dict) -> list[str]:
         lines.append(f"  {name:<20} " + " ".join(f"{cell(v, e):>15}" for v, e in zip(m["signed"], m["stderr"]))
                      + "   " + " / ".join({True: "exceeds", False: "within", None: "undecided"}[r] for r in m["exceeds"])
                      + f"  ({m['what']})")
+        for part, c in (m.get("by_class") or {}).items():
+            lines.append(f"    {part:<32} " + " ".join(f"{cell(v, e):>15}" for v, e in zip(c["part"], c["stderr"]))
+                         + f"  ({c['what']})")
     return lines

@@ -163,7 +163,7 @@ class Against:
     ladder: dict = field(default_factory=dict)    # profile -> the straight-path integral with it (Reference)
     case: Case | None = None                        # what this was built from (scene, geometry, hash, coverage)
     ladder_rows: list = field(default_factory=list)   # per profile: FLIP and signed error against the path tracer
-    own_models: dict = field(default_factory=dict)    # "<profile>+single" -> that integral plus single scattering
+    own_models: dict = field(default_factory=dict)    # per case, computed once: "<profile>+single" integrals, "exact_local"
 
     @property
     def ref(self):
@@ -410,7 +410,7 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
     magnitude over R, G, B; the FLIP of each part stays beside it as the perceptual view
     (approx/profile/geometry_error_flip), but FLIPs do not add, so they do not decide it."""
     if a.mit is None or not mask.any() or "exact" not in a.ladder:
-        return {"split_signed": None, "dominant": "–", "profile": "dipole"}
+        return {"split_signed": None, "dominant": "–", "profile": "dipole", "geometry_by_class": None}
     prof, integral_p = own_model(a, meth)
     exact = a.ladder["exact"]
     r = np.asarray(a.mit.mean, float)[..., :3][mask].sum(axis=0)
@@ -423,7 +423,8 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
     gf = metrics.compare(exact.mean, a.mit.mean, names=("integral:exact", "mitsuba"), coverage=a.coverage)
     hi_geo = concavity.predictive_power(a.flags.flag, gf.maps["flip"], gf.mask, HIGH_ERROR_FLIP)
     int_floor = lambda ref: metrics.noise_floor(*ref.halves, coverage=a.coverage, what="the integral")["flip"]  # noqa: E731
-    return {"profile": prof,
+    by_class = geometry_by_class(a, geometry, geometry_n, r, mask)
+    return {"profile": prof, "geometry_by_class": by_class,
             "split_signed": {"total": (approx + profile_part + geometry).tolist(), "approximation": approx.tolist(),
                              "profile": profile_part.tolist(), "geometry": geometry.tolist(),
                              "model": (profile_part + geometry).tolist(),
@@ -439,6 +440,22 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
             "noise_floor_profile_flip": max(int_floor(integral_p), int_floor(exact)),
             "noise_floor_geometry_flip": max(int_floor(exact), a.floor["flip"]),
             "flag_precision_geometry": hi_geo["precision"], "flag_recall_geometry": hi_geo["recall"]}
+
+
+def geometry_by_class(a: "Against", geometry, geometry_n, ref_sum, mask) -> dict | None:
+    """The geometry part as parts per light-path class (requirements.geometry_by_class), where
+    the case's class shares are cached; None otherwise. The exact profile's local image is
+    computed once per case."""
+    classes = (a.validity.get("path_classes") or {}).get("classes")
+    if not classes:
+        return None
+    if "exact_local" not in a.own_models:
+        from harness.reference import dipole as dipole_ref
+
+        loc = dipole_ref.local_part(a.scene, "exact")
+        a.own_models["exact_local"] = np.asarray(loc, float)[..., :3][mask].sum(0)
+    local_fraction = np.where(ref_sum > 0, a.own_models["exact_local"] / np.where(ref_sum > 0, ref_sum, 1.0), 0.0)
+    return requirements.geometry_by_class(geometry, geometry_n, local_fraction, classes)
 
 
 BEST_METRICS = ("flip", "rel_rmse", "signed", "ssim")
@@ -584,13 +601,11 @@ def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
                                  **{f"flip_{k}": v for k, v in total.params["flip"].items()}})
     arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
     arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
-    m = total.mask
-    exp = 0.9 / max(float(np.percentile(ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
+    exp = strip_exposure(a)
     label = f"tsm {vname}" if meth.kind.startswith("tsm") else vname
+    # the method and its FLIP map only: the references and flags are in the case's own strip, once
     arts[f"strip:{vname}"] = plots.strip_png(
-        out_dir / f"{stem}.strip.png",
-        [(label, res.image), ("dipole", a.dip.mean), (a.ref_name, ref.mean), ("FLIP vs " + a.ref_name, fmap, 1.0),
-         ("flags", _overlay(ref.mean, a.flags.flag, exp))], exp)
+        out_dir / f"{stem}.strip.png", [(label, res.image), ("FLIP vs " + a.ref_name, fmap, 1.0)], exp)
     arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap, f"FLIP {stem}", 1.0,
                                                 flip_label(total.params["flip"]))
     return arts
@@ -604,12 +619,23 @@ def _inside(out_dir: Path, *parts: str) -> None:
         names.inside(out_dir, Path(out_dir) / f"{p}.exr")
 
 
+def strip_exposure(a: Against) -> float:
+    """One exposure for every strip of a case: the reference's 99th percentile over the object
+    maps to 0.9."""
+    m = a.coverage >= 0.5
+    return 0.9 / max(float(np.percentile(a.ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
+
+
 def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) -> dict:
     """Per (scene, material): the Pareto and equal-error plots, the references' EXRs, the flag
     maps and the viewer's data (`shown`: (method, image, FLIP map, FLIP parameters))."""
     tag, ref, dip, ref_name = a.tag, a.ref, a.dip, a.ref_name
     _inside(out_dir, tag, f"{tag}-{ref_name}")
-    arts = {}
+    exp = strip_exposure(a)
+    # the case's thumbnails, once: the reference, the dipole integral and the concavity flags
+    arts = {"strip:case": plots.strip_png(out_dir / f"{tag}.case.strip.png",
+                                          [(ref_name, ref.mean), ("dipole", dip.mean),
+                                           ("flags", _overlay(ref.mean, a.flags.flag, exp))], exp)}
     arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
                                       [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
                                       a.floor["flip"], f"{tag}: speed vs accuracy",

@@ -78,8 +78,9 @@ def sections_of(res, out_dir: Path) -> list[dict]:
         s0 = srec[0]
         sections.append({
             "scene": scene, "material": mat, "records": srec, "key": f"{scene}-{mat}",
-            "images": [rel(p) for k, p in arts.items() if k.startswith("strip:") or k in ("pareto", "equal_error", "profiles",
-                                                                                         "path_classes")],
+            # the case's own strip (references, flags) first, then one per method, then the charts
+            "images": [rel(p) for k, p in sorted(arts.items(), key=lambda kv: kv[0] != "strip:case")
+                       if k.startswith("strip:") or k in ("pareto", "equal_error", "profiles", "path_classes")],
             "ladder": s0.get("profile_ladder") or [],
             "files": [(k.removeprefix("exr:"), rel(p)) for k, p in arts.items() if k.startswith("exr:")],
             "viewer_js": rel(arts["viewer"]) if "viewer" in arts else None,
@@ -87,7 +88,8 @@ def sections_of(res, out_dir: Path) -> list[dict]:
             "seconds": s0["reference_seconds"], "flagged": s0["flagged_fraction"],
             "regime": s0["regime"], "eta": s0["eta"], "integrator": s0.get("reference_integrator"),
             "omitted": s0.get("reference_omitted_source"), "validity": s0.get("validity") or {},
-            "geometry": _geometry_part(srec)})
+            "geometry": _geometry_part(srec),
+            "geometry_by_class": next((r["geometry_by_class"] for r in srec if r.get("geometry_by_class")), None)})
     return sections
 
 

@@ -300,3 +300,20 @@ def _run_batches(scene, geom, mask, x_out, n_out, ft_out, kernel, per_batch, pro
                 break
             bar.update(task, total=len(batches) + BATCHES)
     return batches
+
+
+def local_part(scene, profile: str = "exact") -> np.ndarray:
+    """(H, W, 3): the image of the profile's local part alone (its delta at r = 0, for `exact`
+    the first collision's share: single scattering under the half-space model), as the
+    integrator adds it: L = Ft(eta, w_out) E(x_out) local / pi at each pixel centre on the
+    object. Deterministic. Zero for a profile without a local part."""
+    geom = scene_geometry(scene)
+    mask, x_out, n_out, dirs = camera_hits(scene, geom)
+    img = np.zeros((*mask.shape, 3), np.float32)
+    kernel = Kernel(profile, scene.medium, scene.eta_effective)
+    if not np.any(kernel.local) or not len(x_out):
+        return img
+    ft_out = optics.schlick_transmittance(scene.eta_effective, np.abs(np.einsum("ij,ij->i", n_out, dirs)))
+    E_out, _ = probe_sampling.irradiance_at(scene, geom, x_out, _faces_at(geom, x_out, n_out))
+    img[mask] = (ft_out[:, None] * E_out * kernel.local[None, :] / np.pi).astype(np.float32)
+    return img
