@@ -185,6 +185,10 @@ def test_requires_says_which_classes_the_u_block_needs(tmp_path, monkeypatch):
     assert all(len(c["stderr"]) == 3 for c in doc["classes"].values())
     assert "geometry" in doc["models"] and "index_matched" not in doc["models"]   # already index-matched
     assert "reentry" in r.output and "geometry" in r.output
+    # the geometry part by class adds up to it, and the u_block's re-entry is part of what it misses
+    geo = doc["models"]["geometry"]
+    np.testing.assert_allclose(np.sum([v["part"] for v in geo["by_class"].values()], axis=0), geo["signed"], atol=1e-6)
+    assert np.all(np.asarray(geo["by_class"]["reentry"]["part"]) < -3 * np.asarray(geo["by_class"]["reentry"]["stderr"]))
     r = CliRunner().invoke(main, ["requires", str(scene), "--tolerance", "1.5"])
     assert r.exit_code == 2 and "--tolerance" in r.output
 
@@ -281,3 +285,26 @@ def test_the_geometry_parts_by_class_add_up_to_the_geometry_part():
     assert np.allclose(total, geometry, atol=1e-12)
     assert np.allclose(parts["reentry"]["part"], [-0.1] * 3) and np.allclose(parts["single"]["part"], local - [0.1, 0.3, 0.5])
     assert all(np.all(np.asarray(p["stderr"]) > 0) for p in parts.values())
+
+
+def test_on_a_half_space_at_normal_light_and_view_the_model_misses_no_single_scattering(tmp_path, monkeypatch):
+    """On the wide, thick slab lit and seen along its normal (where the exact profile's
+    first-collision term is Hanrahan-Krueger's), the single-scattering part of the geometry part
+    is zero within its noise: the path tracer's `single` class and the model's local term agree
+    through the whole pipeline (reference, classes, straight-path local image)."""
+    import json
+
+    from click.testing import CliRunner
+
+    from harness.cli import main
+    from tests.conftest import ROOT
+
+    monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "req.json"
+    r = CliRunner().invoke(main, ["requires", str(ROOT / "scenes" / "slab.toml"), "--material", "Skimmilk",
+                                  "--resolution", "12", "--time-budget", "60", "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    single = json.loads(out.read_text())["models"]["geometry"]["by_class"]["single"]
+    part, se = np.asarray(single["part"]), np.asarray(single["stderr"])
+    assert np.all(np.abs(part) < 0.005 + 3 * se), single
+    assert json.loads(out.read_text())["classes"]["single"]["share"][0] > 0.1   # and there is single scattering
