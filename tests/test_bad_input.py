@@ -1,7 +1,7 @@
 """Bad input, as a new user makes it: every case exits 2 with a message that names the file or
 option, the key and the offending value, never a traceback, and never writes a wrong result.
 
-The matrix covers each class of issue #14: non-finite or overflowing numbers, coerced types,
+The matrix covers each class of bad input: non-finite or overflowing numbers, coerced types,
 out-of-model eta, camera inside the object, numeric CLI options, unknown names, unreadable or
 wrong files, unwritable outputs, bad suites, bad history databases. `test_matrix_size` prints
 how many cases run.

@@ -1,4 +1,4 @@
-"""The smooth-dielectric reference is exact on concave and tessellated objects (issue #22).
+"""The smooth-dielectric reference is exact on concave and tessellated objects.
 
 Closed forms first: the chain discovery on a slab under normal light, where every chain's source
 is a geometric series. Then the two estimators of the same paths inside the integrator (the

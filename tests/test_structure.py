@@ -126,7 +126,7 @@ def test_the_check_finds_a_cycle(tmp_path):
 
 
 def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch):
-    """#24: the walk from compare to its records reads the mesh file once and hashes it once, for
+    """The walk from compare to its records reads the mesh file once and hashes it once, for
     every material and method (a Case is built per scene x material in `plan`; the geometry is
     shared by the object and camera it comes from)."""
     import trimesh
@@ -260,7 +260,7 @@ def test_the_page_takes_record_column_titles_from_the_model():
 
 
 def test_a_reference_sidecar_missing_a_field_is_refused_naming_it():
-    """#24: references carry a typed sidecar (harness/reference/sidecar.py); every committed one
+    """References carry a typed sidecar (harness/reference/sidecar.py); every committed one
     validates, and one without its sample count is refused, naming the field and the fix."""
     import json
 
@@ -296,3 +296,24 @@ def test_the_integrator_package_has_no_long_function_and_no_long_parameter_list(
                 if length > MAX_FUNCTION_LINES or params > 8:
                     problems.append(f"{p.name}:{n.lineno}: {n.name}: {length} lines, {params} parameters")
     assert not problems, "\n".join(problems)
+
+
+def test_no_comment_or_doc_cites_what_a_clone_does_not_have():
+    """A clone has neither the design notes the project was built from nor its issue tracker:
+    no source, test, scene or doc names them (what the code relies on is written into its own
+    docstrings and README)."""
+    import re
+    from pathlib import Path
+
+    pattern = re.compile(r"DESIGN\.md|STYLE\.md|\.\./shared|\bissues? #?\d+|(?<![\w&])#\d{2}\b")
+    roots = [ROOT / "harness", ROOT / "tsm_gl", ROOT / "tests", ROOT / "scenes"]
+    files = [p for r in roots for p in r.rglob("*") if p.suffix in (".py", ".toml", ".md", ".glsl", ".html", ".js")]
+    files += [ROOT / "README.md", ROOT / "BENCHMARKS.md"]
+    bad = []
+    for p in files:
+        if p.resolve() == Path(__file__).resolve():
+            continue
+        for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+            if pattern.search(line):
+                bad.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()[:100]}")
+    assert not bad, "\n".join(bad[:30])

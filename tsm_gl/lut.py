@@ -132,7 +132,7 @@ def pattern(samples: int, local_size: int, tsm_size: int, reach_texels: float) -
     and the cells nearer to it, whose light they already count (the first ring, at 8.9 texels,
     read 16-texel blocks; the outer ring read the 1 x 1 level, the whole map's mean). Capping it
     at floor(log2 r) halved the paper variant's error against its own exhaustive integral on the
-    default scenes (BENCHMARKS.md, second session of 2026-12-14)."""
+    default scenes (BENCHMARKS.md, "TSM implementation error")."""
     max_lod = math.log2(tsm_size)
     out = [(0.0, 0.0, float(min(round(math.log2(local_size)), max_lod)), float(local_size * local_size))]
     for cell in cells(samples, local_size, tsm_size, reach_texels)[1:]:

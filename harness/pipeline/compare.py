@@ -626,6 +626,25 @@ def strip_exposure(a: Against) -> float:
     return 0.9 / max(float(np.percentile(a.ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
 
 
+def ladder_artifacts(a: Against, out_dir: Path) -> dict:
+    """The profile ladder's figure and each integral's EXR with its variance (the dipole's is
+    written with the references)."""
+    if not a.ladder:
+        return {}
+    tag, arts = a.tag, {}
+    m = profiles.Medium.of(a.scene.medium, a.scene.eta_effective)
+    arts["profiles"] = plots.profiles_png(out_dir / f"{tag}.profiles.png",
+                                          profiles.document(m, list(a.ladder))["profiles"], f"{tag} profiles")
+    for p, ref_p in a.ladder.items():
+        if p == "dipole":
+            continue
+        images.save_render(out_dir / f"{tag}-integral-{p}.exr", ref_p.mean, ref_p.sidecar, variance=ref_p.variance,
+                           coverage=a.coverage)
+        arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
+        arts[f"exr:integral, {p} variance"] = images.variance_path(out_dir / f"{tag}-integral-{p}.exr")
+    return arts
+
+
 def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) -> dict:
     """Per (scene, material): the Pareto and equal-error plots, the references' EXRs, the flag
     maps and the viewer's data (`shown`: (method, image, FLIP map, FLIP parameters))."""
@@ -645,17 +664,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
         arts["equal_error"] = plots.bars_png(
             out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
             f"{tag}: path-tracer seconds to the method's error / its frame time", "ratio (log)", log=True)
-    if a.ladder:
-        m = profiles.Medium.of(a.scene.medium, a.scene.eta_effective)
-        arts["profiles"] = plots.profiles_png(out_dir / f"{tag}.profiles.png",
-                                              profiles.document(m, list(a.ladder))["profiles"], f"{tag} profiles")
-        for p, ref_p in a.ladder.items():
-            if p == "dipole":
-                continue
-            images.save_render(out_dir / f"{tag}-integral-{p}.exr", ref_p.mean, ref_p.sidecar, variance=ref_p.variance,
-                               coverage=a.coverage)
-            arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
-            arts[f"exr:integral, {p} variance"] = images.variance_path(out_dir / f"{tag}-integral-{p}.exr")
+    arts.update(ladder_artifacts(a, out_dir))
     if a.validity.get("path_classes"):
         arts["path_classes"] = plots.path_classes_png(out_dir / f"{tag}.path_classes.png", a.validity["path_classes"],
                                                       f"{tag}: light-path classes")

@@ -52,7 +52,9 @@ def error_by_material_png(path: Path, records: list, metric: str = "flip") -> Pa
         ax.scatter(np.arange(len(mats)), floors, marker="_", s=400, c="k", label="noise floor", zorder=3)
         ax.set_xticks(range(len(mats)), mats, rotation=30, ha="right", fontsize=8)
         ax.set_title(f"{sc}: {metric.upper()} vs reference", fontsize=9)
-        ax.legend(fontsize=6)
+    # one legend for every panel, outside them: it covers no bar
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 0.95), frameon=False)
     fig.tight_layout()
     save_figure(fig, path)
     return path
@@ -200,7 +202,8 @@ def history_png(path: Path, rows, metric: str, baseline_run: int | None, max_pan
         ax.set_ylabel(metric.upper(), fontsize=7)
     for ax in axes.ravel()[len(keys):]:
         ax.axis("off")
-    axes.ravel()[0].legend(fontsize=6)
+    handles, labels = axes.ravel()[0].get_legend_handles_labels()   # one legend, beside the panels
+    fig.legend(handles, labels, fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 0.98), frameon=False)
     fig.tight_layout()
     save_figure(fig, path)
     return path
