@@ -6,7 +6,7 @@ import pytest
 
 from harness.methods import registry
 from harness.methods.lambert import LambertRenderer
-from harness.pipeline import compare
+from harness.evaluate import ranking
 from harness.reference import dipole
 from harness.scene import spec
 from harness.scene.meshes import scene_geometry
@@ -43,7 +43,7 @@ def _rec(variant, kind, flip, signed, floor=0.01):
 def test_a_method_worse_than_the_yardstick_beyond_the_floor_is_named():
     recs = [_rec("lambert", "yardstick", 0.40, 0.18), _rec("paper", "tsm", 0.45, 0.33),
             _rec("close", "tsm", 0.405, 0.185), _rec("better", "tsm", 0.2, 0.05)]
-    notes = compare.yardstick_notes(recs)
+    notes = ranking.yardstick_notes(recs)
     assert [n["method"] for n in notes] == ["paper"]
     assert set(notes[0]["worse_by"]) == {"flip", "signed"} and "lambert yardstick" in notes[0]["text"]
-    assert compare.yardstick_notes([r for r in recs if r["variant"] != "lambert"]) == []
+    assert ranking.yardstick_notes([r for r in recs if r["variant"] != "lambert"]) == []

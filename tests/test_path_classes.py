@@ -220,13 +220,13 @@ def test_a_signed_layer_is_blue_where_darker_and_red_where_brighter():
     object mean, on a symmetric range; a method 20% too dark everywhere reads -0.2."""
     import numpy as np
 
-    from harness.pipeline import compare
+    from harness.present import artifacts
 
     ref = np.ones((8, 8, 3), np.float32)
     cov = np.ones((8, 8))
     dark, bright = ref * 0.8, ref.copy()
     bright[:4] *= 1.5
-    layers = compare.signed_layers([("dark", dark, None, None), ("bright", bright, None, None)], ref, cov, "mitsuba")
+    layers = artifacts.signed_layers([("dark", dark, None, None), ("bright", bright, None, None)], ref, cov, "mitsuba")
     assert [l["name"] for l in layers] == ["signed dark", "signed bright"] and layers[0]["kind"] == "signed"
     np.testing.assert_allclose(layers[0]["image"], -0.2, rtol=1e-5)
     assert layers[1]["image"][:4].min() > 0.49 and abs(layers[1]["image"][4:]).max() < 1e-6

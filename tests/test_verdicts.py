@@ -10,6 +10,7 @@ from harness.core import cache
 from harness.core.errors import HarnessError
 from harness.evaluate import metrics, thresholds
 from harness.physics import profiles
+from harness.evaluate import ranking, split
 from harness.pipeline import compare
 
 
@@ -66,13 +67,13 @@ def test_a_noisy_reference_gives_undecided_never_pass():
 def test_best_table_ties_within_the_floor_and_flags_disagreeing_metrics():
     recs = [_rec("paper", 0.30, [-0.33, -0.32, -0.31]), _rec("close", 0.31, [-0.30, -0.30, -0.30]),
             _rec("bright", 0.22, [0.50, 0.52, 0.55])]
-    best = {b["metric"]: b for b in compare.best_methods(recs)}
+    best = {b["metric"]: b for b in ranking.best_methods(recs)}
     assert best["flip"]["best"] == ["bright"]
     assert sorted(best["signed"]["best"]) == ["close"]
     assert "disagree" in best["flip"]["disagree"] and "bright" in best["flip"]["disagree"]
     recs[0]["flip"] = 0.225   # within bright's floor of 0.02: tied
-    assert sorted(compare.best_methods(recs)[0]["best"]) == ["bright", "paper"]
-    compare.mark_rank_disagreement(recs)
+    assert sorted(ranking.best_methods(recs)[0]["best"]) == ["bright", "paper"]
+    ranking.mark_rank_disagreement(recs)
     assert recs[2]["rank_disagreement"]["signed"]["rank"] == 3
 
 
@@ -282,20 +283,19 @@ def test_stored_rates_take_the_nearest_tier_and_say_so(tmp_path):
 def test_a_tie_says_what_would_separate_its_top_two():
     """Two methods 0.01 apart under a 0.04 FLIP floor are tied; the floor falls as 1/sqrt(spp),
     so 16x the reference's 1000 spp (and its 100 s) would separate them. Equal values: no budget."""
-    from harness.pipeline import compare
 
     def rec(v, flip):
         return {"scene": "s", "material": "m", "variant": v, "flip": flip, "noise_floor_flip": 0.04,
                 "reference_spp": 1000, "reference_seconds": 100.0}
 
-    row = next(b for b in compare.best_methods([rec("a", 0.30), rec("b", 0.31), rec("c", 0.50)]) if b["metric"] == "flip")
+    row = next(b for b in ranking.best_methods([rec("a", 0.30), rec("b", 0.31), rec("c", 0.50)]) if b["metric"] == "flip")
     assert row["best"] == ["a", "b"]
     sep = row["separate"]
     assert sep["between"] == ["a", "b"] and sep["spp"] == 16000 and abs(sep["seconds"] - 1600.0) < 1e-6
     assert "16,000 reference spp" in sep["text"]
-    row = next(b for b in compare.best_methods([rec("a", 0.30), rec("b", 0.30)]) if b["metric"] == "flip")
+    row = next(b for b in ranking.best_methods([rec("a", 0.30), rec("b", 0.30)]) if b["metric"] == "flip")
     assert row["separate"]["spp"] is None and "equal" in row["separate"]["text"]
-    row = next(b for b in compare.best_methods([rec("a", 0.30), rec("c", 0.50)]) if b["metric"] == "flip")
+    row = next(b for b in ranking.best_methods([rec("a", 0.30), rec("c", 0.50)]) if b["metric"] == "flip")
     assert "separate" not in row
 
 
@@ -363,7 +363,7 @@ def test_a_method_that_adds_single_scattering_is_measured_against_its_own_model(
     off = {}
     for name in ("paper", "paper_single"):
         meth = registry.resolve(name)
-        model, ref = compare.own_model(a, meth)
+        model, ref = split.own_model(a, meth)
         assert model == ("dipole+single" if name == "paper_single" else "dipole")
         img = np.asarray(meth.render(sc, a.geom).image)[..., :3]
         off[name] = (img[mask].sum(0) - ref.mean[..., :3][mask].sum(0)) / dip_sum

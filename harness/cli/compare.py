@@ -272,9 +272,9 @@ def _print_references(records) -> None:
 
 def _print_best(records) -> None:
     """The best method per scene x material under each metric (ties within the noise floor)."""
-    from harness.pipeline import compare
+    from harness.evaluate import ranking
 
-    for b in compare.best_methods(records):
+    for b in ranking.best_methods(records):
         names = ", ".join(b["best"])
         tie = " (tied within the noise floor)" if len(b["best"]) > 1 else ""
         click.echo(f"best {b['scene']}/{b['material']} by {b['metric']}: {names}{tie}")
@@ -282,5 +282,5 @@ def _print_best(records) -> None:
             click.echo(f"  {b['separate']['text']}")
         if b.get("disagree"):
             click.echo(f"  note: {b['disagree']}")
-    for note in compare.yardstick_notes(records):
+    for note in ranking.yardstick_notes(records):
         click.echo(f"yardstick: {note['text']}")

@@ -1,10 +1,11 @@
-"""`tsmh compare`: TSM variants against the references, per scene and material.
+"""`tsmh compare`: methods against the references, per scene and material; this module keeps
+the order of the steps and the evaluation and presentation live below it.
 
-For each (scene, material, variant): the TSM render; the dipole reference (exact integral of the
-same model); the Mitsuba reference (cached; rendered to `budget` when missing). Metrics:
-total = tsm vs mitsuba, approximation error = tsm vs dipole, model error = dipole vs mitsuba,
-noise floor = the Mitsuba reference's two halves. Concavity flags split the FLIP map into
-flagged and unflagged pixels. Writes EXR/PNG error maps, image strips and Pareto plots.
+plan (every case and method checked) -> the missing references rendered in one fan-out -> per
+case: `against` (the references, the profile ladder's integrals, the noise floors, concavity
+flags and validity) -> per method: its render, `compare_one` (the metrics, the error split from
+harness.evaluate.split, the record) and its artefacts (harness.present.artifacts) -> the case's
+rankings (harness.evaluate.ranking) and artefacts. Dry runs plan the same without rendering.
 """
 from __future__ import annotations
 
@@ -15,20 +16,21 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import images, names, outputs
+from harness.core import images, outputs
 from harness.core.errors import HarnessError, MethodError, SpecError
-from harness.evaluate import concavity, metric_registry, metrics, records, requirements
+from harness.evaluate import concavity, metric_registry, metrics, ranking, records, requirements
+from harness.evaluate.ranking import mark_pareto, mark_rank_disagreement
+from harness.evaluate.split import (HIGH_ERROR_FLIP, approx_fields, ladder_profiles, ladder_table, method_profile, own_model,
+                                    signed_stderr, signed_with_stderr, split_fields)
 from harness.methods import external, registry as methods_mod
 from harness.physics import materials as materials_mod, profiles
 from harness.pipeline import method_costs
-from harness.present import plots, viewer
+from harness.present.artifacts import write_method_artifacts, write_scene_artifacts
 from harness.reference.mitsuba import Budget
 from harness.reference.store import DEFAULT as DEFAULT_STORE, ReferenceStore, seconds_to_noise
 from harness.scene import spec as spec_mod, validity
 from harness.scene.case import Case
 from harness.scene.meshes import scene_geometry
-
-HIGH_ERROR_FLIP = 0.2   # a pixel with FLIP above this counts as high error for flag precision/recall
 
 
 @dataclass
@@ -100,7 +102,7 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
             secs = 0.0
         else:
             status = (f"to render: {e['have_spp']:,} -> {e['want_spp']:,} spp, "
-                      + (f"about {_duration(e['seconds'])} (from {e['how']})" if e["seconds"] is not None else
+                      + (f"about {ranking.duration_text(e['seconds'])} (from {e['how']})" if e["seconds"] is not None else
                          f"time unknown ({e['how']})"))
             secs = e["seconds"]
         log(f"  {sc.name}/{sc.medium.name}: {status}")
@@ -108,12 +110,12 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
     total = sum(r["seconds"] for r in rows if r["seconds"] is not None)
     unknown = sum(r["seconds"] is None for r in rows)
     side = methods_side(store, cases, meths)
-    log(f"estimated reference rendering: {'at least ' if unknown else 'about '}{_duration(total)} on this machine"
+    log(f"estimated reference rendering: {'at least ' if unknown else 'about '}{ranking.duration_text(total)} on this machine"
         + (f" ({unknown} unknown)" if unknown else "") + "; nothing " + ("but the probes " if probe else "") + "was rendered")
-    log(f"estimated methods' side: about {_duration(side['seconds'])} (the cases' integrals {_duration(side['cases'])}, "
-        f"{len(meths)} method(s) x {len(cases)} case(s) with their metrics {_duration(side['methods'])}; "
+    log(f"estimated methods' side: about {ranking.duration_text(side['seconds'])} (the cases' integrals {ranking.duration_text(side['cases'])}, "
+        f"{len(meths)} method(s) x {len(cases)} case(s) with their metrics {ranking.duration_text(side['methods'])}; "
         f"{'; '.join(side['how'])})")
-    log(f"estimated total: about {_duration(total + side['seconds'])}" + (" and the unknown" if unknown else ""))
+    log(f"estimated total: about {ranking.duration_text(total + side['seconds'])}" + (" and the unknown" if unknown else ""))
     h = method_costs.held()
     log(f"past plans on this machine: actual / planned wall time {h['median_ratio']:.2f} (median of {h['runs']} run(s), "
         f"{h['min']:.2f}-{h['max']:.2f})" if h else "past plans on this machine: none recorded yet (a real run records "
@@ -186,18 +188,14 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
     rows = store.estimate(scenes, budget)
     if rows:
         secs = sum(r["seconds"] for r in rows if r["seconds"] is not None)
-        log(f"{len(rows)} of {len(scenes)} Mitsuba references to render, about {_duration(secs)} on this machine"
+        log(f"{len(rows)} of {len(scenes)} Mitsuba references to render, about {ranking.duration_text(secs)} on this machine"
             + (" (and some unknown)" if any(r["seconds"] is None for r in rows) else "") + ":")
         for r in rows:
             log(f"  {r['scene']}/{r['material']}: {r['have_spp']:,} -> {r['want_spp']:,} spp, "
-                + (f"about {_duration(r['seconds'])} (from {r['how']})" if r["seconds"] is not None else r["how"]))
+                + (f"about {ranking.duration_text(r['seconds'])} (from {r['how']})" if r["seconds"] is not None else r["how"]))
     n = store.render_missing(scenes, budget, executor, progress)
     if n:
         log(f"rendered {n} missing Mitsuba reference(s)")
-
-
-def _duration(secs: float) -> str:
-    return f"{secs / 3600:.1f} h" if secs > 3600 else f"{secs / 60:.1f} min" if secs > 120 else f"{secs:.0f} s"
 
 
 def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log,
@@ -230,69 +228,6 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
                 a.ladder[p] = store.dipole(scene, dipole_samples, progress=progress, profile=p)
         a.ladder_rows = ladder_table(a)
     return a
-
-
-def method_profile(meth) -> str:
-    """The profile a method's approximation part is measured against: a TSM variant's own
-    (`profile` in its LUT); `dipole` for renderers whose profile the harness cannot know."""
-    return getattr(meth.impl, "profile", "dipole") if meth.kind.startswith("tsm") else "dipole"
-
-
-def method_model(meth) -> str:
-    """The name of the model a method implements: its profile, `+single` where it also adds the
-    single-scattering term (a TSM variant with `single_scattering`, such as `paper_single`).
-    Its approximation part is measured against that model's exact straight-path integral, so
-    the term it adds is not counted as its implementation's error."""
-    adds_single = meth.kind.startswith("tsm") and bool(getattr(meth.impl, "single_scattering", False))
-    return method_profile(meth) + ("+single" if adds_single else "")
-
-
-def own_model(a: "Against", meth):
-    """(model name, the straight-path integral of the method's model): the ladder's integral of
-    its profile, plus the single-scattering term integrated exactly where the method adds it
-    (dipole.with_single_scattering, deterministic; computed once per case)."""
-    name, prof = method_model(meth), method_profile(meth)
-    base = a.ladder.get(prof, a.dip)
-    if not name.endswith("+single"):
-        return name, base
-    if name not in a.own_models:
-        from harness.reference import dipole as dipole_ref
-
-        a.own_models[name] = dipole_ref.with_single_scattering(a.scene, base)
-    return name, a.own_models[name]
-
-
-def ladder_profiles(requested=None) -> list[str]:
-    """The profiles a comparison integrates: those asked for, always with `dipole` (the TSM's)
-    and `exact` (the three-way split needs it), in the ladder's order."""
-    want = set(requested or profiles.NAMES) | {"dipole", "exact"}
-    return [p for p in profiles.NAMES if p in want]
-
-
-def _signed_parts(image_a, image_b, var_a, var_b, ref_sum, mask):
-    """(sum a - sum b) / ref_sum per channel over mask, and its standard error from the images'
-    variances (independent renders)."""
-    a = np.asarray(image_a, float)[..., :3][mask].sum(0)
-    b = np.asarray(image_b, float)[..., :3][mask].sum(0)
-    va = np.asarray(var_a, float)[..., :3][mask].sum(0) if var_a is not None else 0.0
-    vb = np.asarray(var_b, float)[..., :3][mask].sum(0) if var_b is not None else 0.0
-    ok = ref_sum > 0
-    rs = np.where(ok, ref_sum, 1.0)
-    return np.where(ok, (a - b) / rs, 0.0), np.where(ok, np.sqrt(va + vb) / rs, 0.0)
-
-
-def ladder_table(a: "Against") -> list[dict]:
-    """Every integrated profile against the path tracer: FLIP (with the path tracer's floor
-    beside it in the record) and the signed relative error per channel with its noise."""
-    rows = []
-    for p, ref in a.ladder.items():
-        c = metrics.compare(ref.mean, a.mit.mean, names=(f"integral:{p}", "mitsuba"), coverage=a.coverage)
-        ref_sum = np.asarray(a.mit.mean, float)[..., :3][c.mask].sum(0)
-        signed, noise = _signed_parts(ref.mean, a.mit.mean, ref.variance, a.mit.variance, ref_sum, c.mask)
-        rows.append({"profile": p, "flip": c.flip, "signed": signed.tolist(), "signed_noise": noise.tolist(),
-                     "integrator_noise": ref.sidecar.get("relative_noise"),
-                     "outside_validity": ref.sidecar.get("profile_outside_validity") or []})
-    return rows
 
 
 def ref_label(mit) -> str:
@@ -354,228 +289,6 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
     return {k: _fin(v) for k, v in rec.items()}, total
 
 
-def signed_stderr(image, ref, mask) -> list | None:
-    """One standard error of the signed relative error per channel, (sum T - sum R) / sum R over
-    the object pixels, from the reference's variance (the method's image is deterministic):
-    sum T / (sum R)^2 x sqrt(sum var R)."""
-    if not mask.any() or ref.variance is None:
-        return None
-    t = np.asarray(image, float)[..., :3][mask].sum(axis=0)
-    r = np.asarray(ref.mean, float)[..., :3][mask].sum(axis=0)
-    v = np.asarray(ref.variance, float)[..., :3][mask].sum(axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        se = np.where(r > 0, t / np.where(r > 0, r * r, 1.0) * np.sqrt(np.maximum(v, 0.0)), np.nan)
-    return [float(x) for x in se]
-
-
-def signed_with_stderr(values, errors) -> str:
-    """`-0.331±0.002/...`: the signed error per channel with its standard error."""
-    if not isinstance(values, list):
-        return "–"
-    errs = errors if isinstance(errors, list) and len(errors) == len(values) else [None] * len(values)
-    return "/".join(f"{v:+.3f}" + (f"±{e:.4f}" if isinstance(e, float) and math.isfinite(e) else "")
-                    for v, e in zip(values, errs))
-
-
-def approx_fields(approx, a: "Against", own_ref) -> dict:
-    """The approximation part as gateable metrics (metric_registry.PART_METRICS): the method's
-    FLIP and largest |signed| error against the exact integral of its own model, with that
-    integral's own floors (the same metrics between its two halves)."""
-    floor = (a.dip_floor if own_ref is a.dip else
-             metrics.noise_floor(*own_ref.halves, coverage=a.coverage, what="the method's own integral"))
-    return {"approx_flip": approx.flip, "noise_floor_approx_flip": floor["flip"],
-            "approx_signed": approx.signed, "noise_floor_approx_signed": floor["signed"]}
-
-
-def _part_gates(parts: dict, noise: dict) -> dict:
-    """profile_signed and geometry_signed (the largest |part| over R, G, B) with floors of two
-    standard errors of the part (the largest over the channels)."""
-    out = {}
-    for name in ("profile", "geometry"):
-        out[f"{name}_signed"] = float(np.abs(parts[name]).max())
-        out[f"noise_floor_{name}_signed"] = float(2.0 * np.max(noise[name]))
-    return out
-
-
-def split_fields(image, a: "Against", meth, mask) -> dict:
-    """The error split as parts of one additive quantity. Per channel, the signed relative
-    error (sum over object pixels of method - path tracer, over the path tracer's sum) is
-    exactly the sum of three parts over the same sum:
-      approximation = method - integral(P)      (P: the method's model: its profile, `dipole` for
-                                                 the TSM, plus single scattering where it adds it)
-      profile       = integral(P) - integral(exact)   (the model's choice of profile and terms)
-      geometry      = integral(exact) - path tracer   (shape, incidence, internal reflection)
-    each with its standard error from the images' variances. `model` = profile + geometry (the
-    dipole against the path tracer, as before). `dominant` names the part with the larger mean
-    magnitude over R, G, B; the FLIP of each part stays beside it as the perceptual view
-    (approx/profile/geometry_error_flip), but FLIPs do not add, so they do not decide it."""
-    if a.mit is None or not mask.any() or "exact" not in a.ladder:
-        return {"split_signed": None, "dominant": "–", "profile": "dipole", "geometry_by_class": None}
-    prof, integral_p = own_model(a, meth)
-    exact = a.ladder["exact"]
-    r = np.asarray(a.mit.mean, float)[..., :3][mask].sum(axis=0)
-    approx, approx_n = _signed_parts(image, integral_p.mean, None, integral_p.variance, r, mask)
-    profile_part, profile_n = _signed_parts(integral_p.mean, exact.mean, integral_p.variance, exact.variance, r, mask)
-    geometry, geometry_n = _signed_parts(exact.mean, a.mit.mean, exact.variance, a.mit.variance, r, mask)
-    parts = {"approximation": approx, "profile": profile_part, "geometry": geometry}
-    dom = max(parts, key=lambda k: float(np.abs(parts[k]).mean()))
-    pf = metrics.compare(integral_p.mean, exact.mean, names=(f"integral:{prof}", "integral:exact"), coverage=a.coverage)
-    gf = metrics.compare(exact.mean, a.mit.mean, names=("integral:exact", "mitsuba"), coverage=a.coverage)
-    hi_geo = concavity.predictive_power(a.flags.flag, gf.maps["flip"], gf.mask, HIGH_ERROR_FLIP)
-    int_floor = lambda ref: metrics.noise_floor(*ref.halves, coverage=a.coverage, what="the integral")["flip"]  # noqa: E731
-    by_class = geometry_by_class(a, geometry, geometry_n, r, mask)
-    return {"profile": prof, "geometry_by_class": by_class,
-            "split_signed": {"total": (approx + profile_part + geometry).tolist(), "approximation": approx.tolist(),
-                             "profile": profile_part.tolist(), "geometry": geometry.tolist(),
-                             "model": (profile_part + geometry).tolist(),
-                             "noise": {"approximation": approx_n.tolist(), "profile": profile_n.tolist(),
-                                       "geometry": geometry_n.tolist()},
-                             "definition": "per channel, (sum method - sum path tracer) / sum path tracer over object "
-                                           "pixels = approximation (method - integral with its profile) + profile "
-                                           "(that integral - integral with exact) + geometry (integral with exact - "
-                                           "path tracer); noise: each part's standard error"},
-            "dominant": dom,
-            **_part_gates(parts, {"profile": profile_n, "geometry": geometry_n}),
-            "profile_error_flip": pf.flip, "geometry_error_flip": gf.flip,
-            "noise_floor_profile_flip": max(int_floor(integral_p), int_floor(exact)),
-            "noise_floor_geometry_flip": max(int_floor(exact), a.floor["flip"]),
-            "flag_precision_geometry": hi_geo["precision"], "flag_recall_geometry": hi_geo["recall"]}
-
-
-def geometry_by_class(a: "Against", geometry, geometry_n, ref_sum, mask) -> dict | None:
-    """The geometry part as parts per light-path class (requirements.geometry_by_class), where
-    the case's class shares are cached; None otherwise. The exact profile's local image is
-    computed once per case."""
-    classes = (a.validity.get("path_classes") or {}).get("classes")
-    if not classes:
-        return None
-    if "exact_local" not in a.own_models:
-        from harness.reference import dipole as dipole_ref
-
-        loc = dipole_ref.local_part(a.scene, "exact")
-        a.own_models["exact_local"] = np.asarray(loc, float)[..., :3][mask].sum(0)
-    local_fraction = np.where(ref_sum > 0, a.own_models["exact_local"] / np.where(ref_sum > 0, ref_sum, 1.0), 0.0)
-    return requirements.geometry_by_class(geometry, geometry_n, local_fraction, classes)
-
-
-BEST_METRICS = ("flip", "rel_rmse", "signed", "ssim")
-YARDSTICK_METRICS = ("flip", "signed", "rel_rmse")
-
-
-def yardstick_notes(records: list[dict]) -> list[dict]:
-    """Per scene x material with a yardstick (`lambert`: a diffuse surface, no subsurface
-    transport): each method that is worse than it beyond the reference's noise floor, under each
-    of YARDSTICK_METRICS, as {scene, material, method, yardstick, worse_by: {metric: (method's,
-    yardstick's)}, text}. A method listed here is worse, on that case, than no subsurface model."""
-    out = []
-    for key in dict.fromkeys((r["scene"], r["material"]) for r in records):
-        case = [r for r in records if (r["scene"], r["material"]) == key]
-        for y in (r for r in case if r.get("method_kind") == "yardstick"):
-            for r in case:
-                if r.get("method_kind") == "yardstick":
-                    continue
-                worse = {}
-                for m in YARDSTICK_METRICS:
-                    v, w = r.get(m), y.get(m)
-                    if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in (v, w)):
-                        continue
-                    margin = metric_registry.noise_margin(m, r.get(f"noise_floor_{m}"))
-                    if (v - w if metric_registry.higher_is_worse(m) else w - v) > margin:
-                        worse[m] = (v, w)
-                if worse:
-                    what = ", ".join(f"{m} {v:.3f} against {w:.3f}" for m, (v, w) in worse.items())
-                    out.append({"scene": key[0], "material": key[1], "method": r["variant"], "yardstick": y["variant"],
-                                "worse_by": worse,
-                                "text": f"{key[0]}/{key[1]}: {r['variant']} is worse than the {y['variant']} yardstick "
-                                        f"(a diffuse surface, no subsurface transport) by {what}, beyond the "
-                                        "reference's noise floor"})
-    return out
-
-
-def best_methods(records: list[dict]) -> list[dict]:
-    """Per scene x material and metric: the most accurate method(s). Methods within the
-    reference's noise floor of the best are tied with it (a difference the reference cannot
-    see is not a ranking). The FLIP row notes where FLIP's best and the signed error's or
-    relative RMSE's best do not overlap (brightness can game FLIP)."""
-    out = []
-    groups: dict = {}
-    for r in records:
-        groups.setdefault((r["scene"], r["material"]), []).append(r)
-    for (scene, mat), rs in groups.items():
-        rows = {}
-        for m in BEST_METRICS:
-            vals = [(x["variant"], x.get(m)) for x in rs if isinstance(x.get(m), (int, float))]
-            if not vals:
-                continue
-            hi = metric_registry.higher_is_worse(m)
-            best = min(v for _, v in vals) if hi else max(v for _, v in vals)
-            floor = next((x.get(f"noise_floor_{m}") for x in rs if isinstance(x.get(f"noise_floor_{m}"), (int, float))),
-                         0.0)
-            margin = metric_registry.noise_margin(m, floor)
-            tied = [n for n, v in vals if abs(v - best) <= margin]
-            rows[m] = {"scene": scene, "material": mat, "metric": m, "best": tied, "value": best, "floor": floor,
-                       "methods": len(vals)}
-            if len(tied) > 1:
-                rows[m]["separate"] = samples_to_separate(vals, tied, best, margin, rs)
-            if m == "signed":   # the largest |signed| ranks; the page shows the signs per channel
-                top = next(x for x in rs if x.get(m) == best)
-                rows[m]["signed_rgb"] = top.get("signed_rel_error")
-                rows[m]["signed_rgb_stderr"] = top.get("signed_rel_error_stderr")
-        if "flip" in rows:
-            for other in ("signed", "rel_rmse"):
-                if other in rows and not set(rows["flip"]["best"]) & set(rows[other]["best"]):
-                    rows["flip"]["disagree"] = (f"FLIP ranks {', '.join(rows['flip']['best'])} best, "
-                                                f"{other} ranks {', '.join(rows[other]['best'])} best: the metrics "
-                                                "disagree (FLIP can reward a brighter image)")
-                    break
-        out += list(rows.values())
-    return out
-
-
-def samples_to_separate(vals: list, tied: list, best: float, margin: float, rs: list[dict]) -> dict:
-    """What would separate the top two of a tie: the reference's noise margin falls as
-    1 / sqrt(spp), so the best and the nearest tied value (difference d) separate at about
-    spp x (margin / d)^2 samples, and at the same rate in about seconds x (margin / d)^2.
-    {between, spp, seconds, text}; spp None when the two are equal (no budget separates them)."""
-    ref = next((x for x in rs if isinstance(x.get("reference_spp"), (int, float))), {})
-    spp, secs = ref.get("reference_spp"), ref.get("reference_seconds")
-    top = next(n for n, v in vals if v == best)
-    runner, d = min(((n, abs(v - best)) for n, v in vals if n in tied and n != top), key=lambda t: t[1])
-    if d <= 0 or not spp or margin <= 0:
-        return {"between": [top, runner], "spp": None, "seconds": None,
-                "text": f"{top} and {runner} are equal here: no reference budget separates them"}
-    f = (margin / d) ** 2
-    need = int(math.ceil(spp * f))
-    t = float(secs) * f if isinstance(secs, (int, float)) else None
-    return {"between": [top, runner], "spp": need, "seconds": t,
-            "text": f"separating {top} from {runner} (difference {d:.3g}, floor {margin:.3g}) needs about {need:,} "
-                    f"reference spp ({f:.1f}x the {int(spp):,} rendered" + (f", about {_duration(t)}" if t else "") + ")"}
-
-
-def mark_rank_disagreement(recs: list[dict]) -> None:
-    """Set `rank_disagreement` on each record of one scene x material: the metrics under which
-    its rank differs from its FLIP rank (ranks count the methods better beyond the noise floor),
-    or None when they agree."""
-    def ranks(m):
-        hi = metric_registry.higher_is_worse(m)
-        out = {}
-        for r in recs:
-            v = r.get(m)
-            margin = metric_registry.noise_margin(m, r.get(f"noise_floor_{m}"))
-            if not isinstance(v, (int, float)):
-                continue
-            out[r["variant"]] = sum(1 for o in recs if isinstance(o.get(m), (int, float)) and
-                                    ((o[m] < v - margin) if hi else (o[m] > v + margin)))
-        return out
-
-    rk = {m: ranks(m) for m in ("flip", "signed", "rel_rmse")}
-    for r in recs:
-        f = rk["flip"].get(r["variant"])
-        dis = [m for m in ("signed", "rel_rmse") if f is not None and rk[m].get(r["variant"]) not in (None, f)]
-        r["rank_disagreement"] = ({m: {"flip_rank": f + 1, "rank": rk[m][r["variant"]] + 1} for m in dis}
-                                  if dis and len(recs) > 1 else None)
-
-
 def undefined_metrics_reason(total, scene) -> str | None:
     """Why the metrics are undefined (None in the record) when they are: no object pixel outside
     the silhouette band, or an image too small for SSIM's window."""
@@ -585,138 +298,6 @@ def undefined_metrics_reason(total, scene) -> str | None:
                 "raise camera.resolution")
     und = (total.params.get("ssim") or {}).get("undefined")
     return f"SSIM: {und}" if und else None
-
-
-def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
-    """The method's EXR (RGBA), its FLIP map (EXR + PNG with colour bar) and its image strip."""
-    _inside(out_dir, meth.name, f"{a.tag}-{meth.name}")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    stem, vname, ref, fmap = f"{a.tag}-{meth.name}", meth.name, a.ref, total.maps["flip"]
-    arts = {}
-    # the method's own alpha when it gives one (external renderers), else the scene's coverage
-    images.save_render(out_dir / f"{stem}.exr", res.image, res.sidecar,
-                       coverage=res.coverage if res.coverage is not None else a.coverage)
-    images.write_exr(out_dir / f"{stem}.flip.exr", fmap.astype(np.float32), channels=("flip",),
-                     attributes={"metric": "FLIP", "test": vname, "reference": a.ref_name,
-                                 **{f"flip_{k}": v for k, v in total.params["flip"].items()}})
-    arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
-    arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
-    exp = strip_exposure(a)
-    label = f"tsm {vname}" if meth.kind.startswith("tsm") else vname
-    # the method and its FLIP map only: the references and flags are in the case's own strip, once
-    arts[f"strip:{vname}"] = plots.strip_png(
-        out_dir / f"{stem}.strip.png", [(label, res.image), ("FLIP vs " + a.ref_name, fmap, 1.0)], exp)
-    arts[f"flip:{vname}"] = plots.error_map_png(out_dir / f"{stem}.flip.png", fmap, f"FLIP {stem}", 1.0,
-                                                flip_label(total.params["flip"]))
-    return arts
-
-
-def _inside(out_dir: Path, *parts: str) -> None:
-    """Every name that becomes part of an output file follows the one rule (harness.core.names) and
-    the file stays inside out_dir."""
-    for p in parts:
-        names.check(p, "output name")
-        names.inside(out_dir, Path(out_dir) / f"{p}.exr")
-
-
-def strip_exposure(a: Against) -> float:
-    """One exposure for every strip of a case: the reference's 99th percentile over the object
-    maps to 0.9."""
-    m = a.coverage >= 0.5
-    return 0.9 / max(float(np.percentile(a.ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
-
-
-def ladder_artifacts(a: Against, out_dir: Path) -> dict:
-    """The profile ladder's figure and each integral's EXR with its variance (the dipole's is
-    written with the references)."""
-    if not a.ladder:
-        return {}
-    tag, arts = a.tag, {}
-    m = profiles.Medium.of(a.scene.medium, a.scene.eta_effective)
-    arts["profiles"] = plots.profiles_png(out_dir / f"{tag}.profiles.png",
-                                          profiles.document(m, list(a.ladder))["profiles"], f"{tag} profiles")
-    for p, ref_p in a.ladder.items():
-        if p == "dipole":
-            continue
-        images.save_render(out_dir / f"{tag}-integral-{p}.exr", ref_p.mean, ref_p.sidecar, variance=ref_p.variance,
-                           coverage=a.coverage)
-        arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
-        arts[f"exr:integral, {p} variance"] = images.variance_path(out_dir / f"{tag}-integral-{p}.exr")
-    return arts
-
-
-def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) -> dict:
-    """Per (scene, material): the Pareto and equal-error plots, the references' EXRs, the flag
-    maps and the viewer's data (`shown`: (method, image, FLIP map, FLIP parameters))."""
-    tag, ref, dip, ref_name = a.tag, a.ref, a.dip, a.ref_name
-    _inside(out_dir, tag, f"{tag}-{ref_name}")
-    exp = strip_exposure(a)
-    # the case's thumbnails, once: the reference, the dipole integral and the concavity flags
-    arts = {"strip:case": plots.strip_png(out_dir / f"{tag}.case.strip.png",
-                                          [(ref_name, ref.mean), ("dipole", dip.mean),
-                                           ("flags", _overlay(ref.mean, a.flags.flag, exp))], exp)}
-    arts["pareto"] = plots.pareto_png(out_dir / f"{tag}.pareto.png", [r["variant"] for r in recs],
-                                      [r["frame_ms"] for r in recs], [r["flip"] for r in recs],
-                                      a.floor["flip"], f"{tag}: speed vs accuracy",
-                                      [r["pareto_optimal"] for r in recs], [r["frame_ms_spread"] for r in recs])
-    ratios = [(r["variant"], r["equal_error_ratio"]) for r in recs if r["equal_error_ratio"]]
-    if ratios:
-        arts["equal_error"] = plots.bars_png(
-            out_dir / f"{tag}.equal_error.png", [v for v, _ in ratios], [x for _, x in ratios],
-            f"{tag}: path-tracer seconds to the method's error / its frame time", "ratio (log)", log=True)
-    arts.update(ladder_artifacts(a, out_dir))
-    if a.validity.get("path_classes"):
-        arts["path_classes"] = plots.path_classes_png(out_dir / f"{tag}.path_classes.png", a.validity["path_classes"],
-                                                      f"{tag}: light-path classes")
-    images.write_png(out_dir / f"{tag}.flags.png", _overlay(ref.mean, a.flags.flag, 0.9 / max(float(ref.mean.max()), 1e-12)))
-    arts["flags"] = out_dir / f"{tag}.flags.png"
-    # the references themselves, beside the methods' images, so the page links every input
-    images.save_render(out_dir / f"{tag}-{ref_name}.exr", ref.mean, ref.sidecar, variance=ref.variance,
-                       coverage=a.coverage)
-    arts[f"exr:{ref_name} reference"] = out_dir / f"{tag}-{ref_name}.exr"
-    arts[f"exr:{ref_name} variance"] = images.variance_path(out_dir / f"{tag}-{ref_name}.exr")
-    if ref is not dip:
-        images.save_render(out_dir / f"{tag}-dipole.exr", dip.mean, dip.sidecar, variance=dip.variance,
-                           coverage=a.coverage)
-        arts["exr:dipole reference"] = out_dir / f"{tag}-dipole.exr"
-        arts["exr:dipole variance"] = images.variance_path(out_dir / f"{tag}-dipole.exr")
-    # the flag map and its two scores, as named channels: flag (0/1), segment_score,
-    # crossings (of the surface before x_out along the light ray)
-    f = a.flags
-    images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
-        [f.flag.astype(np.float32), f.segment_score.astype(np.float32), f.crossings.astype(np.float32)], -1),
-        channels=("flag", "segment_score", "crossings"),
-        attributes={"scene": a.scene.name, "scene_hash": spec_mod.content_hash(a.scene)})
-    arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
-    layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
-    layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
-    layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean, "reference": True}]
-    if a.validity.get("path_classes"):
-        layers += requirements.class_layers(a.scene, ref.mean.shape[:2], geom=a.geom)
-    layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
-                "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
-    layers += signed_layers(shown, ref.mean, a.coverage, ref_name)
-    interior, _ = metrics.object_masks(ref.mean, coverage=a.coverage)
-    arts["viewer"] = viewer.write_data(out_dir / f"{tag}.viewer.js", tag, layers, ref.mean, a.coverage, interior)
-    return arts
-
-
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])   # Rec. 709
-
-
-def signed_layers(shown, reference: np.ndarray, coverage: np.ndarray, ref_name: str) -> list[dict]:
-    """Per method, where its image is too dark or too bright: (method - reference) luminance per
-    pixel in units of the reference's mean luminance over the object, on a symmetric range (the
-    99th percentile of |difference| over all methods, at least 0.05)."""
-    obj = coverage > 0
-    ref_y = reference[..., :3] @ LUMINANCE
-    mean = float(ref_y[obj].mean()) if obj.any() and ref_y[obj].mean() > 0 else 1.0
-    diffs = [(n, ((np.asarray(im)[..., :3] @ LUMINANCE) - ref_y) / mean) for n, im, _, _ in shown]
-    tops = [float(np.percentile(np.abs(d[obj]), 99)) for _, d in diffs if obj.any()]
-    r = float(f"{max(max(tops, default=0.0), 0.05):.2g}")
-    return [{"name": f"signed {n}", "kind": "signed", "image": d.astype(np.float32), "range": [-r, r],
-             "label": f"{n} - {ref_name}: luminance difference in units of the reference's mean over the object "
-                      "(blue: darker than the reference, red: brighter)"} for n, d in diffs]
 
 
 def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
@@ -811,42 +392,11 @@ def _render_method(meth, scene, a):
         raise MethodError(meth.name, f"{type(e).__name__}: {e}") from e
 
 
-def mark_pareto(recs: list[dict], cost: str = "frame_ms", error: str = "flip") -> None:
-    """Set `pareto_optimal` on each record: no other record of the list is at least as fast and
-    at least as accurate and strictly better in one (frame ms vs FLIP against the reference).
-    Differences within the reference's FLIP noise floor count as ties."""
-    for r in recs:
-        c, e = r.get(cost), r.get(error)
-        if c is None or e is None:
-            r["pareto_optimal"] = None
-            continue
-        floor = r.get("noise_floor_flip") or 0.0
-        dominated = False
-        for o in recs:
-            oc, oe = o.get(cost), o.get(error)
-            if o is r or oc is None or oe is None:
-                continue
-            if oc <= c and oe <= e + floor and (oc < c or oe < e - floor):
-                dominated = True
-                break
-        r["pareto_optimal"] = not dominated
-
-
 def _spread(frames):
     """(min, max) of the frame times measured, or None when only one was."""
     if not frames or len(frames) < 2:
         return None
     return [float(min(frames)), float(max(frames))]
-
-
-def flip_label(params: dict) -> str:
-    """FLIP's parameters in words: mode, pixels per degree, the HDR exposure range."""
-    p = params
-    txt = f"{p.get('mode', 'HDR')} FLIP, {p.get('ppd', float('nan')):.1f} pixels per degree"
-    if "startExposure" in p:
-        txt += (f", exposures {p['startExposure']:+.2f} to {p['stopExposure']:+.2f} stops "
-                f"({p.get('numExposures')}, {p.get('tonemapper', '')} tonemapper)")
-    return txt
 
 
 def _omitted(sidecar: dict):
@@ -858,12 +408,6 @@ def _omitted(sidecar: dict):
     if not b:
         return None
     return float(max(b["omitted"]["fraction"])) + float(b.get("pruned_source_fraction_max", 0.0))
-
-
-def _overlay(img, flag, exposure):
-    rgb = images.tonemap(img, exposure).copy()
-    rgb[flag] = (0.5 * rgb[flag] + 0.5 * np.array([255, 0, 255])).astype(np.uint8)
-    return rgb
 
 
 # the CLI's column titles: the metrics' own, then those the Record model declares (harness/evaluate/records.py)

@@ -95,7 +95,7 @@ def estimate(cases, meths, integrals_cached, path: Path | None = None) -> dict:
     `integrals_cached(scene) -> bool` says whether a case's integrals are in the cache."""
     d = _load(path)
     case_s = meth_s = 0.0
-    how = set()
+    how, priors = set(), set()
     for c in cases:
         W, H = c.scene.camera.resolution
         px = W * H
@@ -106,7 +106,10 @@ def estimate(cases, meths, integrals_cached, path: Path | None = None) -> dict:
         for m in meths:
             r, h = _rate(d, [f"method:{m.name}", f"kind:{_kind(m.kind)}"], PRIOR_METHOD_S_PER_PIXEL[_kind(m.kind)])
             meth_s += r * px
-            how.add("methods: " + ("prior" if h == "prior" else "measured"))
+            if h == "prior":
+                priors.add(m.name)
+    how.add("methods: " + ("measured" if not priors else "prior" if len(priors) == len(meths) else
+                           f"measured but {', '.join(sorted(priors))} (prior)"))
     return {"seconds": case_s + meth_s, "cases": case_s, "methods": meth_s, "how": sorted(how)}
 
 

@@ -12,7 +12,8 @@ import jinja2
 import markupsafe
 
 from harness.core import images, outputs
-from harness.evaluate import records
+from harness.evaluate import ranking, records
+from harness.evaluate.split import signed_with_stderr
 from harness.pipeline import compare
 from harness.present import viewer
 from harness.scene.meshes import PROJECT_ROOT
@@ -48,6 +49,7 @@ def summarise_regimes(recs: list[dict]) -> list[dict]:
             return float(sum(v) / len(v)) if v else None
 
         out.append({"regime": regime, "comparisons": len(rs), "flip": mean("flip"),
+                    "noise_floor_flip": mean("noise_floor_flip"),
                     "approx_error_flip": mean("approx_error_flip"), "model_error_flip": mean("model_error_flip"),
                     "profile_error_flip": mean("profile_error_flip"), "geometry_error_flip": mean("geometry_error_flip"),
                     "approximation_dominates": sum(1 for r in rs if r.get("dominant") == "approximation"),
@@ -115,10 +117,10 @@ def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
             "machine": platform.node(),
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
     images.write_json(out_dir / "records.json", {"records": recs, "failures": res.failures,
-                                                 "best": compare.best_methods(recs), **meta, **(extra or {})},
+                                                 "best": ranking.best_methods(recs), **meta, **(extra or {})},
                       sort_keys=False)
     images.write_atomic(out_dir / "records.csv", records.csv_text(recs))
-    best, yards = compare.best_methods(recs), compare.yardstick_notes(recs)
+    best, yards = ranking.best_methods(recs), ranking.yardstick_notes(recs)
     glance = glance_rows(recs, best, yards)
     write_page(out_dir, dict(
         suite=(extra or {}).get("page_title", "ad-hoc compare"), records=recs, regressions=[], worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
@@ -145,7 +147,7 @@ def write_page(out_dir: Path, context: dict) -> None:
     atomically (renamed over whatever is there: a link planted at either name is replaced, never
     followed)."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(viewer.TEMPLATES_DIR), autoescape=True)
-    html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, pm=compare.signed_with_stderr, exists=lambda rel: (out_dir / rel).is_file(),
+    html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, pm=signed_with_stderr, exists=lambda rel: (out_dir / rel).is_file(),
                                                   th=column_header, **context)
     outputs.mark_folder(out_dir)
     images.write_atomic(out_dir / "viewer.js", Path(viewer.VIEWER_JS).read_bytes())

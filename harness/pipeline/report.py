@@ -9,7 +9,7 @@ from pathlib import Path
 
 from harness.core import images, outputs, settings
 from harness.core.errors import HarnessError
-from harness.evaluate import records, thresholds
+from harness.evaluate import ranking, records, split as error_split, thresholds
 from harness.evaluate.records import record_schema
 from harness.physics import materials as materials_mod
 from harness.physics.profiles import slab_table
@@ -211,8 +211,8 @@ def _findings(suite, recs: list[dict]) -> dict:
     mats = sorted({r["material"] for r in recs if r["material"] in materials_mod.jensen2001()})
     regimes = sorted({r["regime"] for r in recs if r["regime"] != "rough_dielectric"})
     return {"regime_summary": pages.summarise_regimes(recs),
-            "slab_closed_forms": slab_table.slab_closed_forms(mats, regimes, compare.ladder_profiles(suite.profiles)),
-            "best": compare.best_methods(recs), "verdicts": verdicts, "yardsticks": compare.yardstick_notes(recs)}
+            "slab_closed_forms": slab_table.slab_closed_forms(mats, regimes, error_split.ladder_profiles(suite.profiles)),
+            "best": ranking.best_methods(recs), "verdicts": verdicts, "yardsticks": ranking.yardstick_notes(recs)}
 
 
 def _append_history(history_path: Path, suite_name: str, recs, meta, accept: bool, log) -> int | None:

@@ -91,7 +91,7 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
 def pareto_png(path: Path, labels, frame_ms, flip_vals, floor: float | None, title: str,
                optimal=None, spreads=None) -> Path:
     """Frame time vs FLIP, one point per method. `optimal`: the records' Pareto marks (ties
-    within the noise floor, compare.mark_pareto); `spreads`: (min, max) frame ms over the
+    within the noise floor, ranking.mark_pareto); `spreads`: (min, max) frame ms over the
     frames timed, drawn as horizontal bars (timings are noisy on a shared machine)."""
     from matplotlib import ticker
 
