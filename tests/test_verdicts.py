@@ -371,3 +371,19 @@ def test_a_method_that_adds_single_scattering_is_measured_against_its_own_model(
             alone = (img[mask].sum(0) - dip_sum) / dip_sum
     assert np.all(np.abs(off["paper_single"] - off["paper"]) < 0.02), off
     assert np.all(alone[1:] > off["paper_single"][1:] + 0.5), (alone, off)
+
+
+def test_the_nightly_gates_the_approximation_part_and_never_the_models():
+    """The nightly suite gates each calibrated TSM variant's approximation part (what an
+    implementer controls) and no part of the model's error; a black image (approx_signed 1)
+    fails every such gate."""
+    from harness.pipeline import suite as suite_mod
+
+    gates = suite_mod.load_suite("nightly").all_gates()
+    gated = {m: g["fail"] for g in gates for m in g["methods"]}
+    assert "paper" in gated and set(gated["paper"]) == {"approx_signed"}
+    assert all(set(f) <= {"approx_signed", "approx_flip"} for f in gated.values()), gated
+    assert "paper_exact" not in gated and all(g["reason"] for g in gates)
+    black = {"scene": "s", "material": "m", "flip": 0.9, "approx_signed": 1.0, "noise_floor_approx_signed": 0.03}
+    rows = thresholds.judge_gates([dict(black, variant=m) for m in gated], gates)
+    assert rows and all(r["verdict"] == "FAIL" for r in rows), rows
