@@ -109,7 +109,7 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
         rows.append({"scene": sc.name, "material": sc.medium.name, "status": status, "seconds": secs})
     total = sum(r["seconds"] for r in rows if r["seconds"] is not None)
     unknown = sum(r["seconds"] is None for r in rows)
-    side = methods_side(store, cases, meths)
+    side = methods_side(store, cases, meths, reference)
     log(f"estimated reference rendering: {'at least ' if unknown else 'about '}{ranking.duration_text(total)} on this machine"
         + (f" ({unknown} unknown)" if unknown else "") + "; nothing " + ("but the probes " if probe else "") + "was rendered")
     log(f"estimated methods' side: about {ranking.duration_text(side['seconds'])} (the cases' integrals {ranking.duration_text(side['cases'])}, "
@@ -125,10 +125,10 @@ def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget
     return rows
 
 
-def methods_side(store, cases, meths) -> dict:
+def methods_side(store, cases, meths, reference: str = "mitsuba") -> dict:
     """The methods' side of a plan (harness.pipeline.method_costs): the cases' integrals and
     each method's render and metrics, from this machine's measured rates."""
-    return method_costs.estimate(cases, meths, lambda sc: integrals_cached(store, sc))
+    return method_costs.estimate(cases, meths, lambda sc: integrals_cached(store, sc), reference=reference)
 
 
 def integrals_cached(store, scene, samples: int | None = None) -> bool:
@@ -325,7 +325,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
                     ladder_profiles(list(profiles or []) + [method_profile(m) for m in meths]) if profiles else None,
                     case=case)
         pixels = scene.camera.resolution[0] * scene.camera.resolution[1]
-        costs.case(pixels, time.perf_counter() - t_scene, built)
+        costs.case(pixels, time.perf_counter() - t_scene, built, reference)
         arts, shown, recs = {}, [], []
         for meth in meths:
             t_meth = time.perf_counter()
@@ -372,7 +372,7 @@ def _planned_seconds(store, cases, meths, reference, budget, render_missing) -> 
         if any(r["seconds"] is None for r in rows):
             return None
         secs += sum(r["seconds"] for r in rows)
-    return secs + methods_side(store, cases, meths)["seconds"]
+    return secs + methods_side(store, cases, meths, reference)["seconds"]
 
 
 def _render_method(meth, scene, a):
