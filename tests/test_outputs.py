@@ -149,8 +149,10 @@ def test_a_big_image_is_probed_small_and_its_cost_scaled_by_pixels(tmp_path, mon
     s = spec.parse({**__import__("tomllib").loads(SCENE), "boundary": {"kind": "smooth_dielectric"}}, "s.toml")
     s = s.with_resolution(32, 16)
     seen = []
-    real = mitsuba.render_pass
-    monkeypatch.setattr(mitsuba, "render_pass", lambda task: seen.append(task) or real(task))
+    from harness.reference import passes
+
+    real = passes.render_pass
+    monkeypatch.setattr(passes, "render_pass", lambda task: seen.append(task) or real(task))
     rate = mitsuba.probe(s)
     assert rate["resolution"] == [32, 16] and rate["probe_resolution"] == [11, 6]
     assert rate["spp_s"] > 0 and len(seen) == 3

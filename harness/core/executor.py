@@ -83,7 +83,7 @@ class DaskExecutor:
     def __init__(self, address: str, versions=None, coordinator_versions: dict | None = None,
                  connect_timeout_s: float = 20.0):
         """`versions`: a picklable callable returning what must match between this machine and
-        every worker (harness.reference.mitsuba.worker_versions for references); None skips the
+        every worker (harness.reference.passes.worker_versions for references); None skips the
         check. `coordinator_versions`: this machine's view (default: `versions()` here).
         `connect_timeout_s`: how long to wait for the scheduler before saying it is unreachable."""
         try:

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import __version__
 from harness.core import cache, settings
 from harness.core.errors import HarnessError
 from harness.core.executor import InlineExecutor
-from harness.reference import beam_cache, refracted_nee
+from harness.reference import beam_cache, passes, refracted_nee
+from harness.reference.passes import (RENDERER_VERSION, PassResult, PassTask, set_variant,  # noqa: F401  (re-exported)
+                                      worker_versions)
 from harness.reference.accumulate import Accumulator, Reference  # noqa: F401  (re-exported)
 
 # the rules and the scene conversion live in their own modules; re-exported for callers
@@ -43,8 +44,6 @@ from harness.reference.mitsuba_scene import (  # noqa: F401
 )
 from harness.scene import spec as spec_mod
 from harness.scene.meshes import Geometry, scene_geometry
-
-RENDERER_VERSION = "mitsuba-ref-1"
 
 
 MIN_PASSES = 8   # a budget's passes at least, where its pass size is chosen by the image's size
@@ -102,20 +101,6 @@ def check_request(scene, budget: Budget, force: bool = False) -> None:
                                "to stop it, or --force to run it anyway (e.g. on a GPU)")
 
 
-def set_variant(name: str, integrator: str | None = None):
-    import mitsuba as mi
-
-    try:
-        mi.set_variant(name)
-    except Exception as e:
-        hint = ("the refracted-NEE integrator needs llvm_ad_rgb (Debian's libllvm19, DRJIT_LIBLLVM_PATH) "
-                "or cuda_ad_rgb" if integrator == refracted_nee.NAME else "set TSMH_MITSUBA_VARIANT=scalar_rgb")
-        raise HarnessError(f"Mitsuba variant {name!r} unavailable ({e}); {hint}") from None
-    if integrator == refracted_nee.NAME:
-        refracted_nee.register(name)
-    return mi
-
-
 def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None, replica: int = 0) -> str:
     """The reference's cache key: everything that decides its image. `replica` (a budget's seed)
     other than 0 names an independent replica, with passes of its own (seed 0's keys stay as
@@ -155,88 +140,6 @@ PATHS_PREFIX = "paths."   # the light-path classes' accumulator arrays in a cach
 def unprefixed(arrays: dict, prefix: str = PATHS_PREFIX) -> dict:
     """The arrays of a cache entry stored under `prefix`, without it (the path classes' accumulator)."""
     return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
-
-
-@dataclass(frozen=True)
-class PassTask:
-    """Everything a worker needs to render one pass of one reference, without the coordinator's
-    files: the scene as a plain Mitsuba dict and the world-space mesh as PLY bytes."""
-
-    key: str
-    index: int
-    seed: int
-    spp: int
-    variant: str
-    scene_dict: dict
-    ply_bytes: bytes
-    ply_name: str
-    channel_pdf: tuple = refracted_nee.UNIFORM_CHANNELS
-    light_fraction: float = 1.0     # light paths per camera sample (refracted NEE's light-traced part)
-    split: bool = False             # a pilot pass: return the light-traced part apart as well
-
-
-def worker_versions() -> dict:
-    """What must match between coordinator and Dask workers for bit-identical references (run
-    on every worker by harness.core.executor.DaskExecutor, and here for the coordinator's view)."""
-    import drjit
-    import mitsuba
-
-    return {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "tsm-harness": __version__,
-            "reference": RENDERER_VERSION, "python": platform.python_version()}
-
-
-@dataclass(frozen=True)
-class PassResult:
-    key: str
-    index: int
-    seed: int
-    spp: int
-    image: np.ndarray      # (H, W, 3) float32 mean of `spp` samples
-    seconds: float
-    worker: str
-    light: np.ndarray | None = None   # a pilot pass's light-traced part (in `image` too)
-    seconds_light: float = 0.0
-    classes: np.ndarray | None = None   # with path classes: (4, H, W, 3) float32, adding up to `image`
-    work: dict | None = None   # refracted NEE: the pass's counted work (refracted_nee.work), machine-independent
-    splat: str = ""            # refracted NEE: how its light-traced part was summed ("fixed": deterministic)
-
-
-_WORKER_SCENES: dict = {}
-
-
-def render_pass(task: PassTask) -> PassResult:
-    """Render one pass; runs in the coordinator, a local process or a Dask worker alike. The same
-    task (scene, seed, spp, variant) gives the same image wherever it runs."""
-    mi = set_variant(task.variant, task.scene_dict["integrator"]["type"])
-    ck = (task.key, task.variant, task.scene_dict["integrator"].get("config"))   # one key, with or without classes
-    scene = _WORKER_SCENES.get(ck)
-    if scene is None:
-        # the worker's own cache folder; the bytes are verified, never reused by name alone
-        ply = cache.put_file(cache.mesh_root(), task.ply_bytes, ".ply")
-        sd = dict(task.scene_dict)
-        sd["object"] = dict(sd["object"], filename=str(ply))
-        scene = _instantiate(sd)
-        _WORKER_SCENES.clear()  # one scene at a time per worker process keeps memory flat
-        _WORKER_SCENES[ck] = scene
-    t0 = time.perf_counter()
-    light, t_light, classes, work, splat = None, 0.0, None, None, ""
-    if task.scene_dict["integrator"]["type"] == refracted_nee.NAME:
-        parts = refracted_nee.render_parts(scene, task.spp, task.seed, task.channel_pdf, task.light_fraction)
-        work, splat = parts["work"], parts["splat"]
-        img = (parts["camera"] + parts["light"]).astype(np.float32)
-        if task.split:
-            light, t_light = parts["light"].astype(np.float32), parts["seconds_light"]
-        if "camera_classes" in parts:
-            classes = (parts["camera_classes"] + parts["light_classes"]).astype(np.float32)
-    else:
-        img = np.asarray(mi.render(scene, spp=int(task.spp), seed=int(task.seed)), np.float32)[..., :3]
-    dt = time.perf_counter() - t0
-    if not np.isfinite(img).all():
-        raise HarnessError(f"Mitsuba produced non-finite pixels (reference {task.key}, pass {task.index})")
-    if classes is not None and not np.isfinite(classes).all():
-        raise HarnessError(f"Mitsuba produced non-finite path-class pixels (reference {task.key}, pass {task.index})")
-    return PassResult(task.key, task.index, task.seed, task.spp, img, dt, platform.node(), light, t_light, classes,
-                      work, splat)
 
 
 class _Job:
@@ -505,7 +408,7 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
                     say(f"{job.scene.name}/{job.scene.medium.name}: pass {r.index}: {job.acc.spp:,} spp, "
                         f"{job.seconds:.0f} s, noise {_noise_text(job.noise())}{_eta_text(jobs, started)}")
 
-            executor.run(render_pass, tasks, on_result, log=say)
+            executor.run(passes.render_pass, tasks, on_result, log=say)
     out = [j.result() for j in jobs]
     if progress:
         _say_unmet(jobs, out, say)
@@ -561,7 +464,7 @@ def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int | None =
 
     def timed(i, n):
         task = PassTask(job.key, i, 977 + i, int(n), job.settings.variant, job.scene_dict, job.ply_bytes, job.ply_name)
-        return render_pass(task).seconds
+        return passes.render_pass(task).seconds
 
     timed(0, 1)                       # compiles
     t1 = timed(1, 1)
