@@ -90,22 +90,41 @@ def test_medium_conversion_normalises_sigma_t():
     assert max(d["sigma_t"]["value"]) == 1.0
 
 
-def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
-    """Mitsuba's own render check (its test_renders.py): per-pixel z-test with Sidak-corrected significance and a minimum pass rate,
-    of the committed sphere/Skin1 reference against a fresh 256 spp render at half its resolution
-    (with a box pixel filter a pixel of the half-resolution image has the expectation of the 2 x 2
-    reference pixels it covers, so the reference is averaged 2 x 2: a quarter of the cost of a
-    full-resolution render). On failure the fresh image, the reference and the p-values are written
-    as EXRs (as Mitsuba's own RenderingRegressionTest does) and named in the message."""
+def _committed_cases():
+    """Every scene x material of the shipped suites whose reference is committed: sphere/Skin1 in
+    the default run, the others in `make test-slow` (each a minute or more on 2 cores)."""
+    from harness.pipeline.suite import load_suite
+
+    out = []
+    for suite_name in ("default", "index_matched"):
+        suite = load_suite(suite_name)
+        for sp in suite.scenes:
+            for m in suite.materials or [None]:
+                fast = Path(sp).name == "sphere.toml" and m == "Skin1"
+                out.append(pytest.param(sp, m, id=f"{suite_name}:{Path(sp).stem}/{m}",
+                                        marks=() if fast else pytest.mark.slow))
+    return out
+
+
+@pytest.mark.parametrize("scene_path, material", _committed_cases())
+def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path, scene_path, material):
+    """Mitsuba's own render check (its test_renders.py), over every committed reference: per-pixel
+    z-test with Sidak-corrected significance and a minimum pass rate, of the committed reference
+    against a fresh 256 spp render at half its resolution with independent seeds (with a box pixel
+    filter a pixel of the half-resolution image has the expectation of the 2 x 2 reference pixels it
+    covers, so the reference is averaged 2 x 2: a quarter of the cost of a full-resolution render).
+    On failure the fresh image, the reference and the p-values are written as EXRs (as Mitsuba's
+    own RenderingRegressionTest does) and named in the message."""
     from scipy import stats
 
     from harness.core import images
     from harness.reference.store import DEFAULT as store
 
-    sc = spec.load(ROOT / "scenes" / "sphere.toml").with_material("Skin1")
+    sc = spec.load(scene_path)
+    sc = sc.with_material(material) if material else sc
     ref = store.mitsuba(sc, None, render_missing=False)
     if ref is None:
-        pytest.skip("committed reference for sphere/Skin1 not present")
+        pytest.skip(f"committed reference for {sc.name}/{sc.medium.name} not present")
     W, H = sc.camera.resolution
     half = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (W // 2, H // 2)})})
     fresh = mitsuba.render(half, mitsuba.Budget(spp=256, spp_per_pass=64, seed=7), use_cache=False, progress=False)
@@ -123,8 +142,8 @@ def test_committed_reference_passes_a_z_test_against_a_fresh_render(tmp_path):
         pmap[m] = p
         for name, img in (("fresh", fresh.mean), ("reference", ref_mean), ("p_value", pmap)):
             images.write_exr(tmp_path / f"ztest-{name}.exr", img)
-    assert ok, (f"z-test failed: pass rate {(p > alpha).mean():.4f} (need > 0.99), mean z {np.mean(z):+.3f}; "
-                f"see {tmp_path}/ztest-{{fresh,reference,p_value}}.exr")
+    assert ok, (f"{sc.name}/{sc.medium.name}: z-test failed: pass rate {(p > alpha).mean():.4f} (need > 0.99), "
+                f"mean z {np.mean(z):+.3f}; see {tmp_path}/ztest-{{fresh,reference,p_value}}.exr")
 
 
 def test_reference_masks_align_with_the_ray_cast_silhouette():
