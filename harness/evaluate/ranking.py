@@ -17,6 +17,7 @@ BEST_METRICS = ("flip", "rel_rmse", "signed", "ssim")
 
 YARDSTICK_METRICS = ("flip", "signed", "rel_rmse")
 
+
 def yardstick_notes(records: list[dict]) -> list[dict]:
     """Per scene x material with a yardstick (`lambert`: a diffuse surface, no subsurface
     transport): each method that is worse than it beyond the reference's noise floor, under each
@@ -45,6 +46,7 @@ def yardstick_notes(records: list[dict]) -> list[dict]:
                                         f"(a diffuse surface, no subsurface transport) by {what}, beyond the "
                                         "reference's noise floor"})
     return out
+
 
 def best_methods(records: list[dict]) -> list[dict]:
     """Per scene x material and metric: the most accurate method(s). Methods within the
@@ -85,6 +87,7 @@ def best_methods(records: list[dict]) -> list[dict]:
         out += list(rows.values())
     return out
 
+
 def samples_to_separate(vals: list, tied: list, best: float, margin: float, rs: list[dict]) -> dict:
     """What would separate the top two of a tie: the reference's noise margin falls as
     1 / sqrt(spp), so the best and the nearest tied value (difference d) separate at about
@@ -103,6 +106,7 @@ def samples_to_separate(vals: list, tied: list, best: float, margin: float, rs: 
     return {"between": [top, runner], "spp": need, "seconds": t,
             "text": f"separating {top} from {runner} (difference {d:.3g}, floor {margin:.3g}) needs about {need:,} "
                     f"reference spp ({f:.1f}x the {int(spp):,} rendered" + (f", about {duration_text(t)}" if t else "") + ")"}
+
 
 def mark_rank_disagreement(recs: list[dict]) -> None:
     """Set `rank_disagreement` on each record of one scene x material: the metrics under which
@@ -126,6 +130,7 @@ def mark_rank_disagreement(recs: list[dict]) -> None:
         dis = [m for m in ("signed", "rel_rmse") if f is not None and rk[m].get(r["variant"]) not in (None, f)]
         r["rank_disagreement"] = ({m: {"flip_rank": f + 1, "rank": rk[m][r["variant"]] + 1} for m in dis}
                                   if dis and len(recs) > 1 else None)
+
 
 def mark_pareto(recs: list[dict], cost: str = "frame_ms", error: str = "flip") -> None:
     """Set `pareto_optimal` on each record: no other record of the list is at least as fast and

@@ -19,10 +19,12 @@ from harness.physics import profiles
 
 HIGH_ERROR_FLIP = 0.2   # a pixel with FLIP above this counts as high error for flag precision/recall
 
+
 def method_profile(meth) -> str:
     """The profile a method's approximation part is measured against: a TSM variant's own
     (`profile` in its LUT); `dipole` for renderers whose profile the harness cannot know."""
     return getattr(meth.impl, "profile", "dipole") if meth.kind.startswith("tsm") else "dipole"
+
 
 def method_model(meth) -> str:
     """The name of the model a method implements: its profile, `+single` where it also adds the
@@ -31,6 +33,7 @@ def method_model(meth) -> str:
     the term it adds is not counted as its implementation's error."""
     adds_single = meth.kind.startswith("tsm") and bool(getattr(meth.impl, "single_scattering", False))
     return method_profile(meth) + ("+single" if adds_single else "")
+
 
 def own_model(a: "Against", meth):
     """(model name, the straight-path integral of the method's model): the ladder's integral of
@@ -46,11 +49,13 @@ def own_model(a: "Against", meth):
         a.own_models[name] = dipole_ref.with_single_scattering(a.scene, base)
     return name, a.own_models[name]
 
+
 def ladder_profiles(requested=None) -> list[str]:
     """The profiles a comparison integrates: those asked for, always with `dipole` (the TSM's)
     and `exact` (the three-way split needs it), in the ladder's order."""
     want = set(requested or profiles.NAMES) | {"dipole", "exact"}
     return [p for p in profiles.NAMES if p in want]
+
 
 def _signed_parts(image_a, image_b, var_a, var_b, ref_sum, mask):
     """(sum a - sum b) / ref_sum per channel over mask, and its standard error from the images'
@@ -62,6 +67,7 @@ def _signed_parts(image_a, image_b, var_a, var_b, ref_sum, mask):
     ok = ref_sum > 0
     rs = np.where(ok, ref_sum, 1.0)
     return np.where(ok, (a - b) / rs, 0.0), np.where(ok, np.sqrt(va + vb) / rs, 0.0)
+
 
 def ladder_table(a: "Against") -> list[dict]:
     """Every integrated profile against the path tracer: FLIP (with the path tracer's floor
@@ -76,6 +82,7 @@ def ladder_table(a: "Against") -> list[dict]:
                      "outside_validity": ref.sidecar.get("profile_outside_validity") or []})
     return rows
 
+
 def signed_stderr(image, ref, mask) -> list | None:
     """One standard error of the signed relative error per channel, (sum T - sum R) / sum R over
     the object pixels, from the reference's variance (the method's image is deterministic):
@@ -89,6 +96,7 @@ def signed_stderr(image, ref, mask) -> list | None:
         se = np.where(r > 0, t / np.where(r > 0, r * r, 1.0) * np.sqrt(np.maximum(v, 0.0)), np.nan)
     return [float(x) for x in se]
 
+
 def signed_with_stderr(values, errors) -> str:
     """`-0.331±0.002/...`: the signed error per channel with its standard error."""
     if not isinstance(values, list):
@@ -96,6 +104,7 @@ def signed_with_stderr(values, errors) -> str:
     errs = errors if isinstance(errors, list) and len(errors) == len(values) else [None] * len(values)
     return "/".join(f"{v:+.3f}" + (f"±{e:.4f}" if isinstance(e, float) and math.isfinite(e) else "")
                     for v, e in zip(values, errs))
+
 
 def approx_fields(approx, a: "Against", own_ref) -> dict:
     """The approximation part as gateable metrics (metric_registry.PART_METRICS): the method's
@@ -106,6 +115,7 @@ def approx_fields(approx, a: "Against", own_ref) -> dict:
     return {"approx_flip": approx.flip, "noise_floor_approx_flip": floor["flip"],
             "approx_signed": approx.signed, "noise_floor_approx_signed": floor["signed"]}
 
+
 def _part_gates(parts: dict, noise: dict) -> dict:
     """profile_signed and geometry_signed (the largest |part| over R, G, B) with floors of two
     standard errors of the part (the largest over the channels)."""
@@ -114,6 +124,7 @@ def _part_gates(parts: dict, noise: dict) -> dict:
         out[f"{name}_signed"] = float(np.abs(parts[name]).max())
         out[f"noise_floor_{name}_signed"] = float(2.0 * np.max(noise[name]))
     return out
+
 
 def split_fields(image, a: "Against", meth, mask) -> dict:
     """The error split as parts of one additive quantity. Per channel, the signed relative
@@ -158,6 +169,7 @@ def split_fields(image, a: "Against", meth, mask) -> dict:
             "noise_floor_profile_flip": max(int_floor(integral_p), int_floor(exact)),
             "noise_floor_geometry_flip": max(int_floor(exact), a.floor["flip"]),
             "flag_precision_geometry": hi_geo["precision"], "flag_recall_geometry": hi_geo["recall"]}
+
 
 def geometry_by_class(a: "Against", geometry, geometry_n, ref_sum, mask) -> dict | None:
     """The geometry part as parts per light-path class (requirements.geometry_by_class), where

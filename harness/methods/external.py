@@ -60,6 +60,7 @@ DEFAULT_TIMEOUT_S = 600.0
 
 # ------------------------------------------------------------------ the scene document
 
+
 def derived_optics(m, eta: float) -> dict:
     """The quantities a diffusion method needs, per channel (R, G, B), from the material."""
     sp, sa = np.asarray(m.sigma_s_prime_per_mm, float), np.asarray(m.sigma_a_per_mm, float)
@@ -125,6 +126,7 @@ def scene_document(scene, geom, workdir: Path) -> dict:
 
 
 # ------------------------------------------------------------------ renderers
+
 
 @dataclass(frozen=True)
 class ExternalRenderer:

@@ -17,11 +17,13 @@ from harness.core.errors import HarnessError, MethodError
 
 STDERR_TAIL_LINES = 15
 
+
 def printable(text: str) -> str:
     """`text` with every control character escaped (ESC as \\x1b, CR as \\r, ...): a renderer's
     output reaches the user's terminal and page, where an escape sequence could rewrite what
     they see."""
     return "".join(c if c.isprintable() or c == "\t" else repr(c)[1:-1] for c in text)
+
 
 class RendererError(MethodError):
     """An external renderer failed; the message names it and shows the tail of its stderr."""
@@ -34,6 +36,7 @@ class RendererError(MethodError):
         HarnessError.__init__(self, msg)
         self.method = self.renderer = renderer
         self.what, self.stderr_tail = what, tail
+
 
 def check_image(renderer: str, img, resolution, stderr: str = "", what: str = "its image") -> tuple:
     """(rgb (H, W, 3) float32, coverage (H, W) or None), or RendererError naming what is wrong."""
@@ -62,9 +65,11 @@ def check_image(renderer: str, img, resolution, stderr: str = "", what: str = "i
 # A frame or pass time above a day is not a measurement (1e308 was accepted, `true` read as 1 ms).
 MAX_TIME_MS = 86_400_000.0
 
+
 def _time_ms(value) -> bool:
     return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
             and 0.0 <= value <= MAX_TIME_MS)
+
 
 def check_sidecar(renderer: str, d, where: str = "its sidecar", stderr: str = "") -> dict:
     """The sidecar's fields, or RendererError naming the field: `frame_ms` a number of ms in
@@ -92,6 +97,7 @@ def check_sidecar(renderer: str, d, where: str = "its sidecar", stderr: str = ""
                             stderr)
     return d
 
+
 def _sidecar(renderer: str, path: Path, stderr: str) -> dict:
     if not path.exists():
         return {}
@@ -100,6 +106,7 @@ def _sidecar(renderer: str, path: Path, stderr: str) -> dict:
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise RendererError(renderer, f"its sidecar {path.name} is not JSON ({e})", stderr) from None
     return check_sidecar(renderer, d, f"its sidecar {path.name}", stderr)
+
 
 def read_output_image(renderer: str, path: Path, stderr: str = "") -> np.ndarray:
     """{out_exr} as (H, W, 3 | 4) float32 R, G, B[, A], or RendererError: it must be an OpenEXR
@@ -130,6 +137,7 @@ def read_output_image(renderer: str, path: Path, stderr: str = "") -> np.ndarray
 # (a white Lambertian surface facing the light reads irradiance / pi); 3e38 was accepted.
 MAX_RADIANCE_PER_IRRADIANCE = 1000.0
 
+
 def check_radiance(renderer: str, rgb: np.ndarray, irradiance, stderr: str = "") -> None:
     cap = MAX_RADIANCE_PER_IRRADIANCE * max(float(max(irradiance)), 1e-30)
     if rgb.size and float(rgb.max()) > cap:
@@ -142,6 +150,7 @@ def check_radiance(renderer: str, rgb: np.ndarray, irradiance, stderr: str = "")
 # The renderer's coverage (its alpha, or where its image is non-zero) and the scene's true one
 # disagree on more than this fraction of the object's pixels: said in the record and the log.
 COVERAGE_MISMATCH_WARN = 0.1
+
 
 def check_coverage(renderer: str, rgb: np.ndarray, cov: np.ndarray | None, true_cov: np.ndarray) -> dict:
     """Compare the renderer's coverage with the scene's (ray-cast pixel coverage): a

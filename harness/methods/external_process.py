@@ -22,6 +22,7 @@ _PR_SET_CHILD_SUBREAPER = 36   # linux/prctl.h
 
 _running: set[int] = set()      # the commands this process started and has not yet waited for
 
+
 @contextlib.contextmanager
 def adopting_orphans():
     """While a command runs, make this process a child subreaper (Linux prctl): a descendant
@@ -35,6 +36,7 @@ def adopting_orphans():
         if on:
             libc.prctl(_PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
 
+
 @functools.lru_cache(maxsize=1)
 def _libc():
     import ctypes
@@ -46,6 +48,7 @@ def _libc():
         return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
     except OSError:
         return None
+
 
 def _left_behind(pgid: int | None, token: str) -> set[int]:
     """The processes a command left (Linux /proc): those whose environment carries its token
@@ -70,6 +73,7 @@ def _left_behind(pgid: int | None, token: str) -> set[int]:
         except (OSError, IndexError, ValueError):
             continue
     return out
+
 
 def reap(pgid: int | None, token: str) -> int:
     """Kill what a finished (or timed-out) command left behind (`_left_behind`), round after
@@ -102,11 +106,13 @@ def reap(pgid: int | None, token: str) -> int:
         time.sleep(0.02)
     return len(found)
 
+
 def _collect(pid: int, flags: int) -> None:
     try:
         os.waitpid(pid, flags)
     except ChildProcessError:   # not this process's child: its own parent collects it
         pass
+
 
 def _gone_or_zombie(pids: set[int]) -> set[int]:
     """Those of `pids` that are gone or zombies (a zombie of another parent goes when that
@@ -121,6 +127,7 @@ def _gone_or_zombie(pids: set[int]) -> set[int]:
         if state in ("Z", "X"):
             out.add(pid)
     return out
+
 
 def _start_failure(argv: list[str], cwd: str, e: OSError) -> str:
     """Why the command could not start, and the fix."""

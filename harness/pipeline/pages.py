@@ -174,7 +174,10 @@ def glance_rows(records: list[dict], best: list[dict], yardsticks: list[dict]) -
                      "total": s["total"], "total_stderr": lead.get("signed_rel_error_stderr") or [0.0, 0.0, 0.0],
                      "noise": s.get("noise") or {}}
             split["shown"] = {k: _mean_pm(v, split["noise"].get(k)) for k, v in split["parts"].items()}
-        out.append({"scene": scene, "material": mat, "key": f"{scene}-{mat}",
+        exact = next((row for x in rs for row in (x.get("profile_ladder") or []) if row.get("profile") == "exact"), None)
+        exact_shown = (f"{exact['flip']:.3f}; " + _mean_pm(exact["signed"], exact.get("signed_noise"))
+                       if exact and isinstance(exact.get("flip"), (int, float)) else None)
+        out.append({"scene": scene, "material": mat, "key": f"{scene}-{mat}", "exact_integral": exact_shown,
                     "diffusion": (rs[0].get("validity") or {}).get("diffusion"),
                     "best_flip": b.get("flip"), "best_signed": b.get("signed"), "split": split,
                     "worse_than_lambert": [y["method"] for y in yardsticks if y["scene"] == scene and y["material"] == mat]})

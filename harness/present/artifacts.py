@@ -37,6 +37,7 @@ def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
                                                 flip_label(total.params["flip"]))
     return arts
 
+
 def _inside(out_dir: Path, *parts: str) -> None:
     """Every name that becomes part of an output file follows the one rule (harness.core.names) and
     the file stays inside out_dir."""
@@ -44,11 +45,13 @@ def _inside(out_dir: Path, *parts: str) -> None:
         names.check(p, "output name")
         names.inside(out_dir, Path(out_dir) / f"{p}.exr")
 
+
 def strip_exposure(a: Against) -> float:
     """One exposure for every strip of a case: the reference's 99th percentile over the object
     maps to 0.9."""
     m = a.coverage >= 0.5
     return 0.9 / max(float(np.percentile(a.ref.mean[m], 99)) if m.any() else 1.0, 1e-12)
+
 
 def ladder_artifacts(a: Against, out_dir: Path) -> dict:
     """The profile ladder's figure and each integral's EXR with its variance (the dipole's is
@@ -67,6 +70,7 @@ def ladder_artifacts(a: Against, out_dir: Path) -> dict:
         arts[f"exr:integral, {p} profile"] = out_dir / f"{tag}-integral-{p}.exr"
         arts[f"exr:integral, {p} variance"] = images.variance_path(out_dir / f"{tag}-integral-{p}.exr")
     return arts
+
 
 def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) -> dict:
     """Per (scene, material): the Pareto and equal-error plots, the references' EXRs, the flag
@@ -125,6 +129,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])   # Rec. 709
 
+
 def signed_layers(shown, reference: np.ndarray, coverage: np.ndarray, ref_name: str) -> list[dict]:
     """Per method, where its image is too dark or too bright: (method - reference) luminance per
     pixel in units of the reference's mean luminance over the object, on a symmetric range (the
@@ -139,6 +144,7 @@ def signed_layers(shown, reference: np.ndarray, coverage: np.ndarray, ref_name: 
              "label": f"{n} - {ref_name}: luminance difference in units of the reference's mean over the object "
                       "(blue: darker than the reference, red: brighter)"} for n, d in diffs]
 
+
 def flip_label(params: dict) -> str:
     """FLIP's parameters in words: mode, pixels per degree, the HDR exposure range."""
     p = params
@@ -147,6 +153,7 @@ def flip_label(params: dict) -> str:
         txt += (f", exposures {p['startExposure']:+.2f} to {p['stopExposure']:+.2f} stops "
                 f"({p.get('numExposures')}, {p.get('tonemapper', '')} tonemapper)")
     return txt
+
 
 def _overlay(img, flag, exposure):
     rgb = images.tonemap(img, exposure).copy()

@@ -21,6 +21,7 @@ from harness.reference.mitsuba_scene import _instantiate
 
 RENDERER_VERSION = "mitsuba-ref-1"
 
+
 def set_variant(name: str, integrator: str | None = None):
     import mitsuba as mi
 
@@ -33,6 +34,7 @@ def set_variant(name: str, integrator: str | None = None):
     if integrator == refracted_nee.NAME:
         refracted_nee.register(name)
     return mi
+
 
 @dataclass(frozen=True)
 class PassTask:
@@ -51,6 +53,7 @@ class PassTask:
     light_fraction: float = 1.0     # light paths per camera sample (refracted NEE's light-traced part)
     split: bool = False             # a pilot pass: return the light-traced part apart as well
 
+
 def worker_versions() -> dict:
     """What must match between coordinator and Dask workers for bit-identical references (run
     on every worker by harness.core.executor.DaskExecutor, and here for the coordinator's view)."""
@@ -59,6 +62,7 @@ def worker_versions() -> dict:
 
     return {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "tsm-harness": __version__,
             "reference": RENDERER_VERSION, "python": platform.python_version()}
+
 
 @dataclass(frozen=True)
 class PassResult:
@@ -76,6 +80,7 @@ class PassResult:
     splat: str = ""            # refracted NEE: how its light-traced part was summed ("fixed": deterministic)
 
 _WORKER_SCENES: dict = {}
+
 
 def render_pass(task: PassTask) -> PassResult:
     """Render one pass; runs in the coordinator, a local process or a Dask worker alike. The same
