@@ -149,19 +149,17 @@ def _cheaper_models(scene, budget, ref, tolerance: float, progress: bool) -> dic
     out["geometry"] = dict(e, what="the straight-path integral with the exact half-space profile against the path "
                                    "tracer (finite and concave shape, internal reflection, oblique light)",
                            exceeds=verdict(np.abs(e["signed"]), e["stderr"], tolerance))
-    out["geometry"]["by_class"] = geometry_by_class(e["signed"], e["stderr"], local_fraction(scene, ref),
-                                                    class_shares(ref))
+    local = local_fraction(dipole.local_part(scene, "exact"), ref.mean, ref.mean.max(-1) > 0)
+    out["geometry"]["by_class"] = geometry_by_class(e["signed"], e["stderr"], local, class_shares(ref))
     return out
 
 
-def local_fraction(scene, ref, mask=None) -> np.ndarray:
-    """The exact profile's local (first-collision) image's sum over the object as a share of the
-    reference's, per channel (dipole.local_part; deterministic)."""
-    from harness.reference import dipole
-
-    obj = ref.mean.max(-1) > 0 if mask is None else mask
-    loc = dipole.local_part(scene, "exact")
-    return loc[..., :3][obj].sum(0) / np.maximum(np.asarray(ref.mean, float)[..., :3][obj].sum(0), 1e-300)
+def local_fraction(local_image, ref_mean, mask) -> np.ndarray:
+    """The exact profile's local (first-collision) image's sum over `mask` as a share of the
+    reference's, per channel (0 where the reference has no light)."""
+    ref_sum = np.asarray(ref_mean, float)[..., :3][mask].sum(0)
+    loc_sum = np.asarray(local_image, float)[..., :3][mask].sum(0)
+    return np.where(ref_sum > 0, loc_sum / np.where(ref_sum > 0, ref_sum, 1.0), 0.0)
 
 
 GEOMETRY_PARTS = {

@@ -178,10 +178,9 @@ def geometry_by_class(a: "Against", geometry, geometry_n, ref_sum, mask) -> dict
     classes = (a.validity.get("path_classes") or {}).get("classes")
     if not classes:
         return None
-    if "exact_local" not in a.own_models:
+    if a.exact_local is None:
         from harness.reference import dipole as dipole_ref
 
-        loc = dipole_ref.local_part(a.scene, "exact")
-        a.own_models["exact_local"] = np.asarray(loc, float)[..., :3][mask].sum(0)
-    local_fraction = np.where(ref_sum > 0, a.own_models["exact_local"] / np.where(ref_sum > 0, ref_sum, 1.0), 0.0)
-    return requirements.geometry_by_class(geometry, geometry_n, local_fraction, classes)
+        a.exact_local = dipole_ref.local_part(a.scene, "exact")
+    local = requirements.local_fraction(a.exact_local, a.mit.mean, mask)
+    return requirements.geometry_by_class(geometry, geometry_n, local, classes)

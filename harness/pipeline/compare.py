@@ -165,7 +165,8 @@ class Against:
     ladder: dict = field(default_factory=dict)    # profile -> the straight-path integral with it (Reference)
     case: Case | None = None                        # what this was built from (scene, geometry, hash, coverage)
     ladder_rows: list = field(default_factory=list)   # per profile: FLIP and signed error against the path tracer
-    own_models: dict = field(default_factory=dict)    # per case, computed once: "<profile>+single" integrals, "exact_local"
+    own_models: dict = field(default_factory=dict)    # "<profile>+single" -> that integral plus single scattering
+    exact_local: np.ndarray | None = None             # the exact profile's local image (split.geometry_by_class)
 
     @property
     def ref(self):
@@ -180,10 +181,13 @@ class Against:
         return f"{self.scene.name}-{self.scene.medium.name}"
 
 
-def ensure_references(store: ReferenceStore, scenes, reference, budget, render_missing, executor, progress, log) -> None:
-    """Render the missing Mitsuba references, all in one fan-out, before any comparison."""
+def ensure_references(store: ReferenceStore, scenes, reference, budget, render_missing, executor, progress,
+                      log) -> float | None:
+    """Render the missing Mitsuba references, all in one fan-out, before any comparison. Returns
+    the seconds the plan estimated for them (0 when none was missing; None where one's time was
+    unknown)."""
     if reference != "mitsuba" or not render_missing:
-        return
+        return 0.0
     store.check_requests(scenes, budget, budget.force if budget else False)
     rows = store.estimate(scenes, budget)
     if rows:
@@ -196,6 +200,7 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
     n = store.render_missing(scenes, budget, executor, progress)
     if n:
         log(f"rendered {n} missing Mitsuba reference(s)")
+    return None if any(r["seconds"] is None for r in rows) else float(sum(r["seconds"] for r in rows))
 
 
 def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log,
@@ -315,8 +320,7 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     cases, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
     out = CompareResult()
     out_dir = Path(out_dir) if out_dir else None
-    costs = method_costs.Recorder(_planned_seconds(store, cases, meths, reference, budget, render_missing))
-    ensure_references(store, [c.scene for c in cases], reference, budget, render_missing, executor, progress, log)
+    costs = references_then_costs(store, cases, meths, reference, budget, render_missing, executor, progress, log)
     for n_done, case in enumerate(cases):
         scene = case.scene
         t_scene = time.perf_counter()
@@ -362,17 +366,14 @@ def run(scene_paths, variants=("paper",), materials=None, reference: str = "mits
     return out
 
 
-def _planned_seconds(store, cases, meths, reference, budget, render_missing) -> float | None:
-    """What a dry run would have planned for this run (the references to render and the
-    methods' side), recorded beside the outcome so later plans can say how estimates held.
-    None where a reference's time is unknown."""
-    secs = 0.0
-    if reference == "mitsuba" and render_missing:
-        rows = store.estimate([c.scene for c in cases], budget or Budget())
-        if any(r["seconds"] is None for r in rows):
-            return None
-        secs += sum(r["seconds"] for r in rows)
-    return secs + methods_side(store, cases, meths, reference)["seconds"]
+def references_then_costs(store, cases, meths, reference, budget, render_missing, executor, progress, log):
+    """The missing references rendered (ensure_references), under the clock of the run's cost
+    recorder, which also keeps what a dry run would have planned, so later plans say how they held."""
+    costs = method_costs.Recorder()   # from here on its clock runs: the references' rendering counts
+    ref_seconds = ensure_references(store, [c.scene for c in cases], reference, budget, render_missing,
+                                    executor, progress, log)
+    costs.planned_s = None if ref_seconds is None else ref_seconds + methods_side(store, cases, meths, reference)["seconds"]
+    return costs
 
 
 def _render_method(meth, scene, a):
