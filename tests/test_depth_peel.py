@@ -4,7 +4,7 @@ import pytest
 
 from harness.evaluate import concavity
 from harness.scene import spec
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.gl

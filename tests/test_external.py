@@ -15,7 +15,7 @@ from harness.methods.examples import ssss_blur
 from harness.physics import optics
 from harness.pipeline import compare, suite as suite_mod
 from harness.scene import spec
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
 from tests.conftest import ROOT, tiny_sphere
 from tsm_gl import variant_files
 

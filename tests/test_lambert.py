@@ -9,7 +9,7 @@ from harness.methods.lambert import LambertRenderer
 from harness.evaluate import ranking
 from harness.reference import dipole
 from harness.scene import spec
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
 from tests.conftest import ROOT
 
 

@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from harness.cli import main
 from harness.core.errors import MeshError
 from harness.scene import meshes, spec
+from harness.scene import case as case_mod
 
 
 def _obj_text(m: trimesh.Trimesh, scale: float = 1.0, offset: float = 0.0) -> str:
@@ -118,7 +119,7 @@ def test_pipes_devices_and_an_empty_name_are_refused_naming_the_key(tmp_path, ki
 def test_every_mesh_error_of_a_scene_names_the_key(tmp_path):
     (tmp_path / "nan.obj").write_text(_obj_text(BOX).replace("v -0.5", "v nan", 1))
     with pytest.raises(MeshError, match=r"s\.toml: object\.mesh = 'nan\.obj': .*non-finite"):
-        meshes.scene_geometry(spec.load(_scene(tmp_path, "nan.obj")))
+        case_mod.scene_geometry(spec.load(_scene(tmp_path, "nan.obj")))
 
 
 def test_repair_writes_in_the_files_own_units_and_refuses_an_unknown_extension(tmp_path):
@@ -182,7 +183,7 @@ def test_scene_new_frames_any_shape_filling_the_view_without_cutting_it(tmp_path
                                   "-o", str(tmp_path / "s.toml")])
     assert r.exit_code == 0, r.output
     sc = spec.load(tmp_path / "s.toml")
-    cov = camera.pixel_coverage(sc.camera, meshes.scene_geometry(sc).mesh)
+    cov = camera.pixel_coverage(sc.camera, case_mod.scene_geometry(sc).mesh)
     assert cov[0].max() == 0 and cov[-1].max() == 0 and cov[:, 0].max() == 0 and cov[:, -1].max() == 0
     ys, xs = np.nonzero(cov > 0)
     assert max(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1) >= 0.55 * 64

@@ -4,6 +4,7 @@ import pytest
 
 from harness.core.errors import MeshError
 from harness.scene import meshes, spec
+from harness.scene import case as case_mod
 
 
 @pytest.mark.parametrize("name", ["sphere", "box", "torus", "u_block", "bowl"])
@@ -36,7 +37,7 @@ def test_open_teapot_is_refused_for_a_medium(shared_meshes, tmp_path, monkeypatc
     p.write_text('[object]\nmesh = "teapot.obj"\nsize_mm = 20.0\n')
     s = spec.load(p)
     with pytest.raises(MeshError, match="cannot bound a medium.*open"):
-        meshes.scene_geometry(s, require_closed=True)
+        case_mod.scene_geometry(s, require_closed=True)
 
 
 def test_mesh_cli_finds_names_on_the_mesh_search_path(shared_meshes, monkeypatch, tmp_path):
@@ -114,7 +115,7 @@ def test_pixel_coverage_in_blocks_of_rows_is_the_same_image(monkeypatch):
     """Coverage is traced in blocks of rows (flat memory at 8192 x 8192): any block size gives
     the same image."""
     from harness.scene import camera
-    from harness.scene.meshes import scene_geometry
+    from harness.scene.case import scene_geometry
     from tests.conftest import tiny_sphere
 
     sc = tiny_sphere("Skin1", res=24)

@@ -5,7 +5,7 @@ import pytest
 from harness.core.errors import ImageError
 from harness.evaluate import concavity, metrics
 from harness.scene import spec
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
 from tests.conftest import ROOT
 
 

@@ -176,7 +176,7 @@ def test_reference_masks_align_with_the_ray_cast_silhouette():
     from scipy import ndimage
 
     from harness.scene.camera import camera_hits
-    from harness.scene.meshes import scene_geometry
+    from harness.scene.case import scene_geometry
 
     sc = tiny_scene("Skin1", 32)
     r = mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), use_cache=False, progress=False)
@@ -288,7 +288,7 @@ def test_cache_never_hands_back_an_entry_of_another_shape_or_with_nan(tmp_path):
 
 
 def test_mesh_files_live_in_the_cache_and_are_verified_not_reused_by_name(tmp_path, monkeypatch):
-    from harness.scene.meshes import scene_geometry
+    from harness.scene.case import scene_geometry
 
     monkeypatch.setenv("TSMH_CACHE", str(tmp_path / "cache"))
     sc = tiny_scene()

@@ -7,6 +7,7 @@ from click.testing import CliRunner
 
 from harness.cli import main
 from harness.scene import spec
+from harness.scene import case as case_mod
 from tests.conftest import ROOT
 
 GOOD = """
@@ -33,11 +34,11 @@ def test_committed_scenes_validate():
 def test_hash_is_stable_across_key_order_and_round_trip(tmp_path):
     a = spec.load(write(tmp_path, GOOD, "a.toml"))
     b = spec.load(write(tmp_path, '[material]\npreset = "Marble"\n[object]\nsize_mm = 10.0\nprimitive = "sphere"\n', "b.toml"))
-    assert spec.content_hash(a) == spec.content_hash(b)
+    assert case_mod.content_hash(a) == case_mod.content_hash(b)
     c = spec.load(write(tmp_path, spec.dump(a), "c.toml"))
-    assert spec.content_hash(c) == spec.content_hash(a)
+    assert case_mod.content_hash(c) == case_mod.content_hash(a)
     d = spec.load(write(tmp_path, GOOD.replace("10.0", "11.0"), "d.toml"))
-    assert spec.content_hash(d) != spec.content_hash(a)
+    assert case_mod.content_hash(d) != case_mod.content_hash(a)
 
 
 @pytest.mark.parametrize("text,key", [

@@ -1,5 +1,6 @@
-"""Structure checks over the source (ast): no import cycle among the modules' top-level imports,
-and no import, at any level, that points up the layers.
+"""Structure checks over the source (ast): no import cycle among the modules, counting every
+import (inside functions too: a local import that closes a loop is a circle all the same), and no
+import, at any level, that points up the layers.
 
 `from package import module` counts as importing the module (the package's __init__ may import
 its own modules without that being a cycle). The layers, bottom to top, are harness's folders
@@ -105,9 +106,14 @@ def test_the_layer_check_finds_an_upward_import(tmp_path):
     assert len(up) == 1 and "harness.core.low (core) imports harness.pipeline.compare (pipeline)" in up[0]
 
 
-def test_no_import_cycle_among_top_level_imports():
+def _import_graph(mods) -> dict:
+    """module -> the project modules it imports anywhere in its file."""
+    return {m: {t for _, t in _all_imports(p, mods) if t in mods} - {m} for m, p in mods.items()}
+
+
+def test_no_import_cycle_at_all():
     mods = _modules()
-    cycles = _cycles({m: _top_level_imports(p, mods) - {m} for m, p in mods.items()})
+    cycles = _cycles(_import_graph(mods))
     assert not cycles, f"import cycles: {cycles[:3]}"
 
 
@@ -123,6 +129,12 @@ def test_the_check_finds_a_cycle(tmp_path):
     assert graph == {"a": {"b"}, "b": {"a"}, "c": {"a"}}
     assert _cycles(graph) and set(_cycles(graph)[0]) == {"a", "b"}
     assert _cycles({"c": {"a"}, "a": set()}) == []
+    # a loop closed by an import inside a function is found too
+    a.write_text("import harness.b\n")
+    b.write_text("def f():\n    from harness import a\n")
+    local = {"harness.a": a, "harness.b": b}
+    assert set(_cycles(_import_graph(local))[0]) == {"harness.a", "harness.b"}
+    assert not _cycles({m: _top_level_imports(p, local) - {m} for m, p in local.items()})
 
 
 def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch):
@@ -132,8 +144,7 @@ def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch
     import trimesh
 
     from harness.pipeline import compare
-    from harness.scene import meshes, spec
-    from tests.conftest import ROOT  # noqa: F401
+    from harness.scene import case, meshes
 
     mesh = tmp_path / "ball.ply"
     trimesh.creation.icosphere(subdivisions=2, radius=1.0).export(mesh)
@@ -143,12 +154,12 @@ def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch
     loads = []
     real_load = meshes.load_file
     monkeypatch.setattr(meshes, "load_file", lambda p: loads.append(p) or real_load(p))
-    before = spec._file_sha256.cache_info().misses
+    before = case._file_sha256.cache_info().misses
     res = compare.run([str(tmp_path / "ball.toml")], ["paper", "fastest"], ["Skin1", "Marble"], "dipole", None,
                       dipole_samples=300, progress=False, log=lambda *a: None)
     assert len(res.records) == 4 and not res.failures
     assert len(loads) == 1, loads
-    assert spec._file_sha256.cache_info().misses - before == 1
+    assert case._file_sha256.cache_info().misses - before == 1
     assert len({r["scene_hash"] for r in res.records}) == 2     # one per material
 
 

@@ -11,7 +11,8 @@ from harness.cli import main
 from harness.core.errors import HarnessError
 from harness.pipeline import sweep
 from harness.scene import spec, validity
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene import case as case_mod
 from tests.conftest import ROOT, tiny_sphere
 
 
@@ -30,7 +31,7 @@ def test_light_angles_are_a_direction_and_hash_alike():
     a = spec.parse({"object": {"primitive": "sphere"}, "light": {"azimuth_deg": 90.0, "elevation_deg": 45.0}})
     b = spec.parse({"object": {"primitive": "sphere"}, "light": {"direction": [-1.0, -1.0, 0.0]}})
     np.testing.assert_allclose(a.light.direction, b.light.direction, atol=1e-12)
-    assert spec.content_hash(a) == spec.content_hash(b) or np.allclose(a.light.direction, b.light.direction)
+    assert case_mod.content_hash(a) == case_mod.content_hash(b) or np.allclose(a.light.direction, b.light.direction)
     az, el = sweep._angles(a.light.direction)
     assert az == pytest.approx(90.0) and el == pytest.approx(45.0)
     with pytest.raises(HarnessError):

@@ -7,7 +7,7 @@ import pytest
 from harness.physics import materials
 from harness.scene import spec
 from harness.scene.camera import camera_hits
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
 from tests.conftest import ROOT, tiny_sphere
 
 pytestmark = pytest.mark.gl

@@ -19,10 +19,12 @@ import numpy as np
 
 from harness.core.errors import HarnessError
 from harness.scene import camera as cammod, spec as spec_mod
-from harness.scene.meshes import Geometry, scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene.meshes import Geometry
 from tsm_gl import context, lut as lutmod, passes, variant_files
 from tsm_gl.passes.base import UNITS, set_uniform
 from tsm_gl.variants import Variant
+from harness.scene import case as case_mod
 
 # The shaders' constants, defined once here and passed to them as #defines and sampler units.
 TERM_LOCAL, TERM_GLOBAL = 1, 2         # bits of u_terms: which responses a frame evaluates
@@ -367,7 +369,7 @@ def render(scene, variant: Variant | str = "paper", *, frames: int = 3, warmup: 
             raise RuntimeError(f"TSM produced non-finite pixels ({scene.name}, {r.variant.name})")
         med = {k: statistics.median(p[k] for p in per_pass) for k in per_pass[0]}
         sidecar = {
-            "renderer": "tsm", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
+            "renderer": "tsm", "scene": scene.name, "scene_hash": case_mod.content_hash(scene),
             "material": scene.medium.name, "variant": r.variant.name, "settings": r.variant.settings(),
             "frame_ms": statistics.median(walls), "frame_ms_all": walls, "pass_ms": med,
             "gl": context.describe(r.ctx), "machine": platform.node(),

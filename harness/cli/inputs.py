@@ -10,6 +10,7 @@ import click
 
 from harness.cli.base import main
 from harness.core.errors import HarnessError
+from harness.scene import case as case_mod
 
 
 # ------------------------------------------------------------------------------------ scene
@@ -23,16 +24,16 @@ def scene():
 def scene_validate(files):
     """Validate scene FILES, their meshes included (readable, a closed outward volume, the camera
     outside it); exit 0 if all are valid, 2 otherwise (`FILE: key.path: message`)."""
-    from harness.scene import meshes, spec
+    from harness.scene import spec
 
     bad = 0
     for f in files:
         try:
             s = spec.load(f)
             # the mesh itself: readable, a closed volume the path tracer can fill, camera outside
-            meshes.scene_geometry(s, require_closed=True)
+            case_mod.scene_geometry(s, require_closed=True)
             implicit = "" if "boundary" in (s.model_fields_set or set()) else " (no [boundary] table: the default)"
-            click.echo(f"{f}: ok ({spec.content_hash(s)[:12]}); boundary {s.boundary.kind}{implicit}, eta "
+            click.echo(f"{f}: ok ({case_mod.content_hash(s)[:12]}); boundary {s.boundary.kind}{implicit}, eta "
                        f"{s.eta_effective:g}")
         except HarnessError as e:
             bad += 1

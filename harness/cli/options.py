@@ -38,7 +38,7 @@ def _executor(cluster):
 def _coverage(scene):
     """The object's pixel coverage: the A channel of every EXR the harness writes."""
     from harness.scene import camera
-    from harness.scene.meshes import scene_geometry
+    from harness.scene.case import scene_geometry
 
     return camera.pixel_coverage(scene.camera, scene_geometry(scene).mesh, notice=True)
 

@@ -50,7 +50,8 @@ from harness.methods.external_process import TOKEN_VAR, _running, _start_failure
 from harness.methods.external_protocol import SceneDocument
 from harness.physics import optics
 from harness.scene import camera, camera as cammod, spec as spec_mod
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene import case as case_mod
 
 PROTOCOL = "tsmh-external/1"
 PLUGIN_GROUP = "tsmh.renderers"
@@ -101,7 +102,7 @@ def scene_document(scene, geom, workdir: Path) -> dict:
         "protocol": PROTOCOL,
         "units": {"length": "mm", "coefficients": "1/mm", "radiance": "relative to the light's irradiance "
                   "(a white Lambertian surface facing the light has radiance irradiance / pi)"},
-        "scene": {"name": scene.name, "hash": spec_mod.content_hash(scene), "source": spec_mod.source_file(scene)},
+        "scene": {"name": scene.name, "hash": case_mod.content_hash(scene), "source": spec_mod.source_file(scene)},
         "geometry": {"ply": str(ply), "vertex_count": int(len(geom.vertices_mm)), "face_count": int(len(geom.faces)),
                      "bounds_mm": [lo.tolist(), hi.tolist()], "source": geom.source,
                      "winding": "counter-clockwise seen from outside; per-vertex shading normals"},

@@ -30,7 +30,8 @@ from harness.reference.mitsuba import Budget
 from harness.reference.store import DEFAULT as DEFAULT_STORE, ReferenceStore, seconds_to_noise
 from harness.scene import spec as spec_mod, validity
 from harness.scene.case import Case
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene import case as case_mod
 
 
 @dataclass
@@ -285,7 +286,7 @@ def compare_one(a: Against, meth, res) -> tuple[dict, object]:
         "reference_seconds": ref.sidecar.get("seconds"),
         "dipole_noise": a.dip.sidecar.get("relative_noise"),
         "silhouette_pixels": total.silhouette_pixels, "silhouette_policy": "excluded",
-        "scene_hash": a.case.scene_hash if a.case else spec_mod.content_hash(scene), "gl_renderer": res.device,
+        "scene_hash": a.case.scene_hash if a.case else case_mod.content_hash(scene), "gl_renderer": res.device,
         "frame_ms_source": res.sidecar.get("frame_ms_source", "median of 3 frames after 1 warm-up"),
         "metric_parameters": _plain(total.params),
         "versions": _plain({**(res.sidecar.get("versions") or {}), "reference": (ref.sidecar.get("versions") or {})}),

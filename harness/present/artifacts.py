@@ -11,7 +11,7 @@ from harness.core import images, names
 from harness.evaluate import metrics, requirements
 from harness.physics import profiles
 from harness.present import plots, viewer
-from harness.scene import spec as spec_mod
+from harness.scene import case as case_mod
 
 
 def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
@@ -113,7 +113,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
     images.write_exr(out_dir / f"{tag}.flags.exr", np.stack(
         [f.flag.astype(np.float32), f.segment_score.astype(np.float32), f.crossings.astype(np.float32)], -1),
         channels=("flag", "segment_score", "crossings"),
-        attributes={"scene": a.scene.name, "scene_hash": spec_mod.content_hash(a.scene)})
+        attributes={"scene": a.scene.name, "scene_hash": case_mod.content_hash(a.scene)})
     arts["exr:concavity flags"] = out_dir / f"{tag}.flags.exr"
     layers = [{"name": n, "kind": "radiance", "image": im} for n, im, _, _ in shown]
     layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []

@@ -30,7 +30,7 @@ from harness.reference import beams, mitsuba, mitsuba as ref
 from harness.reference.mitsuba_rules import MitsubaSettings, choose_variant, rr_depth
 from harness.reference.mitsuba_scene import _instantiate, origin_shift, scene_dict
 from harness.scene.camera import primary_rays
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
 
 FAR_DISTANCE_SIZES = 1e5   # the emitter sphere's distance in object sizes
 

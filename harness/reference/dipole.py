@@ -22,9 +22,10 @@ from harness.core import settings
 from harness.physics import optics, profiles
 from harness.reference import probe_sampling, straight_path_kernel
 from harness.reference.mitsuba import Reference
-from harness.scene import meshes, spec as spec_mod
+from harness.scene import meshes
 from harness.scene.camera import camera_hits, interp_normals as _interp_normals  # noqa: F401  (re-exported)
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene import case as case_mod
 
 RENDERER_VERSION = "dipole-ref-3"  # 2: the rough boundary's surface lobe, as the TSM; 3: probe sampling, profiles
 
@@ -238,7 +239,7 @@ says how many batches ran.
     mean = stack.mean(0).astype(np.float32)
     var = (stack.var(0, ddof=1) / len(batches)).astype(np.float32)      # variance of the mean
     noise = _relative_noise(mean, var, mask)
-    meta = {"renderer": "dipole", "profile": profile, "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
+    meta = {"renderer": "dipole", "profile": profile, "scene": scene.name, "scene_hash": case_mod.content_hash(scene),
             "material": scene.medium.name, "samples_per_half": per_batch * half,
             "probes_per_pixel_per_half": probes_per_batch * half,
             "spp": (per_batch + probes_per_batch) * len(batches), "batches": len(batches),

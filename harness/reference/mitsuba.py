@@ -42,8 +42,9 @@ from harness.reference.mitsuba_scene import (  # noqa: F401
     origin_shift,
     scene_dict,
 )
-from harness.scene import spec as spec_mod
-from harness.scene.meshes import Geometry, scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene.meshes import Geometry
+from harness.scene import case as case_mod
 
 
 MIN_PASSES = 8   # a budget's passes at least, where its pass size is chosen by the image's size
@@ -107,7 +108,7 @@ def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None, re
     they were, so committed references still match)."""
     import mitsuba as mi
 
-    parts = {"renderer": "mitsuba", "version": RENDERER_VERSION, "scene": spec_mod.content_hash(scene),
+    parts = {"renderer": "mitsuba", "version": RENDERER_VERSION, "scene": case_mod.content_hash(scene),
              "integrator": settings.integrator, "max_depth": settings.max_depth,
              "rr_depth": settings.rr_depth, "sample_emitters": settings.sample_emitters,
              "rfilter": settings.rfilter, "mitsuba": mi.__version__,
@@ -539,7 +540,7 @@ def _meta(scene, settings, acc: Accumulator, seconds: float, noise: float, extra
     import drjit
     import mitsuba as mi
 
-    return {"renderer": "mitsuba", "scene": scene.name, "scene_hash": spec_mod.content_hash(scene),
+    return {"renderer": "mitsuba", "scene": scene.name, "scene_hash": case_mod.content_hash(scene),
             "material": scene.medium.name, "settings": asdict(settings), "spp": acc.spp,
             "resolution": list(scene.camera.resolution),
             "passes": acc.passes, "seeds": acc.seeds, "seconds": seconds, "relative_noise": noise,

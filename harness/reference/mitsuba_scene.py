@@ -10,7 +10,8 @@ import numpy as np
 from harness.core import cache, images
 from harness.reference import refracted_nee
 from harness.reference.mitsuba_rules import MitsubaSettings, choose_settings
-from harness.scene.meshes import Geometry, scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene.meshes import Geometry
 
 
 def origin_shift(geom: Geometry) -> np.ndarray:

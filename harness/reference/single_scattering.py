@@ -20,7 +20,7 @@ import numpy as np
 
 from harness.physics import optics
 from harness.scene.camera import camera_hits
-from harness.scene.meshes import scene_geometry
+from harness.scene.case import scene_geometry
 
 NODES = 16
 

@@ -19,6 +19,7 @@ from harness.reference import dipole, mitsuba, rates
 from harness.reference.accumulate import Accumulator, Reference
 from harness.reference.mitsuba import Budget
 from harness.scene import spec as spec_mod
+from harness.scene import case as case_mod
 
 
 def seconds_to_noise(ref: Reference, target: float) -> float:
@@ -51,7 +52,7 @@ class ReferenceStore:
     def dipole_key(scene, samples: int | None, seed: int = 0, profile: str = "dipole", probes: int | None = None,
                    target_noise: float | None = None) -> str:
         return cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
-                              "scene": spec_mod.content_hash(scene), "samples": samples, "seed": seed,
+                              "scene": case_mod.content_hash(scene), "samples": samples, "seed": seed,
                               "profile": profile, "probes": probes, "target_noise": target_noise})
 
     @property

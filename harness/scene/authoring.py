@@ -8,7 +8,8 @@ import numpy as np
 
 from harness.core import images
 from harness.core.errors import HarnessError
-from harness.scene import meshes, spec
+from harness.scene import spec
+from harness.scene import case as case_mod
 
 
 VIEW_DIRECTION = (0.55, 0.35, 1.0)   # from the camera's target towards it: a three-quarter view from above
@@ -68,7 +69,7 @@ def new_scene(out: Path, *, mesh=None, primitive=None, material="Marble", size_m
     sc = spec.parse(dict(data), out)  # raises SpecError on a bad material name, etc.
     sc._source_dir = out.resolve().parent
     try:   # the mesh must be readable and a closed volume, before anything is written
-        geom = meshes.scene_geometry(sc, require_closed=True)
+        geom = case_mod.scene_geometry(sc, require_closed=True)
     except HarnessError as e:
         raise HarnessError(f"--mesh {mesh}: {e}" if mesh else str(e)) from None
     data["camera"].update(frame_camera(geom.mesh.vertices, fov_deg))

@@ -17,64 +17,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from harness.core import settings
 from harness.core.errors import MeshError, SpecError
 from harness.core.settings import PROJECT_ROOT  # noqa: E402  (re-exported: older imports use meshes.PROJECT_ROOT)
+from harness.scene.mesh_search import GEOMETRY_VERSION, find_mesh, search_path  # noqa: F401
 from harness.scene.mesh_repair import (SLOW_FACES, Bodies, MeshReport, _from_manifold, _manifold,  # noqa: F401
                                        _notice, check, fill_holes_fan, repair)
-
-# Bump when primitive tessellation or shading-normal construction changes: it is part of every
-# scene's content hash, so cached references of the old geometry are not reused.
-GEOMETRY_VERSION = 1
-
-
-def search_path(spec_dir: Path | None = None) -> list[Path]:
-    dirs = []
-    if spec_dir is not None:
-        dirs.append(Path(spec_dir))
-    dirs.append(PROJECT_ROOT / "scenes" / "meshes")
-
-    dirs.extend(settings.mesh_path())
-    return dirs
-
-
-def find_mesh(name: str, spec_dir: Path | None = None) -> Path:
-    """Resolve a mesh name; FileNotFoundError says where it looked and how to fix it."""
-    if not str(name).strip():
-        raise FileNotFoundError("the mesh name is empty; name a mesh file (OBJ/PLY/STL), or use object.primitive")
-    p = Path(name).expanduser()
-    if p.is_absolute():
-        if p.is_file():
-            return p
-        _refuse_non_file(p, str(p))
-        raise FileNotFoundError(f"mesh file {p} does not exist")
-    tried = search_path(spec_dir)
-    for d in tried:
-        if (d / p).is_file():
-            return (d / p).resolve()
-    for d in tried:
-        _refuse_non_file(d / p, repr(name))
-    raise FileNotFoundError(
-        f"mesh {name!r} not found in {', '.join(str(d) for d in tried)}; put it beside the spec "
-        "or add its folder to TSMH_MESH_PATH")
-
-
-def _refuse_non_file(p: Path, shown: str) -> None:
-    """FileNotFoundError naming what `p` is when it exists but is not a regular file: a folder,
-    a device (/dev/zero) or a pipe (reading either would never end or never start)."""
-    import stat
-
-    try:
-        mode = p.stat().st_mode
-    except OSError:
-        return
-    if stat.S_ISDIR(mode):
-        raise FileNotFoundError(f"mesh {shown} is a directory ({p}); name a mesh file (OBJ/PLY/STL) in it")
-    if not stat.S_ISREG(mode):
-        kind = "a pipe" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a socket"
-        where = "" if shown == str(p) else f" ({p})"
-        raise FileNotFoundError(f"mesh {shown}{where} is not a regular file ({kind}); name a mesh file (OBJ/PLY/STL)")
-
 
 # The largest mesh the harness takes: the checks, the TSM's rasterisation and the path tracer's
 # per-face tables grow with it (a 2,003,984-face OBJ took 48 s to check and 198 s for a 16 x 16 TSM
@@ -311,30 +258,10 @@ def _split_smooth(m: trimesh.Trimesh, angle_deg: float = 40.0):
     return np.asarray(sm.vertices, float), np.asarray(sm.faces, np.int64), n
 
 
-_GEOMETRIES: dict = {}     # hash of object + camera, require_closed -> Geometry (the last few, in this process)
-_GEOMETRIES_KEPT = 8
-
-
-def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
-    """Build the scene's object in world space. With require_closed, refuse (MeshError) a mesh
-    that cannot bound a medium, naming the problem and the fix. The same object (by content hash:
-    its resolved spec and its mesh file's bytes) gets the same Geometry back within a process,
-    with its ray-query structures, so that a run reads and builds each mesh once (every material
-    of a scene shares it: the key is the object, the camera and the mesh file). Callers must not
-    modify it."""
-    from harness.scene import spec as spec_mod  # local import: spec depends on meshes
-
-    key = (spec_mod.content_hash(scene, ("object", "camera")), require_closed)
-    hit = _GEOMETRIES.pop(key, None)
-    if hit is None:
-        hit = _build_geometry(scene, require_closed)
-    _GEOMETRIES[key] = hit
-    while len(_GEOMETRIES) > _GEOMETRIES_KEPT:
-        _GEOMETRIES.pop(next(iter(_GEOMETRIES)))
-    return hit
-
-
-def _build_geometry(scene, require_closed: bool) -> Geometry:
+def build_geometry(scene, require_closed: bool = True) -> Geometry:
+    """Build the scene's object in world space, every time (harness.scene.case.scene_geometry
+    keeps the last few per process). With require_closed, refuse (MeshError) a mesh that cannot
+    bound a medium, naming the problem and the fix."""
     obj = scene.object
     if obj.primitive:
         base = primitive(obj.primitive, obj.tube_ratio)

@@ -24,9 +24,6 @@ Example::
 """
 from __future__ import annotations
 
-import functools
-import hashlib
-import json
 import math
 import tomllib
 from pathlib import Path
@@ -37,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 from harness.core import names
 from harness.core.errors import SpecError
 from harness.physics import materials as materials_mod
+from harness.scene import mesh_search
 
 PRIMITIVES = ("sphere", "box", "torus", "u_block", "bowl")
 Vec3 = tuple[float, float, float]
@@ -404,30 +402,6 @@ def source_file(scene: Scene) -> str:
     return scene.source_file
 
 
-@functools.lru_cache(maxsize=64)
-def _file_sha256(path: str, size: int, mtime_ns: int) -> str:
-    """sha256 of a mesh file, read once per (path, size, modification time) in a process: a run
-    hashes each mesh once however many times its scene's hash is asked for."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def content_hash(scene: Scene, parts: tuple[str, ...] | None = None) -> str:
-    """sha256 over the resolved scene (canonical JSON, sorted keys) and the mesh file's bytes.
-    `parts`: only these top-level tables (e.g. ("object", "camera"): what decides the geometry)."""
-    from harness.scene import meshes  # local import: meshes depends on spec
-
-    payload = scene.resolved_dict()
-    if parts is not None:
-        payload = {k: v for k, v in payload.items() if k in parts}
-    payload["geometry_version"] = meshes.GEOMETRY_VERSION  # tessellation of primitives, normals
-    if scene.object.mesh and "object" in payload:
-        path = meshes.find_mesh(scene.object.mesh, source_dir(scene))
-        st = path.stat()
-        payload["object"]["mesh"] = _file_sha256(str(path.resolve()), st.st_size, st.st_mtime_ns)
-    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
 def _loc(loc) -> str:
     def field_part(p) -> bool:
         t = str(p)
@@ -499,10 +473,8 @@ def load(path: str | Path, *, check_mesh: bool = True) -> Scene:
     scene._source_dir = path.parent.resolve()
     scene._source_file = path
     if check_mesh and scene.object.mesh:
-        from harness.scene import meshes
-
         try:
-            meshes.find_mesh(scene.object.mesh, path.parent)
+            mesh_search.find_mesh(scene.object.mesh, path.parent)
         except FileNotFoundError as e:
             raise SpecError(path, [("object.mesh", str(e))]) from None
     return scene

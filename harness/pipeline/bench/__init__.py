@@ -6,7 +6,8 @@ import time
 
 from harness.scene import spec
 from harness.scene.camera import camera_hits
-from harness.scene.meshes import find_mesh, scene_geometry
+from harness.scene.case import scene_geometry
+from harness.scene.mesh_search import find_mesh
 from tsm_gl.variant_files import resolve as get_variant
 
 PAPER_FPS = {"Simple Cube": 99.7, "Horse-100k": 10.0, "Bunny-70k": 11.9}

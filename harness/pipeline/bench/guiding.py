@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from harness.pipeline.bench.integrator import _common_mask, _pass_stats, _setup, _with_config
+from harness.pipeline.bench.measure import _common_mask, _pass_stats, _setup, _with_config
 from harness.reference import refracted_nee
 
 

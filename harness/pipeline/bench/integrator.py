@@ -29,37 +29,11 @@ import time
 import numpy as np
 
 from harness.core import settings
-from harness.core.errors import HarnessError
 from harness.reference import mitsuba, refracted_nee
-from harness.scene import spec as spec_mod
+from harness.pipeline.bench import guiding as bench_guiding
+from harness.pipeline.bench.measure import _common_mask, _pass_stats, _setup, _timed, _with_config, _z
 
 BRUTE_FORCE_MAX_ENTRIES = 1000   # beyond this the one-cell loop takes minutes per render (the sphere's 10,238: 144 s)
-
-
-def _setup(scene_path, material: str, resolution: int | None):
-    sc = spec_mod.load(scene_path).with_material(material)
-    if resolution:
-        sc = sc.with_resolution(resolution)
-    st = mitsuba.choose_settings(sc)
-    if st.integrator != refracted_nee.NAME:
-        raise HarnessError(f"{scene_path}: boundary kind {sc.boundary.kind!r} is rendered by stock Mitsuba "
-                           f"({st.integrator}); `tsmh bench --integrator` measures the smooth-dielectric integrator "
-                           "(set [boundary] kind = \"smooth_dielectric\")")
-    mi = mitsuba.set_variant(st.variant, st.integrator)
-    return sc, mi, mitsuba.scene_dict(sc, st)
-
-
-def _with_config(d: dict, **updates):
-    """The Mitsuba scene of dict `d` with its integrator's config updated (production fields or
-    diagnostics, `refracted_nee.config_with`: a part switched off)."""
-    return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=refracted_nee.config_with(
-        d["integrator"]["config"], **updates))))
-
-
-def _timed(mi, scene, spp: int, seed: int):
-    t0 = time.perf_counter()
-    img = np.asarray(mi.render(scene, spp=spp, seed=seed), np.float64)
-    return img, time.perf_counter() - t0
 
 
 def grids(scene_path, material: str, spp: int = 64, resolution: int = 32, finer: int = 132, rounds: int = 5,
@@ -221,34 +195,6 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     return list(out.values())
 
 
-def _z(row, base) -> list:
-    """z of the difference of two rows' mean per channel (their standard errors combined)."""
-    return ((np.array(row["mean_rgb"]) - base["mean_rgb"])
-            / np.sqrt(np.square(row["stderr_rgb"]) + np.square(base["stderr_rgb"]) + 1e-300)).tolist()
-
-
-def _common_mask(*image_lists) -> np.ndarray:
-    """The object pixels of configurations compared with each other: every pixel that any of them
-    lit. Each configuration's own mask would drop a different few dim edge pixels (a pixel whose
-    rare paths all missed), and the means over different pixels differ by more than their noise."""
-    return np.logical_or.reduce([np.stack(imgs).mean(0).max(-1) > 0 for imgs in image_lists])
-
-
-def _pass_stats(imgs, ts, mask=None) -> dict:
-    """Mean per channel with its standard error over independent passes, the relative noise of
-    one pass (RMS per-pixel std. dev. / mean, object pixels: the references' definition) and the
-    median seconds per pass. mask: the object pixels (default: those these passes lit; give the
-    same mask to configurations that are compared, `_common_mask`)."""
-    stack = np.stack(imgs)
-    m = stack.mean(0)
-    mask = m.max(-1) > 0 if mask is None else mask
-    means = stack[:, mask].mean(1)
-    noise = float(np.sqrt(stack.var(0, ddof=1)[mask].mean()) / m[mask].mean())
-    return {"mean_rgb": means.mean(0).tolist(), "stderr_rgb": (means.std(0, ddof=1) / np.sqrt(len(imgs))).tolist(),
-            "noise_per_pass": noise, "seconds_per_pass": float(np.median(ts)),
-            "noise2_seconds": noise ** 2 * float(np.median(ts))}
-
-
 def channels(scene_path, material: str, spp: int = 16, resolution: int = 32, passes: int = 30, pilot: int = 4,
              log=print) -> list[dict]:
     """Uniform free-flight channel probabilities against the ones a job chooses from its pilot
@@ -392,8 +338,6 @@ def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = Non
 
 def guiding(scene_path, material: str, **kw) -> list[dict]:
     """Guided camera walks against classical ones (harness/pipeline/bench/guiding.py)."""
-    from harness.pipeline.bench import guiding as bench_guiding
-
     return bench_guiding.guiding(scene_path, material, **kw)
 
 
