@@ -34,7 +34,7 @@ def _tiny_report(tmp_path, monkeypatch=None):
     suite.write_text('scenes = ["tiny.toml"]\nvariants = ["paper", "tsm_256"]\nreference_spp = 32\ndipole_samples = 500\n'
                      '[[renderers]]\nname = "ssss"\n'
                      'command = "{python} -m harness.methods.examples.ssss_blur {scene_json} {out_exr} {out_json}"\n')
-    return report.run(str(suite), tmp_path / "rep", tmp_path / "h.sqlite", progress=False, log=lambda *a: None)
+    return report.run(str(suite), tmp_path / "rep", report.Gating(tmp_path / "h.sqlite"), progress=False, log=lambda *a: None)
 
 
 @pytest.mark.gl

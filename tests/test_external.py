@@ -135,8 +135,8 @@ def test_ssss_on_a_half_space_matches_the_closed_form(tmp_path, eta, theta_deg):
 def test_external_command_appears_with_every_field_of_a_builtin(tmp_path, gl):
     scene = _scene_file(tmp_path)
     r = external.ExternalRenderer("ssss", EXAMPLE_CMD, 120)
-    res = compare.run([str(scene)], ["paper", "ssss"], None, "dipole", tmp_path / "out", dipole_samples=2000,
-                      progress=False, log=lambda *a: None, renderers={"ssss": r})
+    res = compare.run([str(scene)], ["paper", "ssss"], None, compare.Options(
+        "dipole", tmp_path / "out", dipole_samples=2000, progress=False, log=lambda *a: None, renderers={"ssss": r}))
     assert not res.failures
     paper, ext = res.records
     assert ext["variant"] == "ssss" and ext["method_kind"] == "external" and paper["method_kind"] == "tsm"
@@ -391,8 +391,8 @@ def test_plugin_entry_point_is_a_method(monkeypatch, tmp_path, gl):
                         else real(**kw))
     m = methods.resolve("ssss_inproc")
     assert m.kind == "plugin"
-    res = compare.run([str(_scene_file(tmp_path))], ["ssss_inproc"], None, "dipole", None, dipole_samples=1000,
-                      progress=False, log=lambda *a: None)
+    res = compare.run([str(_scene_file(tmp_path))], ["ssss_inproc"], None, compare.Options(
+        "dipole", dipole_samples=1000, progress=False, log=lambda *a: None))
     assert res.records[0]["method_kind"] == "plugin" and res.records[0]["flip"] is not None
 
 
@@ -485,8 +485,8 @@ def test_a_failing_tsm_variant_is_a_reported_failure_and_the_run_goes_on(tmp_pat
         return real(scene, variant)
 
     monkeypatch.setattr(tsm, "render", flaky)
-    res = compare.run([str(_scene_file(tmp_path))], ["paper", "tsm_256", "fastest"], None, "dipole", None,
-                      dipole_samples=1000, progress=False, log=lambda *a: None)
+    res = compare.run([str(_scene_file(tmp_path))], ["paper", "tsm_256", "fastest"], None, compare.Options(
+        "dipole", dipole_samples=1000, progress=False, log=lambda *a: None))
     assert [r["variant"] for r in res.records] == ["paper", "fastest"]
     assert len(res.failures) == 1 and res.failures[0]["variant"] == "tsm_256"
     assert "GL_OUT_OF_MEMORY" in res.failures[0]["error"]

@@ -246,7 +246,7 @@ def test_the_class_reference_shows_as_viewer_layers_that_add_up_to_it():
     sc = spec.load(ROOT / "scenes" / "sphere.toml")
     ref = requirements.cached_class_reference(sc)
     assert ref is not None, "the committed sphere/Marble class reference is missing"
-    layers = requirements.class_layers(sc, (64, 96))
+    layers = requirements.class_layers(ref, (64, 96))
     assert [l["name"] for l in layers] == [f"class {n}" for n in ref.paths["names"]]
     assert all(l["image"].shape == (64, 96, 3) and "class reference" in l["label"] for l in layers)
     total = np.sum([l["image"] for l in layers], axis=0)

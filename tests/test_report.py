@@ -278,7 +278,7 @@ def test_compare_plans_before_any_rendering(tmp_path, tiny_suite, monkeypatch):
     scene = tiny_suite.parent / "tiny.toml"
     for variants, mats in ((["paper", "nope"], None), (["paper"], ["Skin1", "Nope"])):
         with pytest.raises(HarnessError):
-            compare.run([str(scene)], variants, mats, "mitsuba", tmp_path / "o")
+            compare.run([str(scene)], variants, mats, compare.Options("mitsuba", tmp_path / "o"))
 
 
 def test_references_build_renders_a_suite_into_a_folder(tmp_path, tiny_suite):

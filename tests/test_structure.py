@@ -155,12 +155,42 @@ def test_a_compare_run_reads_and_hashes_each_mesh_once(tmp_path, gl, monkeypatch
     real_load = meshes.load_file
     monkeypatch.setattr(meshes, "load_file", lambda p: loads.append(p) or real_load(p))
     before = case._file_sha256.cache_info().misses
-    res = compare.run([str(tmp_path / "ball.toml")], ["paper", "fastest"], ["Skin1", "Marble"], "dipole", None,
-                      dipole_samples=300, progress=False, log=lambda *a: None)
+    res = compare.run([str(tmp_path / "ball.toml")], ["paper", "fastest"], ["Skin1", "Marble"], compare.Options(
+        "dipole", dipole_samples=300, progress=False, log=lambda *a: None))
     assert len(res.records) == 4 and not res.failures
     assert len(loads) == 1, loads
     assert case._file_sha256.cache_info().misses - before == 1
     assert len({r["scene_hash"] for r in res.records}) == 2     # one per material
+
+
+def test_a_compare_run_reads_each_reference_once(tmp_path, gl, monkeypatch):
+    """One `compare` reads each stored reference once however many steps ask for it (the plan's
+    estimate, the check of what to render, the case's references, its profile ladder, each
+    method's own model): the second run over a cached path-traced reference opens every entry
+    file once."""
+    import collections
+
+    from harness.core import cache
+    from harness.pipeline import compare
+    from harness.reference.mitsuba import Budget
+    from harness.reference.store import ReferenceStore
+
+    (tmp_path / "s.toml").write_text('[object]\nprimitive = "sphere"\nsize_mm = 10.0\n[material]\npreset = "Skin1"\n'
+                                     '[camera]\nresolution = [16, 16]\n')
+    opts = compare.Options("mitsuba", budget=Budget(spp=32, spp_per_pass=16), dipole_samples=300, progress=False,
+                           log=lambda *a: None, store=ReferenceStore(tmp_path / "cache"))
+    compare.run([str(tmp_path / "s.toml")], ["paper", "fastest"], None, opts)      # renders and stores them
+    opened = collections.Counter()
+    real = cache.np.load
+    monkeypatch.setattr(cache.np, "load", lambda f, **kw: opened.update(["entry"]) or real(f, **kw))
+    reads = collections.Counter()
+    real_load = cache.load
+    monkeypatch.setattr(cache, "load", lambda key, root=None, shapes=None: (
+        reads.update([key]) if root is not None and (root / f"{key}.npz").exists() else None) or real_load(key, root, shapes))
+    res = compare.run([str(tmp_path / "s.toml")], ["paper", "fastest"], None, opts)
+    assert len(res.records) == 2 and not res.failures and res.records[0]["reference"] == "mitsuba"
+    assert reads and max(reads.values()) == 1, reads
+    assert opened["entry"] == len(reads)      # no entry file opened behind the store's back
 
 
 def test_the_record_schema_is_generated_from_the_record_model():

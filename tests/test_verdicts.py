@@ -354,10 +354,12 @@ def test_a_method_that_adds_single_scattering_is_measured_against_its_own_model(
 
     from harness.methods import registry
     from harness.reference.store import ReferenceStore
+    from harness.scene.case import Case
     from tests.conftest import tiny_sphere
 
     sc = tiny_sphere("Ketchup", 20, boundary="smooth_dielectric")
-    a = compare.against(ReferenceStore(tmp_path), sc, "dipole", None, 4000, False, False, lambda *_: None)
+    a = compare.against(Case.of(sc), compare.Options("dipole", dipole_samples=4000, render_missing=False, progress=False,
+                                                      log=lambda *_: None, store=ReferenceStore(tmp_path)))
     mask = a.coverage >= 0.5
     dip_sum = a.dip.mean[..., :3][mask].sum(0)
     off = {}

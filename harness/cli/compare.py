@@ -51,10 +51,12 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     for f in (json_out, csv_out):
         if f:
             images.check_writable(Path(f))
+    from harness.pipeline import compare
+
     res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
-                    [m for m in materials.split(",") if m] or None, reference, folder,
-                    reference_budget(spp, time_budget, seed, force),
-                    log=click.echo, dry_run=dry_run, probe=probe)
+                    [m for m in materials.split(",") if m] or None, folder,
+                    compare.Options(reference, budget=reference_budget(spp, time_budget, seed, force),
+                                    log=click.echo, probe=probe), dry_run=dry_run)
     if res is None:
         return
     if json_out:
@@ -210,9 +212,9 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     names = _method_names(variants, renderers)
     out_dir = _output_folder(out_dir, force, {"--json": json_out, "--junit": junit_out, "--csv": csv_out})
     if dry_run:
-        compare.dry_run(scene_files, names, mats, reference, reference_budget(spp, time_budget, seed, force),
-                        renderers, Path.cwd(), log=click.echo, executor=_executor(cluster) if cluster else None,
-                        probe=probe)
+        compare.dry_run(scene_files, names, mats, compare.Options(
+            reference, budget=reference_budget(spp, time_budget, seed, force), renderers=renderers,
+            base_dir=Path.cwd(), log=click.echo, executor=_executor(cluster) if cluster else None, probe=probe))
         return
     # compare.plan checks scenes, materials, variants and --out before any work; the files
     # only this command writes are checked here
@@ -225,9 +227,9 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
         ladder_names = prof.parse_models(ladder) if ladder else None
     except ValueError as e:
         raise HarnessError(f"--profiles: {e}") from None
-    res = compare.run(scene_files, names, mats, reference, Path(out_dir),
-                      reference_budget(spp, time_budget, seed, force), render_missing=not no_render_missing,
-                      executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd(), profiles=ladder_names)
+    res = compare.run(scene_files, names, mats, compare.Options(
+        reference, Path(out_dir), reference_budget(spp, time_budget, seed, force), render_missing=not no_render_missing,
+        executor=_executor(cluster), renderers=renderers, base_dir=Path.cwd(), profiles=tuple(ladder_names or ())))
     _print_tables(res.records)
     _write_compare_outputs(res, json_out, out_dir, csv_out)
     _print_references(res.records)

@@ -50,14 +50,14 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
         from harness.pipeline import compare, suite as suite_mod
 
         s = suite_mod.load_suite(suite)
-        compare.dry_run(s.scenes, s.variants, s.materials or None, "mitsuba",
-                        report.suite_budget(s, time_budget, seed, force), s.renderers, s.base_dir, log=click.echo,
-                        executor=_executor(cluster) if cluster else None, probe=probe)
+        compare.dry_run(s.scenes, s.variants, s.materials or None, compare.Options(
+            "mitsuba", budget=report.suite_budget(s, time_budget, seed, force), renderers=s.renderers,
+            base_dir=s.base_dir, log=click.echo, executor=_executor(cluster) if cluster else None, probe=probe))
         return
 
     ex = _executor(cluster)
-    r = report.run(suite, Path(out_dir) if out_dir else None, Path(history_path) if history_path else None,
-                   accept, baseline, tolerance, executor=ex, require_baseline=require_baseline,
+    gating = report.Gating(Path(history_path) if history_path else None, accept, baseline, tolerance, require_baseline)
+    r = report.run(suite, Path(out_dir) if out_dir else None, gating, executor=ex,
                    budget=report.suite_budget(suite, time_budget, seed, force))
     for reg in r["regressions"]:
         click.echo(f"REGRESSION {reg['scene']}/{reg['material']}/{reg['variant']} {reg['metric']}: "

@@ -29,23 +29,27 @@ def class_scene(scene, resolution: int = CLASS_RESOLUTION):
 
 def cached_shares(scene, tolerance: float = 0.05, root=None, geom=None) -> dict | None:
     """The light-path classes of `scene` from a cached or committed class reference (class_scene,
-    with its classes), as {"resolution", "spp", "relative_noise", "tolerance", "classes": {name:
-    {share, stderr, required}}}; None when there is none (nothing is rendered). geom: the scene's
-    geometry when the caller has it (the class scene has the same object: no second mesh read)."""
-    ref = cached_class_reference(scene, root, geom)
+    with its classes), as `shares_document` says; None when there is none (nothing is rendered).
+    geom: the scene's geometry when the caller has it (the class scene has the same object: no
+    second mesh read)."""
+    return shares_document(cached_class_reference(scene, root, geom), tolerance)
+
+
+def shares_document(ref, tolerance: float = 0.05) -> dict | None:
+    """A class reference's shares as {"resolution", "spp", "relative_noise", "tolerance",
+    "classes": {name: {share, stderr, required}}} (None for no reference)."""
     if ref is None:
         return None
     shares = class_shares(ref)
-    return {"resolution": list(class_scene(scene).camera.resolution), "spp": int(ref.sidecar["spp"]),
+    return {"resolution": [int(ref.mean.shape[1]), int(ref.mean.shape[0])], "spp": int(ref.sidecar["spp"]),
             "relative_noise": ref.sidecar.get("relative_noise"), "tolerance": float(tolerance),
             "classes": {n: dict(v, required=verdict(v["share"], v["stderr"], tolerance)) for n, v in shares.items()}}
 
 
-def class_layers(scene, shape: tuple[int, int], root=None, geom=None) -> list[dict]:
-    """The cached class reference's images as viewer layers at the case's (H, W) `shape` (nearest
-    pixel: the class reference is smaller), one per class, labelled with where they come from;
-    [] when none is cached."""
-    ref = cached_class_reference(scene, root, geom)
+def class_layers(ref, shape: tuple[int, int]) -> list[dict]:
+    """A class reference's images as viewer layers at the case's (H, W) `shape` (nearest pixel:
+    the class reference is smaller), one per class, labelled with where they come from; [] for
+    no reference."""
     if ref is None:
         return []
     h, w = shape
@@ -58,24 +62,11 @@ def class_layers(scene, shape: tuple[int, int], root=None, geom=None) -> list[di
 
 
 def cached_class_reference(scene, root=None, geom=None):
-    """The cached or committed class reference of `scene` (a Reference with `paths`), or None."""
-    from harness.core import cache
-    from harness.reference import mitsuba
-    from harness.reference.accumulate import Accumulator, Reference
+    """The cached or committed class reference of `scene` (a Reference with `paths`), or None
+    (the reference store's `class_reference`, which owns its key and its read)."""
+    from harness.reference.store import ReferenceStore
 
-    sc = class_scene(scene)
-    try:
-        st = mitsuba.with_path_classes(sc, mitsuba.choose_settings(sc))
-        hit = cache.load(mitsuba.cache_key(sc, st, geom), root, shapes=mitsuba.accumulator_shapes(sc))
-    except Exception:   # a boundary without classes, an unreadable entry: no classes to show
-        return None
-    if hit is None or mitsuba.PATHS_PREFIX + "s1" not in hit[0]:
-        return None
-    acc = Accumulator.from_arrays(hit[0])
-    paths = Accumulator.from_arrays(mitsuba.unprefixed(hit[0]))
-    return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), dict(hit[1], spp=int(acc.spp)),
-                     {"names": list(hit[1].get("path_classes") or mitsuba.refracted_nee.PATH_CLASSES),
-                      "mean": paths.mean(), "variance": paths.variance_of_mean()})
+    return ReferenceStore(root).class_reference(class_scene(scene), geom)
 
 
 def verdict(share, stderr, tolerance: float, z: float = Z_DECIDE) -> list:

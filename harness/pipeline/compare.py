@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from harness.evaluate.ranking import mark_pareto, mark_rank_disagreement
 from harness.evaluate.split import (HIGH_ERROR_FLIP, approx_fields, ladder_profiles, ladder_table, method_profile, own_model,
                                     signed_stderr, signed_with_stderr, split_fields)
 from harness.methods import external, registry as methods_mod
-from harness.physics import materials as materials_mod, profiles
+from harness.physics import materials as materials_mod
 from harness.pipeline import method_costs
 from harness.present.artifacts import write_method_artifacts, write_scene_artifacts
 from harness.reference.mitsuba import Budget
@@ -39,6 +40,37 @@ class CompareResult:
     records: list = field(default_factory=list)
     artifacts: dict = field(default_factory=dict)   # (scene, material) -> {name: path}
     failures: list = field(default_factory=list)    # {scene, material, variant, error}: a method that failed
+
+
+@dataclass(frozen=True)
+class Options:
+    """How a comparison runs, apart from what it compares (the scenes, methods and materials).
+
+    reference: "mitsuba" (the path tracer, the dipole where it is missing and not rendered) or
+    "dipole"; out_dir: where artefacts go (None: records only); budget: the path-traced
+    references' (harness/reference/budget.py); dipole_samples: the straight-path integrals'
+    samples (None: to their target noise); render_missing: render missing references (else the
+    dipole stands in); progress and log: bars and lines for a person; executor: where reference
+    passes run (harness.core.executor; None: this process); renderers: external renderers
+    declared by name; base_dir: where relative method files are found; store: the reference
+    store; profiles: extra profiles for the ladder; probe: dry runs probe each scene to estimate."""
+
+    reference: str = "mitsuba"
+    out_dir: Path | None = None
+    budget: Budget | None = None
+    dipole_samples: int | None = None
+    render_missing: bool = True
+    progress: bool = True
+    log: Callable = print
+    executor: object = None
+    renderers: dict | None = None
+    base_dir: Path | None = None
+    store: ReferenceStore = DEFAULT_STORE
+    profiles: tuple = ()
+    probe: bool = False
+
+    def with_(self, **changes) -> "Options":
+        return replace(self, **changes)
 
 
 def _materials(scene, materials):
@@ -69,17 +101,16 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
     return pairs, meths
 
 
-def dry_run(scene_paths, variants, materials, reference: str = "mitsuba", budget=None, renderers=None,
-            base_dir=None, store: "ReferenceStore | None" = None, log=print, executor=None,
-            probe: bool = False) -> list[dict]:
+def dry_run(scene_paths, variants, materials, options: Options = Options()) -> list[dict]:
     """The plan and its cost, without rendering a reference or a method: every scene x material
     with its methods, whether its Mitsuba reference is cached (spp, noise) or to render, and the
     estimated seconds (from its cached entry's own rate, else the stored references' rates, or
     with `probe` a probe of a few small passes on the scene, which is then all that is
     rendered). Checks everything `plan` checks. Returns the rows."""
-    store = store or DEFAULT_STORE
-    budget = budget or Budget()
-    cases, meths = plan(scene_paths, variants, materials, None, renderers, base_dir)
+    o = options
+    store, reference, log, executor, probe = o.store.for_one_run(), o.reference, o.log, o.executor, o.probe
+    budget = o.budget or Budget()
+    cases, meths = plan(scene_paths, variants, materials, None, o.renderers, o.base_dir)
     wanted = [c.scene for c in cases]
     log(f"plan: {len(wanted)} scene x material, {len(meths)} method(s): {', '.join(m.name for m in meths)}; "
         f"reference: {reference}")
@@ -168,6 +199,7 @@ class Against:
     ladder_rows: list = field(default_factory=list)   # per profile: FLIP and signed error against the path tracer
     own_models: dict = field(default_factory=dict)    # "<profile>+single" -> that integral plus single scattering
     exact_local: np.ndarray | None = None             # the exact profile's local image (split.geometry_by_class)
+    class_ref: object | None = None                   # the small reference by light-path class, when one is stored
 
     @property
     def ref(self):
@@ -182,12 +214,12 @@ class Against:
         return f"{self.scene.name}-{self.scene.medium.name}"
 
 
-def ensure_references(store: ReferenceStore, scenes, reference, budget, render_missing, executor, progress,
-                      log) -> float | None:
+def ensure_references(scenes, o: Options) -> float | None:
     """Render the missing Mitsuba references, all in one fan-out, before any comparison. Returns
     the seconds the plan estimated for them (0 when none was missing; None where one's time was
     unknown)."""
-    if reference != "mitsuba" or not render_missing:
+    store, budget, log = o.store, o.budget, o.log
+    if o.reference != "mitsuba" or not o.render_missing:
         return 0.0
     store.check_requests(scenes, budget, budget.force if budget else False)
     rows = store.estimate(scenes, budget)
@@ -198,27 +230,30 @@ def ensure_references(store: ReferenceStore, scenes, reference, budget, render_m
         for r in rows:
             log(f"  {r['scene']}/{r['material']}: {r['have_spp']:,} -> {r['want_spp']:,} spp, "
                 + (f"about {ranking.duration_text(r['seconds'])} (from {r['how']})" if r["seconds"] is not None else r["how"]))
-    n = store.render_missing(scenes, budget, executor, progress)
+    n = store.render_missing(scenes, budget, o.executor, o.progress)
     if n:
         log(f"rendered {n} missing Mitsuba reference(s)")
     return None if any(r["seconds"] is None for r in rows) else float(sum(r["seconds"] for r in rows))
 
 
-def against(store: ReferenceStore, scene, reference, budget, dipole_samples, render_missing, progress, log,
-            ladder=None, case: Case | None = None) -> Against:
-    case = case or Case.of(scene)
+def against(case: Case, o: Options, ladder=None) -> Against:
+    """Everything one case's methods are measured against: the references (the dipole's integral
+    and, by `o.reference`, the path tracer's), their noise floors, the profile ladder, the
+    concavity flags and the validity notes."""
+    store, budget, dipole_samples, progress, log = o.store, o.budget, o.dipole_samples, o.progress, o.log
     scene, geom, cov = case.scene, case.geometry, case.coverage
     if not (cov >= 0.5).any():
         W, H = scene.camera.resolution
         raise SpecError(scene.source_file, [(
             "camera", f"the object covers no pixel of the {W} x {H} image (largest coverage {float(cov.max()):.0%}): "
                       "nothing to compare; raise camera.resolution, narrow fov_deg or aim target_mm at the object")])
-    valid = dict(validity.diffusion_validity(scene, geom), path_classes=requirements.cached_shares(scene, geom=geom))
+    class_ref = store.class_reference(requirements.class_scene(scene), geom)
+    valid = dict(validity.diffusion_validity(scene, geom), path_classes=requirements.shares_document(class_ref))
     for n in valid["notes"]:
         log(f"{scene.name}/{scene.medium.name}: {n}")
     dip = store.dipole(scene, dipole_samples, progress=progress)
-    mit = store.mitsuba(scene, budget, render_missing, progress) if reference == "mitsuba" else None
-    if mit is None and reference == "mitsuba":
+    mit = store.mitsuba(scene, budget, o.render_missing, progress) if o.reference == "mitsuba" else None
+    if mit is None and o.reference == "mitsuba":
         log(f"{scene.name}/{scene.medium.name}: no cached Mitsuba reference and rendering disabled; using dipole")
     ref = mit if mit is not None else dip
     floor = metrics.noise_floor(*ref.halves, coverage=cov, samples=ref.sidecar.get("spp"), what=f"{ref_label(mit)} reference")
@@ -226,7 +261,7 @@ def against(store: ReferenceStore, scene, reference, budget, dipole_samples, ren
                  if ref is not dip else floor)
     model = metrics.compare(dip.mean, mit.mean, names=("dipole", "mitsuba"), coverage=cov) if mit is not None else None
     a = Against(scene, geom, dip, mit, cov, floor, dip_floor, model, concavity.compute(scene, geom), valid,
-                case=case)
+                case=case, class_ref=class_ref)
     if mit is not None:
         a.ladder = {"dipole": dip}
         for p in ladder_profiles(ladder):
@@ -306,74 +341,77 @@ def undefined_metrics_reason(total, scene) -> str | None:
     return f"SSIM: {und}" if und else None
 
 
-def run(scene_paths, variants=("paper",), materials=None, reference: str = "mitsuba",
-        out_dir: Path | None = None, budget: Budget | None = None, dipole_samples: int | None = None,
-        render_missing: bool = True, progress: bool = True, log=print, executor=None,
-        renderers: dict | None = None, base_dir: Path | None = None, store: ReferenceStore = DEFAULT_STORE,
-        profiles=None) -> CompareResult:
+def run(scene_paths, variants=("paper",), materials=None, options: Options = Options()) -> CompareResult:
     """plan -> ensure_references -> per (scene, material): against, then per method: render,
     compare_one, write_method_artifacts; write_scene_artifacts.
 
     `variants` are method names (harness.methods.registry: TSM variants, variant files, renderers
-    declared in `renderers` {name: ExternalRenderer}, plugins). `executor` (harness.core.executor)
-    runs the missing Mitsuba references' passes; the local default renders them in this
-    process. A method that fails is recorded in `failures` and the rest of the run goes on."""
-    cases, meths = plan(scene_paths, variants, materials, out_dir, renderers, base_dir)
+    declared in `options.renderers` {name: ExternalRenderer}, plugins). `options.executor`
+    (harness.core.executor) runs the missing Mitsuba references' passes; the local default
+    renders them in this process. A method that fails is recorded in `failures` and the rest of
+    the run goes on. Each reference is read once in the run (the store's `for_one_run`)."""
+    o = options.with_(store=options.store.for_one_run(), out_dir=Path(options.out_dir) if options.out_dir else None)
+    cases, meths = plan(scene_paths, variants, materials, o.out_dir, o.renderers, o.base_dir)
     out = CompareResult()
-    out_dir = Path(out_dir) if out_dir else None
-    costs = references_then_costs(store, cases, meths, reference, budget, render_missing, executor, progress, log)
+    costs = references_then_costs(cases, meths, o)
     for n_done, case in enumerate(cases):
-        scene = case.scene
-        t_scene = time.perf_counter()
-        built = not integrals_cached(store, scene, dipole_samples)
-        a = against(store, scene, reference, budget, dipole_samples, render_missing, progress, log,
-                    ladder_profiles(list(profiles or []) + [method_profile(m) for m in meths]) if profiles else None,
-                    case=case)
-        pixels = scene.camera.resolution[0] * scene.camera.resolution[1]
-        costs.case(pixels, time.perf_counter() - t_scene, built, reference)
-        arts, shown, recs = {}, [], []
-        for meth in meths:
-            t_meth = time.perf_counter()
-            try:
-                res, cov_check = _render_method(meth, scene, a)
-            except MethodError as e:
-                log(f"{a.tag}: {e}")
-                out.failures.append({"scene": scene.name, "material": scene.medium.name, "variant": meth.name,
-                                     "error": e.what, "stderr_tail": e.stderr_tail})
-                continue
-            rec, total = compare_one(a, meth, res)
-            if rec["metrics_undefined"] and meth is meths[0]:
-                log(f"{a.tag}: metrics undefined: {rec['metrics_undefined']}")
-            rec["coverage_check"] = cov_check   # external renderers: their coverage against the scene's
-            if cov_check is not None and cov_check.get("note"):
-                log(f"{a.tag}: renderer {meth.name}: {cov_check['note']}")
-            recs.append(rec)
-            shown.append((meth.name, res.image, total.maps["flip"], total.params["flip"]))
-            if out_dir:
-                m_arts = write_method_artifacts(a, meth, res, total, out_dir)
-                rec["maps"] = {k: str(v) for k, v in m_arts.items() if k.startswith(("exr:", "flip:", "strip:"))}
-                arts.update(m_arts)
-            costs.method(meth.name, meth.kind, pixels, time.perf_counter() - t_meth)
-        mark_pareto(recs)
-        mark_rank_disagreement(recs)
-        out.records += recs
-        if out_dir and recs:
-            arts.update(write_scene_artifacts(a, recs, shown, out_dir))
-        out.artifacts[(scene.name, scene.medium.name)] = arts
-        if progress:
-            log(f"[{n_done + 1}/{len(cases)}] {a.tag}: {len(recs)} of {len(meths)} method(s) compared against "
-                f"{a.ref_name} in {time.perf_counter() - t_scene:.1f} s")
+        n_recs, ref_name, seconds = _one_case(case, meths, o, costs, out)
+        if o.progress:
+            o.log(f"[{n_done + 1}/{len(cases)}] {case.tag}: {n_recs} of {len(meths)} method(s) compared against "
+                  f"{ref_name} in {seconds:.1f} s")
+        o.store.done_with(case.scene, o.budget)
     costs.save()
     return out
 
 
-def references_then_costs(store, cases, meths, reference, budget, render_missing, executor, progress, log):
+def _one_case(case: Case, meths, o: Options, costs, out: CompareResult) -> tuple[int, str, float]:
+    """One case: its integrals and references (`against`), then each method rendered, measured,
+    recorded and written; the case's rankings and artefacts last. Returns (records made, the
+    reference's name, seconds)."""
+    scene = case.scene
+    t_scene = time.perf_counter()
+    built = not integrals_cached(o.store, scene, o.dipole_samples)
+    a = against(case, o, ladder_profiles(list(o.profiles) + [method_profile(m) for m in meths]) if o.profiles else None)
+    pixels = scene.camera.resolution[0] * scene.camera.resolution[1]
+    costs.case(pixels, time.perf_counter() - t_scene, built, o.reference)
+    arts, shown, recs = {}, [], []
+    for meth in meths:
+        t_meth = time.perf_counter()
+        try:
+            res, cov_check = _render_method(meth, scene, a)
+        except MethodError as e:
+            o.log(f"{a.tag}: {e}")
+            out.failures.append({"scene": scene.name, "material": scene.medium.name, "variant": meth.name,
+                                 "error": e.what, "stderr_tail": e.stderr_tail})
+            continue
+        rec, total = compare_one(a, meth, res)
+        if rec["metrics_undefined"] and meth is meths[0]:
+            o.log(f"{a.tag}: metrics undefined: {rec['metrics_undefined']}")
+        rec["coverage_check"] = cov_check   # external renderers: their coverage against the scene's
+        if cov_check is not None and cov_check.get("note"):
+            o.log(f"{a.tag}: renderer {meth.name}: {cov_check['note']}")
+        recs.append(rec)
+        shown.append((meth.name, res.image, total.maps["flip"], total.params["flip"]))
+        if o.out_dir:
+            m_arts = write_method_artifacts(a, meth, res, total, o.out_dir)
+            rec["maps"] = {k: str(v) for k, v in m_arts.items() if k.startswith(("exr:", "flip:", "strip:"))}
+            arts.update(m_arts)
+        costs.method(meth.name, meth.kind, pixels, time.perf_counter() - t_meth)
+    mark_pareto(recs)
+    mark_rank_disagreement(recs)
+    out.records += recs
+    if o.out_dir and recs:
+        arts.update(write_scene_artifacts(a, recs, shown, o.out_dir))
+    out.artifacts[(scene.name, scene.medium.name)] = arts
+    return len(recs), a.ref_name, time.perf_counter() - t_scene
+
+
+def references_then_costs(cases, meths, o: Options):
     """The missing references rendered (ensure_references), under the clock of the run's cost
     recorder, which also keeps what a dry run would have planned, so later plans say how they held."""
     costs = method_costs.Recorder()   # from here on its clock runs: the references' rendering counts
-    ref_seconds = ensure_references(store, [c.scene for c in cases], reference, budget, render_missing,
-                                    executor, progress, log)
-    costs.planned_s = None if ref_seconds is None else ref_seconds + methods_side(store, cases, meths, reference)["seconds"]
+    ref_seconds = ensure_references([c.scene for c in cases], o)
+    costs.planned_s = None if ref_seconds is None else ref_seconds + methods_side(o.store, cases, meths, o.reference)["seconds"]
     return costs
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 import datetime as dt
 import json
 import platform
@@ -115,8 +116,9 @@ def run_sweeps(suite, out_dir: Path, budget, render_missing: bool, log) -> list[
         folder = Path(out_dir) / "sweeps" / sw.name
         log(f"sweep {sw.name}: {key} over {len(values)} values")
         res = sweep_mod.run(sw.scene, key, values, list(sw.variants or suite.variants),
-                            list(sw.materials) if sw.materials else None, "mitsuba", folder, b,
-                            suite.dipole_samples, suite.renderers, log=log, base_dir=suite.base_dir)
+                            list(sw.materials) if sw.materials else None, folder, compare.Options(
+                                "mitsuba", budget=b, dipole_samples=suite.dipole_samples, render_missing=render_missing,
+                                renderers=suite.renderers, log=log, base_dir=suite.base_dir))
         for r in res.records:
             r["sweep"]["name"] = sw.name
         done.append({"name": sw.name, "key": key, "values": values, "records": res.records,
@@ -144,12 +146,25 @@ def gate_of(base_info, regs, require_baseline: bool) -> dict:
                       ("failed: no baseline" if require_baseline else "not gated: no accepted baseline")}
 
 
-def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None = None,
-        accept: bool = False, baseline_run: int | None = None, tolerance: float = 0.01,
-        render_missing: bool = True, progress: bool = True, log=print, executor=None,
-        require_baseline: bool = False, budget: Budget | None = None) -> dict:
+@dataclass(frozen=True)
+class Gating:
+    """The run's history and its gate: the SQLite file (None: settings.DEFAULT_HISTORY), whether
+    this run becomes the accepted baseline, which run is the baseline (None: the last accepted),
+    the regression tolerance, and whether a missing baseline fails the gate."""
+
+    history_path: Path | None = None
+    accept: bool = False
+    baseline_run: int | None = None
+    tolerance: float = 0.01
+    require_baseline: bool = False
+
+
+def run(suite_name: str, out_dir: Path | None = None, gating: Gating = Gating(), render_missing: bool = True,
+        progress: bool = True, log=print, executor=None, budget: Budget | None = None) -> dict:
     """load the suite -> check every output -> compare.run -> history and gate -> report.json,
     index.html."""
+    history_path, accept, baseline_run = gating.history_path, gating.accept, gating.baseline_run
+    tolerance, require_baseline = gating.tolerance, gating.require_baseline
     suite = suite_mod.load_suite(suite_name)
     now = dt.datetime.now()
     own_folder = out_dir is None
@@ -163,9 +178,9 @@ def run(suite_name: str, out_dir: Path | None = None, history_path: Path | None 
     base_info = history.baseline_info(history_path, suite.name, baseline_run)
     outputs.mark_folder(out_dir)   # its files are the harness's from here on (a rerun may replace them)
     budget = budget or suite_budget(suite)
-    res = compare.run(suite.scenes, suite.variants, suite.materials or None, "mitsuba", img_dir, budget,
-                      suite.dipole_samples, render_missing, progress, log, executor,
-                      renderers=suite.renderers, base_dir=suite.base_dir, profiles=suite.profiles)
+    res = compare.run(suite.scenes, suite.variants, suite.materials or None, compare.Options(
+        "mitsuba", img_dir, budget, suite.dipole_samples, render_missing, progress, log, executor,
+        renderers=suite.renderers, base_dir=suite.base_dir, profiles=tuple(suite.profiles or ())))
     sweeps_done = run_sweeps(suite, out_dir, budget, render_missing, log)
     recs = res.records + [r for sw in sweeps_done for r in sw["records"]]
     meta = _meta(suite, now, executor)

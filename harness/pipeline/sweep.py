@@ -277,22 +277,24 @@ def strips(res, records: list[dict], key: str, out_dir: Path) -> list[Path]:
     return out
 
 
-def run(scene_path, key: str, values: list[float], variants, materials=None, reference: str = "mitsuba",
-        out_dir: Path = Path("reports/sweep"), budget=None, dipole_samples=None, renderers=None, log=print,
-        dry_run: bool = False, base_dir: Path | None = None, probe: bool = False):
+def run(scene_path, key: str, values: list[float], variants, materials=None, out_dir: Path = Path("reports/sweep"),
+        options: "compare.Options" = None, dry_run: bool = False):
     """Plan the steps, print the plan and its cost, compare every method at every step, tag the
-    records, plot and strip them, and write the page (OUT/index.html). Returns compare's result."""
+    records, plot and strip them, and write the page (OUT/index.html). Returns compare's result.
+    `options`: how each step's comparison runs (compare.Options; its out_dir is OUT/images, its
+    probe is used by dry runs only)."""
+    options = options or compare.Options()
+    log = options.log
     out_dir = Path(out_dir)
     steps = plan_steps(scene_path, key, values, out_dir)
     log(f"sweep of {spec_mod.load(scene_path).name}: {key} over {len(steps)} values "
         f"({', '.join(f'{v:g}' for v, _ in steps)})")
     paths = [str(p) for _, p in steps]
-    base_dir = base_dir or Path.cwd()
-    compare.dry_run(paths, variants, materials, reference, budget, renderers, base_dir, log=log, probe=probe and dry_run)
+    o = options.with_(base_dir=options.base_dir or Path.cwd(), out_dir=out_dir / "images")
+    compare.dry_run(paths, variants, materials, o.with_(probe=o.probe and dry_run))
     if dry_run:
         return None
-    res = compare.run(paths, variants, materials, reference, out_dir / "images", budget,
-                      dipole_samples, renderers=renderers, base_dir=base_dir, log=log)
+    res = compare.run(paths, variants, materials, o.with_(probe=False))
     tag_records(res.records, steps, key)
     pl = plots(res.records, key, out_dir, f"{spec_mod.load(scene_path).name}: {key}") if res.records else []
     st = strips(res, res.records, key, out_dir) if res.records else []

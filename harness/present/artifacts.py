@@ -119,7 +119,7 @@ def write_scene_artifacts(a: Against, recs: list, shown: list, out_dir: Path) ->
     layers += [{"name": "dipole", "kind": "radiance", "image": dip.mean}] if ref is not dip else []
     layers += [{"name": ref_name, "kind": "radiance", "image": ref.mean, "reference": True}]
     if a.validity.get("path_classes"):
-        layers += requirements.class_layers(a.scene, ref.mean.shape[:2], geom=a.geom)
+        layers += requirements.class_layers(a.class_ref, ref.mean.shape[:2])
     layers += [{"name": f"FLIP {n}", "kind": "error", "image": fm, "range": [0, 1],
                 "label": f"FLIP of {n} vs {ref_name}: {flip_label(fp)}"} for n, _, fm, fp in shown]
     layers += signed_layers(shown, ref.mean, a.coverage, ref_name)

@@ -9,7 +9,7 @@ accumulator passes.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +39,38 @@ def held(acc: Accumulator, meta: dict) -> dict:
 @dataclass(frozen=True)
 class ReferenceStore:
     """`root`: where new references are written and first looked up (None: the user cache, then
-    the committed references). `mesh_root`: where the path tracer's PLY copies go."""
+    the committed references). `mesh_root`: where the path tracer's PLY copies go.
+
+    `reads`: None, every question reads the entry's files again; a dict (a run's own,
+    `for_one_run`), each entry is read once in the run, whatever asks for it (the plan, the
+    estimate, the case's integrals, each method's own model), forgotten when this store writes
+    or renders it, and let go when its case is done (`done_with`)."""
 
     root: Path | None = None
+    reads: dict | None = field(default=None, compare=False, repr=False)
+
+    def for_one_run(self) -> "ReferenceStore":
+        """This store with a memo of its own: a run reads each reference once."""
+        return ReferenceStore(self.root, reads={})
+
+    def _load(self, key: str, shapes: dict, kind: str):
+        if self.reads is None:
+            return cache.load(key, self.root, shapes=shapes)
+        held_here = self.reads.setdefault(kind, {})
+        if key not in held_here:
+            held_here[key] = cache.load(key, self.root, shapes=shapes)
+        return held_here[key]
+
+    def _forget(self, key: str) -> None:
+        for held_here in (self.reads or {}).values():
+            held_here.pop(key, None)
+
+    def done_with(self, scene, budget: Budget | None = None) -> None:
+        """A run is done with this case: let its entries go (its path-traced reference and the
+        integrals, which no other case shares)."""
+        if self.reads is not None:
+            self._forget(self.mitsuba_key(scene, budget.seed if budget else 0))
+            self.reads.pop("case", None)
 
     # ------------------------------------------------------------------ keys
     @staticmethod
@@ -64,8 +93,7 @@ class ReferenceStore:
 
     # ------------------------------------------------------------------ the path tracer
     def _mitsuba_hit(self, scene, budget: Budget | None = None):
-        return cache.load(self.mitsuba_key(scene, budget.seed if budget else 0), self.root,
-                          shapes=mitsuba.accumulator_shapes(scene))
+        return self._load(self.mitsuba_key(scene, budget.seed if budget else 0), mitsuba.accumulator_shapes(scene), "reference")
 
     def mitsuba(self, scene, budget: Budget | None = None, render_missing: bool = True, progress: bool = True):
         """The Mitsuba reference: the stored entry when it meets `budget` (or no budget is
@@ -79,6 +107,7 @@ class ReferenceStore:
         if not render_missing:
             return None
         # mitsuba.render picks up the stored passes itself and adds to them
+        self._forget(self.mitsuba_key(scene, budget.seed if budget else 0))
         return mitsuba.render(scene, budget or Budget(), progress=progress, cache_root=self.root)
 
     def needs_render(self, scene, budget: Budget | None) -> bool:
@@ -146,9 +175,28 @@ class ReferenceStore:
     def render_missing(self, scenes, budget: Budget | None, executor=None, progress: bool = True) -> int:
         """Render every missing or too-shallow reference in one fan-out over `executor`."""
         todo = [s for s in scenes if self.needs_render(s, budget)]
+        for s in todo:
+            self._forget(self.mitsuba_key(s, budget.seed if budget else 0))
         if todo:
             mitsuba.render_many(todo, budget or Budget(), executor=executor, progress=progress, cache_root=self.root)
         return len(todo)
+
+    def class_reference(self, scene, geom=None):
+        """The stored reference of `scene` (a class scene: harness.evaluate.requirements) with its
+        light-path classes, as a Reference with `paths`; None when there is none, or it carries no
+        classes, or the boundary has none (nothing is rendered)."""
+        try:
+            st = mitsuba.with_path_classes(scene, mitsuba.choose_settings(scene))
+            hit = self._load(mitsuba.cache_key(scene, st, geom), mitsuba.accumulator_shapes(scene), "case")
+        except Exception:   # a boundary without classes, an unreadable entry: no classes to show
+            return None
+        if hit is None or mitsuba.PATHS_PREFIX + "s1" not in hit[0]:
+            return None
+        acc = Accumulator.from_arrays(hit[0])
+        paths = Accumulator.from_arrays(mitsuba.unprefixed(hit[0]))
+        return Reference(acc.mean(), acc.variance_of_mean(), (acc.half(0), acc.half(1)), dict(hit[1], spp=int(acc.spp)),
+                         {"names": list(hit[1].get("path_classes") or mitsuba.refracted_nee.PATH_CLASSES),
+                          "mean": paths.mean(), "variance": paths.variance_of_mean()})
 
     # ------------------------------------------------------------------ the dipole
     def has_dipole(self, scene, samples: int | None = None, profile: str = "dipole") -> bool:
@@ -167,13 +215,14 @@ class ReferenceStore:
             target_noise = None
         key = self.dipole_key(scene, samples, seed, profile, probes, target_noise)
         w, h = scene.camera.resolution
-        hit = cache.load(key, self.root, shapes={k: (h, w, 3) for k in ("mean", "var", "h0", "h1")})
+        hit = self._load(key, {k: (h, w, 3) for k in ("mean", "var", "h0", "h1")}, "case")
         if hit is not None:
             a = hit[0]
             return Reference(a["mean"], a["var"], (a["h0"], a["h1"]), hit[1])
         r = dipole.render(scene, samples, seed, progress=progress, profile=profile, probes=probes,
                           target_noise=target_noise)
         cache.store(key, {"mean": r.mean, "var": r.variance, "h0": r.halves[0], "h1": r.halves[1]}, r.sidecar, self.root)
+        self._forget(key)
         return r
 
 

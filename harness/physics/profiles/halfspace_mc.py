@@ -52,11 +52,55 @@ def edges_mfp(albedo: float) -> np.ndarray:
     return np.concatenate([[0.0], np.geomspace(R_MIN_MFP, r_max_mfp(albedo), N_BINS)])
 
 
-# kernel loop: one Dr.Jit symbolic loop over the photons' collisions; its state must stay in one scope
-def _walk(albedo: float, eta: float, photons: int, seed: int, edges: np.ndarray):
-    """One batch: (exitance counts, radiance_up sums) per bin, weights per entering photon."""
+def _fresnel_inside(ci, eta: float):
+    """The exact unpolarised Fresnel reflectance for light inside (index eta) meeting air at
+    cosine ci (1 beyond the critical angle; 0 at eta = 1)."""
     import drjit as dr
-    from drjit.llvm import PCG32, Array3f, Bool, Float, UInt32
+    from drjit.llvm import Float
+
+    if eta == 1.0:
+        return Float(0.0)
+    st2 = (1.0 - ci * ci) * eta * eta
+    ct = dr.safe_sqrt(1.0 - st2)
+    rs = (eta * ci - ct) / (eta * ci + ct)
+    rp = (ci - eta * ct) / (ci + eta * ct)
+    return dr.select(st2 >= 1.0, 1.0, 0.5 * (rs * rs + rp * rp))
+
+
+def _isotropic(rng, coll, d):
+    """A new isotropic direction where the photon collided, `d` elsewhere (two draws)."""
+    import drjit as dr
+    from drjit.llvm import Array3f
+
+    u1, u2 = rng.next_float32(), rng.next_float32()
+    cz = 1.0 - 2.0 * u1
+    sz = dr.safe_sqrt(1.0 - cz * cz)
+    phi = 2.0 * math.pi * u2
+    return dr.select(coll, Array3f(sz * dr.cos(phi), sz * dr.sin(phi), cz), d)
+
+
+def _roulettes(rng, coll, w, n, alive, albedo: float):
+    """The two roulettes after a collision (two draws), both exact in expectation: below a tenth
+    of the entering weight, survive with 1/2; past LONG_WALK collisions where albedo cannot end
+    the walk (LONG_WALK_ALBEDO), survive with LONG_WALK_SURVIVAL. Returns (w, n, alive)."""
+    import drjit as dr
+
+    low = coll & (w < 0.1)
+    survive = rng.next_float32() < 0.5
+    w = dr.select(low & survive, w * 2.0, w)
+    alive = alive & ~(low & ~survive) & (w > 0.0)
+    n = dr.select(coll, n + 1, n)
+    long = coll & (n > LONG_WALK) & (albedo >= LONG_WALK_ALBEDO)
+    u4 = rng.next_float32()
+    w = dr.select(long, w / LONG_WALK_SURVIVAL, w)
+    return w, n, alive & ~(long & (u4 >= LONG_WALK_SURVIVAL))
+
+
+def _bin_index(edges: np.ndarray):
+    """r -> its annulus (0 below edges[1], log-spaced after; len(edges) - 1 past the last edge,
+    which the accumulators drop)."""
+    import drjit as dr
+    from drjit.llvm import UInt32
 
     n_bins = len(edges) - 1
     log_lo, log_hi = math.log(edges[1]), math.log(edges[-1])
@@ -65,74 +109,47 @@ def _walk(albedo: float, eta: float, photons: int, seed: int, edges: np.ndarray)
     def bin_of(r):
         b = dr.floor((dr.log(dr.maximum(r, 1e-30)) - log_lo) / step) + 1.0
         b = dr.select(r < edges[1], 0.0, b)
-        return UInt32(dr.clip(b, 0.0, float(n_bins)))  # n_bins: past the edge, dropped below
+        return UInt32(dr.clip(b, 0.0, float(n_bins)))
+    return bin_of
 
+
+# kernel loop: one Dr.Jit symbolic loop over the photons' collisions, its body a step over the
+# named helpers above (the draws in a fixed order: flight, Fresnel, direction, two roulettes)
+def _walk(albedo: float, eta: float, photons: int, seed: int, edges: np.ndarray):
+    """One batch: (exitance counts, radiance_up sums) per bin, weights per entering photon."""
+    import drjit as dr
+    from drjit.llvm import PCG32, Array3f, Bool, Float, UInt32
+
+    n_bins = len(edges) - 1
+    bin_of = _bin_index(edges)
     exit_acc = dr.zeros(Float, n_bins + 1)
     rad_acc = dr.zeros(Float, n_bins + 1)
     rng = PCG32(size=photons, initstate=dr.arange(UInt32, photons) + UInt32(seed * photons),
                 initseq=UInt32(seed + 1))
-    p = Array3f(0.0, 0.0, 0.0)            # z > 0 is inside
-    d = Array3f(0.0, 0.0, 1.0)
-    w = Float(1.0)
-    first = Bool(True)
-    alive = Bool(True)
-    n = UInt32(0)
-    state = (p, d, w, first, alive, rng, n)
-
-    def cond(p, d, w, first, alive, rng, n):
-        return alive
+    # z > 0 is inside; position, direction, weight, first collision still ahead, alive, count
+    state = (Array3f(0.0, 0.0, 0.0), Array3f(0.0, 0.0, 1.0), Float(1.0), Bool(True), Bool(True), rng, UInt32(0))
 
     def body(p, d, w, first, alive, rng, n):
         t = -dr.log(1.0 - rng.next_float32())
-        z_new = p.z + t * d.z
-        leaves = z_new < 0.0
-        # to the boundary: Fresnel from inside
-        s = dr.select(leaves, -p.z / dr.select(d.z < 0.0, d.z, -1.0), t)
+        leaves = p.z + t * d.z < 0.0
+        s = dr.select(leaves, -p.z / dr.select(d.z < 0.0, d.z, -1.0), t)   # to the boundary
         p = p + s * d
-        ci = dr.abs(d.z)
-        st2 = (1.0 - ci * ci) * eta * eta
-        ct = dr.safe_sqrt(1.0 - st2)
-        # exact unpolarised Fresnel, light inside (index eta) meeting air
-        rs = (eta * ci - ct) / (eta * ci + ct)
-        rp = (ci - eta * ct) / (ci + eta * ct)
-        F = dr.select(st2 >= 1.0, 1.0, 0.5 * (rs * rs + rp * rp))
-        if eta == 1.0:
-            F = Float(0.0)
-        u = rng.next_float32()
-        reflect = leaves & (u < F)
+        F = _fresnel_inside(dr.abs(d.z), eta)
+        reflect = leaves & (rng.next_float32() < F)
         escape = leaves & ~reflect
         r = dr.sqrt(p.x * p.x + p.y * p.y)
         dr.scatter_add(exit_acc, w, bin_of(r), escape)
         p = Array3f(p.x, p.y, dr.select(leaves, 0.0, p.z))
         d = Array3f(d.x, d.y, dr.select(reflect, -d.z, d.z))
-        # a collision inside: the column above it gets the upward radiance it scatters
-        coll = ~leaves
+        coll = ~leaves   # a collision inside: the column above it gets the upward radiance it scatters
         dr.scatter_add(rad_acc, w * albedo * dr.exp(-p.z) / (4.0 * math.pi), bin_of(r), coll & ~first)
         first = first & ~coll
         w = dr.select(coll, w * albedo, w)
-        # isotropic new direction
-        u1, u2 = rng.next_float32(), rng.next_float32()
-        cz = 1.0 - 2.0 * u1
-        sz = dr.safe_sqrt(1.0 - cz * cz)
-        phi = 2.0 * math.pi * u2
-        d = dr.select(coll, Array3f(sz * dr.cos(phi), sz * dr.sin(phi), cz), d)
-        # roulette below a tenth of the entering weight: exact in expectation
-        low = coll & (w < 0.1)
-        u3 = rng.next_float32()
-        survive = u3 < 0.5
-        w = dr.select(low & survive, w * 2.0, w)
-        alive = alive & ~escape & ~(low & ~survive) & (w > 0.0)
-        # a walk that has not ended after LONG_WALK collisions (albedo 1 has no absorption, and
-        # the return time to a plane has no finite mean) meets a roulette at every further one:
-        # survive with LONG_WALK_SURVIVAL, weight divided by it (exact in expectation)
-        n = dr.select(coll, n + 1, n)
-        long = coll & (n > LONG_WALK) & (albedo >= LONG_WALK_ALBEDO)
-        u4 = rng.next_float32()
-        w = dr.select(long, w / LONG_WALK_SURVIVAL, w)
-        alive = alive & ~(long & (u4 >= LONG_WALK_SURVIVAL))
+        d = _isotropic(rng, coll, d)
+        w, n, alive = _roulettes(rng, coll, w, n, alive & ~escape, albedo)
         return p, d, w, first, alive, rng, n
 
-    dr.while_loop(state, cond, body)
+    dr.while_loop(state, lambda p, d, w, first, alive, rng, n: alive, body)
     return np.asarray(exit_acc, np.float64)[:n_bins], np.asarray(rad_acc, np.float64)[:n_bins]
 
 
