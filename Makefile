@@ -26,7 +26,7 @@ system-deps:
 	  $$SUDO apt-get update -q && $$SUDO apt-get install -y -q $$need; \
 	fi
 
-# Debian's headless Chromium, for the test that opens the report in a real browser (tests/test_browser.py)
+# Debian's headless Chromium, for the test that opens the report in a real browser (tests/pipeline/test_browser.py)
 browser-deps:
 	@command -v chromium >/dev/null || { \
 	  echo "installing Debian packages: chromium"; \

@@ -259,30 +259,28 @@ MAX_FUNCTION_LINES = 60
 
 
 def _long_functions(path) -> list[str]:
-    """Functions longer than MAX_FUNCTION_LINES without a `# kernel loop: why` comment on the
-    line above them (or above their decorators): a Dr.Jit symbolic loop keeps its state in one
-    scope, nothing else has a reason to be long."""
-    lines = path.read_text().splitlines()
+    """Functions longer than MAX_FUNCTION_LINES, kernel loops included (a Dr.Jit symbolic loop is
+    a body over named helpers, each under the limit)."""
     out = []
-    for n in ast.walk(ast.parse("\n".join(lines))):
+    for n in ast.walk(ast.parse(path.read_text())):
         if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
             length = n.end_lineno - n.lineno + 1
-            first = min([n.lineno] + [d.lineno for d in n.decorator_list])
-            marked = first >= 2 and lines[first - 2].strip().startswith("# kernel loop:")
-            if length > MAX_FUNCTION_LINES and not marked:
+            if length > MAX_FUNCTION_LINES:
                 out.append(f"{path.name}:{n.lineno}: {n.name} is {length} lines")
     return out
 
 
-def test_no_function_is_longer_than_60_lines_but_documented_kernel_loops():
+def test_no_function_is_longer_than_60_lines_anywhere():
     long = [x for p in _modules().values() for x in _long_functions(p)]
-    assert not long, "split these (or mark a Dr.Jit loop `# kernel loop: why`):\n" + "\n".join(long)
+    assert not long, "split these:\n" + "\n".join(long)
 
 
 def test_the_length_check_finds_a_long_function(tmp_path):
     body = "\n".join(f"    x{i} = {i}" for i in range(70))
-    (tmp_path / "m.py").write_text(f"def long():\n{body}\n\n\n# kernel loop: a test\ndef loop():\n{body}\n")
-    assert _long_functions(tmp_path / "m.py") == ["m.py:1: long is 71 lines"]
+    short = "\n".join(f"    x{i} = {i}" for i in range(50))
+    (tmp_path / "m.py").write_text(f"def long():\n{body}\n\n\n# kernel loop: no exemption\ndef loop():\n{body}\n\n\n"
+                                   f"def fine():\n{short}\n")
+    assert _long_functions(tmp_path / "m.py") == ["m.py:1: long is 71 lines", "m.py:75: loop is 71 lines"]
 
 
 def test_the_page_takes_record_column_titles_from_the_model():
@@ -324,19 +322,57 @@ def test_a_reference_sidecar_missing_a_field_is_refused_naming_it():
         Reference(img, img, (img, img), bad)
 
 
-def test_the_integrator_package_has_no_long_function_and_no_long_parameter_list():
-    """harness/reference/refracted_nee/ already holds the rule the rest of the code is moving to:
-    no function over MAX_FUNCTION_LINES lines, kernel loops included (a loop is a body over named
-    helpers), and none with more than 8 parameters (state travels as named dataclasses)."""
-    problems = []
-    for p in sorted((ROOT / "harness" / "reference" / "refracted_nee").glob("*.py")):
-        for n in ast.walk(ast.parse(p.read_text())):
-            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                length = n.end_lineno - n.lineno + 1
-                params = len(n.args.posonlyargs) + len(n.args.args) + len(n.args.kwonlyargs)
-                if length > MAX_FUNCTION_LINES or params > 8:
-                    problems.append(f"{p.name}:{n.lineno}: {n.name}: {length} lines, {params} parameters")
-    assert not problems, "\n".join(problems)
+MAX_PARAMETERS = 8
+
+
+def _is_cli_command(n) -> bool:
+    """A click command function (decorated with @<group>.command or @click.option): its
+    parameters are the command's options, one each, by design."""
+    for d in n.decorator_list:
+        f = d.func if isinstance(d, ast.Call) else d
+        if isinstance(f, ast.Attribute) and f.attr in ("command", "option", "argument"):
+            return True
+    return False
+
+
+def _long_parameter_lists(path) -> list[str]:
+    out = []
+    for n in ast.walk(ast.parse(path.read_text())):
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and not _is_cli_command(n):
+            params = len(n.args.posonlyargs) + len(n.args.args) + len(n.args.kwonlyargs)
+            if params > MAX_PARAMETERS:
+                out.append(f"{path.name}:{n.lineno}: {n.name} takes {params} parameters")
+    return out
+
+
+def test_no_function_takes_more_than_8_parameters_but_cli_commands():
+    """State and options travel as named dataclasses (compare.Options, report.Gating,
+    dipole.GatherPlan, cone_check.ConeSetup, lut.LutLayout, ...), not as long parameter lists."""
+    long = [x for p in _modules().values() for x in _long_parameter_lists(p)]
+    assert not long, "\n".join(long)
+
+
+def test_the_parameter_check_finds_a_long_list_and_spares_a_command(tmp_path):
+    (tmp_path / "m.py").write_text("def f(a, b, c, d, e, f, g, h, i):\n    pass\n\n\n"
+                                   "@main.command()\n@click.option('--x')\ndef cmd(a, b, c, d, e, f, g, h, i):\n    pass\n")
+    assert _long_parameter_lists(tmp_path / "m.py") == ["m.py:1: f takes 9 parameters"]
+
+
+def test_no_module_is_longer_than_500_lines():
+    long = [f"{p.relative_to(ROOT)}: {n} lines" for p in _modules().values()
+            if (n := len(p.read_text().splitlines())) > 500]
+    assert not long, "\n".join(long)
+
+
+def test_tests_are_laid_out_like_the_code():
+    """A module's tests are found by path: tests/<layer>/test_*.py, one folder per layer of
+    harness/ (tsm_gl's under methods); only this whole-project check sits at the top. Basenames
+    are unique (pytest imports test files by basename)."""
+    misplaced = [str(p.relative_to(ROOT)) for p in (ROOT / "tests").rglob("test_*.py")
+                 if p.parent.name not in LAYERS and p.name != "test_structure.py"]
+    assert not misplaced, f"test files outside tests/<layer>/: {misplaced}"
+    names = [p.name for p in (ROOT / "tests").rglob("test_*.py")]
+    assert len(names) == len(set(names)), "two test files share a basename"
 
 
 def test_no_comment_or_doc_cites_what_a_clone_does_not_have():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,7 +53,7 @@ def cells(samples: int, local_size: int, tsm_size: int, reach_texels: float) -> 
 # Gauss-Legendre orders of a cell's quadrature (radial x angular; square cells n x n). Rd falls
 # steeply across the inner ring, which 8 x 8 equal-area points under-integrated by 2-7% of Rd_total
 # (measured); GL of these orders reproduces Rd_total to < 0.2% for every Jensen material
-# (tests/test_lut.py).
+# (tests/methods/test_lut.py).
 QUAD_RADIAL = 16
 QUAD_ANGULAR = 6
 
@@ -223,10 +224,29 @@ def point_normalisation(medium, eta: float, cell_list: list, pat: np.ndarray, te
     return out.astype(np.float32)
 
 
-def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm: float,
-              shape=(81, 64, 32), cell_list: list | None = None,
-              exclude_near_mm: float | None = None, integrate: bool = True,
-              dz_scale: float | None = None, profile: str = "dipole") -> np.ndarray:
+@dataclass(frozen=True)
+class LutLayout:
+    """The table's axes: its (S, T, R) shape and the depth-difference range its T nodes span
+    (dz_scale: their sinh spacing's scale, None: `dz_scale_mm` of the medium)."""
+
+    dz_range_mm: float
+    shape: tuple = (81, 64, 32)
+    dz_scale: float | None = None
+
+
+@dataclass(frozen=True)
+class LutCells:
+    """The cells the pattern's samples stand for (`cells`), whether each entry is Rd averaged
+    over its cell (`integrate`) or taken at the sample, and the depth differences of the centre
+    cell below `exclude_near_mm` left to the local response."""
+
+    cell_list: list
+    exclude_near_mm: float | None = None
+    integrate: bool = True
+
+
+def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, layout: LutLayout, cells: LutCells | None = None,
+              profile: str = "dipole") -> np.ndarray:
     """(R, T, S, 3) float32 Rd values, 1/mm^2 (layout for a GL 3D texture of size S x T x R).
 
     S: the normal at x_in quantised into nbins x nbins bins of (n_x, n_y) (S = ix * nbins + iy);
@@ -241,6 +261,8 @@ def build_lut(medium, eta: float, pat: np.ndarray, texel_mm: float, dz_range_mm:
     Otherwise Rd at the sample point, scaled by the cell's `point_normalisation` (the analytic
     variant's quadrature; variant `lut_point` isolates the LUT's quantisation from that choice).
     """
+    shape, dz_range_mm, dz_scale = layout.shape, layout.dz_range_mm, layout.dz_scale
+    cell_list, exclude_near_mm, integrate = (cells.cell_list, cells.exclude_near_mm, cells.integrate) if cells else (None, None, True)
     S, T, R = shape
     nb = int(math.isqrt(S))
     if nb * nb != S or R < len(pat):

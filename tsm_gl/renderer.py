@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.core.errors import HarnessError
-from harness.scene import camera as cammod, spec as spec_mod
+from harness.scene import camera as cammod
 from harness.scene.case import scene_geometry
 from harness.scene.meshes import Geometry
 from tsm_gl import context, lut as lutmod, passes, variant_files
@@ -222,10 +222,10 @@ class TSMRenderer:
         S, T, R = self.variant.lut_shape
         self.lut_dz_mm = self.frame_l.depth_range_mm
         self.lut_dz_scale_mm = lutmod.dz_scale_mm(self.scene.medium)
-        lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm,
-                               self.lut_dz_mm, self.variant.lut_shape, self.cells,
-                               exclude_near_mm=self.proximity_mm, integrate=self.variant.lut_weights == "cell",
-                               dz_scale=self.lut_dz_scale_mm, profile=self.variant.profile)
+        layout = lutmod.LutLayout(self.lut_dz_mm, self.variant.lut_shape, self.lut_dz_scale_mm)
+        cells = lutmod.LutCells(self.cells, self.proximity_mm, self.variant.lut_weights == "cell") if self.cells is not None else None
+        lut = lutmod.build_lut(self.scene.medium, self.eta, self.pattern, self.frame_l.texel_mm, layout, cells,
+                               profile=self.variant.profile)
         # stored as log(Rd) (floored at 1e-30 1/mm^2), interpolated in the shader in log space
         log_lut = np.log(np.maximum(lut, 1e-30)).astype(np.float32)
         t = self.ctx.texture3d((S, T, R), 3, log_lut.tobytes(), dtype="f4")

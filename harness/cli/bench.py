@@ -74,6 +74,6 @@ def bench_cmd(json_out, frames, variant, pair_variants, on_scenes, bench_materia
         if sweep:
             rows += bench.sweep(frames=frames, variant=variant, log=click.echo)
     if json_out:
-        from harness.core import images
+        from harness.core import fileio
 
-        images.write_json(json_out, rows, sort_keys=False)
+        fileio.write_json(json_out, rows, sort_keys=False)

@@ -43,14 +43,14 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
     density, back-lighting): every step is a scene of its own, every record carries `sweep`, and
     the page plots error (FLIP with the noise-floor band, signed error, the signed split) and
     frame time against the parameter, with an image strip per method."""
-    from harness.core import images
+    from harness.core import fileio
     from harness.pipeline import sweep
 
     key, values = sweep.parse_vary(vary)
     folder = _output_folder(out_dir, force, {"--json": json_out, "--csv": csv_out})
     for f in (json_out, csv_out):
         if f:
-            images.check_writable(Path(f))
+            fileio.check_writable(Path(f))
     from harness.pipeline import compare
 
     res = sweep.run(scene_file, key, values, [v for v in variants.split(",") if v],
@@ -63,12 +63,12 @@ def sweep_cmd(scene_file, vary, variants, materials, reference, spp, out_dir, js
         from harness.pipeline import report as report_mod
 
         report_mod.validate_records(res.records)
-        images.write_json(json_out, res.records, sort_keys=False)
+        fileio.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
     if csv_out:
         from harness.evaluate import records
 
-        images.write_atomic(csv_out, records.csv_text(res.records))
+        fileio.write_atomic(csv_out, records.csv_text(res.records))
         click.echo(f"wrote {csv_out}")
     click.echo(f"page: {Path(out_dir) / 'index.html'}")
     if res.failures:
@@ -130,16 +130,16 @@ def _judge(records, metric, fail_gate, warn_gate, junit_out) -> list:
 
 def _write_compare_outputs(res, json_out, out_dir, csv_out=None) -> None:
     """--json (checked against the record model, like report.json), --csv and the page."""
-    from harness.core import images
+    from harness.core import fileio
     from harness.evaluate import records
     from harness.pipeline import pages, report as report_mod
 
     if json_out:
         report_mod.validate_records(res.records)
-        images.write_json(json_out, res.records, sort_keys=False)
+        fileio.write_json(json_out, res.records, sort_keys=False)
         click.echo(f"wrote {json_out}")
     if csv_out:
-        images.write_atomic(csv_out, records.csv_text(res.records))
+        fileio.write_atomic(csv_out, records.csv_text(res.records))
         click.echo(f"wrote {csv_out}")
     if res.records:
         page = pages.write_compare_page(res, Path(out_dir))
@@ -205,7 +205,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
         warn_gate.pop("signed", None)   # a bare --warn number warns on --metric only
     thresholds.check_order(fail_gate, warn_gate)
 
-    from harness.core import images
+    from harness.core import fileio
 
     mats = [m for m in materials.split(",") if m] or None
     renderers = _cli_renderers(renderer_cmds, renderer_timeout)
@@ -220,7 +220,7 @@ def compare_cmd(scene_files, variants, renderer_cmds, renderer_timeout, material
     # only this command writes are checked here
     for f in (json_out, junit_out, csv_out):
         if f:
-            images.check_writable(Path(f))
+            fileio.check_writable(Path(f))
     from harness.physics import profiles as prof
 
     try:

@@ -198,12 +198,12 @@ def mesh_check(file):
 def mesh_repair(file, output, no_reconstruct):
     """Fix winding and orientation, fill holes; reconstruct watertight if that is not enough.
     FILE is a path or a name on the mesh search path (scenes/meshes, TSMH_MESH_PATH)."""
-    from harness.core import images
+    from harness.core import fileio
     from harness.scene import meshes
 
     src = _mesh_arg(file)
     meshes.check_export_path(Path(output))
-    images.check_writable(Path(output))
+    fileio.check_writable(Path(output))
     loaded = meshes.load_file(src)
     fixed, log = meshes.repair(loaded, allow_reconstruction=not no_reconstruct)
     for line in log or ["nothing to repair"]:

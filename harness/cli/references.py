@@ -32,12 +32,14 @@ def references_group():
 def references_build(suite, into, seconds, target_noise, scenes, materials, paths_resolution, quiet):
     """Render every missing or too-noisy reference of SUITE into INTO, one line per reference,
     with its progress (spp, seconds, noise, time left) while it renders."""
-    from harness.core import images
+    from harness.core import fileio
     from harness.pipeline import suite as suite_mod
     from harness.reference import store
 
-    images.check_writable_dir(Path(into))
-    store.build(suite_mod.load_suite(suite), Path(into), seconds, target_noise,
+    fileio.check_writable_dir(Path(into))
+    from harness.reference.budget import Budget
+
+    store.build(suite_mod.load_suite(suite), Path(into), Budget(spp=1 << 24, seconds=seconds, target_noise=target_noise),
                      scenes=scenes.split(",") if scenes else None,
                      materials=materials.split(",") if materials else None, log=click.echo, progress=not quiet,
                      paths_resolution=paths_resolution)

@@ -47,7 +47,7 @@ def _render_mitsuba(scene, spp, time_budget, target_noise, fresh, force, paths, 
         spp = 1 << 30 if (target_noise is not None or time_budget is not None) else settings.REFERENCE_SPP
     budget = mitsuba.Budget(spp=spp, seconds=time_budget, target_noise=target_noise, seed=seed)
     mitsuba.check_request(scene, budget, force)
-    return mitsuba.render(scene, budget, fresh=fresh, progress=True, path_classes=paths)
+    return mitsuba.render(scene, budget, cache="fresh" if fresh else "use", progress=True, path_classes=paths)
 
 
 @main.command("render")
@@ -123,14 +123,14 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
                    + ", ".join(f"{k} {v:.1f} ms" for k, v in res.sidecar["pass_ms"].items()))
         return
     if renderer == "dipole":
-        from harness.reference import dipole
+        from harness.reference import straight_path
 
         if samples == 0 and probes == 0:
             raise HarnessError("--samples 0 --probes 0: the integrator needs one of them > 0")
-        ref = dipole.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes,
-                            target_noise=target_noise, max_rounds=16 if target_noise else None)
+        ref = straight_path.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes,
+                            target_noise=straight_path.NoiseTarget(target_noise, max_rounds=16) if target_noise else None)
         if single:
-            ref = dipole.with_single_scattering(scene, ref)
+            ref = straight_path.with_single_scattering(scene, ref)
     else:
         explicit_spp = ctx.get_parameter_source("spp") == click.core.ParameterSource.COMMANDLINE
         ref = _render_mitsuba(scene, spp if explicit_spp else None, time_budget, target_noise, fresh, force, paths, seed)
@@ -146,8 +146,9 @@ def _check_outputs(output: Path, renderer: str, png: bool, paths: bool, force: b
     """-o and the files derived from it (sidecar, variance, preview, path classes): writable, and
     none of them a file the harness did not write (unless --force)."""
     from harness.core import images, outputs
+    from harness.core import fileio
 
-    images.check_writable(output)
+    fileio.check_writable(output)
     derived = [images.variance_path(output)] if renderer != "tsm" else []
     derived += [output.with_suffix(".png")] if png else []
     derived += [images.paths_path(output), images.paths_path(output, True)] if paths else []
@@ -175,11 +176,11 @@ def export_mitsuba(scene_file, output, material, spp):
     """Write SCENE_FILE as portable Mitsuba 3 XML (Mitsuba's own writer, the same conversion as
     the reference renderer): the mesh is copied beside it and referenced relatively, so the
     folder renders anywhere with `mitsuba OUTPUT`."""
-    from harness.core import images
+    from harness.core import fileio
     from harness.reference import mitsuba
     from harness.scene import spec
 
-    images.check_writable(Path(output))
+    fileio.check_writable(Path(output))
     scene = spec.load(scene_file)
     if material:
         scene = scene.with_material(material)
@@ -204,7 +205,7 @@ def profiles_cmd(preset, sigma_s_prime, sigma_a, eta, models, json_out, png_out)
     `exact` is the half-space by Monte Carlo (seconds to a minute per channel the first time,
     then cached). Prints each profile's total beside the exact one, and where the medium lies
     outside the profile's published validity."""
-    from harness.core import images
+    from harness.core import fileio
     from harness.physics import materials, profiles as prof
     from harness.present import plots
 
@@ -238,7 +239,7 @@ def profiles_cmd(preset, sigma_s_prime, sigma_a, eta, models, json_out, png_out)
         notes = "; ".join(d["outside_validity"]) or "-"
         click.echo(f"  {d['name']:<14} " + " ".join(f"{t:>9.4f}" for t in d["total"]) + f"  {notes}")
     if json_out:
-        images.write_atomic(Path(json_out), images.json_text(doc))
+        fileio.write_atomic(Path(json_out), fileio.json_text(doc))
         click.echo(f"wrote {json_out}")
     if png_out:
         plots.profiles_png(Path(png_out), doc["profiles"], m.name)

@@ -43,9 +43,9 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
     if out_dir is not None:
         outputs.check_folder(out_dir, "--out", force)   # report.run marks it once the suite has loaded
     if csv_out:
-        from harness.core import images
+        from harness.core import fileio
 
-        images.check_writable(Path(csv_out))
+        fileio.check_writable(Path(csv_out))
     if dry_run:
         from harness.pipeline import compare, suite as suite_mod
 
@@ -66,9 +66,9 @@ def report_cmd(suite, out_dir, history_path, accept, baseline, tolerance, cluste
     for v in gate_bad:
         click.echo(v["line"])
     if csv_out:
-        from harness.core import images
+        from harness.core import fileio
 
-        images.write_atomic(csv_out, (r["out_dir"] / "records.csv").read_text())   # renamed over a link, never through it
+        fileio.write_atomic(csv_out, (r["out_dir"] / "records.csv").read_text())   # renamed over a link, never through it
         click.echo(f"wrote {csv_out}")
     g = r["gate"]
     click.echo(f"report: {r['out_dir'] / 'index.html'} (run {r['run_id']}{', accepted' if accept else ''}); "
@@ -142,14 +142,14 @@ def _history_csv(path: Path, rows: list) -> None:
     import csv
     import io
 
-    from harness.core import images
+    from harness.core import fileio
 
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["run", "date", "suite", "scene", "material", "variant", "metric", "value", "noise_floor", "accepted"])
     for r in rows:
         w.writerow([r[1], r[2], r[3], r[4], r[5], r[6], r[0], r[7], "" if r[8] is None else r[8], int(bool(r[9]))])
-    images.write_atomic(path, buf.getvalue())
+    fileio.write_atomic(path, buf.getvalue())
     click.echo(f"wrote {path}")
 
 
@@ -163,7 +163,8 @@ def diff_cmd(run_a, run_b, history_path, show_all, json_out):
     """What changed from RUN_A to RUN_B, record by record: each metric's change beside the two
     runs' combined noise floor, and which moved beyond it (worse or better). A run is a report
     or compare folder (report.json, records.json) or a history run id. Exit 0."""
-    from harness.core import images, settings
+    from harness.core import settings
+    from harness.core import fileio
     from harness.evaluate import metric_registry
     from harness.pipeline import diff
 
@@ -189,5 +190,5 @@ def diff_cmd(run_a, run_b, history_path, show_all, json_out):
         if keys:
             click.echo(f"only in {side}: " + ", ".join("/".join(k) for k in keys))
     if json_out:
-        images.write_json(json_out, res, sort_keys=False)
+        fileio.write_json(json_out, res, sort_keys=False)
         click.echo(f"wrote {json_out}")

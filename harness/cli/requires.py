@@ -32,13 +32,13 @@ def requires_cmd(scene_file, material, tolerance, resolution, target_noise, time
     what the cheaper models cost against it: the index-matched boundary (is the boundary needed?)
     and the straight-path integral with the exact half-space profile (the geometry part).
     References come from the cache where they hold the classes, else they are rendered."""
-    from harness.core import images
+    from harness.core import fileio
     from harness.evaluate import requirements
     from harness.reference import mitsuba
     from harness.scene import spec
 
     if json_out:
-        images.check_writable(Path(json_out))
+        fileio.check_writable(Path(json_out))
     if tolerance >= 1:
         raise HarnessError(f"--tolerance {tolerance:g}: a share of the radiance, in (0, 1) (e.g. 0.05)")
     scene = spec.load(scene_file)
@@ -51,5 +51,5 @@ def requires_cmd(scene_file, material, tolerance, resolution, target_noise, time
     for line in requirements.text(doc):
         click.echo(line)
     if json_out:
-        images.write_atomic(Path(json_out), images.json_text(doc))
+        fileio.write_atomic(Path(json_out), fileio.json_text(doc))
         click.echo(f"wrote {json_out}")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import images
+from harness.core import fileio
 from harness.core.errors import ImageError, os_error_message
 
 META = "__meta__"
@@ -104,7 +104,7 @@ def put_file(folder: Path, data: bytes, suffix: str) -> Path:
             return p
     except OSError:
         pass
-    images.write_atomic(p, data)
+    fileio.write_atomic(p, data)
     return p
 
 
@@ -117,10 +117,10 @@ def store(key: str, arrays: dict, meta: dict, root: Path | None = None) -> Path:
     except OSError as e:
         raise ImageError(os_error_message(root, e)) from None
     meta = dict(meta, key=key, format="tsmh-cache/2 (metadata inside the npz)")
-    text = images.json_text(meta)
+    text = fileio.json_text(meta)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays, **{META: np.frombuffer(text.encode(), np.uint8)})
     npz = root / f"{key}.npz"
-    images.write_atomic(npz, buf.getvalue())
-    images.write_atomic(root / f"{key}.json", text, fault="cache-json-copy")
+    fileio.write_atomic(npz, buf.getvalue())
+    fileio.write_atomic(root / f"{key}.json", text, fault="cache-json-copy")
     return npz

@@ -20,6 +20,7 @@ import json
 from pathlib import Path
 
 from harness.core import images
+from harness.core import fileio
 from harness.core.errors import HarnessError
 
 MARKER = ".tsmh-output"
@@ -75,7 +76,7 @@ def mark_folder(folder: Path) -> None:
     marker = Path(folder) / MARKER
     if not marker.exists():
         try:
-            images.write_atomic(marker, "This folder was written by tsm-harness; its files may be replaced by the next run.\n")
+            fileio.write_atomic(marker, "This folder was written by tsm-harness; its files may be replaced by the next run.\n")
         except HarnessError:
             pass
 

@@ -126,7 +126,7 @@ def assess(scene, budget, tolerance: float = 0.05, models: bool = True, progress
 def _cheaper_models(scene, budget, ref, tolerance: float, progress: bool) -> dict:
     """What the index-matched boundary and the exact half-space profile on the straight path cost
     against the reference, each with its verdict at the tolerance."""
-    from harness.reference import dipole, mitsuba
+    from harness.reference import straight_path, mitsuba
 
     out = {}
     if scene.boundary.kind == "smooth_dielectric":
@@ -135,12 +135,12 @@ def _cheaper_models(scene, budget, ref, tolerance: float, progress: bool) -> dic
         e = signed_error(m.mean, m.variance, ref)
         out["index_matched"] = dict(e, what="the index-matched reference (eta = 1) against this one: is the boundary needed?",
                                     exceeds=verdict(np.abs(e["signed"]), e["stderr"], tolerance))
-    geo = dipole.render(scene, profile="exact", progress=progress)
+    geo = straight_path.render(scene, profile="exact", progress=progress)
     e = signed_error(geo.mean, geo.variance, ref)
     out["geometry"] = dict(e, what="the straight-path integral with the exact half-space profile against the path "
                                    "tracer (finite and concave shape, internal reflection, oblique light)",
                            exceeds=verdict(np.abs(e["signed"]), e["stderr"], tolerance))
-    local = local_fraction(dipole.local_part(scene, "exact"), ref.mean, ref.mean.max(-1) > 0)
+    local = local_fraction(straight_path.local_part(scene, "exact"), ref.mean, ref.mean.max(-1) > 0)
     out["geometry"]["by_class"] = geometry_by_class(e["signed"], e["stderr"], local, class_shares(ref))
     return out
 

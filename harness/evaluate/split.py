@@ -23,7 +23,7 @@ HIGH_ERROR_FLIP = 0.2   # a pixel with FLIP above this counts as high error for 
 def method_profile(meth) -> str:
     """The profile a method's approximation part is measured against: a TSM variant's own
     (`profile` in its LUT); `dipole` for renderers whose profile the harness cannot know."""
-    return getattr(meth.impl, "profile", "dipole") if meth.kind.startswith("tsm") else "dipole"
+    return meth.profile
 
 
 def method_model(meth) -> str:
@@ -31,7 +31,7 @@ def method_model(meth) -> str:
     single-scattering term (a TSM variant with `single_scattering`, such as `paper_single`).
     Its approximation part is measured against that model's exact straight-path integral, so
     the term it adds is not counted as its implementation's error."""
-    adds_single = meth.kind.startswith("tsm") and bool(getattr(meth.impl, "single_scattering", False))
+    adds_single = meth.adds_single_scattering
     return method_profile(meth) + ("+single" if adds_single else "")
 
 
@@ -44,9 +44,9 @@ def own_model(a: "Against", meth):
     if not name.endswith("+single"):
         return name, base
     if name not in a.own_models:
-        from harness.reference import dipole as dipole_ref
+        from harness.reference import straight_path as straight_path_ref
 
-        a.own_models[name] = dipole_ref.with_single_scattering(a.scene, base)
+        a.own_models[name] = straight_path_ref.with_single_scattering(a.scene, base)
     return name, a.own_models[name]
 
 
@@ -179,8 +179,8 @@ def geometry_by_class(a: "Against", geometry, geometry_n, ref_sum, mask) -> dict
     if not classes:
         return None
     if a.exact_local is None:
-        from harness.reference import dipole as dipole_ref
+        from harness.reference import straight_path as straight_path_ref
 
-        a.exact_local = dipole_ref.local_part(a.scene, "exact")
+        a.exact_local = straight_path_ref.local_part(a.scene, "exact")
     local = requirements.local_fraction(a.exact_local, a.mit.mean, mask)
     return requirements.geometry_by_class(geometry, geometry_n, local, classes)

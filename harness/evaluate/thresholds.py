@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from harness.core import images
+from harness.core import fileio
 from harness.core.errors import HarnessError
 from harness.evaluate import metric_registry
 
@@ -148,7 +148,7 @@ def write_junit(path: Path, rows: list[dict], metric, fail, warn) -> None:
         elif r["verdict"] == "WARN":
             ET.SubElement(case, "system-out").text = f"WARN: {r['line']} (beyond --warn {warn})"
     ET.indent(suite)
-    images.write_atomic(Path(path), ET.tostring(suite, encoding="unicode"))
+    fileio.write_atomic(Path(path), ET.tostring(suite, encoding="unicode"))
 
 
 def gate_label(gate: dict) -> str:

@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from harness.physics import optics
-from harness.reference.dipole import surface_term
+from harness.reference.straight_path import surface_term
 from harness.scene.camera import camera_hits
 
 NAME = "lambert"

@@ -13,6 +13,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -35,36 +36,96 @@ class MethodResult:
 
 @dataclass(frozen=True)
 class Method:
+    """One method compare measures. A kind is a subclass: what differs between kinds (how it
+    renders, which profile it models, whether its coverage is checked against the scene's) is a
+    method or a class attribute here, never a test of `kind`'s text. `kind` is the record's
+    `method_kind`."""
+
     name: str
-    kind: str                      # "tsm" | "tsm_file" | "external" | "plugin" | "yardstick"
     settings: dict
     impl: object                   # a Variant, ExternalRenderer, PluginRenderer or LambertRenderer
+
+    kind: ClassVar[str] = ""
+    family: ClassVar[str] = ""         # what the content hash names: a variant file hashes like its variant
+    is_tsm: ClassVar[bool] = False     # a TSM variant (built in or from a file)
+    checks_coverage: ClassVar[bool] = False   # it hands back a coverage, checked against the scene's
 
     @property
     def content_hash(self) -> str:
         """sha256 over what defines the method: a TSM variant's resolved switches (a variant file
         and the built-in variant it equals hash alike), a renderer's command line or entry point."""
-        kind = "tsm" if self.kind.startswith("tsm") else self.kind
-        return hashlib.sha256(json.dumps({"kind": kind, **self.settings}, sort_keys=True,
+        return hashlib.sha256(json.dumps({"kind": self.family or self.kind, **self.settings}, sort_keys=True,
                                          default=str).encode()).hexdigest()
 
-    def render(self, scene, geom) -> MethodResult:
-        if self.kind in ("tsm", "tsm_file"):
-            import tsm_gl.renderer as tsm
+    @property
+    def profile(self) -> str:
+        """The diffusion profile the method models (its own model's integral uses it)."""
+        return "dipole"
 
-            r = tsm.render(scene, self.impl)
-            return MethodResult(r.image, None, r.sidecar, r.sidecar["frame_ms"], r.sidecar["pass_ms"],
-                                r.sidecar["gl"]["renderer"])
+    @property
+    def adds_single_scattering(self) -> bool:
+        return False
+
+    def render(self, scene, geom) -> MethodResult:
         rgb, cov, sc = self.impl.render(scene, geom)
         sc = {"renderer": self.kind, "method": self.name, "settings": self.settings, **sc}
         return MethodResult(rgb, cov, sc, float(sc["frame_ms"]), dict(sc.get("pass_ms") or {}),
                             str(sc.get("device") or self.kind))
 
 
-def _tsm(v, kind) -> Method:
+class TsmMethod(Method):
+    """A built-in TSM variant (tsm_gl.variants), rendered by tsm_gl."""
+
+    kind = "tsm"
+    family = "tsm"
+    is_tsm = True
+
+    @property
+    def profile(self) -> str:
+        return getattr(self.impl, "profile", "dipole")
+
+    @property
+    def adds_single_scattering(self) -> bool:
+        return bool(getattr(self.impl, "single_scattering", False))
+
+    def render(self, scene, geom) -> MethodResult:
+        import tsm_gl.renderer as tsm
+
+        r = tsm.render(scene, self.impl)
+        return MethodResult(r.image, None, r.sidecar, r.sidecar["frame_ms"], r.sidecar["pass_ms"],
+                            r.sidecar["gl"]["renderer"])
+
+
+class TsmFileMethod(TsmMethod):
+    """A TSM variant from a variant file (tsm_gl.variant_files)."""
+
+    kind = "tsm_file"
+
+
+class ExternalMethod(Method):
+    """A renderer run as a process (harness.methods.external)."""
+
+    kind = "external"
+    checks_coverage = True
+
+
+class PluginMethod(Method):
+    """A renderer installed as a plugin (entry-point group `tsmh.renderers`), run in this process."""
+
+    kind = "plugin"
+    checks_coverage = True
+
+
+class YardstickMethod(Method):
+    """A built-in yardstick (harness.methods.lambert)."""
+
+    kind = "yardstick"
+
+
+def _tsm(v, cls=TsmMethod) -> Method:
     d = v.settings()
     d.pop("name", None)
-    return Method(v.name, kind, d, v)
+    return cls(v.name, d, v)
 
 
 def resolve(name: str, renderers: dict | None = None, base_dir: Path | None = None) -> Method:
@@ -77,19 +138,19 @@ def resolve(name: str, renderers: dict | None = None, base_dir: Path | None = No
             raise HarnessError(f"renderer {name!r} ({renderers[name].declared_in}) has the name of {clash}; a "
                                "declared renderer cannot replace it: give the renderer another NAME")
         r = renderers[name]
-        return Method(r.name, "external", r.settings(), r)
+        return ExternalMethod(r.name, r.settings(), r)
     if variant_files.looks_like_file(name):
-        return _tsm(variant_files.load(name, base_dir), "tsm_file")
+        return _tsm(variant_files.load(name, base_dir), TsmFileMethod)
     if name in YARDSTICKS:
-        return Method(name, "yardstick", YARDSTICKS[name].settings(), YARDSTICKS[name])
+        return YardstickMethod(name, YARDSTICKS[name].settings(), YARDSTICKS[name])
     plug = external.plugins()
     if name in VARIANTS:
         if name in plug:
             raise HarnessError(f"plugin {name!r} (entry point {plug[name].settings()}) has the name of a built-in TSM "
                                "variant; rename the plugin's entry point")
-        return _tsm(VARIANTS[name], "tsm")
+        return _tsm(VARIANTS[name])
     if name in plug:
-        return Method(name, "plugin", plug[name].settings(), plug[name])
+        return PluginMethod(name, plug[name].settings(), plug[name])
     extra = f"; declared renderers: {', '.join(renderers)}" if renderers else ""
     extra += f"; plugins: {', '.join(plug)}" if plug else ""
     raise HarnessError(f"unknown method {name!r}: not a TSM variant (known: {', '.join(VARIANTS)}; `tsmh variants`), "

@@ -17,7 +17,8 @@ from typing import Callable
 
 import numpy as np
 
-from harness.core import images, outputs
+from harness.core import outputs
+from harness.core import fileio
 from harness.core.errors import HarnessError, MethodError, SpecError
 from harness.evaluate import concavity, metric_registry, metrics, ranking, records, requirements
 from harness.evaluate.ranking import mark_pareto, mark_rank_disagreement
@@ -89,7 +90,7 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
     methods. Raises HarnessError subclasses."""
     meths = methods_mod.resolve_all(variants, renderers, base_dir)
     if out_dir:
-        images.check_writable_dir(Path(out_dir))
+        fileio.check_writable_dir(Path(out_dir))
     pairs = []
     for sp in scene_paths:
         base = spec_mod.load(sp)
@@ -177,7 +178,7 @@ def _plain(obj):
 
 def _fin(x):
     """x with every non-finite float (at any depth) as None: records go to JSON, which has no NaN."""
-    return images.finite_json(x)
+    return fileio.finite_json(x)
 
 
 @dataclass
@@ -359,7 +360,7 @@ def run(scene_paths, variants=("paper",), materials=None, options: Options = Opt
         if o.progress:
             o.log(f"[{n_done + 1}/{len(cases)}] {case.tag}: {n_recs} of {len(meths)} method(s) compared against "
                   f"{ref_name} in {seconds:.1f} s")
-        o.store.done_with(case.scene, o.budget)
+        o.store.done_with(case.scene)
     costs.save()
     return out
 
@@ -422,7 +423,7 @@ def _render_method(meth, scene, a):
     try:
         res = meth.render(scene, a.geom)
         cov_check = (external.check_coverage(meth.name, res.image, res.coverage, a.coverage)
-                     if meth.kind in ("external", "plugin") else None)
+                     if meth.checks_coverage else None)
         return res, cov_check
     except MethodError:
         raise

@@ -26,7 +26,8 @@ import statistics
 import time
 from pathlib import Path
 
-from harness.core import images, settings
+from harness.core import settings
+from harness.core import fileio
 
 # priors as (fixed seconds, seconds per pixel): a step that has never run on this machine
 PRIOR_CASE_S = {"built": (1.0, 92.0 / 128 ** 2), "cached": (1.5, 1.75 / 128 ** 2)}
@@ -52,7 +53,7 @@ def _save(d: dict, path: Path | None = None) -> None:
     p = path or costs_path()
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
-        images.write_atomic(p, json.dumps(d, indent=1))
+        fileio.write_atomic(p, json.dumps(d, indent=1))
     except OSError:
         pass           # a read-only cache loses the record, never the run
 

@@ -11,7 +11,8 @@ from pathlib import Path
 import jinja2
 import markupsafe
 
-from harness.core import images, outputs
+from harness.core import outputs
+from harness.core import fileio
 from harness.evaluate import ranking, records
 from harness.evaluate.split import signed_with_stderr
 from harness.pipeline import compare
@@ -116,10 +117,10 @@ def write_compare_page(res, out_dir: Path, extra: dict | None = None) -> Path:
     meta = {"date": dt.datetime.now().isoformat(timespec="seconds"), "git_commit": _git_commit(),
             "machine": platform.node(),
             "versions": {"mitsuba": mitsuba.__version__, "drjit": drjit.__version__, "python": platform.python_version()}}
-    images.write_json(out_dir / "records.json", {"records": recs, "failures": res.failures,
+    fileio.write_json(out_dir / "records.json", {"records": recs, "failures": res.failures,
                                                  "best": ranking.best_methods(recs), **meta, **(extra or {})},
                       sort_keys=False)
-    images.write_atomic(out_dir / "records.csv", records.csv_text(recs))
+    fileio.write_atomic(out_dir / "records.csv", records.csv_text(recs))
     best, yards = ranking.best_methods(recs), ranking.yardstick_notes(recs)
     glance = glance_rows(recs, best, yards)
     write_page(out_dir, dict(
@@ -150,8 +151,8 @@ def write_page(out_dir: Path, context: dict) -> None:
     html = env.get_template("report.html").render(fmt=_fmt, pct=_pct, pm=signed_with_stderr, exists=lambda rel: (out_dir / rel).is_file(),
                                                   th=column_header, **context)
     outputs.mark_folder(out_dir)
-    images.write_atomic(out_dir / "viewer.js", Path(viewer.VIEWER_JS).read_bytes())
-    images.write_atomic(out_dir / "index.html", html)
+    fileio.write_atomic(out_dir / "viewer.js", Path(viewer.VIEWER_JS).read_bytes())
+    fileio.write_atomic(out_dir / "index.html", html)
 
 
 def glance_rows(records: list[dict], best: list[dict], yardsticks: list[dict]) -> list[dict]:

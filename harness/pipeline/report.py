@@ -8,7 +8,8 @@ import json
 import platform
 from pathlib import Path
 
-from harness.core import images, outputs, settings
+from harness.core import outputs, settings
+from harness.core import fileio
 from harness.core.errors import HarnessError
 from harness.evaluate import ranking, records, split as error_split, thresholds
 from harness.evaluate.records import record_schema
@@ -44,7 +45,7 @@ def validate_records(records: list, what: str = "--json") -> None:
     item = record_schema()
     for r in records:
         try:
-            jsonschema.validate(json.loads(images.json_text(r)), item)
+            jsonschema.validate(json.loads(fileio.json_text(r)), item)
         except jsonschema.ValidationError as e:
             raise HarnessError(f"{what}: record {r.get('scene')}/{r.get('material')}/{r.get('variant')} does not match "
                                f"the record schema at {list(e.absolute_path)}: {e.message}") from None
@@ -172,7 +173,7 @@ def run(suite_name: str, out_dir: Path | None = None, gating: Gating = Gating(),
     history_path = Path(history_path or settings.DEFAULT_HISTORY)
     img_dir = out_dir / "images"
     # every output and the baseline are checked before any work (hours, on a nightly suite)
-    images.check_writable_dir(out_dir)
+    fileio.check_writable_dir(out_dir)
     history.connect(history_path).close()
     base = history.baseline(history_path, suite.name, run_id=baseline_run)
     base_info = history.baseline_info(history_path, suite.name, baseline_run)
@@ -203,8 +204,8 @@ def run(suite_name: str, out_dir: Path | None = None, gating: Gating = Gating(),
               "sweeps": [{k: v for k, v in sw.items() if k != "records"} for sw in sweeps_done]}
     validate_report(report)
     out_dir.mkdir(parents=True, exist_ok=True)
-    images.write_atomic(out_dir / "report.json", images.json_text(report, sort_keys=False), "report-json")
-    images.write_atomic(out_dir / "records.csv", records.csv_text(recs))
+    fileio.write_atomic(out_dir / "report.json", fileio.json_text(report, sort_keys=False), "report-json")
+    fileio.write_atomic(out_dir / "records.csv", records.csv_text(recs))
     pages.write_page(out_dir, dict(
         suite=suite.name, records=recs, regressions=regs, worst=sorted(recs, key=lambda r: -(r["flip"] or 0))[:5],
         sections=sections, summary_plots=summary_plots, has_baseline=bool(base), tolerance=tolerance,

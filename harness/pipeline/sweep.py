@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.core import images, outputs
+from harness.core import fileio
 from harness.core.errors import HarnessError
 from harness.pipeline import compare, pages
 from harness.scene import meshes, spec as spec_mod
@@ -148,7 +149,7 @@ def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list
         except HarnessError as e:
             raise HarnessError(f"{scene_path}: --vary {key}={v:g}: that step is not a valid scene: {e}") from None
 
-        images.write_atomic(p, tomli_w.dumps(d))
+        fileio.write_atomic(p, tomli_w.dumps(d))
         out.append((v, p))
     return out
 

@@ -29,7 +29,7 @@ def write_method_artifacts(a: Against, meth, res, total, out_dir: Path) -> dict:
     arts[f"exr:{vname}"] = out_dir / f"{stem}.exr"
     arts[f"exr:FLIP {vname}"] = out_dir / f"{stem}.flip.exr"
     exp = strip_exposure(a)
-    label = f"tsm {vname}" if meth.kind.startswith("tsm") else vname
+    label = f"tsm {vname}" if meth.is_tsm else vname
     # the method and its FLIP map only: the references and flags are in the case's own strip, once
     arts[f"strip:{vname}"] = plots.strip_png(
         out_dir / f"{stem}.strip.png", [(label, res.image), ("FLIP vs " + a.ref_name, fmap, 1.0)], exp)

@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from harness.core import images  # noqa: E402
+from harness.core import fileio, images  # noqa: E402
 
 
 def error_map_png(path: Path, err: np.ndarray, title: str, vmax: float | None = None, label: str = "") -> Path:
@@ -229,7 +229,7 @@ def profiles_png(path: Path, docs: list[dict], title: str) -> Path:
         ax.set_ylim(top * 1e-6, top * 3)
     axes[0].set_ylabel("r R(r)  (1/mm)", fontsize=8)
     fig.tight_layout()
-    images.write_atomic(Path(path), _fig_bytes(fig))
+    fileio.write_atomic(Path(path), _fig_bytes(fig))
     plt.close(fig)
     return Path(path)
 
@@ -238,14 +238,12 @@ def save_figure(fig, path: Path, vector: bool = True) -> Path:
     """The figure as PNG at `path` (for the page) and, for a chart (`vector`), as SVG beside it
     (vector, for papers; image maps and strips are pixels, PNG only), each written whole or not
     at all, cropped to the box that holds every artist; the figure is closed."""
-    from harness.core import images
-
     path = Path(path)
     try:
         # a tight box holds every artist: no title, tick label or outside legend is cut off
-        images.write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", bbox_inches="tight", pad_inches=0.05))
+        fileio.write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", bbox_inches="tight", pad_inches=0.05))
         if vector:
-            images.write_atomic(path.with_suffix(".svg"),
+            fileio.write_atomic(path.with_suffix(".svg"),
                                 lambda tmp: fig.savefig(tmp, format="svg", bbox_inches="tight", pad_inches=0.05))
     finally:
         plt.close(fig)

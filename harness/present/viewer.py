@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import images
+from harness.core import fileio
 
 TEMPLATES_DIR = Path(__file__).resolve().parent / "templates"
 VIEWER_JS = TEMPLATES_DIR / "viewer.js"
@@ -47,5 +47,5 @@ def write_data(path: Path, key: str, layers: list[dict], reference: np.ndarray, 
     doc = {"w": W, "h": H, "exposure_ev": math.log2(0.9 / max(p99, 1e-12)), "layers": out,
            "coverage": _b64(coverage), "mask": _b64(mask.astype(np.float32))}
     text = f"(window.TSMH_VIEWER_DATA = window.TSMH_VIEWER_DATA || {{}})[{json.dumps(key)}] = {json.dumps(doc)};\n"
-    images.write_atomic(path, text)
+    fileio.write_atomic(path, text)
     return path

@@ -11,7 +11,8 @@ import json
 
 import numpy as np
 
-from harness.core import cache, images
+from harness.core import cache
+from harness.core import fileio
 from harness.core.errors import HarnessError
 from harness.reference import beams
 
@@ -76,8 +77,8 @@ def _on_disk(folder_name: str, key: str, build, to_bytes, from_bytes):
     out = build()
     try:
         data = to_bytes(out)
-        images.write_atomic(path, data)
-        images.write_atomic(sums, hashlib.sha256(data).hexdigest())
+        fileio.write_atomic(path, data)
+        fileio.write_atomic(sums, hashlib.sha256(data).hexdigest())
     except (OSError, HarnessError):
         pass
     return out

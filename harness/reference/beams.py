@@ -195,11 +195,13 @@ def _overlaps(centres, half, S, Al, Be, s_max, AB=None):
     return (s_hi > 0) & (s_lo < s_max[None, :]) & (a_hi >= 0) & (b_hi >= 0) & (ab_lo <= 1)
 
 
-def _grid(S, Al, Be, s_max, lo, hi, grid_dims=None, AB=None, cells_per_root=CAMERA_GRID_CELLS_PER_ROOT):
+def _grid(prisms, s_max, lo, hi, grid_dims=None, cells_per_root=CAMERA_GRID_CELLS_PER_ROOT):
     """Conservative candidate lists (CSR) over a uniform grid: cell c lists face f unless the
     cell lies wholly outside f's refracted prism (or wholly beyond s_max along its beam). Built in
     two levels (coarse cells, then 4^3 sub-cells of each) to keep the pair tests few. Without
-    grid_dims: 4 ceil(cells_per_root F^(1/3) / 4) cells per axis, within [MIN_GRID, MAX_GRID]."""
+    grid_dims: 4 ceil(cells_per_root F^(1/3) / 4) cells per axis, within [MIN_GRID, MAX_GRID].
+    prisms: (S, Al, Be, AB) plane coefficients per face (`prism_coefficients`; AB None: Al + Be)."""
+    S, Al, Be, AB = prisms
     F = len(S)
     ext = np.maximum(hi - lo, 1e-9)
     if grid_dims is None:
@@ -293,7 +295,7 @@ def camera_grid(vertices, faces, cam_origin, eta, *, grid_dims=None):
     lo, hi = v.min(axis=0), v.max(axis=0)
     pad = 1e-4 * float(np.ptp(v, axis=0).max())
     s_max = np.full(len(facing), np.inf)
-    go, gc, gd, start, cf = _grid(S, Al2, Be2, s_max, lo - pad, hi + pad, grid_dims, AB=AB)
+    go, gc, gd, start, cf = _grid((S, Al2, Be2, AB), s_max, lo - pad, hi + pad, grid_dims)
     return go, gc, gd, start, facing[cf].astype(np.uint32)
 
 
@@ -318,16 +320,16 @@ MESH_MAX_EVENTS = 2         # ... and on tessellated meshes
 DISCOVERY_POINTS = 40000    # start points of the chain discovery (at least 7 per lit face)
 
 
-def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=None, trace_rays=None,
-          max_events=None, min_source=CHAIN_MIN_SOURCE) -> BeamTables:
+def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=None) -> BeamTables:
     """Beam tables for a closed, outward-facing triangle mesh (vertices (V, 3), faces (F, 3)).
 
     light_dir: unit travel direction; irradiance: RGB normal to the beam; sigma_t: RGB 1/mm.
     The entries are the direct beams (one per lit triangle) and the tabled chains (`chains.py`:
     found by tracing the uncollided light with Fresnel splitting; one entry per triangle of the
     chain's last plane), all listed in one candidate grid. grid_dims forces the grid (a (1, 1, 1)
-    grid is the brute-force loop over every entry). trace_rays(origins, dirs) -> (t, face) is the
-    ray caster for the discovery (None: trimesh/embree on this mesh)."""
+    grid is the brute-force loop over every entry). Chains of up to PLANAR_MAX_EVENTS (planar
+    objects) or MESH_MAX_EVENTS events are discovered (trimesh/embree rays on this mesh) and
+    tabled where their source reaches CHAIN_MIN_SOURCE."""
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
     d = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
@@ -342,14 +344,13 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     T = 1.0 - optics.fresnel_dielectric(eta, cos_i)
     irr = E[None, :] * (T * cos_i / np.maximum(cos_t, 1e-12))[:, None]
     # ---- the chains: found, tabled, one entry per triangle of the chain's last plane
-    K = max_events or (PLANAR_MAX_EVENTS if planar else MESH_MAX_EVENTS)
+    K = PLANAR_MAX_EVENTS if planar else MESH_MAX_EVENTS
     K = min(K, chains_mod.max_key_events(n_planes))
     per_face = int(np.clip(np.ceil(DISCOVERY_POINTS / max(len(li), 1)), 7, 4000))
-    disc = chains_mod.discover(v, f, pid, n_planes, d, eta, sigma_t, max_events=K, per_face=per_face,
-                               trace_rays=trace_rays)
+    disc = chains_mod.discover(v, f, (pid, n_planes), d, (eta, sigma_t), max_events=K, per_face=per_face)
     plane_normal, _ = _plane_table(tri, nrm, pid, n_planes)
     tri_of_plane = [np.nonzero((pid == k) & keep)[0] for k in range(n_planes)]
-    ent = _chain_entries(disc, chains_mod.select(disc, min_source), d, E, eta, plane_normal, tri_of_plane)
+    ent = _chain_entries(disc, chains_mod.select(disc, CHAIN_MIN_SOURCE), d, E, eta, plane_normal, tri_of_plane)
     tabled = ent["tabled"]
     n_direct = len(li)
     faces_all = np.concatenate([li, np.asarray(ent["face"], np.int64)])
@@ -361,7 +362,7 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     lo, hi = v.min(axis=0), v.max(axis=0)
     pad = 1e-4 * scale
     S, Al, Be = prism_coefficients(tri[faces_all, 0], a, b, n_all, w_all)
-    go, gc, gd, start, cf = _grid(S, Al, Be, _reach_mm(irr_all, E, sigma_t), lo - pad, hi + pad, grid_dims,
+    go, gc, gd, start, cf = _grid((S, Al, Be, None), _reach_mm(irr_all, E, sigma_t), lo - pad, hi + pad, grid_dims,
                                   cells_per_root=BEAM_GRID_CELLS_PER_ROOT)
     tables = BeamTables(tri[faces_all, 0], a, b, n_all, w_all, irr_all, go, gc, gd, start, cf, pid, n_planes, planar,
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))

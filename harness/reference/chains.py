@@ -157,12 +157,15 @@ class Discovery:
     rays: int
 
 
-def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_face: int = 7,
-             trace_rays=None, seed: int = 7) -> Discovery:
+def discover(v, f, planes, d, medium, *, max_events: int = 3, per_face: int = 7) -> Discovery:
     """Trace the uncollided light from `per_face` points of every lit triangle (its centroid and
     points pulled towards each vertex and edge midpoint) with Fresnel splitting, up to
     `max_events` events; a start point the light cannot see is dropped. The source of a segment
-    is its power x (1 - exp(-sigma_t length)) per channel."""
+    is its power x (1 - exp(-sigma_t length)) per channel. planes: (plane id per face, number of
+    planes); d: the light's travel direction; medium: (eta, sigma_t RGB 1/mm); rays by
+    trimesh/embree on this mesh."""
+    pid, n_planes = planes
+    eta, sigma_t = medium
     v = np.asarray(v, float)
     f = np.asarray(f, np.int64)
     d = np.asarray(d, float) / np.linalg.norm(d)
@@ -171,69 +174,80 @@ def discover(v, f, pid, n_planes, d, eta, sigma_t, *, max_events: int = 3, per_f
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(nrm, axis=1)
     nrm = nrm / np.maximum(2 * area, 1e-300)[:, None]
-    cast = trace_rays or _embree_caster(v, f)
+    cast = _embree_caster(v, f)
     eps = 1e-6 * float(np.ptp(v, axis=0).max())
     p, fi, w, incident = _start_points(tri, nrm, area, d, per_face, cast, eps)
     n0 = len(p)
-    dirs = np.broadcast_to(d, p.shape).copy()
-    inside = np.zeros(n0, bool)
-    atten = np.ones((n0, 3))
-    planes = np.full((n0, max_events), -1, np.int64)
-    events = np.full((n0, max_events), -1, np.int64)
-    hitf = fi.copy()
+    paths = _Paths(p, np.broadcast_to(d, p.shape).copy(), np.zeros(n0, bool), np.ones((n0, 3)),
+                   np.full((n0, max_events), -1, np.int64), np.full((n0, max_events), -1, np.int64), w, fi.copy())
     chains: dict = {}
     total = np.zeros(3)
     beyond = np.zeros(3)
     for k in range(max_events):
-        if len(p) == 0:
+        if len(paths.p) == 0:
             break
-        # the event at face hitf (p lies on it): split into reflection and refraction
-        n = nrm[hitf]
-        c = np.einsum("ij,ij->i", dirs, n)
-        ok = np.where(inside, c > 0, c < 0)
-        p, dirs, inside, atten, planes, events, hitf, w, n, c = (a[ok] for a in (p, dirs, inside, atten, planes,
-                                                                               events, hitf, w, n, c))
-        b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs, b_n = _split(p, dirs, inside, atten, planes, events, w, n, c,
-                                                               pid[hitf], k, eta)
-        off = np.where(b_in[:, None], -1.0, 1.0) * b_n * eps
-        t, hit = cast(b_p + off, b_dir)
+        # the event at face `face` (p lies on it): split into reflection and refraction
+        n = nrm[paths.face]
+        c = np.einsum("ij,ij->i", paths.dirs, n)
+        ok = np.where(paths.inside, c > 0, c < 0)
+        paths, n, c = paths.take(ok), n[ok], c[ok]
+        b = _split(paths, n, c, pid[paths.face], k, eta)
+        off = np.where(b.inside[:, None], -1.0, 1.0) * b.face_normal * eps
+        t, hit = cast(b.p + off, b.dirs)
         fin = np.isfinite(t) & (hit >= 0)
         t = np.where(fin, t, 0.0)
         # source of inside segments, per chain
-        src = (b_w[:, None] * b_at * (1.0 - np.exp(-st[None, :] * t[:, None]))) * b_in[:, None]
+        src = (b.w[:, None] * b.atten * (1.0 - np.exp(-st[None, :] * t[:, None]))) * b.inside[:, None]
         total += src.sum(0)
-        if np.any(b_in):
-            _add_sources(chains, np.nonzero(b_in)[0], b_pl, b_evs, src, k, n_planes)
-        b_at = b_at * np.where(b_in[:, None], np.exp(-st[None, :] * t[:, None]), 1.0)
-        alive = fin & (b_w * b_at.max(axis=1) > 1e-12)
+        if np.any(b.inside):
+            _add_sources(chains, np.nonzero(b.inside)[0], b.planes, b.events, src, k, n_planes)
+        b.atten = b.atten * np.where(b.inside[:, None], np.exp(-st[None, :] * t[:, None]), 1.0)
+        alive = fin & (b.w * b.atten.max(axis=1) > 1e-12)
         if k == max_events - 1:
-            beyond += (b_w[:, None] * b_at)[alive & b_in].sum(0)
-        p = (b_p + off + b_dir * t[:, None])[alive]
-        dirs, inside, atten, planes, events, hitf, w = (b_dir[alive], b_in[alive], b_at[alive], b_pl[alive],
-                                                        b_evs[alive], hit[alive], b_w[alive])
+            beyond += (b.w[:, None] * b.atten)[alive & b.inside].sum(0)
+        b.p, b.face = b.p + off + b.dirs * t[:, None], hit
+        paths = b.take(alive)
     return Discovery(chains, total, beyond, incident, int(n0))
 
 
-def _split(p, dirs, inside, atten, planes, events, w, n, c, plane_k, k: int, eta):
+@dataclass
+class _Paths:
+    """The discovery's paths at one event: points, directions, inside flags, attenuations (RGB),
+    the plane and the event code of each event so far, power weights, and the face each point
+    lies on (after a split: the face it leaves, whose normal is `face_normal`)."""
+
+    p: np.ndarray
+    dirs: np.ndarray
+    inside: np.ndarray
+    atten: np.ndarray
+    planes: np.ndarray
+    events: np.ndarray
+    w: np.ndarray
+    face: np.ndarray
+    face_normal: np.ndarray | None = None
+
+    def take(self, sel) -> "_Paths":
+        return _Paths(*(None if a is None else a[sel] for a in (self.p, self.dirs, self.inside, self.atten, self.planes,
+                                                                self.events, self.w, self.face, self.face_normal)))
+
+
+def _split(paths: _Paths, n, c, plane_k, k: int, eta) -> _Paths:
     """Fresnel splitting at event k: every path becomes its reflection (weight R) and its
     refraction (weight 1 - R, none beyond the critical angle), recorded as plane `plane_k` and
-    the event's code; branches of weight 0 are dropped. Returns the branches' points,
-    directions, weights, inside flags, attenuations, planes, events and the face normals."""
+    the event's code; branches of weight 0 are dropped. n, c: the face normals and the cosines
+    of the directions with them. The branches carry the face normal they split at."""
+    inside = paths.inside
     R = _fresnel(eta, np.abs(c), inside)
-    refl_dir = dirs - 2.0 * c[:, None] * n
+    refl_dir = paths.dirs - 2.0 * c[:, None] * n
     nn = np.where(inside[:, None], -n, n)
-    refr_dir, _, _, tir = _refract(dirs, nn, np.where(inside, eta, 1.0 / eta))
-    b_p = np.concatenate([p, p])                     # reflection first, then refraction
-    b_dir = np.concatenate([refl_dir, refr_dir])
-    b_w = np.concatenate([w * R, w * np.where(tir, 0.0, 1.0 - R)])
-    b_in = np.concatenate([inside, ~inside])
-    b_at = np.concatenate([atten, atten])
-    b_pl = np.concatenate([planes, planes])
-    b_evs = np.concatenate([events, events])
-    b_pl[:, k] = np.concatenate([plane_k, plane_k])
-    b_evs[:, k] = np.concatenate([np.where(inside, EVENT_R, EVENT_X), np.where(inside, EVENT_O, EVENT_T)])
-    keep = b_w > 0
-    return tuple(a[keep] for a in (b_p, b_dir, b_w, b_in, b_at, b_pl, b_evs, np.concatenate([n, n])))
+    refr_dir, _, _, tir = _refract(paths.dirs, nn, np.where(inside, eta, 1.0 / eta))
+    two = lambda a: np.concatenate([a, a])   # noqa: E731  (reflection first, then refraction)
+    b = _Paths(two(paths.p), np.concatenate([refl_dir, refr_dir]), np.concatenate([inside, ~inside]), two(paths.atten),
+               two(paths.planes), two(paths.events), np.concatenate([paths.w * R, paths.w * np.where(tir, 0.0, 1.0 - R)]),
+               two(paths.face), two(n))
+    b.planes[:, k] = two(plane_k)
+    b.events[:, k] = np.concatenate([np.where(inside, EVENT_R, EVENT_X), np.where(inside, EVENT_O, EVENT_T)])
+    return b.take(b.w > 0)
 
 
 def _start_points(tri, nrm, area, d, per_face, cast, eps):

@@ -88,7 +88,7 @@ def directional_mean(scene, half_angle_deg: float, bands: int, azimuths, spp: in
     info = {}
     for i, (d, wi) in enumerate(zip(dirs, w)):
         r = mitsuba.render(with_light(scene, d), mitsuba.Budget(spp=spp, spp_per_pass=spp_per_pass, seed=seed + i),
-                           use_cache=False, progress=False)
+                           cache="off", progress=False)
         mean = wi * r.mean if mean is None else mean + wi * r.mean
         var = wi * wi * r.variance if var is None else var + wi * wi * r.variance
         info = {"integrator": r.sidecar["settings"]["integrator"], "beams": r.sidecar.get("beams", {})}
@@ -209,10 +209,26 @@ def agrees(row: dict, rel: float, z: float) -> bool:
     return all((abs(r - 1.0) <= rel) or (abs(zz) < z) for r, zz in zip(row["ratio"], row["z"]))
 
 
-def run(scene, half_angle_deg: float = 15.0, bands: int = 3, azimuths=6, spp_directional: int = 256,
-        spp_stock: int = 16384, spp_per_pass_stock: int = 1024, spp_per_pass_directional: int = 64,
-        seed: int = 0, progress=None) -> dict:
+@dataclass(frozen=True)
+class ConeSetup:
+    """The check's light and samples: the cone's half angle, its directions (bands x azimuths
+    around the axis) for the integrator's directional renders, and the samples per pixel (and
+    per pass) of those renders and of the stock integrator's cone-light render."""
+
+    half_angle_deg: float = 15.0
+    bands: int = 3
+    azimuths: int = 6
+    spp_directional: int = 256
+    spp_stock: int = 16384
+    spp_per_pass_stock: int = 1024
+    spp_per_pass_directional: int = 64
+
+
+def run(scene, setup: ConeSetup = ConeSetup(), seed: int = 0, progress=None) -> dict:
     """The whole check for one scene: returns the comparison (overall and per region) and costs."""
+    half_angle_deg, bands, azimuths = setup.half_angle_deg, setup.bands, setup.azimuths
+    spp_directional, spp_per_pass_directional = setup.spp_directional, setup.spp_per_pass_directional
+    spp_stock, spp_per_pass_stock = setup.spp_stock, setup.spp_per_pass_stock
     lab, names = region_labels(scene)
     dmean = directional_mean(scene, half_angle_deg, bands, azimuths, spp_directional, spp_per_pass_directional,
                              seed, progress)

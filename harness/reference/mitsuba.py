@@ -92,12 +92,19 @@ def unprefixed(arrays: dict, prefix: str = PATHS_PREFIX) -> dict:
     return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
+# What a render does with the cache: "use" reads what is stored and stores every merged pass;
+# "fresh" starts over (reads nothing) and stores every merged pass; "off" neither reads nor stores.
+CACHE_MODES = ("use", "fresh", "off")
+
+
 class _Job:
     """One reference being rendered: its accumulator, budget and the passes in flight."""
 
-    def __init__(self, scene, budget, settings, use_cache, cache_root, fresh=False):
+    def __init__(self, scene, budget, settings, cache_mode: str, cache_root):
+        if cache_mode not in CACHE_MODES:
+            raise ValueError(f"cache mode {cache_mode!r}: one of {CACHE_MODES}")
         self.scene, self.budget, self.settings = scene, budget, settings
-        self.use_cache, self.cache_root = use_cache, cache_root
+        self.use_cache, self.cache_root = cache_mode != "off", cache_root
         self.cached_spp = 0
         geom = scene_geometry(scene, require_closed=True)
         self.key = cache_key(scene, settings, geom, budget.seed)
@@ -105,7 +112,7 @@ class _Job:
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
         hit = None
         self.notes: list[str] = []
-        if use_cache and not fresh:
+        if cache_mode == "use":
             hit = cache.load(self.key, cache_root, shapes=accumulator_shapes(scene))
             hit = self._classes_of_hit(hit)
             if hit is not None:
@@ -304,17 +311,17 @@ def _noise_text(n: float) -> str:
     return f"{n:.2%}" if np.isfinite(n) else "n/a (needs 2 passes)"
 
 
-def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: bool = True,
-                progress: bool = True, cache_root: Path | None = None,
-                settings: MitsubaSettings | None = None, fresh: bool = False, log=None,
+def render_many(scenes, budget: Budget = Budget(), *, executor=None, cache: str = "use", progress: bool = True,
+                cache_root: Path | None = None, settings: MitsubaSettings | None = None,
                 path_classes: bool = False) -> list[Reference]:
     """Render (or refine cached) references for several scenes until each meets the budget.
 
     Passes are tasks for `executor` (harness.core.executor; in-process when None), issued in rounds
     that keep every slot busy; the coordinating process alone merges them and writes the cache
     (atomically, after every merged pass), so an interrupted run keeps every pass that finished
-    and two workers never write one entry. path_classes: also tally each image by light-path
-    class (Reference.paths; the reference's key and mean are those it has without them)."""
+    and two workers never write one entry. cache: one of CACHE_MODES. path_classes: also tally
+    each image by light-path class (Reference.paths; the reference's key and mean are those it
+    has without them). Progress lines go to stderr."""
     import sys
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -324,9 +331,9 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, use_cache: 
         st = settings or choose_settings(sc)
         return with_path_classes(sc, st) if path_classes else st
 
-    jobs = [_Job(sc, budget, settings_of(sc), use_cache, cache_root, fresh) for sc in scenes]
+    jobs = [_Job(sc, budget, settings_of(sc), cache, cache_root) for sc in scenes]
     tty = progress and sys.stderr.isatty()
-    say = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     if progress:
         _say_cached(jobs, say)
     set_variant(jobs[0].settings.variant, jobs[0].settings.integrator) if jobs else None
@@ -408,8 +415,7 @@ def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int | None =
         pass_spp = None   # the small image's own pass size
     pw, ph = scene.camera.resolution
     pass_spp = int(pass_spp or Budget().pass_spp(pw * ph))
-    job = _Job(scene, Budget(spp=pass_spp, spp_per_pass=pass_spp), settings or choose_settings(full),
-               use_cache=False, cache_root=None)
+    job = _Job(scene, Budget(spp=pass_spp, spp_per_pass=pass_spp), settings or choose_settings(full), "off", None)
     set_variant(job.settings.variant, job.settings.integrator)
 
     def timed(i, n):
@@ -449,16 +455,16 @@ def _eta_text(jobs, started) -> str:
     return f", about {secs:.0f} s left" if left else ""
 
 
-def render(scene, budget: Budget = Budget(), *, use_cache: bool = True, progress: bool = True,
+def render(scene, budget: Budget = Budget(), *, cache: str = "use", progress: bool = True,
            cache_root: Path | None = None, settings: MitsubaSettings | None = None, executor=None,
-           fresh: bool = False, path_classes: bool = False) -> Reference:
+           path_classes: bool = False) -> Reference:
     """Render (or refine a cached) reference until the budget is met; returns mean, variance of
-    the mean, two independent halves and the sidecar. Every pass is checkpointed to the cache,
-    so an interrupted render keeps every pass that finished. `settings` overrides the per-scene
-    choice (for measuring the rules; the choice made is always in the sidecar). path_classes: also
-    the image by light-path class (`render_many`)."""
-    return render_many([scene], budget, executor=executor, use_cache=use_cache, progress=progress,
-                       cache_root=cache_root, settings=settings, fresh=fresh, path_classes=path_classes)[0]
+    the mean, two independent halves and the sidecar. Every pass is checkpointed to the cache
+    (cache: one of CACHE_MODES), so an interrupted render keeps every pass that finished.
+    `settings` overrides the per-scene choice (for measuring the rules; the choice made is always
+    in the sidecar). path_classes: also the image by light-path class (`render_many`)."""
+    return render_many([scene], budget, executor=executor, cache=cache, progress=progress,
+                       cache_root=cache_root, settings=settings, path_classes=path_classes)[0]
 
 
 def beam_summary(scene, geom: Geometry) -> dict:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import cache, images
+from harness.core import cache
+from harness.core import fileio
 from harness.reference import refracted_nee
 from harness.reference.mitsuba_rules import MitsubaSettings, choose_settings
 from harness.scene.case import scene_geometry
@@ -150,5 +151,5 @@ def export_xml(scene, out: Path, spp: int = 1024) -> tuple[Path, list[str]]:
         out = Path(out).resolve()
         mp.transform_relocate(cfg, state, mi.filesystem.path(str(out.parent)))
 
-        images.write_atomic(out, lambda tmp: mp.write_file(state, mi.filesystem.path(str(tmp))))
+        fileio.write_atomic(out, lambda tmp: mp.write_file(state, mi.filesystem.path(str(tmp))))
     return out, notes

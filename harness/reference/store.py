@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.core import cache, settings
-from harness.reference import dipole, mitsuba, rates
+from harness.reference import straight_path, mitsuba, rates
 from harness.reference.accumulate import Accumulator, Reference
 from harness.reference.mitsuba import Budget
 from harness.scene import spec as spec_mod
@@ -53,24 +53,29 @@ class ReferenceStore:
         """This store with a memo of its own: a run reads each reference once."""
         return ReferenceStore(self.root, reads={})
 
-    def _load(self, key: str, shapes: dict, kind: str):
+    @staticmethod
+    def _case_of(scene) -> str:
+        """What a held entry belongs to: the case without its camera (a case's small class
+        reference, another resolution of its camera, belongs to it too)."""
+        return case_mod.content_hash(scene, ("object", "material", "boundary", "light"))
+
+    def _load(self, key: str, shapes: dict, scene):
         if self.reads is None:
             return cache.load(key, self.root, shapes=shapes)
-        held_here = self.reads.setdefault(kind, {})
-        if key not in held_here:
-            held_here[key] = cache.load(key, self.root, shapes=shapes)
-        return held_here[key]
+        if key not in self.reads:
+            self.reads[key] = (self._case_of(scene), cache.load(key, self.root, shapes=shapes))
+        return self.reads[key][1]
 
     def _forget(self, key: str) -> None:
-        for held_here in (self.reads or {}).values():
-            held_here.pop(key, None)
-
-    def done_with(self, scene, budget: Budget | None = None) -> None:
-        """A run is done with this case: let its entries go (its path-traced reference and the
-        integrals, which no other case shares)."""
         if self.reads is not None:
-            self._forget(self.mitsuba_key(scene, budget.seed if budget else 0))
-            self.reads.pop("case", None)
+            self.reads.pop(key, None)
+
+    def done_with(self, scene) -> None:
+        """A run is done with this case: let its entries go (its references and integrals)."""
+        if self.reads is not None:
+            mine = self._case_of(scene)
+            for key in [k for k, (owner, _) in self.reads.items() if owner == mine]:
+                del self.reads[key]
 
     # ------------------------------------------------------------------ keys
     @staticmethod
@@ -80,7 +85,7 @@ class ReferenceStore:
     @staticmethod
     def dipole_key(scene, samples: int | None, seed: int = 0, profile: str = "dipole", probes: int | None = None,
                    target_noise: float | None = None) -> str:
-        return cache.key_for({"renderer": "dipole", "version": dipole.RENDERER_VERSION,
+        return cache.key_for({"renderer": "dipole", "version": straight_path.RENDERER_VERSION,
                               "scene": case_mod.content_hash(scene), "samples": samples, "seed": seed,
                               "profile": profile, "probes": probes, "target_noise": target_noise})
 
@@ -93,7 +98,7 @@ class ReferenceStore:
 
     # ------------------------------------------------------------------ the path tracer
     def _mitsuba_hit(self, scene, budget: Budget | None = None):
-        return self._load(self.mitsuba_key(scene, budget.seed if budget else 0), mitsuba.accumulator_shapes(scene), "reference")
+        return self._load(self.mitsuba_key(scene, budget.seed if budget else 0), mitsuba.accumulator_shapes(scene), scene)
 
     def mitsuba(self, scene, budget: Budget | None = None, render_missing: bool = True, progress: bool = True):
         """The Mitsuba reference: the stored entry when it meets `budget` (or no budget is
@@ -187,7 +192,7 @@ class ReferenceStore:
         classes, or the boundary has none (nothing is rendered)."""
         try:
             st = mitsuba.with_path_classes(scene, mitsuba.choose_settings(scene))
-            hit = self._load(mitsuba.cache_key(scene, st, geom), mitsuba.accumulator_shapes(scene), "case")
+            hit = self._load(mitsuba.cache_key(scene, st, geom), mitsuba.accumulator_shapes(scene), scene)
         except Exception:   # a boundary without classes, an unreadable entry: no classes to show
             return None
         if hit is None or mitsuba.PATHS_PREFIX + "s1" not in hit[0]:
@@ -215,22 +220,23 @@ class ReferenceStore:
             target_noise = None
         key = self.dipole_key(scene, samples, seed, profile, probes, target_noise)
         w, h = scene.camera.resolution
-        hit = self._load(key, {k: (h, w, 3) for k in ("mean", "var", "h0", "h1")}, "case")
+        hit = self._load(key, {k: (h, w, 3) for k in ("mean", "var", "h0", "h1")}, scene)
         if hit is not None:
             a = hit[0]
             return Reference(a["mean"], a["var"], (a["h0"], a["h1"]), hit[1])
-        r = dipole.render(scene, samples, seed, progress=progress, profile=profile, probes=probes,
+        r = straight_path.render(scene, samples, seed, progress=progress, profile=profile, probes=probes,
                           target_noise=target_noise)
         cache.store(key, {"mean": r.mean, "var": r.variance, "h0": r.halves[0], "h1": r.halves[1]}, r.sidecar, self.root)
         self._forget(key)
         return r
 
 
-def build(suite, into, seconds: float, target_noise: float, scenes=None, materials=None,
-          spp_per_pass: int | None = None, log=print, progress: bool = False, paths_resolution: int | None = None) -> list[dict]:
+def build(suite, into, budget: Budget, scenes=None, materials=None, log=print, progress: bool = False,
+          paths_resolution: int | None = None) -> list[dict]:
     """Render (or refine) the Mitsuba references of a suite's scenes x materials into the store
-    folder `into` (e.g. scenes/references, the committed ones), each until `target_noise` or
-    `seconds` of rendering (cumulative with what is already there). `suite`: a loaded suite
+    folder `into` (e.g. scenes/references, the committed ones), each until the budget's
+    `target_noise` or `seconds` of rendering (cumulative with what is already there; its `spp`
+    is a cap, its `spp_per_pass` the pass size). `suite`: a loaded suite
     (harness.pipeline.suite.load_suite: the store does not read suite files). `scenes`/`materials`
     narrow it (scene file stems, material names). `progress`: a bar on a terminal, else a line per
     merged pass on stderr (a build at 128 x 128 runs for hours). `paths_resolution`: instead, the
@@ -248,9 +254,7 @@ def build(suite, into, seconds: float, target_noise: float, scenes=None, materia
             sc = base.with_material(m) if m else base
             if paths_resolution:
                 sc = sc.with_resolution(paths_resolution)
-            r = mitsuba.render(sc, Budget(spp=1 << 24, seconds=seconds, target_noise=target_noise,
-                                          spp_per_pass=spp_per_pass), progress=progress, cache_root=store.root,
-                               path_classes=bool(paths_resolution))
+            r = mitsuba.render(sc, budget, progress=progress, cache_root=store.root, path_classes=bool(paths_resolution))
             sd = r.sidecar
             row = {"scene": sc.name, "material": sc.medium.name, "spp": sd["spp"], "seconds": sd["seconds"],
                    "relative_noise": sd["relative_noise"],

@@ -63,11 +63,17 @@ def _tabled(v, table, log_r0, dlog, nt):
 
 
 @dr.syntax
-def _sum(xo, fn, f1, f2, px, py, pz, nx, ny, nz, gx, gy, gz, er, eg, eb, k, m, visible, uniform_density,
-         n_probe, dens, dip, tab):
+def _sum(xo, frame, entries, counts, visible, mis, profile):
+    """The pair loop: for each exit lane, the sum over the k entry samples. entries: (points,
+    shading normals, geometric normals, E) as columns of Float; counts: (k, m); mis: (uniform
+    density, probes, probe density's kernel arguments); profile: (dipole coefficients, table),
+    one of them None."""
+    (px, py, pz), (nx, ny, nz), (gx, gy, gz), (er, eg, eb) = entries
+    k, m = counts
+    uniform_density, n_probe, dens = mis
+    dip, tab = profile
     B = Array3f(0.0)
     lane = dr.arange(UInt32, dr.width(xo))
-    frame = (fn, f1, f2)
     use_dipole = dip is not None
     i = UInt32(0)
     while i < k:
@@ -87,14 +93,18 @@ def _sum(xo, fn, f1, f2, px, py, pz, nx, ny, nz, gx, gy, gz, er, eg, eb, k, m, v
     return B
 
 
-def pair_sum(x_out, frames, samples, visible, uniform_density: float, n_probe: int, density,
-             dipole_coefficients=None, table=None) -> np.ndarray:
+def pair_sum(x_out, frames, samples, visible, strategies, kernel) -> np.ndarray:
     """(M, 3) float64: per exit point, sum over the entry samples of E R / (MIS denominator).
 
     samples: (points, shading normals, geometric normals, E), arrays of K rows; visible: (K, M)
-    bool or None (every pair); frames: (normal, tangent 1, tangent 2) per exit point; density:
-    the probes' probe_sampling.RadialDensity;
-    dipole_coefficients (z_r, z_v, sigma_tr, albedo'), or table (log R (3, NT), log r0, dlog)."""
+    bool or None (every pair); frames: (normal, tangent 1, tangent 2) per exit point;
+    strategies: (the uniform samples' density per unit area, probes per pixel, the probes'
+    probe_sampling.RadialDensity); kernel: the profile (harness.reference.straight_path.Kernel: its
+    dipole_coefficients() (z_r, z_v, sigma_tr, albedo') where it has no `table`, else its table
+    (log R (3, NT), log r0, dlog))."""
+    uniform_density, n_probe, density = strategies
+    table = kernel.table
+    dipole_coefficients = kernel.dipole_coefficients() if table is None else None
     pts, nrm, ng, E = samples
     m, k = len(x_out), len(pts)
     if m == 0 or k == 0:
@@ -109,9 +119,7 @@ def pair_sum(x_out, frames, samples, visible, uniform_density: float, n_probe: i
         logR, log_r0, dlog = table
         tab = (c(np.asarray(logR, float).ravel()), float(log_r0), float(dlog), int(logR.shape[1]))
     dip = None if dipole_coefficients is None else [list(map(float, a)) for a in dipole_coefficients]
-    B = _sum(v3(x_out), v3(frames[0]), v3(frames[1]), v3(frames[2]),
-             c(pts[:, 0]), c(pts[:, 1]), c(pts[:, 2]), c(nrm[:, 0]), c(nrm[:, 1]), c(nrm[:, 2]),
-             c(ng[:, 0]), c(ng[:, 1]), c(ng[:, 2]), c(E[:, 0]), c(E[:, 1]), c(E[:, 2]),
-             UInt32(k), UInt32(m), Bool(vis), Float(uniform_density), Float(float(n_probe)),
-             dens, dip, tab)
+    cols = lambda a: tuple(c(a[:, j]) for j in range(3))  # noqa: E731
+    B = _sum(v3(x_out), (v3(frames[0]), v3(frames[1]), v3(frames[2])), (cols(pts), cols(nrm), cols(ng), cols(E)),
+             (UInt32(k), UInt32(m)), Bool(vis), (Float(uniform_density), Float(float(n_probe)), dens), (dip, tab))
     return np.stack([np.asarray(B[i], np.float64) for i in range(3)], -1)

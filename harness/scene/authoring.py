@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import images
+from harness.core import fileio
 from harness.core.errors import HarnessError
 from harness.scene import spec
 from harness.scene import case as case_mod
@@ -74,7 +74,7 @@ def new_scene(out: Path, *, mesh=None, primitive=None, material="Marble", size_m
         raise HarnessError(f"--mesh {mesh}: {e}" if mesh else str(e)) from None
     data["camera"].update(frame_camera(geom.mesh.vertices, fov_deg))
 
-    images.check_writable(out)
+    fileio.check_writable(out)
     out.write_text(tomli_w.dumps(data))
     spec.load(out)
     return out

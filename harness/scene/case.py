@@ -54,8 +54,11 @@ def scene_geometry(scene, *, require_closed: bool = True) -> Geometry:
     with its ray-query structures, so that a run reads and builds each mesh once (every material
     of a scene shares it: the key is the object, the camera and the mesh file). Callers must not
     modify it."""
-    key = (content_hash(scene, ("object", "camera")), require_closed)
+    shape = content_hash(scene, ("object", "camera"))
+    key = (shape, require_closed)
     hit = _GEOMETRIES.pop(key, None)
+    if hit is None and not require_closed and (shape, True) in _GEOMETRIES:
+        return _GEOMETRIES[(shape, True)]     # a checked closed volume serves the unchecked ask too
     if hit is None:
         hit = build_geometry(scene, require_closed)
     _GEOMETRIES[key] = hit

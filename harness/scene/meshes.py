@@ -164,10 +164,10 @@ def check_export_path(path: Path) -> None:
 
 def export(m: trimesh.Trimesh, path: Path) -> None:
     """Write `m` to `path` (format from its extension) atomically."""
-    from harness.core import images
+    from harness.core import fileio
 
     check_export_path(path)
-    images.write_atomic(path, lambda tmp: m.export(str(tmp), file_type=Path(path).suffix.lower().lstrip(".")))
+    fileio.write_atomic(path, lambda tmp: m.export(str(tmp), file_type=Path(path).suffix.lower().lstrip(".")))
 
 
 # ---------------------------------------------------------------- procedural solids (unit size)

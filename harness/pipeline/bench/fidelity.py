@@ -31,7 +31,7 @@ def oracle(log=print) -> list[dict]:
                 sc, tau = slab_scene(albedo, eta, theta)
                 spp = 1024 if albedo < 0.999 else 512
                 t0 = time.perf_counter()
-                r = mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=spp // 4), use_cache=False, progress=False)
+                r = mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=spp // 4), cache="off", progress=False)
                 v = r.mean[..., 0]
                 m, s = float(v.mean()), float(np.sqrt(r.variance[..., 0].mean() / v.size))
                 want = ad.radiance_normal_view(albedo, eta, theta, tau)

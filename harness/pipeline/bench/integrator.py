@@ -245,8 +245,11 @@ def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
     return q, r
 
 
+SPEED_TARGETS = (0.02, 0.01)   # the relative noises `speed` projects the time to
+
+
 def speed(scene_path, material: str, spp: int = 64, resolution: int | None = None, passes: int = 10,
-          pilot: int = 4, targets=(0.02, 0.01), new_spp: int | None = None, log=print) -> list[dict]:
+          pilot: int = 4, new_spp: int | None = None, log=print) -> list[dict]:
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
     the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, every
     beam lookup and every link's shadow ray, one light path per camera sample, the light walk's
@@ -286,7 +289,7 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
                  candidates_per_cell=float(per_cell[per_cell > 0].mean()), channel_pdf=list(qk), spp_per_pass=n,
                  light_fraction=rk,
                  resolution=list(sc.camera.resolution), passes=passes, **_pass_stats(imgs[k], ts[k], mask))
-        for tgt in targets:
+        for tgt in SPEED_TARGETS:
             r[f"seconds_to_{tgt:g}"] = r["seconds_per_pass"] * (r["noise_per_pass"] / tgt) ** 2
         out[k] = r
     o = out["old"]

@@ -32,7 +32,7 @@ def run(scene_path: str, material: str, spp: int = 256, resolution: int = 48, lo
         b = spec_mod.BoundarySpec(kind=kind, roughness=rough)
         sc = base.model_copy(update={"boundary": b, "camera": cam})
         st = replace(mitsuba.choose_settings(sc), integrator=integ, sample_emitters=nee)
-        r = mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=max(spp // 8, 1)), use_cache=False,
+        r = mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=max(spp // 8, 1)), cache="off",
                            progress=False, settings=st)
         m = r.mean.max(-1) > 0
         n, t = r.sidecar["relative_noise"], r.sidecar["seconds"]

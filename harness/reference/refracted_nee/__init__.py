@@ -71,7 +71,11 @@ from harness.reference.refracted_nee.config import (PATH_CLASSES, TALLIES, UNIFO
 from harness.reference.refracted_nee.passes import render_image, render_parts  # noqa: F401
 
 NAME = "refracted_nee"
-VERSION = 2  # bump when the estimator changes for every scene: part of the cache key
+VERSION = 3  # bump when the estimator changes for every scene: part of the cache key
+# 3: flights measured from the surface point a spawned ray left (its origin lies (1 + |p|) x
+#    RayEpsilon inside: the layer between was skipped, -sigma_t x that per crossing, 0.1-0.5% on
+#    the closed-form slabs), and direct beams kept within the ray offset of their face (a masked
+#    visibility test read as a hit: a dead layer 1e-5 x the object's size thick under lit faces)
 # 2: tabled chains, light walk and light tracing (every path; version 1 left out light reflected
 #    off the outside, higher internal reflections and re-entries: the u_block's slot floor 15% dark)
 _REGISTERED: dict = {}

@@ -98,7 +98,11 @@ class BeamTerms:
         w = dr.gather(mi.Vector3f, d["w"], fi, check)
         vis = mi.Ray3f(x, -w)
         vis.maxt = s * (1.0 - 1e-5) - D.eps
-        ok &= ~scene.ray_test(vis, check)
+        # a point closer to its face than the offset has nothing between them; and only the lanes
+        # that test may lose the term (a masked lane's answer is not "unoccluded": a negative
+        # maxt read as a hit, and dropped every term within D.eps of its face)
+        tests = check & (vis.maxt > 0)
+        ok &= ~(tests & scene.ray_test(vis, tests))
         check &= ok
         p = mi.Point3f(x - s * w)
         if D.has_legs:

@@ -7,7 +7,9 @@ scattering inside. At each medium vertex the path adds the tabled beams (`beam_t
 light walk's terms (`connections.py`). Chromatic media: the free-flight channel is drawn once per
 path with probabilities q, and the path is weighted by the mixture density sum_c q_c p_c (the
 balance heuristic, one sample: unbiased for every q with all q_c > 0). Russian roulette from
-rr_depth on.
+rr_depth on. A flight out of a surface event starts at the surface point, not at the spawned
+ray's origin a few micrometres past it (`CameraPath.lead`): measured from the origin, every
+crossing skipped that layer and read e^(-sigma_t x offset) low.
 
 One vertex is `_path_step`, straight-line code on masks, so that Mitsuba's loop (`sample`) and the
 regenerating loop (`regeneration.py`) share it.
@@ -33,8 +35,12 @@ class CameraPath:
     """A camera path's state between vertices: radiance L, contribution f per channel and density
     p under each channel's free-flight strategy (normalised together), whether the ray is inside,
     its depth, its medium vertices, its free-flight coefficient sig_c (the drawn channel's
-    sigma_t), and whether the current ray leaves a medium vertex. With path classes: the camera
-    side's flags (path_classes) and L by class (a tuple of four; empty without)."""
+    sigma_t), whether the current ray leaves a medium vertex, and `lead`: how far along the
+    current ray its origin lies past the surface point it left (a ray spawned at the surface
+    starts a few micrometres off it, (1 + |p|) x Mitsuba's RayEpsilon along the normal; the
+    medium segment is measured from the surface point, so that no layer of that thickness is
+    skipped). With path classes: the camera side's flags (path_classes) and L by class (a
+    tuple of four; empty without)."""
 
     L: mi.Color3f
     f: mi.Color3f
@@ -44,6 +50,7 @@ class CameraPath:
     n_scat: mi.UInt32
     sig_c: mi.Float
     from_medium: mi.Bool
+    lead: mi.Float
     flags: mi.UInt32 | None = None
     L_classes: tuple = ()
     guide: "Guide | None" = None
@@ -82,7 +89,7 @@ class CameraWalk:
                           mi.Float(channel_value(ch, self.data.guide["nu"])), mi.Float(channel_value(ch, self.data.guide["L"])),
                           mi.Color3f(1.0), mi.Color3f(1.0))
         return CameraPath(mi.Color3f(0.0), mi.Color3f(1.0), mi.Color3f(1.0), mi.Bool(False), mi.UInt32(0),
-                          mi.UInt32(0), mi.Float(sig_c), mi.Bool(False), mi.UInt32(0) if classes else None,
+                          mi.UInt32(0), mi.Float(sig_c), mi.Bool(False), mi.Float(0.0), mi.UInt32(0) if classes else None,
                           path_classes.no_parts() if classes else (), guide)
 
     def _path_step(self, scene, sampler, ray, active, path: CameraPath, seg: Segment, qch):
@@ -91,9 +98,9 @@ class CameraWalk:
         refraction at the surface, Russian roulette. Updates `path`; returns (ray, active)."""
         si = scene.ray_intersect(ray, active)
         scatter, surface, active, tt, pmean = self._flight(si, sampler, ray, active, path, qch)
-        x = ray.o + tt * ray.d
+        x = ray.o + (tt - path.lead) * ray.d
         path.n_scat = path.n_scat + dr.select(scatter & active, 1, 0)
-        v = CameraVertex(x, ray.o, path.from_medium, (path.n_scat == 1) & (path.depth == 1) & path.inside, path.n_scat,
+        v = CameraVertex(x, ray.o - path.lead * ray.d, path.from_medium, (path.n_scat == 1) & (path.depth == 1) & path.inside, path.n_scat,
                          path.flags)
         nee = self._vertex_terms(scene, sampler, v, scatter & active, seg, qch)
         k = (1.0 / (4.0 * np.pi)) / dr.maximum(pmean, 1e-30)
@@ -105,6 +112,7 @@ class CameraWalk:
         wo_phase = self._scatter_direction(sampler, path, scatter & active)
         d_surf, active = self._surface_event(sampler, si, ray, active, (scatter, surface), path)
         ray = dr.select(scatter, mi.Ray3f(x, wo_phase), si.spawn_ray(d_surf))
+        path.lead = dr.select(scatter, 0.0, dr.dot(ray.o - si.p, ray.d))
         path.from_medium = mi.Bool(scatter)
         active = self._roulette(sampler, active, path, pmean)
         return ray, active
@@ -151,16 +159,18 @@ class CameraWalk:
 
     def _flight(self, si, sampler, ray, active, path: CameraPath, qch):
         """The free flight inside (channel sig_c) against the surface hit: which happens, the
-        contribution and densities per channel attenuated and renormalised. Returns (scatter,
-        surface, active, distance, the mixture density of the path so far)."""
+        contribution and densities per channel attenuated and renormalised. The flight starts at
+        the surface point the ray left (`CameraPath.lead` before its origin). Returns (scatter,
+        surface, active, distance from that point, the mixture density of the path so far)."""
         sig_s, sig_t = color3(self.data.ss), color3(self.data.st)
         hit = si.is_valid()
         u = sampler.next_1d(active)
         t_free = dr.select(path.inside, -dr.log(1.0 - u) / self._flight_coefficient(path), dr.inf)
-        scatter = active & path.inside & (t_free < si.t)
+        t_surface = si.t + path.lead
+        scatter = active & path.inside & (t_free < t_surface)
         surface = active & ~scatter & hit
         active = active & (scatter | surface)
-        tt = dr.select(scatter, t_free, si.t)
+        tt = dr.select(scatter, t_free, t_surface)
         tt_inside = dr.select(path.inside & active, tt, 0.0)
         tr = dr.exp(-sig_t * tt_inside)
         f = path.f * dr.select(scatter, sig_s * tr, tr)

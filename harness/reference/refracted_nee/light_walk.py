@@ -67,7 +67,9 @@ class Walk:
     """A light walk's loop state: its ray, whether it lives and is inside, its collisions so far
     (`stage`), surface events (`nev`), whether a surface event happened since its last collision,
     its flux, its chain key so far, the reservoir's weight sum W and chosen segment, and the last
-    collision y on an eligible segment (its segment and free-flight density)."""
+    collision y on an eligible segment (its segment and free-flight density). `lead`: how far
+    along the ray its origin lies past the surface point it was spawned at (as the camera
+    walk's: segments and flights are measured from that point)."""
 
     ray: mi.Ray3f
     alive: mi.Bool
@@ -83,6 +85,7 @@ class Walk:
     y_d: mi.Vector3f
     y_len: mi.Float
     y_pdf: mi.Float
+    lead: mi.Float | None = None
     flags: mi.UInt32 | None = None   # path classes: the light side's flags so far
     steps: mi.UInt32 | None = None   # counted work: the walk's events so far
     tests: mi.UInt32 | None = None   # ... and the light tracer's candidate planes or faces tested
@@ -116,7 +119,7 @@ class LightWalk:
                     nev=mi.UInt32(0), surf_since=mi.Bool(False),
                     flux=mi.Color3f(E[0] * area, E[1] * area, E[2] * area), key=mi.UInt64(0), W=mi.Float(0.0),
                     seg=Segment.none(self.config.path_classes), y_o=mi.Point3f(0.0), y_d=mi.Vector3f(0.0),
-                    y_len=mi.Float(0.0), y_pdf=mi.Float(0.0),
+                    y_len=mi.Float(0.0), y_pdf=mi.Float(0.0), lead=mi.Float(0.0),
                     flags=mi.UInt32(0) if self.config.path_classes else None, steps=mi.UInt32(0),
                     tests=mi.UInt32(0))
         return walk, float(max(E)) * area
@@ -172,9 +175,9 @@ class LightWalk:
         wk = dr.max(walk.flux)
         walk.W += dr.select(eligible, wk, 0.0)
         take = eligible & (sampler.next_1d(seg) * walk.W < wk)
-        walk.seg.origin = dr.select(take, walk.ray.o, walk.seg.origin)
+        walk.seg.origin = dr.select(take, walk.ray.o - walk.lead * walk.ray.d, walk.seg.origin)
         walk.seg.direction = dr.select(take, walk.ray.d, walk.seg.direction)
-        walk.seg.length = dr.select(take, si.t, walk.seg.length)
+        walk.seg.length = dr.select(take, si.t + walk.lead, walk.seg.length)
         walk.seg.flux = dr.select(take, walk.flux, walk.seg.flux)
         if walk.flags is not None:
             walk.seg.flags = dr.select(take, walk.flags, walk.seg.flags)
@@ -189,11 +192,12 @@ class LightWalk:
         sig_t, sig_s = color3(D.st), color3(D.ss)
         ch = channel_of(sampler.next_1d(seg), qch)
         sc = channel_value(ch, D.st)
-        tf = -dr.log(1.0 - sampler.next_1d(seg)) / sc
-        collide = seg & (tf < si.t)
+        tf = -dr.log(1.0 - sampler.next_1d(seg)) / sc      # from the surface point (Walk.lead)
+        t_surface = si.t + walk.lead
+        collide = seg & (tf < t_surface)
         tr_c = dr.exp(-sig_t * tf)
         pdf_c = flight_pdf(sig_t, qch, tf)
-        tr_p = dr.exp(-sig_t * si.t)
+        tr_p = dr.exp(-sig_t * t_surface)
         p_pass = qch[0] * tr_p.x + qch[1] * tr_p.y + qch[2] * tr_p.z
         # a collision continues the walk only after a specular link of a non-table chain
         go_on = collide & dr.select(walk.stage == 0, ~table, walk.surf_since)
@@ -205,7 +209,7 @@ class LightWalk:
         walk.flux *= dr.select(collide, sig_s * tr_c / dr.maximum(pdf_c, 1e-30),
                                dr.select(seg, tr_p / dr.maximum(p_pass, 1e-30), 1.0))
         fl = Flight(collide, go_on, collide & ~go_on & (walk.stage > 0) & ~walk.surf_since,
-                    walk.ray.o + tf * walk.ray.d, pdf_c)
+                    walk.ray.o + (tf - walk.lead) * walk.ray.d, pdf_c)
         if self.strategies.walk_mis:
             self._walk_closing(walk, si, fl)
         return fl
@@ -222,9 +226,9 @@ class LightWalk:
         if walk.flags is not None:
             s.z_flags = dr.select(fl.closing, walk.flags, s.z_flags)
             s.z_n = dr.select(fl.closing, walk.stage + 1, s.z_n)
-        walk.y_o = dr.select(fl.go_on, walk.ray.o, walk.y_o)
+        walk.y_o = dr.select(fl.go_on, walk.ray.o - walk.lead * walk.ray.d, walk.y_o)
         walk.y_d = dr.select(fl.go_on, walk.ray.d, walk.y_d)
-        walk.y_len = dr.select(fl.go_on, si.t, walk.y_len)
+        walk.y_len = dr.select(fl.go_on, si.t + walk.lead, walk.y_len)
         walk.y_pdf = dr.select(fl.go_on, fl.pdf, walk.y_pdf)
 
     def _walk_surface(self, walk: Walk, si, fl: Flight, new_d, sampler) -> None:
@@ -251,6 +255,7 @@ class LightWalk:
         walk.surf_since = dr.select(fl.go_on, False, dr.select(surf, True, walk.surf_since))
         walk.stage = dr.select(fl.go_on, walk.stage + 1, walk.stage)
         walk.ray = dr.select(fl.go_on, mi.Ray3f(fl.y, new_d), si.spawn_ray(d_surf))
+        walk.lead = dr.select(fl.go_on, 0.0, dr.dot(walk.ray.o - si.p, walk.ray.d))
 
     @staticmethod
     def _walk_roulette(walk: Walk, ref: float, sampler) -> None:

@@ -20,7 +20,7 @@ from harness.scene import slabs, spec
                                                           (0.8, 1.3, 65.0, 50.0)])
 def test_single_scattering_class_equals_hanrahan_krueger_on_a_thick_slab(albedo, eta, light_deg, view_deg):
     sc = slabs.single_scattering_slab(albedo, eta, light_deg, view_deg, res=12)
-    ref = mitsuba.render(sc, mitsuba.Budget(spp=2048, spp_per_pass=256), use_cache=False, progress=False,
+    ref = mitsuba.render(sc, mitsuba.Budget(spp=2048, spp_per_pass=256), cache="off", progress=False,
                          path_classes=True)
     single = ref.paths["mean"][refracted_nee.PATH_CLASSES.index("single")][..., 0]
     var = ref.paths["variance"][refracted_nee.PATH_CLASSES.index("single")][..., 0]
@@ -48,7 +48,7 @@ def test_single_scattering_oracle_limits():
 
 
 def _classes(sc, spp=64):
-    return mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=16), use_cache=False, progress=False,
+    return mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=16), cache="off", progress=False,
                           path_classes=True)
 
 
@@ -70,8 +70,8 @@ def test_the_classes_add_up_to_the_reference_and_leave_it_unchanged():
     """Per pixel and channel the classes sum to the image (float rounding); with and without the
     tallies, the same seeds give the same image and the same cache key."""
     sc = _u_block()
-    plain = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=8), use_cache=False, progress=False)
-    ref = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=8), use_cache=False, progress=False,
+    plain = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=8), cache="off", progress=False)
+    ref = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=8), cache="off", progress=False,
                          path_classes=True)
     assert ref.paths["names"] == list(refracted_nee.PATH_CLASSES)
     np.testing.assert_allclose(ref.paths["mean"].sum(0), ref.mean, rtol=1e-5, atol=1e-7 * ref.mean.max())
@@ -262,10 +262,10 @@ def test_the_exact_profiles_local_part_is_single_scattering_at_normal_light_and_
     integrator adds it (dipole.local_part), equals the Hanrahan-Krueger single scattering of a
     half-space lit and seen along its normal (oracle.single_scattering, from the formula). This is
     what lets the geometry part be split by class: that term is the model's single scattering."""
-    from harness.reference import dipole
+    from harness.reference import straight_path
 
     sc = slabs.single_scattering_slab(albedo, eta, 0.0, 0.0, res=4)
-    img = dipole.local_part(sc, "exact")
+    img = straight_path.local_part(sc, "exact")
     E = 1.0    # the scene's irradiance, normal to the top face
     want = float(oracle.single_scattering(albedo, eta, 0.0, 0.0))
     got = img[..., :3].reshape(-1, 3)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import platform
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -84,11 +85,23 @@ def uniform_samples(scene, geom, n: int, rng):
     return (pts[keep], nrm[keep], geom.shading_mesh.face_normals[tri[keep]], E[keep]), 1.0 / float(geom.shading_mesh.area)
 
 
-def gather(scene, geom, x_out, n_out, kernel: Kernel, n_uniform: int, n_probe: int, rng, straight_path: str):
+@dataclass(frozen=True)
+class GatherPlan:
+    """What one batch gathers: the profile's kernel, the area-uniform samples shared by every
+    pixel, the probe rays per pixel, and which straight paths count (STRAIGHT_PATHS)."""
+
+    kernel: Kernel
+    n_uniform: int
+    n_probe: int
+    straight_path: str = "through_anything"
+
+
+def gather(scene, geom, x_out, n_out, plan: GatherPlan, rng):
     """B(x_out) = integral of E(x_in) R(x_in, x_out) dA over the lit surface, (M, 3), by two
     strategies combined with multi-sample MIS (the power heuristic): n_uniform area-uniform
     samples shared by every pixel (the Dr.Jit pair kernel) and n_probe probe rays per pixel
     (harness/reference/probe_sampling.py); plus the profile's local part E(x_out) local."""
+    kernel, n_uniform, n_probe, straight_path = plan.kernel, plan.n_uniform, plan.n_probe, plan.straight_path
     density = kernel.density(probe_sampling.object_diameter_mm(geom))
     frames = (n_out, *probe_sampling.tangent_frames(n_out))
     B = np.zeros((len(x_out), 3))
@@ -98,9 +111,7 @@ def gather(scene, geom, x_out, n_out, kernel: Kernel, n_uniform: int, n_probe: i
         density_u = n_uniform * inv_area
         vis = (straight_path_visible(geom, smp[0], smp[1], x_out, n_out)
                if straight_path == "inside_only" else None)
-        B += straight_path_kernel.pair_sum(
-            x_out, frames, smp, vis, density_u, n_probe, density,
-            dipole_coefficients=kernel.dipole_coefficients() if kernel.table is None else None, table=kernel.table)
+        B += straight_path_kernel.pair_sum(x_out, frames, smp, vis, (density_u, n_probe, density), kernel)
     if n_probe:
         pix, loc, tri, pdf = probe_sampling.probe_hits(geom, x_out, n_out, n_probe, density, rng)
         E, n_in = probe_sampling.irradiance_at(scene, geom, loc, tri)
@@ -197,15 +208,24 @@ def choose_strategy(geom, kernel: "Kernel", samples, probes) -> tuple[int, int, 
     return s, p, f"{why} (as asked); area {ratio:.0f} x pi r90^2"
 
 
+@dataclass(frozen=True)
+class NoiseTarget:
+    """Rounds of BATCHES more batches until the relative noise is at most `relative_noise`, or
+    `max_rounds` rounds have run."""
+
+    relative_noise: float
+    max_rounds: int = MAX_ROUNDS
+
+
 def render(scene, samples: int | None = None, seed: int = 0, progress: bool = True,
            straight_path: str = "through_anything", profile: str = "dipole",
-           probes: int | None = None, target_noise: float | None = None, max_rounds: int | None = None) -> Reference:
+           probes: int | None = None, target_noise: "float | NoiseTarget | None" = None) -> Reference:
     """The straight-path integral with `samples` area-uniform surface samples and `probes` probes
     per pixel in each of two independent halves (each half is four batches; the variance is
     that of the eight batches' mean). Both None: `choose_strategy` picks by the object's size.
-With `target_noise`, rounds of eight more batches follow until the relative noise (RMS over
-object pixels / mean) is at most it, or `max_rounds` (MAX_ROUNDS) rounds have run; the sidecar
-says how many batches ran.
+With `target_noise` (a relative noise, or a NoiseTarget with its own round limit), rounds of
+eight more batches follow until the relative noise (RMS over object pixels / mean) is at most
+it, or MAX_ROUNDS rounds have run; the sidecar says how many batches ran.
 
     profile: the R of Equation 2 (harness/physics/profiles): `dipole` (default, the TSM paper's),
     `better_dipole`, `pbd`, `cb15` or `exact`.
@@ -227,8 +247,10 @@ says how many batches ran.
     probes_per_batch = max(1, -(-2 * probes // BATCHES)) if probes else 0
     if not (per_batch or probes_per_batch):
         raise ValueError("the straight-path integrator needs samples or probes > 0")
-    batches = _run_batches(scene, geom, mask, x_out, n_out, ft_out, kernel, per_batch, probes_per_batch, rng,
-                           straight_path, target_noise, max_rounds or MAX_ROUNDS, progress, profile)
+    stop = target_noise if isinstance(target_noise, NoiseTarget) or target_noise is None else NoiseTarget(target_noise)
+    target_noise = stop.relative_noise if stop else None
+    plan = GatherPlan(kernel, per_batch, probes_per_batch, straight_path)
+    batches = _run_batches(scene, geom, (mask, x_out, n_out, ft_out), plan, rng, stop, progress)
     surface = surface_term(scene, geom, x_out, n_out, dirs)
     if surface is not None:
         for img in batches:
@@ -274,11 +296,10 @@ def _relative_noise(mean, var_of_mean, mask) -> float:
     return float(np.sqrt(var_of_mean[mask].mean()) / m.mean()) if mask.any() and m.mean() > 0 else float("inf")
 
 
-def _run_batches(scene, geom, mask, x_out, n_out, ft_out, kernel, per_batch, probes_per_batch, rng,
-                 straight_path, target_noise, max_rounds, progress, profile) -> list:
-    """Rounds of BATCHES independent batch images until the mean's relative noise is at most
-    `target_noise` (None: one round) or `max_rounds` rounds have run. A bar where someone
-    watches one; where output is a log (make, CI) a transient bar left a blank line per
+def _run_batches(scene, geom, exits, plan: GatherPlan, rng, stop: NoiseTarget | None, progress) -> list:
+    """Rounds of BATCHES independent batch images until `stop` (None: one round). exits: (the
+    object's pixel mask, the exit points, their normals, the exit transmittance). A bar where
+    someone watches one; where output is a log (make, CI) a transient bar left a blank line per
     reference."""
     import sys
 
@@ -286,18 +307,19 @@ def _run_batches(scene, geom, mask, x_out, n_out, ft_out, kernel, per_batch, pro
 
     batches = []
     with Progress(transient=True, disable=not (progress and sys.stderr.isatty())) as bar:
-        task = bar.add_task(f"{profile} integral {scene.name}/{scene.medium.name}", total=BATCHES)
+        mask, x_out, n_out, ft_out = exits
+        task = bar.add_task(f"{plan.kernel.profile} integral {scene.name}/{scene.medium.name}", total=BATCHES)
         while True:
             for _ in range(BATCHES):
-                B = gather(scene, geom, x_out, n_out, kernel, per_batch, probes_per_batch, rng, straight_path)
+                B = gather(scene, geom, x_out, n_out, plan, rng)
                 img = np.zeros((*mask.shape, 3), np.float32)
                 img[mask] = (ft_out[:, None] * B / np.pi).astype(np.float32)
                 batches.append(img)
                 bar.advance(task)
-            if target_noise is None or len(batches) >= max_rounds * BATCHES:
+            if stop is None or len(batches) >= stop.max_rounds * BATCHES:
                 break
             stack = np.stack(batches).astype(np.float64)
-            if _relative_noise(stack.mean(0), stack.var(0, ddof=1) / len(stack), mask) <= target_noise:
+            if _relative_noise(stack.mean(0), stack.var(0, ddof=1) / len(stack), mask) <= stop.relative_noise:
                 break
             bar.update(task, total=len(batches) + BATCHES)
     return batches

@@ -139,12 +139,12 @@ def test_integrator_with_a_profile_reproduces_its_slab_value(profile):
     """The straight-path integrator on a wide smooth-dielectric slab lit and viewed along the
     normal, at an (albedo, eta) no table was prepared for: with `exact` it is adding-doubling's
     value; with any profile it is Ft(0)^2 / pi x the profile's total (its own closed form)."""
-    from harness.reference import dipole
+    from harness.reference import straight_path
     from harness.scene import slabs
 
     albedo, eta = 0.91, 1.37
     sc, _ = slabs.oracle_slab(albedo, eta, 0.0, res=8)
-    ref = dipole.render(sc, progress=False, profile=profile)
+    ref = straight_path.render(sc, progress=False, profile=profile)
     assert ref.sidecar["strategy"].startswith("probes")
     H, W = ref.mean.shape[:2]
     c = ref.mean[H // 2 - 2:H // 2 + 2, W // 2 - 2:W // 2 + 2].reshape(-1, 3).mean(0)
@@ -190,7 +190,7 @@ def test_the_integrators_strategies_agree(scene_name, material, profile):
     """Area-uniform samples, probes and their MIS are three estimators of one integral: their
     totals over the image agree within their spread (independent seeds), on a convex and on a
     concave planar object, for a smooth profile and a peaked one."""
-    from harness.reference import dipole
+    from harness.reference import straight_path
     from harness.scene import spec
     from tests.conftest import ROOT
 
@@ -198,7 +198,7 @@ def test_the_integrators_strategies_agree(scene_name, material, profile):
     sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (16, 16)})})
     means, errs = [], []
     for n, p in ((6000, 0), (0, 24), (1500, 8)):
-        s = np.array([dipole.render(sc, n, seed=k, progress=False, probes=p, profile=profile).mean.sum()
+        s = np.array([straight_path.render(sc, n, seed=k, progress=False, probes=p, profile=profile).mean.sum()
                       for k in range(4)])
         means.append(s.mean())
         errs.append(s.std(ddof=1) / 2.0)
@@ -209,7 +209,7 @@ def test_the_integrators_strategies_agree(scene_name, material, profile):
 
 
 def test_unknown_profiles_in_a_suite_or_compare_name_the_field(tmp_path):
-    from tests.test_external import _scene_file
+    from tests.methods.test_external import _scene_file
 
     _scene_file(tmp_path)
     suite = tmp_path / "s.toml"

@@ -190,7 +190,7 @@ def test_the_probe_estimate_holds_on_the_default_sphere():
     b = mitsuba.Budget(spp=96, spp_per_pass=32)
     est = mitsuba.estimate_seconds(mitsuba.probe(sc, pass_spp=32), b)
     t0 = time.perf_counter()
-    ref = mitsuba.render(sc, b, use_cache=False, progress=False)
+    ref = mitsuba.render(sc, b, cache="off", progress=False)
     took = ref.sidecar["seconds"]
     assert time.perf_counter() - t0 >= took
     assert 0.5 < est / took < 2.0, (est, took)

@@ -348,7 +348,7 @@ def test_path_tracer_is_not_black_for_big_or_tiny_scenes(size_mm, distance_mm):
                          "material": {"sigma_s_prime_per_mm": [10.0 / size_mm] * 3, "sigma_a_per_mm": [1.0 / size_mm] * 3,
                                       "eta": 1.0},
                          "camera": {"origin_mm": [0.0, 0.0, distance_mm], "fov_deg": 20.0, "resolution": [8, 8]}})
-    r = mitsuba.render(sc, mitsuba.Budget(spp=8, spp_per_pass=4), use_cache=False, progress=False)
+    r = mitsuba.render(sc, mitsuba.Budget(spp=8, spp_per_pass=4), cache="off", progress=False)
     assert (r.mean.max(-1) > 0).mean() > 0.2
 
 

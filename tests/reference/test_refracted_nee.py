@@ -115,7 +115,7 @@ def slab_scene(albedo, eta, theta_deg):
 
 def check_against_oracle(albedo, eta, theta, spp):
     sc, tau = slab_scene(albedo, eta, theta)
-    r = mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=spp // 4), use_cache=False, progress=False)
+    r = mitsuba.render(sc, mitsuba.Budget(spp=spp, spp_per_pass=spp // 4), cache="off", progress=False)
     assert r.sidecar["settings"]["integrator"] == "refracted_nee"
     v = r.mean[..., 0]
     mean = float(v.mean())
@@ -160,9 +160,9 @@ def test_eta_1_equals_the_index_matched_reference(make):
     the concave u_block light leaves one prong and re-enters the other (measured 8% of the red
     image before re-entry beams existed): the re-entry beams must carry it."""
     a = mitsuba.render(make("smooth_dielectric"), mitsuba.Budget(spp=256, spp_per_pass=32),
-                       use_cache=False, progress=False)
+                       cache="off", progress=False)
     b = mitsuba.render(make("index_matched"), mitsuba.Budget(spp=512, spp_per_pass=64),
-                       use_cache=False, progress=False)
+                       cache="off", progress=False)
     assert a.sidecar["settings"]["integrator"] == "refracted_nee"
     assert b.sidecar["settings"]["integrator"] == "volpathmis"
     m = (a.mean.max(-1) > 0) & (b.mean.max(-1) > 0)
@@ -213,7 +213,7 @@ def test_smooth_dielectric_scenes_are_never_black():
         sc = spec.parse({"object": {"primitive": prim, "size_mm": [10.0, 8.0, 6.0]}, "material": {"preset": "Ketchup"},
                          "boundary": {"kind": "smooth_dielectric"}, "light": {"direction": [0.5, -0.866, 0.0]},
                          "camera": {"origin_mm": [0, 14, 40], "fov_deg": 24.0, "resolution": [16, 16]}})
-        r = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), use_cache=False, progress=False)
+        r = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), cache="off", progress=False)
         obj = r.mean.max(-1) > 0
         assert obj.mean() > 0.2 and np.isfinite(r.mean).all() and (r.mean >= 0).all()
         assert "refracted next-event" in r.sidecar["settings"]["why"]
@@ -410,14 +410,14 @@ def test_cell_bounds_hold_every_beam_term():
 
 def test_a_job_chooses_its_channels_after_the_pilot_and_says_so():
     chromatic = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12), mitsuba.Budget(spp=96, spp_per_pass=8),
-                               use_cache=False, progress=False)
+                               cache="off", progress=False)
     q = chromatic.sidecar["channel_pdf"]
     assert len(q) == 3 and abs(sum(q) - 1) < 1e-6 and not np.allclose(q, 1 / 3)
     from harness.reference import refracted_nee as rn
     assert chromatic.sidecar["light_fraction"] in rn.LIGHT_FRACTIONS
     grey = mitsuba.render(_tiny_u_block("smooth_dielectric", res=12, material={
         "sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3}),
-        mitsuba.Budget(spp=48, spp_per_pass=8), use_cache=False, progress=False)
+        mitsuba.Budget(spp=48, spp_per_pass=8), cache="off", progress=False)
     assert np.allclose(grey.sidecar["channel_pdf"], 1 / 3)
 
 
@@ -482,13 +482,13 @@ def test_pass_size_follows_the_image_and_keeps_enough_passes():
     assert mitsuba.Budget(spp=1024, spp_per_pass=32).pass_spp(64 * 64) == 32
     grey = {"sigma_s_prime_per_mm": [1.0] * 3, "sigma_a_per_mm": [0.1] * 3, "eta": 1.3}
     r = mitsuba.render(_tiny_sphere("index_matched", res=12, material=grey), mitsuba.Budget(spp=64),
-                       use_cache=False, progress=False)
+                       cache="off", progress=False)
     assert r.sidecar["passes"] == mitsuba.MIN_PASSES and r.sidecar["spp"] == 64
     # a refracted-NEE reference's 4 pilot passes (uniform channel probabilities, one light path per
     # camera sample) are a quarter of a pass, on a grey medium (the light paths) as on a chromatic one
     pilot = mitsuba.PILOT_PASSES + (64 - mitsuba.PILOT_PASSES * 2) // 8
     for sc in (_tiny_u_block("smooth_dielectric", res=12, material=grey), _tiny_u_block("smooth_dielectric", res=12)):
-        r = mitsuba.render(sc, mitsuba.Budget(spp=64), use_cache=False, progress=False)
+        r = mitsuba.render(sc, mitsuba.Budget(spp=64), cache="off", progress=False)
         assert r.sidecar["spp"] == 64 and r.sidecar["passes"] == pilot
         assert r.sidecar["light_fraction"] in mitsuba.refracted_nee.LIGHT_FRACTIONS
 

@@ -60,7 +60,7 @@ def test_filter_integrates_rd_to_rd_total_on_a_flat_surface(name, eta):
     h = reach / (0.6 * N)                  # the reach fits in the map
     pat = lut.pattern(21, local, N, reach / h)
     cl = lut.cells(21, local, N, reach / h)
-    table = lut.build_lut(m, eta, pat, h, 5.0, (81, 65, 32), cl, exclude_near_mm=None)
+    table = lut.build_lut(m, eta, pat, h, lut.LutLayout(5.0, (81, 65, 32)), lut.LutCells(cl))
     s_axis = 4 * 9 + 4                       # bin (4, 4) of 9 x 9 is n = (0, 0, 1)
     t0 = 65 // 2                             # node 32 is dz = 0
     ring = sum(float(p[3]) * h * h * table[k, t0, s_axis] for k, p in enumerate(pat) if k > 0)

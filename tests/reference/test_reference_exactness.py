@@ -24,7 +24,7 @@ def _slab_discovery(sigma_t, eta, H=2.0):
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     pid, npl = beams.plane_ids(n, np.einsum("ij,ij->i", n, tri[:, 0]), 40.0)
-    return chains.discover(v, f, pid, npl, (0.0, -1.0, 0.0), eta, sigma_t, max_events=4, per_face=50)
+    return chains.discover(v, f, (pid, npl), (0.0, -1.0, 0.0), (eta, sigma_t), max_events=4, per_face=50)
 
 
 @pytest.mark.parametrize("eta", [1.3, 1.5])
@@ -312,9 +312,9 @@ def test_light_tracing_equals_the_tables_on_single_scattering(make):
 
 
 def _check(scene, spp_stock, spp_dir, rel_all=0.02, rel_region=0.06, z=3.0):
-    res = cone_check.run(scene, half_angle_deg=15.0, bands=3, azimuths=6, spp_directional=spp_dir,
-                         spp_stock=spp_stock, spp_per_pass_stock=max(spp_stock // 16, 256),
-                         spp_per_pass_directional=max(spp_dir // 4, 16))
+    res = cone_check.run(scene, cone_check.ConeSetup(half_angle_deg=15.0, bands=3, azimuths=6, spp_directional=spp_dir,
+                                                      spp_stock=spp_stock, spp_per_pass_stock=max(spp_stock // 16, 256),
+                                                      spp_per_pass_directional=max(spp_dir // 4, 16)))
     assert res["setup"]["integrator"] == "refracted_nee"
     bad = []
     if not cone_check.agrees(res["all"], rel_all, z):

@@ -90,7 +90,7 @@ def test_similarity_leaves_the_tsm_and_the_dipole_unchanged(k):
     """Scaling a scene by k (lengths x k, density / k) changes no image: measured equal within 1e-4
     from k = 0.01 to 100 for the TSM and the dipole (the path tracer within its noise: slow test)."""
     import tsm_gl.renderer as tsm
-    from harness.reference import dipole
+    from harness.reference import straight_path
 
     base = {"object": {"primitive": "u_block", "size_mm": 10.0}, "material": {"preset": "Skin1"},
             "light": {"direction": [0.6, -0.8, 0.0]},
@@ -98,7 +98,7 @@ def test_similarity_leaves_the_tsm_and_the_dipole_unchanged(k):
     a, b = spec.parse(base), spec.parse(_scaled(base, k))
     ta, tb = tsm.render(a, "paper", frames=1, warmup=0).image, tsm.render(b, "paper", frames=1, warmup=0).image
     np.testing.assert_allclose(tb.mean(axis=(0, 1)), ta.mean(axis=(0, 1)), rtol=1e-3)
-    da, db = dipole.render(a, 4000, 0, progress=False), dipole.render(b, 4000, 0, progress=False)
+    da, db = straight_path.render(a, 4000, 0, progress=False), straight_path.render(b, 4000, 0, progress=False)
     np.testing.assert_allclose(db.mean.mean(axis=(0, 1)), da.mean.mean(axis=(0, 1)), rtol=1e-3)
 
 
@@ -111,8 +111,8 @@ def test_similarity_leaves_the_path_tracer_unchanged_within_its_noise(k):
             "boundary": {"kind": "smooth_dielectric"}, "light": {"direction": [0.6, -0.8, 0.0]},
             "camera": {"origin_mm": [0.0, 0.0, 40.0], "fov_deg": 20.0, "resolution": [16, 16]}}
     a, b = spec.parse(base), spec.parse(_scaled(base, k))
-    ra = mitsuba.render(a, mitsuba.Budget(spp=512, spp_per_pass=128), use_cache=False, progress=False)
-    rb = mitsuba.render(b, mitsuba.Budget(spp=512, spp_per_pass=128, seed=9), use_cache=False, progress=False)
+    ra = mitsuba.render(a, mitsuba.Budget(spp=512, spp_per_pass=128), cache="off", progress=False)
+    rb = mitsuba.render(b, mitsuba.Budget(spp=512, spp_per_pass=128, seed=9), cache="off", progress=False)
     ma, mb = ra.mean.mean(axis=(0, 1)), rb.mean.mean(axis=(0, 1))
     sa = np.sqrt(ra.variance.sum(axis=(0, 1))) / ra.mean[..., 0].size
     sb = np.sqrt(rb.variance.sum(axis=(0, 1))) / rb.mean[..., 0].size

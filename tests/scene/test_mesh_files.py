@@ -154,11 +154,11 @@ def test_a_hollow_spheres_reference_agrees_with_the_stock_integrator_at_eta_1(tm
                            "camera": {"origin_mm": [0, 0, 40], "fov_deg": 20.0, "resolution": [20, 20]}})
 
     a = mitsuba.render(scene("h.ply", "smooth_dielectric"), mitsuba.Budget(spp=384, spp_per_pass=64),
-                       use_cache=False, progress=False)
+                       cache="off", progress=False)
     b = mitsuba.render(scene("h.ply", "index_matched"), mitsuba.Budget(spp=768, spp_per_pass=128),
-                       use_cache=False, progress=False)
+                       cache="off", progress=False)
     c = mitsuba.render(scene("solid.ply", "index_matched"), mitsuba.Budget(spp=768, spp_per_pass=128),
-                       use_cache=False, progress=False)
+                       cache="off", progress=False)
     assert a.sidecar["settings"]["integrator"] == "refracted_nee"
     m = (a.mean.max(-1) > 0) & (b.mean.max(-1) > 0) & (c.mean.max(-1) > 0)
     cols = np.arange(m.shape[1])[None, :]

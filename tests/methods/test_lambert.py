@@ -7,7 +7,7 @@ import pytest
 from harness.methods import registry
 from harness.methods.lambert import LambertRenderer
 from harness.evaluate import ranking
-from harness.reference import dipole
+from harness.reference import straight_path
 from harness.scene import spec
 from harness.scene.case import scene_geometry
 from tests.conftest import ROOT
@@ -18,7 +18,7 @@ def test_lambert_equals_the_dipole_integral_at_the_centre_of_a_wide_slab():
     geom = scene_geometry(sc)
     img, cov, side = LambertRenderer().render(sc, geom)
     assert cov is None and side["frame_ms"] > 0
-    ref = dipole.render(sc, progress=False, target_noise=0.01)
+    ref = straight_path.render(sc, progress=False, target_noise=0.01)
     h, w = img.shape[:2]
     c = (slice(h // 2 - 3, h // 2 + 3), slice(w // 2 - 3, w // 2 + 3))
     lam, dip = img[c].reshape(-1, 3).mean(0), ref.mean[c].reshape(-1, 3).mean(0)

@@ -49,11 +49,11 @@ def _renders_or_refuses(data):
     try:
         sc = spec.parse(data)
         import tsm_gl.renderer as tsm
-        from harness.reference import dipole, mitsuba
+        from harness.reference import straight_path, mitsuba
 
         images = [tsm.render(sc, "paper", frames=1, warmup=0).image,
-                  dipole.render(sc, 300, progress=False).mean,
-                  mitsuba.render(sc, mitsuba.Budget(spp=4, spp_per_pass=2), use_cache=False, progress=False).mean]
+                  straight_path.render(sc, 300, progress=False).mean,
+                  mitsuba.render(sc, mitsuba.Budget(spp=4, spp_per_pass=2), cache="off", progress=False).mean]
     except HarnessError:
         return "refused"
     for img in images:

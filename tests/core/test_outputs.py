@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 from harness.cli import main
 from harness.core import outputs
-from tests.test_bad_input import GOOD
+from tests.cli.test_bad_input import GOOD
 
 SCENE = GOOD   # the bad-input matrix's valid scene: a 16 x 16 Marble sphere
 

@@ -53,7 +53,7 @@ def half_space(w: float, light_deg: float, view_deg: float, sigma_t: float = 5.0
 @pytest.mark.parametrize("light_deg,view_deg", [(0.0, 0.0), (60.0, 30.0)])
 def test_path_tracer_matches_chandrasekhar(w, light_deg, view_deg):
     sc = half_space(w, light_deg, view_deg)
-    r = mitsuba.render(sc, mitsuba.Budget(spp=2048, spp_per_pass=128), use_cache=False, progress=False)
+    r = mitsuba.render(sc, mitsuba.Budget(spp=2048, spp_per_pass=128), cache="off", progress=False)
     mu, mu0 = math.cos(math.radians(view_deg)), math.cos(math.radians(light_deg))
     H = chandrasekhar_H(w)
     expected = w * mu0 * H(mu) * H(mu0) / (4.0 * math.pi * (mu + mu0))
@@ -84,7 +84,7 @@ def test_dipole_total_reflectance_vs_exact_at_normal_incidence():
 def test_path_tracer_matches_chandrasekhar_dense(w, light_deg, view_deg):
     """The same check over more albedos and angles at 4x the samples (make test-slow)."""
     sc = half_space(w, light_deg, view_deg, sigma_t=20.0 if w > 0.995 else 5.0)
-    r = mitsuba.render(sc, mitsuba.Budget(spp=8192, spp_per_pass=512), use_cache=False, progress=False)
+    r = mitsuba.render(sc, mitsuba.Budget(spp=8192, spp_per_pass=512), cache="off", progress=False)
     mu, mu0 = math.cos(math.radians(view_deg)), math.cos(math.radians(light_deg))
     H = chandrasekhar_H(w)
     expected = w * mu0 * H(mu) * H(mu0) / (4.0 * math.pi * (mu + mu0))
