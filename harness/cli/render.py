@@ -123,14 +123,14 @@ def render_cmd(scene_file, renderer, variant, material, spp, time_budget, target
                    + ", ".join(f"{k} {v:.1f} ms" for k, v in res.sidecar["pass_ms"].items()))
         return
     if renderer == "dipole":
-        from harness.reference import straight_path
+        from harness.reference import straight_path as integral
 
         if samples == 0 and probes == 0:
             raise HarnessError("--samples 0 --probes 0: the integrator needs one of them > 0")
-        ref = straight_path.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes,
-                            target_noise=straight_path.NoiseTarget(target_noise, max_rounds=16) if target_noise else None)
+        ref = integral.render(scene, samples, straight_path=straight_path, profile=profile, probes=probes,
+                              target_noise=integral.NoiseTarget(target_noise, max_rounds=16) if target_noise else None)
         if single:
-            ref = straight_path.with_single_scattering(scene, ref)
+            ref = integral.with_single_scattering(scene, ref)
     else:
         explicit_spp = ctx.get_parameter_source("spp") == click.core.ParameterSource.COMMANDLINE
         ref = _render_mitsuba(scene, spp if explicit_spp else None, time_budget, target_noise, fresh, force, paths, seed)

@@ -87,13 +87,14 @@ def plan(scene_paths, variants, materials, out_dir=None, renderers=None, base_di
     be too late): every scene loads with its mesh, every material and method (TSM variant,
     variant file, external renderer, plugin) exists, the output folder is writable. Returns the
     Cases (harness/scene/case.py: one per scene x material, the mesh read and hashed once) and the
-    methods. Raises HarnessError subclasses."""
+    methods. `scene_paths`: scene files, or scenes already validated (a sweep's steps). Raises
+    HarnessError subclasses."""
     meths = methods_mod.resolve_all(variants, renderers, base_dir)
     if out_dir:
         fileio.check_writable_dir(Path(out_dir))
     pairs = []
     for sp in scene_paths:
-        base = spec_mod.load(sp)
+        base = sp if isinstance(sp, spec_mod.Scene) else spec_mod.load(sp)
         scene_geometry(base)     # the mesh loads and bounds a medium, the camera is outside
         for m in _materials(base, list(materials) if materials else None):
             pairs.append(Case.of(base.with_material(m) if m else base))

@@ -6,13 +6,15 @@ step, and the error plotted against the parameter (the paper's Figs. 7-9 as meas
 keys (SWEEP_KEYS) are the scene's own fields: `material.density`, `material.eta`, `material.albedo`,
 `light.azimuth_deg` and `light.elevation_deg` (the light's direction as angles, spec.LightSpec),
 `object.size_mm`, `object.rotation_deg.x|y|z`. Each step is a scene file of its own
-(OUT/steps/NAME.toml, with the mesh path made absolute), so its references are cached like any
-other scene's and `compare` reads it; the records are compare's, each with
+(OUT/steps/NAME.toml, with the mesh path made absolute: a person can render it again), its
+references are cached like any other scene's, and `compare` takes the validated step scenes
+themselves (nothing is written to be read back); the records are compare's, each with
 `sweep = {key, value, index}`.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -129,8 +131,17 @@ def step_digits(values: list[float]) -> int:
     return 17
 
 
-def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list[tuple[float, Path]]:
-    """Write one scene file per step into OUT/steps (each validated); [(value, path)]."""
+@dataclass(frozen=True)
+class Step:
+    """One step of a sweep: the value, its scene file (OUT/steps/NAME.toml) and the scene."""
+
+    value: float
+    path: Path
+    scene: object
+
+
+def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list[Step]:
+    """Write one scene file per step into OUT/steps (each validated); the Steps."""
     import tomli_w
 
     base = spec_mod.load(scene_path)
@@ -145,12 +156,12 @@ def plan_steps(scene_path, key: str, values: list[float], out_dir: Path) -> list
         d["name"] = name
         p = steps_dir / f"{name}.toml"
         try:
-            spec_mod.parse(d, p)
+            scene = spec_mod.parse(d, p)
         except HarnessError as e:
             raise HarnessError(f"{scene_path}: --vary {key}={v:g}: that step is not a valid scene: {e}") from None
-
         fileio.write_atomic(p, tomli_w.dumps(d))
-        out.append((v, p))
+        scene.mark_source(p)
+        out.append(Step(v, p, scene))
     return out
 
 
@@ -158,7 +169,7 @@ def tag_records(records: list[dict], steps, key: str) -> None:
     """Add `sweep = {key, value, index, material}` to every record of a step; `material` is the
     series' material (a density step names its medium `NAMExDENSITY`, materials.Material.scaled),
     so that a series is grouped by it across its steps."""
-    by_name = {spec_mod.load(p).name: (i, v) for i, (v, p) in enumerate(steps)}
+    by_name = {s.scene.name: (i, s.value) for i, s in enumerate(steps)}
     for r in records:
         i, v = by_name[r["scene"]]
         base = r["material"]
@@ -289,8 +300,8 @@ def run(scene_path, key: str, values: list[float], variants, materials=None, out
     out_dir = Path(out_dir)
     steps = plan_steps(scene_path, key, values, out_dir)
     log(f"sweep of {spec_mod.load(scene_path).name}: {key} over {len(steps)} values "
-        f"({', '.join(f'{v:g}' for v, _ in steps)})")
-    paths = [str(p) for _, p in steps]
+        f"({', '.join(f'{s.value:g}' for s in steps)})")
+    paths = [s.scene for s in steps]
     o = options.with_(base_dir=options.base_dir or Path.cwd(), out_dir=out_dir / "images")
     compare.dry_run(paths, variants, materials, o.with_(probe=o.probe and dry_run))
     if dry_run:
@@ -299,7 +310,7 @@ def run(scene_path, key: str, values: list[float], variants, materials=None, out
     tag_records(res.records, steps, key)
     pl = plots(res.records, key, out_dir, f"{spec_mod.load(scene_path).name}: {key}") if res.records else []
     st = strips(res, res.records, key, out_dir) if res.records else []
-    pages.write_compare_page(res, out_dir, extra={"page_title": f"sweep of {key}", "sweep": {"key": key, "values": [v for v, _ in steps],
+    pages.write_compare_page(res, out_dir, extra={"page_title": f"sweep of {key}", "sweep": {"key": key, "values": [s.value for s in steps],
                                                              "description": SWEEP_KEYS[key],
                                                              "images": [p.name for p in pl + st]}})
     return res

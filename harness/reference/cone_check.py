@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.reference import beams, mitsuba, mitsuba as ref
-from harness.reference.mitsuba_rules import MitsubaSettings, choose_variant, rr_depth
+from harness.reference.mitsuba_rules import MitsubaSettings, choose_mitsuba_variant, rr_depth
 from harness.reference.mitsuba_scene import _instantiate, origin_shift, scene_dict
 from harness.scene.camera import primary_rays
 from harness.scene.case import scene_geometry
@@ -102,7 +102,7 @@ def stock_cone_dict(scene, half_angle_deg: float, albedo_zero: bool = False) -> 
     """The scene as a stock Mitsuba dict lit by a far uniform sphere emitter that subtends the
     cone (radiance E / Omega_c), rendered by `volpathmis` through Mitsuba's smooth dielectric."""
     geom = scene_geometry(scene, require_closed=True)
-    st = MitsubaSettings(choose_variant(needs_jit=True), "volpathmis", -1, rr_depth(scene), False,
+    st = MitsubaSettings(choose_mitsuba_variant(needs_jit=True), "volpathmis", -1, rr_depth(scene), False,
                          f"dielectric(eta={scene.eta_effective:g})")
     d = scene_dict(scene, st, geom)
     lo, hi = geom.mesh.bounds - origin_shift(geom)
@@ -127,7 +127,7 @@ def stock_cone(scene, half_angle_deg: float, spp: int, spp_per_pass: int, *, alb
     import mitsuba as mi
 
     d = stock_cone_dict(scene, half_angle_deg, albedo_zero)
-    ref.set_variant(ref.choose_variant(needs_jit=True))
+    ref.set_mitsuba_variant(ref.choose_mitsuba_variant(needs_jit=True))
     sc = _instantiate(d)
     t0 = time.perf_counter()
     passes = max(2, spp // spp_per_pass)

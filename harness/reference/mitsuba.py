@@ -15,19 +15,19 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.core import cache
 from harness.core.errors import HarnessError
 from harness.core.executor import InlineExecutor
 from harness.reference import beam_cache, passes, refracted_nee
-from harness.reference.passes import (RENDERER_VERSION, PassResult, PassTask, set_variant,  # noqa: F401  (re-exported)
+from harness.reference.passes import (RENDERER_VERSION, PassResult, PassTask, set_mitsuba_variant,  # noqa: F401  (re-exported)
                                       worker_versions)
 from harness.reference.accumulate import Accumulator, Reference  # noqa: F401  (re-exported)
+from harness.reference.entries import Entries, accumulator_shapes, mitsuba_key  # noqa: F401  (re-exported)
 
 # the rules and the scene conversion live in their own modules; re-exported for callers
 from harness.reference.mitsuba_rules import (  # noqa: F401
     MitsubaSettings,
     choose_settings,
-    choose_variant,
+    choose_mitsuba_variant,
     gpu_present,
     is_grey,
     rr_depth,
@@ -49,33 +49,6 @@ from harness.scene import case as case_mod
 
 from harness.reference.budget import (MAX_GUESSED_SECONDS, MIN_PASSES, MIN_TARGET_NOISE,  # noqa: F401
                                       SAMPLES_PER_SECOND_GUESS, Budget, check_request, estimate_seconds)
-
-
-def cache_key(scene, settings: MitsubaSettings, geom: Geometry | None = None, replica: int = 0) -> str:
-    """The reference's cache key: everything that decides its image. `replica` (a budget's seed)
-    other than 0 names an independent replica, with passes of its own (seed 0's keys stay as
-    they were, so committed references still match)."""
-    import mitsuba as mi
-
-    parts = {"renderer": "mitsuba", "version": RENDERER_VERSION, "scene": case_mod.content_hash(scene),
-             "integrator": settings.integrator, "max_depth": settings.max_depth,
-             "rr_depth": settings.rr_depth, "sample_emitters": settings.sample_emitters,
-             "rfilter": settings.rfilter, "mitsuba": mi.__version__,
-             **({"refracted_nee": refracted_nee.VERSION} if settings.integrator == refracted_nee.NAME else {}),
-             "variant_family": "cuda" if settings.variant.startswith("cuda") else "cpu"}
-    geom = geom or scene_geometry(scene, require_closed=False)
-    shift = origin_shift(geom)
-    if np.abs(shift).max() > 1e-9:  # a re-centred scene renders (slightly) differently
-        parts["origin_shift_mm"] = [round(float(x), 9) for x in shift]
-    if replica:
-        parts["replica_seed"] = int(replica)
-    return cache.key_for(parts)
-
-
-def accumulator_shapes(scene) -> dict:
-    """The shapes a cached reference of this scene must have (its camera resolution)."""
-    w, h = scene.camera.resolution
-    return {"s1": (2, h, w, 3), "s2": (h, w, 3)}
 
 
 def object_mask_from(acc: Accumulator) -> np.ndarray:
@@ -104,16 +77,16 @@ class _Job:
         if cache_mode not in CACHE_MODES:
             raise ValueError(f"cache mode {cache_mode!r}: one of {CACHE_MODES}")
         self.scene, self.budget, self.settings = scene, budget, settings
-        self.use_cache, self.cache_root = cache_mode != "off", cache_root
+        self.use_cache, self.entries = cache_mode != "off", Entries(cache_root)
         self.cached_spp = 0
         geom = scene_geometry(scene, require_closed=True)
-        self.key = cache_key(scene, settings, geom, budget.seed)
+        self.key = mitsuba_key(scene, settings, geom, budget.seed)
         h, w = scene.camera.resolution[1], scene.camera.resolution[0]
         self.acc, self.seconds = Accumulator((h, w, 3)), 0.0
         hit = None
         self.notes: list[str] = []
         if cache_mode == "use":
-            hit = cache.load(self.key, cache_root, shapes=accumulator_shapes(scene))
+            hit = self.entries.load(self.key, accumulator_shapes(scene), scene)
             hit = self._classes_of_hit(hit)
             if hit is not None:
                 self.acc, self.seconds = Accumulator.from_arrays(hit[0]), float(hit[1].get("seconds", 0.0))
@@ -276,8 +249,8 @@ class _Job:
             self._choose_channels()
             self._choose_light()
             if self.use_cache:
-                cache.store(self.key, self._arrays(),
-                            _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra), self.cache_root)
+                self.entries.save(self.key, self._arrays(),
+                                  _meta(self.scene, self.settings, self.acc, self.seconds, self.noise(), self.extra))
 
     def _arrays(self) -> dict:
         """The cache entry's arrays: the accumulator's, and the path classes' under PATHS_PREFIX."""
@@ -336,7 +309,7 @@ def render_many(scenes, budget: Budget = Budget(), *, executor=None, cache: str 
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     if progress:
         _say_cached(jobs, say)
-    set_variant(jobs[0].settings.variant, jobs[0].settings.integrator) if jobs else None
+    set_mitsuba_variant(jobs[0].settings.variant, jobs[0].settings.integrator) if jobs else None
     total = sum(max(budget.spp, j.acc.spp) for j in jobs)
     started = (time.perf_counter(), sum(j.acc.spp for j in jobs))
     prog = Progress(TextColumn("mitsuba references"), BarColumn(), TextColumn("{task.fields[info]}"),
@@ -416,7 +389,7 @@ def probe(scene, settings: MitsubaSettings | None = None, pass_spp: int | None =
     pw, ph = scene.camera.resolution
     pass_spp = int(pass_spp or Budget().pass_spp(pw * ph))
     job = _Job(scene, Budget(spp=pass_spp, spp_per_pass=pass_spp), settings or choose_settings(full), "off", None)
-    set_variant(job.settings.variant, job.settings.integrator)
+    set_mitsuba_variant(job.settings.variant, job.settings.integrator)
 
     def timed(i, n):
         task = PassTask(job.key, i, 977 + i, int(n), job.settings.variant, job.scene_dict, job.ply_bytes, job.ply_name)

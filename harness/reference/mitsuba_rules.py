@@ -47,7 +47,7 @@ def with_path_classes(scene, settings: MitsubaSettings) -> MitsubaSettings:
         return replace(settings, path_classes=True)
     why = (settings.why + "; light-path classes asked for -> refracted next-event estimation at eta = 1 "
            f"({refracted_nee.NAME}, which tallies them; a reference of its own)")
-    return replace(settings, variant=choose_variant(needs_jit=True), integrator=refracted_nee.NAME,
+    return replace(settings, variant=choose_mitsuba_variant(needs_jit=True), integrator=refracted_nee.NAME,
                    sample_emitters=False, why=why, path_classes=True)
 
 
@@ -55,7 +55,7 @@ def gpu_present() -> bool:
     return os.path.exists("/dev/nvidia0") or settings.force_cuda()
 
 
-def choose_variant(needs_jit: bool = False) -> str:
+def choose_mitsuba_variant(needs_jit: bool = False) -> str:
     """cuda_ad_rgb on a GPU; otherwise scalar_rgb (llvm_ad_rgb measured no faster on 2 cores
     and needs LLVM 19), or llvm_ad_rgb when the integrator is a Python one (refracted NEE needs
     a JIT variant). Override with TSMH_MITSUBA_VARIANT."""
@@ -109,13 +109,13 @@ def choose_settings(scene) -> MitsubaSettings:
                f"{'grey medium, one channel' if grey else 'chromatic medium -> spectral MIS over channels'}; "
                f"no emitter sampling of the medium (it cannot succeed through the interface); "
                f"Russian roulette from depth {rr}")
-        return MitsubaSettings(choose_variant(needs_jit=True), refracted_nee.NAME, -1, rr, False,
+        return MitsubaSettings(choose_mitsuba_variant(needs_jit=True), refracted_nee.NAME, -1, rr, False,
                                f"dielectric(eta={scene.eta_effective:g})", "box", why)
     integrator = "volpath" if grey else "volpathmis"
     matched = scene.boundary.kind == "index_matched"
     why = (f"{'grey' if grey else 'chromatic'} medium -> {integrator}; "
            f"{'index-matched -> null boundary, emitter sampling on' if matched else 'rough dielectric boundary -> emitter sampling off'}")
     why += f"; Russian roulette from depth {rr}"
-    return MitsubaSettings(choose_variant(), integrator, -1, rr, matched,
+    return MitsubaSettings(choose_mitsuba_variant(), integrator, -1, rr, matched,
                            "null" if matched else f"roughdielectric(alpha={scene.boundary.roughness})",
                            "box", why)

@@ -22,7 +22,7 @@ from harness.reference.mitsuba_scene import _instantiate
 RENDERER_VERSION = "mitsuba-ref-1"
 
 
-def set_variant(name: str, integrator: str | None = None):
+def set_mitsuba_variant(name: str, integrator: str | None = None):
     import mitsuba as mi
 
     try:
@@ -85,7 +85,7 @@ _WORKER_SCENES: dict = {}
 def render_pass(task: PassTask) -> PassResult:
     """Render one pass; runs in the coordinator, a local process or a Dask worker alike. The same
     task (scene, seed, spp, variant) gives the same image wherever it runs."""
-    mi = set_variant(task.variant, task.scene_dict["integrator"]["type"])
+    mi = set_mitsuba_variant(task.variant, task.scene_dict["integrator"]["type"])
     ck = (task.key, task.variant, task.scene_dict["integrator"].get("config"))   # one key, with or without classes
     scene = _WORKER_SCENES.get(ck)
     if scene is None:

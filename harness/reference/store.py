@@ -1,25 +1,21 @@
-"""The reference store: the one owner of every reference's cache key, its reads and its writes.
-
-Where references live: the user cache (`$TSMH_CACHE`, default .cache/references; also the
-path tracer's mesh PLYs, in its `meshes/` folder), then the small references committed under
-scenes/references (read-only here; `tsmh references build` writes them). Entries are keyed by
-everything that determines an image (harness/core/cache.py checks checksum, key, finiteness and
-shapes before use). Both references are stored alike: the dipole's two halves are its
-accumulator passes.
+"""The reference store: the references a run needs, read from their entries
+(harness/reference/entries.py: the one owner of their keys, reads and writes) or rendered.
+Both references are stored alike: the straight-path integral's two halves are its accumulator
+passes.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from harness.core import cache, settings
+from harness.core import settings
 from harness.reference import straight_path, mitsuba, rates
 from harness.reference.accumulate import Accumulator, Reference
+from harness.reference.entries import Entries, accumulator_shapes, mitsuba_key
 from harness.reference.mitsuba import Budget
 from harness.scene import spec as spec_mod
-from harness.scene import case as case_mod
 
 
 def seconds_to_noise(ref: Reference, target: float) -> float:
@@ -37,68 +33,17 @@ def held(acc: Accumulator, meta: dict) -> dict:
 
 
 @dataclass(frozen=True)
-class ReferenceStore:
-    """`root`: where new references are written and first looked up (None: the user cache, then
-    the committed references). `mesh_root`: where the path tracer's PLY copies go.
-
-    `reads`: None, every question reads the entry's files again; a dict (a run's own,
-    `for_one_run`), each entry is read once in the run, whatever asks for it (the plan, the
-    estimate, the case's integrals, each method's own model), forgotten when this store writes
-    or renders it, and let go when its case is done (`done_with`)."""
-
-    root: Path | None = None
-    reads: dict | None = field(default=None, compare=False, repr=False)
+class ReferenceStore(Entries):
+    """The references a run needs: `Entries` (keys, reads, writes, the run's memo) with the
+    rendering on top: the path-traced reference read or rendered to a budget, the missing ones
+    rendered in one fan-out, estimates, the straight-path integrals, and `build`."""
 
     def for_one_run(self) -> "ReferenceStore":
-        """This store with a memo of its own: a run reads each reference once."""
         return ReferenceStore(self.root, reads={})
-
-    @staticmethod
-    def _case_of(scene) -> str:
-        """What a held entry belongs to: the case without its camera (a case's small class
-        reference, another resolution of its camera, belongs to it too)."""
-        return case_mod.content_hash(scene, ("object", "material", "boundary", "light"))
-
-    def _load(self, key: str, shapes: dict, scene):
-        if self.reads is None:
-            return cache.load(key, self.root, shapes=shapes)
-        if key not in self.reads:
-            self.reads[key] = (self._case_of(scene), cache.load(key, self.root, shapes=shapes))
-        return self.reads[key][1]
-
-    def _forget(self, key: str) -> None:
-        if self.reads is not None:
-            self.reads.pop(key, None)
-
-    def done_with(self, scene) -> None:
-        """A run is done with this case: let its entries go (its references and integrals)."""
-        if self.reads is not None:
-            mine = self._case_of(scene)
-            for key in [k for k, (owner, _) in self.reads.items() if owner == mine]:
-                del self.reads[key]
-
-    # ------------------------------------------------------------------ keys
-    @staticmethod
-    def mitsuba_key(scene, replica: int = 0) -> str:
-        return mitsuba.cache_key(scene, mitsuba.choose_settings(scene), replica=replica)
-
-    @staticmethod
-    def dipole_key(scene, samples: int | None, seed: int = 0, profile: str = "dipole", probes: int | None = None,
-                   target_noise: float | None = None) -> str:
-        return cache.key_for({"renderer": "dipole", "version": straight_path.RENDERER_VERSION,
-                              "scene": case_mod.content_hash(scene), "samples": samples, "seed": seed,
-                              "profile": profile, "probes": probes, "target_noise": target_noise})
-
-    @property
-    def mesh_root(self) -> Path:
-        return cache.mesh_root()
-
-    def roots(self) -> list[Path]:
-        return [self.root] if self.root is not None else [cache.cache_root(), cache.COMMITTED_ROOT]
 
     # ------------------------------------------------------------------ the path tracer
     def _mitsuba_hit(self, scene, budget: Budget | None = None):
-        return self._load(self.mitsuba_key(scene, budget.seed if budget else 0), mitsuba.accumulator_shapes(scene), scene)
+        return self.load(self.mitsuba_key(scene, budget.seed if budget else 0), accumulator_shapes(scene), scene)
 
     def mitsuba(self, scene, budget: Budget | None = None, render_missing: bool = True, progress: bool = True):
         """The Mitsuba reference: the stored entry when it meets `budget` (or no budget is
@@ -192,7 +137,7 @@ class ReferenceStore:
         classes, or the boundary has none (nothing is rendered)."""
         try:
             st = mitsuba.with_path_classes(scene, mitsuba.choose_settings(scene))
-            hit = self._load(mitsuba.cache_key(scene, st, geom), mitsuba.accumulator_shapes(scene), scene)
+            hit = self.load(mitsuba_key(scene, st, geom), accumulator_shapes(scene), scene)
         except Exception:   # a boundary without classes, an unreadable entry: no classes to show
             return None
         if hit is None or mitsuba.PATHS_PREFIX + "s1" not in hit[0]:
@@ -220,14 +165,13 @@ class ReferenceStore:
             target_noise = None
         key = self.dipole_key(scene, samples, seed, profile, probes, target_noise)
         w, h = scene.camera.resolution
-        hit = self._load(key, {k: (h, w, 3) for k in ("mean", "var", "h0", "h1")}, scene)
+        hit = self.load(key, {k: (h, w, 3) for k in ("mean", "var", "h0", "h1")}, scene)
         if hit is not None:
             a = hit[0]
             return Reference(a["mean"], a["var"], (a["h0"], a["h1"]), hit[1])
         r = straight_path.render(scene, samples, seed, progress=progress, profile=profile, probes=probes,
                           target_noise=target_noise)
-        cache.store(key, {"mean": r.mean, "var": r.variance, "h0": r.halves[0], "h1": r.halves[1]}, r.sidecar, self.root)
-        self._forget(key)
+        self.save(key, {"mean": r.mean, "var": r.variance, "h0": r.halves[0], "h1": r.halves[1]}, r.sidecar)
         return r
 
 

@@ -22,7 +22,7 @@ import trimesh
 from harness.core import settings
 from harness.physics import optics, profiles
 from harness.reference import probe_sampling, straight_path_kernel
-from harness.reference.mitsuba import Reference
+from harness.reference.accumulate import Reference
 from harness.scene import meshes
 from harness.scene.camera import camera_hits, interp_normals as _interp_normals  # noqa: F401  (re-exported)
 from harness.scene.case import scene_geometry

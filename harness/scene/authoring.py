@@ -67,7 +67,7 @@ def new_scene(out: Path, *, mesh=None, primitive=None, material="Marble", size_m
     import tomli_w
 
     sc = spec.parse(dict(data), out)  # raises SpecError on a bad material name, etc.
-    sc._source_dir = out.resolve().parent
+    sc.mark_source(out)
     try:   # the mesh must be readable and a closed volume, before anything is written
         geom = case_mod.scene_geometry(sc, require_closed=True)
     except HarnessError as e:

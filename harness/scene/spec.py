@@ -353,6 +353,12 @@ class Scene(_Strict):
         """The folder of the file this scene was loaded from (None for a scene built in code)."""
         return self._source_dir
 
+    def mark_source(self, path: str | Path) -> None:
+        """Record the file this scene was read from (or written to): error messages name it and
+        relative mesh paths are looked up beside it."""
+        self._source_dir = Path(path).parent.resolve()
+        self._source_file = Path(path)
+
     @property
     def source_file(self) -> str:
         """The file this scene was loaded from, or `<scene NAME>` for one built in code."""
@@ -470,8 +476,7 @@ def load(path: str | Path, *, check_mesh: bool = True) -> Scene:
     data = read_toml(path, "a scene spec", missing="no such file")
     data.setdefault("name", path.stem)
     scene = parse(data, path)
-    scene._source_dir = path.parent.resolve()
-    scene._source_file = path
+    scene.mark_source(path)
     if check_mesh and scene.object.mesh:
         try:
             mesh_search.find_mesh(scene.object.mesh, path.parent)

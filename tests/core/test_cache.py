@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from harness.core import cache
-from harness.reference import mitsuba
+from harness.reference import entries, mitsuba
 from tests.conftest import tiny_sphere
 
 tiny_scene = tiny_sphere   # the reference tests' tiny Skin1 sphere
@@ -22,7 +22,7 @@ def test_cache_reuse_refinement_and_corruption(tmp_path):
     np.testing.assert_array_equal(r1.mean, r2.mean)  # reused, nothing rendered
     r3 = mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), progress=False, cache_root=root)
     assert r3.sidecar["spp"] == 64 and r3.sidecar["passes"] == 4 and r3.sidecar["seeds"][:2] == r1.sidecar["seeds"]
-    key = mitsuba.cache_key(sc, mitsuba.choose_settings(sc))
+    key = entries.mitsuba_key(sc, mitsuba.choose_settings(sc))
     npz = root / f"{key}.npz"
     npz.write_bytes(npz.read_bytes()[:-50])  # truncated, as by a crash of a non-atomic writer
     with warnings.catch_warnings(record=True) as w:
@@ -47,12 +47,12 @@ def test_interrupted_render_leaves_a_valid_cache(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    mitsuba.set_variant(mitsuba.choose_variant())
+    mitsuba.set_mitsuba_variant(mitsuba.choose_mitsuba_variant())
     monkeypatch.setattr(mi, "render", dying)
     with pytest.raises(KeyboardInterrupt):
         mitsuba.render(sc, mitsuba.Budget(spp=64, spp_per_pass=16), progress=False, cache_root=root)
     monkeypatch.setattr(mi, "render", real)
-    hit = cache.load(mitsuba.cache_key(sc, mitsuba.choose_settings(sc)), root)
+    hit = cache.load(entries.mitsuba_key(sc, mitsuba.choose_settings(sc)), root)
     assert hit is not None and int(hit[0]["passes"]) == 2  # the two finished passes survived
     assert not list(root.glob(".*"))  # no temporary files left
 
@@ -61,12 +61,12 @@ def test_cache_never_hands_back_an_entry_of_another_shape_or_with_nan(tmp_path):
     sc = tiny_scene(res=16)
     root = tmp_path / "c"
     mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), progress=False, cache_root=root)
-    key = mitsuba.cache_key(sc, mitsuba.choose_settings(sc))
+    key = entries.mitsuba_key(sc, mitsuba.choose_settings(sc))
     arrays, meta = cache.load(key, root)
     big = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (32, 32)})})
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        assert cache.load(key, root, shapes=mitsuba.accumulator_shapes(big)) is None
+        assert cache.load(key, root, shapes=entries.accumulator_shapes(big)) is None
     assert any("shape" in str(x.message) for x in w)
     arrays["s2"] = arrays["s2"].copy()
     arrays["s2"][0, 0, 0] = np.nan
@@ -95,7 +95,7 @@ def test_kill_9_between_the_entry_and_its_metadata_copy_keeps_every_pass(tmp_pat
            "-o", str(tmp_path / "o.exr")]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert p.returncode == -9, p.stderr[-2000:]
-    key = mitsuba.cache_key(tiny_scene(), mitsuba.choose_settings(tiny_scene()))
+    key = entries.mitsuba_key(tiny_scene(), mitsuba.choose_settings(tiny_scene()))
     hit = cache.load(key, cache_dir)
     assert hit is not None and int(hit[0]["passes"]) >= 1
     assert not (cache_dir / f"{key}.json").exists()          # the copy was never written
@@ -115,7 +115,7 @@ def test_an_entry_cannot_claim_more_than_it_holds(tmp_path):
     sc = tiny_scene()
     root = tmp_path / "c"
     r = mitsuba.render(sc, mitsuba.Budget(spp=32, spp_per_pass=16), progress=False, cache_root=root)
-    key = mitsuba.cache_key(sc, mitsuba.choose_settings(sc))
+    key = entries.mitsuba_key(sc, mitsuba.choose_settings(sc))
     side = root / f"{key}.json"
     side.write_text(json.dumps(dict(json.loads(side.read_text()), spp=10**9, relative_noise=1e-9)))
     got = ReferenceStore(root).mitsuba(sc)

@@ -6,7 +6,7 @@ import pytest
 
 from harness.core import cache, executor
 from harness.core.errors import HarnessError
-from harness.reference import mitsuba
+from harness.reference import entries as entries_mod, mitsuba
 from harness.scene import spec
 from tests.conftest import tiny_sphere
 
@@ -34,7 +34,7 @@ BUDGET = mitsuba.Budget(spp=64, spp_per_pass=16, seed=3)
 def entries(root):
     out = {}
     for s in SCENES:
-        arrays, meta = cache.load(mitsuba.cache_key(s, mitsuba.choose_settings(s), replica=BUDGET.seed), root)
+        arrays, meta = cache.load(entries_mod.mitsuba_key(s, mitsuba.choose_settings(s), replica=BUDGET.seed), root)
         out[s.medium.name] = (arrays, meta)
     return out
 
@@ -160,7 +160,7 @@ def test_a_cluster_left_with_no_worker_fails_with_a_message_in_bounded_time(tmp_
         ex.close()
         c.close()
     assert time.monotonic() - t0 < 120
-    hit = cache.load(mitsuba.cache_key(SCENES[0], mitsuba.choose_settings(SCENES[0]), replica=7), tmp_path / "c")
+    hit = cache.load(entries_mod.mitsuba_key(SCENES[0], mitsuba.choose_settings(SCENES[0]), replica=7), tmp_path / "c")
     assert hit is not None and int(hit[0]["passes"]) >= 1
 
 

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.timeout(900)
 
 @pytest.fixture(scope="module")
 def guiding():
-    mitsuba.set_variant("llvm_ad_rgb", refracted_nee.NAME)
+    mitsuba.set_mitsuba_variant("llvm_ad_rgb", refracted_nee.NAME)
     from harness.reference.refracted_nee import guiding as g
 
     return g
@@ -56,7 +56,7 @@ def test_sampled_cosines_follow_the_density(guiding, albedo):
 
 def _guided(sc, on=True):
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
     return mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=refracted_nee.config_with(
         d["integrator"]["config"], guiding=on))))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from harness.physics import oracle
-from harness.reference import mitsuba, refracted_nee
+from harness.reference import entries, mitsuba, refracted_nee
 from harness.scene import slabs, spec
 
 
@@ -78,7 +78,7 @@ def test_the_classes_add_up_to_the_reference_and_leave_it_unchanged():
     np.testing.assert_allclose(ref.mean, plain.mean, rtol=1e-5, atol=1e-9)   # the light part's atomic adds
     assert (ref.paths["variance"] >= 0).all() and np.isfinite(ref.paths["variance"]).all()
     st = mitsuba.choose_settings(sc)
-    assert mitsuba.cache_key(sc, st) == mitsuba.cache_key(sc, mitsuba.with_path_classes(sc, st))
+    assert entries.mitsuba_key(sc, st) == entries.mitsuba_key(sc, mitsuba.with_path_classes(sc, st))
     assert ref.sidecar["path_classes"] == list(refracted_nee.PATH_CLASSES)
 
 

@@ -182,7 +182,7 @@ def _passes(scene, cfg_update, spp, passes, seed0, full=False):
     from harness.reference import refracted_nee
 
     st = mitsuba.choose_settings(scene)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(scene, st)
     cfg = refracted_nee.config_with(d["integrator"]["config"], **cfg_update)
     sc = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], config=cfg)))
@@ -256,7 +256,7 @@ def test_the_light_traced_closing_vertex_and_the_first_vertex_connection_split_t
 
     sc = _u_block("Ketchup", 16)
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
     out = {}
     n = 24

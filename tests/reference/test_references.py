@@ -69,7 +69,7 @@ def test_export_mitsuba_xml_loads_in_mitsuba(tmp_path):
     sc = tiny_scene()
     out, notes = mitsuba.export_xml(sc, tmp_path / "s.xml")
     assert notes == []          # index-matched: Mitsuba's own integrator, nothing substituted
-    mitsuba.set_variant("scalar_rgb")
+    mitsuba.set_mitsuba_variant("scalar_rgb")
     scene = mi.load_file(str(out))
     assert len(scene.shapes()) == 1 and len(scene.emitters()) == 1
 

@@ -194,7 +194,7 @@ def test_grid_search_equals_brute_force_loop(tmp_path, shape):
         sc = spec.load(ROOT / "scenes" / "u_block.toml").with_material("Ketchup")
         sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"resolution": (16, 16)})})
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
     d["integrator"]["config"] = rn.config_with(d["integrator"]["config"], nee_tau=0.0)
     imgs = []
@@ -280,7 +280,7 @@ def test_channel_pdf_leaves_the_mean_unchanged(make):
     sc = make("smooth_dielectric")
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     scene = mitsuba._instantiate(mitsuba.scene_dict(sc, st))
     qs = [rn.UNIFORM_CHANNELS, (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.1, 0.8)]
     passes = 24   # 27 z scores: with 12 passes (11 degrees of freedom) one in a few runs passed 3.5 by chance
@@ -311,7 +311,7 @@ def test_beam_lookup_roulette_leaves_the_mean_unchanged(make):
     sc = make("smooth_dielectric")
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
     scenes = []
     for tau in (0.0, 0.5):
@@ -364,7 +364,7 @@ def test_fewer_light_paths_leave_the_mean_unchanged():
     sc = _tiny_u_block("smooth_dielectric", res=16)
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
     d["integrator"]["config"] = rn.config_with(d["integrator"]["config"], tabled="none")
     scene = mitsuba._instantiate(d)
@@ -450,7 +450,7 @@ def test_path_regeneration_is_the_same_estimator_and_reproducible():
     sc = _tiny_u_block("smooth_dielectric")
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     d = mitsuba.scene_dict(sc, st)
     loops = {v: mitsuba._instantiate(dict(d, integrator=dict(d["integrator"],
                                                              config=rn.config_with(d["integrator"]["config"], regenerate=v))))
@@ -505,7 +505,7 @@ def test_the_strategy_tallies_partition_the_camera_part():
     sc = _tiny_u_block("smooth_dielectric", res=12)
     sc = sc.model_copy(update={"material": sc.material.model_copy(update={"eta": 1.3})})
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     from harness.reference.refracted_nee import TALLIES
 
     d = mitsuba.scene_dict(sc, st)

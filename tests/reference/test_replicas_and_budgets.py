@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from harness.cli import main
 from harness.core import images
-from harness.reference import mitsuba
+from harness.reference import entries, mitsuba
 from harness.scene import spec
 from tests.conftest import tiny_sphere
 
@@ -22,9 +22,9 @@ def _run(args):
 def test_seed_0_keeps_the_references_key_and_another_seed_has_its_own():
     s = tiny_sphere("Skin1", 12, boundary="smooth_dielectric")
     st = mitsuba.choose_settings(s)
-    assert mitsuba.cache_key(s, st) == mitsuba.cache_key(s, st, replica=0)
-    assert mitsuba.cache_key(s, st, replica=1) != mitsuba.cache_key(s, st)
-    assert mitsuba.cache_key(s, st, replica=1) != mitsuba.cache_key(s, st, replica=2)
+    assert entries.mitsuba_key(s, st) == entries.mitsuba_key(s, st, replica=0)
+    assert entries.mitsuba_key(s, st, replica=1) != entries.mitsuba_key(s, st)
+    assert entries.mitsuba_key(s, st, replica=1) != entries.mitsuba_key(s, st, replica=2)
 
 
 def test_a_replica_is_an_independent_estimate_of_the_same_image(tmp_path):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from harness.core import cache, executor
-from harness.reference import mitsuba, refracted_nee
+from harness.reference import entries, mitsuba, refracted_nee
 from harness.reference.refracted_nee import light_tracer
 from tests.conftest import tiny_sphere
 
@@ -23,7 +23,7 @@ ARRAYS = ("s1", "s2", "n", "seeds")
 
 def _render(root, ex=None):
     mitsuba.render_many([SCENE], BUDGET, executor=ex, progress=False, cache_root=root)
-    return cache.load(mitsuba.cache_key(SCENE, mitsuba.choose_settings(SCENE), replica=BUDGET.seed), root)
+    return cache.load(entries.mitsuba_key(SCENE, mitsuba.choose_settings(SCENE), replica=BUDGET.seed), root)
 
 
 def _same(a, b):
@@ -105,7 +105,7 @@ def pass_scene():
     then differ between runs in a few pixels at 1e-7)."""
     sc = tiny_sphere("Ketchup", res=48, boundary="smooth_dielectric")
     st = mitsuba.choose_settings(sc)
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     return mitsuba._instantiate(mitsuba.scene_dict(sc, st))
 
 

@@ -43,7 +43,7 @@ def _single_scattering_camera_part(sc, spp: int, passes: int):
     from harness.pipeline.bench.measure import _with_config
 
     st = mitsuba.choose_settings(sc)
-    mi = mitsuba.set_variant(st.variant, st.integrator)
+    mi = mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     scene = _with_config(mitsuba.scene_dict(sc, st), single_scattering_only=True)
     means = np.array([np.asarray(mi.render(scene, spp=spp, seed=100 + k), np.float64)[..., :3].mean((0, 1))
                       for k in range(passes)])
@@ -73,7 +73,7 @@ def test_direct_beams_reach_the_lit_face():
 
     sc = _chromatic_slab(40.0, 0.0, 8.0)
     st = mitsuba.choose_settings(sc)
-    mi = mitsuba.set_variant(st.variant, st.integrator)
+    mi = mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     scene = _with_config(mitsuba.scene_dict(sc, st), single_scattering_only=True)
     mi.render(scene, spp=1)
     integrator = scene.integrator()

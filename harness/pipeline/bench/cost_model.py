@@ -27,7 +27,7 @@ def _case_rows(scene_path, material: str, spp: int, passes: int) -> list[dict]:
     st = mitsuba.choose_settings(sc)
     if st.integrator != refracted_nee.NAME:
         return []
-    mitsuba.set_variant(st.variant, st.integrator)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     scene = mitsuba._instantiate(mitsuba.scene_dict(sc, st))
     refracted_nee.render_parts(scene, spp, 1)   # tables and kernels
     rows = []

@@ -22,7 +22,7 @@ def _setup(scene_path, material: str, resolution: int | None):
         raise HarnessError(f"{scene_path}: boundary kind {sc.boundary.kind!r} is rendered by stock Mitsuba "
                            f"({st.integrator}); `tsmh bench --integrator` measures the smooth-dielectric integrator "
                            "(set [boundary] kind = \"smooth_dielectric\")")
-    mi = mitsuba.set_variant(st.variant, st.integrator)
+    mi = mitsuba.set_mitsuba_variant(st.variant, st.integrator)
     return sc, mi, mitsuba.scene_dict(sc, st)
 
 
