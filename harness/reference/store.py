@@ -38,9 +38,6 @@ class ReferenceStore(Entries):
     rendering on top: the path-traced reference read or rendered to a budget, the missing ones
     rendered in one fan-out, estimates, the straight-path integrals, and `build`."""
 
-    def for_one_run(self) -> "ReferenceStore":
-        return ReferenceStore(self.root, reads={})
-
     # ------------------------------------------------------------------ the path tracer
     def _mitsuba_hit(self, scene, budget: Budget | None = None):
         return self.load(self.mitsuba_key(scene, budget.seed if budget else 0), accumulator_shapes(scene), scene)
