@@ -43,7 +43,7 @@ def grids(scene_path, material: str, spp: int = 64, resolution: int = 32, finer:
     scenes, imgs, rows = {}, {}, []
     for label, grid in configs.items():
         scenes[label] = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=grid)) if grid else d)
-        mi.render(scenes[label], spp=1, seed=1)
+        refracted_nee.render_image(scenes[label], 1, 1)
     if len(scenes["default"].integrator().tables.v0) > BRUTE_FORCE_MAX_ENTRIES:   # minutes per render
         log(f"{sc.name}/{material}: one cell (brute force) left out: more than {BRUTE_FORCE_MAX_ENTRIES} entries")
         del configs["one cell (brute force)"], scenes["one cell (brute force)"]
@@ -71,7 +71,7 @@ def parts(scene_path, material: str, spp: int = 32, resolution: int = 32, rounds
     scenes = {k: _with_config(d, **p) for k, p in configs.items()}
     times = {k: [] for k in configs}
     for s in scenes.values():
-        mi.render(s, spp=1, seed=1)
+        refracted_nee.render_image(s, 1, 1)
     for r in range(rounds):
         for k, s in scenes.items():
             times[k].append(_timed(mi, s, spp, 5 + r)[1])
@@ -173,7 +173,7 @@ def samplers(scene_path, material: str, spp: int = 16, resolution: int = 32, pas
     for name in names:
         dd = dict(d, sensor=dict(d["sensor"], sampler={"type": name, "sample_count": spp}))
         scene = mitsuba._instantiate(dd)
-        mi.render(scene, spp=spp, seed=99)
+        refracted_nee.render_image(scene, spp, 99)
         imgs, ts = [], []
         for s in range(passes):
             img, t = _timed(mi, scene, spp, 5000 + s)
@@ -315,13 +315,13 @@ def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     scenes = {c: _with_config(d, regenerate=c != "mitsuba loop",
                               paths_per_lane=int(c[2:]) if c != "mitsuba loop" else 32) for c in configs}
     for scene in scenes.values():
-        mi.render(scene, spp=1, seed=1)
+        refracted_nee.render_image(scene, 1, 1)
     times, use = {c: [] for c in configs}, {}
     for r in range(rounds):
         for c in configs:
             t0 = time.perf_counter()
             if c == "mitsuba loop":
-                np.asarray(mi.render(scenes[c], spp=spp, seed=11 + r))
+                refracted_nee.render_image(scenes[c], spp, 11 + r)
             else:
                 _, steps = scenes[c].integrator().render_regenerating(scenes[c], None, 11 + r, spp)
                 pk = steps[: len(steps) // packet * packet].reshape(-1, packet)

@@ -34,8 +34,11 @@ def _with_config(d: dict, **updates):
 
 
 def _timed(mi, scene, spp: int, seed: int):
+    """One pass of the estimator (`refracted_nee.render_image`: the integrator prepared and its
+    pass settings scoped first; a bare `mi.render` would build the tables inside the kernel's
+    recording and fail), with its seconds."""
     t0 = time.perf_counter()
-    img = np.asarray(mi.render(scene, spp=spp, seed=seed), np.float64)
+    img = np.asarray(refracted_nee.render_image(scene, spp, seed), np.float64)
     return img, time.perf_counter() - t0
 
 

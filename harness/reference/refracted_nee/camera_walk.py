@@ -25,7 +25,7 @@ import numpy as np
 from harness.reference.refracted_nee import guiding, path_classes
 from harness.reference.refracted_nee.connections import CameraVertex
 from harness.reference.refracted_nee.light_walk import Segment
-from harness.reference.refracted_nee.primitives import channel_of, channel_value, color3, fresnel_direction, vec3
+from harness.reference.refracted_nee.primitives import cell_of, channel_of, channel_value, color3, fresnel_direction, point3, vec3
 
 NO_DEPTH_CAP = 2 ** 31 - 1
 
@@ -39,7 +39,7 @@ class CameraPath:
     current ray its origin lies past the surface point it left (a ray spawned at the surface
     starts a few micrometres off it, (1 + |p|) x Mitsuba's RayEpsilon along the normal; the
     medium segment is measured from the surface point, so that no layer of that thickness is
-    skipped). With path classes: the camera side's flags (path_classes) and L by class (a
+    skipped), and how many of its flights needed no ray cast (`_surely_inside`). With path classes: the camera side's flags (path_classes) and L by class (a
     tuple of four; empty without)."""
 
     L: mi.Color3f
@@ -51,6 +51,7 @@ class CameraPath:
     sig_c: mi.Float
     from_medium: mi.Bool
     lead: mi.Float
+    skipped: mi.UInt32
     flags: mi.UInt32 | None = None
     L_classes: tuple = ()
     guide: "Guide | None" = None
@@ -89,15 +90,20 @@ class CameraWalk:
                           mi.Float(channel_value(ch, self.data.guide["nu"])), mi.Float(channel_value(ch, self.data.guide["L"])),
                           mi.Color3f(1.0), mi.Color3f(1.0))
         return CameraPath(mi.Color3f(0.0), mi.Color3f(1.0), mi.Color3f(1.0), mi.Bool(False), mi.UInt32(0),
-                          mi.UInt32(0), mi.Float(sig_c), mi.Bool(False), mi.Float(0.0), mi.UInt32(0) if classes else None,
+                          mi.UInt32(0), mi.Float(sig_c), mi.Bool(False), mi.Float(0.0), mi.UInt32(0),
+                          mi.UInt32(0) if classes else None,
                           path_classes.no_parts() if classes else (), guide)
 
     def _path_step(self, scene, sampler, ray, active, path: CameraPath, seg: Segment, qch):
         """One vertex of a camera path (a free flight or a surface event), as straight-line code on
         masks: the beams and the light walk's terms at a medium vertex, Fresnel reflection or
         refraction at the surface, Russian roulette. Updates `path`; returns (ray, active)."""
-        si = scene.ray_intersect(ray, active)
-        scatter, surface, active, tt, pmean = self._flight(si, sampler, ray, active, path, qch)
+        u_free = sampler.next_1d(active)
+        t_free = dr.select(path.inside, -dr.log(1.0 - u_free) / self._flight_coefficient(path), dr.inf)
+        skip = active & self._surely_inside(ray.o, t_free, path.inside & path.from_medium)
+        path.skipped = path.skipped + dr.select(skip, 1, 0)
+        si = scene.ray_intersect(ray, active & ~skip)
+        scatter, surface, active, tt, pmean = self._flight(si, ray, active, path, qch, t_free)
         x = ray.o + (tt - path.lead) * ray.d
         path.n_scat = path.n_scat + dr.select(scatter & active, 1, 0)
         v = CameraVertex(x, ray.o - path.lead * ray.d, path.from_medium, (path.n_scat == 1) & (path.depth == 1) & path.inside, path.n_scat,
@@ -157,16 +163,30 @@ class CameraWalk:
             out.append(dr.select(path.from_medium, d, plain))
         return out
 
-    def _flight(self, si, sampler, ray, active, path: CameraPath, qch):
-        """The free flight inside (channel sig_c) against the surface hit: which happens, the
-        contribution and densities per channel attenuated and renormalised. The flight starts at
-        the surface point the ray left (`CameraPath.lead` before its origin). Returns (scatter,
-        surface, active, distance from that point, the mixture density of the path so far)."""
+    def _surely_inside(self, o, t, candidates):
+        """Where a flight of length t from o (on the lanes `candidates`) cannot reach the surface:
+        t below the clearance of o's cell (`harness.reference.clearance`), o inside that grid. Its
+        ray cast can be skipped: it would find the surface farther than t."""
+        D = self.data
+        if not self.strategies.diagnostics.skip_inner_casts:
+            return mi.Bool(False)
+        g = D.cl
+        rel = (o - point3(g["origin"])) / vec3(g["cell"])
+        dims = g["dims"]
+        in_grid = (rel.x >= 0) & (rel.y >= 0) & (rel.z >= 0) & (rel.x < dims[0]) & (rel.y < dims[1]) & (rel.z < dims[2])
+        ok = candidates & in_grid
+        bound = dr.gather(mi.Float, D.dev["clearance"], cell_of(o, g["origin"], g["cell"], dims), ok)
+        return ok & (t < bound)
+
+    def _flight(self, si, ray, active, path: CameraPath, qch, t_free):
+        """The free flight inside (channel sig_c, length t_free drawn) against the surface hit (si:
+        none where the cast was skipped, `_surely_inside`): which happens, the contribution and
+        densities per channel attenuated and renormalised. The flight starts at the surface point
+        the ray left (`CameraPath.lead` before its origin). Returns (scatter, surface, active,
+        distance from that point, the mixture density of the path so far)."""
         sig_s, sig_t = color3(self.data.ss), color3(self.data.st)
         hit = si.is_valid()
-        u = sampler.next_1d(active)
-        t_free = dr.select(path.inside, -dr.log(1.0 - u) / self._flight_coefficient(path), dr.inf)
-        t_surface = si.t + path.lead
+        t_surface = dr.select(hit, si.t + path.lead, dr.inf)   # a skipped lane's si holds no hit
         scatter = active & path.inside & (t_free < t_surface)
         surface = active & ~scatter & hit
         active = active & (scatter | surface)
@@ -287,4 +307,5 @@ class CameraWalk:
         while active:
             ray, active = self._path_step(scene, sampler, ray, active, path, seg, qch)
         self._count("camera_vertices", path.depth, True)
+        self._count("camera_casts_skipped", path.skipped, True)
         return mi.Spectrum(path.L), mi.Bool(True), [c for Lc in path.L_classes for c in (Lc.x, Lc.y, Lc.z)]

@@ -109,7 +109,10 @@ class Diagnostics:
     tally: the camera part's strategies to keep (names in TALLIES); None: all. The paths and their
       random numbers do not depend on it, so at one seed the tallies of a pass add up to it;
     fixed_point_splats: the light tracer's splats summed in fixed point (deterministic); off:
-      float32 atomic adds, whose sum depends on the threads' order (about 1e-7 relative)."""
+      float32 atomic adds, whose sum depends on the threads' order (about 1e-7 relative);
+    skip_inner_casts: no ray cast for a free flight shorter than its origin's clearance (the
+      distance to the surface, at least: `harness.reference.clearance`); it scatters whatever the
+      cast says, so on or off renders the same image, bit for bit (off: for tests and benches)."""
 
     tabled: Literal["all", "direct", "none"] = "all"
     light_walk: bool = True
@@ -124,6 +127,7 @@ class Diagnostics:
     straight_links_only: bool = False
     tally: tuple | None = None
     fixed_point_splats: bool = True
+    skip_inner_casts: bool = True
 
     def __post_init__(self):
         for name, allowed in (("tabled", ("all", "direct", "none")), ("walk_mis_half", ("both", "segment", "vertex"))):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from harness.reference.beam_cache import camera_grid_for, tables_for
+from harness.reference import clearance
 from harness.reference.beams import PRUNE
 from harness.reference.refracted_nee import guiding
 from harness.reference.refracted_nee.config import Camera, IntegratorConfig
@@ -74,7 +75,15 @@ class SceneData:
         data._upload_tables(cfg)
         data._constants(cfg, v)
         data._upload_faces(cfg, v, f)
+        data._upload_clearance(v, f)
         return data
+
+    def _upload_clearance(self, v, f):
+        """The clearance grid (`clearance.build`): `cl` its origin, cell and dims, the bounds on the device."""
+        g = clearance.build(v, f)
+        self.cl = {"origin": [float(c) for c in g.origin], "cell": [float(c) for c in g.cell],
+                   "dims": [int(k) for k in g.dims]}
+        self.dev["clearance"] = floats(g.bound)
 
     def _upload_tables(self, cfg: IntegratorConfig):
         """The beam tables (entries, grid, legs, tabled chain keys, cell bounds) as device arrays."""

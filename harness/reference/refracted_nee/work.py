@@ -16,6 +16,7 @@ Counters (per pass, each an exact 64-bit integer sum over the lanes):
 | camera_walk_steps | the light walk of the camera part (one per camera sample) | one event of a light subpath (a ray cast, a flight or a surface event) |
 | light_walk_steps | the light walk of the light-traced part | the same, for the light tracer's own paths |
 | camera_tests | the light tracer's connections to the pinhole | one candidate plane or face tested (a Snell bisection, a camera ray, a shadow ray) |
+| camera_casts_skipped | camera walk | one camera vertex whose flight needed no ray cast (shorter than its clearance); not weighed by the cost model: a skipped cast is part of the vertex's cost, which is fitted as it stands |
 
 The coefficients (COST_PER_UNIT_S) are seconds per unit on the machine that calibrated them
 (`tsmh bench --measure cost-model` refits them and prints the fit's residuals); they only need to
@@ -29,7 +30,8 @@ import mitsuba as mi
 import numpy as np
 
 COST_MODEL = "counted-work-1"   # names the coefficients below; recorded beside every choice they feed
-WORK_COUNTERS = ("camera_vertices", "beam_candidates", "camera_walk_steps", "light_walk_steps", "camera_tests")
+WORK_COUNTERS = ("camera_vertices", "beam_candidates", "camera_walk_steps", "light_walk_steps", "camera_tests",
+                 "camera_casts_skipped")
 
 # seconds per unit: fitted on a 2-core x86-64 machine (llvm_ad_rgb, Mitsuba 3.9.1) over the
 # sphere, torus, u_block and a tessellated mesh in Skin1, Marble and Ketchup (see BENCHMARKS.md,
