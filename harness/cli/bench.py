@@ -20,14 +20,16 @@ from harness.cli.base import main
 @click.option("--material", default="Marble", show_default=True, help="with --references or --integrator")
 @click.option("--integrator", "integ_scene", type=click.Path(),
               help="instead: where the smooth-dielectric integrator's time goes on this scene (--measure)")
-@click.option("--measure", type=click.Choice(["grids", "parts", "variance", "strategies", "samplers", "channels", "speed", "lanes", "guiding"]), default="grids", show_default=True,
+@click.option("--measure", type=click.Choice(["grids", "parts", "variance", "strategies", "samplers", "channels", "speed", "lanes", "guiding", "levers"]), default="grids", show_default=True,
               help="with --integrator: grids (candidates, time, same image), parts (the cost of the light walk and "
                    "of the tabled beams), variance (which strategy carries the noise), strategies (the "
                    "camera part split by strategy: each one's share of the mean and of the variance), samplers (mean z-test, noise "
                    "per second), channels (uniform free-flight channel probabilities against those chosen from "
                    "pilot passes), speed (time to 2% and 1% noise, old integrator against new, at the scene's "
-                   "resolution), lanes (lane use and time, Mitsuba's loop against path regeneration) or guiding "
-                   "(guided camera walks against classical: speed-up, tail share, z per quadrant)")
+                   "resolution), lanes (lane use and time, Mitsuba's loop against path regeneration), guiding "
+                   "(guided camera walks against classical: speed-up, tail share, z per quadrant) or levers "
+                   "(every speed lever against the estimator without them, at the production choices: time "
+                   "to 2% and 1%, tail share, skipped ray casts, z per quadrant)")
 @click.option("--cost-model", "cost_model", is_flag=True,
               help="instead: fit the counted-work cost model (what a reference's pilot weighs instead of seconds) "
                    "on the --on scenes x --materials, and compare its choices with the clock's")

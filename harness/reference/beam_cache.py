@@ -28,6 +28,7 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
     f = np.ascontiguousarray(faces, np.int64)
     what = {k: cfg[k] for k in ("sigma_s", "sigma_a", "eta", "light_dir", "irradiance")}
     what["build"] = beams.BUILD_VERSION
+    what["prune"] = bool(cfg.get("prune_chain_pairs", True))
     key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([what, grid_dims], sort_keys=True,
                                                                   default=list).encode()).hexdigest()
     if key not in _TABLES:
@@ -35,7 +36,8 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
             _TABLES.pop(next(iter(_TABLES)))
         _TABLES[key] = _tables_on_disk(key, lambda: _built_with_notice(
             "beam tables", len(f), lambda: beams.build(v, f, cfg["light_dir"], cfg["irradiance"], cfg["eta"],
-                                                       np.add(cfg["sigma_s"], cfg["sigma_a"]), grid_dims=grid_dims)))
+                                                       np.add(cfg["sigma_s"], cfg["sigma_a"]), grid_dims=grid_dims,
+                                                       prune=what["prune"])))
     return _TABLES[key]
 
 

@@ -15,7 +15,9 @@ What these tables hold, all in the (re-centred) coordinates of the Mitsuba scene
   uncollided light with Fresnel splitting), with the chain's *legs*: the planes that tracing
   back from x along the chain's directions must meet, in order, each checked by a ray;
 - a uniform grid over the object listing, per cell, every entry whose refracted prism may
-  overlap the cell (conservative: a cell is dropped only when it lies wholly outside the prism);
+  overlap the cell (conservative: a cell is dropped only when it lies wholly outside the prism),
+  less the chain entries whose legs miss a plane they must reach from every point of the cell
+  (`beam_pruning.py`: their term is 0 there);
 - `tabled_keys`: the chains the entries hold (64-bit keys), so that the light walk of the
   integrator carries exactly the others;
 - `chains`: the source each kind of chain holds, tabled or not (`omitted`: the untabled part,
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.physics import optics
+from harness.reference import beam_pruning
 from harness.reference import chains as chains_mod
 
 PRUNE = 1e-5               # beam terms below this fraction of the incident irradiance are dropped
@@ -311,7 +314,7 @@ def _refract_dirs(d, n, eta):
     return w, cos_i, cos_t
 
 
-BUILD_VERSION = 4           # bump when build() changes what it returns: part of the on-disk key
+BUILD_VERSION = 5           # bump when build() changes what it returns: part of the on-disk key
 # 3: at least 32^3 cells (small and planar meshes had one cell listing every entry; same images)
 # 4: a finer grid for tessellated meshes (BEAM_GRID_CELLS_PER_ROOT 4, was 2; same expectation)
 CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power
@@ -320,20 +323,18 @@ MESH_MAX_EVENTS = 2         # ... and on tessellated meshes
 DISCOVERY_POINTS = 40000    # start points of the chain discovery (at least 7 per lit face)
 
 
-def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=None) -> BeamTables:
+def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=None, prune=True) -> BeamTables:
     """Beam tables for a closed, outward-facing triangle mesh (vertices (V, 3), faces (F, 3)).
 
     light_dir: unit travel direction; irradiance: RGB normal to the beam; sigma_t: RGB 1/mm.
     The entries are the direct beams (one per lit triangle) and the tabled chains (`chains.py`:
     found by tracing the uncollided light with Fresnel splitting; one entry per triangle of the
-    chain's last plane), all listed in one candidate grid. grid_dims forces the grid (a (1, 1, 1)
-    grid is the brute-force loop over every entry). Chains of up to PLANAR_MAX_EVENTS (planar
-    objects) or MESH_MAX_EVENTS events are discovered (trimesh/embree rays on this mesh) and
-    tabled where their source reaches CHAIN_MIN_SOURCE."""
-    v = np.asarray(vertices, float)
-    f = np.asarray(faces, np.int64)
-    d = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
-    E = np.asarray(irradiance, float)
+    chain's last plane), all listed in one candidate grid (grid_dims forces it; (1, 1, 1): the
+    brute-force loop), less the chain pairs that add nothing (`beam_pruning.py`) unless prune is
+    off. Chains of up to PLANAR_MAX_EVENTS (planar objects) or MESH_MAX_EVENTS events are found
+    (trimesh/embree rays on this mesh) and tabled where their source reaches CHAIN_MIN_SOURCE."""
+    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+    d, E = np.asarray(light_dir, float) / np.linalg.norm(light_dir), np.asarray(irradiance, float)
     tri, nrm, keep, scale = _triangles(v, f)
     pid, n_planes = plane_ids(nrm, np.einsum("ij,ij->i", nrm, tri[:, 0]), scale)
     planar = n_planes <= PLANAR_MAX_PLANES
@@ -348,7 +349,7 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     K = min(K, chains_mod.max_key_events(n_planes))
     per_face = int(np.clip(np.ceil(DISCOVERY_POINTS / max(len(li), 1)), 7, 4000))
     disc = chains_mod.discover(v, f, (pid, n_planes), d, (eta, sigma_t), max_events=K, per_face=per_face)
-    plane_normal, _ = _plane_table(tri, nrm, pid, n_planes)
+    plane_normal, plane_point = _plane_table(tri, nrm, pid, n_planes)
     tri_of_plane = [np.nonzero((pid == k) & keep)[0] for k in range(n_planes)]
     ent = _chain_entries(disc, chains_mod.select(disc, CHAIN_MIN_SOURCE), d, E, eta, plane_normal, tri_of_plane)
     tabled = ent["tabled"]
@@ -364,12 +365,16 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     S, Al, Be = prism_coefficients(tri[faces_all, 0], a, b, n_all, w_all)
     go, gc, gd, start, cf = _grid((S, Al, Be, None), _reach_mm(irr_all, E, sigma_t), lo - pad, hi + pad, grid_dims,
                                   cells_per_root=BEAM_GRID_CELLS_PER_ROOT)
+    legs = _legs_table(ent, n_direct)
+    if prune:
+        start, cf, _ = beam_pruning.prune_chain_pairs((go, gc, gd, start, cf), (n_direct, S, w_all), legs, (
+            plane_normal, plane_point, [tri[(pid == k) & keep] for k in range(n_planes)]), scale)
     tables = BeamTables(tri[faces_all, 0], a, b, n_all, w_all, irr_all, go, gc, gd, start, cf, pid, n_planes, planar,
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))
     tables.n_direct = n_direct
     tables.entry_chains = [((int(pid[fi_]),), "T") for fi_ in li] + ent["chain"]
     tables.first_normal = first_n
-    tables.legs = _legs_table(ent, n_direct)
+    tables.legs = legs
     direct_keys = [chains_mod.key_of([int(p)], "T", n_planes) for p in np.unique(pid[li])]
     tables.tabled_keys = np.unique(np.asarray(direct_keys + tabled, np.uint64))
     tables.key_base = chains_mod.key_base(n_planes)

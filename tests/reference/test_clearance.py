@@ -13,6 +13,7 @@ import trimesh
 
 from harness.reference import clearance, mitsuba
 from harness.scene import meshes, spec
+from tests.conftest import tiny_sphere
 
 
 def _mesh(name: str, scale: float, rotation_deg, shift) -> trimesh.Trimesh:
@@ -92,3 +93,18 @@ def test_skipped_casts_leave_the_image_bit_identical(primitive, material):
     assert out[False]["work"]["camera_casts_skipped"] == 0
     assert out[True]["work"]["camera_casts_skipped"] > 0.05 * out[True]["work"]["camera_vertices"]
     assert out[True]["camera"].max() > 0
+
+
+def test_the_levers_bench_measures_the_skip_as_a_pure_speed_change(tmp_path):
+    """`tsmh bench --integrator --measure levers` (a tiny run): the skipped casts' row has the
+    baseline's image exactly (z 0 in every quadrant and channel), skips casts, and the pruned and
+    guided rows' means agree within noise."""
+    from harness.pipeline.bench import levers
+
+    path = tmp_path / "sphere.toml"
+    path.write_text(spec.dump(tiny_sphere("Marble", res=8, boundary="smooth_dielectric")))
+    rows = levers.levers(path, "Marble", resolution=8, passes=4, spp=16, log=lambda *a: None)
+    base, skip, pruned, guided = rows
+    assert skip["max_abs_z"] == 0.0 and skip["noise_per_pass"] == base["noise_per_pass"]
+    assert skip["skipped_share"] > 0.2 and base["skipped_share"] == 0.0
+    assert pruned["max_abs_z"] < 5.0 and guided["max_abs_z"] < 5.0

@@ -57,18 +57,24 @@ def test_refracted_beam_obeys_snell_and_carries_the_entering_power():
     assert w[0, 1] < 0 and w[0, 0] > 0
 
 
-def _sphere_tables(subdivisions=2, d=(0.7071, -0.7071, 0.0), eta=1.3):
+def _sphere_tables(subdivisions=2, d=(0.7071, -0.7071, 0.0), eta=1.3, prune=True):
     import trimesh
 
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=5.0)
-    return m, beams.build(m.vertices, m.faces, d, (1.0, 1.0, 1.0), eta, (0.3, 0.3, 0.3))
+    return m, beams.build(m.vertices, m.faces, d, (1.0, 1.0, 1.0), eta, (0.3, 0.3, 0.3), prune=prune)
 
 
 def test_grid_lists_every_face_whose_prism_contains_a_point():
-    """Conservativeness: brute-force prism tests at random interior points find no lit face the
-    grid cell leaves out."""
-    m, t = _sphere_tables()
+    """Conservativeness: brute-force prism tests at random interior points find no entry the
+    unpruned grid's cell leaves out; pruning only removes chain entries (whose legs miss a plane
+    from the whole cell: `test_beam_pruning.py` checks that they add nothing), never a direct beam."""
+    m, t = _sphere_tables(prune=False)
+    _, tp = _sphere_tables(prune=True)
     assert t.grid_dims.prod() > 1
+    for c in range(int(t.grid_dims.prod())):
+        full = set(t.cell_faces[t.cell_start[c]:t.cell_start[c + 1]].tolist())
+        kept = set(tp.cell_faces[tp.cell_start[c]:tp.cell_start[c + 1]].tolist())
+        assert kept <= full and {e for e in full - kept if e < t.n_direct} == set()
     rng = np.random.default_rng(3)
     pts = rng.uniform(-5, 5, (4000, 3))
     pts = pts[np.linalg.norm(pts, axis=1) < 4.99]
@@ -403,6 +409,10 @@ def test_cell_bounds_hold_every_beam_term():
     al = x @ P[:, 1, :3].T - P[:, 1, 3]
     be = x @ P[:, 2, :3].T - P[:, 2, 3]
     inside = (s > 0) & (al >= 0) & (be >= 0) & (al + be <= 1)
+    listed = np.zeros_like(inside)   # beams_at adds only the entries its cell lists (the grid is pruned)
+    for k, c in enumerate(cid):
+        listed[k, t.cell_faces[t.cell_start[c]:t.cell_start[c + 1]]] = True
+    inside &= listed
     term = (inside * t.irradiance.max(1)[None, :] * np.exp(-st.min() * np.maximum(s, 0))).max(1)
     assert (term > 0).mean() > 0.5
     assert np.all(term <= bound[cid] * (1 + 1e-9) + 1e-12)

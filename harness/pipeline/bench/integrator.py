@@ -18,7 +18,9 @@ sampler does (`tsmh bench --integrator SCENE`), measured on the scene at a small
   against today's, at the scene's own resolution;
 - `lanes`: lane use and seconds per pass, Mitsuba's loop against path regeneration;
 - `guiding`: guided camera walks (the config's `guiding`) against classical ones: speed-up to
-  equal noise, the top-1% tail share, vertices per sample, z per quadrant and channel.
+  equal noise, the top-1% tail share, vertices per sample, z per quadrant and channel;
+- `levers`: every speed lever against the estimator without them (skipped ray casts, guiding),
+  at the production choices: time to 2% and 1%, tail share, vertices and skipped casts, z.
 
 Every row is measured in one process, alternating the configurations, after a warm-up render
 that builds the tables and compiles the kernel."""
@@ -31,7 +33,8 @@ import numpy as np
 from harness.core import settings
 from harness.reference import mitsuba, refracted_nee
 from harness.pipeline.bench import guiding as bench_guiding
-from harness.pipeline.bench.measure import _common_mask, _pass_stats, _setup, _timed, _with_config, _z
+from harness.pipeline.bench import levers as bench_levers
+from harness.pipeline.bench.measure import _common_mask, _pass_stats, _pilot_choice, _setup, _timed, _with_config, _z
 
 BRUTE_FORCE_MAX_ENTRIES = 1000   # beyond this the one-cell loop takes minutes per render (the sphere's 10,238: 144 s)
 
@@ -233,18 +236,6 @@ def old_grid_dims(entries: int) -> list[int]:
     return [4 * k] * 3
 
 
-def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
-    """(channel probabilities, light paths per camera sample): what a reference's job chooses from
-    its pilot passes (`mitsuba._Job`: uniform q, one light path per camera sample)."""
-    parts = [refracted_nee.render_parts(scene, spp, 900 + i) for i in range(pilot)]
-    cam, light = (np.stack([p[k] for p in parts]) for k in ("camera", "light"))
-    mask = (cam + light).mean(0).max(-1) > 0
-    q = (refracted_nee.UNIFORM_CHANNELS if mitsuba.is_grey(sc.medium)
-         else refracted_nee.channel_pdf_from((cam + light).var(0, ddof=1)[mask].mean(0)))
-    r, _ = refracted_nee.light_fraction_of(cam, light, [p["work"] for p in parts])
-    return q, r
-
-
 SPEED_TARGETS = (0.02, 0.01)   # the relative noises `speed` projects the time to
 
 
@@ -253,9 +244,10 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
     the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, every
     beam lookup and every link's shadow ray, one light path per camera sample, the light walk's
-    segment connection alone (no closing vertex), and passes of `spp`;
+    segment connection alone (no closing vertex), every free flight ray-cast, every chain pair
+    listed, and passes of `spp`;
     new = today's grid, rouletted beam lookups and ray casts of faint terms, no shadow rays for links
-    inside a convex object, the channel probabilities and light paths per sample a job chooses from
+    inside a convex object, skipped casts and pruned chain pairs, the channel probabilities and light paths per sample a job chooses from
     its pilot passes, and passes of the size a job chooses for the image (settings.spp_per_pass_for). The time to a
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
@@ -266,7 +258,8 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     tab_new = new.integrator().tables
     dims_old = old_grid_dims(len(tab_new.v0))
     old_cfg = refracted_nee.config_with(d["integrator"]["config"], nee_tau=0.0, convex_link_tests=True,
-                                        walk_mis=False, light_mis=False)
+                                        walk_mis=False, light_mis=False, skip_inner_casts=False,
+                                        prune_chain_pairs=False)
     old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)),
                                                        config=old_cfg)))
     refracted_nee.render_image(old, 1, 1)
@@ -339,10 +332,16 @@ def lanes(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     return rows
 
 
+def levers(scene_path, material: str, **kw) -> list[dict]:
+    """The speed levers against the estimator without them (harness/pipeline/bench/levers.py)."""
+    return bench_levers.levers(scene_path, material, **kw)
+
+
 def guiding(scene_path, material: str, **kw) -> list[dict]:
     """Guided camera walks against classical ones (harness/pipeline/bench/guiding.py)."""
     return bench_guiding.guiding(scene_path, material, **kw)
 
 
 WHAT = {"grids": grids, "parts": parts, "variance": variance, "strategies": strategies, "samplers": samplers,
-        "channels": channels, "speed": speed, "lanes": lanes, "guiding": guiding}
+        "channels": channels, "speed": speed, "lanes": lanes, "guiding": guiding,
+        "levers": levers}

@@ -1,6 +1,6 @@
 """What the integrator benches share: the scene and its Mitsuba scene set up for the
-smooth-dielectric integrator, a render timed, the configuration switched, and the statistics
-of independent passes (mean and standard error per channel, noise per pass by the references'
+smooth-dielectric integrator, a render timed, the configuration switched, the pilot's choices,
+and the statistics of independent passes (mean and standard error per channel, noise per pass by the references'
 definition)."""
 from __future__ import annotations
 
@@ -68,3 +68,15 @@ def _pass_stats(imgs, ts, mask=None) -> dict:
     return {"mean_rgb": means.mean(0).tolist(), "stderr_rgb": (means.std(0, ddof=1) / np.sqrt(len(imgs))).tolist(),
             "noise_per_pass": noise, "seconds_per_pass": float(np.median(ts)),
             "noise2_seconds": noise ** 2 * float(np.median(ts))}
+
+
+def _pilot_choice(sc, scene, spp: int, pilot: int) -> tuple:
+    """(channel probabilities, light paths per camera sample): what a reference's job chooses from
+    its pilot passes (`mitsuba._Job`: uniform q, one light path per camera sample)."""
+    parts = [refracted_nee.render_parts(scene, spp, 900 + i) for i in range(pilot)]
+    cam, light = (np.stack([p[k] for p in parts]) for k in ("camera", "light"))
+    mask = (cam + light).mean(0).max(-1) > 0
+    q = (refracted_nee.UNIFORM_CHANNELS if mitsuba.is_grey(sc.medium)
+         else refracted_nee.channel_pdf_from((cam + light).var(0, ddof=1)[mask].mean(0)))
+    r, _ = refracted_nee.light_fraction_of(cam, light, [p["work"] for p in parts])
+    return q, r

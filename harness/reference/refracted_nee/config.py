@@ -112,7 +112,10 @@ class Diagnostics:
       float32 atomic adds, whose sum depends on the threads' order (about 1e-7 relative);
     skip_inner_casts: no ray cast for a free flight shorter than its origin's clearance (the
       distance to the surface, at least: `harness.reference.clearance`); it scatters whatever the
-      cast says, so on or off renders the same image, bit for bit (off: for tests and benches)."""
+      cast says, so on or off renders the same image, bit for bit (off: for tests and benches);
+    prune_chain_pairs: the beam grid without the chain pairs whose legs miss a plane they must
+      reach from every point of the cell (`harness.reference.beam_pruning`: their term is 0 there);
+      the same expectation, shorter candidate lists (off: the benches' baseline)."""
 
     tabled: Literal["all", "direct", "none"] = "all"
     light_walk: bool = True
@@ -128,6 +131,7 @@ class Diagnostics:
     tally: tuple | None = None
     fixed_point_splats: bool = True
     skip_inner_casts: bool = True
+    prune_chain_pairs: bool = True
 
     def __post_init__(self):
         for name, allowed in (("tabled", ("all", "direct", "none")), ("walk_mis_half", ("both", "segment", "vertex"))):
@@ -197,7 +201,8 @@ class IntegratorConfig:
     def beam_inputs(self) -> dict:
         """What the beam tables depend on (beam_cache.tables_for's keys), as plain lists."""
         return {"sigma_s": list(self.sigma_s), "sigma_a": list(self.sigma_a), "eta": self.eta,
-                "light_dir": list(self.light_dir), "irradiance": list(self.irradiance)}
+                "light_dir": list(self.light_dir), "irradiance": list(self.irradiance),
+                "prune_chain_pairs": self.diagnostics.prune_chain_pairs}
 
 
 def _known(where: str, d, names: set) -> None:
