@@ -28,7 +28,7 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
     f = np.ascontiguousarray(faces, np.int64)
     what = {k: cfg[k] for k in ("sigma_s", "sigma_a", "eta", "light_dir", "irradiance")}
     what["build"] = beams.BUILD_VERSION
-    what["prune"] = bool(cfg.get("prune_chain_pairs", True))
+    what["prune"] = bool(cfg.get("prune_pairs", True))
     key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([what, grid_dims], sort_keys=True,
                                                                   default=list).encode()).hexdigest()
     if key not in _TABLES:

@@ -16,8 +16,8 @@ What these tables hold, all in the (re-centred) coordinates of the Mitsuba scene
   back from x along the chain's directions must meet, in order, each checked by a ray;
 - a uniform grid over the object listing, per cell, every entry whose refracted prism may
   overlap the cell (conservative: a cell is dropped only when it lies wholly outside the prism),
-  less the chain entries whose legs miss a plane they must reach from every point of the cell
-  (`beam_pruning.py`: their term is 0 there);
+  less the pairs whose term is 0 at every point of the cell (`beam_pruning.py`: a leg that
+  misses its plane, or a cast that a wall blocks, from the whole cell);
 - `tabled_keys`: the chains the entries hold (64-bit keys), so that the light walk of the
   integrator carries exactly the others;
 - `chains`: the source each kind of chain holds, tabled or not (`omitted`: the untabled part,
@@ -314,7 +314,7 @@ def _refract_dirs(d, n, eta):
     return w, cos_i, cos_t
 
 
-BUILD_VERSION = 5           # bump when build() changes what it returns: part of the on-disk key
+BUILD_VERSION = 7          # bump when build() changes what it returns: part of the on-disk key
 # 3: at least 32^3 cells (small and planar meshes had one cell listing every entry; same images)
 # 4: a finer grid for tessellated meshes (BEAM_GRID_CELLS_PER_ROOT 4, was 2; same expectation)
 CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power
@@ -330,7 +330,7 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
     The entries are the direct beams (one per lit triangle) and the tabled chains (`chains.py`:
     found by tracing the uncollided light with Fresnel splitting; one entry per triangle of the
     chain's last plane), all listed in one candidate grid (grid_dims forces it; (1, 1, 1): the
-    brute-force loop), less the chain pairs that add nothing (`beam_pruning.py`) unless prune is
+    brute-force loop), less the grid pairs that add nothing (`beam_pruning.py`) unless prune is
     off. Chains of up to PLANAR_MAX_EVENTS (planar objects) or MESH_MAX_EVENTS events are found
     (trimesh/embree rays on this mesh) and tabled where their source reaches CHAIN_MIN_SOURCE."""
     v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
@@ -367,7 +367,8 @@ def build(vertices, faces, light_dir, irradiance, eta, sigma_t, *, grid_dims=Non
                                   cells_per_root=BEAM_GRID_CELLS_PER_ROOT)
     legs = _legs_table(ent, n_direct)
     if prune:
-        start, cf, _ = beam_pruning.prune_chain_pairs((go, gc, gd, start, cf), (n_direct, S, w_all), legs, (
+        start, cf, _ = beam_pruning.prune_pairs((go, gc, gd, start, cf), (n_direct, S, w_all, pid[faces_all], d,
+                                                                               convex), legs, (
             plane_normal, plane_point, [tri[(pid == k) & keep] for k in range(n_planes)]), scale)
     tables = BeamTables(tri[faces_all, 0], a, b, n_all, w_all, irr_all, go, gc, gd, start, cf, pid, n_planes, planar,
                         convex=convex, prism=np.stack([S, Al, Be], axis=1))

@@ -1,4 +1,4 @@
-"""The beam grid's pruned chain pairs (`harness/reference/beam_pruning.py`) against the unpruned grid.
+"""The beam grid's pruned pairs (`harness/reference/beam_pruning.py`) against the unpruned grid.
 
 A pruned pair's term is 0 everywhere in its cell, so the tabled beams at any point, summed over
 the candidates (no roulette), are bit-identical with and without pruning, on concave planar
@@ -42,7 +42,7 @@ def _both(sc):
     d = mitsuba.scene_dict(sc, st)
     out = {}
     for prune in (False, True):
-        scene = _with_config(d, prune_chain_pairs=prune)
+        scene = _with_config(d, prune_pairs=prune)
         integ = scene.integrator()
         integ.prepare(scene)
         out[prune] = (mi, scene, integ)
@@ -82,3 +82,22 @@ def test_pruning_leaves_the_mean_alone():
             p = refracted_nee.render_parts(scene, 128, 300 + 2 * i + prune, (0.8, 0.1, 0.1), 0.125)
             imgs[prune].append(p["camera"] + p["light"])
     assert np.abs(quadrant_z(imgs[False], imgs[True])).max() < 4.0
+
+
+def test_a_ray_bundle_is_blocked_only_where_a_wall_covers_all_of_it():
+    """The occlusion proof on a closed form: a 2 x 2 mm wall at z = 5, rays from 0.1 mm boxes along
+    (1, 0, 1) / sqrt 2 cross z = 5 at x + 5: blocked for boxes whose crossings all fall inside the
+    wall, not for one whose crossing straddles its edge, nor for one past it, nor (with a far plane
+    before the wall) for any."""
+    from harness.reference import beam_pruning as bp
+
+    tris = np.array([[[-1, -1, 5], [1, -1, 5], [1, 1, 5]], [[-1, -1, 5], [1, 1, 5], [-1, 1, 5]]], float)
+    n = np.array([0.0, 0.0, 1.0])
+    pieces = [(n, np.array([0.0, 0.0, 5.0]), bp.convex_pieces(tris, n))]
+    d = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)
+    ctr = np.array([[-5.0, 0.0, 0.0], [-5.5, 0.3, 0.0], [-4.0, 0.0, 0.0], [-3.0, 0.0, 0.0], [-5.0, 0.0, 6.0]])
+    half = np.full(3, 0.05)
+    got = bp._blocked((np.eye(3), np.zeros(3), d, None), pieces, ctr, half, 1e-6)
+    assert got.tolist() == [True, True, False, False, False]
+    near = (np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 4.0]))   # the rays end at z = 4
+    assert not bp._blocked((np.eye(3), np.zeros(3), d, near), pieces, ctr, half, 1e-6).any()

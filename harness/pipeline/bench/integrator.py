@@ -244,10 +244,10 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     """Time to 2% and 1% noise, old integrator against new, passes interleaved in one process at
     the same resolution: old = the grid of BUILD_VERSION 2, uniform channel probabilities, every
     beam lookup and every link's shadow ray, one light path per camera sample, the light walk's
-    segment connection alone (no closing vertex), every free flight ray-cast, every chain pair
+    segment connection alone (no closing vertex), every free flight ray-cast, every grid pair
     listed, and passes of `spp`;
     new = today's grid, rouletted beam lookups and ray casts of faint terms, no shadow rays for links
-    inside a convex object, skipped casts and pruned chain pairs, the channel probabilities and light paths per sample a job chooses from
+    inside a convex object, skipped casts and pruned grid pairs, the channel probabilities and light paths per sample a job chooses from
     its pilot passes, and passes of the size a job chooses for the image (settings.spp_per_pass_for). The time to a
     target is projected from the measured noise and seconds of a pass, t = seconds x (noise /
     target)^2 (a reference's noise falls as 1 / sqrt(passes)); the means' z says the speed-up
@@ -259,7 +259,7 @@ def speed(scene_path, material: str, spp: int = 64, resolution: int | None = Non
     dims_old = old_grid_dims(len(tab_new.v0))
     old_cfg = refracted_nee.config_with(d["integrator"]["config"], nee_tau=0.0, convex_link_tests=True,
                                         walk_mis=False, light_mis=False, skip_inner_casts=False,
-                                        prune_chain_pairs=False)
+                                        prune_pairs=False)
     old = mitsuba._instantiate(dict(d, integrator=dict(d["integrator"], grid=",".join(map(str, dims_old)),
                                                        config=old_cfg)))
     refracted_nee.render_image(old, 1, 1)

@@ -4,10 +4,10 @@ in one process after a warm-up, every configuration at the channel probabilities
 per camera sample that a reference's job chooses from its pilot passes (the production choices,
 the same for all: the levers change the cost or the variance, never the expectation).
 
-`baseline` is the estimator as it was before the levers: every free flight ray-cast, every chain
-pair of the beam grid listed, classical (unguided) walks. Its samples are those of commit 29d83f8's estimator (the package split kept the
-camera part bit-identical; the offset fixes since moved the mean by at most 0.06% per channel and
-changed no cost), so the speed-ups are against that commit.
+`baseline` is the estimator as it was before the levers: every free flight ray-cast, every pair
+of the beam grid listed, classical (unguided) walks. It draws the samples of commit 29d83f8's
+estimator (the package split kept the camera part bit-identical; the offset fixes since moved the
+mean by at most 0.06% per channel and changed no cost), so the speed-ups are against that commit.
 
 Per configuration: seconds and relative noise per pass (the references' definition), seconds to
 2% and 1% noise projected from them (t = seconds x (noise / target)^2), the speed-up to equal noise
@@ -28,10 +28,10 @@ from harness.pipeline.bench.measure import _common_mask, _pass_stats, _pilot_cho
 from harness.reference import refracted_nee
 
 LEVERS = {
-    "baseline": {"skip_inner_casts": False, "prune_chain_pairs": False, "guiding": False},
-    "skipped casts": {"skip_inner_casts": True, "prune_chain_pairs": False, "guiding": False},
-    "+ pruned chains (default)": {"skip_inner_casts": True, "prune_chain_pairs": True, "guiding": False},
-    "+ guiding": {"skip_inner_casts": True, "prune_chain_pairs": True, "guiding": True},
+    "baseline": {"skip_inner_casts": False, "prune_pairs": False, "guiding": False},
+    "skipped casts": {"skip_inner_casts": True, "prune_pairs": False, "guiding": False},
+    "+ pruned pairs (default)": {"skip_inner_casts": True, "prune_pairs": True, "guiding": False},
+    "+ guiding": {"skip_inner_casts": True, "prune_pairs": True, "guiding": True},
 }
 TARGETS = (0.02, 0.01)
 

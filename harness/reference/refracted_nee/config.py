@@ -113,9 +113,9 @@ class Diagnostics:
     skip_inner_casts: no ray cast for a free flight shorter than its origin's clearance (the
       distance to the surface, at least: `harness.reference.clearance`); it scatters whatever the
       cast says, so on or off renders the same image, bit for bit (off: for tests and benches);
-    prune_chain_pairs: the beam grid without the chain pairs whose legs miss a plane they must
-      reach from every point of the cell (`harness.reference.beam_pruning`: their term is 0 there);
-      the same expectation, shorter candidate lists (off: the benches' baseline)."""
+    prune_pairs: the beam grid without the pairs whose term is 0 at every point of the cell
+      (`harness.reference.beam_pruning`: a leg that misses its plane, a cast a wall blocks); the
+      same expectation, shorter candidate lists (off: the benches' baseline)."""
 
     tabled: Literal["all", "direct", "none"] = "all"
     light_walk: bool = True
@@ -131,7 +131,7 @@ class Diagnostics:
     tally: tuple | None = None
     fixed_point_splats: bool = True
     skip_inner_casts: bool = True
-    prune_chain_pairs: bool = True
+    prune_pairs: bool = True
 
     def __post_init__(self):
         for name, allowed in (("tabled", ("all", "direct", "none")), ("walk_mis_half", ("both", "segment", "vertex"))):
@@ -202,7 +202,7 @@ class IntegratorConfig:
         """What the beam tables depend on (beam_cache.tables_for's keys), as plain lists."""
         return {"sigma_s": list(self.sigma_s), "sigma_a": list(self.sigma_a), "eta": self.eta,
                 "light_dir": list(self.light_dir), "irradiance": list(self.irradiance),
-                "prune_chain_pairs": self.diagnostics.prune_chain_pairs}
+                "prune_pairs": self.diagnostics.prune_pairs}
 
 
 def _known(where: str, d, names: set) -> None:
