@@ -12,7 +12,8 @@ are the affine image of the cell's box. A pair is dropped when, for one of its c
 - the bundle crosses one convex piece of another plane wholly inside it, strictly between its
   start and its end (all eight corners' images inside, the crossing distance's range over the
   box inside the ray's): every such ray meets that piece first.
-Either way no point of the cell can complete the term. Measured on the u_block in Ketchup: 434,517
+Either way no point of the cell can complete the term. (The occlusion proof runs on meshes of at
+most OCCLUSION_MAX_PLANES planes; a tessellated mesh, a plane per triangle, gets the landing test.) Measured on the u_block in Ketchup: 434,517
 pairs became 150,295, most of the chain pairs that had failed only after their ray casts.
 
 Conservative by construction: float64, the box contains the cell's part of the prism, and a
@@ -25,6 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
+OCCLUSION_MAX_PLANES = 64   # the occlusion proof tests every other plane: on a tessellated mesh (a plane per
+                            # triangle) it would test thousands per pair, so there only the landing test runs
 TOUCH = 1e-5   # x the object's size: a separation thinner than this keeps the pair (float32 rays, leg offsets)
 
 
@@ -175,9 +178,10 @@ def prune_pairs(grid, entries, legs, planes, scale: float):
     pair_entry = faces.astype(np.int64)
     keep = np.ones(len(pair_entry), bool)
     half, half_m = 0.5 * cell, np.diag(0.5 * cell)
-    pieces = [(pn[k], pp[k], convex_pieces(t, pn[k])) if len(t) else None for k, t in enumerate(ptris)]
+    occlusion = len(ptris) <= OCCLUSION_MAX_PLANES
+    pieces = [(pn[k], pp[k], convex_pieces(t, pn[k])) if len(t) and occlusion else None for k, t in enumerate(ptris)]
     ls = np.asarray(legs["start"], np.int64)
-    for e in np.unique(pair_entry[pair_entry >= (n_direct if convex else 0)]):
+    for e in np.unique(pair_entry[pair_entry >= (n_direct if convex or not occlusion else 0)]):
         if convex and ls[e + 1] <= ls[e]:
             continue   # no casts are made for it
         idx = np.nonzero(pair_entry == e)[0]
@@ -193,9 +197,9 @@ def prune_pairs(grid, entries, legs, planes, scale: float):
                 A1, b1 = L @ A, L @ b + (far[0] @ far[1]) / float(far[0] @ vdir) * vdir
                 dead |= _misses_all(ctr @ A1.T + b1, np.broadcast_to((A1 @ half_m).T, (len(idx), 3, 3)),
                                     ptris[k], far[0], tol)
-            others = [pc for j, pc in enumerate(pieces) if pc is not None and j != k and
-                      not (far is None and j == k)]
-            dead |= _blocked((A, b, vdir, far), others, ctr, half, tol)
+            others = [pc for j, pc in enumerate(pieces) if pc is not None and j != k]
+            if others:
+                dead |= _blocked((A, b, vdir, far), others, ctr, half, tol)
             keep[idx[dead]] = False
             idx, ctr = idx[~dead], ctr[~dead]
             if not len(idx):

@@ -314,7 +314,7 @@ def _refract_dirs(d, n, eta):
     return w, cos_i, cos_t
 
 
-BUILD_VERSION = 7          # bump when build() changes what it returns: part of the on-disk key
+BUILD_VERSION = 8          # bump when build() changes what it returns: part of the on-disk key
 # 3: at least 32^3 cells (small and planar meshes had one cell listing every entry; same images)
 # 4: a finer grid for tessellated meshes (BEAM_GRID_CELLS_PER_ROOT 4, was 2; same expectation)
 CHAIN_MIN_SOURCE = 1e-5     # a found chain is tabled when its source reaches this x the incident power

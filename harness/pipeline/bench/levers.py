@@ -11,7 +11,9 @@ mean by at most 0.06% per channel and changed no cost), so the speed-ups are aga
 
 Per configuration: seconds and relative noise per pass (the references' definition), seconds to
 2% and 1% noise projected from them (t = seconds x (noise / target)^2), the speed-up to equal noise
-over the baseline, the top-1% tail share (a speed-up that trades mean noise for fireflies is not
+over the baseline (the noise ratio squared times the median of the pass-by-pass time ratios, with
+their interquartile range: on a shared machine a ratio of medians drifted by 20% between two
+configurations that render the same image), the top-1% tail share (a speed-up that trades mean noise for fireflies is not
 one), camera vertices per camera sample and the share of them whose ray cast was skipped (counted
 work), and the z of the difference of the means from the baseline's per channel and image
 quadrant (|z| < 3: the answer did not move).
@@ -50,7 +52,8 @@ def levers(scene_path, material: str, resolution: int = 32, passes: int = 16, sp
     secs = {k: [] for k in configs}
     work = {k: {} for k in configs}
     for i in range(passes):
-        for k, s in scenes.items():
+        order = list(scenes.items()) if i % 2 == 0 else list(scenes.items())[::-1]   # no configuration always first
+        for k, s in order:
             t0 = time.perf_counter()
             p = refracted_nee.render_parts(s, n, 7100 + i, q, r_light)
             secs[k].append(time.perf_counter() - t0)
@@ -61,7 +64,11 @@ def levers(scene_path, material: str, resolution: int = 32, passes: int = 16, sp
     rows = [_row(sc, material, k, imgs[k], secs[k], work[k], mask, (q, r_light, n)) for k in configs]
     base = rows[0]
     for r, k in zip(rows[1:], list(configs)[1:]):
-        r["speedup"] = base["noise2_seconds"] / r["noise2_seconds"]
+        # the seconds as paired ratios, pass by pass (the shared machine's load drifts; a pair shares it)
+        ratio = np.asarray(secs["baseline"]) / np.asarray(secs[k])
+        r["time_ratio_median"] = float(np.median(ratio))
+        r["time_ratio_iqr"] = [float(np.percentile(ratio, 25)), float(np.percentile(ratio, 75))]
+        r["speedup"] = (base["noise_per_pass"] / r["noise_per_pass"]) ** 2 * r["time_ratio_median"]
         r["tail_growth"] = r["tail_share_top1"] / max(base["tail_share_top1"], 1e-300)
         r["z_quadrants"] = quadrant_z(imgs["baseline"], imgs[k])
         r["max_abs_z"] = float(np.abs(r["z_quadrants"]).max())
@@ -69,7 +76,8 @@ def levers(scene_path, material: str, resolution: int = 32, passes: int = 16, sp
         log(f"{sc.name}/{material} {r['configuration']:26s} {r['seconds_per_pass']:.3f} s, noise {r['noise_per_pass']:.3f} "
             f"per pass of {n} spp; to 2%: {r['seconds_to_0.02']:.0f} s; tail {r['tail_share_top1']:.3f}; "
             f"{r['vertices_per_sample']:.1f} vertices per sample, {r['skipped_share']:.0%} casts skipped"
-            + (f"; {r['speedup']:.2f}x, max |z| {r['max_abs_z']:.2f}" if "speedup" in r else ""))
+            + (f"; {r['speedup']:.2f}x (time {r['time_ratio_median']:.2f}x, IQR {r['time_ratio_iqr'][0]:.2f}-"
+               f"{r['time_ratio_iqr'][1]:.2f}), max |z| {r['max_abs_z']:.2f}" if "speedup" in r else ""))
     return rows
 
 
