@@ -104,7 +104,8 @@ def test_the_levers_bench_measures_the_skip_as_a_pure_speed_change(tmp_path):
     path = tmp_path / "sphere.toml"
     path.write_text(spec.dump(tiny_sphere("Marble", res=8, boundary="smooth_dielectric")))
     rows = levers.levers(path, "Marble", resolution=8, passes=4, spp=16, log=lambda *a: None)
-    base, skip, pruned, guided = rows
+    base, control, skip, pruned, guided = rows
+    assert control["max_abs_z"] == 0.0 and control["noise_per_pass"] == base["noise_per_pass"]
     assert skip["max_abs_z"] == 0.0 and skip["noise_per_pass"] == base["noise_per_pass"]
     assert skip["skipped_share"] > 0.2 and base["skipped_share"] == 0.0
     assert pruned["max_abs_z"] < 5.0 and guided["max_abs_z"] < 5.0

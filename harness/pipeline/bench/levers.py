@@ -31,6 +31,10 @@ from harness.reference import refracted_nee
 
 LEVERS = {
     "baseline": {"skip_inner_casts": False, "prune_pairs": False, "guiding": False},
+    # the control: the baseline again, as a second scene object. Two objects that render the same
+    # image read up to 1.3x apart on the shared 2-core machine (their arrays' placement), pass for
+    # pass; a lever's speed-up means something only beyond this row's
+    "baseline (control)": {"skip_inner_casts": False, "prune_pairs": False, "guiding": False},
     "skipped casts": {"skip_inner_casts": True, "prune_pairs": False, "guiding": False},
     "+ pruned pairs (default)": {"skip_inner_casts": True, "prune_pairs": True, "guiding": False},
     "+ guiding": {"skip_inner_casts": True, "prune_pairs": True, "guiding": True},
