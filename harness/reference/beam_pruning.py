@@ -94,9 +94,8 @@ def convex_pieces(tris, n) -> list:
 
 
 def _affine_range(g, c0, ctr, half):
-    """min and max over the boxes (centres ctr (P, 3), half-extents half (3,)) of x.g + c0 (g (P, 3) or (3,))."""
-    mid = ctr @ g + c0 if g.ndim == 1 else np.einsum("pc,pc->p", ctr, g) + c0
-    r = np.abs(g) @ half if g.ndim == 1 else np.abs(g) @ half
+    """min and max over the boxes (centres ctr (P, 3), half-extents half (3,)) of x.g + c0."""
+    mid, r = ctr @ g + c0, np.abs(g) @ half
     return mid - r, mid + r
 
 
@@ -141,23 +140,24 @@ def _blocked(step, pieces, ctr, half, tol) -> np.ndarray:
 
 def _entry_steps(e, S, w, legs, pn, pp, entry_plane, light_dir):
     """The casts the kernel makes for entry e, as (A, b, ray direction, far plane, plane id the ray
-    ends on, whether its landing must be tested), p(x) = A x + b: back from x to the entry's face,
-    each leg back to the plane before, and from the first face to the light."""
+    ends on, its landing map (A', b') where the landing must be tested, else None), p(x) = A x + b:
+    back from x to the entry's face, each leg back to the plane before, and from the first face to
+    the light. Stops at a leg parallel to its plane (nothing is proven for it or beyond)."""
     ls = np.asarray(legs["start"], np.int64)
-    A, b = np.eye(3), np.zeros(3)
-    k0 = int(entry_plane[e])
-    yield A, b, -w[e], (pn[k0], pp[k0]), k0, False
+    k = int(entry_plane[e])
+    yield np.eye(3), np.zeros(3), -w[e], (pn[k], pp[k]), k, None
     A = np.eye(3) - np.outer(w[e], S[e, :3])                 # x -> x - s(x) w: onto the entry's face
     b = S[e, 3] * w[e]
-    k_from = k0
     for j in range(ls[e], ls[e + 1]):
         ld, k = np.asarray(legs["dir"][j], float), int(legs["plane"][j])
-        yield A, b, -ld, (pn[k], pp[k]), k, True
         dn = float(pn[k] @ ld)
+        if abs(dn) < 1e-9:
+            return
         L = np.eye(3) - np.outer(ld, pn[k]) / dn             # back along the leg onto plane k
-        A, b = L @ A, L @ b + (pn[k] @ pp[k]) / dn * ld
-        k_from = k
-    yield A, b, -np.asarray(light_dir, float), None, k_from, False
+        landed = (L @ A, L @ b + (pn[k] @ pp[k]) / dn * ld)
+        yield A, b, -ld, (pn[k], pp[k]), k, landed
+        A, b = landed
+    yield A, b, -np.asarray(light_dir, float), None, k, None
 
 
 def prune_pairs(grid, entries, legs, planes, scale: float):
@@ -188,13 +188,10 @@ def prune_pairs(grid, entries, legs, planes, scale: float):
         c = pair_cell[idx]
         ctr = np.asarray(origin, float) + (np.stack([c // (dims[1] * dims[2]), (c // dims[2]) % dims[1],
                                                      c % dims[2]], -1) + 0.5) * cell
-        for A, b, vdir, far, k, test_landing in _entry_steps(e, S, w, legs, pn, pp, entry_plane, light_dir):
+        for A, b, vdir, far, k, landed in _entry_steps(e, S, w, legs, pn, pp, entry_plane, light_dir):
             dead = np.zeros(len(idx), bool)
-            if test_landing:
-                if abs(float(far[0] @ vdir)) < 1e-9:
-                    break
-                L = np.eye(3) - np.outer(vdir, far[0]) / float(far[0] @ vdir)
-                A1, b1 = L @ A, L @ b + (far[0] @ far[1]) / float(far[0] @ vdir) * vdir
+            if landed is not None:
+                A1, b1 = landed
                 dead |= _misses_all(ctr @ A1.T + b1, np.broadcast_to((A1 @ half_m).T, (len(idx), 3, 3)),
                                     ptris[k], far[0], tol)
             others = [pc for j, pc in enumerate(pieces) if pc is not None and j != k]
