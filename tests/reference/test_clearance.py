@@ -76,7 +76,9 @@ def _render_both(sc, spp: int):
     d = mitsuba.scene_dict(sc, st)
     out = {}
     for on in (False, True):
-        out[on] = refracted_nee.render_parts(_with_config(d, skip_inner_casts=on), spp, 11, light_fraction=0.5)
+        # forced lookups split each flight at the clearance, so only the collision estimator is unchanged
+        out[on] = refracted_nee.render_parts(_with_config(d, skip_inner_casts=on, forced_nee=False), spp, 11,
+                                             light_fraction=0.5)
     return out
 
 
@@ -104,8 +106,9 @@ def test_the_levers_bench_measures_the_skip_as_a_pure_speed_change(tmp_path):
     path = tmp_path / "sphere.toml"
     path.write_text(spec.dump(tiny_sphere("Marble", res=8, boundary="smooth_dielectric")))
     rows = levers.levers(path, "Marble", resolution=8, passes=4, spp=16, log=lambda *a: None)
-    base, control, skip, pruned, guided = rows
+    base, control, skip, pruned, forced, partner, guided = rows
     assert control["max_abs_z"] == 0.0 and control["noise_per_pass"] == base["noise_per_pass"]
     assert skip["max_abs_z"] == 0.0 and skip["noise_per_pass"] == base["noise_per_pass"]
     assert skip["skipped_share"] > 0.2 and base["skipped_share"] == 0.0
-    assert pruned["max_abs_z"] < 5.0 and guided["max_abs_z"] < 5.0
+    assert all(r["max_abs_z"] < 5.0 for r in (pruned, forced, partner, guided))
+    assert forced["noise_per_pass"] != pruned["noise_per_pass"]   # the lookups moved

@@ -5,7 +5,8 @@ per camera sample that a reference's job chooses from its pilot passes (the prod
 the same for all: the levers change the cost or the variance, never the expectation).
 
 `baseline` is the estimator as it was before the levers: every free flight ray-cast, every pair
-of the beam grid listed, classical (unguided) walks. It draws the samples of commit 29d83f8's
+of the beam grid listed, the beams looked up at collisions, the segment connection without its
+line partner, classical (unguided) walks. It draws the samples of commit 29d83f8's
 estimator (the package split kept the camera part bit-identical; the offset fixes since moved the
 mean by at most 0.06% per channel and changed no cost), so the speed-ups are against that commit.
 
@@ -29,15 +30,20 @@ from harness.pipeline.bench.guiding import quadrant_z, tail_share
 from harness.pipeline.bench.measure import _common_mask, _pass_stats, _pilot_choice, _setup, _with_config
 from harness.reference import refracted_nee
 
+_NONE = {"skip_inner_casts": False, "prune_pairs": False, "guiding": False, "forced_nee": False,
+         "segment_partner": False}
 LEVERS = {
-    "baseline": {"skip_inner_casts": False, "prune_pairs": False, "guiding": False},
+    "baseline": _NONE,
     # the control: the baseline again, as a second scene object. Two objects that render the same
     # image read up to 1.3x apart on the shared 2-core machine (their arrays' placement), pass for
     # pass; a lever's speed-up means something only beyond this row's
-    "baseline (control)": {"skip_inner_casts": False, "prune_pairs": False, "guiding": False},
-    "skipped casts": {"skip_inner_casts": True, "prune_pairs": False, "guiding": False},
-    "+ pruned pairs (default)": {"skip_inner_casts": True, "prune_pairs": True, "guiding": False},
-    "+ guiding": {"skip_inner_casts": True, "prune_pairs": True, "guiding": True},
+    "baseline (control)": _NONE,
+    "skipped casts": dict(_NONE, skip_inner_casts=True),
+    "+ pruned pairs": dict(_NONE, skip_inner_casts=True, prune_pairs=True),
+    "+ forced lookups": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True),
+    "+ segment partner (default)": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True,
+                                        segment_partner=True),
+    "+ guiding": dict(_NONE, skip_inner_casts=True, prune_pairs=True, guiding=True),
 }
 TARGETS = (0.02, 0.01)
 

@@ -39,7 +39,7 @@ class CameraPath:
     current ray its origin lies past the surface point it left (a ray spawned at the surface
     starts a few micrometres off it, (1 + |p|) x Mitsuba's RayEpsilon along the normal; the
     medium segment is measured from the surface point, so that no layer of that thickness is
-    skipped), and how many of its flights needed no ray cast (`_surely_inside`). With path classes: the camera side's flags (path_classes) and L by class (a
+    skipped), and how many of its flights needed no ray cast (`_clearance`). With path classes: the camera side's flags (path_classes) and L by class (a
     tuple of four; empty without)."""
 
     L: mi.Color3f
@@ -100,21 +100,34 @@ class CameraWalk:
         refraction at the surface, Russian roulette. Updates `path`; returns (ray, active)."""
         u_free = sampler.next_1d(active)
         t_free = dr.select(path.inside, -dr.log(1.0 - u_free) / self._flight_coefficient(path), dr.inf)
-        skip = active & self._surely_inside(ray.o, t_free, path.inside & path.from_medium)
+        clear = self._clearance(ray.o, active & path.inside & path.from_medium)
+        skip = active & (t_free < clear)
         path.skipped = path.skipped + dr.select(skip, 1, 0)
         si = scene.ray_intersect(ray, active & ~skip)
+        before = (path.f, path.p, path.n_scat, active & path.inside)
         scatter, surface, active, tt, pmean = self._flight(si, ray, active, path, qch, t_free)
         x = ray.o + (tt - path.lead) * ray.d
         path.n_scat = path.n_scat + dr.select(scatter & active, 1, 0)
         v = CameraVertex(x, ray.o - path.lead * ray.d, path.from_medium, (path.n_scat == 1) & (path.depth == 1) & path.inside, path.n_scat,
                          path.flags)
-        nee = self._vertex_terms(scene, sampler, v, scatter & active, seg, qch)
+        lit = scatter & active
         k = (1.0 / (4.0 * np.pi)) / dr.maximum(pmean, 1e-30)
-        if path.flags is not None:
-            nee, parts = nee
-            path.L_classes = tuple(Lc + dr.select(scatter & active, path.f * c * k, 0.0)
-                                   for Lc, c in zip(path.L_classes, parts))
-        path.L = path.L + dr.select(scatter & active, path.f * nee * k, 0.0)
+
+        w_other, extra = None, None
+        if self._partner_on(path):   # the segment connection's line partner (mis.py, the third pair)
+            flight = self.partner_lanes(ray, si, path, before, seg)
+            flight += (sampler.next_2d(flight[0]),)
+            w_other, add, cls = self.segment_partner(scene, flight, before, v, seg, qch, tt)
+            extra = (flight[0], add if cls is None else (add, path_classes.routed(add, cls, path_classes.no_parts())))
+        if self._forced_nee_on(path):   # one lookup per flight: at the collision before C, else forced
+            vb, lanes, fb, kb = self._forced_point(sampler, (ray, si, skip, clear), path, before, qch, (v, lit, k))
+            self._add_vertex_terms(path, self._beam_sum(scene, sampler, vb, lanes), lanes, kb, fb)
+            if self._walks_gather():
+                self._add_vertex_terms(path, self._walk_sum(scene, sampler, v, lit, seg, qch, w_other), lit, k)
+        else:
+            self._add_vertex_terms(path, self._vertex_terms(scene, sampler, v, lit, seg, qch, w_other), lit, k)
+        if extra is not None:
+            self._add_vertex_terms(path, extra[1], extra[0], 1.0, 1.0)
         wo_phase = self._scatter_direction(sampler, path, scatter & active)
         d_surf, active = self._surface_event(sampler, si, ray, active, (scatter, surface), path)
         ray = dr.select(scatter, mi.Ray3f(x, wo_phase), si.spawn_ray(d_surf))
@@ -122,6 +135,56 @@ class CameraWalk:
         path.from_medium = mi.Bool(scatter)
         active = self._roulette(sampler, active, path, pmean)
         return ray, active
+
+    @staticmethod
+    def _add_vertex_terms(path: CameraPath, nee, lanes, k, f=None):
+        """path.L (and its classes) += f x the vertex terms x k on `lanes` (f: the path's own)."""
+        f = path.f if f is None else f
+        if path.flags is not None:
+            nee, parts = nee
+            path.L_classes = tuple(Lc + dr.select(lanes, f * c * k, 0.0) for Lc, c in zip(path.L_classes, parts))
+        path.L = path.L + dr.select(lanes, f * nee * k, 0.0)
+
+    def _forced_nee_on(self, path: CameraPath) -> bool:
+        """Whether the beams are looked up at a forced collision (`_forced_beams`): the diagnostics'
+        switch, on classical (unguided) walks."""
+        return self.strategies.diagnostics.forced_nee and path.guide is None
+
+    def _forced_point(self, sampler, flight, path: CameraPath, before, qch, at_collision):
+        """Where the beams of this flight are looked up, and with what weight. A flight shorter
+        than its clearance C (no cast) looks them up at its collision, as ever. A ray-cast inside
+        flight looks them up at a forced collision instead: a point drawn between C and the
+        surface t_s from the drawn channel's free-flight density truncated to [C, t_s), whose
+        density per channel is sigma_t e^(-sigma_t t) / (1 - e^(-sigma_t (t_s - C))) (the flight's
+        chance of passing C times the truncated density), weighted by the channels' mixture like
+        every vertex. The two estimate the flight's part before C and after it apart: exact, and
+        a flight that leaves the medium still gathers the beams it crossed.
+        flight = (ray, si, skip, C); before = the path's (f, p, n_scat, inside lanes) before the
+        flight; at_collision = (vertex, lanes, weight k) of the collision's lookup.
+        Returns (vertex, lanes, f, k) of the one lookup."""
+        ray, si, skip, clear = flight
+        f0, p0, n0, inside = before
+        v, lit, k = at_collision
+        span = dr.maximum(si.t + path.lead - clear, 0.0)
+        # forced where the flight may well leave (the least attenuated channel's chance): there a
+        # collision often gathers nothing; elsewhere the collision is as good and costs no lookup
+        # more. The rule reads the flight's geometry, never its collision, so both stay exact.
+        min_escape = self.strategies.diagnostics.forced_min_escape
+        eligible = inside & ~skip & si.is_valid() & (dr.exp(-float(min(self.data.st)) * span) >= min_escape)
+        lanes = mi.Bool(eligible)
+        sig = path.sig_c
+        u = sampler.next_1d(lanes)
+        t = dr.minimum(clear - dr.log(1.0 - u * (1.0 - dr.exp(-sig * span))) / sig, clear + span)
+        sig_s, sig_t = color3(self.data.ss), color3(self.data.st)
+        a = dr.exp(-sig_t * t)
+        p = p0 * sig_t * a / dr.maximum(1.0 - dr.exp(-sig_t * span), 1e-30)
+        pmix = qch[0] * p.x + qch[1] * p.y + qch[2] * p.z
+        lanes &= (span > 0) & (pmix > 0)
+        y = ray.o + (t - path.lead) * ray.d
+        vb = CameraVertex(dr.select(lanes, y, v.x), v.prev, v.from_medium, v.first_entry,
+                          dr.select(lanes, n0 + 1, v.n_scat), v.flags)
+        kb = dr.select(lanes, (1.0 / (4.0 * np.pi)) / dr.maximum(pmix, 1e-30), k)
+        return vb, lanes | (lit & ~eligible), dr.select(lanes, f0 * sig_s * a, path.f), kb
 
     def _scatter_direction(self, sampler, path: CameraPath, scatter):
         """The direction out of a scattering vertex: isotropic, or (guiding) drawn by the path's
@@ -163,24 +226,25 @@ class CameraWalk:
             out.append(dr.select(path.from_medium, d, plain))
         return out
 
-    def _surely_inside(self, o, t, candidates):
-        """Where a flight of length t from o (on the lanes `candidates`) cannot reach the surface:
-        t below the clearance of o's cell (`harness.reference.clearance`), o inside that grid. Its
-        ray cast can be skipped: it would find the surface farther than t."""
+    def _clearance(self, o, candidates):
+        """The clearance of o's cell (`harness.reference.clearance`: a lower bound on the distance to
+        the surface) on the lanes `candidates` with o inside that grid, else 0. A flight from o
+        shorter than it cannot reach the surface, so its ray cast can be skipped (the cast would find
+        the surface farther away; on or off, the same image). 0 everywhere with skip_inner_casts off."""
         D = self.data
         if not self.strategies.diagnostics.skip_inner_casts:
-            return mi.Bool(False)
+            return mi.Float(0.0)
         g = D.cl
         rel = (o - point3(g["origin"])) / vec3(g["cell"])
         dims = g["dims"]
         in_grid = (rel.x >= 0) & (rel.y >= 0) & (rel.z >= 0) & (rel.x < dims[0]) & (rel.y < dims[1]) & (rel.z < dims[2])
         ok = candidates & in_grid
         bound = dr.gather(mi.Float, D.dev["clearance"], cell_of(o, g["origin"], g["cell"], dims), ok)
-        return ok & (t < bound)
+        return dr.select(ok, dr.maximum(bound, 0.0), 0.0)
 
     def _flight(self, si, ray, active, path: CameraPath, qch, t_free):
         """The free flight inside (channel sig_c, length t_free drawn) against the surface hit (si:
-        none where the cast was skipped, `_surely_inside`): which happens, the contribution and
+        none where the cast was skipped, `_clearance`): which happens, the contribution and
         densities per channel attenuated and renormalised. The flight starts at the surface point
         the ray left (`CameraPath.lead` before its origin). Returns (scatter, surface, active,
         distance from that point, the mixture density of the path so far)."""
@@ -218,28 +282,49 @@ class CameraWalk:
             pmean = w0 * pmean + w1 * mixed(g.p_entry) + w2 * mixed(g.p_light)
         return scatter, surface, active, tt, pmean
 
-    def _vertex_terms(self, scene, sampler, v: CameraVertex, lit, seg: Segment, qch):
+    def _vertex_terms(self, scene, sampler, v: CameraVertex, lit, seg: Segment, qch, w_other=None):
         """What medium vertex v receives (on the lanes `lit`): the tabled beams (rouletted), and
         the light walk's segment and closing-vertex terms. With path classes: (the sum, the sum by
         class)."""
+        nee = self._beam_sum(scene, sampler, v, lit)
+        if not self._walks_gather():
+            return nee
+        walk = self._walk_sum(scene, sampler, v, lit, seg, qch, w_other)
+        if v.flags is None:
+            return nee + walk
+        return nee[0] + walk[0], tuple(a + b for a, b in zip(nee[1], walk[1]))
+
+    def _walks_gather(self) -> bool:
+        """Whether camera vertices gather the light walk's terms."""
+        S = self.strategies
+        return S.light_walk and not S.diagnostics.single_scattering_only
+
+    def _walk_sum(self, scene, sampler, v: CameraVertex, lit, seg: Segment, qch, w_other=None):
+        """The light walk's segment and closing-vertex terms at medium vertex v (`connections.py`;
+        w_other: the segment connection's weight against its line partner)."""
+        return self.walk_terms(scene, sampler.next_1d(lit), v, seg, lit, qch, w_other)
+
+    def _partner_on(self, path: CameraPath) -> bool:
+        """Whether surface-started flights get the segment connection's line partner (the
+        diagnostics' switch; camera vertices gather the light walk's segments; classical walks)."""
+        S = self.strategies
+        return (S.diagnostics.segment_partner and self._walks_gather() and S.mis_half != "vertex"
+                and path.guide is None)
+
+    def _beam_sum(self, scene, sampler, v: CameraVertex, lit):
+        """The tabled beams (rouletted) at medium vertex v on the lanes `lit`, within the
+        diagnostics' path restrictions. With path classes: (the sum, the sum by class)."""
         S = self.strategies
         first_only = S.diagnostics.single_scattering_only
         classes = v.flags is not None
         nee = self.beams_at_rouletted(scene, sampler, v.x, lit & (v.n_scat >= S.diagnostics.min_vertices) &
                                       ((v.n_scat == 1) | (not first_only)), by_class=classes)
+        parts = ()
         if classes:
             nee, parts = self._beam_classes(v, nee)
         if S.diagnostics.tally is not None:
             nee *= S.keep("beams")
-            parts = tuple(p * S.keep("beams") for p in parts) if classes else ()
-        if S.light_walk and not first_only:
-            u_seg = sampler.next_1d(lit)
-            if classes:
-                e, walk_parts = self.walk_terms(scene, u_seg, v, seg, lit, qch)
-                nee += e
-                parts = tuple(a + b for a, b in zip(parts, walk_parts))
-            else:
-                nee += self.walk_terms(scene, u_seg, v, seg, lit, qch)
+            parts = tuple(p * S.keep("beams") for p in parts)
         return (nee, parts) if classes else nee
 
     @staticmethod

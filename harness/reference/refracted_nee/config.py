@@ -115,7 +115,18 @@ class Diagnostics:
       cast says, so on or off renders the same image, bit for bit (off: for tests and benches);
     prune_pairs: the beam grid without the pairs whose term is 0 at every point of the cell
       (`harness.reference.beam_pruning`: a leg that misses its plane, a cast a wall blocks); the
-      same expectation, shorter candidate lists (off: the benches' baseline)."""
+      same expectation, shorter candidate lists (off: the benches' baseline);
+    forced_nee: the beams of a ray-cast inside flight looked up at a point drawn on it before the
+      surface (its free-flight density truncated there: `camera_walk._forced_point`) instead of at
+      its collision, so that a flight that leaves still gathers; the same expectation (off: the
+      collision estimator, and skip_inner_casts renders the same image on or off);
+    forced_min_escape: forced only on flights whose least attenuated channel leaves the medium with
+      at least this probability (e^(-sigma_t,min (t_s - C))); 0: on every ray-cast inside flight;
+    segment_partner: a camera flight that starts at a surface event draws a second point on itself
+      (density proportional to 1 / its distance to the light walk's segment) for the segment
+      connection, weighted against the collision's by the balance heuristic (`mis.py`, the third
+      pair): the collision's connection alone has an unweighted 1 / h singularity there, whose
+      variance diverges (off: that estimator)."""
 
     tabled: Literal["all", "direct", "none"] = "all"
     light_walk: bool = True
@@ -132,6 +143,9 @@ class Diagnostics:
     fixed_point_splats: bool = True
     skip_inner_casts: bool = True
     prune_pairs: bool = True
+    forced_nee: bool = True
+    forced_min_escape: float = 0.0
+    segment_partner: bool = True
 
     def __post_init__(self):
         for name, allowed in (("tabled", ("all", "direct", "none")), ("walk_mis_half", ("both", "segment", "vertex"))):
@@ -139,6 +153,8 @@ class Diagnostics:
                 raise ValueError(f"refracted_nee diagnostics: {name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.tally is not None and not set(self.tally) <= set(TALLIES):
             raise ValueError(f"tally must name strategies among {TALLIES}, got {sorted(self.tally)}")
+        if not 0.0 <= float(self.forced_min_escape) <= 1.0:
+            raise ValueError(f"refracted_nee diagnostics: forced_min_escape must be in [0, 1], got {self.forced_min_escape}")
         if int(self.min_vertices) < 1:
             raise ValueError(f"refracted_nee diagnostics: min_vertices must be >= 1, got {self.min_vertices}")
 

@@ -31,13 +31,14 @@ class CameraVertex:
 class Connections:
     # kernel loop: one symbolic conditional, so that a SIMD packet with no walk segment skips it
     @dr.syntax
-    def walk_terms(self, scene, u, v: CameraVertex, seg: Segment, active, q):
+    def walk_terms(self, scene, u, v: CameraVertex, seg: Segment, active, q, w_other=None):
         """The light walk's terms at camera medium vertex v.x: the segment connection and the
         closing vertex's. 99% of the bunny's walks have neither, so they are computed under one
         conditional: a packet of lanes none of which has one skips the arithmetic and the shadow
         rays. min_vertices (diagnostics) counts the path's medium vertices: x and the segment's
         scatterer for the segment connection, x, z and z's scatterer for the closing vertex.
-        With path classes (v.flags set): (the sum, the sum by class)."""
+        With path classes (v.flags set): (the sum, the sum by class). w_other: the segment
+        connection's weight against its line partner (`segment_partner`) where it has one."""
         # plain Python values only inside the conditional (its state is every variable it reads)
         S = self.strategies
         min_v = S.diagnostics.min_vertices
@@ -51,6 +52,8 @@ class Connections:
         if has:
             if segment_half:
                 es = self.connect_segment(scene, u, v, seg, has & (v.n_scat + 1 >= min_v), q)
+                if w_other is not None:
+                    es *= w_other
                 if tallied:
                     es *= dr.select(v.from_medium, keep_med, dr.select(v.first_entry, keep_first, keep_other))
                 e += es
@@ -118,3 +121,52 @@ class Connections:
         w = mis.vertex_weight(sig_t, q, d, seg.z_g, seg.z_b)
         e = seg.z_flux * dr.exp(-sig_t * d) * (w / (4.0 * np.pi * dr.maximum(d * d, 1e-30)))
         return dr.select(ok, e, 0.0)
+
+    def partner_lanes(self, ray, si, path, before, seg: Segment):
+        """The flights whose segment connection gets the line partner (mis.py, the third pair): a
+        flight inside that starts at a surface event (not the entry refraction where a
+        light-traced partner weighs it), toward a light-walk segment. Returns (lanes, flight start,
+        direction, length T)."""
+        S = self.strategies
+        _, _, n0, inside = before
+        lanes = inside & ~path.from_medium & si.is_valid() & (dr.max(seg.flux) > 0)
+        if self._light_mis_on():
+            lanes &= ~((path.depth == 1) & (n0 == 0))
+        lanes &= n0 + 2 >= S.diagnostics.min_vertices
+        return lanes, ray.o - path.lead * ray.d, mi.Vector3f(ray.d), dr.maximum(si.t + path.lead, 0.0)
+
+    # kernel loop: one symbolic conditional, so that a SIMD packet with no partner lane skips it
+    @dr.syntax
+    def segment_partner(self, scene, flight, before, v: CameraVertex, seg: Segment, q, t_z):
+        """The line partner on the lanes of `flight` (partner_lanes' tuple and two uniforms u): its
+        own sample, a point z' of the flight drawn from the line density and connected to the segment
+        (equiangular, as the collision's connection), and the collision's balance weight at its
+        distance t_z; both weighted by the balance heuristic over the two techniques' full-path
+        densities. v: the collision's vertex (flags, previous point). Returns (the collision's
+        weight, 1 off the lanes; the sample's contribution f x term; its class index or None)."""
+        lanes, o, d, T, u = flight
+        f0, p0, n0, _ = before
+        w_other = mi.Float(1.0)
+        add = mi.Color3f(0.0)
+        if lanes:
+            view = mis.line_view(o, d, seg.origin, seg.direction, T, self.data.eps * 1e-3)
+            d_ff, d_line = self._partner_densities(p0, view, T, t_z, q)
+            w_other = dr.select(t_z < T, mis.balance(d_ff, d_line), 1.0)
+            t = mis.line_sample(u.x, view, T)
+            z = CameraVertex(o + t * d, v.prev, mi.Bool(False), mi.Bool(False), n0 + 1, v.flags)
+            e = self.connect_segment(scene, u.y, z, seg, lanes, q)
+            d_ff, d_line = self._partner_densities(p0, view, T, t, q)
+            st, ss = color3(self.data.st), color3(self.data.ss)
+            add = e * f0 * ss * dr.exp(-st * t) * (self.strategies.keep("segment_other") / (4.0 * np.pi)) / dr.maximum(
+                d_ff + d_line, 1e-30)
+        cls = None if v.flags is None else path_classes.class_of(v.flags | seg.flags, n0 + 1 + seg.n_light + 1)
+        return w_other, add, cls
+
+    def _partner_densities(self, p0, view, T, t, q):
+        """(classical collision density, line partner's density) of distance t, times the prefix's
+        densities p0 under the channel mixture q (the two techniques' full-path densities)."""
+        st = color3(self.data.st)
+        tr = dr.exp(-st * t)
+        d_ff = q[0] * p0.x * st.x * tr.x + q[1] * p0.y * st.y * tr.y + q[2] * p0.z * st.z * tr.z
+        d_line = (q[0] * p0.x + q[1] * p0.y + q[2] * p0.z) * mis.line_pdf(t, view, T)
+        return d_ff, d_line

@@ -84,3 +84,43 @@ def light_traced_weight(dens_flight, g_z, b_z, light_ratio):
     lb = light_ratio * b_z
     return lb / dr.maximum(a + lb, 1e-30)
 
+
+
+# The third pair: a camera flight that starts at a surface event (an internal reflection, or the
+# entry refraction where no light-traced partner weighs it) ends at a vertex z whose segment
+# connection has no partner on the light side (the closing vertex would have to reach the camera
+# path through the specular event), so its 1 / h singularity as z nears the segment's line would
+# be unweighted: infinite variance. Its partner samples z on the same flight from a density
+# proportional to 1 / h(t) (the distance from the flight's point at t to the segment's line):
+# h(t)^2 = h0^2 + A (t - t0)^2 with A = sin^2 of the angle between the lines, so the density is
+# 1 / (Z sqrt((t - t0)^2 + b^2)), b = h0 / sqrt(A), Z = asinh((T - t0) / b) - asinh(-t0 / b) on
+# [0, T) (uniform where the lines are parallel). Both techniques draw y on the segment by
+# equiangular sampling from z, so their balance weights are over the densities of t alone.
+
+def line_view(o, d, s_o, s_d, T, h_min):
+    """The flight o + t d, t in [0, T), seen from the segment's line (s_o, unit s_d): (t0, b, Z,
+    parallel) of its density proportional to 1 / h(t); h0 at least h_min."""
+    w0 = o - s_o
+    w_perp = w0 - dr.dot(w0, s_d) * s_d
+    d_perp = d - dr.dot(d, s_d) * s_d
+    A = dr.squared_norm(d_perp)
+    parallel = A < 1e-8
+    t0 = dr.select(parallel, 0.0, -dr.dot(w_perp, d_perp) / dr.maximum(A, 1e-30))
+    h0 = dr.maximum(dr.norm(w_perp + t0 * d_perp), h_min)
+    b = h0 / dr.sqrt(dr.maximum(A, 1e-30))
+    Z = dr.asinh((T - t0) / b) - dr.asinh(-t0 / b)
+    return t0, b, Z, parallel | ~(Z > 0)
+
+
+def line_sample(u, view, T):
+    """A distance t in [0, T) from the line density of `view` (line_view)."""
+    t0, b, Z, parallel = view
+    t = t0 + b * dr.sinh(dr.asinh(-t0 / b) + u * Z)
+    return dr.clip(dr.select(parallel, u * T, t), 0.0, T)
+
+
+def line_pdf(t, view, T):
+    """The line density of `view` at distance t (per unit length)."""
+    t0, b, Z, parallel = view
+    return dr.select(parallel, 1.0 / dr.maximum(T, 1e-30),
+                     1.0 / dr.maximum(Z * dr.sqrt(dr.square(t - t0) + b * b), 1e-30))
