@@ -125,15 +125,20 @@ class Connections:
     def partner_lanes(self, ray, si, path, before, seg: Segment):
         """The flights whose segment connection gets the line partner (mis.py, the third pair): a
         flight inside that starts at a surface event (not the entry refraction where a
-        light-traced partner weighs it), toward a light-walk segment. Returns (lanes, flight start,
-        direction, length T)."""
+        light-traced partner weighs it) and passes within a mean free path of a light-walk
+        segment's line. Returns (lanes, flight start, direction, length T)."""
         S = self.strategies
         _, _, n0, inside = before
         lanes = inside & ~path.from_medium & si.is_valid() & (dr.max(seg.flux) > 0)
         if self._light_mis_on():
             lanes &= ~((path.depth == 1) & (n0 == 0))
         lanes &= n0 + 2 >= S.diagnostics.min_vertices
-        return lanes, ray.o - path.lead * ray.d, mi.Vector3f(ray.d), dr.maximum(si.t + path.lead, 0.0)
+        o, T = ray.o - path.lead * ray.d, dr.maximum(si.t + path.lead, 0.0)
+        # only flights that pass within a mean free path (the least attenuated channel's) of the
+        # line: farther, the collision's 1 / h is at most that mfp's inverse, a finite variance
+        near = 1.0 / float(min(self.data.st))
+        lanes &= mis.line_distance(o, ray.d, seg.origin, seg.direction, T) < near
+        return lanes, o, mi.Vector3f(ray.d), T
 
     # kernel loop: one symbolic conditional, so that a SIMD packet with no partner lane skips it
     @dr.syntax

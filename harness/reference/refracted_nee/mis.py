@@ -97,15 +97,28 @@ def light_traced_weight(dens_flight, g_z, b_z, light_ratio):
 # [0, T) (uniform where the lines are parallel). Both techniques draw y on the segment by
 # equiangular sampling from z, so their balance weights are over the densities of t alone.
 
-def line_view(o, d, s_o, s_d, T, h_min):
-    """The flight o + t d, t in [0, T), seen from the segment's line (s_o, unit s_d): (t0, b, Z,
-    parallel) of its density proportional to 1 / h(t); h0 at least h_min."""
+def _across(o, d, s_o, s_d):
+    """The flight's origin and direction across the segment's line (their parts normal to s_d),
+    sin^2 of the lines' angle A, whether they are parallel, and the closest approach's t0."""
     w0 = o - s_o
     w_perp = w0 - dr.dot(w0, s_d) * s_d
     d_perp = d - dr.dot(d, s_d) * s_d
     A = dr.squared_norm(d_perp)
     parallel = A < 1e-8
     t0 = dr.select(parallel, 0.0, -dr.dot(w_perp, d_perp) / dr.maximum(A, 1e-30))
+    return w_perp, d_perp, A, parallel, t0
+
+
+def line_distance(o, d, s_o, s_d, T):
+    """The least distance from the flight o + t d, t in [0, T], to the segment's line."""
+    w_perp, d_perp, _, _, t0 = _across(o, d, s_o, s_d)
+    return dr.norm(w_perp + dr.clip(t0, 0.0, T) * d_perp)
+
+
+def line_view(o, d, s_o, s_d, T, h_min):
+    """The flight o + t d, t in [0, T), seen from the segment's line (s_o, unit s_d): (t0, b, Z,
+    parallel) of its density proportional to 1 / h(t); h0 at least h_min."""
+    w_perp, d_perp, A, parallel, t0 = _across(o, d, s_o, s_d)
     h0 = dr.maximum(dr.norm(w_perp + t0 * d_perp), h_min)
     b = h0 / dr.sqrt(dr.maximum(A, 1e-30))
     Z = dr.asinh((T - t0) / b) - dr.asinh(-t0 / b)
