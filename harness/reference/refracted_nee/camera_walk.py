@@ -3,13 +3,17 @@ integrator).
 
 Camera paths are traced as usual: the smooth dielectric reflects or refracts (Fresnel and total
 internal reflection included; radiance x eta^2 on crossing), free flights and isotropic
-scattering inside. At each medium vertex the path adds the tabled beams (`beam_terms.py`) and the
-light walk's terms (`connections.py`). Chromatic media: the free-flight channel is drawn once per
-path with probabilities q, and the path is weighted by the mixture density sum_c q_c p_c (the
-balance heuristic, one sample: unbiased for every q with all q_c > 0). Russian roulette from
-rr_depth on. A flight out of a surface event starts at the surface point, not at the spawned
-ray's origin a few micrometres past it (`CameraPath.lead`): measured from the origin, every
-crossing skipped that layer and read e^(-sigma_t x offset) low.
+scattering inside. At each medium vertex the path adds the light walk's terms
+(`connections.py`), and on each inside flight the tabled beams (`beam_terms.py`): at its
+collision where the flight was shorter than its clearance, else at a forced collision on it
+(`_forced_point`: a flight that leaves still gathers). A flight from a surface event toward a
+light-walk segment also draws the segment connection's line partner
+(`connections.segment_partner`; mis.py's third pair). Chromatic media: the free-flight channel
+is drawn once per path with probabilities q, and the path is weighted by the mixture density
+sum_c q_c p_c (the balance heuristic, one sample: unbiased for every q with all q_c > 0).
+Russian roulette from rr_depth on. A flight out of a surface event starts at the surface point,
+not at the spawned ray's origin a few micrometres past it (`CameraPath.lead`): measured from the
+origin, every crossing skipped that layer and read e^(-sigma_t x offset) low.
 
 One vertex is `_path_step`, straight-line code on masks, so that Mitsuba's loop (`sample`) and the
 regenerating loop (`regeneration.py`) share it.
@@ -146,7 +150,7 @@ class CameraWalk:
         path.L = path.L + dr.select(lanes, f * nee * k, 0.0)
 
     def _forced_nee_on(self, path: CameraPath) -> bool:
-        """Whether the beams are looked up at a forced collision (`_forced_beams`): the diagnostics'
+        """Whether the beams are looked up at a forced collision (`_forced_point`): the diagnostics'
         switch, on classical (unguided) walks."""
         return self.strategies.diagnostics.forced_nee and path.guide is None
 
@@ -166,9 +170,9 @@ class CameraWalk:
         f0, p0, n0, inside = before
         v, lit, k = at_collision
         span = dr.maximum(si.t + path.lead - clear, 0.0)
-        # forced where the flight may well leave (the least attenuated channel's chance): there a
-        # collision often gathers nothing; elsewhere the collision is as good and costs no lookup
-        # more. The rule reads the flight's geometry, never its collision, so both stay exact.
+        # forced where the flight may well leave (the least attenuated channel's chance; the
+        # diagnostics' forced_min_escape, 0 by default: every cast flight): there a collision often
+        # gathers nothing. The rule reads the flight's geometry, never its collision: exact.
         min_escape = self.strategies.diagnostics.forced_min_escape
         eligible = inside & ~skip & si.is_valid() & (dr.exp(-float(min(self.data.st)) * span) >= min_escape)
         lanes = mi.Bool(eligible)
