@@ -29,7 +29,7 @@ import numpy as np
 from harness.reference.refracted_nee import guiding, path_classes
 from harness.reference.refracted_nee.connections import CameraVertex
 from harness.reference.refracted_nee.light_walk import Segment
-from harness.reference.refracted_nee.primitives import cell_of, channel_of, channel_value, color3, fresnel_direction, point3, vec3
+from harness.reference.refracted_nee.primitives import cell_of, channel_of, channel_value, color3, fresnel_direction, mixed, point3, vec3
 
 NO_DEPTH_CAP = 2 ** 31 - 1
 
@@ -170,11 +170,7 @@ class CameraWalk:
         f0, p0, n0, inside = before
         v, lit, k = at_collision
         span = dr.maximum(si.t + path.lead - clear, 0.0)
-        # forced where the flight may well leave (the least attenuated channel's chance; the
-        # diagnostics' forced_min_escape, 0 by default: every cast flight): there a collision often
-        # gathers nothing. The rule reads the flight's geometry, never its collision: exact.
-        min_escape = self.strategies.diagnostics.forced_min_escape
-        eligible = inside & ~skip & si.is_valid() & (dr.exp(-float(min(self.data.st)) * span) >= min_escape)
+        eligible = inside & ~skip & si.is_valid()
         lanes = mi.Bool(eligible)
         sig = path.sig_c
         u = sampler.next_1d(lanes)
@@ -182,7 +178,7 @@ class CameraWalk:
         sig_s, sig_t = color3(self.data.ss), color3(self.data.st)
         a = dr.exp(-sig_t * t)
         p = p0 * sig_t * a / dr.maximum(1.0 - dr.exp(-sig_t * span), 1e-30)
-        pmix = qch[0] * p.x + qch[1] * p.y + qch[2] * p.z
+        pmix = mixed(qch, p)
         lanes &= (span > 0) & (pmix > 0)
         y = ray.o + (t - path.lead) * ray.d
         vb = CameraVertex(dr.select(lanes, y, v.x), v.prev, v.from_medium, v.first_entry,
@@ -276,14 +272,11 @@ class CameraWalk:
         path.f = f * scale
         path.p = p * scale
 
-        def mixed(c):
-            return qch[0] * c.x + qch[1] * c.y + qch[2] * c.z
-
-        pmean = mixed(path.p)
+        pmean = mixed(qch, path.p)
         if g is not None:   # one-sample MIS over the techniques, per path (weights GUIDE_MIX)
             g.p_entry, g.p_light = pe * scale, pl * scale
             w0, w1, w2 = guiding.GUIDE_MIX
-            pmean = w0 * pmean + w1 * mixed(g.p_entry) + w2 * mixed(g.p_light)
+            pmean = w0 * pmean + w1 * mixed(qch, g.p_entry) + w2 * mixed(qch, g.p_light)
         return scatter, surface, active, tt, pmean
 
     def _vertex_terms(self, scene, sampler, v: CameraVertex, lit, seg: Segment, qch, w_other=None):

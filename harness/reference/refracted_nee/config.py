@@ -120,8 +120,6 @@ class Diagnostics:
       surface (its free-flight density truncated there: `camera_walk._forced_point`) instead of at
       its collision, so that a flight that leaves still gathers; the same expectation (off: the
       collision estimator, and skip_inner_casts renders the same image on or off);
-    forced_min_escape: forced only on flights whose least attenuated channel leaves the medium with
-      at least this probability (e^(-sigma_t,min (t_s - C))); 0: on every ray-cast inside flight;
     segment_partner: a camera flight that starts at a surface event draws a second point on itself
       (density proportional to 1 / its distance to the light walk's segment) for the segment
       connection, weighted against the collision's by the balance heuristic (`mis.py`, the third
@@ -144,7 +142,6 @@ class Diagnostics:
     skip_inner_casts: bool = True
     prune_pairs: bool = True
     forced_nee: bool = True
-    forced_min_escape: float = 0.0
     segment_partner: bool = True
 
     def __post_init__(self):
@@ -153,8 +150,6 @@ class Diagnostics:
                 raise ValueError(f"refracted_nee diagnostics: {name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.tally is not None and not set(self.tally) <= set(TALLIES):
             raise ValueError(f"tally must name strategies among {TALLIES}, got {sorted(self.tally)}")
-        if not 0.0 <= float(self.forced_min_escape) <= 1.0:
-            raise ValueError(f"refracted_nee diagnostics: forced_min_escape must be in [0, 1], got {self.forced_min_escape}")
         if int(self.min_vertices) < 1:
             raise ValueError(f"refracted_nee diagnostics: min_vertices must be >= 1, got {self.min_vertices}")
 

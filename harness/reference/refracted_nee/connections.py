@@ -13,7 +13,7 @@ import numpy as np
 from harness.reference.refracted_nee import mis, path_classes
 from harness.reference.refracted_nee.config import TALLIES
 from harness.reference.refracted_nee.light_walk import Segment
-from harness.reference.refracted_nee.primitives import color3, segment_view
+from harness.reference.refracted_nee.primitives import color3, mixed, segment_view
 
 
 @dataclass
@@ -172,6 +172,4 @@ class Connections:
         densities p0 under the channel mixture q (the two techniques' full-path densities)."""
         st = color3(self.data.st)
         tr = dr.exp(-st * t)
-        d_ff = q[0] * p0.x * st.x * tr.x + q[1] * p0.y * st.y * tr.y + q[2] * p0.z * st.z * tr.z
-        d_line = (q[0] * p0.x + q[1] * p0.y + q[2] * p0.z) * mis.line_pdf(t, view, T)
-        return d_ff, d_line
+        return mixed(q, p0 * st * tr), mixed(q, p0) * mis.line_pdf(t, view, T)

@@ -23,7 +23,7 @@ import numpy as np
 from harness.reference import chains
 from harness.reference.refracted_nee import mis, path_classes
 from harness.reference.refracted_nee.primitives import (channel_of, channel_value, color3, flight_pdf,
-                                                        fresnel_direction, point3, segment_view, vec3)
+                                                        fresnel_direction, mixed, point3, segment_view, vec3)
 
 
 @dataclass
@@ -198,7 +198,7 @@ class LightWalk:
         tr_c = dr.exp(-sig_t * tf)
         pdf_c = flight_pdf(sig_t, qch, tf)
         tr_p = dr.exp(-sig_t * t_surface)
-        p_pass = qch[0] * tr_p.x + qch[1] * tr_p.y + qch[2] * tr_p.z
+        p_pass = mixed(qch, tr_p)
         # a collision continues the walk only after a specular link of a non-table chain
         go_on = collide & dr.select(walk.stage == 0, ~table, walk.surf_since)
         if dg.straight_links_only:

@@ -85,7 +85,6 @@ def light_traced_weight(dens_flight, g_z, b_z, light_ratio):
     return lb / dr.maximum(a + lb, 1e-30)
 
 
-
 # The third pair: a camera flight that starts at a surface event (an internal reflection, or the
 # entry refraction where no light-traced partner weighs it) ends at a vertex z whose segment
 # connection has no partner on the light side (the closing vertex would have to reach the camera

@@ -50,6 +50,11 @@ def flight_pdf(sig_t, q, d):
     return q[0] * sig_t.x * tr.x + q[1] * sig_t.y * tr.y + q[2] * sig_t.z * tr.z
 
 
+def mixed(q, c):
+    """A per-channel value under the channel mixture q: sum_c q_c c_c."""
+    return q[0] * c.x + q[1] * c.y + q[2] * c.z
+
+
 def select_all(mask, new, old):
     """dr.select over two tuples of arrays, item by item."""
     return tuple(dr.select(mask, a, b) for a, b in zip(new, old))
