@@ -1,7 +1,8 @@
 """Derived structures of a mesh that the smooth-dielectric integrator needs, built once and kept:
-the beam tables (light chains into the medium, harness.reference.beams.build) and the camera grid
-(candidate faces for light tracing, beams.camera_grid). In process, the last few are kept by key;
-on disk, in the cache folder (`beams/`, `camera_grids/`), checksummed and rebuilt when they do not
+the beam tables (light chains into the medium, harness.reference.beams.build), the camera grid
+(candidate faces for light tracing, beams.camera_grid) and the fluence grid (the control
+variates' field, harness.reference.fluence_grid). In process, the last few are kept by key;
+on disk, in the cache folder (`beams/`, `camera_grids/`, `fluence_grids/`), checksummed and rebuilt when they do not
 load. Keys cover the mesh's bytes and everything each structure depends on, so a changed mesh,
 medium, light, pinhole or eta never reuses one.
 """
@@ -111,6 +112,31 @@ def camera_grid_for(vertices, faces, cam_origin, eta):
             lambda: _built_with_notice("camera grid", len(f), lambda: beams.camera_grid(v, f, cam_origin, eta)),
             _grid_to_bytes, _grid_from_bytes)
     return _CAMERA_GRIDS[key]
+
+
+_FLUENCE_GRIDS: dict = {}
+
+
+def fluence_grid_for(vertices, faces, cfg: dict, build):
+    """The control variates' fluence grid (`fluence_grid.build`, made by `build()`) for a mesh and
+    what the light inside depends on: the medium, eta, the light (the last few kept per process)."""
+    import hashlib
+
+    from harness.reference import fluence_grid
+
+    v = np.ascontiguousarray(vertices, np.float64)
+    f = np.ascontiguousarray(faces, np.int64)
+    what = {k: cfg[k] for k in ("sigma_s", "sigma_a", "eta", "light_dir", "irradiance")}
+    what.update(tables=beams.BUILD_VERSION, prune=bool(cfg.get("prune_pairs", True)), grid=fluence_grid.BUILD_VERSION,
+                cells=fluence_grid.CELLS_ALONG_LONGEST_AXIS, depth=fluence_grid.MIN_DEPTH_MFP)
+    key = hashlib.sha256(b"fluence-grid/" + v.tobytes() + f.tobytes()
+                         + json.dumps(what, sort_keys=True, default=list).encode()).hexdigest()
+    if key not in _FLUENCE_GRIDS:
+        if len(_FLUENCE_GRIDS) >= 4:
+            _FLUENCE_GRIDS.pop(next(iter(_FLUENCE_GRIDS)))
+        _FLUENCE_GRIDS[key] = _on_disk("fluence_grids", key, lambda: _built_with_notice("fluence grid", len(f), build),
+                                       lambda g: g.to_bytes(), fluence_grid.FluenceGrid.from_bytes)
+    return _FLUENCE_GRIDS[key]
 
 
 CAMERA_GRID_VERSION = 1   # bump when beams.camera_grid changes what it returns (part of its disk key)

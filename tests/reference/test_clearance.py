@@ -99,16 +99,17 @@ def test_skipped_casts_leave_the_image_bit_identical(primitive, material):
 
 def test_the_levers_bench_measures_the_skip_as_a_pure_speed_change(tmp_path):
     """`tsmh bench --integrator --measure levers` (a tiny run): the skipped casts' row has the
-    baseline's image exactly (z 0 in every quadrant and channel), skips casts, and the pruned and
-    guided rows' means agree within noise."""
+    baseline's image exactly (z 0 in every quadrant and channel), skips casts, and the other rows'
+    means agree within noise."""
     from harness.pipeline.bench import levers
 
     path = tmp_path / "sphere.toml"
     path.write_text(spec.dump(tiny_sphere("Marble", res=8, boundary="smooth_dielectric")))
     rows = levers.levers(path, "Marble", resolution=8, passes=4, spp=16, log=lambda *a: None)
-    base, control, skip, pruned, forced, partner, guided = rows
+    base, control, skip, pruned, forced, partner, controls, guided = rows
     assert control["max_abs_z"] == 0.0 and control["noise_per_pass"] == base["noise_per_pass"]
     assert skip["max_abs_z"] == 0.0 and skip["noise_per_pass"] == base["noise_per_pass"]
     assert skip["skipped_share"] > 0.2 and base["skipped_share"] == 0.0
-    assert all(r["max_abs_z"] < 5.0 for r in (pruned, forced, partner, guided))
+    assert all(r["max_abs_z"] < 5.0 for r in (pruned, forced, partner, controls, guided))
     assert forced["noise_per_pass"] != pruned["noise_per_pass"]   # the lookups moved
+    assert controls["noise_per_pass"] != partner["noise_per_pass"]   # Marble's channels use the terms

@@ -6,7 +6,7 @@ the same for all: the levers change the cost or the variance, never the expectat
 
 `baseline` is the estimator as it was before the levers: every free flight ray-cast, every pair
 of the beam grid listed, the beams looked up at collisions, the segment connection without its
-line partner, classical (unguided) walks. It draws the samples of commit 29d83f8's
+line partner, no control variates, classical (unguided) walks. It draws the samples of commit 29d83f8's
 estimator (the package split kept the camera part bit-identical; the offset fixes since moved the
 mean by at most 0.06% per channel and changed no cost), so the speed-ups are against that commit.
 
@@ -31,7 +31,7 @@ from harness.pipeline.bench.measure import _common_mask, _pass_stats, _pilot_cho
 from harness.reference import refracted_nee
 
 _NONE = {"skip_inner_casts": False, "prune_pairs": False, "guiding": False, "forced_nee": False,
-         "segment_partner": False}
+         "segment_partner": False, "control_variates": False}
 LEVERS = {
     "baseline": _NONE,
     # the control: the baseline again, as a second scene object. Two objects that render the same
@@ -41,8 +41,9 @@ LEVERS = {
     "skipped casts": dict(_NONE, skip_inner_casts=True),
     "+ pruned pairs": dict(_NONE, skip_inner_casts=True, prune_pairs=True),
     "+ forced lookups": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True),
-    "+ segment partner (default)": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True,
-                                        segment_partner=True),
+    "+ segment partner": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True, segment_partner=True),
+    "+ control variates (default)": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True,
+                                         segment_partner=True, control_variates=True),
     "+ guiding": dict(_NONE, skip_inner_casts=True, prune_pairs=True, guiding=True),
 }
 TARGETS = (0.02, 0.01)

@@ -105,6 +105,8 @@ class CameraWalk:
         u_free = sampler.next_1d(active)
         t_free = dr.select(path.inside, -dr.log(1.0 - u_free) / self._flight_coefficient(path), dr.inf)
         clear = self._clearance(ray.o, active & path.inside & path.from_medium)
+        if self._controls_on(path):   # the flight's control variate (control_variates.py)
+            self._subtract_control(path, self.flight_control(ray, t_free, path, active & path.inside & path.from_medium, qch))
         skip = active & (t_free < clear)
         path.skipped = path.skipped + dr.select(skip, 1, 0)
         si = scene.ray_intersect(ray, active & ~skip)
@@ -148,6 +150,16 @@ class CameraWalk:
             nee, parts = nee
             path.L_classes = tuple(Lc + dr.select(lanes, f * c * k, 0.0) for Lc, c in zip(path.L_classes, parts))
         path.L = path.L + dr.select(lanes, f * nee * k, 0.0)
+
+    def _subtract_control(self, path: CameraPath, term):
+        """path.L -= a control variate's term (control_variates.py). Its conditional mean is 0, so
+        it may go with any strategy and class chosen from the path so far: with the beams' tally
+        (the expected future it is weighed against is mostly theirs) and, with path classes, the
+        class of the path as it stands."""
+        term = term * self.strategies.keep("beams")
+        if path.flags is not None:
+            path.L_classes = path_classes.routed(-term, path_classes.class_of(path.flags, path.n_scat), path.L_classes)
+        path.L = path.L - term
 
     def _forced_nee_on(self, path: CameraPath) -> bool:
         """Whether the beams are looked up at a forced collision (`_forced_point`): the diagnostics'
@@ -350,6 +362,9 @@ class CameraWalk:
             active &= path.n_scat == 0
         r, cos_t, _, eta_ti = mi.fresnel(cos_i, self.data.eta)
         refl = sampler.next_1d(active) < r
+        if self._controls_on(path):   # the Fresnel choice's control variate (control_variates.py)
+            self._subtract_control(path, self.fresnel_control(si, ray, path, refl, r, surface & active & path.inside,
+                                                              self._channel_pdf()))
         if dg.camera_single_refraction:
             active &= ~(surface & (path.n_scat == 0) & (refl | path.inside))
         d_surf = fresnel_direction(ray.d, si.n, cos_i, cos_t, eta_ti, refl)

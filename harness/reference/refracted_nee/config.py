@@ -124,7 +124,11 @@ class Diagnostics:
       (density proportional to 1 / its distance to the light walk's segment) for the segment
       connection, weighted against the collision's by the balance heuristic (`mis.py`, the third
       pair): the collision's connection alone has an unweighted 1 / h singularity there, whose
-      variance diverges (off: that estimator)."""
+      variance diverges (off: that estimator);
+    control_variates: zero-mean terms subtracted from a classical camera walk's estimate against a
+      diffusion estimate of its expected future (`control_variates.py`: the flight out of a
+      scattering vertex, the Fresnel choice inside), in the channels whose albedo is at least
+      control_variates.MIN_ALBEDO; the same expectation (off: without them)."""
 
     tabled: Literal["all", "direct", "none"] = "all"
     light_walk: bool = True
@@ -143,6 +147,7 @@ class Diagnostics:
     prune_pairs: bool = True
     forced_nee: bool = True
     segment_partner: bool = True
+    control_variates: bool = True
 
     def __post_init__(self):
         for name, allowed in (("tabled", ("all", "direct", "none")), ("walk_mis_half", ("both", "segment", "vertex"))):

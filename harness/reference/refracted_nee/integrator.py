@@ -15,6 +15,7 @@ when the pass ends.
 | Connections | connections.py | 2: camera vertex to the walk's segment and closing vertex |
 | LightTracer | light_tracer.py | 3: light-traced vertices splatted to the pinhole |
 | Regeneration | regeneration.py | path regeneration (off by default) |
+| ControlVariates | control_variates.py | 1: zero-mean terms against the camera walk's expected future |
 | PassState | integrator.py | a pass's choices, as opaque kernel values |
 | WorkCounter | work.py | the work a pass did, counted (not timed) |
 """
@@ -29,6 +30,7 @@ from harness.reference.refracted_nee.beam_terms import BeamTerms
 from harness.reference.refracted_nee.camera_walk import CameraWalk
 from harness.reference.refracted_nee.config import PATH_CLASSES, IntegratorConfig, PassSettings, Strategies
 from harness.reference.refracted_nee.connections import Connections
+from harness.reference.refracted_nee.control_variates import ControlVariates
 from harness.reference.refracted_nee.light_tracer import LightTracer
 from harness.reference.refracted_nee.light_walk import LightWalk
 from harness.reference.refracted_nee.regeneration import Regeneration
@@ -88,7 +90,8 @@ class PassState:
         return self.strategies.light_mis_allowed and self._pass.light_paths_per_sample > 0
 
 
-MIXINS = (CameraWalk, BeamTerms, LightWalk, Connections, LightTracer, Regeneration, PassState, WorkCounter)
+MIXINS = (CameraWalk, BeamTerms, LightWalk, Connections, LightTracer, Regeneration, ControlVariates, PassState,
+          WorkCounter)
 
 
 def _members(mixins) -> dict:
@@ -130,6 +133,7 @@ def make_class():
                 return
             self.data = SceneData.of(scene, self.config, self.grid_dims)
             self.strategies = Strategies.of(self.config, self.data.convex)
+            self.prepare_controls(scene)
             self._key = id(scene)
 
         def aov_names(self):

@@ -70,6 +70,8 @@ class SceneData:
         v = np.asarray(params["vertex_positions"], float).reshape(-1, 3)
         f = np.asarray(params["faces"], np.int64).reshape(-1, 3)
         data = cls()
+        data.vertices, data.faces = v, f
+        data.cv = None   # the control variates' fluence grid (ControlVariates.prepare_controls)
         data.tables = tables_for(v, f, cfg.beam_inputs(), grid_dims)
         data.cam = pinhole(cfg.camera)
         data._upload_tables(cfg)
