@@ -79,7 +79,13 @@ class Accumulator:
 
 @dataclass
 class Reference:
-    """A reference image: mean, per-pixel variance of the mean, two independent halves, sidecar."""
+    """A reference image: mean, per-pixel variance of the mean, two independent halves, sidecar.
+
+    `mean` and the halves are the passes' estimates projected onto radiance's range, max(x, 0):
+    the smooth-dielectric estimator's control variates keep every pixel's expectation but let a
+    pixel whose mean lies within its noise of 0 read below it at low sample counts. The projection
+    never moves an estimate away from a true value >= 0; the variance and the accumulators (what a
+    refinement extends) are the passes' own."""
 
     mean: np.ndarray          # (H, W, 3) float32 linear radiance
     variance: np.ndarray      # (H, W, 3) variance of the mean
@@ -91,3 +97,5 @@ class Reference:
 
     def __post_init__(self):
         self.sidecar = checked(self.sidecar)
+        self.mean = np.maximum(self.mean, 0.0).astype(np.asarray(self.mean).dtype, copy=False)
+        self.halves = tuple(np.maximum(h, 0.0) for h in self.halves)
