@@ -82,9 +82,11 @@ def class_shares(ref) -> dict:
     """{class: {"share": [r, g, b], "stderr": [r, g, b]}} over the object's pixels (pixels the
     reference lit), from a reference with path classes (`mitsuba.render(path_classes=True)`).
     The shares' standard errors take the pixels as independent (a pixel's variance of the mean
-    summed over the object), the total's noise neglected beside the class's."""
+    summed over the object), the total's noise neglected beside the class's. The total is the
+    classes' sum, which is the image's except where a reference's mean was projected onto 0
+    (`accumulate.Reference`), so the shares add up to 1."""
     obj = ref.mean.max(-1) > 0
-    total = np.maximum(ref.mean[obj].astype(np.float64).sum(0), 1e-300)
+    total = np.maximum(np.sum([np.asarray(m, np.float64)[obj].sum(0) for m in ref.paths["mean"]], axis=0), 1e-300)
     out = {}
     for name, mean, var in zip(ref.paths["names"], ref.paths["mean"], ref.paths["variance"]):
         out[name] = {"share": (mean[obj].sum(0) / total).tolist(),

@@ -83,17 +83,24 @@ def sample_count(vertices, faces, spacing: float) -> int:
     return int(((n + 1) * (n + 2) / 2).sum() + len(np.asarray(vertices)))
 
 
+def padded_cubic_grid(vertices, cells_along_longest: int):
+    """(origin, cell edge h, dims) of cubic cells over the points' box, cells_along_longest of them
+    along its longest axis, one cell of padding on each side."""
+    v = np.asarray(vertices, float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    size = float(np.max(hi - lo))
+    h = size / float(cells_along_longest) if size > 0 else 1.0
+    return lo - h, h, np.ceil((hi - lo) / h).astype(np.int64) + 2
+
+
 def build(vertices, faces, cells_along_longest: int = CELLS_ALONG_LONGEST_AXIS) -> ClearanceGrid:
     """The clearance grid of a closed (or open) triangle mesh: cubic cells, cells_along_longest of
     them along the box's longest axis, one cell of padding on each side."""
     from scipy import ndimage
 
     v = np.asarray(vertices, float)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    size = float(np.max(hi - lo))
-    h = size / float(cells_along_longest) if size > 0 else 1.0
-    dims = np.ceil((hi - lo) / h).astype(np.int64) + 2
-    origin = lo - h
+    size = float(np.max(v.max(axis=0) - v.min(axis=0)))
+    origin, h, dims = padded_cubic_grid(v, cells_along_longest)
     cell = np.full(3, h)
     spacing = SAMPLE_SPACING_CELLS * h
     while sample_count(v, faces, spacing) > MAX_SAMPLES:

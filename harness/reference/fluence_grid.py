@@ -67,12 +67,9 @@ class FluenceGrid:
 def voxels(vertices, cells_along_longest: int = CELLS_ALONG_LONGEST_AXIS):
     """(origin, cell, dims, centres (cells, 3)) of the cubic voxel grid over the mesh's box, padded
     by one voxel on each side."""
-    v = np.asarray(vertices, float)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    size = float(np.max(hi - lo))
-    h = size / float(cells_along_longest) if size > 0 else 1.0
-    dims = np.ceil((hi - lo) / h).astype(np.int64) + 2
-    origin = lo - h
+    from harness.reference.clearance import padded_cubic_grid
+
+    origin, h, dims = padded_cubic_grid(vertices, cells_along_longest)
     idx = np.stack(np.meshgrid(*[np.arange(n) for n in dims], indexing="ij"), -1).reshape(-1, 3)
     return origin, h, dims, origin + (idx + 0.5) * h
 

@@ -15,7 +15,8 @@ Per configuration: seconds and relative noise per pass (the references' definiti
 over the baseline (the noise ratio squared times the median of the pass-by-pass time ratios, with
 their interquartile range: on a shared machine a ratio of medians drifted by 20% between two
 configurations that render the same image), the top-1% tail share (a speed-up that trades mean noise for fireflies is not
-one), camera vertices per camera sample and the share of them whose ray cast was skipped (counted
+one) and the top 1%'s own variance against the baseline's (a share rises when only the bulk's
+falls), camera vertices per camera sample and the share of them whose ray cast was skipped (counted
 work), and the z of the difference of the means from the baseline's per channel and image
 quadrant (|z| < 3: the answer did not move).
 """
@@ -81,6 +82,8 @@ def levers(scene_path, material: str, resolution: int = 32, passes: int = 16, sp
         r["time_ratio_iqr"] = [float(np.percentile(ratio, 25)), float(np.percentile(ratio, 75))]
         r["speedup"] = (base["noise_per_pass"] / r["noise_per_pass"]) ** 2 * r["time_ratio_median"]
         r["tail_growth"] = r["tail_share_top1"] / max(base["tail_share_top1"], 1e-300)
+        # the top 1%'s own variance against the baseline's: a share rises when the bulk falls alone
+        r["tail_variance_ratio"] = r["tail_growth"] * (r["noise_per_pass"] / base["noise_per_pass"]) ** 2
         r["z_quadrants"] = quadrant_z(imgs["baseline"], imgs[k])
         r["max_abs_z"] = float(np.abs(r["z_quadrants"]).max())
     for r in rows:
@@ -88,7 +91,8 @@ def levers(scene_path, material: str, resolution: int = 32, passes: int = 16, sp
             f"per pass of {n} spp; to 2%: {r['seconds_to_0.02']:.0f} s; tail {r['tail_share_top1']:.3f}; "
             f"{r['vertices_per_sample']:.1f} vertices per sample, {r['skipped_share']:.0%} casts skipped"
             + (f"; {r['speedup']:.2f}x (time {r['time_ratio_median']:.2f}x, IQR {r['time_ratio_iqr'][0]:.2f}-"
-               f"{r['time_ratio_iqr'][1]:.2f}), max |z| {r['max_abs_z']:.2f}" if "speedup" in r else ""))
+               f"{r['time_ratio_iqr'][1]:.2f}), top-1% variance {r['tail_variance_ratio']:.2f}x, "
+               f"max |z| {r['max_abs_z']:.2f}" if "speedup" in r else ""))
     return rows
 
 
