@@ -112,4 +112,4 @@ def test_the_levers_bench_measures_the_skip_as_a_pure_speed_change(tmp_path):
     assert skip["skipped_share"] > 0.2 and base["skipped_share"] == 0.0
     assert all(r["max_abs_z"] < 5.0 for r in (pruned, forced, partner, controls, guided))
     assert forced["noise_per_pass"] != pruned["noise_per_pass"]   # the lookups moved
-    assert controls["noise_per_pass"] != partner["noise_per_pass"]   # Marble's channels use the terms
+    assert controls["noise_per_pass"] != partner["noise_per_pass"]   # Marble's channels use the terms (off by default)

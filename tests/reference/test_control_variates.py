@@ -57,7 +57,10 @@ def test_the_channel_rule_keeps_high_albedo_channels_only():
 
 
 def _scene(primitive, material, light, **changes):
+    """The scene with the terms on (they are off by default), light tracing off."""
     from harness.pipeline.bench.measure import _with_config
+
+    changes = {"control_variates": True, **changes}
 
     sc = spec.parse({"object": {"primitive": primitive, "size_mm": 8.0, "rotation_deg": [20.0, -35.0, 0.0]},
                      "material": {"preset": material} if isinstance(material, str) else material,
@@ -148,13 +151,18 @@ def test_the_tallies_and_the_classes_still_add_up_with_the_terms():
 @pytest.mark.parametrize("albedo,eta,theta", [(0.995, 1.5, 50.0), (0.999, 1.3, 0.0)])
 def test_a_slab_with_the_terms_matches_adding_doubling(albedo, eta, theta):
     """The closed form with the terms on (every channel's albedo above MIN_ALBEDO): the slab's
-    normal-view radiance equals adding-doubling within 3 sigma + 0.01% and 0.5%, 4,096 spp."""
+    normal-view radiance equals adding-doubling within 3 sigma + 0.01% and 0.5% (8 passes of 512 spp)."""
     from harness.physics import oracle
     from harness.scene import slabs
 
+    from harness.pipeline.bench.measure import _with_config
+
     sc, tau = slabs.oracle_slab(albedo, eta, theta)
-    r = mitsuba.render(sc, mitsuba.Budget(spp=4096, spp_per_pass=1024), cache="off", progress=False)
-    v = r.mean[..., 0]
-    mean, sigma = float(v.mean()), float(np.sqrt(r.variance[..., 0].mean() / v.size))
+    st = mitsuba.choose_settings(sc)
+    mitsuba.set_mitsuba_variant(st.variant, st.integrator)
+    scene = _with_config(mitsuba.scene_dict(sc, st), control_variates=True)
+    m = np.array([refracted_nee.render_image(scene, 512, 60 + k)[..., 0].astype(np.float64).mean() for k in range(8)])
+    assert scene.integrator().data.cv is not None   # the terms ran
+    mean, sigma = float(m.mean()), float(m.std(ddof=1) / np.sqrt(len(m)))
     want = oracle.radiance_normal_view(albedo, eta, theta, tau)
     assert abs(mean - want) < 3 * sigma + 1e-4 * want and abs(mean / want - 1) < 0.005, (mean / want, sigma / want)

@@ -42,9 +42,10 @@ LEVERS = {
     "skipped casts": dict(_NONE, skip_inner_casts=True),
     "+ pruned pairs": dict(_NONE, skip_inner_casts=True, prune_pairs=True),
     "+ forced lookups": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True),
-    "+ segment partner": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True, segment_partner=True),
-    "+ control variates (default)": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True,
-                                         segment_partner=True, control_variates=True),
+    "+ segment partner (default)": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True,
+                                        segment_partner=True),
+    "+ control variates": dict(_NONE, skip_inner_casts=True, prune_pairs=True, forced_nee=True, segment_partner=True,
+                               control_variates=True),
     "+ guiding": dict(_NONE, skip_inner_casts=True, prune_pairs=True, guiding=True),
 }
 TARGETS = (0.02, 0.01)

@@ -128,7 +128,8 @@ class Diagnostics:
     control_variates: zero-mean terms subtracted from a classical camera walk's estimate against a
       diffusion estimate of its expected future (`control_variates.py`: the flight out of a
       scattering vertex, the Fresnel choice inside), in the channels whose albedo is at least
-      control_variates.MIN_ALBEDO; the same expectation (off: without them)."""
+      control_variates.MIN_ALBEDO; the same expectation. Off by default: measured 1.10-1.13x on
+      the Marble and Apple spheres, 0.66-0.93x on Potato, Skimmilk and Cream (BENCHMARKS.md)."""
 
     tabled: Literal["all", "direct", "none"] = "all"
     light_walk: bool = True
@@ -147,7 +148,7 @@ class Diagnostics:
     prune_pairs: bool = True
     forced_nee: bool = True
     segment_partner: bool = True
-    control_variates: bool = True
+    control_variates: bool = False
 
     def __post_init__(self):
         for name, allowed in (("tabled", ("all", "direct", "none")), ("walk_mis_half", ("both", "segment", "vertex"))):

@@ -1,6 +1,6 @@
 """Control variates for the camera walk (a mixin of the integrator; the diagnostics'
-`control_variates`): zero-mean terms subtracted from a path's estimate where the walk's own
-randomness decides how much it will gather, against a field phi of its expected future
+`control_variates`, off by default): zero-mean terms subtracted from a path's estimate where the
+walk's own randomness decides how much it will gather, against a field phi of its expected future
 (`harness.reference.fluence_grid`: the light's total fluence / (4 pi), from a diffusion solve).
 
 A camera path of weight w = f / p (per channel) at a collision y expects to gather w phi(y) from
@@ -25,7 +25,11 @@ of the boundary (the gradient is 0 there, `fluence_grid.MIN_DEPTH_MFP`) and in m
 (measured: Marble's 0.998-0.999 gains 1.2-1.35x in variance on the default scenes, Skin1's 0.68-0.96
 and Ketchup's 0.75-0.99 lose at full weight and gain nothing at their best weight). So a channel
 uses the terms only where its albedo is at least MIN_ALBEDO, and a medium with no such channel
-builds no grid and runs no term. Only classical walks (not guided: their directions are not
+builds no grid and runs no term. Even so the terms pay only where the object is many mean free
+paths deep and its walks are long but not too long: 1.10-1.13x to equal noise on the Marble and
+Apple spheres, about 1x on the Marble u_block, 0.66-0.93x on the Potato, Skimmilk and Cream spheres
+(3.4-3.5 mean free paths deep, or walks so long that the terms' reads cost more than they remove),
+so they are off by default. Only classical walks (not guided: their directions are not
 isotropic). A term's conditional mean is 0 whatever it is added to, so the diagnostics' tallies
 count the terms with the beams' and path classes with the class of the path as it stands
 (`camera_walk._subtract_control`): the tallies and the classes still add up to the image.
