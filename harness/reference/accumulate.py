@@ -97,5 +97,5 @@ class Reference:
 
     def __post_init__(self):
         self.sidecar = checked(self.sidecar)
-        self.mean = np.maximum(self.mean, 0.0).astype(np.asarray(self.mean).dtype, copy=False)
+        self.mean = np.maximum(self.mean, 0.0)
         self.halves = tuple(np.maximum(h, 0.0) for h in self.halves)

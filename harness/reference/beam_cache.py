@@ -32,14 +32,19 @@ def tables_for(vertices, faces, cfg: dict, grid_dims=None):
     what["prune"] = bool(cfg.get("prune_pairs", True))
     key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([what, grid_dims], sort_keys=True,
                                                                   default=list).encode()).hexdigest()
-    if key not in _TABLES:
-        if len(_TABLES) >= 4:
-            _TABLES.pop(next(iter(_TABLES)))
-        _TABLES[key] = _tables_on_disk(key, lambda: _built_with_notice(
-            "beam tables", len(f), lambda: beams.build(v, f, cfg["light_dir"], cfg["irradiance"], cfg["eta"],
-                                                       np.add(cfg["sigma_s"], cfg["sigma_a"]), grid_dims=grid_dims,
-                                                       prune=what["prune"])))
-    return _TABLES[key]
+    return _kept(_TABLES, key, lambda: _tables_on_disk(key, lambda: _built_with_notice(
+        "beam tables", len(f), lambda: beams.build(v, f, cfg["light_dir"], cfg["irradiance"], cfg["eta"],
+                                                   np.add(cfg["sigma_s"], cfg["sigma_a"]), grid_dims=grid_dims,
+                                                   prune=what["prune"]))))
+
+
+def _kept(store: dict, key: str, make, keep: int = 4):
+    """store[key], made by make() when missing; the last `keep` made are kept (per process)."""
+    if key not in store:
+        if len(store) >= keep:
+            store.pop(next(iter(store)))
+        store[key] = make()
+    return store[key]
 
 
 
@@ -104,14 +109,10 @@ def camera_grid_for(vertices, faces, cam_origin, eta):
     key = hashlib.sha256(v.tobytes() + f.tobytes() + json.dumps([list(map(float, cam_origin)), float(eta)]).encode()
                          ).hexdigest()
     key = hashlib.sha256(f"camera-grid/{CAMERA_GRID_VERSION}/{key}".encode()).hexdigest()
-    if key not in _CAMERA_GRIDS:
-        if len(_CAMERA_GRIDS) >= 4:
-            _CAMERA_GRIDS.pop(next(iter(_CAMERA_GRIDS)))
-        _CAMERA_GRIDS[key] = _on_disk(
-            "camera_grids", key,
-            lambda: _built_with_notice("camera grid", len(f), lambda: beams.camera_grid(v, f, cam_origin, eta)),
-            _grid_to_bytes, _grid_from_bytes)
-    return _CAMERA_GRIDS[key]
+    return _kept(_CAMERA_GRIDS, key, lambda: _on_disk(
+        "camera_grids", key,
+        lambda: _built_with_notice("camera grid", len(f), lambda: beams.camera_grid(v, f, cam_origin, eta)),
+        _grid_to_bytes, _grid_from_bytes))
 
 
 _FLUENCE_GRIDS: dict = {}
@@ -131,12 +132,9 @@ def fluence_grid_for(vertices, faces, cfg: dict, build):
                 cells=fluence_grid.CELLS_ALONG_LONGEST_AXIS, depth=fluence_grid.MIN_DEPTH_MFP)
     key = hashlib.sha256(b"fluence-grid/" + v.tobytes() + f.tobytes()
                          + json.dumps(what, sort_keys=True, default=list).encode()).hexdigest()
-    if key not in _FLUENCE_GRIDS:
-        if len(_FLUENCE_GRIDS) >= 4:
-            _FLUENCE_GRIDS.pop(next(iter(_FLUENCE_GRIDS)))
-        _FLUENCE_GRIDS[key] = _on_disk("fluence_grids", key, lambda: _built_with_notice("fluence grid", len(f), build),
-                                       lambda g: g.to_bytes(), fluence_grid.FluenceGrid.from_bytes)
-    return _FLUENCE_GRIDS[key]
+    return _kept(_FLUENCE_GRIDS, key, lambda: _on_disk(
+        "fluence_grids", key, lambda: _built_with_notice("fluence grid", len(f), build),
+        lambda g: g.to_bytes(), fluence_grid.FluenceGrid.from_bytes))
 
 
 CAMERA_GRID_VERSION = 1   # bump when beams.camera_grid changes what it returns (part of its disk key)

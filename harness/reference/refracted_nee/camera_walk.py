@@ -29,7 +29,8 @@ import numpy as np
 from harness.reference.refracted_nee import guiding, path_classes
 from harness.reference.refracted_nee.connections import CameraVertex
 from harness.reference.refracted_nee.light_walk import Segment
-from harness.reference.refracted_nee.primitives import cell_of, channel_of, channel_value, color3, fresnel_direction, mixed, point3, vec3
+from harness.reference.refracted_nee.primitives import (cell_of, channel_of, channel_value, color3, fresnel_direction,
+                                                        in_grid, mixed, vec3)
 
 NO_DEPTH_CAP = 2 ** 31 - 1
 
@@ -247,11 +248,8 @@ class CameraWalk:
         if not self.strategies.diagnostics.skip_inner_casts:
             return mi.Float(0.0)
         g = D.cl
-        rel = (o - point3(g["origin"])) / vec3(g["cell"])
-        dims = g["dims"]
-        in_grid = (rel.x >= 0) & (rel.y >= 0) & (rel.z >= 0) & (rel.x < dims[0]) & (rel.y < dims[1]) & (rel.z < dims[2])
-        ok = candidates & in_grid
-        bound = dr.gather(mi.Float, D.dev["clearance"], cell_of(o, g["origin"], g["cell"], dims), ok)
+        ok = candidates & in_grid(o, g["origin"], g["cell"], g["dims"])
+        bound = dr.gather(mi.Float, D.dev["clearance"], cell_of(o, g["origin"], g["cell"], g["dims"]), ok)
         return dr.select(ok, dr.maximum(bound, 0.0), 0.0)
 
     def _flight(self, si, ray, active, path: CameraPath, qch, t_free):

@@ -41,7 +41,7 @@ import mitsuba as mi
 import numpy as np
 
 from harness.reference import fluence_grid
-from harness.reference.refracted_nee.primitives import color3, floats, mixed, point3
+from harness.reference.refracted_nee.primitives import cell_of, color3, floats, in_grid, mirror, mixed
 
 MIN_ALBEDO = 0.99
 
@@ -105,11 +105,8 @@ class ControlVariates:
     def _cell(self, y, lanes):
         """The fluence grid's voxel of points y and the lanes where y lies in the grid."""
         g = self.data.cv
-        rel = (y - point3(g["origin"])) / g["cell"]
-        i = mi.Vector3i(dr.floor(rel))
-        n = g["dims"]
-        ok = lanes & (i.x >= 0) & (i.y >= 0) & (i.z >= 0) & (i.x < n[0]) & (i.y < n[1]) & (i.z < n[2])
-        return mi.UInt32((i.x * n[1] + i.y) * n[2] + i.z), ok
+        cell = [g["cell"]] * 3
+        return cell_of(y, g["origin"], cell, g["dims"]), lanes & in_grid(y, g["origin"], cell, g["dims"])
 
     def _weight(self, path, qch):
         """w alpha per channel: the path's weight f / p times the albedo, times the channel's use."""
@@ -129,7 +126,6 @@ class ControlVariates:
     def fresnel_control(self, si, ray, path, refl, r, lanes, qch):
         """The Fresnel term w alpha phi(y_r) (1{reflect} - R) on `lanes` (flights meeting the
         surface from inside), y_r a mean free path along the reflected direction."""
-        d_r = ray.d - 2.0 * dr.dot(ray.d, si.n) * si.n
-        cid, ok = self._cell(si.p + d_r / path.sig_c, lanes)
+        cid, ok = self._cell(si.p + mirror(ray.d, si.n) / path.sig_c, lanes)
         phi = dr.gather(mi.Color3f, self.data.dev["cv_field"], cid * 4 + 3, ok)
         return dr.select(ok, self._weight(path, qch) * phi * (dr.select(refl, 1.0, 0.0) - r), 0.0)

@@ -82,6 +82,17 @@ def cell_of(x, origin, cell, dims):
     return mi.UInt32((ix * dims[1] + iy) * dims[2] + iz)
 
 
+def in_grid(x, origin, cell, dims):
+    """Whether x lies in the uniform grid (origin, cell size, dims: Python lists)."""
+    rel = (x - point3(origin)) / vec3(cell)
+    return (rel.x >= 0) & (rel.y >= 0) & (rel.z >= 0) & (rel.x < dims[0]) & (rel.y < dims[1]) & (rel.z < dims[2])
+
+
+def mirror(d, n):
+    """The direction d reflected about the unit normal n."""
+    return d - 2.0 * dr.dot(d, n) * n
+
+
 def hits_plane(scene, plane_of_face, o, d, plane, ok):
     """(hit, ok): the first surface the ray (o, d) meets, and ok narrowed to lanes where that
     hit exists and lies on `plane` (plane ids of the mesh's faces in `plane_of_face`). This is
@@ -105,6 +116,6 @@ def channel_value(ch, values):
 def fresnel_direction(ray_d, n, cos_i, cos_t, eta_ti, refl):
     """The direction after a smooth-dielectric event at normal n (cos_i = dot(-ray_d, n); cos_t
     and eta_ti from mi.fresnel): the mirror direction where `refl`, else the refracted one."""
-    d_refl = ray_d - 2.0 * dr.dot(ray_d, n) * n
+    d_refl = mirror(ray_d, n)
     d_refr = -eta_ti * (-ray_d) + (eta_ti * cos_i + cos_t) * n
     return dr.normalize(dr.select(refl, d_refl, d_refr))
